@@ -1,0 +1,1 @@
+"""finhil bus package (see DESIGN.md)."""

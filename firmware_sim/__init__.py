@@ -1,0 +1,1 @@
+"""finhil firmware_sim package (see DESIGN.md)."""

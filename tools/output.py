@@ -1,0 +1,28 @@
+"""Printing helpers shared by the commands: strict JSON (never NaN) and matrix tables."""
+
+from __future__ import annotations
+
+import json
+import sys
+from collections.abc import Sequence
+
+import numpy as np
+
+from tools.errors import UsageError
+
+
+def emit_json(obj: object) -> None:
+    """Write obj as JSON on stdout; a non-finite number is a bug we refuse to print."""
+    try:
+        text = json.dumps(obj, indent=2, allow_nan=False)
+    except ValueError as exc:
+        raise UsageError(f"result contains a non-finite number ({exc})") from None
+    sys.stdout.write(text + "\n")
+
+
+def fmt_matrix(M: np.ndarray, row_names: Sequence[str]) -> str:
+    """A matrix as aligned rows in engineering notation, each row labelled."""
+    lines = []
+    for name, row in zip(row_names, np.atleast_2d(M), strict=True):
+        lines.append(f"  {name:<7}" + " ".join(f"{v:+.5e}" for v in row))
+    return "\n".join(lines)
