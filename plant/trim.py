@@ -103,8 +103,13 @@ def straight(plant: Plant, speed_mps: float) -> Trim:
     return Trim(U, state, np.array([z[4], 0.0, z[5], z[6]]), res, "straight")
 
 
-def turn(plant: Plant, speed_mps: float, rudder_rad: float) -> Trim:
-    """Trim (b): steady turn at `rudder_rad`, propeller of the straight run at `speed_mps`."""
+def turn(plant: Plant, speed_mps: float, rudder_rad: float,
+         guess: np.ndarray | None = None) -> Trim:
+    """Trim (b): steady turn at `rudder_rad`, propeller of the straight run at `speed_mps`.
+
+    `guess` (u v w p q r phi stern) starts Newton there instead of continuing from the straight
+    run; if it fails the continuation is tried.
+    """
     base = straight(plant, speed_mps)
     if rudder_rad == 0.0:
         return base
@@ -123,13 +128,21 @@ def turn(plant: Plant, speed_mps: float, rudder_rad: float) -> Trim:
             return np.array(d[:8])
         return fun
 
-    s = base.state
-    z = np.array([s[0], s[1], s[2], 0, 0, 0, s[6], base.controls[0]], dtype=float)
-    steps = max(1, math.ceil(abs(math.degrees(rudder_rad)) / 0.5))
     what = (f"turn at {math.degrees(rudder_rad):.3g} deg rudder from "
             f"{speed_mps / KNOT:.3g} kn")
-    for k in range(1, steps + 1):
-        z, res = _solve(make(rudder_rad * k / steps), z, what)
+    solved = False
+    if guess is not None:
+        try:
+            z, res = _solve(make(rudder_rad), np.asarray(guess, dtype=float), what)
+            solved = True
+        except TrimError:
+            pass
+    if not solved:
+        s = base.state
+        z = np.array([s[0], s[1], s[2], 0, 0, 0, s[6], base.controls[0]], dtype=float)
+        steps = max(1, math.ceil(abs(math.degrees(rudder_rad)) / 0.5))
+        for k in range(1, steps + 1):
+            z, res = _solve(make(rudder_rad * k / steps), z, what)
     if z[0] <= 0:
         raise TrimError(f"{what}: the solution has u = {z[0]:.3g} m/s (residual {res:.3g})")
     _check_fins(plant, {"stern": z[7]}, what)

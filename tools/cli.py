@@ -7,7 +7,7 @@ import sys
 
 from plant.trim import TrimError
 from plant.vehicle import VehicleError
-from tools import plant_commands
+from tools import calibrate, plant_commands
 from tools.errors import UsageError
 
 
@@ -25,6 +25,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
     plant_commands.register(sub)
+    calibrate.register(sub)
     return parser
 
 

@@ -1,0 +1,394 @@
+"""`finhil calibrate`: fit a vehicle's free coefficients to a published linear model.
+
+The spec (TOML, e.g. tools/calibration/thesis-30kt.toml) names the vehicle, the design point,
+the targets as published (the thesis's feet, degrees, per radian — converted to SI here, at the
+edge), the acceptance tolerances, and the free parameters with priors and physical bounds. The fit
+is bounded nonlinear least squares (scipy.optimize.least_squares, trust-region reflective) on
+
+    r = [(model − target) / tolerance  for every target]  ++  λ·(p − prior)/(upper − lower)
+
+so each target residual is 1 at the edge of its acceptance band, and a small pull towards the
+priors makes the under-determined problem (more coefficients than published numbers) well posed
+and reproducible. `--write` puts the fitted values into the vehicle file (only the free
+parameters' lines change) and the side-by-side table into docs/calibration.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import math
+import re
+import sys
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from scipy.optimize import least_squares, linear_sum_assignment
+
+from plant import trim as trim_mod
+from plant.dynamics import DESIGN_STATES, Plant
+from plant.linearize import INPUTS, linearize
+from plant.vehicle import KNOT, VehicleError, from_dict, resolve
+from tools.errors import UsageError
+
+FT = 0.3048
+SPEC_DIR = Path(__file__).parent / "calibration"
+DOCS = Path(__file__).resolve().parent.parent / "docs" / "calibration.md"
+_VELOCITY_ROWS = (0, 1, 2)  # u v w rows of B are ft/s² per rad in the thesis
+
+
+@dataclass
+class Target:
+    """One published number, in SI, with the tolerance it is judged by."""
+
+    name: str
+    published: float  # as printed (thesis units)
+    unit: str
+    value: float  # SI
+    tolerance: float  # SI, absolute
+    accepted: bool  # part of the issue's acceptance (else reported only)
+
+
+@dataclass
+class Spec:
+    """A parsed calibration spec."""
+
+    path: Path
+    vehicle: str
+    speed_mps: float
+    rudder_rad: float
+    regularization: float
+    trim_targets: list[Target]
+    B_targets: list[tuple[int, int, Target]]
+    eig_targets: np.ndarray  # complex
+    eig_relative: float
+    parameters: list[dict]
+
+
+def load_spec(name_or_path: str | None) -> Spec:
+    """Read a calibration spec by vehicle name (tools/calibration/NAME.toml) or path."""
+    path = Path(name_or_path or "thesis-30kt")
+    if not path.suffix:
+        path = SPEC_DIR / f"{path}.toml"
+    try:
+        data = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise UsageError(f"calibration spec {path} does not exist") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise UsageError(f"{path}: not valid TOML: {exc}") from None
+    try:
+        tol = data["tolerances"]
+        tt = data["targets"]["trim"]
+        trim_targets = []
+        conv = {"ft_s": (FT, "ft/s"), "rad_s": (1.0, "rad/s"), "deg": (math.pi / 180, "deg"),
+                "rps": (1.0, "rps")}
+        for key, pub in tt.items():
+            suffix = next(s for s in conv if key.endswith(s))
+            scale, unit = conv[suffix]
+            if key == "stern_deg":
+                t = Target(key, pub, unit, pub * scale, tol["stern_deg"] * scale, True)
+            else:
+                t = Target(key, pub, unit, pub * scale, tol["trim_relative"] * abs(pub * scale),
+                           key in tol["trim_keys"])
+            trim_targets.append(t)
+        B_targets = []
+        for j, inp in enumerate(INPUTS):
+            col = np.array(data["targets"]["B"][inp], dtype=float)
+            big = np.abs(col).max()
+            for i, pub in enumerate(col):
+                if abs(pub) > tol["B_significant"] * big:
+                    si = pub * (FT if i in _VELOCITY_ROWS else 1.0)
+                    unit = "ft/s²/rad" if i in _VELOCITY_ROWS else "rad/s²/rad"
+                    B_targets.append((i, j, Target(f"B[{DESIGN_STATES[i]},{inp}]", pub, unit, si,
+                                                   tol["B_relative"] * abs(si), True)))
+        eig = np.array([complex(re, im) for re, im in data["targets"]["eigenvalues"]["values"]])
+        return Spec(path, data["vehicle"], data["speed_kn"] * KNOT,
+                    math.radians(data["rudder_deg"]), float(data["regularization"]),
+                    trim_targets, B_targets, eig, tol["eigen_relative"], data["parameters"])
+    except (KeyError, TypeError, ValueError, StopIteration) as exc:
+        raise UsageError(f"{path}: malformed calibration spec ({exc!r})") from None
+
+
+# ------------------------------------------------------------------------------- the model
+
+
+def _set_path(data: dict, dotted: str, value: float) -> None:
+    keys = dotted.split(".")
+    node = data
+    for k in keys[:-1]:
+        node = node[int(k)] if isinstance(node, list) else node[k]
+    last = keys[-1]
+    if isinstance(node, list):
+        node[int(last)] = value
+    else:
+        if last not in node:
+            raise UsageError(f"parameter path {dotted!r} is not in the vehicle file")
+        node[last] = value
+
+
+def _paths(p: dict) -> list[str]:
+    return p["path"] if isinstance(p["path"], list) else [p["path"]]
+
+
+@dataclass
+class Outputs:
+    """What the model gives at the design point, in SI."""
+
+    trim: trim_mod.Trim
+    straight_rps: float
+    B: np.ndarray
+    eig: np.ndarray
+
+    def trim_value(self, key: str) -> float:
+        s, c = self.trim.state, self.trim.controls
+        table = {"u": s[0], "v": s[1], "w": s[2], "p": s[3], "q": s[4], "r": s[5],
+                 "phi": s[6], "theta": s[7], "stern": c[0], "propeller": self.straight_rps}
+        return float(table[key.split("_")[0]])
+
+
+class Calibration:
+    """The fitting problem: base vehicle data, free parameters, targets."""
+
+    def __init__(self, spec: Spec) -> None:
+        self.spec = spec
+        self.vehicle_path = resolve(spec.vehicle)
+        self.text = self.vehicle_path.read_text()
+        self.base = tomllib.loads(self.text)
+        self.lower = np.array([p["bounds"][0] for p in spec.parameters], dtype=float)
+        self.upper = np.array([p["bounds"][1] for p in spec.parameters], dtype=float)
+        self.prior = np.array([p["prior"] for p in spec.parameters], dtype=float)
+        self._guess: np.ndarray | None = None
+
+    def vehicle_data(self, values: np.ndarray) -> dict:
+        data = copy.deepcopy(self.base)
+        for p, v in zip(self.spec.parameters, values, strict=True):
+            for path in _paths(p):
+                _set_path(data, path, float(v))
+        return data
+
+    def outputs(self, values: np.ndarray) -> Outputs:
+        vehicle = from_dict(self.vehicle_data(values), path=str(self.vehicle_path))
+        plant = Plant(vehicle)
+        straight = trim_mod.straight(plant, self.spec.speed_mps)
+        t = trim_mod.turn(plant, self.spec.speed_mps, self.spec.rudder_rad, guess=self._guess)
+        self._guess = np.array([*t.state[:7], t.controls[0]])
+        lin = linearize(plant, t)
+        return Outputs(t, float(straight.controls[3]), lin.B, lin.eigenvalues)
+
+    def target_residuals(self, out: Outputs) -> np.ndarray:
+        s = self.spec
+        res = [(out.trim_value(t.name) - t.value) / t.tolerance
+               for t in s.trim_targets if t.name not in ("theta_deg", "p_rad_s")]
+        res += [(out.B[i, j] - t.value) / t.tolerance for i, j, t in s.B_targets]
+        ours, pub = matched_eigenvalues(out.eig, s.eig_targets)
+        for a, b in zip(ours, pub, strict=True):
+            res.append((a.real - b.real) / (s.eig_relative * abs(b.real)))
+            if b.imag != 0:
+                res.append((a.imag - b.imag) / (s.eig_relative * abs(b.imag)))
+        return np.array(res)
+
+    def residuals(self, theta: np.ndarray) -> np.ndarray:
+        values = self.lower + theta * (self.upper - self.lower)
+        reg = self.spec.regularization * (values - self.prior) / (self.upper - self.lower)
+        try:
+            r = self.target_residuals(self.outputs(values))
+        except (trim_mod.TrimError, VehicleError, np.linalg.LinAlgError):
+            self._guess = None
+            r = np.full(self._n_targets(), 1e3)
+        return np.concatenate([r, reg])
+
+    def _n_targets(self) -> int:
+        s = self.spec
+        n_trim = sum(t.name not in ("theta_deg", "p_rad_s") for t in s.trim_targets)
+        return n_trim + len(s.B_targets) + len(s.eig_targets) + int(
+            np.sum(s.eig_targets.imag != 0))
+
+    def fit(self, max_nfev: int = 200, verbose: int = 0) -> np.ndarray:
+        theta0 = (np.clip(self.prior, self.lower, self.upper) - self.lower) / (
+            self.upper - self.lower)
+        sol = least_squares(self.residuals, theta0, bounds=(0.0, 1.0), method="trf",
+                            diff_step=1e-6, x_scale=1.0, max_nfev=max_nfev, verbose=verbose)
+        return self.lower + sol.x * (self.upper - self.lower)
+
+    def current(self) -> np.ndarray:
+        """The free parameters' values as the vehicle file holds them now."""
+        out = []
+        for p in self.spec.parameters:
+            node = self.base
+            for k in _paths(p)[0].split("."):
+                node = node[int(k)] if isinstance(node, list) else node[k]
+            out.append(float(node))
+        return np.array(out)
+
+
+def matched_eigenvalues(ours: np.ndarray, published: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Pair each published eigenvalue with one of ours, minimizing total relative distance."""
+    cost = np.abs(ours[:, None] - published[None, :]) / np.abs(published)[None, :]
+    r, c = linear_sum_assignment(cost)
+    order = np.argsort(c)
+    return ours[r[order]], published[c[order]]
+
+
+# ----------------------------------------------------------------------------- the report
+
+
+def comparison_rows(cal: Calibration, out: Outputs) -> list[dict]:
+    """Side-by-side rows: published, ours (both in the thesis's units), error, pass."""
+    rows = []
+    s = cal.spec
+    for t in s.trim_targets:
+        ours_si = out.trim_value(t.name)
+        scale = t.value / t.published if t.published else (FT if "ft" in t.unit else (
+            math.pi / 180 if t.unit == "deg" else 1.0))
+        ours = ours_si / scale
+        ok = abs(ours_si - t.value) <= t.tolerance
+        note = "imposed θ = 0" if t.name == "theta_deg" else (
+            "follows from θ" if t.name == "p_rad_s" else "")
+        rows.append(_row("trim " + t.name.rsplit("_", 2 if t.unit == "ft/s" or
+                                                t.unit == "rad/s" else 1)[0],
+                         t.published, ours, t.unit, ok, t.accepted, note))
+    for i, j, t in s.B_targets:
+        scale = FT if i in _VELOCITY_ROWS else 1.0
+        ours = out.B[i, j] / scale
+        rows.append(_row(t.name, t.published, ours, t.unit,
+                         abs(out.B[i, j] - t.value) <= t.tolerance, True, ""))
+    ours_e, pub_e = matched_eigenvalues(out.eig, s.eig_targets)
+    for k, (a, b) in enumerate(zip(ours_e, pub_e, strict=True)):
+        ok = abs(a.real - b.real) <= s.eig_relative * abs(b.real) and (
+            b.imag == 0 or abs(a.imag - b.imag) <= s.eig_relative * abs(b.imag))
+        rows.append({"name": f"eigenvalue {k + 1}", "published": _cstr(b), "ours": _cstr(a),
+                     "unit": "1/s", "error": f"{abs(a - b) / abs(b) * 100:.2f} %",
+                     "ok": ok, "accepted": True, "note": ""})
+    return rows
+
+
+def _cstr(z: complex) -> str:
+    return f"{z.real:+.5f}" + (f" {z.imag:+.5f}i" if z.imag else "")
+
+
+def _row(name, pub, ours, unit, ok, accepted, note) -> dict:
+    err = (f"{(ours - pub) / abs(pub) * 100:+.2f} %" if pub else f"{ours - pub:+.2g}")
+    if unit == "deg" and "stern" in name:
+        err = f"{ours - pub:+.3f} deg"
+    return {"name": name, "published": f"{pub:+.5g}", "ours": f"{ours:+.5g}", "unit": unit,
+            "error": err, "ok": ok, "accepted": accepted, "note": note}
+
+
+def format_table(rows: list[dict], markdown: bool = False) -> str:
+    """The comparison as a plain or markdown table."""
+    head = ["target", "published", "finhil", "unit", "error", "within tolerance"]
+    lines = []
+    if markdown:
+        lines.append("| " + " | ".join(head) + " |")
+        lines.append("|" + "---|" * len(head))
+    else:
+        lines.append(f"{head[0]:<22}{head[1]:>20}{head[2]:>20}  {head[3]:<11}{head[4]:>13}  "
+                     f"{head[5]}")
+    for r in rows:
+        verdict = ("yes" if r["ok"] else "NO") if r["accepted"] else "(reported)"
+        if r["note"]:
+            verdict += f" — {r['note']}"
+        cells = [r["name"], r["published"], r["ours"], r["unit"], r["error"], verdict]
+        if markdown:
+            lines.append("| " + " | ".join(cells) + " |")
+        else:
+            lines.append(f"{cells[0]:<22}{cells[1]:>20}{cells[2]:>20}  {cells[3]:<11}"
+                         f"{cells[4]:>13}  {cells[5]}")
+    return "\n".join(lines)
+
+
+def write_vehicle(cal: Calibration, values: np.ndarray) -> str:
+    """The vehicle file text with the free parameters' lines set to `values`."""
+    text = cal.text
+    for p, v in zip(cal.spec.parameters, values, strict=True):
+        for path in _paths(p):
+            text = _set_toml_line(text, path, float(v))
+    return text
+
+
+def _set_toml_line(text: str, dotted: str, value: float) -> str:
+    keys = dotted.split(".")
+    index = None
+    if keys[-1].isdigit():
+        index = int(keys.pop())
+    table, key = ".".join(keys[:-1]), keys[-1]
+    lines = text.split("\n")
+    in_table = False
+    for n, line in enumerate(lines):
+        stripped = line.strip()
+        if stripped.startswith("["):
+            in_table = stripped == f"[{table}]"
+            continue
+        m = re.match(rf"^(\s*{re.escape(key)}\s*=\s*)([^#]*?)(\s*#.*)?$", line)
+        if in_table and m:
+            if index is None:
+                new = f"{value:.6g}"
+            else:
+                items = [float(x) for x in m.group(2).strip().strip("[]").split(",")]
+                items[index] = value
+                new = "[" + ", ".join(f"{x:.6g}" for x in items) + "]"
+            lines[n] = m.group(1) + new + (m.group(3) or "")
+            return "\n".join(lines)
+    raise UsageError(f"cannot find {dotted} in the vehicle file to write it")
+
+
+def cmd_calibrate(args: argparse.Namespace) -> int:
+    spec = load_spec(args.spec)
+    cal = Calibration(spec)
+    if args.check:
+        values = cal.current()
+    else:
+        sys.stderr.write(f"fitting {len(spec.parameters)} parameters to "
+                         f"{cal._n_targets()} published numbers ...\n")
+        values = cal.fit(max_nfev=args.max_nfev, verbose=1 if args.verbose else 0)
+    cal._guess = None
+    try:
+        out = cal.outputs(values)
+    except trim_mod.TrimError as exc:
+        raise UsageError(f"the {'current' if args.check else 'fitted'} vehicle has no trim at "
+                         f"the design point: {exc}") from None
+    rows = comparison_rows(cal, out)
+    table = format_table(rows)
+    sys.stdout.write(table + "\n")
+    failed = [r["name"] for r in rows if r["accepted"] and not r["ok"]]
+    sys.stdout.write(("all accepted targets within tolerance\n" if not failed else
+                      f"outside tolerance: {', '.join(failed)}\n"))
+    if not args.check:
+        sys.stdout.write("\nfitted parameters (prior → fitted, bounds):\n")
+        for p, v, pr in zip(spec.parameters, values, cal.prior, strict=True):
+            at_bound = " (at bound)" if np.isclose(v, p["bounds"][0]) or np.isclose(
+                v, p["bounds"][1]) else ""
+            sys.stdout.write(f"  {', '.join(_paths(p)):<44} {pr:+.4g} → {v:+.5g}  "
+                             f"[{p['bounds'][0]:g}, {p['bounds'][1]:g}]{at_bound}\n")
+    if args.write and not args.check:
+        cal.vehicle_path.write_text(write_vehicle(cal, values))
+        DOCS.parent.mkdir(exist_ok=True)
+        DOCS.write_text(_docs(spec, rows))
+        sys.stdout.write(f"wrote {cal.vehicle_path} and {DOCS}\n")
+    return 0 if not failed else 1
+
+
+def _docs(spec: Spec, rows: list[dict]) -> str:
+    return (f"# Calibration of `{spec.vehicle}` to the thesis's published linear model\n\n"
+            "Produced by `finhil calibrate --write` from "
+            f"`{spec.path.relative_to(spec.path.parent.parent.parent)}`; "
+            "`finhil calibrate --check` prints the same table for the shipped file.\n"
+            "Design point: 30 kn straight ahead sets the propeller; steady turn at +2° rudder, "
+            "sail planes 0, stern planes trimmed for θ = 0. Values in the thesis's units.\n\n"
+            + format_table(rows, markdown=True) + "\n")
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add `finhil calibrate` to the parser."""
+    p = sub.add_parser("calibrate", help="fit a vehicle to a published linear model")
+    p.add_argument("--spec", metavar="NAME|PATH", default=None,
+                   help="calibration spec (default: thesis-30kt)")
+    p.add_argument("--check", action="store_true",
+                   help="only compare the vehicle file as it is with the targets")
+    p.add_argument("--write", action="store_true",
+                   help="write the fitted values into the vehicle file and docs/calibration.md")
+    p.add_argument("--max-nfev", type=int, default=200, help="function evaluations (default 200)")
+    p.add_argument("--verbose", action="store_true", help="print the optimizer's progress")
+    p.set_defaults(func=cmd_calibrate)
