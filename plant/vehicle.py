@@ -22,7 +22,7 @@ import numpy as np
 from plant.coefficients import NAMES
 
 VEHICLE_DIR = Path(__file__).parent / "vehicles"
-DEFAULT_VEHICLE = "npsauv2"  # becomes thesis-30kt once that vehicle is calibrated
+DEFAULT_VEHICLE = "thesis-30kt"
 FIN_NAMES = ("stern", "sail", "rudder")  # design-input order of the thesis (Table 2-2)
 SENSOR_NAMES = ("p", "q", "r", "phi", "theta", "psi", "psidot", "depth", "depth_rate",
                 "u", "v", "w")

@@ -29,7 +29,7 @@ from scipy.optimize import least_squares, linear_sum_assignment
 
 from plant import trim as trim_mod
 from plant.dynamics import DESIGN_STATES, Plant
-from plant.linearize import INPUTS, linearize
+from plant.linearize import INPUTS, complex_step_jacobian, linearize
 from plant.vehicle import KNOT, VehicleError, from_dict, resolve
 from tools.errors import UsageError
 
@@ -65,6 +65,7 @@ class Spec:
     eig_targets: np.ndarray  # complex
     eig_relative: float
     parameters: list[dict]
+    derived: list[dict]
 
 
 def load_spec(name_or_path: str | None) -> Spec:
@@ -106,7 +107,8 @@ def load_spec(name_or_path: str | None) -> Spec:
         eig = np.array([complex(re, im) for re, im in data["targets"]["eigenvalues"]["values"]])
         return Spec(path, data["vehicle"], data["speed_kn"] * KNOT,
                     math.radians(data["rudder_deg"]), float(data["regularization"]),
-                    trim_targets, B_targets, eig, tol["eigen_relative"], data["parameters"])
+                    trim_targets, B_targets, eig, tol["eigen_relative"], data["parameters"],
+                    data.get("derived", []))
     except (KeyError, TypeError, ValueError, StopIteration) as exc:
         raise UsageError(f"{path}: malformed calibration spec ({exc!r})") from None
 
@@ -126,6 +128,13 @@ def _set_path(data: dict, dotted: str, value: float) -> None:
         if last not in node:
             raise UsageError(f"parameter path {dotted!r} is not in the vehicle file")
         node[last] = value
+
+
+def _get_path(data: dict, dotted: str) -> float:
+    node = data
+    for k in dotted.split("."):
+        node = node[int(k)] if isinstance(node, list) else node[k]
+    return float(node)
 
 
 def _paths(p: dict) -> list[str]:
@@ -166,7 +175,42 @@ class Calibration:
         for p, v in zip(self.spec.parameters, values, strict=True):
             for path in _paths(p):
                 _set_path(data, path, float(v))
+        for d in self.spec.derived:  # path = sum of weight * value of other paths
+            _set_path(data, d["path"], sum(w * _get_path(data, q) for q, w in d["sum"]))
         return data
+
+    def derived_values(self, values: np.ndarray) -> list[tuple[str, float]]:
+        data = self.vehicle_data(values)
+        return [(d["path"], _get_path(data, d["path"])) for d in self.spec.derived]
+
+    def outputs_linearized(self, values: np.ndarray) -> Outputs:
+        """Model at the published trim state; the trim error predicted by one Newton step.
+
+        Equation-error form of `outputs` for the first fitting stage: smooth in the
+        parameters and needing no trim solve. δz = −J⁻¹ f(z*) estimates how far the true trim
+        lies from the published one z* (u v w p q r φ δs, θ = 0).
+        """
+        vehicle = from_dict(self.vehicle_data(values), path=str(self.vehicle_path))
+        plant = Plant(vehicle)
+        rps = float(trim_mod.straight(plant, self.spec.speed_mps).controls[3])
+        pub = {t.name.split("_")[0]: t.value for t in self.spec.trim_targets}
+        r, phi = pub["r"], pub["phi"]
+        z_star = np.array([pub["u"], pub["v"], pub["w"], 0.0, r * math.tan(phi), r, phi,
+                           pub["stern"]])
+        dr = self.spec.rudder_rad
+
+        def fun(z):
+            x = [z[0], z[1], z[2], z[3], z[4], z[5], z[6], 0.0, 0.0, 0.0, 0.0, 0.0]
+            return plant.f_complex(x, [z[7], 0.0, dr, rps])[:8]
+
+        f0 = np.real(np.asarray(fun([complex(a) for a in z_star])))
+        J = complex_step_jacobian(fun, z_star)
+        z = z_star - np.linalg.solve(J, f0)
+        state = np.array([*z[:7], 0.0, 0, 0, 0, 0])
+        t = trim_mod.Trim(self.spec.speed_mps, state, np.array([z[7], 0.0, dr, rps]),
+                          float(np.abs(f0).max()), "turn")
+        lin = linearize(plant, t)
+        return Outputs(t, rps, lin.B, lin.eigenvalues)
 
     def outputs(self, values: np.ndarray) -> Outputs:
         vehicle = from_dict(self.vehicle_data(values), path=str(self.vehicle_path))
@@ -189,11 +233,12 @@ class Calibration:
                 res.append((a.imag - b.imag) / (s.eig_relative * abs(b.imag)))
         return np.array(res)
 
-    def residuals(self, theta: np.ndarray) -> np.ndarray:
+    def residuals(self, theta: np.ndarray, linearized: bool = False) -> np.ndarray:
         values = self.lower + theta * (self.upper - self.lower)
         reg = self.spec.regularization * (values - self.prior) / (self.upper - self.lower)
         try:
-            r = self.target_residuals(self.outputs(values))
+            out = self.outputs_linearized(values) if linearized else self.outputs(values)
+            r = self.target_residuals(out)
         except (trim_mod.TrimError, VehicleError, np.linalg.LinAlgError):
             self._guess = None
             r = np.full(self._n_targets(), 1e3)
@@ -205,22 +250,23 @@ class Calibration:
         return n_trim + len(s.B_targets) + len(s.eig_targets) + int(
             np.sum(s.eig_targets.imag != 0))
 
-    def fit(self, max_nfev: int = 200, verbose: int = 0) -> np.ndarray:
-        theta0 = (np.clip(self.prior, self.lower, self.upper) - self.lower) / (
-            self.upper - self.lower)
+    def fit(self, max_nfev: int = 200, verbose: int = 0,
+            start: np.ndarray | None = None) -> np.ndarray:
+        """Bounded least squares from `start` (default: the priors); returns the values."""
+        x0 = self.prior if start is None else start
+        theta0 = (np.clip(x0, self.lower, self.upper) - self.lower) / (self.upper - self.lower)
+        # Stage 1: equation error at the published trim state (smooth, no trim solves).
         sol = least_squares(self.residuals, theta0, bounds=(0.0, 1.0), method="trf",
-                            diff_step=1e-6, x_scale=1.0, max_nfev=max_nfev, verbose=verbose)
+                            diff_step=1e-6, max_nfev=max_nfev, verbose=verbose,
+                            kwargs={"linearized": True})
+        # Stage 2: output error with true trims, from there.
+        sol = least_squares(self.residuals, sol.x, bounds=(0.0, 1.0), method="trf",
+                            diff_step=1e-6, max_nfev=max(20, max_nfev // 5), verbose=verbose)
         return self.lower + sol.x * (self.upper - self.lower)
 
     def current(self) -> np.ndarray:
         """The free parameters' values as the vehicle file holds them now."""
-        out = []
-        for p in self.spec.parameters:
-            node = self.base
-            for k in _paths(p)[0].split("."):
-                node = node[int(k)] if isinstance(node, list) else node[k]
-            out.append(float(node))
-        return np.array(out)
+        return np.array([_get_path(self.base, _paths(p)[0]) for p in self.spec.parameters])
 
 
 def matched_eigenvalues(ours: np.ndarray, published: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -305,6 +351,8 @@ def write_vehicle(cal: Calibration, values: np.ndarray) -> str:
     for p, v in zip(cal.spec.parameters, values, strict=True):
         for path in _paths(p):
             text = _set_toml_line(text, path, float(v))
+    for path, v in cal.derived_values(values):
+        text = _set_toml_line(text, path, v)
     return text
 
 
@@ -342,7 +390,8 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     else:
         sys.stderr.write(f"fitting {len(spec.parameters)} parameters to "
                          f"{cal._n_targets()} published numbers ...\n")
-        values = cal.fit(max_nfev=args.max_nfev, verbose=1 if args.verbose else 0)
+        start = cal.current() if args.start == "current" else None
+        values = cal.fit(max_nfev=args.max_nfev, verbose=1 if args.verbose else 0, start=start)
     cal._guess = None
     try:
         out = cal.outputs(values)
@@ -353,8 +402,8 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     table = format_table(rows)
     sys.stdout.write(table + "\n")
     failed = [r["name"] for r in rows if r["accepted"] and not r["ok"]]
-    sys.stdout.write(("all accepted targets within tolerance\n" if not failed else
-                      f"outside tolerance: {', '.join(failed)}\n"))
+    sys.stdout.write("all accepted targets within tolerance\n" if not failed else
+                      f"outside tolerance: {', '.join(failed)}\n")
     if not args.check:
         sys.stdout.write("\nfitted parameters (prior → fitted, bounds):\n")
         for p, v, pr in zip(spec.parameters, values, cal.prior, strict=True):
@@ -362,6 +411,8 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
                 v, p["bounds"][1]) else ""
             sys.stdout.write(f"  {', '.join(_paths(p)):<44} {pr:+.4g} → {v:+.5g}  "
                              f"[{p['bounds'][0]:g}, {p['bounds'][1]:g}]{at_bound}\n")
+    for path, v in cal.derived_values(values):
+        sys.stdout.write(f"  {path:<44} derived → {v:+.5g}\n")
     if args.write and not args.check:
         cal.vehicle_path.write_text(write_vehicle(cal, values))
         DOCS.parent.mkdir(exist_ok=True)
@@ -389,6 +440,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="only compare the vehicle file as it is with the targets")
     p.add_argument("--write", action="store_true",
                    help="write the fitted values into the vehicle file and docs/calibration.md")
+    p.add_argument("--start", choices=("prior", "current"), default="prior",
+                   help="start the fit at the priors (default, reproducible) or at the values "
+                        "the vehicle file holds now")
     p.add_argument("--max-nfev", type=int, default=200, help="function evaluations (default 200)")
     p.add_argument("--verbose", action="store_true", help="print the optimizer's progress")
     p.set_defaults(func=cmd_calibrate)

@@ -26,7 +26,7 @@ from tools.output import emit_json, fmt_matrix
 def add_design_point_args(p: argparse.ArgumentParser) -> None:
     """--vehicle, --speed-kn, --rudder-deg: the options every plant command shares."""
     p.add_argument("--vehicle", metavar="NAME|PATH", default=None,
-                   help="shipped vehicle name or path to a vehicle TOML (default: npsauv2)")
+                   help="shipped vehicle name or path to a vehicle TOML (default: thesis-30kt)")
     p.add_argument("--speed-kn", type=float, default=None, metavar="X",
                    help="straight-ahead speed that sets the propeller rate (default: the "
                         "vehicle's design point)")
