@@ -1,0 +1,96 @@
+"""`finhil calibrate`: reproducible fit, faithful file writing, and a check that can fail."""
+
+from __future__ import annotations
+
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from plant.vehicle import VEHICLE_DIR, load
+from tools.calibrate import SPEC_DIR, Calibration, _get_path, load_spec, write_vehicle
+from tools.cli import main
+from tools.errors import UsageError
+
+
+def _copy_spec_and_vehicle(tmp_path: Path, edit=None) -> Path:
+    """A spec whose vehicle is a copy (optionally edited) of thesis-30kt, in tmp_path."""
+    text = (VEHICLE_DIR / "thesis-30kt.toml").read_text()
+    if edit:
+        text = edit(text)
+    vehicle = tmp_path / "boat.toml"
+    vehicle.write_text(text)
+    spec = (SPEC_DIR / "thesis-30kt.toml").read_text().replace(
+        'vehicle = "thesis-30kt"', f'vehicle = "{vehicle}"')
+    path = tmp_path / "spec.toml"
+    path.write_text(spec)
+    return path
+
+
+def test_fit_from_priors_reproduces_the_shipped_vehicle():
+    """The shipped numbers come from the spec alone: refitting from the priors gives them back.
+
+    Tolerance: 2 % of each parameter's bound range. The fit is deterministic, but the optimum is
+    flat in directions the 26 targets barely see, so bitwise equality across BLAS builds is not
+    promised; 2 % of the range is far below any difference between physically distinct fits.
+    """
+    cal = Calibration(load_spec("thesis-30kt"))
+    fitted = cal.fit(max_nfev=150)
+    shipped = cal.current()
+    span = cal.upper - cal.lower
+    worst = np.max(np.abs(fitted - shipped) / span)
+    assert worst < 0.02, f"refit differs from the shipped file by {worst:.3%} of a bound range"
+    out = cal.outputs(fitted)
+    assert np.max(np.abs(cal.target_residuals(out))) < 1.0  # every target inside its band
+
+
+def test_write_vehicle_round_trip(tmp_path):
+    """Writing values into the TOML text changes exactly those values (arrays and ties too)."""
+    cal = Calibration(load_spec("thesis-30kt"))
+    values = cal.lower + 0.37 * (cal.upper - cal.lower)  # an arbitrary point inside the bounds
+    text = write_vehicle(cal, values)
+    data = tomllib.loads(text)
+    for p, v in zip(cal.spec.parameters, values, strict=True):
+        for path in p["path"] if isinstance(p["path"], list) else [p["path"]]:
+            assert _get_path(data, path) == pytest.approx(v, rel=1e-5), path
+    # the tied propulsion constant: self-propelled, a + b + c = 0
+    prop = data["propulsion"]
+    assert prop["a"] + prop["b"] + prop["c"] == pytest.approx(0.0, abs=1e-8)
+    # nothing else changed: same keys, and an untouched value is byte-identical
+    assert data.keys() == tomllib.loads(cal.text).keys()
+    assert "length_m = 90.0" in text and "max_deflection_deg = 30.0" in text
+    p = tmp_path / "v.toml"
+    p.write_text(text)
+    assert load(str(p)).name == "thesis-30kt"  # still a valid vehicle file
+
+
+def test_check_fails_when_the_vehicle_is_wrong(tmp_path, capsys):
+    """Failure injection: a rudder 50 % too strong moves B and the turn out of tolerance."""
+    def stronger_rudder(text: str) -> str:
+        line = next(s for s in text.splitlines() if s.startswith("Ydr = "))
+        value = float(line.split("=")[1].split("#")[0])
+        return text.replace(line, f"Ydr = {1.5 * value}")
+
+    spec = _copy_spec_and_vehicle(tmp_path, stronger_rudder)
+    assert main(["calibrate", "--check", "--spec", str(spec)]) == 1
+    out = capsys.readouterr().out
+    assert "outside tolerance:" in out and "B[v,rudder]" in out.split("outside tolerance:")[1]
+
+
+def test_check_passes_on_an_unchanged_copy(tmp_path, capsys):
+    spec = _copy_spec_and_vehicle(tmp_path)
+    assert main(["calibrate", "--check", "--spec", str(spec)]) == 0
+    assert "all accepted targets within tolerance" in capsys.readouterr().out
+
+
+def test_spec_errors_are_clear(tmp_path, capsys):
+    with pytest.raises(UsageError, match="does not exist"):
+        load_spec(str(tmp_path / "missing.toml"))
+    bad = tmp_path / "bad.toml"
+    bad.write_text("vehicle = 'thesis-30kt'\n[targets.trim]\nu_ft_s = 47.38\n")
+    with pytest.raises(UsageError, match="malformed calibration spec"):
+        load_spec(str(bad))
+    assert main(["calibrate", "--check", "--spec", str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert "malformed calibration spec" in err and "Traceback" not in err
