@@ -7,8 +7,9 @@ import sys
 
 from plant.trim import TrimError
 from plant.vehicle import VehicleError
-from tools import calibrate, plant_commands
+from tools import calibrate, design_command, plant_commands
 from tools.errors import UsageError
+from tools.lqg_ltr import DesignError
 
 
 class _Parser(argparse.ArgumentParser):
@@ -26,6 +27,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub.required = True
     plant_commands.register(sub)
     calibrate.register(sub)
+    design_command.register(sub)
     return parser
 
 
@@ -34,7 +36,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return int(args.func(args) or 0)
-    except (UsageError, VehicleError, TrimError) as exc:
+    except (UsageError, VehicleError, TrimError, DesignError) as exc:
         sys.stderr.write(f"finhil {args.command}: error: {exc}\n")
         return 2
     except KeyboardInterrupt:

@@ -1,0 +1,227 @@
+"""One LQG/LTR design at a design point: the procedure of `tools.lqg_ltr` run end to end.
+
+`run_design` linearizes the vehicle at its design point, augments, shapes, scales, picks μ from
+the desired Kalman-filter crossover ω0 and q (given, or found for a target crossover of T), solves
+both Riccati equations and forms K(s) and T(s). `Design.artifact()` is the contract the firmware
+builder reads (design.json).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from importlib import metadata
+
+import control
+import numpy as np
+from scipy.optimize import brentq
+
+from plant import trim as trim_mod
+from plant.dynamics import Plant, depth_rate, heading_rate
+from plant.linearize import Linearization, linearize
+from plant.vehicle import KNOT, Vehicle
+from tools import lqg_ltr as lt
+
+FREQ = np.logspace(-4, 2, 601)  # rad/s: the grid of every frequency-domain check and plot
+THESIS_Q = 10.0
+
+
+@dataclass
+class DesignRequest:
+    """What to design: controller, design point, and the free parameters of the procedure."""
+
+    controller: str = "psi-zdot"
+    speed_kn: float | None = None
+    rudder_deg: float | None = None
+    crossover_rad_s: float = 0.09  # ω0 of the Kalman filter loop (thesis 4.3: max 0.09)
+    q: float | None = THESIS_Q  # None: choose q for t_crossover_rad_s
+    t_crossover_rad_s: float = 0.075  # target crossover of T when q is chosen (thesis: 0.075)
+    scaling: str = "auto"  # "auto", "auto-pow10", or "S1,S2" (the diagonal of Sy⁻¹)
+    off_nominal_rudder_deg: float = 8.0
+
+
+@dataclass
+class Design:
+    """A finished design and everything the analysis needs."""
+
+    request: DesignRequest
+    vehicle: Vehicle
+    lin: Linearization
+    aug: lt.Augmented  # unscaled outputs
+    Sy: np.ndarray  # diagonal, scaled output = Sy⁻¹ y
+    plant: lt.Augmented  # scaled outputs: the design plant
+    L: np.ndarray
+    mu: float
+    Sigma: np.ndarray
+    H: np.ndarray
+    q: float
+    Kcare: np.ndarray
+    G: np.ndarray
+    K: control.StateSpace
+    T: control.StateSpace
+    w: np.ndarray = field(default_factory=lambda: FREQ.copy())
+
+    @property
+    def outputs(self) -> tuple[str, str]:
+        return lt.OUTPUT_NAMES[self.request.controller]
+
+    def trim_outputs(self) -> dict[str, float]:
+        """The design-point values of the controlled outputs (SI)."""
+        s = self.lin.trim.state
+        if self.request.controller == "psi-zdot":
+            return {"psidot": heading_rate(s), "zdot": depth_rate(s)}
+        return {"r": float(s[5]), "theta": float(s[7])}
+
+    def artifact(self) -> dict:
+        """design.json: the contract the firmware image builder reads."""
+        t = self.lin.trim
+        s, c = t.state, t.controls
+        return {
+            "controller": self.request.controller,
+            "vehicle": {"name": self.vehicle.name, "sha256": self.vehicle.sha256,
+                        "path": self.vehicle.path},
+            "design_point": {
+                "speed_mps": t.speed_mps,
+                "speed_kn": t.speed_mps / KNOT,
+                "rudder_rad": float(c[2]),
+                "trim_state": {k: float(s[i]) for i, k in enumerate(
+                    ("u", "v", "w", "p", "q", "r", "phi", "theta"))},
+                "trim_fins": {"stern_rad": float(c[0]), "sail_rad": float(c[1]),
+                              "rudder_rad": float(c[2])},
+                "propeller_rps": float(c[3]),
+                "trim_outputs": self.trim_outputs(),
+            },
+            "outputs": list(self.outputs),
+            "output_units": list(lt.OUTPUT_UNITS[self.request.controller]),
+            "inputs": ["stern", "rudder"],
+            "states": list(lt.AUG_STATES),
+            "A": self.plant.A.tolist(),
+            "B": self.plant.B.tolist(),
+            "C": self.plant.C.tolist(),
+            "Sy": np.diag(self.Sy).tolist(),
+            "L": self.L.tolist(),
+            "mu": self.mu,
+            "H": self.H.tolist(),
+            "q": self.q,
+            "G": self.G.tolist(),
+            "crossover_rad_s": self.request.crossover_rad_s,
+            "finhil_version": _version(),
+        }
+
+
+def _version() -> str:
+    try:
+        return metadata.version("finhil")
+    except metadata.PackageNotFoundError:
+        return "0+unknown"
+
+
+_LINEARIZATIONS: dict[tuple, Linearization] = {}
+
+
+def design_point(vehicle: Vehicle, speed_kn: float | None, rudder_deg: float | None,
+                 guess: Linearization | None = None) -> Linearization:
+    """Linearization at a design point (defaults: the vehicle file's).
+
+    Cached per vehicle file content and point, since both controllers and the off-nominal test
+    of each use the same few points. `guess` warm-starts the turn trim from another one.
+    """
+    speed = (vehicle.design_speed_kn if speed_kn is None else speed_kn) * KNOT
+    rudder = math.radians(vehicle.design_rudder_deg if rudder_deg is None else rudder_deg)
+    key = (vehicle.path, vehicle.sha256, speed, rudder)
+    if key not in _LINEARIZATIONS:
+        plant = Plant(vehicle)
+        if rudder and guess is not None:
+            s, c = guess.trim.state, guess.trim.controls
+            t = trim_mod.turn(plant, speed, rudder, guess=np.array([*s[:7], c[0]]))
+        else:
+            t = trim_mod.at(plant, speed, rudder)
+        _LINEARIZATIONS[key] = linearize(plant, t)
+    return _LINEARIZATIONS[key]
+
+
+def parse_scaling(text: str) -> tuple[str, np.ndarray | None]:
+    """'auto' | 'auto-pow10' | 'S1,S2' (positive diagonal of Sy⁻¹) → mode and optional Sy."""
+    if text in ("auto", "auto-pow10"):
+        return text, None
+    try:
+        inv = np.array([float(v) for v in text.split(",")])
+    except ValueError:
+        inv = np.array([])
+    if inv.shape != (2,) or not np.all(np.isfinite(inv)) or np.any(inv <= 0):
+        raise lt.DesignError(f"--scaling must be auto, auto-pow10 or two positive numbers "
+                             f"'S1,S2' (the diagonal of Sy⁻¹), got {text!r}")
+    return "given", np.diag(1.0 / inv)
+
+
+def run_design(vehicle: Vehicle, req: DesignRequest, lin: Linearization | None = None) -> Design:
+    """Carry out the thesis's procedure (4.1–4.3) for one controller."""
+    if req.controller not in lt.CONTROLLERS:
+        raise lt.DesignError(f"unknown controller {req.controller!r} "
+                             f"(known: {', '.join(lt.CONTROLLERS)})")
+    for name, value in (("crossover", req.crossover_rad_s),
+                        ("T crossover", req.t_crossover_rad_s)):
+        if not math.isfinite(value) or value <= 0:
+            raise lt.DesignError(f"the {name} must be a positive frequency, got {value}")
+    if req.q is not None and (not math.isfinite(req.q) or req.q <= 0):
+        raise lt.DesignError(f"q must be positive, got {req.q}")
+    lin = lin or design_point(vehicle, req.speed_kn, req.rudder_deg)
+    aug = lt.augment(lin, req.controller, vehicle.fins["stern"].time_constant_s,
+                     vehicle.fins["rudder"].time_constant_s)
+    _check_square_and_minimal(aug)
+    w = FREQ.copy()
+    mode, Sy = parse_scaling(req.scaling)
+    if Sy is None:
+        Sy = lt.auto_scaling(aug, w, pow10=(mode == "auto-pow10"))
+    plant = aug.scaled(Sy)
+    L = lt.shaping_matrix(plant)
+    mu = lt.mu_for_crossover(plant, L, req.crossover_rad_s)
+    Sigma, H = lt.kalman_gain(plant, L, mu)
+    q = choose_q(plant, H, w, req.t_crossover_rad_s) if req.q is None else req.q
+    Kcare, G = lt.regulator_gain(plant, q)
+    K = lt.compensator(plant, G, H)
+    T = lt.loop_transfer(plant, K)
+    return Design(req, vehicle, lin, aug, Sy, plant, L, mu, Sigma, H, q, Kcare, G, K, T, w)
+
+
+def loop_crossover(A: np.ndarray, B: np.ndarray, C: np.ndarray, w: np.ndarray) -> dict:
+    """Crossovers of a loop transfer: σmax, σmin and their geometric mean (the 'cross')."""
+    s = lt.sigma(lt.freqresp(A, B, C, w))
+    hi, lo = lt.crossover(w, s[:, 0]), lt.crossover(w, s[:, -1])
+    return {"max": hi, "min": lo, "mean": math.sqrt(hi * lo) if hi > 0 and lo > 0 else math.nan}
+
+
+def choose_q(plant: lt.Augmented, H: np.ndarray, w: np.ndarray, target: float) -> float:
+    """q for which the mean crossover of T(s) equals target; T → G_KF as q → ∞ (3-28, 3-29)."""
+    gkf = loop_crossover(plant.A, H, plant.C, w)["mean"]
+
+    def gap(logq: float) -> float:
+        _, G = lt.regulator_gain(plant, 10.0**logq)
+        T = lt.loop_transfer(plant, lt.compensator(plant, G, H))
+        c = loop_crossover(T.A, T.B, T.C, w)["mean"]
+        return (c if math.isfinite(c) else 0.0) - target
+
+    lo, hi = -4.0, 8.0
+    if not (gap(lo) < 0 < gap(hi)):
+        raise lt.DesignError(
+            f"no q in [1e-4, 1e8] gives T a crossover of {target:g} rad/s (the Kalman filter "
+            f"loop crosses at {gkf:.3g} rad/s and T cannot exceed it); choose a lower target "
+            f"or raise the filter crossover")
+    return float(10.0 ** brentq(gap, lo, hi, xtol=1e-4))
+
+
+def _check_square_and_minimal(aug: lt.Augmented) -> None:
+    """The procedure needs a square, stabilizable and detectable augmented plant."""
+    if aug.B.shape[1] != aug.C.shape[0]:
+        raise lt.DesignError("the augmented plant is not square (inputs ≠ outputs)")
+    n = aug.A.shape[0]
+    for s in np.linalg.eigvals(aug.A):
+        if s.real >= -1e-12:
+            pbh_c = np.linalg.matrix_rank(np.hstack([aug.A - s * np.eye(n), aug.B]), tol=1e-9)
+            pbh_o = np.linalg.matrix_rank(np.vstack([aug.A - s * np.eye(n), aug.C]), tol=1e-9)
+            if pbh_c < n:
+                raise lt.DesignError(f"the augmented plant is not stabilizable: the mode at "
+                                     f"{s:.3g} is not reached by the inputs")
+            if pbh_o < n:
+                raise lt.DesignError(f"the augmented plant is not detectable: the mode at "
+                                     f"{s:.3g} is not seen by the outputs")

@@ -1,0 +1,101 @@
+"""`finhil design`: run the LQG/LTR procedure, write design.json, report.md and the plots."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+from plant.vehicle import load
+from tools import design_report
+from tools.design import THESIS_Q, DesignRequest, run_design
+from tools.design_analysis import analyse
+from tools.errors import UsageError
+from tools.lqg_ltr import CONTROLLERS
+from tools.output import emit_json
+
+
+def _q(text: str) -> float | None:
+    if text == "auto":
+        return None
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"must be a positive number or 'auto', got {text!r}") from None
+    if not math.isfinite(value) or value <= 0:
+        raise argparse.ArgumentTypeError(f"must be a positive number or 'auto', got {text!r}")
+    return value
+
+
+def _positive(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a positive number, got {text!r}") from None
+    if not math.isfinite(value) or value <= 0:
+        raise argparse.ArgumentTypeError(f"must be a positive number, got {text!r}")
+    return value
+
+
+def write_design(out: Path, req: DesignRequest, vehicle_name: str | None) -> dict:
+    """Design, analyse and write DIR/design.json, DIR/report.md and DIR/*.png; the summary."""
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UsageError(f"cannot create the output folder {out}: {exc.strerror}") from None
+    vehicle = load(vehicle_name)
+    d = run_design(vehicle, req)
+    a = analyse(d)
+    images = design_report.write(d, a, out)
+    (out / "design.json").write_text(json.dumps(d.artifact(), indent=1, allow_nan=False) + "\n")
+    (out / "report.md").write_text(design_report.markdown(d, a, images))
+    return design_report.summary(d, a)
+
+
+def cmd_design(args: argparse.Namespace) -> int:
+    req = DesignRequest(controller=args.controller, speed_kn=args.speed_kn,
+                        rudder_deg=args.rudder_deg, crossover_rad_s=args.crossover, q=args.q,
+                        t_crossover_rad_s=args.t_crossover, scaling=args.scaling,
+                        off_nominal_rudder_deg=args.off_nominal_rudder_deg)
+    summary = write_design(Path(args.out), req, args.vehicle)
+    if args.json:
+        emit_json(summary)
+    else:
+        c = summary["crossover_rad_s"]
+        sys.stdout.write(
+            f"{summary['controller']}: mu {summary['mu']:.4g}, q {summary['q']:.4g}, "
+            f"Sy {summary['Sy']}, crossover G_KF {c['G_KF']:.4g} rad/s, T {c['T']:.4g} rad/s, "
+            f"closed loop {'stable' if summary['closed_loop_stable'] else 'UNSTABLE'}\n"
+            f"wrote {args.out}/design.json, {args.out}/report.md and the plots\n")
+    return 0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add `finhil design` to the parser."""
+    p = sub.add_parser("design", help="LQG/LTR design with loop shaping, scaling, recovery, "
+                                      "robustness analysis and plots")
+    p.add_argument("--vehicle", metavar="NAME|PATH", default=None,
+                   help="shipped vehicle or vehicle TOML (default: thesis-30kt)")
+    p.add_argument("--controller", choices=sorted(CONTROLLERS), default="psi-zdot")
+    p.add_argument("--speed-kn", type=_positive, default=None,
+                   help="straight-ahead speed (default: the vehicle's design point)")
+    p.add_argument("--rudder-deg", type=float, default=None,
+                   help="rudder of the design turn (default: the vehicle's design point)")
+    p.add_argument("--crossover", type=_positive, default=0.09, metavar="RAD_S",
+                   help="desired crossover ω0 of the Kalman filter loop, sets μ (default 0.09)")
+    p.add_argument("--q", type=_q, default=THESIS_Q, metavar="Q|auto",
+                   help=f"CARE weight q (default {THESIS_Q:g}, the thesis's); 'auto' chooses q "
+                        "for --t-crossover")
+    p.add_argument("--t-crossover", type=_positive, default=0.075, metavar="RAD_S",
+                   help="target crossover of T(s) with --q auto (default 0.075)")
+    p.add_argument("--scaling", default="auto", metavar="auto|auto-pow10|S1,S2",
+                   help="output scaling: automatic, automatic rounded to powers of ten, or the "
+                        "diagonal of Sy⁻¹ (default auto)")
+    p.add_argument("--off-nominal-rudder-deg", type=float, default=8.0,
+                   help="rudder of the off-nominal linearization for the E_pre test (default 8)")
+    p.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    p.set_defaults(func=cmd_design)

@@ -1,0 +1,291 @@
+"""The design report: singular-value plots as the thesis's Figs 4-4 … 4-21 and 5-10/5-11, the
+step responses, and report.md with every figure of the analysis; plus the JSON summary.
+
+Plots are drawn with matplotlib's Agg backend (no display needed). Each crossover marker is a
+vertical line with gid "crossover:<curve>" at the frequency the analysis computed, so a test can
+check that the marker sits where the curve crosses 1.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import numpy as np
+from matplotlib.figure import Figure
+
+from plant.vehicle import KNOT
+from tools.design import Design
+from tools.design_analysis import SPEC_SETTLING_S, Analysis
+
+_LABELS = {"psi-zdot": ("ψ̇–ż", "ψ̇", "ż"), "r-theta": ("r–θ", "r", "θ")}
+
+
+def _sv_axes(ax, w, curves: dict[str, np.ndarray], title: str,
+             crossovers: dict[str, float] | None = None, hline: float | None = None) -> None:
+    """Singular values in dB against log frequency; each curve's σmax and σmin."""
+    styles = ["-", "--", ":", "-."]
+    for k, (label, s) in enumerate(curves.items()):
+        color = f"C{k}"
+        db = 20 * np.log10(np.maximum(s, 1e-300))
+        ax.semilogx(w, db[:, 0], styles[0], color=color, label=f"{label} σmax")
+        ax.semilogx(w, db[:, -1], styles[1], color=color, label=f"{label} σmin")
+    for label, wc in (crossovers or {}).items():
+        if math.isfinite(wc):
+            ax.axvline(wc, color="k", lw=0.8, ls=":", gid=f"crossover:{label}")
+            ax.annotate(f"{label} crossover\n{wc:.3g} rad/s", (wc, 0), xytext=(5, 10),
+                        textcoords="offset points", fontsize=7)
+    ax.axhline(0.0 if hline is None else 20 * np.log10(hline), color="grey", lw=0.6,
+               gid="reference")
+    ax.minorticks_off()  # log-axis minor ticks cost a second per figure to lay out
+    ax.locator_params(axis="y", nbins=5)
+    ax.set_title(title, fontsize=9)
+    ax.set_xlabel("frequency (rad/s)", fontsize=8)
+    ax.set_ylabel("singular values (dB)", fontsize=8)
+    ax.tick_params(labelsize=7)
+    ax.grid(True, lw=0.3)
+    ax.legend(fontsize=6, loc="lower left")
+
+
+def figures(d: Design, a: Analysis) -> dict[str, Figure]:
+    """All figures of the report, by file stem."""
+    name, o1, o2 = _LABELS[d.request.controller]
+    w, sv = d.w, a.sv
+    figs: dict[str, Figure] = {}
+
+    fig, ax = plt.subplots(1, 2, figsize=(11, 4))
+    _sv_axes(ax[0], w, {"G_OL": sv["open_loop"]},
+             f"Unaugmented open-loop plant, {name} (Figs 4-4/4-5)")
+    _sv_axes(ax[1], w, {"G_p": sv["augmented"]},
+             f"Augmented open-loop plant, {name}, unscaled (Figs 4-6/4-7)")
+    figs["fig_open_loop"] = fig
+
+    fig, ax = plt.subplots(1, 2, figsize=(11, 4))
+    _sv_axes(ax[0], w, {"unshaped": sv["fol_unshaped"], "shaped": sv["fol_shaped"]},
+             f"Filter open loop G_FOL, shaped and unshaped, {name}, unscaled (Figs 4-8/4-9)")
+    _sv_axes(ax[1], w, {"Sy⁻¹G_p": sv["scaled_plant"]},
+             f"Scaled open-loop plant, {name} (Figs 4-10/4-11)")
+    figs["fig_shaping_scaling"] = fig
+
+    fig, ax = plt.subplots(1, 2, figsize=(11, 4))
+    _sv_axes(ax[0], w, {"G_FOL": sv["fol_scaled"]},
+             f"Shaped and scaled G_FOL, {name} (Figs 4-12/4-13)")
+    _sv_axes(ax[1], w, {"G_KF": sv["G_KF"]},
+             f"Kalman filter loop G_KF, {name} (Figs 4-14/4-15)",
+             {"G_KF": a.crossover["G_KF"]["max"]})
+    figs["fig_kalman_filter"] = fig
+
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    _sv_axes(ax, w, {"G_KF": sv["G_KF"], "T": sv["T"]},
+             f"Loop-transfer recovery: T(s) against G_KF, {name}, q = {d.q:.3g} "
+             "(Figs 4-16/4-17)", {"T": a.crossover["T"]["max"]})
+    figs["fig_recovery"] = fig
+
+    fig, ax = plt.subplots(1, 2, figsize=(11, 4))
+    _sv_axes(ax[0], w, {"I + G_KF": sv["I_plus_GKF"]},
+             f"Return difference I + G_KF ≥ 1 (3-30), {name} (Figs 4-18/4-20)", hline=1.0)
+    _sv_axes(ax[1], w, {"I + G_KF⁻¹": sv["I_plus_GKF_inv"]},
+             f"Inverse return difference I + G_KF⁻¹ ≥ 1/2 (3-31), {name} (Figs 4-19/4-21)",
+             hline=0.5)
+    figs["fig_return_difference"] = fig
+
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    def db(x):
+        return 20 * np.log10(np.maximum(x, 1e-300))
+
+    ax.semilogx(w, db(a.epre_sigma_max), label=f"σmax E_pre ({a.off_nominal_rudder_deg:g}° "
+                                                 "rudder)")
+    ax.semilogx(w, db(a.inv_return_diff_min), "--", label="σmin (I + T⁻¹)")
+    if math.isfinite(a.robust_up_to_rad_s) and a.robust_up_to_rad_s > 0:
+        ax.axvline(a.robust_up_to_rad_s, color="k", lw=0.8, ls=":", gid="robust_up_to")
+    ax.minorticks_off()
+    ax.set_title(f"Multiplicative error test (3-2), {name} (Figs 5-10/5-11)", fontsize=9)
+    ax.set_xlabel("frequency (rad/s)", fontsize=8)
+    ax.set_ylabel("singular values (dB)", fontsize=8)
+    ax.grid(True, lw=0.3)
+    ax.legend(fontsize=7, loc="lower left")
+    figs["fig_multiplicative_error"] = fig
+
+    cases = list(a.step_traces)
+    fig, ax = plt.subplots(3, len(cases), figsize=(12, 8), squeeze=False)
+    unit = {"psidot": ("°/s", math.degrees(1)), "zdot": ("m/s", 1.0), "r": ("°/s",
+            math.degrees(1)), "theta": ("°", math.degrees(1))}
+    names = d.outputs
+    for j, case in enumerate(cases):
+        tr = a.step_traces[case]
+        for i, n in enumerate(names):
+            u, k = unit[n]
+            ax[0, j].plot(tr["t"], tr["y"][:, i] * k, label=f"{(o1, o2)[i]} ({u})")
+            ax[0, j].axhline(tr["ref"][i] * k, color=f"C{i}", lw=0.5, ls=":")
+        ax[0, j].set_title(f"step: {case}", fontsize=9)
+        ax[1, j].plot(tr["t"], np.degrees(tr["fins"][:, 0]), label="stern planes (°)")
+        ax[1, j].plot(tr["t"], np.degrees(tr["fins"][:, 1]), label="rudder (°)")
+        ax[2, j].plot(tr["t"], np.degrees(tr["rates"][:, 0]), label="stern rate (°/s)")
+        ax[2, j].plot(tr["t"], np.degrees(tr["rates"][:, 1]), label="rudder rate (°/s)")
+        for row in ax[:, j]:
+            row.locator_params(nbins=4)  # fewer ticks: tick layout is most of the drawing time
+            row.grid(True, lw=0.3)
+            row.legend(fontsize=6, loc="lower right")
+            row.tick_params(labelsize=7)
+        ax[2, j].set_xlabel("time (s)", fontsize=8)
+    for row in ax[:2].ravel():
+        row.tick_params(labelbottom=False)
+    fig.suptitle(f"Linear closed-loop step responses, {name} (deviations from the design point)",
+                 fontsize=10)
+    figs["fig_steps"] = fig
+    for f in figs.values():  # fixed margins: tight_layout costs seconds per figure
+        f.subplots_adjust(left=0.08, right=0.98, bottom=0.12, top=0.9, wspace=0.25, hspace=0.35)
+    return figs
+
+
+def _finite(x):
+    """JSON-safe: non-finite numbers become None (JSON has no inf or NaN)."""
+    if isinstance(x, dict):
+        return {k: _finite(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [_finite(v) for v in x]
+    if isinstance(x, float | np.floating):
+        return float(x) if math.isfinite(x) else None
+    return x
+
+
+def _cplx(z: np.ndarray) -> list[list[float]]:
+    return [[float(v.real), float(v.imag)] for v in z]
+
+
+def summary(d: Design, a: Analysis) -> dict:
+    """The `finhil design --json` summary (keys are a contract)."""
+    cl = a.closed_loop_poles
+    holds = a.robust_up_to_rad_s
+    return _finite({
+        "controller": d.request.controller,
+        "mu": d.mu,
+        "q": d.q,
+        "Sy": np.diag(d.Sy).tolist(),
+        "crossover_rad_s": {"G_KF": a.crossover["G_KF"]["mean"], "T": a.crossover["T"]["mean"]},
+        "crossover_detail_rad_s": a.crossover,
+        "min_sigma_I_plus_GKF": a.min_sigma_I_plus_GKF,
+        "min_sigma_I_plus_GKF_inv": a.min_sigma_I_plus_GKF_inv,
+        "kalman_filter_equality_max_rel_error": a.kfe_max_error,
+        "closed_loop_stable": bool(np.all(cl.real < 0)),
+        "max_closed_loop_pole_real": float(cl.real.max()),
+        "closed_loop_poles": {"regulator": _cplx(a.regulator_poles),
+                              "filter": _cplx(a.filter_poles)},
+        "compensator_poles": _cplx(a.compensator_poles),
+        "transmission_zeros": {k: _cplx(z) for k, z in a.zeros.items()},
+        "non_minimum_phase_zeros": {k: _cplx(z[z.real > 0]) for k, z in a.zeros.items()},
+        "robustness_3_2_holds_up_to_rad_s": holds if math.isfinite(holds) else float(d.w[-1]),
+        "robustness_3_2_holds_everywhere": not math.isfinite(holds),
+        "off_nominal_rudder_deg": a.off_nominal_rudder_deg,
+        "step": a.steps,
+    })
+
+
+def _fmt_z(z: np.ndarray) -> str:
+    return ", ".join(f"{v.real:+.4f}{v.imag:+.4f}i" if abs(v.imag) > 1e-12 else f"{v.real:+.4f}"
+                     for v in z)
+
+
+def markdown(d: Design, a: Analysis, images: list[str]) -> str:
+    """report.md: every figure of the analysis with the plots."""
+    name = _LABELS[d.request.controller][0]
+    t = d.lin.trim
+    s = summary(d, a)
+    cross = a.crossover
+    lines = [
+        f"# {name} LQG/LTR design — {d.vehicle.name}",
+        "",
+        f"Design point: {t.speed_mps / KNOT:.4g} kn straight ahead sets the propeller "
+        f"({t.controls[3]:.4g} rps); steady turn at {math.degrees(t.controls[2]):+.3g}° rudder, "
+        f"stern planes {math.degrees(t.controls[0]):+.4g}°, θ = 0, u = {t.state[0]:.4g} m/s, "
+        f"r = {math.degrees(t.state[5]):+.4g}°/s, φ = {math.degrees(t.state[6]):+.4g}°.",
+        "Design outputs: " + ", ".join(f"{k} = {v:+.5g}" for k, v in d.trim_outputs().items())
+        + " (SI).",
+        "",
+        "## Procedure",
+        "",
+        "| step | value |",
+        "|---|---|",
+        f"| augmented plant (4-2) | 12 states, actuator lags τ = "
+        f"{d.vehicle.fins['stern'].time_constant_s:g} s (stern), "
+        f"{d.vehicle.fins['rudder'].time_constant_s:g} s (rudder), integrators on the commands |",
+        f"| scaling S_y (3-3), mode `{d.request.scaling}` | Sy⁻¹ = diag("
+        + ", ".join(f"{1 / v:.4g}" for v in np.diag(d.Sy)) + ") |",
+        f"| μ for ω0 = {d.request.crossover_rad_s:g} rad/s | {d.mu:.5g} |",
+        f"| q (CARE weight, Q = q CᵀC) | {d.q:.5g} |",
+        f"| crossover of G_KF: σmax / σmin / mean | {cross['G_KF']['max']:.4g} / "
+        f"{cross['G_KF']['min']:.4g} / {cross['G_KF']['mean']:.4g} rad/s |",
+        f"| crossover of T: σmax / σmin / mean | {cross['T']['max']:.4g} / "
+        f"{cross['T']['min']:.4g} / {cross['T']['mean']:.4g} rad/s |",
+        "",
+        "## Transmission zeros of the augmented plant (analog of Table 4-1)",
+        "",
+        "| output set | finite zeros | non-minimum phase |",
+        "|---|---|---|",
+    ]
+    for k, z in a.zeros.items():
+        nmp = z[z.real > 0]
+        lines.append(f"| {_LABELS[k][0]} | {_fmt_z(z)} | {_fmt_z(nmp) if len(nmp) else 'none'} |")
+    ok1 = a.min_sigma_I_plus_GKF >= 1 - 1e-9
+    ok2 = a.min_sigma_I_plus_GKF_inv >= 0.5
+    lines += [
+        "",
+        "## Robustness",
+        "",
+        "| check | result | holds |",
+        "|---|---|---|",
+        f"| Kalman filter equality (3-25), max relative error on the grid | "
+        f"{a.kfe_max_error:.2e} | {'yes' if a.kfe_max_error < 1e-8 else 'NO'} |",
+        f"| min σ(I + G_KF) ≥ 1 (3-30) | {a.min_sigma_I_plus_GKF:.6f} | "
+        f"{'yes' if ok1 else 'NO'} |",
+        f"| min σ(I + G_KF⁻¹) ≥ 1/2 (3-31) | {a.min_sigma_I_plus_GKF_inv:.6f} | "
+        f"{'yes' if ok2 else 'NO'} |",
+        f"| σmax E_pre ≤ σmin(I + T⁻¹) (3-2), E_pre at {a.off_nominal_rudder_deg:g}° rudder | "
+        + ("holds over the whole grid" if s["robustness_3_2_holds_everywhere"] else
+           f"holds up to {s['robustness_3_2_holds_up_to_rad_s']:.3g} rad/s")
+        + " | see plot |",
+        "",
+        "## Poles",
+        "",
+        f"- regulator, eig(A − BG) (3-17): {_fmt_z(a.regulator_poles)}",
+        f"- filter, eig(A − HC) (3-18): {_fmt_z(a.filter_poles)}",
+        f"- closed loop stable: {'yes' if s['closed_loop_stable'] else 'NO'} "
+        f"(max real part {s['max_closed_loop_pole_real']:+.4g})",
+        f"- compensator, eig(A − BG − HC): {_fmt_z(a.compensator_poles)}",
+        "",
+        "## Linear closed-loop steps (thesis 2.5: settle in 50–60 s; 4.1, 5.5: fin rates within "
+        "6°/s stern planes, 7°/s rudder)",
+        "",
+        "| step | settling time (s) | overshoot (%) | peak stern (°) | peak rudder (°) | "
+        "peak stern rate (°/s) | peak rudder rate (°/s) | within spec |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for case, st in a.steps.items():
+        sett = ", ".join(f"{k} {v:.1f}" for k, v in st["settling_time_s"].items())
+        over = ", ".join(f"{k} {v:.2f}" for k, v in st["overshoot_percent"].items())
+        ok = st["within_rate_limits"] and st["settles_within_spec"]
+        lines.append(
+            f"| {case} | {sett} | {over} | {st['peak_fin_deg']['stern']:.3f} | "
+            f"{st['peak_fin_deg']['rudder']:.3f} | {st['peak_fin_rate_deg_s']['stern']:.3f} | "
+            f"{st['peak_fin_rate_deg_s']['rudder']:.3f} | "
+            f"{'yes' if ok else 'no'} (≤ {SPEC_SETTLING_S:g} s, rate limits) |")
+    lines += ["", "Step sizes: " + "; ".join(
+        f"{case}: " + ", ".join(f"{k} {v:+.4g}" for k, v in st["step"].items())
+        for case, st in a.steps.items()) + " (SI).", "", "## Plots", ""]
+    lines += [f"![{img}]({img})" for img in images]
+    return "\n".join(lines) + "\n"
+
+
+def write(d: Design, a: Analysis, out: Path, stem: str = "") -> list[str]:
+    """Save the PNGs (prefixed by `stem`) into out; returns their file names."""
+    names = []
+    for key, fig in figures(d, a).items():
+        fname = f"{stem}{key}.png"
+        fig.savefig(out / fname, dpi=72)
+        plt.close(fig)
+        names.append(fname)
+    return names

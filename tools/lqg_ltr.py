@@ -1,0 +1,211 @@
+"""The LQG/LTR design procedure of the thesis (Chapters 3–4) as plain functions over matrices.
+
+1. `augment`: the 8-state design model with the sail planes locked, first-order actuator lags and
+   command-channel integrators (eq. 4-2): 12 states, inputs = integrator rates, outputs ψ̇–ż or r–θ.
+2. `shaping_matrix`: filter loop shaping L = [L1; L2] (eqs. 4-7, 4-8), so σ(G_FOL) ≈ 1/ω at low
+   and at high frequency.
+3. `auto_scaling`: output scaling S_y (eq. 3-3, 3-14) from the separation of σ(G_FOL).
+4. `kalman_gain` (FARE 3-22, H 3-21 with Θ = μI) and `regulator_gain` (CARE 3-20, G 3-19 with
+   R = I, Q = q CᵀC).
+5. `compensator` K(s) = G(sI − A + BG + HC)⁻¹H (3-15) and the loop transfer T = G_p K (3-27).
+
+Sign convention (thesis Fig 3-4): the compensator takes e = r − y and returns u; its state is
+ẑ = −z of the figure, so K = ss(A − BG − HC, H, G, 0).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import control
+import numpy as np
+from scipy import linalg
+
+from plant.linearize import Linearization
+
+AUG_STATES = ("u", "v", "w", "p", "q", "r", "phi", "theta", "stern_act", "rudder_act",
+              "stern_cmd", "rudder_cmd")
+CONTROLLERS = {"psi-zdot": "psidot_zdot", "r-theta": "r_theta"}
+OUTPUT_NAMES = {"psi-zdot": ("psidot", "zdot"), "r-theta": ("r", "theta")}
+OUTPUT_UNITS = {"psi-zdot": ("rad/s", "m/s"), "r-theta": ("rad/s", "rad")}
+
+
+class DesignError(ValueError):
+    """A design request that cannot be met; the message says which step failed and why."""
+
+
+@dataclass(frozen=True)
+class Augmented:
+    """The 12-state augmented design plant (eq. 4-2), unscaled outputs."""
+
+    A: np.ndarray  # 12×12
+    B: np.ndarray  # 12×2
+    C: np.ndarray  # 2×12
+
+    @property
+    def A10(self) -> np.ndarray:
+        return self.A[:10, :10]
+
+    @property
+    def Btau(self) -> np.ndarray:
+        """The coupling of the integrator states into the actuator lags (10×2)."""
+        return self.A[:10, 10:]
+
+    def scaled(self, Sy: np.ndarray) -> Augmented:
+        """The same plant with outputs y' = Sy⁻¹ y (eq. 3-3, 3-5)."""
+        return Augmented(self.A, self.B, np.diag(1.0 / np.diag(Sy)) @ self.C)
+
+
+def augment(lin: Linearization, controller: str, tau_stern: float, tau_rudder: float) -> Augmented:
+    """Thesis eq. 4-2: plant, lags 1/(τs + 1) on stern and rudder, integrators on the commands."""
+    if controller not in CONTROLLERS:
+        raise DesignError(f"unknown controller {controller!r} (known: {', '.join(CONTROLLERS)})")
+    A = np.zeros((12, 12))
+    A[:8, :8] = lin.A
+    A[:8, 8:10] = lin.design_B()  # stern, rudder columns: sail planes locked (2.3.3 b)
+    A[8, 8], A[8, 10] = -1.0 / tau_stern, 1.0 / tau_stern
+    A[9, 9], A[9, 11] = -1.0 / tau_rudder, 1.0 / tau_rudder
+    B = np.zeros((12, 2))
+    B[10, 0] = B[11, 1] = 1.0
+    C = np.zeros((2, 12))
+    C[:, :8] = lin.C[CONTROLLERS[controller]]
+    return Augmented(A, B, C)
+
+
+def shaping_matrix(aug: Augmented) -> np.ndarray:
+    """L = [L1; L2]: L2 = −(C A10⁻¹ Bτ)⁻¹ (4-7), L1 = Cᵀ(CCᵀ)⁻¹ (4-8), over the given C."""
+    C10 = aug.C[:, :10]
+    try:
+        dc = C10 @ np.linalg.solve(aug.A10, aug.Btau)
+        L2 = -np.linalg.inv(dc)
+        L1 = C10.T @ np.linalg.inv(C10 @ C10.T)
+    except np.linalg.LinAlgError:
+        raise DesignError("loop shaping needs A10 invertible and C A10⁻¹ Bτ, C Cᵀ nonsingular "
+                          "(a plant with a pure integrator or dependent outputs)") from None
+    return np.vstack([L1, L2])
+
+
+def unshaped_matrix() -> np.ndarray:
+    """The reference L = [0; I] (noise on the integrator states only) of the 'unshaped' plots."""
+    L = np.zeros((12, 2))
+    L[10, 0] = L[11, 1] = 1.0
+    return L
+
+
+# ------------------------------------------------------------------------ frequency response
+
+
+def freqresp(A: np.ndarray, B: np.ndarray, C: np.ndarray, w: np.ndarray,
+             D: np.ndarray | None = None) -> np.ndarray:
+    """C (jωI − A)⁻¹ B + D for every ω, shape (len(w), p, m); batched, no loops."""
+    n = A.shape[0]
+    s = 1j * np.asarray(w)[:, None, None]
+    M = s * np.eye(n)[None] - A[None]
+    X = np.linalg.solve(M, np.broadcast_to(B, (len(w), *B.shape)))
+    G = C[None] @ X
+    return G if D is None else G + D[None]
+
+
+def sigma(G: np.ndarray) -> np.ndarray:
+    """Singular values per frequency, largest first, shape (len(w), min(p, m))."""
+    return np.linalg.svd(G, compute_uv=False)
+
+
+def crossover(w: np.ndarray, s: np.ndarray) -> float:
+    """The highest frequency at which the singular value curve s(ω) falls through 1 (log-log
+    interpolated); NaN if it never crosses."""
+    above = s >= 1.0
+    idx = np.nonzero(above[:-1] & ~above[1:])[0]
+    if len(idx) == 0:
+        return float("nan")
+    i = idx[-1]
+    lw, ls = np.log(w[i:i + 2]), np.log(s[i:i + 2])
+    return float(np.exp(lw[0] + (0.0 - ls[0]) * (lw[1] - lw[0]) / (ls[1] - ls[0])))
+
+
+def auto_scaling(aug: Augmented, w: np.ndarray, pow10: bool = False) -> np.ndarray:
+    """S_y from the separation of σ(G_FOL): the thesis's rule (4.3).
+
+    At the frequency of greatest separation of the shaped, unscaled G_FOL, the output that the
+    smaller singular value belongs to (largest entry of its left singular vector) is scaled up by
+    the separation ratio σmax/σmin, so its σ meets the other's (eq. 3-14); y' = Sy⁻¹ y. With
+    `pow10`, the factor is rounded to a power of ten ("for numerical convenience", as the thesis).
+    """
+    L = shaping_matrix(aug)
+    G = freqresp(aug.A, L, aug.C, w)
+    U, S, _ = np.linalg.svd(G)
+    ratio = S[:, 0] / S[:, -1]
+    k = int(np.argmax(ratio))
+    weak = int(np.argmax(np.abs(U[k, :, -1])))
+    factor = ratio[k]
+    if pow10:
+        factor = 10.0 ** round(np.log10(factor))
+    inv = np.ones(2)
+    inv[weak] = factor
+    return np.diag(1.0 / inv)
+
+
+def separation(aug: Augmented, w: np.ndarray) -> tuple[float, float]:
+    """(greatest σmax/σmin of the shaped G_FOL, the frequency where it occurs)."""
+    G = freqresp(aug.A, shaping_matrix(aug), aug.C, w)
+    S = sigma(G)
+    ratio = S[:, 0] / S[:, -1]
+    k = int(np.argmax(ratio))
+    return float(ratio[k]), float(w[k])
+
+
+# ------------------------------------------------------------------------------ Riccati
+
+
+def mu_for_crossover(aug: Augmented, L: np.ndarray, w0: float) -> float:
+    """μ = σmax[G_FOL(jω0)]², so that σmax(G_KF) ≈ σmax(G_FOL)/√μ = 1 at ω0 (eq. 3-26).
+
+    The copy of the thesis prints the exponent as −2 (4.3); with Θ = μI in the Kalman filter
+    equality (3-25) the crossover condition σ(G_FOL(jω0))/√μ = 1 gives +2, which is what makes
+    G_KF cross over at ω0 (tested).
+    """
+    smax = sigma(freqresp(aug.A, L, aug.C, np.array([w0])))[0, 0]
+    return float(smax**2)
+
+
+def kalman_gain(aug: Augmented, L: np.ndarray, mu: float) -> tuple[np.ndarray, np.ndarray]:
+    """FARE (3-22) with Θ = μI: AΣ + ΣAᵀ + LLᵀ − ΣCᵀCΣ/μ = 0; H = ΣCᵀ/μ (3-21)."""
+    try:
+        Sigma = linalg.solve_continuous_are(aug.A.T, aug.C.T, L @ L.T, mu * np.eye(2))
+    except (np.linalg.LinAlgError, ValueError) as exc:
+        raise DesignError(f"the filter Riccati equation (FARE) has no stabilizing solution: "
+                          f"{exc} — is (A, C) detectable and (A, L) stabilizable?") from None
+    return Sigma, Sigma @ aug.C.T / mu
+
+
+def regulator_gain(aug: Augmented, q: float) -> tuple[np.ndarray, np.ndarray]:
+    """CARE (3-20) with R = I, Q = q CᵀC: AᵀK + KA + Q − KBBᵀK = 0; G = BᵀK (3-19)."""
+    try:
+        K = linalg.solve_continuous_are(aug.A, aug.B, q * aug.C.T @ aug.C, np.eye(2))
+    except (np.linalg.LinAlgError, ValueError) as exc:
+        raise DesignError(f"the control Riccati equation (CARE) has no stabilizing solution: "
+                          f"{exc} — is (A, B) stabilizable and (A, C) detectable?") from None
+    return K, aug.B.T @ K
+
+
+def compensator(aug: Augmented, G: np.ndarray, H: np.ndarray) -> control.StateSpace:
+    """K(s) = G(sI − A + BG + HC)⁻¹H (3-15): input e = r − y (scaled), output u."""
+    return control.ss(aug.A - aug.B @ G - H @ aug.C, H, G, np.zeros((2, 2)))
+
+
+def loop_transfer(aug: Augmented, K: control.StateSpace) -> control.StateSpace:
+    """T(s) = G_p(s) K(s) (3-27), loop broken at the plant output."""
+    return control.series(K, control.ss(aug.A, aug.B, aug.C, np.zeros((2, 2))))
+
+
+def transmission_zeros(A: np.ndarray, B: np.ndarray, C: np.ndarray) -> np.ndarray:
+    """Finite transmission zeros of a square system: generalized eigenvalues of the Rosenbrock
+    pencil [[A, B], [C, 0]] − s[[I, 0], [0, 0]]."""
+    n, m = B.shape
+    M = np.block([[A, B], [C, np.zeros((C.shape[0], m))]])
+    N = np.zeros_like(M)
+    N[:n, :n] = np.eye(n)
+    z = linalg.eigvals(M, N)
+    z = z[np.isfinite(z)]
+    return z[np.abs(z) < 1e8][np.lexsort((z[np.abs(z) < 1e8].imag,
+                                          z[np.abs(z) < 1e8].real))]
