@@ -84,8 +84,8 @@ def _report_text(report: dict, fidelity: dict) -> str:
     lines += [f"chosen: {ch['form']} {ch['update']} (sensitivity {ch['sensitivity']:.3g}: "
               "cheapest within 2x of the least sensitive)",
               f"state bounds (l1 × error limit) {max(report['state_bound']):.4g} of a Q range "
-              f"±{report['state_range']:g}; accumulator bound 2^{report['accumulator_bound_bits']:.2f}"
-              " < 2^63",
+              f"±{report['state_range']:g}; accumulator bound "
+              f"2^{report['accumulator_bound_bits']:.2f} < 2^63",
               f"fin command LSB {report['lsb_deg']['fin_command_output']:.3g} deg (integrator "
               f"{report['lsb_deg']['integrator']:.3g} deg)",
               "",
@@ -103,10 +103,12 @@ def _report_text(report: dict, fidelity: dict) -> str:
                      f"({v['max_deg']:.2e} deg), rms {v['rms_lsb']:.3f} LSB [target ≤ 2 LSB]")
     for k, v in cl.items():
         if "max_diff_percent_of_command" in v:
-            lines.append(f"  closed loop, {k}: max difference {v['max_diff_percent_of_command']:.4f}"
-                         " % of the command [target ≤ 0.5 %]")
+            lines.append(f"  closed loop, {k}: max difference "
+                         f"{v['max_diff_percent_of_command']:.4f} % of the command "
+                         "[target ≤ 0.5 %]")
         else:
-            lines.append(f"  closed loop, {k}: max {v['max_lsb']:.3f} LSB, rms {v['rms_lsb']:.3f} LSB")
+            lines.append(f"  closed loop, {k}: max {v['max_lsb']:.3f} LSB, "
+                         f"rms {v['rms_lsb']:.3f} LSB")
     return "\n".join(lines) + "\n"
 
 
@@ -197,17 +199,18 @@ def cmd_replay(args: argparse.Namespace) -> int:
             raise UsageError(f"cannot build the C engine: {exc}") from None
     else:
         eng = Compensator(img)
+    rows = []
+    for k, (a, b) in enumerate(inputs):
+        out = eng.step(a, b)
+        rows.append([k, out[0], out[1], *eng.z, *eng.cmd])
     try:
-        fh = open(args.out, "w", newline="")
+        with open(args.out, "w", newline="") as fh:
+            w = csv.writer(fh)
+            w.writerow(["step", "cmd_stern", "cmd_rudder",
+                        *(f"z{i}" for i in range(len(img.A))), "int_stern", "int_rudder"])
+            w.writerows(rows)
     except OSError as exc:
         raise UsageError(f"cannot write {args.out}: {exc.strerror}") from None
-    with fh:
-        w = csv.writer(fh)
-        w.writerow(["step", "cmd_stern", "cmd_rudder", *(f"z{i}" for i in range(len(img.A))),
-                    "int_stern", "int_rudder"])
-        for k, (a, b) in enumerate(inputs):
-            out = eng.step(a, b)
-            w.writerow([k, out[0], out[1], *eng.z, *eng.cmd])
     sys.stdout.write(f"replayed {len(inputs)} steps with the {args.engine} engine → {args.out}\n")
     return 0
 

@@ -19,7 +19,7 @@ from tools.float_reference import FloatCompensator
 
 
 def _counts(e: np.ndarray, img: Image) -> tuple[int, int]:
-    return int(round(e[0] * 2**img.qe)), int(round(e[1] * 2**img.qe))
+    return round(float(e[0]) * 2**img.qe), round(float(e[1]) * 2**img.qe)
 
 
 def open_loop(img: Image, steps: int = 6000, seed: int = 1) -> dict:
