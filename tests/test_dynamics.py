@@ -6,9 +6,11 @@
   published NPS AUV II, whose products of inertia break the symmetry);
 - every coefficient of the table changes the right-hand side, in its own equation, by exactly
   ρ/2·L^k·Δc times the velocity product the table documents;
-- with no hydrodynamics only rigid-body and hydrostatic terms remain (analytic cases), and the
-  rigid-body velocity terms do no work (property test, hypothesis);
-- propulsion at u = 0, n = 0 is finite.
+- with no hydrodynamics only rigid-body and hydrostatic terms remain (analytic cases); the
+  rigid-body velocity terms do no work and the cross-flow drag dissipates exactly its strip sum
+  (property test, hypothesis); hydrostatics are W at G and B at B (property test); the
+  kinematics are the z-y-x Euler rotation (property test, scipy as the oracle);
+- propulsion is the published NPS AUV II model and is finite at u = 0, n = 0.
 """
 
 from __future__ import annotations
@@ -24,8 +26,8 @@ from hypothesis import strategies as st
 
 from plant import trim as trim_mod
 from plant.coefficients import ADDED_MASS, COEFFICIENTS, NAMES
-from plant.dynamics import STATES, Plant
-from plant.integrate import rk4_step, simulate
+from plant.dynamics import STATES, Plant, depth_rate, heading_rate
+from plant.integrate import simulate
 from plant.vehicle import Vehicle, mass_matrix
 
 IDX = {name: i for i, name in enumerate(STATES)}
@@ -102,7 +104,7 @@ def test_roll_period_at_zero_speed_matches_coupled_small_oscillation() -> None:
     assert len(zc) >= 10
     T_meas = 2 * (zc[-1] - zc[0]) / (len(zc) - 1)
     # No damping: the last period still swings ±φ0 (RK4's amplitude error per step is
-    # ~(ω dt)^6/144 ≈ 6e-12; the sampling misses the peak by at most (ω dt/2)²/2 ≈ 5e-4).
+    # ~(ω dt)⁶/144 ≈ 5e-11; the sampling misses the peak by at most (ω dt/2)²/2 ≈ 2.5e-4).
     last = t > t[-1] - T_exact
     assert np.abs(phi[last]).max() == pytest.approx(phi0, rel=1e-3)
     # Error budget of T_meas: the pendulum's amplitude correction φ0²/16 = 1.9e-5; RK4's
@@ -111,7 +113,8 @@ def test_roll_period_at_zero_speed_matches_coupled_small_oscillation() -> None:
     # with 5× margin and is 19× smaller than the sway-coupling effect (T_naive − T_exact).
     assert T_meas == pytest.approx(T_exact, rel=1e-4)
     assert abs(T_meas - T_exact) < abs(T_meas - T_naive) / 10
-    # The m·z_G coupling is real: the roll drives sway at the ratio −(M⁻¹)_vp/(M⁻¹)_pp.
+    # The m·z_G coupling is real: from rest, v/p = v̇/ṗ = (M⁻¹)_vp/(M⁻¹)_pp at all times
+    # (to first order; the O(φ0²) remainder and the p ≈ 0 samples, masked, set the 1e-3).
     Minv = np.linalg.inv(M)
     vp = xs[:, IDX["v"]] / np.where(np.abs(xs[:, IDX["p"]]) > 1e-4, xs[:, IDX["p"]], np.nan)
     assert np.nanmedian(vp) == pytest.approx(Minv[1, 3] / Minv[3, 3], rel=1e-3)
@@ -150,7 +153,7 @@ def test_straight_run_with_neutral_fins_stays_straight(plant: Plant,
     no sway, roll, yaw, heading or depth change; the track is u·t long."""
     c = straight_trim.controls
     assert np.allclose(c[:3], 0.0, atol=1e-12)  # neutral fins are the trim of this vehicle
-    t, xs, _ = simulate(plant, straight_trim.state, c, 600.0, 0.1)
+    _, xs, _ = simulate(plant, straight_trim.state, c, 600.0, 0.1)
     for name in ("v", "p", "r", "phi", "psi", "y", "w", "q", "theta"):
         # Tolerance 1e-9: any constant force (a nonzero *star term, an asymmetric hydrostatic
         # moment, a propeller torque) acting for 600 s would move these by far more.
@@ -274,8 +277,10 @@ def test_each_force_coefficient_acts_in_its_equation_on_its_term(
                                                                      GENERIC_U[3])[1]))
     row = EQUATIONS.index(c.equation)
     assert abs(expected) > 1e-3  # the generic point makes every term matter
-    # Tolerance: f2 − f1 loses ~|f|/|Δf| digits to cancellation; |f| ≲ 1, |Δf| ≳ 1e-7, so ~1e-9
-    # relative. Other rows: the same rounding relative to the changed force.
+    # Tolerance: f2 − f1 loses |f|/|Δf| to cancellation; here |f| ≈ 0.1 and |Δf| ≥ 7e-5, so
+    # ~1e-12 relative (measured 1e-13). 1e-7 leaves a wide margin, while a wrong power of L
+    # (a factor 5.3), a wrong product or a wrong equation is an O(1) error. Other rows: the same
+    # rounding relative to the changed force.
     assert dF[row] == pytest.approx(expected, rel=1e-7)
     others = np.delete(dF, row)
     assert np.abs(others).max() <= 1e-7 * abs(expected)
@@ -305,17 +310,18 @@ def test_each_added_mass_enters_the_mass_matrix_once(vehicle: Vehicle, plant: Pl
 # ----------------------------------------------------------------------------- no hydrodynamics
 
 
-def _bare(weight_factor: float = 1.0, keep: tuple[str, ...] = ()) -> Vehicle:
+def _bare_edit(d: dict, weight_factor: float = 1.0, keep: tuple[str, ...] = ()) -> None:
     """No hydrodynamic coefficient but `keep`, no cross-flow or propulsion drag, CG = CB = 0
     (no m·z_G coupling, no hydrostatic moment), no products of inertia, W = factor·B."""
+    zero_hydrodynamics(d, keep=keep)
+    d["body"]["cg_m"] = [0.0, 0.0, 0.0]
+    d["body"]["weight_n"] = d["body"]["buoyancy_n"] * weight_factor
+    d["body"]["inertia_kg_m2"].update(Ixy=0.0, Iyz=0.0, Ixz=0.0)
 
-    def edit(d: dict) -> None:
-        zero_hydrodynamics(d, keep=keep)
-        d["body"]["cg_m"] = [0.0, 0.0, 0.0]
-        d["body"]["weight_n"] = d["body"]["buoyancy_n"] * weight_factor
-        d["body"]["inertia_kg_m2"].update(Ixy=0.0, Iyz=0.0, Ixz=0.0)
 
-    return variant(edit, "bare")
+def _bare(weight_factor: float = 1.0, keep: tuple[str, ...] = ()) -> Vehicle:
+    """A vehicle edited by `_bare_edit`."""
+    return variant(lambda d: _bare_edit(d, weight_factor, keep), "bare")
 
 
 def test_heavy_vehicle_at_rest_sinks_with_added_mass_acceleration() -> None:
@@ -363,6 +369,30 @@ def test_rigid_body_turn_has_centripetal_acceleration() -> None:
 _ANGLE = st.floats(min_value=-math.pi, max_value=math.pi)
 
 
+def _random_inertia(mass: float, cg: tuple[float, float, float],
+                    radii: tuple[float, float, float],
+                    angles: tuple[float, float, float]) -> dict[str, float]:
+    """A positive-definite inertia about the CG (principal radii of gyration, rotated), moved to
+    the body origin by the parallel-axis theorem, in the file's convention I_O[0,1] = −Ixy."""
+    a, b, c_ = angles
+    Rz = np.array([[math.cos(a), -math.sin(a), 0], [math.sin(a), math.cos(a), 0], [0, 0, 1]])
+    Ry = np.array([[math.cos(b), 0, math.sin(b)], [0, 1, 0], [-math.sin(b), 0, math.cos(b)]])
+    Rx = np.array([[1, 0, 0], [0, math.cos(c_), -math.sin(c_)], [0, math.sin(c_), math.cos(c_)]])
+    R = Rz @ Ry @ Rx
+    r = np.asarray(cg)
+    I_O = R @ np.diag(np.square(radii) * mass) @ R.T + mass * (r @ r * np.eye(3) - np.outer(r, r))
+    return {"Ix": float(I_O[0, 0]), "Iy": float(I_O[1, 1]), "Iz": float(I_O[2, 2]),
+            "Ixy": float(-I_O[0, 1]), "Iyz": float(-I_O[1, 2]), "Ixz": float(-I_O[0, 2])}
+
+
+def _strip_weights(x: np.ndarray) -> np.ndarray:
+    """Trapezoid-rule weights of the stations (the rule the vehicle file documents)."""
+    w = np.zeros_like(x)
+    w[:-1] += np.diff(x) / 2
+    w[1:] += np.diff(x) / 2
+    return w
+
+
 @settings(max_examples=50, deadline=None)
 @given(
     mass=st.floats(min_value=100.0, max_value=20000.0),
@@ -372,44 +402,180 @@ _ANGLE = st.floats(min_value=-math.pi, max_value=math.pi)
     nu=st.tuples(*[st.floats(min_value=-2.0, max_value=2.0)] * 6),
     attitude=st.tuples(st.floats(min_value=-1.0, max_value=1.0),
                        st.floats(min_value=-1.0, max_value=1.0)),
+    cd=st.tuples(st.floats(min_value=0.0, max_value=1.0), st.floats(min_value=0.0, max_value=1.0)),
 )
-def test_rigid_body_velocity_terms_do_no_work(
+def test_power_balance_rigid_body_is_power_free_cross_flow_dissipates(
     mass: float,
     cg: tuple[float, float, float],
     radii: tuple[float, float, float],
     angles: tuple[float, float, float],
     nu: tuple[float, ...],
     attitude: tuple[float, float],
+    cd: tuple[float, float],
 ) -> None:
-    """Property: with no hydrodynamics, W = B and CG = CB, the only force is the rigid-body
-    Coriolis/centripetal group, which is power-free: d/dt(½ νᵀ M ν) = νᵀ M ν̇ = 0 for any mass,
-    CG, inertia (products included) and velocity. A sign slip in any rigid-body term — e.g. the
-    (Iz − Ix)·p·r sign trap the reference warns about — makes this O(m |ν|³)."""
-    a, b, c_ = angles
-    Rz = np.array([[math.cos(a), -math.sin(a), 0], [math.sin(a), math.cos(a), 0], [0, 0, 1]])
-    Ry = np.array([[math.cos(b), 0, math.sin(b)], [0, 1, 0], [-math.sin(b), 0, math.cos(b)]])
-    Rx = np.array([[1, 0, 0], [0, math.cos(c_), -math.sin(c_)], [0, math.sin(c_), math.cos(c_)]])
-    R = Rz @ Ry @ Rx
-    r = np.asarray(cg)
-    I_O = R @ np.diag(np.square(radii) * mass) @ R.T + mass * (r @ r * np.eye(3) - np.outer(r, r))
+    """Property: with no hydrodynamic coefficients, W = B and CG = CB, the forces are the
+    rigid-body Coriolis/centripetal group and the cross-flow drag. The first is power-free and
+    the second dissipates exactly its strip sum, so for any mass, CG, inertia (products
+    included), velocity and drag coefficients
+
+        νᵀ M ν̇ = d/dt(½ νᵀ M ν) = −ρ/2 Σ_k w_k (Cdy h_k v_k² + Cdz b_k w_k²)·|U_k|,
+
+    with (v_k, w_k) = (v + x_k r, w − x_k q) the local cross-flow. A sign slip in any rigid-body
+    term — e.g. the (Iz − Ix)·p·r trap the reference warns about — or in a strip's moment arm
+    breaks the balance at O(1)."""
 
     def edit(d: dict) -> None:
         zero_hydrodynamics(d)
         for n in ADDED_MASS:
             d["coefficients"][n] = 0.0
+        d["crossflow"]["cdy"], d["crossflow"]["cdz"] = cd
         d["body"]["mass_kg"] = mass
         d["body"]["cg_m"] = list(cg)
         d["body"]["cb_m"] = list(cg)  # W = B (shipped) and CG = CB: no hydrostatic force
-        d["body"]["inertia_kg_m2"] = {
-            "Ix": float(I_O[0, 0]), "Iy": float(I_O[1, 1]), "Iz": float(I_O[2, 2]),
-            "Ixy": float(-I_O[0, 1]), "Iyz": float(-I_O[1, 2]), "Ixz": float(-I_O[0, 2]),
-        }
+        d["body"]["inertia_kg_m2"] = _random_inertia(mass, cg, radii, angles)
 
-    pl = Plant(variant(edit, "rigid body"))
+    v = variant(edit, "rigid body")
+    pl = Plant(v)
     x = [*nu, attitude[0], attitude[1], 0.0, 0.0, 0.0, 0.3]
     acc = np.array(pl.f(x, [0.1, -0.1, 0.2, 10.0])[:6])  # fins and propeller do nothing here
     n = np.asarray(nu)
     power = n @ pl.mass_matrix @ acc
-    # Scale of the individual power terms: |M|·|ν|³; rounding of ~100 terms is ~1e-14 of it.
-    scale = np.abs(pl.mass_matrix).max() * (np.abs(n).sum() ** 3) + 1e-300
-    assert abs(power) <= 1e-11 * scale
+    cf = v.crossflow
+    xs = np.asarray(cf.x_m)
+    vk, wk = nu[1] + xs * nu[5], nu[2] - xs * nu[4]
+    strips = (0.5 * v.rho * _strip_weights(xs)
+              * (cf.cdy * np.asarray(cf.height_m) * vk**2 + cf.cdz * np.asarray(cf.breadth_m)
+                 * wk**2) * np.hypot(vk, wk))
+    expected = -strips.sum()
+    # Scale of the individual terms: |M|·|ν|³ (rigid body) and the strip powers; rounding of
+    # ~100 terms is ~1e-14 of it, 1e-11 leaves a 1000× margin.
+    scale = np.abs(pl.mass_matrix).max() * (np.abs(n).sum() ** 3) + strips.sum() + 1e-300
+    assert abs(power - expected) <= 1e-11 * scale
+
+
+def test_cross_flow_damps_pure_pitch_and_yaw_rates() -> None:
+    """Rotation at zero speed: the local cross-flow is x·q (heave) or x·r (sway) and the strip
+    drag gives M = −ρ/2 Cdz q|q| Σ w_k b_k |x_k|³ and N = −ρ/2 Cdy r|r| Σ w_k h_k |x_k|³, no net
+    force on a fore–aft symmetric hull."""
+    def with_drag(d: dict) -> None:
+        _bare_edit(d)
+        d["crossflow"]["cdy"], d["crossflow"]["cdz"] = 0.5, 0.6
+
+    v = variant(with_drag, "drag only")
+    pl = Plant(v)
+    cf = v.crossflow
+    xs = np.asarray(cf.x_m)
+    wts = _strip_weights(xs)
+    for rate, row in ((0.2, 4), (-0.3, 5)):
+        x = [0.0] * 12
+        x[row] = rate  # q or r
+        F = pl.mass_matrix @ np.array(pl.f(x, [0.0, 0.0, 0.0, 0.0])[:6])
+        section = np.asarray(cf.breadth_m if row == 4 else cf.height_m)
+        cdk = cf.cdz if row == 4 else cf.cdy
+        expected = -0.5 * v.rho * cdk * rate * abs(rate) * (wts * section * np.abs(xs) ** 3).sum()
+        assert F[row] == pytest.approx(expected, rel=1e-12)  # a sum of 11 terms, no cancellation
+        assert expected * rate < 0  # it opposes the rotation
+        others = np.delete(F, row)
+        assert np.abs(others).max() <= 1e-12 * abs(expected)
+
+
+@settings(max_examples=50, deadline=None)
+@given(
+    cg=st.tuples(*[st.floats(min_value=-0.3, max_value=0.3)] * 3),
+    cb=st.tuples(*[st.floats(min_value=-0.3, max_value=0.3)] * 3),
+    wb=st.floats(min_value=0.9, max_value=1.1),
+    phi=st.floats(min_value=-math.pi, max_value=math.pi),
+    theta=st.floats(min_value=-1.4, max_value=1.4),
+)
+def test_hydrostatics_are_weight_at_cg_and_buoyancy_at_cb(
+    cg: tuple[float, float, float], cb: tuple[float, float, float], wb: float,
+    phi: float, theta: float
+) -> None:
+    """Property: at rest the body-axis force is (W − B)·g_b and the moment about the origin
+    r_G × W g_b − r_B × B g_b, with g_b = (−sinθ, cosθ sinφ, cosθ cosφ) the direction of gravity
+    in body axes — a cross-product oracle independent of the hand-expanded terms of the plant."""
+
+    def edit(d: dict) -> None:
+        _bare_edit(d)
+        d["body"]["cg_m"], d["body"]["cb_m"] = list(cg), list(cb)
+        d["body"]["weight_n"] = d["body"]["buoyancy_n"] * wb
+        d["body"]["inertia_kg_m2"].update(Ix=5000.0, Iy=15000.0, Iz=15000.0)  # PD with any CG
+
+    v = variant(edit, "hydrostatics")
+    pl = Plant(v)
+    x = [0.0] * 12
+    x[IDX["phi"]], x[IDX["theta"]] = phi, theta
+    F = pl.mass_matrix @ np.array(pl.f(x, [0.0, 0.0, 0.0, 0.0])[:6])
+    g_b = np.array([-math.sin(theta), math.cos(theta) * math.sin(phi),
+                    math.cos(theta) * math.cos(phi)])
+    W, B = v.weight, v.buoyancy
+    expected = np.concatenate([(W - B) * g_b,
+                               np.cross(cg, W * g_b) - np.cross(cb, B * g_b)])
+    # Rounding: M·(M⁻¹F) loses ~cond(M)·ε ≈ 1e-13 of W; 1e-9·W is a wide margin against any
+    # wrong term (O(W·|r|) ≈ 1e3 N·m).
+    np.testing.assert_allclose(F, expected, rtol=0, atol=1e-9 * W)
+
+
+@settings(max_examples=50, deadline=None)
+@given(
+    uvw=st.tuples(*[st.floats(min_value=-3.0, max_value=3.0)] * 3),
+    pqr=st.tuples(*[st.floats(min_value=-0.5, max_value=0.5)] * 3),
+    phi=st.floats(min_value=-math.pi, max_value=math.pi),
+    theta=st.floats(min_value=-1.4, max_value=1.4),
+    psi=st.floats(min_value=-math.pi, max_value=math.pi),
+)
+def test_kinematics_are_the_zyx_euler_rotation(
+    plant: Plant, uvw: tuple[float, float, float], pqr: tuple[float, float, float],
+    phi: float, theta: float, psi: float
+) -> None:
+    """Property: (ẋ, ẏ, ż) = R_z(ψ) R_y(θ) R_x(φ)·(u, v, w) (scipy's rotation as the oracle), and
+    the Euler-angle rates reproduce the body rates through the inverse relation
+    p = φ̇ − ψ̇ sinθ, q = θ̇ cosφ + ψ̇ cosθ sinφ, r = −θ̇ sinφ + ψ̇ cosθ cosφ; ż and ψ̇ are the
+    depth_rate and heading_rate of eqs. 2-13, 2-14."""
+    from scipy.spatial.transform import Rotation
+
+    x = [*uvw, *pqr, phi, theta, 1.0, 2.0, 3.0, psi]
+    xdot = plant.f(x, [0.0, 0.0, 0.0, 10.0])
+    R = Rotation.from_euler("ZYX", [psi, theta, phi]).as_matrix()
+    # Tolerance: a few ulps of |ν| ≤ 5 m/s (and of the rates, divided by cosθ ≥ 0.17).
+    np.testing.assert_allclose(xdot[8:11], R @ np.asarray(uvw), rtol=0, atol=1e-13)
+    dphi, dtheta, dpsi = xdot[6], xdot[7], xdot[11]
+    body = [dphi - dpsi * math.sin(theta),
+            dtheta * math.cos(phi) + dpsi * math.cos(theta) * math.sin(phi),
+            -dtheta * math.sin(phi) + dpsi * math.cos(theta) * math.cos(phi)]
+    np.testing.assert_allclose(body, pqr, rtol=0, atol=1e-13)
+    assert xdot[10] == pytest.approx(depth_rate(x), abs=1e-14)
+    assert xdot[11] == pytest.approx(heading_rate(x), abs=1e-13)
+
+
+@pytest.mark.parametrize(("u", "rps"), [(1.5, 20.0), (1.5, 10.0), (0.8, 25.0), (1.2, 0.0),
+                                        (-0.5, 10.0), (1.0, -5.0)])
+def test_npsauv2_propulsion_is_the_published_model(vehicle: Vehicle, plant: Plant, u: float,
+                                                  rps: float) -> None:
+    """Healey & Lienard (1993), in the reference's words: X = ρ/2 L² u² Cd0 (η|η| − 1) with
+    η = 0.012 n/u (n in rad/s) and ε = −1 + sign(n)/sign(u)·(√(Ct+1) − 1)/(√(Ct1+1) − 1),
+    Ct = 0.008 L² η|η|/2, Ct1 = 0.008 L²/2. For u > 0 the plant's X is exactly this; for u < 0
+    it keeps the drag opposing u (its documented choice u|u|, here checked as such)."""
+    L, h = vehicle.length, 0.5 * vehicle.rho
+    n = 2 * math.pi * rps
+    eta = 0.012 * n / u
+    ct, ct1 = 0.008 * L**2 * eta * abs(eta) / 2, 0.008 * L**2 / 2
+    sgn = (1.0 if n >= 0 else -1.0) / (1.0 if u >= 0 else -1.0)
+    # |Ct| under the root: for n/u < 0 the published Ct is negative, the magnitude is meant.
+    eps = -1 + sgn * (math.sqrt(abs(ct) + 1) - 1) / (math.sqrt(ct1 + 1) - 1)
+    x_pub = h * L**2 * 0.00385 * ((0.012 * n) * abs(0.012 * n) - u * abs(u))
+    if u > 0:
+        assert x_pub == pytest.approx(h * L**2 * u**2 * 0.00385 * (eta * abs(eta) - 1),
+                                      rel=1e-12)
+    x_force, eps_u = plant.propulsion(u, rps)
+    assert x_force == pytest.approx(x_pub, rel=1e-12, abs=1e-12)  # same arithmetic, few ulps
+    assert eps_u == pytest.approx(eps * u, rel=1e-12, abs=1e-15)
+
+
+def test_propeller_factor_vanishes_at_the_self_propelled_point(plant: Plant) -> None:
+    """η = 1 ⇔ thrust = drag ⇔ ε = 0 (so the n-terms drop out of a straight-run
+    linearization)."""
+    u = 1.7
+    rps = u / (2 * math.pi * 0.012)
+    x_force, eps_u = plant.propulsion(u, rps)
+    assert abs(x_force) < 1e-10 and abs(eps_u) < 1e-12  # rounding of η = 1 (a few ulps)

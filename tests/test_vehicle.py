@@ -57,9 +57,6 @@ def test_mass_matrix_of_npsauv2_is_symmetric_positive_definite(vehicle: Vehicle)
     np.testing.assert_allclose(np.diag(M), expected_diag, rtol=1e-14)
 
 
-_pos = st.floats(min_value=0.1, max_value=1.0)
-
-
 @settings(max_examples=60, deadline=None)
 @given(
     mass=st.floats(min_value=50.0, max_value=20000.0),
@@ -190,7 +187,7 @@ def test_bad_toml_syntax(tmp_path: Path) -> None:
     path = _write(tmp_path, "mass_kg = 5454.54", "mass_kg = = 5454.54")
     msg = _load_error(path)
     assert str(path) in msg and "TOML" in msg
-    # tomllib reports the position; the mutated key is on line 20 of the shipped file.
+    # tomllib reports the position: the line of the mutated key.
     line = NPSAUV2_PATH.read_text().splitlines().index("mass_kg = 5454.54") + 1
     assert f"line {line}" in msg
 
@@ -229,3 +226,12 @@ def test_not_utf8(tmp_path: Path) -> None:
     path.write_bytes(NPSAUV2_PATH.read_bytes().replace(b"NPS AUV II,", b"NPS AUV \xe9,", 1))
     msg = _load_error(path)
     assert str(path) in msg and "UTF-8" in msg
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "plant/vehicle.py from_dict reads vehicle.description with meta.get() and no type check: "
+    "a number is accepted silently"))
+def test_wrong_type_description(tmp_path: Path) -> None:
+    path = _write(tmp_path, 'description = "NPS AUV II, 5.3 m', 'description = 53 #"NPS AUV II')
+    msg = _load_error(path)
+    assert str(path) in msg and "vehicle.description" in msg and "string" in msg

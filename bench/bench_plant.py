@@ -1,0 +1,155 @@
+"""Benchmark of the nonlinear plant (issue 2, section 9). A script, not a test.
+
+    python bench/bench_plant.py [--repeat N] [--vehicle NAME ...]
+
+Measures, per vehicle:
+  (a) wall time for 600 s of simulated time with fixed fins (the straight trim with the rudder
+      stepped to the vehicle's design angle, as `finhil simulate` runs it) at the integration
+      step of plant/integrate.py (0.1 s, RK4: 6000 steps, 24 000 right-hand-side calls);
+      median and min over N repeats; target ≤ 1.0 s;
+  (b) one right-hand-side evaluation Plant.f (median of timeit batches), with the state as a list
+      of floats (what the integrator passes) and, for comparison, as a numpy array;
+      one complex evaluation f_complex (used by the linearization and trim);
+  (c) for context: one complex-step linearization and one turn trim at the design point.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import platform
+import statistics
+import sys
+import time
+import timeit
+
+import numpy as np
+
+from plant import trim as trim_mod
+from plant.dynamics import Plant
+from plant.integrate import choose_step, simulate
+from plant.linearize import linearize
+from plant.vehicle import KNOT, VEHICLE_DIR, VehicleError, load
+
+SIM_SECONDS = 600.0
+DT = 0.1
+TARGET_S = 1.0
+
+
+def _median_min(fn, repeat: int) -> tuple[float, float]:
+    times = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times), min(times)
+
+
+def _per_call(fn, number: int, repeat: int) -> float:
+    """Median seconds per call over `repeat` timeit batches of `number` calls."""
+    return statistics.median(timeit.repeat(fn, number=number, repeat=repeat)) / number
+
+
+def bench_vehicle(name: str, repeat: int) -> dict[str, object]:
+    """All figures for one vehicle."""
+    vehicle = load(name)
+    plant = Plant(vehicle)
+    speed = vehicle.design_speed_mps
+    rudder = math.radians(vehicle.design_rudder_deg)
+    base = trim_mod.straight(plant, speed)
+    controls = [float(c) for c in base.controls]
+    controls[2] = rudder
+    x0 = [float(a) for a in base.state]
+
+    sim_med, sim_min = _median_min(lambda: simulate(plant, x0, controls, SIM_SECONDS, DT),
+                                   repeat)
+    _, xs, _ = simulate(plant, x0, controls, SIM_SECONDS, DT)
+    finite = bool(np.all(np.isfinite(xs)))
+
+    x_mid = [float(a) for a in xs[len(xs) // 2]]  # a state in the turn: every term active
+    f_list = _per_call(lambda: plant.f(x_mid, controls), 2000, 15)
+    xa = np.array(x_mid)
+    f_array = _per_call(lambda: plant.f(xa, controls), 500, 9)
+    xc, cc = [complex(a) for a in x_mid], [complex(c) for c in controls]
+    f_cplx = _per_call(lambda: plant.f_complex(xc, cc), 500, 9)
+
+    turn_med, _ = _median_min(lambda: trim_mod.turn(plant, speed, rudder), max(3, repeat))
+    t = trim_mod.at(plant, speed, rudder)
+    lin_med, _ = _median_min(lambda: linearize(plant, t), max(3, repeat))
+    fastest = float(np.abs(linearize(plant, t).eigenvalues).max())
+
+    return {
+        "vehicle": vehicle.name,
+        "speed_kn": speed / KNOT,
+        "rudder_deg": vehicle.design_rudder_deg,
+        "sim_median_s": sim_med,
+        "sim_min_s": sim_min,
+        "finite": finite,
+        "f_list_us": f_list * 1e6,
+        "f_array_us": f_array * 1e6,
+        "f_complex_us": f_cplx * 1e6,
+        "turn_trim_ms": turn_med * 1e3,
+        "linearize_ms": lin_med * 1e3,
+        "fastest_rad_s": fastest,
+        "step_s": choose_step(fastest, DT),
+    }
+
+
+def _cpu_name() -> str:
+    """The CPU model from /proc/cpuinfo (Linux), else what platform knows."""
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8") as fh:
+            for line in fh:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown CPU"
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeat", type=int, default=5, help="repeats of the 600 s run")
+    parser.add_argument("--vehicle", action="append", default=None,
+                        help="vehicle name or path (default: npsauv2 and thesis-30kt if present)")
+    args = parser.parse_args(argv)
+    names = args.vehicle or ["npsauv2"] + (
+        ["thesis-30kt"] if (VEHICLE_DIR / "thesis-30kt.toml").is_file() else [])
+
+    print(f"finhil plant benchmark — Python {platform.python_version()}, numpy {np.__version__}, "
+          f"{platform.machine()}, {os.cpu_count()} CPUs, {_cpu_name()}")
+    print(f"600 s simulated at dt = {DT} s (RK4, {round(SIM_SECONDS / DT)} steps, "
+          f"{4 * round(SIM_SECONDS / DT)} RHS calls), {args.repeat} repeats; target "
+          f"≤ {TARGET_S:.1f} s\n")
+    rows = []
+    for name in names:
+        try:
+            rows.append(bench_vehicle(name, args.repeat))
+        except (VehicleError, trim_mod.TrimError) as exc:
+            print(f"{name}: skipped ({exc})")
+    if not rows:
+        return 1
+    header = (f"{'vehicle':<12} {'design point':>14} {'600 s sim':>18} {'RHS f':>9} "
+              f"{'f(ndarray)':>10} {'f_complex':>9} {'turn trim':>9} {'linearize':>9} "
+              f"{'|λ|max':>7} {'step':>6} {'target':>6}")
+    print(header)
+    print(f"{'':<12} {'':>14} {'median / min s':>18} {'µs':>9} {'µs':>10} {'µs':>9} "
+          f"{'ms':>9} {'ms':>9} {'rad/s':>7} {'s':>6}")
+    print("-" * len(header))
+    for r in rows:
+        ok = "met" if r["sim_median_s"] <= TARGET_S and r["finite"] else "MISSED"
+        point = f"{r['speed_kn']:.3g} kn {r['rudder_deg']:+.3g}°"
+        print(f"{r['vehicle']:<12} {point:>14} "
+              f"{r['sim_median_s']:>8.3f} / {r['sim_min_s']:<7.3f} {r['f_list_us']:>9.1f} "
+              f"{r['f_array_us']:>10.1f} {r['f_complex_us']:>9.1f} {r['turn_trim_ms']:>9.1f} "
+              f"{r['linearize_ms']:>9.2f} {r['fastest_rad_s']:>7.3f} {r['step_s']:>6.3g} "
+              f"{ok:>6}")
+    print("\nRHS f: one Plant.f call with the state as a list of floats (what rk4_step passes);\n"
+          "f(ndarray): the same with a numpy array state (element access costs ~3x);\n"
+          "step: plant.integrate.choose_step for the fastest pole at the design point.")
+    return 0 if all(r["sim_median_s"] <= TARGET_S for r in rows) else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
