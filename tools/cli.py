@@ -5,10 +5,12 @@ from __future__ import annotations
 import argparse
 import sys
 
+from bus.codec import CodecError
+from bus.transport import BusError
 from firmware_sim.image import ImageError
 from plant.trim import TrimError
 from plant.vehicle import VehicleError
-from tools import calibrate, design_command, firmware_command, plant_commands
+from tools import calibrate, design_command, firmware_command, plant_commands, vcan_command
 from tools.errors import UsageError
 from tools.lqg_ltr import DesignError
 
@@ -30,6 +32,7 @@ def build_parser() -> argparse.ArgumentParser:
     calibrate.register(sub)
     design_command.register(sub)
     firmware_command.register(sub)
+    vcan_command.register(sub)
     return parser
 
 
@@ -38,7 +41,8 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return int(args.func(args) or 0)
-    except (UsageError, VehicleError, TrimError, DesignError, ImageError) as exc:
+    except (UsageError, VehicleError, TrimError, DesignError, ImageError, BusError,
+            CodecError) as exc:
         sys.stderr.write(f"finhil {args.command}: error: {exc}\n")
         return 2
     except KeyboardInterrupt:

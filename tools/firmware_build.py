@@ -350,7 +350,20 @@ def coefficient_limit_ok(r: Realization) -> bool:
 
 # ------------------------------------------------------------------------------- the image
 
-GUARD_BITS = 12  # the integrators carry 12 bits below the output LSB (rounding stays inside)
+def output_q_from_dbc() -> int:
+    """The fin commands leave the firmware as the raw values of FIN_CMD's signals: their Q
+    format is the DBC's scale (a power of two), so the DBC stays the one definition."""
+    from bus.codec import database
+
+    m = database().get_message_by_name("FIN_CMD")
+    scales = {m.get_signal_by_name(s).scale for s in ("Stern", "Rudder", "Sail")}
+    if len(scales) != 1:
+        raise ValueError("FIN_CMD's fin signals must share one scale")
+    scale = scales.pop()
+    q = -math.log2(scale)
+    if abs(q - round(q)) > 1e-12 or m.get_signal_by_name("Stern").offset != 0:
+        raise ValueError(f"FIN_CMD scale {scale} is not a power of two with zero offset")
+    return round(q)
 
 
 def build_image(art: dict, design_sha256: str, rate_hz: int, fins: dict) -> tuple[dict, dict]:
@@ -372,7 +385,10 @@ def build_image(art: dict, design_sha256: str, rate_hz: int, fins: dict) -> tupl
     if not coefficient_limit_ok(r):
         raise ValueError("a coefficient does not fit int32 (builder bug)")
     trim = art["design_point"]["trim_fins"]
-    qout = r.qcmd - GUARD_BITS
+    qout = output_q_from_dbc()
+    if qout > r.qcmd - 8:
+        raise ValueError(f"the integrators (Q{r.qcmd}) need at least 8 guard bits over the "
+                         f"output (Q{qout})")
     fin_block = {}
     for i, f in enumerate(("stern", "rudder")):
         fin_block[f] = {
