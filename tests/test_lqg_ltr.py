@@ -512,8 +512,6 @@ def test_choose_q_unreachable_target(thesis_vehicle: Vehicle, lin: Linearization
         ds.run_design(thesis_vehicle, req, lin=lin)
 
 
-@pytest.mark.xfail(strict=True, reason="choose_q gives the same advice ('choose a lower target') "
-                   "for a target below what the smallest q reaches; see report")
 def test_choose_q_too_low_target_message(designs: dict[str, ds.Design]) -> None:
     """A target below the crossover T has at q = 1e-4 (0.043 rad/s for ψ̇–ż) must not be told
     to lower the target."""
@@ -657,9 +655,6 @@ def test_shaping_refuses_dependent_outputs(designs: dict[str, ds.Design]) -> Non
         lt.shaping_matrix(bad)
 
 
-@pytest.mark.xfail(strict=True, reason="kalman_gain/regulator_gain return a non-stabilizing "
-                   "gain instead of DesignError when no stabilizing Riccati solution exists "
-                   "(scipy does not always raise); see report")
 @pytest.mark.parametrize("which", ["FARE", "CARE"])
 def test_riccati_refuses_when_no_stabilizing_solution(designs: dict[str, ds.Design],
                                                       which: str) -> None:

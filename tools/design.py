@@ -202,7 +202,13 @@ def choose_q(plant: lt.Augmented, H: np.ndarray, w: np.ndarray, target: float) -
         return (c if math.isfinite(c) else 0.0) - target
 
     lo, hi = -4.0, 8.0
-    if not (gap(lo) < 0 < gap(hi)):
+    g_lo = gap(lo)
+    if g_lo >= 0:
+        raise lt.DesignError(
+            f"no q in [1e-4, 1e8] gives T a crossover as low as {target:g} rad/s (already "
+            f"{g_lo + target:.3g} rad/s at q = 1e-4); choose a higher target or lower the "
+            f"filter crossover")
+    if not gap(hi) > 0:
         raise lt.DesignError(
             f"no q in [1e-4, 1e8] gives T a crossover of {target:g} rad/s (the Kalman filter "
             f"loop crosses at {gkf:.3g} rad/s and T cannot exceed it); choose a lower target "

@@ -175,7 +175,12 @@ def kalman_gain(aug: Augmented, L: np.ndarray, mu: float) -> tuple[np.ndarray, n
     except (np.linalg.LinAlgError, ValueError) as exc:
         raise DesignError(f"the filter Riccati equation (FARE) has no stabilizing solution: "
                           f"{exc} — is (A, C) detectable and (A, L) stabilizable?") from None
-    return Sigma, Sigma @ aug.C.T / mu
+    H = Sigma @ aug.C.T / mu
+    # scipy may return a non-stabilizing "solution" instead of raising (e.g. for C = 0)
+    if not np.all(np.isfinite(Sigma)) or np.linalg.eigvals(aug.A - H @ aug.C).real.max() >= 0:
+        raise DesignError("the filter Riccati equation (FARE) has no stabilizing solution: "
+                          "A − HC is not stable — is (A, C) detectable and (A, L) stabilizable?")
+    return Sigma, H
 
 
 def regulator_gain(aug: Augmented, q: float) -> tuple[np.ndarray, np.ndarray]:
@@ -185,7 +190,11 @@ def regulator_gain(aug: Augmented, q: float) -> tuple[np.ndarray, np.ndarray]:
     except (np.linalg.LinAlgError, ValueError) as exc:
         raise DesignError(f"the control Riccati equation (CARE) has no stabilizing solution: "
                           f"{exc} — is (A, B) stabilizable and (A, C) detectable?") from None
-    return K, aug.B.T @ K
+    G = aug.B.T @ K
+    if not np.all(np.isfinite(K)) or np.linalg.eigvals(aug.A - aug.B @ G).real.max() >= 0:
+        raise DesignError("the control Riccati equation (CARE) has no stabilizing solution: "
+                          "A − BG is not stable — is (A, B) stabilizable and (A, C) detectable?")
+    return K, G
 
 
 def compensator(aug: Augmented, G: np.ndarray, H: np.ndarray) -> control.StateSpace:
