@@ -109,7 +109,7 @@ def _make_rhs(sin: Callable, cos: Callable, sqrt: Callable, absf: Callable):
             v2 = vx * vx
             w2 = wx * wx
             s2 = v2 + w2
-            if s2 != 0:
+            if abs(s2) > 1e-40:  # below, the strip force is nil (and the complex step safe)
                 g = (hy * v2 + bz * w2) / sqrt(s2)
                 Y -= g * vx
                 Z -= g * wx

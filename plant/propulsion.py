@@ -36,13 +36,10 @@ def make(v: Vehicle, sqrt: Callable, absf: Callable) -> PropulsionFn:
             n = 2.0 * math.pi * rps
             kn = k * n
             xprop = cd * (kn * absf(kn) - u * absf(u))
-            if abs(u.real) < 1e-9:
-                return xprop, 0.0
-            eta = kn / u
-            ct = ct_scale * eta * absf(eta)
-            sign = 1.0 if (n.real >= 0) == (u.real >= 0) else -1.0
-            eps = -1.0 + sign * (sqrt(absf(ct) + 1.0) - 1.0) / denom
-            return xprop, eps * u
+            # ε·u with ε as above, multiplied out so it stays continuous through u = 0:
+            # ε·u = −u + sign(n) (√(c L²/2 (kn)² + u²) − |u|) / (√(c L²/2 + 1) − 1)
+            sign_n = 1.0 if n.real >= 0 else -1.0
+            return xprop, -u + sign_n * (sqrt(ct_scale * kn * kn + u * u) - absf(u)) / denom
 
         return nps
 

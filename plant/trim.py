@@ -76,7 +76,8 @@ def _solve(fun, z0: np.ndarray, what: str) -> tuple[np.ndarray, float]:
         sol = root(fj, z0, jac=True, method="hybr", options={"xtol": 1e-13, "maxfev": 400})
         res = float(np.max(np.abs(fj(sol.x)[0]))) if np.all(np.isfinite(sol.x)) else math.inf
     if not np.isfinite(res) or res > TOLERANCE:
-        raise TrimError(f"{what}: no trim found (best residual {res:.3g}; {sol.message.strip()})")
+        why = " ".join(str(sol.message).split())  # scipy's message has line breaks
+        raise TrimError(f"{what}: no trim found (best residual {res:.3g}; {why})")
     return sol.x, res
 
 

@@ -292,7 +292,8 @@ def from_dict(data: dict, path: str = "<dict>", sha256: str = "") -> Vehicle:
 
     vehicle = Vehicle(
         name=r.string(meta, "vehicle", "name"),
-        description=meta.get("description", ""),
+        description=(r.string(meta, "vehicle", "description") if "description" in meta
+                     else ""),
         source=r.string(meta, "vehicle", "source"),
         citation=r.string(meta, "vehicle", "citation"),
         path=path,

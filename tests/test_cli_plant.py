@@ -213,9 +213,6 @@ def test_bad_vehicle_file_names_file_and_key(tmp_path: Path,
     assert str(bad) in err and "body.mass_kg" in err
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "plant/trim.py _solve puts scipy's two-line sol.message into the TrimError: a vehicle with "
-    "no trim gets a two-line error from `finhil trim`"))
 def test_no_trim_error_is_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     """A vehicle whose constant roll moment (K* = 0.04) exceeds its righting moment has no
     straight run: exit 2 and one line naming the cause."""

@@ -132,9 +132,6 @@ def test_plant_at_rest_with_propeller_stopped_is_finite(plant: Plant) -> None:
     assert all(cmath.isfinite(a) for a in plant.f_complex([0j] * 12, [0j, 0j, 0j, 10 + 0j]))
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "plant/propulsion.py returns ε·u = 0 for |u| < 1e-9, but the limit of ε·u as u → 0 with the "
-    "propeller turning is √Ct1·k·n/(√(Ct1+1) − 1) ≈ 0.46 m/s per rps, not 0: a jump in the RHS"))
 def test_propeller_factor_is_continuous_at_zero_speed(plant: Plant) -> None:
     """ε·u = −u + sign(n)(√(Ct1 k²n² + u²) − |u|)/(√(Ct1+1) − 1) is continuous in u: the values
     just below and just above the 1e-9 branch must agree (to the size of the step, 1e-8)."""

@@ -156,10 +156,6 @@ def test_trim_reports_no_convergence_with_best_residual() -> None:
         trim_mod.straight(pl, SPEED_MPS)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "plant/trim.py _solve embeds scipy's sol.message, which contains a newline ('...as "
-    "measured by the \\n improvement...'): the TrimError, and so `finhil trim`'s error, is two "
-    "lines"))
 def test_no_convergence_message_is_one_line() -> None:
     pl = Plant(_no_straight_trim_vehicle())
     with pytest.raises(trim_mod.TrimError) as info:
@@ -219,7 +215,7 @@ def test_complex_step_jacobian_matches_central_differences_at_trim(
 
 def _flush(a: float) -> float:
     """Map |a| < 1e-12 to 0: a cross-flow speed as small as the complex step itself (1e-30)
-    is a known failure of complex step on √(v² + w²), documented by the xfail test below."""
+    was a failure of complex step on √(v² + w²), now guarded and covered by the test below."""
     return 0.0 if abs(a) < 1e-12 else a
 
 
@@ -247,10 +243,6 @@ def test_complex_step_jacobian_matches_central_differences_at_random_states(
     _assert_jacobian_close(np.hstack([A, B]), _central_xu(plant, xs, cs))
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "plant/dynamics.py cross-flow strip: when a strip's real cross-flow speed equals the "
-    "complex step (1e-30 m/s), v² + w² with v → v + ih nearly cancels to 0 and 1/√(…) blows "
-    "up (|A| ~ 1e86); the guard `if s2 != 0` only catches an exact zero"))
 def test_complex_step_survives_cross_flow_as_small_as_the_step(plant: Plant) -> None:
     """Found by the property test above: w = 1e-30 m/s (exactly the step) and r ≠ 0."""
     x = [1.0, 0.0, 1e-30, 0.0, 0.0, 2.9e-267, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]

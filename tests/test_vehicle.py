@@ -228,9 +228,6 @@ def test_not_utf8(tmp_path: Path) -> None:
     assert str(path) in msg and "UTF-8" in msg
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "plant/vehicle.py from_dict reads vehicle.description with meta.get() and no type check: "
-    "a number is accepted silently"))
 def test_wrong_type_description(tmp_path: Path) -> None:
     path = _write(tmp_path, 'description = "NPS AUV II, 5.3 m', 'description = 53 #"NPS AUV II')
     msg = _load_error(path)
