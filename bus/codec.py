@@ -9,10 +9,13 @@ the tick). A repeated counter is always rejected; a forward jump larger than the
 `E2EMaxDeltaCounter` (DBC attribute, default 1: no frame may be lost) is rejected as skipped, and
 the decoder resynchronizes on it.
 
-`Decoder.decode` never raises into a node's loop: a frame is either returned decoded or rejected
-and counted by reason — unknown ID, wrong DLC, CRC mismatch, repeated or skipped counter,
-out-of-range signal, malformed. `Encoder.encode` refuses NaN and infinities (never on a wire) and
-clamps finite out-of-range values to the signal's range only when asked, counting each clamp.
+Packing uses layouts compiled from the DBC at load (shift and mask over a little-endian word):
+the same bits cantools produces (a property test checks it), several times faster, which the
+HIL loop needs. `Decoder.decode` never raises into a node's loop: a frame is either returned
+decoded or rejected and counted by reason — unknown ID, wrong DLC, CRC mismatch, repeated or
+skipped counter, out-of-range signal, malformed. `Encoder.encode` refuses NaN and infinities
+(never on a wire) and clamps finite out-of-range values to the signal's range only when asked,
+counting each clamp.
 """
 
 from __future__ import annotations
@@ -92,6 +95,63 @@ def _e2e_signals(m: Message) -> tuple[str | None, str | None]:
 
 
 @dataclass(frozen=True)
+class Layout:
+    """One message compiled from the DBC for fast packing: per signal (name, start, length,
+    signed, scale, offset, raw min, raw max, phys min, phys max)."""
+
+    name: str
+    frame_id: int
+    dlc: int
+    extended: bool
+    signals: tuple[tuple, ...]
+    crc: str | None
+    counter: str | None
+    counter_bits: int
+    max_delta: int
+
+
+def compile_layout(m: Message) -> Layout:
+    """The shift-and-mask layout of a message (all our signals are little-endian)."""
+    sigs = []
+    for s in m.signals:
+        if s.byte_order != "little_endian" or s.is_float or s.is_multiplexer:
+            raise ValueError(f"{m.name}.{s.name}: only little-endian integer signals supported")
+        lo, hi = _raw_limits(s)
+        sigs.append((s.name, s.start, s.length, s.is_signed, float(s.scale), float(s.offset),
+                     lo, hi, s.minimum, s.maximum))
+    crc, ctr = _e2e_signals(m)
+    bits = m.get_signal_by_name(ctr).length if ctr else 0
+    return Layout(m.name, m.frame_id, m.length, m.is_extended_frame, tuple(sigs), crc, ctr,
+                  bits, _max_delta(m, 1))
+
+
+@cache
+def layouts(path: str = str(DBC_PATH)) -> dict[str, Layout]:
+    """Every message of the database, compiled."""
+    return {m.name: compile_layout(m) for m in database(path).messages}
+
+
+def pack(layout: Layout, raw: dict[str, int]) -> bytes:
+    """Raw signal values → payload bytes (no range checks: callers check)."""
+    word = 0
+    for name, start, length, _signed, *_ in layout.signals:
+        word |= (raw[name] & ((1 << length) - 1)) << start
+    return word.to_bytes(layout.dlc, "little")
+
+
+def unpack(layout: Layout, data: bytes) -> dict[str, int]:
+    """Payload bytes → raw signal values (sign-extended)."""
+    word = int.from_bytes(data, "little")
+    out = {}
+    for name, start, length, signed, *_ in layout.signals:
+        v = (word >> start) & ((1 << length) - 1)
+        if signed and v >> (length - 1):
+            v -= 1 << length
+        out[name] = v
+    return out
+
+
+@dataclass(frozen=True)
 class Frame:
     """A decoded, accepted frame: physical values (SI as in the DBC) and raw integers."""
 
@@ -107,6 +167,8 @@ class Encoder:
 
     def __init__(self, db: Database | None = None) -> None:
         self.db = db or database()
+        self._layouts = layouts() if db is None else {m.name: compile_layout(m)
+                                                      for m in self.db.messages}
         self._counters: dict[int, int] = {}
         self.clamped: Counter[str] = Counter()
 
@@ -115,54 +177,50 @@ class Encoder:
         """A can.Message for `name`; the CRC and (unless given) the counter are filled in.
 
         `raw`: values are raw integers (the firmware's path: no float involved). `clamp`:
-        finite physical values beyond a signal's range are clamped and counted in `clamped`.
+        finite values beyond a signal's range are clamped and counted in `clamped`.
         """
-        try:
-            m = self.db.get_message_by_name(name)
-        except KeyError:
-            raise CodecError(f"no message {name!r} in the CAN database") from None
-        crc_sig, ctr_sig = _e2e_signals(m)
-        data = {}
-        for s in m.signals:
-            if s.name == crc_sig:
-                data[s.name] = 0
+        lay = self._layouts.get(name)
+        if lay is None:
+            raise CodecError(f"no message {name!r} in the CAN database")
+        data: dict[str, int] = {}
+        for sname, _st, _ln, _sg, scale, offset, rlo, rhi, plo, phi in lay.signals:
+            if sname == lay.crc:
+                data[sname] = 0
                 continue
-            if s.name not in values:
-                if s.name == ctr_sig:
-                    nxt = (self._counters.get(m.frame_id, -1) + 1) % (1 << s.length)
-                    self._counters[m.frame_id] = nxt
-                    data[s.name] = nxt
+            if sname not in values:
+                if sname == lay.counter:
+                    nxt = (self._counters.get(lay.frame_id, -1) + 1) % (1 << lay.counter_bits)
+                    self._counters[lay.frame_id] = nxt
+                    data[sname] = nxt
                     continue
-                raise CodecError(f"{name}: no value for signal {s.name}")
-            v = values[s.name]
-            if isinstance(v, float) and not math.isfinite(v):
-                raise CodecError(f"{name}.{s.name} is {v}: non-finite values never go on the wire")
+                raise CodecError(f"{name}: no value for signal {sname}")
+            v = values[sname]
             if raw:
-                lo, hi = _raw_limits(s)
-                if not lo <= int(v) <= hi:
+                iv = int(v)
+                if not rlo <= iv <= rhi:
                     if not clamp:
-                        raise CodecError(f"{name}.{s.name} raw {v} outside {lo}..{hi}")
-                    v = min(max(int(v), lo), hi)
-                    self.clamped[f"{name}.{s.name}"] += 1
-                data[s.name] = int(v)
+                        raise CodecError(f"{name}.{sname} raw {v} outside {rlo}..{rhi}")
+                    iv = min(max(iv, rlo), rhi)
+                    self.clamped[f"{name}.{sname}"] += 1
             else:
-                lo, hi = s.minimum, s.maximum
-                if lo is not None and hi is not None and not lo <= v <= hi:
+                if not math.isfinite(v):
+                    raise CodecError(f"{name}.{sname} is {v}: non-finite values never go on "
+                                     "the wire")
+                if plo is not None and phi is not None and not plo <= v <= phi:
                     if not clamp:
-                        raise CodecError(f"{name}.{s.name} = {v} outside [{lo}, {hi}] {s.unit}")
-                    v = min(max(v, lo), hi)
-                    self.clamped[f"{name}.{s.name}"] += 1
-                data[s.name] = v
-            if s.name == ctr_sig:
-                self._counters[m.frame_id] = int(data[s.name]) if raw else round(v)
-        if raw:
-            payload = bytearray(m.encode(data, scaling=False, strict=False))
-        else:
-            payload = bytearray(m.encode(data, scaling=True, strict=False))
-        if crc_sig is not None:
-            payload[0] = e2e_crc(m.frame_id, payload)
-        return can.Message(arbitration_id=m.frame_id, data=bytes(payload),
-                           is_extended_id=m.is_extended_frame, timestamp=timestamp)
+                        raise CodecError(f"{name}.{sname} = {v} outside [{plo}, {phi}]")
+                    v = min(max(v, plo), phi)
+                    self.clamped[f"{name}.{sname}"] += 1
+                iv = round((v - offset) / scale)
+                iv = min(max(iv, rlo), rhi)  # rounding at the edge of the range
+            data[sname] = iv
+            if sname == lay.counter:
+                self._counters[lay.frame_id] = iv
+        payload = bytearray(pack(lay, data))
+        if lay.crc is not None:
+            payload[0] = e2e_crc(lay.frame_id, payload)
+        return can.Message(arbitration_id=lay.frame_id, data=bytes(payload),
+                           is_extended_id=lay.extended, timestamp=timestamp)
 
 
 def _raw_limits(s) -> tuple[int, int]:
@@ -181,8 +239,8 @@ class Decoder:
         self.accepted: Counter[str] = Counter()
         self.ignored = 0
         self._last: dict[int, int] = {}
-        self._by_id = {m.frame_id: m for m in self.db.messages}
-        self._delta = {m.frame_id: _max_delta(m, 1) for m in self.db.messages}
+        lays = layouts() if db is None else {m.name: compile_layout(m) for m in self.db.messages}
+        self._by_id = {lay.frame_id: lay for lay in lays.values()}
 
     @property
     def rejected_total(self) -> int:
@@ -200,42 +258,40 @@ class Decoder:
         if msg.is_error_frame or msg.is_remote_frame:
             self.rejected["malformed"] += 1
             return None
-        m = self._by_id.get(msg.arbitration_id)
-        if m is None or m.is_extended_frame != msg.is_extended_id:
+        lay = self._by_id.get(msg.arbitration_id)
+        if lay is None or lay.extended != msg.is_extended_id:
             self.rejected["unknown_id"] += 1
             return None
-        if self.accept is not None and m.name not in self.accept:
+        if self.accept is not None and lay.name not in self.accept:
             self.ignored += 1
             return None
         data = bytes(msg.data)
-        if len(data) != m.length or msg.dlc != m.length:
+        if len(data) != lay.dlc or msg.dlc != lay.dlc:
             self.rejected["wrong_dlc"] += 1
             return None
-        crc_sig, ctr_sig = _e2e_signals(m)
-        if crc_sig is not None and data[0] != e2e_crc(m.frame_id, data):
+        if lay.crc is not None and data[0] != e2e_crc(lay.frame_id, data):
             self.rejected["crc_mismatch"] += 1
             return None
-        raw = m.decode(data, decode_choices=False, scaling=False)
-        if ctr_sig is not None:
-            width = 1 << m.get_signal_by_name(ctr_sig).length
-            c = int(raw[ctr_sig])
-            last = self._last.get(m.frame_id)
-            self._last[m.frame_id] = c  # resynchronize on whatever arrived
+        raw = unpack(lay, data)
+        if lay.counter is not None:
+            c = raw[lay.counter]
+            last = self._last.get(lay.frame_id)
+            self._last[lay.frame_id] = c  # resynchronize on whatever arrived
             if last is not None:
-                delta = (c - last) % width
+                delta = (c - last) % (1 << lay.counter_bits)
                 if delta == 0:
                     self.rejected["counter_repeated"] += 1
                     return None
-                if delta > self._delta[m.frame_id]:
+                if delta > lay.max_delta:
                     self.rejected["counter_skipped"] += 1
                     return None
-        phys = m.decode(data, decode_choices=False, scaling=True)
-        for s in m.signals:
-            v = phys[s.name]
-            if (s.minimum is not None and v < s.minimum - 1e-12 * max(1.0, abs(s.minimum))) or (
-                    s.maximum is not None and v > s.maximum + 1e-12 * max(1.0, abs(s.maximum))):
+        phys = {}
+        for name, _st, _ln, _sg, scale, offset, _rlo, _rhi, plo, phi in lay.signals:
+            v = raw[name] * scale + offset
+            if (plo is not None and v < plo - 1e-9 * max(1.0, abs(plo))) or (
+                    phi is not None and v > phi + 1e-9 * max(1.0, abs(phi))):
                 self.rejected["out_of_range"] += 1
                 return None
-        self.accepted[m.name] += 1
-        return Frame(m.name, m.frame_id, {k: float(v) for k, v in phys.items()},
-                     {k: int(v) for k, v in raw.items()}, float(msg.timestamp))
+            phys[name] = v
+        self.accepted[lay.name] += 1
+        return Frame(lay.name, lay.frame_id, phys, raw, float(msg.timestamp))

@@ -205,3 +205,23 @@ def test_encoder_refuses_nan_and_counts_clamps():
     assert got.signals["P"] == pytest.approx(0.25, abs=1e-4)  # clamped to the range, visibly
     with pytest.raises(CodecError, match="no message"):
         enc.encode("NOPE", {})
+
+
+@pytest.mark.parametrize("name", MESSAGES)
+@settings(max_examples=60, deadline=None)
+@given(data=st.data())
+def test_compiled_layout_packs_exactly_as_cantools(name, data):
+    """Our fast shift-and-mask packers are the DBC's bits: cantools encodes and decodes the
+    same raw values to and from the same bytes."""
+    from bus.codec import layouts, pack, unpack
+
+    m = DB.get_message_by_name(name)
+    lay = layouts()[name]
+    raw = data.draw(_raw_strategy(name))
+    crc, _ = _e2e_signals(m)
+    if crc:
+        raw[crc] = data.draw(st.integers(0, 255))
+    ours = pack(lay, raw)
+    assert ours == bytes(m.encode(raw, scaling=False, strict=False))
+    assert unpack(lay, ours) == {k: int(v) for k, v in
+                                 m.decode(ours, scaling=False, decode_choices=False).items()}
