@@ -36,7 +36,7 @@ class TimeMaster:
     def __init__(self, bus: can.BusABC, encoder: Encoder, decoder: Decoder, *,
                  answer: str = "FIN_CMD", realtime: bool = False, period_s: float = 0.1,
                  timeout_s: float = 2.0, deadline_s: float | None = None,
-                 keep_latencies: bool = False) -> None:
+                 keep_latencies: bool = False, after_sync=None) -> None:
         self.bus, self.encoder, self.decoder = bus, encoder, decoder
         self.answer = answer
         self.realtime = realtime
@@ -45,6 +45,7 @@ class TimeMaster:
         self.deadline_s = period_s * 0.9 if deadline_s is None else deadline_s  # real time
         self.stats = MasterStats()
         self.keep_latencies = keep_latencies
+        self.after_sync = after_sync  # in one process: run the other nodes (cooperative)
         self._t0: float | None = None
         answer_msg = decoder.db.get_message_by_name(answer)
         self._tick_bits = answer_msg.get_signal_by_name("Tick").length
@@ -62,6 +63,8 @@ class TimeMaster:
             self.bus.send(f)
         self.bus.send(self.encoder.encode("SYNC", {"Tick": tick & 0xFFFFFFFF}))
         sent = time.perf_counter()
+        if self.after_sync is not None:
+            self.after_sync()
         limit = sent + (self.deadline_s if self.realtime else self.timeout_s)
         want = tick % (1 << self._tick_bits)
         got: list[Frame] = []

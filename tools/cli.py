@@ -10,7 +10,14 @@ from bus.transport import BusError
 from firmware_sim.image import ImageError
 from plant.trim import TrimError
 from plant.vehicle import VehicleError
-from tools import calibrate, design_command, firmware_command, plant_commands, vcan_command
+from tools import (
+    calibrate,
+    design_command,
+    firmware_command,
+    plant_commands,
+    run,
+    vcan_command,
+)
 from tools.errors import UsageError
 from tools.lqg_ltr import DesignError
 
@@ -33,6 +40,7 @@ def build_parser() -> argparse.ArgumentParser:
     design_command.register(sub)
     firmware_command.register(sub)
     vcan_command.register(sub)
+    run.register(sub)
     return parser
 
 

@@ -350,6 +350,37 @@ def coefficient_limit_ok(r: Realization) -> bool:
 
 # ------------------------------------------------------------------------------- the image
 
+# Where the firmware reads each controlled output: (message, signal) of the CAN database.
+OUTPUT_SIGNALS = {"psidot": ("SENS_DEPTH", "PsiDot"), "zdot": ("SENS_DEPTH", "DepthRate"),
+                  "r": ("SENS_RATES", "R"), "theta": ("SENS_ATTITUDE", "Theta")}
+FIN_STATUS_SIGNALS = {"stern": "SternAngle", "rudder": "RudderAngle", "sail": "SailAngle"}
+FIN_CMD_SIGNALS = {"stern": "Stern", "rudder": "Rudder", "sail": "Sail"}
+
+
+def io_block(outputs: list[str], Sy: np.ndarray, qe: int, qcmd: int) -> dict:
+    """The integer I/O of the firmware, from the DBC: per controlled output the signal it reads
+    and the fixed-point multiplier taking (command − measured) in that signal's raw counts to the
+    scaled error e = Sy⁻¹(r − y) in Q(qe): e = round((cmd − y)·mult / 2^shift). And the shift
+    taking FIN_STATUS's angle counts to the integrators' Q(qcmd), for bumpless re-arm."""
+    from bus.codec import database
+
+    db = database()
+    outs = []
+    for k, name in enumerate(outputs):
+        msg, sig = OUTPUT_SIGNALS[name]
+        scale = db.get_message_by_name(msg).get_signal_by_name(sig).scale
+        K = scale / Sy[k] * 2.0**qe  # error counts per raw count
+        shift = math.floor(math.log2(2.0**30 / K))
+        outs.append({"name": name, "message": msg, "signal": sig, "mult": round(K * 2**shift),
+                     "shift": shift, "lsb": scale})
+    st = db.get_message_by_name("FIN_STATUS").get_signal_by_name("SternAngle").scale
+    q_status = round(-math.log2(st))
+    return {"outputs": outs, "fin_status": {"message": "FIN_STATUS",
+                                            "signals": FIN_STATUS_SIGNALS,
+                                            "shift_to_cmd": qcmd - q_status},
+            "fin_cmd": {"message": "FIN_CMD", "signals": FIN_CMD_SIGNALS}}
+
+
 def output_q_from_dbc() -> int:
     """The fin commands leave the firmware as the raw values of FIN_CMD's signals: their Q
     format is the DBC's scale (a power of two), so the DBC stays the one definition."""
@@ -414,6 +445,7 @@ def build_image(art: dict, design_sha256: str, rate_hz: int, fins: dict) -> tupl
         "q": {"x": r.qx, "e": r.qe, "cmd": r.qcmd, "out": qout, "A": r.qA, "B": r.qB,
               "C": r.qC, "D": r.qD},
         "error_limit_counts": r.emax_counts,
+        "io": io_block(outs, Sy, r.qe, r.qcmd),
         "fins": fin_block,
         "compensator": {"form": form, "update": update, "A": r.Aq, "B": r.Bq, "C": r.Cq,
                         "D": r.Dq, "states": len(r.Aq), "integrators": 2},

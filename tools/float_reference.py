@@ -47,3 +47,28 @@ class FloatCompensator:
             self.cmd = self.cmd + delta
         self.z = self.Phi @ self.z + self.Gamma @ e
         return np.clip(self.cmd, -self.limit, self.limit)
+
+
+class FloatEngine:
+    """The float reference behind the firmware's engine interface (`Compensator`'s): error
+    counts in, FIN_CMD counts out, so the same application and node can run it."""
+
+    def __init__(self, image: Image) -> None:
+        from firmware_sim.compensator import Counters
+
+        self.image = image
+        self.f = FloatCompensator(image)
+        self.counters = Counters()
+        self._eq = 2.0 ** -image.qe
+        self._out = 2.0 ** image.qout
+
+    @property
+    def cmd(self) -> list[int]:
+        return [round(v * 2.0 ** self.image.qcmd) for v in self.f.cmd]
+
+    def reset(self, cmd: list[int] | None = None) -> None:
+        self.f.reset(None if cmd is None else np.array(cmd, float) * 2.0 ** -self.image.qcmd)
+
+    def step(self, e0: int, e1: int) -> tuple[int, int]:
+        out = self.f.step(np.array([e0 * self._eq, e1 * self._eq]))
+        return round(float(out[0]) * self._out), round(float(out[1]) * self._out)

@@ -1,0 +1,247 @@
+"""The firmware application: state machine, failsafes and the per-SYNC step (no I/O, no clock).
+
+BOOT → STANDBY (fins at trim, compensator held) → ACTIVE (closed loop) → FAILSAFE.
+
+- Boot: the image is loaded and verified; a bad image keeps the firmware in BOOT with the
+  image fault set and no fin commands sent (the servos time out to trim).
+- One compensator step per SYNC. The error is e = Sy⁻¹(command − measured) (thesis Fig 5-1),
+  computed in integers from the raw sensor counts with the image's multipliers.
+- Failsafes, each with a parameter: sensor frames stale for `sensor_timeout` periods → FAILSAFE,
+  fins held at the last good command for `failsafe_hold` periods, then trim; FIN_STATUS showing a
+  fin more than `follow_tolerance` away from its command for `follow_periods` periods while
+  neither rate- nor position-limited → the fin-not-following fault; no operator command for
+  `operator_timeout` periods → hold course and depth (commands 0, 0).
+- Leaving FAILSAFE takes an explicit re-arm and is bumpless: the integrators restart at the fins'
+  actual positions (from FIN_STATUS) and the compensator states at zero.
+
+The node (`firmware_sim.node`) feeds decoded frames in and sends what `on_sync` returns.
+Everything here is integers: raw CAN counts in, raw counts out.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from enum import IntEnum
+
+from bus.codec import Frame
+from firmware_sim.compensator import Compensator
+from firmware_sim.fixed_point import round_shift
+from firmware_sim.image import Image
+
+
+class State(IntEnum):
+    """FW_STATUS.State values (the DBC's VAL_ table)."""
+
+    BOOT = 0
+    STANDBY = 1
+    ACTIVE = 2
+    FAILSAFE = 3
+
+
+class Fault(IntEnum):
+    """FW_STATUS.Faults bit numbers."""
+
+    SENSOR_STALE = 0
+    FIN_NOT_FOLLOWING = 1
+    OPERATOR_LOST = 2
+    DEADLINE_MISS = 3
+    IMAGE_INVALID = 4
+
+
+@dataclass
+class Params:
+    """Firmware parameters (the PARAM protocol exposes them); times in control periods."""
+
+    sensor_timeout: int = 5
+    failsafe_hold: int = 20
+    follow_tolerance_counts: int = 1144  # FIN_STATUS counts (2^-13 rad): 8° between command and fin
+    follow_periods: int = 50
+    operator_timeout: int = 30
+    step_budget_us: int = 5000  # a step longer than this is a deadline miss
+
+
+@dataclass
+class Event:
+    """A state change or failsafe, for FW_STATUS, STATUSTEXT and the run summary."""
+
+    tick: int
+    kind: str
+    detail: str
+
+
+@dataclass
+class FirmwareApp:
+    """The fin-controller application around one verified image."""
+
+    image: Image | None
+    params: Params = field(default_factory=Params)
+    state: State = State.BOOT
+    faults: int = 0
+    events: list[Event] = field(default_factory=list)
+    steps: int = 0
+    deadline_misses: int = 0
+    last_step_us: int = 0
+
+    def __post_init__(self) -> None:
+        self._sensors: dict[str, tuple[int, int]] = {}  # "MSG.Signal" → (raw, tick received)
+        self._status: dict[str, int] = {}
+        self._status_tick = -1
+        self._command = [0, 0]  # commanded outputs, raw counts of their signals
+        self._command_tick = 0
+        self._last_good = None
+        self._hold_left = 0
+        self._follow_bad = [0, 0]
+        self._tick = 0
+        self._sensor_tick = -(10**9)
+        if self.image is None:
+            self.faults |= 1 << Fault.IMAGE_INVALID
+            self.comp = None
+            return
+        self.comp = Compensator(self.image)
+        self._io = self.image.raw["io"]
+        self._outs = [(f"{o['message']}.{o['signal']}", o["mult"], o["shift"])
+                      for o in self._io["outputs"]]
+        self._set(State.STANDBY, 0, "image verified (crc32 " + self.image.raw["crc32"] + ")")
+
+    # ------------------------------------------------------------------ inputs
+    def on_frame(self, frame: Frame, tick: int) -> None:
+        """A decoded frame received before SYNC `tick`."""
+        if frame.name == "FIN_STATUS":
+            self._status = frame.raw
+            self._status_tick = tick
+            return
+        for sig, v in frame.raw.items():
+            self._sensors[f"{frame.name}.{sig}"] = (v, tick)
+
+    def set_command(self, counts: tuple[int, int], tick: int) -> None:
+        """Commanded outputs (raw counts of the output signals), e.g. from the operator link."""
+        self._command = [int(counts[0]), int(counts[1])]
+        self._command_tick = tick
+        if self.faults & (1 << Fault.OPERATOR_LOST):
+            self.faults &= ~(1 << Fault.OPERATOR_LOST)
+            self.events.append(Event(tick, "operator_regained", "operator commands again"))
+
+    def arm(self, tick: int) -> bool:
+        """STANDBY/FAILSAFE → ACTIVE, bumpless from the fins' actual positions."""
+        if self.state == State.BOOT or self.comp is None:
+            return False
+        if self.state == State.ACTIVE:
+            return True
+        self.comp.reset(self._actual_fins_counts())
+        self._set(State.ACTIVE, tick, "armed" if self.state == State.STANDBY else "re-armed")
+        return True
+
+    def disarm(self, tick: int) -> bool:
+        """ACTIVE → STANDBY (fins back to trim, compensator held)."""
+        if self.state in (State.ACTIVE, State.FAILSAFE):
+            self._set(State.STANDBY, tick, "disarmed")
+            return True
+        return self.state == State.STANDBY
+
+    # ------------------------------------------------------------------ the step
+    def on_sync(self, tick: int) -> dict | None:
+        """One period: returns the raw FIN_CMD signal values to send (None: send none), and
+        updates FW_STATUS data (`status_raw`)."""
+        t0 = time.perf_counter_ns()
+        self._tick = tick
+        if self.comp is None:
+            return None
+        img = self.image
+        measured = []
+        fresh = True
+        for key, _mult, _shift in self._outs:
+            v = self._sensors.get(key)
+            if v is None or tick - v[1] > self.params.sensor_timeout:
+                fresh = False
+            measured.append(v[0] if v is not None else 0)
+        if fresh:
+            self._sensor_tick = tick
+        stale = tick - self._sensor_tick > self.params.sensor_timeout
+        if stale:
+            self.faults |= 1 << Fault.SENSOR_STALE
+        else:
+            self.faults &= ~(1 << Fault.SENSOR_STALE)
+        if self.state == State.ACTIVE and stale:
+            self._set(State.FAILSAFE, tick, "sensor frames stale")
+            self._hold_left = self.params.failsafe_hold
+        operator_lost = tick - self._command_tick > self.params.operator_timeout
+        if operator_lost and not self.faults & (1 << Fault.OPERATOR_LOST):
+            self.faults |= 1 << Fault.OPERATOR_LOST
+            self.events.append(Event(tick, "operator_lost", "no operator command: holding "
+                                     "course and depth"))
+        command = [0, 0] if operator_lost else self._command
+        self._check_following()
+
+        if self.state == State.ACTIVE:
+            e = [round_shift((command[k] - measured[k]) * mult, shift)
+                 for k, (_key, mult, shift) in enumerate(self._outs)]
+            out = self.comp.step(e[0], e[1])
+            self._last_good = out
+        elif self.state == State.FAILSAFE:
+            if self._hold_left > 0 and self._last_good is not None:
+                self._hold_left -= 1
+                out = self._last_good
+            else:
+                out = self._trim_out()
+        else:  # STANDBY: fins at trim, compensator held
+            self.comp.reset()
+            out = self._trim_out()
+        self.steps += 1
+        self.last_step_us = (time.perf_counter_ns() - t0) // 1000
+        if self.last_step_us > self.params.step_budget_us:
+            self.deadline_misses += 1
+            self.faults |= 1 << Fault.DEADLINE_MISS
+        sail = img.raw["fins"].get("sail_counts", 0)
+        return {"Tick": tick % 256, "Stern": out[0], "Rudder": out[1], "Sail": sail}
+
+    def status_raw(self) -> dict:
+        """FW_STATUS raw signal values for the current step."""
+        c = self.comp.counters if self.comp is not None else None
+        return {
+            "State": int(self.state), "Faults": self.faults & 0xFF,
+            "SatState": (c.state_saturated if c else 0) % 256,
+            "SatRate": (sum(c.rate_limited) if c else 0) % 256,
+            "SatPos": (sum(c.position_limited) if c else 0) % 256,
+            "StepTimeUs": min(self.last_step_us, 65535),
+        }
+
+    # ------------------------------------------------------------------ helpers
+    def _set(self, state: State, tick: int, why: str) -> None:
+        if state != self.state:
+            self.events.append(Event(tick, state.name.lower(),
+                                     f"{self.state.name} → {state.name}: {why}"))
+        self.state = state
+
+    def _trim_out(self) -> tuple[int, int]:
+        img = self.image
+        s = img.qcmd - img.qout
+        return round_shift(img.trim_cmd[0], s), round_shift(img.trim_cmd[1], s)
+
+    def _actual_fins_counts(self) -> list[int] | None:
+        """The fins' actual positions (FIN_STATUS) in the integrators' Q format, if known."""
+        if not self._status:
+            return None
+        sig = self._io["fin_status"]["signals"]
+        sh = self._io["fin_status"]["shift_to_cmd"]
+        return [self._status[sig["stern"]] << sh, self._status[sig["rudder"]] << sh]
+
+    def _check_following(self) -> None:
+        """A fin far from its command for long, though not limited: the fault flag."""
+        if not self._status or self.comp is None or self.state != State.ACTIVE:
+            self._follow_bad = [0, 0]
+            return
+        sig = self._io["fin_status"]["signals"]
+        sh = self._io["fin_status"]["shift_to_cmd"]
+        for i, fin in enumerate(("stern", "rudder")):
+            cap = fin.capitalize()
+            if self._status.get(f"{cap}RateLimited") or self._status.get(f"{cap}PosLimited"):
+                self._follow_bad[i] = 0
+                continue
+            gap = abs((self.comp.cmd[i] >> sh) - self._status[sig[fin]])
+            self._follow_bad[i] = self._follow_bad[i] + 1 if gap > (
+                self.params.follow_tolerance_counts) else 0
+            if self._follow_bad[i] == self.params.follow_periods:
+                self.faults |= 1 << Fault.FIN_NOT_FOLLOWING
+                self.events.append(Event(self._tick, "fin_not_following",
+                                         f"{fin} does not follow its command"))

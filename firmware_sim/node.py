@@ -1,0 +1,120 @@
+"""The firmware node: the application on a CAN bus. Frames in, one step per SYNC, frames out.
+
+The same code runs in every mode: `service` processes what has arrived (pumped by the time
+master when both nodes share one process, cooperative and deterministic), `run` loops on its own
+(a separate OS process, e.g. over socketcan). Its answer to SYNC(k) is FW_STATUS, the heartbeat
+once a second, and last FIN_CMD with tick k — the frame the master waits for.
+
+    python -m firmware_sim.node --image fw-image.json --can socketcan:vcan0 [--arm]
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+
+import can
+
+from bus.codec import Decoder, Encoder
+from bus.transport import BusError, open_bus
+from firmware_sim.app import FirmwareApp, Params, State
+from firmware_sim.image import ImageError, load
+
+READS = {"SYNC", "SENS_RATES", "SENS_ATTITUDE", "SENS_DEPTH", "SENS_SPEED", "FIN_STATUS"}
+NMT = {State.BOOT: 0, State.STANDBY: 127, State.ACTIVE: 5, State.FAILSAFE: 4}
+
+
+class FirmwareNode:
+    """FirmwareApp + codecs + a bus."""
+
+    def __init__(self, app: FirmwareApp, bus: can.BusABC, rate_hz: int = 10,
+                 command_source=None) -> None:
+        self.app = app
+        self.bus = bus
+        self.enc = Encoder()
+        self.dec = Decoder(accept=READS)
+        self.rate_hz = rate_hz
+        self.command_source = command_source  # callable(tick) → (counts, counts) | None
+        self.tick = 0
+        self.syncs = 0
+
+    def handle(self, msg: can.Message) -> bool:
+        """One received frame; True when it was SYNC and the step ran."""
+        fr = self.dec.decode(msg)
+        if fr is None:
+            return False
+        if fr.name != "SYNC":
+            self.app.on_frame(fr, self.tick)
+            return False
+        self.tick = fr.raw["Tick"]
+        self.syncs += 1
+        if self.command_source is not None:
+            cmd = self.command_source(self.tick)
+            if cmd is not None:
+                self.app.set_command(cmd, self.tick)
+        out = self.app.on_sync(self.tick)
+        self.bus.send(self.enc.encode("FW_STATUS", self.app.status_raw(), raw=True))
+        if self.tick % self.rate_hz == 0:
+            self.bus.send(self.enc.encode("HB_FIRMWARE", {"NmtState": NMT[self.app.state]},
+                                          raw=True))
+        if out is not None:
+            self.bus.send(self.enc.encode("FIN_CMD", out, raw=True))
+        return True
+
+    def service(self) -> None:
+        """Process every frame already received (the cooperative, in-process mode)."""
+        while True:
+            msg = self.bus.recv(timeout=0.0)
+            if msg is None:
+                return
+            self.handle(msg)
+
+    def run(self, stop=lambda: False) -> None:
+        """Loop until `stop()` (a separate OS process)."""
+        while not stop():
+            msg = self.bus.recv(timeout=0.2)
+            if msg is not None:
+                self.handle(msg)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="firmware_sim.node", description=__doc__.splitlines()[0])
+    ap.add_argument("--image", required=True)
+    ap.add_argument("--can", default="socketcan:vcan0")
+    ap.add_argument("--arm", action="store_true", help="arm at the first SYNC")
+    args = ap.parse_args(argv)
+    try:
+        img = load(args.image)
+    except ImageError as exc:
+        sys.stderr.write(f"firmware: refusing image: {exc}\n")
+        img = None
+    try:
+        bus = open_bus(args.can)
+    except BusError as exc:
+        sys.stderr.write(f"firmware: {exc}\n")
+        return 2
+    app = FirmwareApp(img, Params())
+    stopping = []
+    signal.signal(signal.SIGTERM, lambda *_: stopping.append(1))
+    node = FirmwareNode(app, bus, img.rate_hz if img else 10)
+    if args.arm:
+        armed = []
+
+        def src(tick):
+            if not armed:
+                app.arm(tick)
+                armed.append(1)
+            return None
+        node.command_source = src
+    try:
+        node.run(stop=lambda: bool(stopping))
+    except KeyboardInterrupt:
+        pass
+    finally:
+        bus.shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

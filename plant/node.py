@@ -1,0 +1,149 @@
+"""The plant emulator node: the nonlinear submarine, its fin servos and sensors, and the SYNC
+time master.
+
+Each control period k: publish the sensor frames of the state at t_k, FIN_STATUS, the
+diagnostic truth frames and (once a second) the heartbeat, then SYNC(k); wait for FIN_CMD(k)
+(lockstep: bounded by a timeout; real time: by the deadline); hand its commands to the servos;
+advance servos and plant over [t_k, t_k + T). A missing answer is counted and the servos keep
+their last command until their own command timeout.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import can
+import numpy as np
+
+from bus.codec import Decoder, Encoder, layouts
+from bus.lockstep import TimeMaster
+from plant.dynamics import Plant
+from plant.integrate import rk4_step
+from plant.sensors import SensorSuite, truth
+from plant.servo import FinServo
+from plant.trim import Trim
+from plant.vehicle import Vehicle
+
+FINS = ("stern", "sail", "rudder")
+READS = {"FIN_CMD", "FW_STATUS", "HB_FIRMWARE"}
+
+
+@dataclass
+class Record:
+    """What one period looked like, for summaries and telemetry (truth and commands)."""
+
+    t: list[float] = field(default_factory=list)
+    state: list[list[float]] = field(default_factory=list)
+    fins: list[list[float]] = field(default_factory=list)  # actual stern, sail, rudder (rad)
+    fin_cmd: list[list[float]] = field(default_factory=list)  # last command, rad
+    fin_rate: list[list[float]] = field(default_factory=list)
+    rate_limited: list[list[bool]] = field(default_factory=list)
+    pos_limited: list[list[bool]] = field(default_factory=list)
+    answered: list[bool] = field(default_factory=list)
+    fw_state: list[int] = field(default_factory=list)
+
+
+class PlantNode:
+    """Plant + servos + sensors + time master on a bus."""
+
+    def __init__(self, vehicle: Vehicle, bus: can.BusABC, trim: Trim, *, period_s: float = 0.1,
+                 realtime: bool = False, timeout_s: float = 2.0, pump=None,
+                 sensors_enabled: bool = False, sensor_seed: int | None = None,
+                 servo_timeout_s: float = 0.5, servo_hold_s: float = 2.0,
+                 servo_behaviour: str = "hold-then-trim", record: bool = True,
+                 keep_latencies: bool = False) -> None:
+        self.vehicle = vehicle
+        self.plant = Plant(vehicle)
+        self.bus = bus
+        self.period_s = period_s
+        self.enc = Encoder()
+        self.dec = Decoder(accept=READS)
+        self.master = TimeMaster(bus, self.enc, self.dec, realtime=realtime, period_s=period_s,
+                                 timeout_s=timeout_s, keep_latencies=keep_latencies,
+                                 after_sync=pump)
+        self.x = [float(v) for v in trim.state]
+        self.controls = [float(v) for v in trim.controls]
+        self.servos = {f: FinServo(vehicle.fins[f], self.controls[i], self.controls[i],
+                                   servo_timeout_s, servo_hold_s, servo_behaviour)
+                       for i, f in enumerate(FINS)}
+        self.sensors = SensorSuite(vehicle.sensors, sensor_seed, sensors_enabled)
+        self.tick = 0
+        self.fw_state = 0
+        self.rec = Record() if record else None
+        lay = layouts()["FIN_CMD"]
+        self._cmd_scale = {name: sc for name, _s, _l, _g, sc, *_ in lay.signals}
+
+    def frames(self) -> list[can.Message]:
+        """This period's frames, before SYNC."""
+        m = self.sensors.measure(self.x)
+        e = self.enc.encode
+        out = [
+            e("SENS_RATES", {"P": m["p"], "Q": m["q"], "R": m["r"]}, clamp=True),
+            e("SENS_ATTITUDE", {"Phi": m["phi"], "Theta": m["theta"], "Psi": m["psi"]},
+              clamp=True),
+            e("SENS_DEPTH", {"Depth": m["depth"], "DepthRate": m["depth_rate"],
+                             "PsiDot": m["psidot"]}, clamp=True),
+            e("SENS_SPEED", {"U": m["u"], "V": m["v"], "W": m["w"]}, clamp=True),
+        ]
+        st = {}
+        for f in FINS:
+            s = self.servos[f]
+            cap = f.capitalize()
+            st[f"{cap}Angle"] = s.angle
+            st[f"{cap}RateLimited"] = int(s.flags.rate_limited)
+            st[f"{cap}PosLimited"] = int(s.flags.position_limited)
+            st[f"{cap}Timeout"] = int(s.flags.timeout)
+        out.append(e("FIN_STATUS", st, clamp=True))
+        x = self.x
+        out += [
+            e("DIAG_POS_XY", {"X": x[8], "Y": x[9]}, clamp=True),
+            e("DIAG_POS_Z", {"Z": x[10], "SimTimeMs": min(round(self.tick * self.period_s * 1000),
+                                                         2**32 - 1)}, clamp=True),
+            e("DIAG_VEL", {"U": x[0], "V": x[1], "W": x[2]}, clamp=True),
+            e("DIAG_RATES", {"P": x[3], "Q": x[4], "R": x[5]}, clamp=True),
+            e("DIAG_ATT", {"Phi": x[6], "Theta": x[7], "Psi": x[11] % (2 * math.pi)},
+              clamp=True),
+        ]
+        if self.tick % round(1.0 / self.period_s) == 0:
+            out.append(e("HB_PLANT", {"NmtState": 5}, raw=True))
+            out.append(e("HB_SERVO", {"NmtState": 5}, raw=True))
+        return out
+
+    def step(self) -> None:
+        """One control period."""
+        answers = self.master.period(self.tick, self.frames())
+        answered = False
+        for fr in answers:
+            if fr.name == "FIN_CMD":
+                answered = True
+                for i, f in enumerate(FINS):
+                    self.servos[f].command_received(fr.signals[f.capitalize()])
+            elif fr.name == "FW_STATUS":
+                self.fw_state = fr.raw["State"]
+        mean = [self.servos[f].advance(self.period_s) for f in FINS]
+        u = [mean[0], mean[1], mean[2], self.controls[3]]
+        if self.rec is not None:
+            r = self.rec
+            r.t.append(self.tick * self.period_s)
+            r.state.append(list(self.x))
+            r.fins.append([self.servos[f].angle for f in FINS])
+            r.fin_cmd.append([self.servos[f].command for f in FINS])
+            r.fin_rate.append([self.servos[f].rate for f in FINS])
+            r.rate_limited.append([self.servos[f].flags.rate_limited for f in FINS])
+            r.pos_limited.append([self.servos[f].flags.position_limited for f in FINS])
+            r.answered.append(answered)
+            r.fw_state.append(self.fw_state)
+        self.x = rk4_step(self.plant, self.x, u, self.period_s)
+        if not all(math.isfinite(v) for v in self.x):
+            raise FloatingPointError(f"plant state is not finite at t = {self.tick * self.period_s}"
+                                     " s: the vehicle left the model's envelope")
+        self.tick += 1
+
+    def outputs(self) -> dict[str, np.ndarray]:
+        """Truth outputs over the recorded run (psidot, zdot, r, theta, depth), SI."""
+        X = np.array(self.rec.state)
+        vals = [truth(x) for x in X]
+        return {"psidot": np.array([v["psidot"] for v in vals]),
+                "zdot": np.array([v["depth_rate"] for v in vals]),
+                "r": X[:, 5], "theta": X[:, 7], "depth": X[:, 10]}

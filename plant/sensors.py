@@ -1,0 +1,56 @@
+"""Sensors: the truth state as the boat's instruments report it, with optional noise, bias and
+quantization (off by default; seeded when on), in the units the CAN database carries.
+
+Channels: body rates p q r, attitude φ θ ψ (ψ wrapped to [0, 2π)), heading rate ψ̇ as a rate
+gyro gives it (the earth-frame yaw rate, eq. 2-13), depth z and depth rate ż (eq. 2-14), and
+speed through water u v w.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+
+from plant.dynamics import depth_rate, heading_rate
+from plant.vehicle import Sensor
+
+CHANNELS = ("p", "q", "r", "phi", "theta", "psi", "psidot", "depth", "depth_rate", "u", "v", "w")
+
+
+def truth(x: Sequence[float]) -> dict[str, float]:
+    """The exact value of every channel for a 12-element state."""
+    return {
+        "p": x[3], "q": x[4], "r": x[5], "phi": x[6], "theta": x[7],
+        "psi": x[11] % (2.0 * math.pi), "psidot": heading_rate(x), "depth": x[10],
+        "depth_rate": depth_rate(x), "u": x[0], "v": x[1], "w": x[2],
+    }
+
+
+class SensorSuite:
+    """Measured values with each channel's error model."""
+
+    def __init__(self, models: dict[str, Sensor], seed: int | None = None,
+                 enabled: bool = False) -> None:
+        self.models = models
+        self.enabled = enabled
+        self.rng = np.random.default_rng(seed)
+
+    def measure(self, x: Sequence[float]) -> dict[str, float]:
+        vals = truth(x)
+        if not self.enabled:
+            return vals
+        out = {}
+        for k, v in vals.items():
+            m = self.models.get(k)
+            if m is None:
+                out[k] = v
+                continue
+            v = v + m.bias + (self.rng.normal(0.0, m.noise_std) if m.noise_std else 0.0)
+            if m.resolution:
+                v = round(v / m.resolution) * m.resolution
+            out[k] = v
+        if "psi" in out:
+            out["psi"] %= 2.0 * math.pi
+        return out

@@ -1,0 +1,83 @@
+"""Fin servos as the truth model: second order, rate limited, deflection limited, and a
+command-timeout behaviour (thesis 4.1: ωd 1.37 rad/s stern planes, 1.09 rad/s rudder, ζ = 0.9;
+rate limits 6 and 7 °/s; all from the vehicle file).
+
+    δ̈ = ωn² (δc − δ) − 2 ζ ωn δ̇,  |δ̇| ≤ rate limit,  |δ| ≤ deflection limit
+
+integrated by semi-implicit Euler on sub-steps of one hundredth of a 0.1 s period (ωn·h ≈ 0.014:
+the discretization error is far below the position sensor's LSB). At the deflection limit the
+rate toward the limit is zeroed.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from plant.vehicle import Fin
+
+TIMEOUT_BEHAVIOURS = ("hold-then-trim", "hold-then-centre", "hold")
+
+
+@dataclass
+class ServoFlags:
+    """What FIN_STATUS reports for one fin over the last period."""
+
+    rate_limited: bool = False
+    position_limited: bool = False
+    timeout: bool = False
+
+
+class FinServo:
+    """One fin: commanded angle in, actual angle out, with the limits of the vehicle file."""
+
+    def __init__(self, fin: Fin, angle: float, trim: float, timeout_s: float = 0.5,
+                 hold_s: float = 2.0, behaviour: str = "hold-then-trim") -> None:
+        if behaviour not in TIMEOUT_BEHAVIOURS:
+            raise ValueError(f"unknown timeout behaviour {behaviour!r} "
+                             f"(known: {', '.join(TIMEOUT_BEHAVIOURS)})")
+        self.fin = fin
+        self.angle = angle
+        self.rate = 0.0
+        self.command = angle
+        self.trim = trim
+        self.timeout_s = timeout_s
+        self.hold_s = hold_s
+        self.behaviour = behaviour
+        self.since_command = 0.0
+        self.flags = ServoFlags()
+
+    def command_received(self, angle: float) -> None:
+        """A valid FIN_CMD arrived: follow it (clamped to the deflection limit)."""
+        lim = self.fin.max_deflection_rad
+        self.command = min(max(angle, -lim), lim)
+        self.since_command = 0.0
+
+    def advance(self, dt: float, substeps: int = 100) -> float:
+        """Move for dt seconds; returns the mean angle over the interval (for the plant)."""
+        self.since_command += dt
+        timed_out = self.since_command > self.timeout_s
+        target = self.command
+        if timed_out and self.behaviour != "hold" and self.since_command > self.timeout_s + (
+                self.hold_s):
+            target = self.trim if self.behaviour == "hold-then-trim" else 0.0
+        wn, z = self.fin.natural_frequency_rad_s, self.fin.damping_ratio
+        rmax, lim = self.fin.rate_limit_rad_s, self.fin.max_deflection_rad
+        h = dt / substeps
+        flags = ServoFlags(timeout=timed_out)
+        total = 0.0
+        a, r = self.angle, self.rate
+        for _ in range(substeps):
+            r += h * (wn * wn * (target - a) - 2.0 * z * wn * r)
+            if r > rmax:
+                r, flags.rate_limited = rmax, True
+            elif r < -rmax:
+                r, flags.rate_limited = -rmax, True
+            a += h * r
+            if a > lim:
+                a, r, flags.position_limited = lim, 0.0, True
+            elif a < -lim:
+                a, r, flags.position_limited = -lim, 0.0, True
+            total += a
+        self.angle, self.rate = a, r
+        self.flags = flags
+        return total / substeps

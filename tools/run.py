@@ -1,0 +1,237 @@
+"""`finhil run`: the HIL loop — plant and firmware nodes on a CAN bus, a scenario's operator
+commands, and the run folder (summary.json, can.log).
+
+Default: both nodes on the in-process virtual bus in one process, lockstep, as fast as possible
+(the time master runs the firmware node between SYNC and the answer: cooperative and
+deterministic). `--realtime` paces SYNC by the wall clock with the firmware in its own thread;
+`--processes` starts the firmware as a separate OS process (needs a bus between processes, e.g.
+`--can socketcan:vcan0`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import json
+import math
+import os
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+from bus.transport import DEFAULT_SPEC, TrafficLog, open_bus, parse_spec
+from firmware_sim.app import FirmwareApp, Params
+from firmware_sim.image import load as load_image
+from firmware_sim.node import FirmwareNode
+from plant import trim as trim_mod
+from plant.node import PlantNode
+from plant.vehicle import KNOT
+from plant.vehicle import load as load_vehicle
+from tools.errors import UsageError
+from tools.output import emit_json
+from tools.run_summary import summarize
+from tools.scenario import DEFAULT_SCENARIO, ScenarioError
+from tools.scenario import load as load_scenario
+
+_RUNS = itertools.count()
+
+
+def prepare(out: Path, controller: str, vehicle_name: str | None, design: str | None,
+            image: str | None) -> Path:
+    """The image to run: given, built from a given design, or designed and built here."""
+    if image:
+        img = load_image(image)
+        if img.raw["controller"] != controller:
+            raise UsageError(f"{image} is a {img.raw['controller']} image, not {controller}")
+        return Path(image)
+    from tools.firmware_command import build
+
+    if design is None:
+        from tools.design import DesignRequest
+        from tools.design_command import write_design
+
+        write_design(out / "design", DesignRequest(controller=controller), vehicle_name)
+        design = str(out / "design" / "design.json")
+    image_dict, report, fidelity = build(design, 10)
+    path = out / "fw-image.json"
+    path.write_text(json.dumps(image_dict, indent=1) + "\n")
+    (out / "fw-image.report.json").write_text(json.dumps({"build": report,
+                                                          "fidelity": fidelity}, indent=1,
+                                                         default=str) + "\n")
+    return path
+
+
+def command_counts(img, scen):
+    """The scenario as the firmware's command source: SI → raw counts of the output signals
+    (the edge where floats become the firmware's integers), and arming at the first SYNC."""
+    lsb = [o["lsb"] for o in img.raw["io"]["outputs"]]
+    period = img.period_us / 1e6
+
+    def source(tick: int):
+        a, b = scen.commands(tick * period)
+        return round(a / lsb[0]), round(b / lsb[1])
+    return source
+
+
+def simulate(*, vehicle, img_path: Path, scen, out: Path, spec: str, realtime: bool = False,
+             processes: bool = False, engine: str = "fixed", sensors: bool = False,
+             seed: int | None = None, log_name: str = "can.log") -> tuple[dict, PlantNode]:
+    """One run; returns (summary, plant node)."""
+    img = load_image(img_path)
+    dp = img.raw["design_point"]
+    plant_trim = trim_mod.at(__import__("plant.dynamics", fromlist=["Plant"]).Plant(vehicle),
+                             dp["speed_mps"], dp["trim_fins_rad"]["rudder_rad"])
+    n = round(scen.duration_s * img.rate_hz)
+    log = TrafficLog(spec, out / log_name)
+    proc = None
+    fw_node = None
+    try:
+        fw_bus = None
+        if processes:
+            proc = subprocess.Popen([sys.executable, "-m", "firmware_sim.node", "--image",
+                                     str(img_path), "--can", spec, "--scenario", scen.path,
+                                     "--controller", scen.controller, "--arm"])
+            time.sleep(1.0)
+            app = None
+        else:
+            fw_bus = open_bus(spec)
+            app = FirmwareApp(img, Params())
+            if engine == "float":
+                from tools.float_reference import FloatEngine
+                app.comp = FloatEngine(img)
+            app.arm(0)
+            fw_node = FirmwareNode(app, fw_bus, img.rate_hz, command_counts(img, scen))
+        plant_bus = open_bus(spec)
+        pump = fw_node.service if (fw_node is not None and not realtime) else None
+        plant = PlantNode(vehicle, plant_bus, plant_trim, realtime=realtime, pump=pump,
+                          timeout_s=5.0 if processes else 1.0, sensors_enabled=sensors,
+                          sensor_seed=seed)
+        stop = threading.Event()
+        th = None
+        if fw_node is not None and realtime:
+            th = threading.Thread(target=fw_node.run, args=(stop.is_set,), daemon=True)
+            th.start()
+        t0 = time.perf_counter()
+        for _ in range(n):
+            plant.step()
+        wall = time.perf_counter() - t0
+        stop.set()
+        if th is not None:
+            th.join()
+    finally:
+        if proc is not None:
+            proc.terminate()
+            proc.wait(10)
+        time.sleep(0.05)
+        log.close()
+    rejected = dict(plant.dec.rejected)
+    if fw_node is not None:
+        for k, v in fw_node.dec.rejected.items():
+            rejected[k] = rejected.get(k, 0) + v
+    app_for_summary = app if app is not None else FirmwareApp(img)
+    summary = summarize(scen=scen, plant_node=plant, app=app_for_summary,
+                        outputs=plant.outputs(), log=out / log_name, wall_s=wall,
+                        rejected=rejected)
+    plant_bus.shutdown()
+    if fw_bus is not None:
+        fw_bus.shutdown()
+    return summary, plant
+
+
+def float_comparison(fixed: PlantNode, flt: PlantNode, scen) -> dict:
+    """Max and RMS difference of each fin command and output, fixed-point against float, and
+    relative to the largest command of each output."""
+    a, b = fixed.outputs(), flt.outputs()
+    ca, cb = np.array(fixed.rec.fin_cmd), np.array(flt.rec.fin_cmd)
+    out = {}
+    for ch, name in enumerate(scen.outputs):
+        d = a[name] - b[name]
+        size = max(float(np.abs(scen.values[:, ch]).max()), 1e-9)
+        out[name] = {"max_diff": float(np.abs(d).max()), "rms_diff": float(np.sqrt(np.mean(d**2))),
+                     "max_diff_percent_of_command": float(np.abs(d).max() / size * 100)}
+    for i, fin in enumerate(("stern", "sail", "rudder")):
+        d = ca[:, i] - cb[:, i]
+        out[f"{fin}_command"] = {"max_diff_deg": float(np.degrees(np.abs(d).max())),
+                                 "rms_diff_deg": float(np.degrees(np.sqrt(np.mean(d**2))))}
+    return out
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    out = Path(args.out)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UsageError(f"cannot create {out}: {exc.strerror}") from None
+    vehicle = load_vehicle(args.vehicle)
+    try:
+        scen = load_scenario(args.scenario or DEFAULT_SCENARIO[args.controller])
+        scen = scen.for_controller(args.controller)
+    except ScenarioError as exc:
+        raise UsageError(str(exc)) from None
+    spec = args.can or f"virtual:finhil-{os.getpid()}-{next(_RUNS)}"
+    interface, _ = parse_spec(spec)
+    if args.processes and interface == "virtual":
+        raise UsageError("--processes needs a bus between processes (the virtual bus lives in "
+                         "one process): add --can socketcan:vcan0")
+    img_path = prepare(out, args.controller, args.vehicle, args.design, args.image)
+    summary, plant = simulate(vehicle=vehicle, img_path=img_path, scen=scen, out=out,
+                              spec=spec, realtime=args.realtime, processes=args.processes)
+    if args.float_reference:
+        fspec = f"virtual:finhil-{os.getpid()}-{next(_RUNS)}" if interface == "virtual" else spec
+        _, fplant = simulate(vehicle=vehicle, img_path=img_path, scen=scen, out=out, spec=fspec,
+                             engine="float", log_name="can-float.log")
+        summary["float_reference"] = float_comparison(plant, fplant, scen)
+    summary["vehicle"] = vehicle.name
+    summary["design_point"] = {"speed_kn": plant.master.period_s and
+                               load_image(img_path).raw["design_point"]["speed_mps"] / KNOT}
+    (out / "summary.json").write_text(json.dumps(summary, indent=1, allow_nan=False) + "\n")
+    if args.json:
+        emit_json(summary)
+    else:
+        o = summary["outputs"]
+        lines = [f"{summary['scenario']} with the {summary['controller']} controller: "
+                 f"{summary['sim_s']:g} s simulated in {summary['wall_s']:.2f} s "
+                 f"({summary['realtime_factor']:.0f}x real time)"]
+        for name, m in o.items():
+            lines.append(f"  {name}: integral error {m['integral_error']:+.4g} "
+                         f"(0-100 s {m['integral_error_0_100s']:+.4g}) SI")
+        lines.append(f"  depth excursion {summary['depth_excursion_m']['max_abs']:.2f} m; "
+                     f"fins max " + ", ".join(
+                         f"{f} {v['max_angle_deg']:.2f} deg ({v['max_rate_deg_s']:.2f} deg/s)"
+                         for f, v in summary["fins"].items() if f != "sail"))
+        lines.append(f"  firmware {summary['firmware']['steps']} steps, "
+                     f"{summary['firmware']['deadline_misses']} deadline misses; bus load "
+                     f"{summary['bus']['load_percent']:.1f} %, rejected "
+                     f"{sum(summary['bus']['rejected'].values())}")
+        lines.append(f"wrote {out}/summary.json and {out}/can.log")
+        sys.stdout.write("\n".join(lines) + "\n")
+    return 0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add `finhil run` to the parser."""
+    p = sub.add_parser("run", help="the HIL loop: plant and firmware on CAN, a scenario")
+    p.add_argument("--scenario", metavar="NAME|PATH", default=None,
+                   help="default: appendix-c (psi-zdot) or table-5-1 (r-theta)")
+    p.add_argument("--controller", choices=("psi-zdot", "r-theta"), default="psi-zdot")
+    p.add_argument("--vehicle", metavar="NAME|PATH", default=None)
+    p.add_argument("--realtime", action="store_true", help="pace SYNC by the wall clock")
+    p.add_argument("--can", metavar="SPEC", default=None,
+                   help=f"bus spec (default: a fresh in-process {DEFAULT_SPEC.split(':')[0]} "
+                        "bus)")
+    p.add_argument("--processes", action="store_true",
+                   help="firmware as a separate OS process (needs --can socketcan:...)")
+    p.add_argument("--float-reference", action="store_true",
+                   help="also run the float64 compensator and compare")
+    p.add_argument("--design", metavar="design.json", default=None)
+    p.add_argument("--image", metavar="fw-image.json", default=None)
+    p.add_argument("--out", required=True, metavar="DIR")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_run)
+
+
+__all__ = ["math", "register"]

@@ -1,0 +1,129 @@
+"""Operator command schedules (scenarios/*.toml): piecewise-linear commands in physical units.
+
+A file names its controller and its columns (`t_s` and one per controlled output with its
+unit: `psidot_deg_s`, `zdot_m_s`, `r_deg_s`, `theta_deg`), and lists points; between points the
+command is a ramp, as in the thesis's tables. `commands(t)` returns SI values.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+SCENARIO_DIR = Path(__file__).resolve().parent.parent / "scenarios"
+UNITS = {"psidot_deg_s": ("psidot", math.pi / 180), "zdot_m_s": ("zdot", 1.0),
+         "r_deg_s": ("r", math.pi / 180), "theta_deg": ("theta", math.pi / 180)}
+CONTROLLER_OUTPUTS = {"psi-zdot": ("psidot", "zdot"), "r-theta": ("r", "theta")}
+DEFAULT_SCENARIO = {"psi-zdot": "appendix-c", "r-theta": "table-5-1"}
+
+
+class ScenarioError(ValueError):
+    """A scenario file that cannot be played; the message names the file and the fault."""
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A command schedule: times (s) and SI values per output."""
+
+    name: str
+    path: str
+    controller: str
+    outputs: tuple[str, str]
+    t: np.ndarray
+    values: np.ndarray  # len(t) × 2, SI
+
+    @property
+    def duration_s(self) -> float:
+        return float(self.t[-1])
+
+    def commands(self, t: float) -> tuple[float, float]:
+        """The commanded outputs at time t (SI), ramps between points, held at the ends."""
+        return (float(np.interp(t, self.t, self.values[:, 0])),
+                float(np.interp(t, self.t, self.values[:, 1])))
+
+    def changes(self) -> list[tuple[float, float, int]]:
+        """(ramp start, ramp end, channel) for every command change, for settling times."""
+        out = []
+        for ch in range(2):
+            v = self.values[:, ch]
+            k = 0
+            while k < len(v) - 1:
+                if v[k + 1] != v[k]:
+                    j = k + 1
+                    while j < len(v) - 1 and v[j + 1] != v[j] and np.sign(v[j + 1] - v[j]) == (
+                            np.sign(v[k + 1] - v[k])):
+                        j += 1
+                    out.append((float(self.t[k]), float(self.t[j]), ch))
+                    k = j
+                else:
+                    k += 1
+        return sorted(out)
+
+    def for_controller(self, controller: str) -> Scenario:
+        """The schedule for another controller, as the thesis compared them: the same
+        bearing-rate command as r, and zero depth rate as zero pitch."""
+        if controller == self.controller:
+            return self
+        if self.controller == "psi-zdot" and controller == "r-theta":
+            if np.any(self.values[:, 1] != 0):
+                raise ScenarioError(f"{self.path}: commands a depth rate, which has no r-theta "
+                                    "equivalent; choose a scenario written for r-theta")
+            return Scenario(self.name, self.path, controller, ("r", "theta"), self.t,
+                            np.column_stack([self.values[:, 0], np.zeros(len(self.t))]))
+        raise ScenarioError(f"{self.path}: written for {self.controller}, cannot be played by "
+                            f"the {controller} controller")
+
+
+def resolve(name_or_path: str) -> Path:
+    p = Path(name_or_path)
+    if p.suffix == ".toml" or "/" in name_or_path:
+        if not p.is_file():
+            raise ScenarioError(f"scenario file {name_or_path!r} does not exist")
+        return p
+    c = SCENARIO_DIR / f"{name_or_path}.toml"
+    if not c.is_file():
+        known = ", ".join(sorted(f.stem for f in SCENARIO_DIR.glob("*.toml")))
+        raise ScenarioError(f"unknown scenario {name_or_path!r} (shipped: {known})")
+    return c
+
+
+def load(name_or_path: str) -> Scenario:
+    """Read and validate a scenario."""
+    path = resolve(name_or_path)
+    try:
+        data = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{path}: not valid TOML: {exc}") from None
+    unknown = set(data) - {"name", "controller", "source", "columns", "points", "description"}
+    if unknown:
+        raise ScenarioError(f"{path}: unknown key(s) {', '.join(sorted(unknown))}")
+    ctl = data.get("controller")
+    if ctl not in CONTROLLER_OUTPUTS:
+        raise ScenarioError(f"{path}: controller must be one of {', '.join(CONTROLLER_OUTPUTS)}")
+    cols = data.get("columns")
+    if not isinstance(cols, list) or len(cols) != 3 or cols[0] != "t_s" or any(
+            c not in UNITS for c in cols[1:]):
+        raise ScenarioError(f"{path}: columns must be ['t_s', <output>_<unit>, <output>_<unit>]"
+                            f" with units from {', '.join(UNITS)}")
+    outs = tuple(UNITS[c][0] for c in cols[1:])
+    if outs != CONTROLLER_OUTPUTS[ctl]:
+        raise ScenarioError(f"{path}: the {ctl} controller commands {CONTROLLER_OUTPUTS[ctl]}, "
+                            f"the columns give {outs}")
+    pts = data.get("points")
+    if not isinstance(pts, list) or len(pts) < 2:
+        raise ScenarioError(f"{path}: points must list at least two [t, a, b] rows")
+    try:
+        arr = np.array(pts, dtype=float)
+    except (ValueError, TypeError):
+        raise ScenarioError(f"{path}: every point must be three numbers") from None
+    if arr.ndim != 2 or arr.shape[1] != 3 or not np.all(np.isfinite(arr)):
+        raise ScenarioError(f"{path}: every point must be three finite numbers")
+    if arr[0, 0] != 0 or np.any(np.diff(arr[:, 0]) <= 0):
+        raise ScenarioError(f"{path}: times must start at 0 and increase")
+    scale = np.array([UNITS[c][1] for c in cols[1:]])
+    return Scenario(str(data.get("name", path.stem)), str(path), ctl, outs, arr[:, 0],
+                    arr[:, 1:] * scale)
