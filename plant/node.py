@@ -117,7 +117,7 @@ class PlantNode:
         for fr in answers:
             if fr.name == "FIN_CMD":
                 answered = True
-                for i, f in enumerate(FINS):
+                for f in FINS:
                     self.servos[f].command_received(fr.signals[f.capitalize()])
             elif fr.name == "FW_STATUS":
                 self.fw_state = fr.raw["State"]
