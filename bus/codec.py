@@ -104,6 +104,7 @@ class Layout:
     dlc: int
     extended: bool
     signals: tuple[tuple, ...]
+    allowed: tuple[tuple[str, int, int], ...]  # raw bounds equivalent to [phys min, phys max]
     crc: str | None
     counter: str | None
     counter_bits: int
@@ -121,8 +122,17 @@ def compile_layout(m: Message) -> Layout:
                      lo, hi, s.minimum, s.maximum))
     crc, ctr = _e2e_signals(m)
     bits = m.get_signal_by_name(ctr).length if ctr else 0
-    return Layout(m.name, m.frame_id, m.length, m.is_extended_frame, tuple(sigs), crc, ctr,
-                  bits, _max_delta(m, 1))
+    allowed = []
+    for name, _st, _ln, _sg, scale, offset, lo, hi, plo, phi in sigs:
+        # 1e-9 relative: the DBC's decimal limits are the raw limits times the scale, rounded
+        alo = lo if plo is None else max(lo, math.ceil((plo - offset) / scale * (
+            1 + math.copysign(1e-9, -plo)) - 1e-9))
+        ahi = hi if phi is None else min(hi, math.floor((phi - offset) / scale * (
+            1 + math.copysign(1e-9, phi)) + 1e-9))
+        if (alo, ahi) != (lo, hi):
+            allowed.append((name, alo, ahi))
+    return Layout(m.name, m.frame_id, m.length, m.is_extended_frame, tuple(sigs),
+                  tuple(allowed), crc, ctr, bits, _max_delta(m, 1))
 
 
 @cache
@@ -182,41 +192,41 @@ class Encoder:
         lay = self._layouts.get(name)
         if lay is None:
             raise CodecError(f"no message {name!r} in the CAN database")
-        data: dict[str, int] = {}
-        for sname, _st, _ln, _sg, scale, offset, rlo, rhi, plo, phi in lay.signals:
-            if sname == lay.crc:
-                data[sname] = 0
+        word = 0
+        crc_name, ctr_name = lay.crc, lay.counter
+        for sname, start, length, _sg, scale, offset, rlo, rhi, plo, phi in lay.signals:
+            if sname == crc_name:
                 continue
-            if sname not in values:
-                if sname == lay.counter:
-                    nxt = (self._counters.get(lay.frame_id, -1) + 1) % (1 << lay.counter_bits)
-                    self._counters[lay.frame_id] = nxt
-                    data[sname] = nxt
-                    continue
-                raise CodecError(f"{name}: no value for signal {sname}")
-            v = values[sname]
-            if raw:
+            v = values.get(sname)
+            if v is None:
+                if sname != ctr_name:
+                    raise CodecError(f"{name}: no value for signal {sname}")
+                iv = (self._counters.get(lay.frame_id, -1) + 1) % (1 << lay.counter_bits)
+            elif raw:
                 iv = int(v)
-                if not rlo <= iv <= rhi:
+                if iv < rlo or iv > rhi:
                     if not clamp:
                         raise CodecError(f"{name}.{sname} raw {v} outside {rlo}..{rhi}")
-                    iv = min(max(iv, rlo), rhi)
+                    iv = rlo if iv < rlo else rhi
                     self.clamped[f"{name}.{sname}"] += 1
             else:
-                if not math.isfinite(v):
+                if v != v or v in (math.inf, -math.inf):
                     raise CodecError(f"{name}.{sname} is {v}: non-finite values never go on "
                                      "the wire")
-                if plo is not None and phi is not None and not plo <= v <= phi:
+                if plo is not None and (v < plo or v > phi):
                     if not clamp:
                         raise CodecError(f"{name}.{sname} = {v} outside [{plo}, {phi}]")
-                    v = min(max(v, plo), phi)
+                    v = plo if v < plo else phi
                     self.clamped[f"{name}.{sname}"] += 1
                 iv = round((v - offset) / scale)
-                iv = min(max(iv, rlo), rhi)  # rounding at the edge of the range
-            data[sname] = iv
-            if sname == lay.counter:
+                if iv < rlo:  # rounding at the edge of the range
+                    iv = rlo
+                elif iv > rhi:
+                    iv = rhi
+            if sname == ctr_name:
                 self._counters[lay.frame_id] = iv
-        payload = bytearray(pack(lay, data))
+            word |= (iv & ((1 << length) - 1)) << start
+        payload = bytearray(word.to_bytes(lay.dlc, "little"))
         if lay.crc is not None:
             payload[0] = e2e_crc(lay.frame_id, payload)
         return can.Message(arbitration_id=lay.frame_id, data=bytes(payload),
@@ -232,9 +242,11 @@ def _raw_limits(s) -> tuple[int, int]:
 class Decoder:
     """Checks and decodes received frames; counts every rejection by reason."""
 
-    def __init__(self, db: Database | None = None, accept: set[str] | None = None) -> None:
+    def __init__(self, db: Database | None = None, accept: set[str] | None = None,
+                 physical: bool = True) -> None:
         self.db = db or database()
         self.accept = accept  # None: every known frame; else the names this node reads
+        self.physical = physical  # False: raw counts only (the firmware: no float at all)
         self.rejected: Counter[str] = Counter({r: 0 for r in REASONS})
         self.accepted: Counter[str] = Counter()
         self.ignored = 0
@@ -285,13 +297,12 @@ class Decoder:
                 if delta > lay.max_delta:
                     self.rejected["counter_skipped"] += 1
                     return None
-        phys = {}
-        for name, _st, _ln, _sg, scale, offset, _rlo, _rhi, plo, phi in lay.signals:
-            v = raw[name] * scale + offset
-            if (plo is not None and v < plo - 1e-9 * max(1.0, abs(plo))) or (
-                    phi is not None and v > phi + 1e-9 * max(1.0, abs(phi))):
+        for name, lo, hi in lay.allowed:  # [min, max] of the DBC as raw bounds
+            if not lo <= raw[name] <= hi:
                 self.rejected["out_of_range"] += 1
                 return None
-            phys[name] = v
         self.accepted[lay.name] += 1
-        return Frame(lay.name, lay.frame_id, phys, raw, float(msg.timestamp))
+        phys = ({name: raw[name] * scale + offset
+                 for name, _st, _ln, _sg, scale, offset, *_ in lay.signals}
+                if self.physical else {})
+        return Frame(lay.name, lay.frame_id, phys, raw, msg.timestamp)

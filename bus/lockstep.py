@@ -36,7 +36,7 @@ class TimeMaster:
     def __init__(self, bus: can.BusABC, encoder: Encoder, decoder: Decoder, *,
                  answer: str = "FIN_CMD", realtime: bool = False, period_s: float = 0.1,
                  timeout_s: float = 2.0, deadline_s: float | None = None,
-                 keep_latencies: bool = False, after_sync=None) -> None:
+                 keep_latencies: bool = False, after_sync=None, tap=None) -> None:
         self.bus, self.encoder, self.decoder = bus, encoder, decoder
         self.answer = answer
         self.realtime = realtime
@@ -46,6 +46,9 @@ class TimeMaster:
         self.stats = MasterStats()
         self.keep_latencies = keep_latencies
         self.after_sync = after_sync  # in one process: run the other nodes (cooperative)
+        # every frame sent or received goes to tap(msg, sent: bool): the master sees all the
+        # traffic of a period, so the run's log is written here, in bus order
+        self.tap = tap
         self._t0: float | None = None
         answer_msg = decoder.db.get_message_by_name(answer)
         self._tick_bits = answer_msg.get_signal_by_name("Tick").length
@@ -59,9 +62,14 @@ class TimeMaster:
             wait = self._t0 + tick * self.period_s - time.perf_counter()
             if wait > 0:
                 time.sleep(wait)
+        sync = self.encoder.encode("SYNC", {"Tick": tick & 0xFFFFFFFF})
         for f in frames:
             self.bus.send(f)
-        self.bus.send(self.encoder.encode("SYNC", {"Tick": tick & 0xFFFFFFFF}))
+        self.bus.send(sync)
+        if self.tap is not None:
+            for f in frames:
+                self.tap(f, True)
+            self.tap(sync, True)
         sent = time.perf_counter()
         if self.after_sync is not None:
             self.after_sync()
@@ -77,6 +85,8 @@ class TimeMaster:
             msg = self.bus.recv(timeout=left)
             if msg is None:
                 continue
+            if self.tap is not None:
+                self.tap(msg, False)
             fr = self.decoder.decode(msg)
             if fr is None:
                 continue

@@ -33,7 +33,7 @@ class FirmwareNode:
         self.app = app
         self.bus = bus
         self.enc = Encoder()
-        self.dec = Decoder(accept=READS)
+        self.dec = Decoder(accept=READS, physical=False)  # raw counts: integer firmware
         self.rate_hz = rate_hz
         self.command_source = command_source  # callable(tick) → (counts, counts) | None
         self.tick = 0

@@ -52,7 +52,7 @@ class PlantNode:
                  sensors_enabled: bool = False, sensor_seed: int | None = None,
                  servo_timeout_s: float = 0.5, servo_hold_s: float = 2.0,
                  servo_behaviour: str = "hold-then-trim", record: bool = True,
-                 keep_latencies: bool = False) -> None:
+                 keep_latencies: bool = False, log=None) -> None:
         self.vehicle = vehicle
         self.plant = Plant(vehicle)
         self.bus = bus
@@ -61,7 +61,9 @@ class PlantNode:
         self.dec = Decoder(accept=READS)
         self.master = TimeMaster(bus, self.enc, self.dec, realtime=realtime, period_s=period_s,
                                  timeout_s=timeout_s, keep_latencies=keep_latencies,
-                                 after_sync=pump)
+                                 after_sync=pump, tap=self._log if log is not None else None)
+        self.log = log  # a python-can writer (candump format); timestamps: simulated time
+        self.realtime = realtime
         self.x = [float(v) for v in trim.state]
         self.controls = [float(v) for v in trim.controls]
         self.servos = {f: FinServo(vehicle.fins[f], self.controls[i], self.controls[i],
@@ -73,6 +75,13 @@ class PlantNode:
         self.rec = Record() if record else None
         lay = layouts()["FIN_CMD"]
         self._cmd_scale = {name: sc for name, _s, _l, _g, sc, *_ in lay.signals}
+
+    def _log(self, msg: can.Message, sent: bool) -> None:
+        if not self.realtime:
+            msg = can.Message(timestamp=self.tick * self.period_s, arbitration_id=(
+                msg.arbitration_id), data=msg.data, is_extended_id=msg.is_extended_id,
+                is_rx=not sent, channel=msg.channel)
+        self.log.on_message_received(msg)
 
     def frames(self) -> list[can.Message]:
         """This period's frames, before SYNC."""

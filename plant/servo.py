@@ -4,9 +4,9 @@ rate limits 6 and 7 °/s; all from the vehicle file).
 
     δ̈ = ωn² (δc − δ) − 2 ζ ωn δ̇,  |δ̇| ≤ rate limit,  |δ| ≤ deflection limit
 
-integrated by semi-implicit Euler on sub-steps of one hundredth of a 0.1 s period (ωn·h ≈ 0.014:
-the discretization error is far below the position sensor's LSB). At the deflection limit the
-rate toward the limit is zeroed.
+integrated by semi-implicit Euler on sub-steps of a twentieth of a 0.1 s period (ωn·h ≈ 0.07;
+the step response's error against the exact solution is below 0.5 % of the step — tested). At
+the deflection limit the rate toward the limit is zeroed.
 """
 
 from __future__ import annotations
@@ -52,7 +52,7 @@ class FinServo:
         self.command = min(max(angle, -lim), lim)
         self.since_command = 0.0
 
-    def advance(self, dt: float, substeps: int = 100) -> float:
+    def advance(self, dt: float, substeps: int = 20) -> float:
         """Move for dt seconds; returns the mean angle over the interval (for the plant)."""
         self.since_command += dt
         timed_out = self.since_command > self.timeout_s

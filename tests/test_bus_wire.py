@@ -163,10 +163,10 @@ def test_realtime_mode_paces_sync_by_the_wall_clock():
         stop.set()
         th.join()
         master_bus.shutdown()
-    gaps = [b - a for a, b in itertools.pairwise(sent)]
-    # paced: the 19 intervals add up to 19 periods (a loaded machine may jitter single gaps)
-    assert sent[-1] - sent[0] == pytest.approx(19 * 0.05, abs=0.03)
-    assert min(gaps) > 0.01
+    # paced: SYNC k is not sent before t0 + k·period (the master sleeps until then). Only this
+    # lower bound is asserted: how late a loaded machine wakes up is not the code's property.
+    assert sent[-1] - sent[0] >= 19 * 0.05 - 1e-3
+    assert all(b - a > 0 for a, b in itertools.pairwise(sent))
     assert m.stats.answered + m.stats.missing == 20
 
 

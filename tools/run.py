@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bus.transport import DEFAULT_SPEC, TrafficLog, open_bus, parse_spec
+from bus.transport import DEFAULT_SPEC, open_bus, parse_spec
 from firmware_sim.app import FirmwareApp, Params
 from firmware_sim.image import load as load_image
 from firmware_sim.node import FirmwareNode
@@ -70,10 +70,14 @@ def command_counts(img, scen):
     (the edge where floats become the firmware's integers), and arming at the first SYNC."""
     lsb = [o["lsb"] for o in img.raw["io"]["outputs"]]
     period = img.period_us / 1e6
+    n = round(scen.duration_s / period) + 1
+    t = np.arange(n) * period
+    a = np.rint(np.interp(t, scen.t, scen.values[:, 0]) / lsb[0]).astype(int).tolist()
+    b = np.rint(np.interp(t, scen.t, scen.values[:, 1]) / lsb[1]).astype(int).tolist()
 
     def source(tick: int):
-        a, b = scen.commands(tick * period)
-        return round(a / lsb[0]), round(b / lsb[1])
+        k = min(tick, n - 1)
+        return a[k], b[k]
     return source
 
 
@@ -86,7 +90,9 @@ def simulate(*, vehicle, img_path: Path, scen, out: Path, spec: str, realtime: b
     plant_trim = trim_mod.at(__import__("plant.dynamics", fromlist=["Plant"]).Plant(vehicle),
                              dp["speed_mps"], dp["trim_fins_rad"]["rudder_rad"])
     n = round(scen.duration_s * img.rate_hz)
-    log = TrafficLog(spec, out / log_name)
+    import can
+
+    log = can.Logger(str(out / log_name))  # candump format, written by the time master
     proc = None
     fw_node = None
     try:
@@ -109,7 +115,7 @@ def simulate(*, vehicle, img_path: Path, scen, out: Path, spec: str, realtime: b
         pump = fw_node.service if (fw_node is not None and not realtime) else None
         plant = PlantNode(vehicle, plant_bus, plant_trim, realtime=realtime, pump=pump,
                           timeout_s=5.0 if processes else 1.0, sensors_enabled=sensors,
-                          sensor_seed=seed)
+                          sensor_seed=seed, log=log)
         stop = threading.Event()
         th = None
         if fw_node is not None and realtime:
@@ -126,8 +132,7 @@ def simulate(*, vehicle, img_path: Path, scen, out: Path, spec: str, realtime: b
         if proc is not None:
             proc.terminate()
             proc.wait(10)
-        time.sleep(0.05)
-        log.close()
+        log.stop()
     rejected = dict(plant.dec.rejected)
     if fw_node is not None:
         for k, v in fw_node.dec.rejected.items():

@@ -98,7 +98,8 @@ def summarize(*, scen: Scenario, plant_node, app, outputs: dict, log: Path, wall
     rec = plant_node.rec
     t = np.array(rec.t)
     dt = plant_node.period_s
-    cmds = np.array([scen.commands(x) for x in t])
+    cmds = np.column_stack([np.interp(t, scen.t, scen.values[:, 0]),
+                            np.interp(t, scen.t, scen.values[:, 1])])
     per_output = {}
     for ch, name in enumerate(scen.outputs):
         per_output[name] = output_metrics(t, outputs[name], cmds[:, ch], scen, ch, name)
