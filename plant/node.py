@@ -11,6 +11,7 @@ their last command until their own command timeout.
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass, field
 
 import can
@@ -52,7 +53,7 @@ class PlantNode:
                  sensors_enabled: bool = False, sensor_seed: int | None = None,
                  servo_timeout_s: float = 0.5, servo_hold_s: float = 2.0,
                  servo_behaviour: str = "hold-then-trim", record: bool = True,
-                 keep_latencies: bool = False, log=None) -> None:
+                 keep_latencies: bool = False, log=None, log_channel: str = "vcan0") -> None:
         self.vehicle = vehicle
         self.plant = Plant(vehicle)
         self.bus = bus
@@ -64,6 +65,7 @@ class PlantNode:
                                  after_sync=pump, tap=self._log if log is not None else None)
         self.log = log  # a python-can writer (candump format); timestamps: simulated time
         self.realtime = realtime
+        self.log_channel = log_channel
         self.x = [float(v) for v in trim.state]
         self.controls = [float(v) for v in trim.controls]
         self.servos = {f: FinServo(vehicle.fins[f], self.controls[i], self.controls[i],
@@ -77,11 +79,13 @@ class PlantNode:
         self._cmd_scale = {name: sc for name, _s, _l, _g, sc, *_ in lay.signals}
 
     def _log(self, msg: can.Message, sent: bool) -> None:
-        if not self.realtime:
-            msg = can.Message(timestamp=self.tick * self.period_s, arbitration_id=(
-                msg.arbitration_id), data=msg.data, is_extended_id=msg.is_extended_id,
-                is_rx=not sent, channel=msg.channel)
-        self.log.on_message_received(msg)
+        """Log a frame: in lockstep with the simulated time as its timestamp, so two runs of the
+        same scenario write the same log; on one fixed channel name (`log_channel`)."""
+        ts = msg.timestamp if self.realtime and not sent else (
+            self.tick * self.period_s if not self.realtime else time.time())
+        self.log.on_message_received(can.Message(
+            timestamp=ts, arbitration_id=msg.arbitration_id, data=msg.data,
+            is_extended_id=msg.is_extended_id, is_rx=not sent, channel=self.log_channel))
 
     def frames(self) -> list[can.Message]:
         """This period's frames, before SYNC."""

@@ -115,7 +115,9 @@ def simulate(*, vehicle, img_path: Path, scen, out: Path, spec: str, realtime: b
         pump = fw_node.service if (fw_node is not None and not realtime) else None
         plant = PlantNode(vehicle, plant_bus, plant_trim, realtime=realtime, pump=pump,
                           timeout_s=5.0 if processes else 1.0, sensors_enabled=sensors,
-                          sensor_seed=seed, log=log)
+                          sensor_seed=seed, log=log,
+                          log_channel=spec.split(":", 1)[1] if not spec.startswith("virtual")
+                          else "vcan0")
         stop = threading.Event()
         th = None
         if fw_node is not None and realtime:
