@@ -132,6 +132,14 @@ class FirmwareApp:
         self._set(State.ACTIVE, tick, "armed" if self.state == State.STANDBY else "re-armed")
         return True
 
+    def sync_lost(self) -> None:
+        """No SYNC for the node's watchdog time (the time master is gone): FAILSAFE, fins at the
+        last good command (the servos time out on their own without FIN_CMD)."""
+        self.faults |= 1 << Fault.SENSOR_STALE
+        if self.state == State.ACTIVE:
+            self._set(State.FAILSAFE, self._tick, "SYNC lost: the time master is silent")
+            self._hold_left = self.params.failsafe_hold
+
     def disarm(self, tick: int) -> bool:
         """ACTIVE → STANDBY (fins back to trim, compensator held)."""
         if self.state in (State.ACTIVE, State.FAILSAFE):

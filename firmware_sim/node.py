@@ -70,12 +70,25 @@ class FirmwareNode:
                 return
             self.handle(msg)
 
-    def run(self, stop=lambda: False) -> None:
-        """Loop until `stop()` (a separate OS process)."""
+    def run(self, stop=lambda: False, watchdog_s: float = 1.0) -> None:
+        """Loop until `stop()` (its own thread or OS process). Without SYNC for `watchdog_s` of
+        wall time the application goes to FAILSAFE and the node keeps reporting FW_STATUS and its
+        heartbeat once per watchdog period."""
+        import time
+
+        last = time.monotonic()
+        reported = last
         while not stop():
-            msg = self.bus.recv(timeout=0.2)
-            if msg is not None:
-                self.handle(msg)
+            msg = self.bus.recv(timeout=0.1)
+            now = time.monotonic()
+            if msg is not None and self.handle(msg):
+                last = reported = now
+            elif now - last > watchdog_s and now - reported > watchdog_s:
+                self.app.sync_lost()
+                self.bus.send(self.enc.encode("FW_STATUS", self.app.status_raw(), raw=True))
+                self.bus.send(self.enc.encode("HB_FIRMWARE", {"NmtState": NMT[self.app.state]},
+                                              raw=True))
+                reported = now
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -83,6 +96,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--image", required=True)
     ap.add_argument("--can", default="socketcan:vcan0")
     ap.add_argument("--arm", action="store_true", help="arm at the first SYNC")
+    ap.add_argument("--scenario", default=None, help="play this scenario's commands (until the "
+                    "MAVLink operator link replaces it)")
+    ap.add_argument("--controller", default=None)
     args = ap.parse_args(argv)
     try:
         img = load(args.image)
@@ -98,15 +114,21 @@ def main(argv: list[str] | None = None) -> int:
     stopping = []
     signal.signal(signal.SIGTERM, lambda *_: stopping.append(1))
     node = FirmwareNode(app, bus, img.rate_hz if img else 10)
-    if args.arm:
-        armed = []
+    play = None
+    if args.scenario and img is not None:
+        from tools.run import command_counts
+        from tools.scenario import load as load_scenario
 
-        def src(tick):
-            if not armed:
-                app.arm(tick)
-                armed.append(1)
-            return None
-        node.command_source = src
+        scen = load_scenario(args.scenario)
+        play = command_counts(img, scen.for_controller(args.controller or scen.controller))
+    armed = []
+
+    def src(tick):
+        if args.arm and not armed:
+            app.arm(tick)
+            armed.append(1)
+        return play(tick) if play is not None else None
+    node.command_source = src
     try:
         node.run(stop=lambda: bool(stopping))
     except KeyboardInterrupt:
