@@ -859,14 +859,15 @@ def _run_vm(
         rc = 124 if timed_out else 125
         if not timed_out and proc.returncode != 0:
             console_text += f"\n[harness] qemu exited {proc.returncode} without an exit code\n"
-    if rc == 124 or rc == 137:
-        timed_out = True
     start, end = _uptime(ctl / "start_uptime"), _uptime(ctl / "end_uptime")
+    command_s = (end - start) if start is not None and end is not None else None
+    # timeout(1) exits 124, or 137 when the command ignored SIGTERM and got SIGKILL 5 s later.
+    if rc == 124 or (rc == 137 and command_s is not None and command_s >= timeout_s):
+        timed_out = True
     return Result(
         returncode=rc, stdout=_read_text(ctl / "stdout"), stderr=_read_text(ctl / "stderr"),
         duration_s=duration, where="vm", workdir=workdir, timed_out=timed_out,
-        command_s=(end - start) if start is not None and end is not None else None,
-        boot_s=start, console=console_text,
+        command_s=command_s, boot_s=start, console=console_text,
     )
 
 
