@@ -12,6 +12,7 @@ from plant.trim import TrimError
 from plant.vehicle import VehicleError
 from tools import (
     calibrate,
+    compare,
     design_command,
     firmware_command,
     plant_commands,
@@ -41,6 +42,7 @@ def build_parser() -> argparse.ArgumentParser:
     firmware_command.register(sub)
     vcan_command.register(sub)
     run.register(sub)
+    compare.register(sub)
     return parser
 
 

@@ -1,0 +1,205 @@
+"""`finhil compare`: the thesis's Chapter 5 comparison of the two controllers.
+
+Both controllers fly their scenarios (ψ̇–ż: appendix-c; r–θ: table-5-1; both: nominal-small and
+turn-2dps, the r–θ controller commanded zero pitch where ψ̇–ż is commanded zero depth rate), and
+a sweep of commanded bearing rates (Figs 5-6/5-7): a 5 s ramp from the design point to the
+command, held with zero depth rate (zero pitch), 100 s; the integral yaw-rate error
+∫(ψ̇_c − ψ̇) dt (eq. 5-1, true heading rate for both) and the depth excursion after 100 s (which
+for a zero depth-rate command is the depth-rate integral error). The report answers which
+controller holds depth better in a turn, by how much, and where each degrades.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from plant.vehicle import load as load_vehicle
+from tools.errors import UsageError
+from tools.run import prepare, simulate
+from tools.scenario import Scenario
+from tools.scenario import load as load_scenario
+
+SWEEP_DEG_S = (-3.0, -2.5, -2.0, -1.5, -1.0, -0.5, 0.0, 0.5, 1.0)
+MATCHING = {"psi-zdot": ("appendix-c", "nominal-small", "turn-2dps"),
+            "r-theta": ("table-5-1", "nominal-small", "turn-2dps")}
+SWEEP_S = 100.0
+DEGRADED_M = 10.0  # |depth excursion| after 100 s an operator would not accept in a turn
+
+
+def sweep_scenario(psidot_deg_s: float, controller: str, start_deg_s: float) -> Scenario:
+    """Ramp over 5 s from the design point's bearing rate to the command, then hold 100 s."""
+    t = np.array([0.0, 5.0, SWEEP_S])
+    a = np.radians([start_deg_s, psidot_deg_s, psidot_deg_s])
+    outs = ("psidot", "zdot") if controller == "psi-zdot" else ("r", "theta")
+    return Scenario(f"sweep {psidot_deg_s:+.1f} deg/s", "<sweep>", controller, outs, t,
+                    np.column_stack([a, np.zeros(3)]))
+
+
+def run_all(out: Path, vehicle_name: str | None, sweep=SWEEP_DEG_S) -> dict:
+    vehicle = load_vehicle(vehicle_name)
+    images = {c: prepare(out / c, c, vehicle_name, None, None) for c in MATCHING}
+    res: dict = {"scenarios": {}, "sweep": {c: [] for c in MATCHING}}
+    n = 0
+    for ctl, names in MATCHING.items():
+        for name in names:
+            scen = load_scenario(name).for_controller(ctl)
+            d = out / ctl / name
+            d.mkdir(parents=True, exist_ok=True)
+            s, _ = simulate(vehicle=vehicle, img_path=images[ctl], scen=scen, out=d,
+                            spec=f"virtual:compare-{os.getpid()}-{n}")
+            n += 1
+            (d / "summary.json").write_text(json.dumps(s, indent=1) + "\n")
+            res["scenarios"].setdefault(name, {})[ctl] = {
+                "depth_excursion_m": s["depth_excursion_m"],
+                "outputs": {k: {kk: v[kk] for kk in ("integral_error", "integral_error_0_100s",
+                                                     "max_abs_error_after_settling")}
+                            for k, v in s["outputs"].items()},
+                "max_fin_deg": {f: v["max_angle_deg"] for f, v in s["fins"].items()},
+                "max_fin_rate_deg_s": {f: v["max_rate_deg_s"] for f, v in s["fins"].items()},
+            }
+    start = None
+    for ctl in MATCHING:
+        for cmd in sweep:
+            if start is None:
+                from firmware_sim.image import load as load_image
+
+                start = math.degrees(load_image(images[ctl]).raw["design_point"]
+                                     ["trim_outputs"].get("psidot", -0.0183))
+            scen = sweep_scenario(cmd, ctl, start)
+            d = out / ctl / f"sweep{cmd:+.1f}"
+            d.mkdir(parents=True, exist_ok=True)
+            s, plant = simulate(vehicle=vehicle, img_path=images[ctl], scen=scen, out=d,
+                                spec=f"virtual:compare-{os.getpid()}-{n}")
+            n += 1
+            y = plant.outputs()
+            t = np.array(plant.rec.t)
+            c = np.interp(t, scen.t, scen.values[:, 0])
+            yaw_int = float(np.degrees(np.sum(c - y["psidot"]) * plant.period_s))
+            depth = float(y["depth"][-1] - y["depth"][0])
+            res["sweep"][ctl].append({"psidot_cmd_deg_s": cmd, "integral_yaw_error_deg": yaw_int,
+                                      "depth_excursion_m": depth,
+                                      "max_stern_deg": s["fins"]["stern"]["max_angle_deg"],
+                                      "max_rudder_deg": s["fins"]["rudder"]["max_angle_deg"],
+                                      "failsafe_events": len(s["firmware"]["failsafe_events"])})
+    res["verdict"] = verdict(res)
+    return res
+
+
+def verdict(res: dict) -> dict:
+    """Which controller holds depth better in a turn, by how much, and where each degrades."""
+    pz = {r["psidot_cmd_deg_s"]: abs(r["depth_excursion_m"]) for r in res["sweep"]["psi-zdot"]}
+    rt = {r["psidot_cmd_deg_s"]: abs(r["depth_excursion_m"]) for r in res["sweep"]["r-theta"]}
+    common = sorted(set(pz) & set(rt))
+    better = [c for c in common if pz[c] < rt[c]]
+    ratio = {c: (rt[c] / pz[c] if pz[c] > 0 else math.inf) for c in common}
+
+    def degrades(d: dict) -> list[float]:
+        return [c for c in common if d[c] > DEGRADED_M]
+
+    turn = -2.0 if -2.0 in common else common[0]
+    return {
+        "depth_better_by_psi_zdot_at_deg_s": better,
+        "depth_excursion_ratio_r_theta_over_psi_zdot": ratio,
+        "at_2_deg_s_turn": {"psi-zdot_m": pz.get(turn), "r-theta_m": rt.get(turn)},
+        "degrades_psi_zdot_deg_s": degrades(pz),
+        "degrades_r_theta_deg_s": degrades(rt),
+        "mean_abs_depth_excursion_m": {"psi-zdot": float(np.mean([pz[c] for c in common])),
+                                       "r-theta": float(np.mean([rt[c] for c in common]))},
+    }
+
+
+def plot(res: dict, out: Path) -> list[str]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(1, 2, figsize=(11, 4.2))
+    for ctl, style in (("psi-zdot", "o-"), ("r-theta", "s--")):
+        rows = res["sweep"][ctl]
+        x = [r["psidot_cmd_deg_s"] for r in rows]
+        ax[0].plot(x, [r["integral_yaw_error_deg"] for r in rows], style, label=ctl)
+        ax[1].plot(x, [r["depth_excursion_m"] for r in rows], style, label=ctl)
+    ax[0].set_title("Integral yaw-rate error after 100 s (Fig 5-6)", fontsize=9)
+    ax[0].set_ylabel("∫(ψ̇c − ψ̇) dt (deg)")
+    ax[1].set_title("Depth excursion after 100 s (Fig 5-7)", fontsize=9)
+    ax[1].set_ylabel("z(100 s) − z(0) (m, + down)")
+    for a in ax:
+        a.set_xlabel("commanded bearing rate ψ̇c (deg/s)")
+        a.grid(True, lw=0.3)
+        a.legend(fontsize=8)
+    fig.subplots_adjust(left=0.08, right=0.98, bottom=0.13, top=0.9, wspace=0.3)
+    fig.savefig(out / "compare_sweep.png", dpi=80)
+    plt.close(fig)
+    return ["compare_sweep.png"]
+
+
+def markdown(res: dict, images: list[str]) -> str:
+    v = res["verdict"]
+    lines = ["# ψ̇–ż against r–θ (thesis Chapter 5)", "",
+             "## Sweep of commanded bearing rate (100 s, zero depth rate / zero pitch)", "",
+             "| ψ̇c (°/s) | ψ̇–ż ∫yaw err (°) | r–θ ∫yaw err (°) | ψ̇–ż depth (m) | "
+             "r–θ depth (m) |", "|---|---|---|---|---|"]
+    for a, b in zip(res["sweep"]["psi-zdot"], res["sweep"]["r-theta"], strict=True):
+        lines.append(f"| {a['psidot_cmd_deg_s']:+.1f} | {a['integral_yaw_error_deg']:+.2f} | "
+                     f"{b['integral_yaw_error_deg']:+.2f} | {a['depth_excursion_m']:+.2f} | "
+                     f"{b['depth_excursion_m']:+.2f} |")
+    t = v["at_2_deg_s_turn"]
+    lines += ["", "## Answer", "",
+              f"- Depth in a turn: ψ̇–ż holds depth better at "
+              f"{len(v['depth_better_by_psi_zdot_at_deg_s'])} of {len(res['sweep']['psi-zdot'])}"
+              f" commanded rates; mean |depth excursion| after 100 s "
+              f"{v['mean_abs_depth_excursion_m']['psi-zdot']:.2f} m (ψ̇–ż) against "
+              f"{v['mean_abs_depth_excursion_m']['r-theta']:.2f} m (r–θ).",
+              f"- In the 2 °/s turn: {t['psi-zdot_m']:.2f} m (ψ̇–ż) against {t['r-theta_m']:.2f}"
+              " m (r–θ).",
+              f"- Degradation (|depth excursion| after 100 s above {DEGRADED_M:g} m): ψ̇–ż at "
+              f"{v['degrades_psi_zdot_deg_s'] or 'none'} °/s, r–θ at "
+              f"{v['degrades_r_theta_deg_s'] or 'none'} °/s.", "",
+              "## Scenarios", "", "| scenario | controller | depth excursion max (m) | "
+              "integral errors (SI) | max stern / rudder (°) |", "|---|---|---|---|---|"]
+    for name, per in res["scenarios"].items():
+        for ctl, s in per.items():
+            ie = ", ".join(f"{k} {o['integral_error']:+.4g}" for k, o in s["outputs"].items())
+            lines.append(f"| {name} | {ctl} | {s['depth_excursion_m']['max_abs']:.2f} | {ie} | "
+                         f"{s['max_fin_deg']['stern']:.2f} / {s['max_fin_deg']['rudder']:.2f} |")
+    lines += ["", *[f"![{i}]({i})" for i in images]]
+    return "\n".join(lines) + "\n"
+
+
+def cmd_compare(args: argparse.Namespace) -> int:
+    out = Path(args.out)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UsageError(f"cannot create {out}: {exc.strerror}") from None
+    sweep = SWEEP_DEG_S
+    if args.sweep:
+        try:
+            sweep = tuple(float(x) for x in args.sweep.split(","))
+        except ValueError:
+            raise UsageError(f"--sweep must be comma-separated deg/s values, got "
+                             f"{args.sweep!r}") from None
+    res = run_all(out, args.vehicle, sweep)
+    imgs = plot(res, out)
+    (out / "compare.json").write_text(json.dumps(res, indent=1, default=str) + "\n")
+    (out / "compare.md").write_text(markdown(res, imgs))
+    sys.stdout.write(markdown(res, imgs))
+    return 0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("compare", help="both controllers on the thesis's scenarios and a "
+                                       "bearing-rate sweep (Chapter 5)")
+    p.add_argument("--vehicle", default=None)
+    p.add_argument("--sweep", default=None, metavar="DEG_S,...",
+                   help="commanded bearing rates (default -3 … +1 deg/s in 0.5 steps)")
+    p.add_argument("--out", required=True, metavar="DIR")
+    p.set_defaults(func=cmd_compare)
