@@ -1,26 +1,24 @@
-"""The `finhil` command: one entry point, one subcommand per job (cantools-style)."""
+"""The `finhil` command: one entry point, one subcommand per job (cantools-style).
+
+Only the module of the requested subcommand is imported (the design bench pulls in matplotlib
+and python-control; a node or `finhil run` inside an emulated VM should not pay for them).
+"""
 
 from __future__ import annotations
 
 import argparse
+import importlib
 import sys
 
-from bus.codec import CodecError
-from bus.transport import BusError
-from firmware_sim.image import ImageError
-from plant.trim import TrimError
-from plant.vehicle import VehicleError
-from tools import (
-    calibrate,
-    compare,
-    design_command,
-    firmware_command,
-    plant_commands,
-    run,
-    vcan_command,
-)
 from tools.errors import UsageError
-from tools.lqg_ltr import DesignError
+
+# subcommand → module with a register(subparsers) function
+COMMANDS = {
+    "trim": "tools.plant_commands", "linearize": "tools.plant_commands",
+    "simulate": "tools.plant_commands", "calibrate": "tools.calibrate",
+    "design": "tools.design_command", "firmware": "tools.firmware_command",
+    "vcan": "tools.vcan_command", "run": "tools.run", "compare": "tools.compare",
+}
 
 
 class _Parser(argparse.ArgumentParser):
@@ -31,28 +29,42 @@ class _Parser(argparse.ArgumentParser):
         raise SystemExit(2)
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The full finhil argument parser."""
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """The finhil argument parser (with only the `only` command's module, if given)."""
     parser = _Parser(prog="finhil", description="submarine fin-control HIL emulator")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
-    plant_commands.register(sub)
-    calibrate.register(sub)
-    design_command.register(sub)
-    firmware_command.register(sub)
-    vcan_command.register(sub)
-    run.register(sub)
-    compare.register(sub)
+    modules = [COMMANDS[only]] if only in COMMANDS else list(dict.fromkeys(COMMANDS.values()))
+    for name in modules:
+        importlib.import_module(name).register(sub)
     return parser
+
+
+def _user_errors() -> tuple[type[Exception], ...]:
+    """The exceptions that are answers to a user's request, not bugs."""
+    from bus.codec import CodecError
+    from bus.transport import BusError
+    from firmware_sim.image import ImageError
+    from plant.trim import TrimError
+    from plant.vehicle import VehicleError
+
+    errors: list[type[Exception]] = [UsageError, VehicleError, TrimError, ImageError, BusError,
+                                     CodecError]
+    if "tools.lqg_ltr" in sys.modules:
+        errors.append(sys.modules["tools.lqg_ltr"].DesignError)
+    if "tools.scenario" in sys.modules:
+        errors.append(sys.modules["tools.scenario"].ScenarioError)
+    return tuple(errors)
 
 
 def main(argv: list[str] | None = None) -> int:
     """Run one finhil command; user errors become a one-line message and exit status 2."""
-    args = build_parser().parse_args(argv)
+    argv = sys.argv[1:] if argv is None else argv
+    first = next((a for a in argv if not a.startswith("-")), None)
+    args = build_parser(first).parse_args(argv)
     try:
         return int(args.func(args) or 0)
-    except (UsageError, VehicleError, TrimError, DesignError, ImageError, BusError,
-            CodecError) as exc:
+    except _user_errors() as exc:
         sys.stderr.write(f"finhil {args.command}: error: {exc}\n")
         return 2
     except KeyboardInterrupt:
