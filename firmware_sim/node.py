@@ -76,6 +76,8 @@ class FirmwareNode:
         heartbeat once per watchdog period."""
         import time
 
+        # CANopen boot-up: a heartbeat with NMT state 0 tells the time master this node is there
+        self.bus.send(self.enc.encode("HB_FIRMWARE", {"NmtState": 0}, raw=True))
         last = time.monotonic()
         reported = last
         while not stop():

@@ -74,6 +74,8 @@ class PlantNode:
         self.sensors = SensorSuite(vehicle.sensors, sensor_seed, sensors_enabled)
         self.tick = 0
         self.fw_state = 0
+        self.fw_status: dict | None = None  # the last FW_STATUS (raw), as the bus carried it
+        self.fw_transitions: list[tuple[int, int, int]] = []
         self.rec = Record() if record else None
         lay = layouts()["FIN_CMD"]
         self._cmd_scale = {name: sc for name, _s, _l, _g, sc, *_ in lay.signals}
@@ -133,7 +135,10 @@ class PlantNode:
                 for f in FINS:
                     self.servos[f].command_received(fr.signals[f.capitalize()])
             elif fr.name == "FW_STATUS":
+                if fr.raw["State"] != self.fw_state or self.fw_status is None:
+                    self.fw_transitions.append((self.tick, self.fw_state, fr.raw["State"]))
                 self.fw_state = fr.raw["State"]
+                self.fw_status = fr.raw
         mean = [self.servos[f].advance(self.period_s) for f in FINS]
         u = [mean[0], mean[1], mean[2], self.controls[3]]
         if self.rec is not None:

@@ -98,10 +98,11 @@ def simulate(*, vehicle, img_path: Path, scen, out: Path, spec: str, realtime: b
     try:
         fw_bus = None
         if processes:
+            plant_bus = open_bus(spec)
             proc = subprocess.Popen([sys.executable, "-m", "firmware_sim.node", "--image",
                                      str(img_path), "--can", spec, "--scenario", scen.path,
                                      "--controller", scen.controller, "--arm"])
-            time.sleep(1.0)
+            _wait_boot_up(plant_bus, proc)
             app = None
         else:
             fw_bus = open_bus(spec)
@@ -111,7 +112,8 @@ def simulate(*, vehicle, img_path: Path, scen, out: Path, spec: str, realtime: b
                 app.comp = FloatEngine(img)
             app.arm(0)
             fw_node = FirmwareNode(app, fw_bus, img.rate_hz, command_counts(img, scen))
-        plant_bus = open_bus(spec)
+        if not processes:
+            plant_bus = open_bus(spec)
         pump = fw_node.service if (fw_node is not None and not realtime) else None
         plant = PlantNode(vehicle, plant_bus, plant_trim, realtime=realtime, pump=pump,
                           timeout_s=5.0 if processes else 1.0, sensors_enabled=sensors,
@@ -139,7 +141,7 @@ def simulate(*, vehicle, img_path: Path, scen, out: Path, spec: str, realtime: b
     if fw_node is not None:
         for k, v in fw_node.dec.rejected.items():
             rejected[k] = rejected.get(k, 0) + v
-    app_for_summary = app if app is not None else FirmwareApp(img)
+    app_for_summary = app if app is not None else _app_from_bus(plant, img)
     summary = summarize(scen=scen, plant_node=plant, app=app_for_summary,
                         outputs=plant.outputs(), log=out / log_name, wall_s=wall,
                         rejected=rejected)
@@ -147,6 +149,38 @@ def simulate(*, vehicle, img_path: Path, scen, out: Path, spec: str, realtime: b
     if fw_bus is not None:
         fw_bus.shutdown()
     return summary, plant
+
+
+def _app_from_bus(plant: PlantNode, img):
+    """The firmware seen from the bus (a separate process): steps = answered periods, the
+    saturation counters (mod 256) and state changes from FW_STATUS."""
+    from types import SimpleNamespace
+
+    from firmware_sim.app import Event, State
+    from firmware_sim.compensator import Counters
+
+    st = plant.fw_status or {}
+    c = Counters(state_saturated=st.get("SatState", 0), rate_limited=[st.get("SatRate", 0), 0],
+                 position_limited=[st.get("SatPos", 0), 0])
+    names = {int(v): v.name.lower() for v in State}
+    events = [Event(t, names.get(new, str(new)), f"{names.get(old, old)} → {names.get(new, new)}"
+                    " (FW_STATUS)") for t, old, new in plant.fw_transitions]
+    return SimpleNamespace(comp=SimpleNamespace(counters=c), steps=plant.master.stats.answered,
+                           deadline_misses=0, events=events,
+                           state=State(plant.fw_state) if plant.fw_state in names else State.BOOT)
+
+
+def _wait_boot_up(bus, proc, timeout_s: float = 180.0) -> None:
+    """Wait for the firmware process's CANopen boot-up heartbeat (it may import for a while)."""
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        if proc.poll() is not None:
+            raise UsageError(f"the firmware process exited with status {proc.returncode} "
+                             "before it came up")
+        msg = bus.recv(timeout=0.5)
+        if msg is not None and msg.arbitration_id == 0x702 and not msg.is_extended_id:
+            return
+    raise UsageError(f"no boot-up heartbeat from the firmware process within {timeout_s:g} s")
 
 
 def float_comparison(fixed: PlantNode, flt: PlantNode, scen) -> dict:

@@ -1,0 +1,54 @@
+"""The full loop over real SocketCAN (issue 7 §8): plant and firmware as separate OS processes
+over vcan0, a short scenario, inside the VM harness (directly where vcan0 exists)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+pytestmark = pytest.mark.vcan
+
+SHORT = """
+name = "vcan-short"
+controller = "psi-zdot"
+columns = ["t_s", "psidot_deg_s", "zdot_m_s"]
+points = [[0, -1.0, 0.0], [3, -1.0, 0.0], [5, -1.5, 0.2], [12, -1.5, 0.2]]
+"""
+
+
+@pytest.fixture(scope="module")
+def image(tmp_path_factory) -> Path:
+    from tools.run import prepare
+
+    d = tmp_path_factory.mktemp("img")
+    return prepare(d, "psi-zdot", None, None, None)
+
+
+def test_full_loop_as_two_processes_over_vcan0(vcan_runner, tmp_path, image):
+    scen = tmp_path / "short.toml"
+    scen.write_text(SHORT)
+    img = tmp_path / "fw-image.json"
+    img.write_bytes(image.read_bytes())
+    out = tmp_path / "run"
+    res = vcan_runner([sys.executable, "-m", "tools.cli", "run", "--processes", "--can",
+                       "socketcan:vcan0", "--image", str(img), "--scenario", str(scen),
+                       "--out", str(out)], 900.0, tmp_path)
+    assert res.ok, res.describe()
+    s = json.loads((out / "summary.json").read_text())
+    assert s["sim_s"] == pytest.approx(12.0)
+    fw = s["firmware"]
+    # lockstep over the real bus: every period answered by the firmware process
+    assert fw["answers_missing"] == 0 and fw["answers_late"] == 0
+    assert sum(s["bus"]["rejected"].values()) == 0
+    # the loop closed: the rudder moved away from trim towards the new bearing-rate command
+    assert s["fins"]["rudder"]["max_angle_deg"] > 2.05
+    # the capture is candump format on vcan0 and decodes with our DBC
+    log = (out / "can.log").read_text()
+    assert " vcan0 " in log.splitlines()[0]
+    dec = subprocess.run([sys.executable, "-m", "cantools", "decode", "bus/finhil.dbc"],
+                         input=log, capture_output=True, text=True, check=True)
+    assert dec.stdout.count("FIN_CMD(") == 120 and dec.stdout.count("SYNC(") == 120
