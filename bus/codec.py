@@ -35,6 +35,22 @@ REASONS = ("unknown_id", "wrong_dlc", "crc_mismatch", "counter_repeated", "count
            "out_of_range", "malformed")
 
 
+class WireMessage(can.Message):
+    """A can.Message whose deep copy is a direct construction: python-can's virtual bus copies
+    every frame once per receiver, and the generic deepcopy costs ten times more."""
+
+    __slots__ = ()
+
+    def __deepcopy__(self, memo: dict) -> WireMessage:
+        return WireMessage(timestamp=self.timestamp, arbitration_id=self.arbitration_id,
+                           is_extended_id=self.is_extended_id,
+                           is_remote_frame=self.is_remote_frame,
+                           is_error_frame=self.is_error_frame, channel=self.channel,
+                           dlc=self.dlc, data=bytes(self.data), is_fd=self.is_fd,
+                           is_rx=self.is_rx, bitrate_switch=self.bitrate_switch,
+                           error_state_indicator=self.error_state_indicator)
+
+
 class CodecError(ValueError):
     """A frame that must not be sent (a NaN, an unknown message or signal)."""
 
@@ -229,7 +245,7 @@ class Encoder:
         payload = bytearray(word.to_bytes(lay.dlc, "little"))
         if lay.crc is not None:
             payload[0] = e2e_crc(lay.frame_id, payload)
-        return can.Message(arbitration_id=lay.frame_id, data=bytes(payload),
+        return WireMessage(arbitration_id=lay.frame_id, data=bytes(payload),
                            is_extended_id=lay.extended, timestamp=timestamp)
 
 
