@@ -30,13 +30,14 @@ def codec_costs(repeat: int = 5, number: int = 4096) -> dict[str, tuple[float, f
         for _ in range(repeat):
             enc = Encoder()
             t0 = time.perf_counter()
-            msgs = [enc.encode(name, vals, raw=True) for _ in range(number)]
+            msgs = [enc.encode(name, {**vals, "Tick": i % 256} if "Tick" in vals else vals,
+                               raw=True) for i in range(number)]
             enc_t.append((time.perf_counter() - t0) / number)
             dec = Decoder(physical=True)
             t0 = time.perf_counter()
             ok = sum(dec.decode(m) is not None for m in msgs)
             dec_t.append((time.perf_counter() - t0) / number)
-            assert ok == number or name in ("SYNC", "FIN_CMD") or not layouts()[name].counter
+            assert ok == number or not layouts()[name].counter, (name, ok)
         out[name] = (min(enc_t) * 1e6, min(dec_t) * 1e6)
     return out
 
