@@ -75,6 +75,7 @@ class Compensator:
         img = self.image
         cnt = self.counters
         em = img.emax
+        e0, e1 = int(e0), int(e1)  # numpy integers in, Python ints (unbounded, checked) inside
         if e0 > em[0] or e0 < -em[0]:
             e0 = em[0] if e0 > 0 else -em[0]
             cnt.error_clamped[0] += 1

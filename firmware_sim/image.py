@@ -21,6 +21,9 @@ N_STATES = 12
 N_IN = 2
 N_FINS = 2
 FIN_ORDER = ("stern", "rudder")
+REQUIRED_FIELDS = (("controller",), ("design", "sha256"), ("design", "vehicle", "name"),
+                   ("design_point", "trim_fins_rad"), ("design_point", "trim_outputs"),
+                   ("scaling", "Sy"), ("scaling", "outputs"), ("float_reference",), ("io",))
 
 
 class ImageError(ValueError):
@@ -123,6 +126,12 @@ def from_dict(raw: dict, path: str = "<image>") -> Image:
     if raw["crc32"] != expected:
         raise ImageError(f"{path}: CRC mismatch (stored {raw['crc32']}, computed {expected}): "
                          "the image is corrupt or was edited")
+    for keys in REQUIRED_FIELDS:
+        node = raw
+        for k in keys:
+            if not isinstance(node, dict) or k not in node:
+                raise ImageError(f"{path}: missing field {'.'.join(keys)}")
+            node = node[k]
     try:
         q = raw["q"]
         comp = raw["compensator"]
@@ -157,6 +166,16 @@ def from_dict(raw: dict, path: str = "<image>") -> Image:
         raise ImageError(f"{path}: compensator.update must be 'delta' or 'shift'")
     if min(img.sB + img.sD) < 0 or min(img.shift_C) < 0 or img.qout > img.qcmd:
         raise ImageError(f"{path}: inconsistent Q formats (a negative shift)")
+    if min(img.qA) < 1 or min(img.shift_C) < 1 or img.qout >= img.qcmd:
+        raise ImageError(f"{path}: inconsistent Q formats (a rounding shift below 1: the "
+                         "round-half-up rule needs s ≥ 1)")
+    for arow, brow, s in [*zip(img.A, img.B, img.sB, strict=True),
+                          *zip(img.C, img.D, img.sD, strict=True)]:
+        bound = 2**31 * sum(abs(a) for a in arow) + 2**s * sum(
+            abs(b) * e for b, e in zip(brow, img.emax, strict=True))
+        if bound >= 2**63:
+            raise ImageError(f"{path}: the coefficients break the int64 accumulator bound "
+                             f"(2^{bound.bit_length() - 1} ≥ 2^63)")
     if any(abs(t) > lim for t, lim in zip(img.trim_cmd, img.cmd_limit, strict=True)):
         raise ImageError(f"{path}: a trim fin angle is beyond its limit")
     return img

@@ -276,9 +276,6 @@ def test_replay_engines_c_and_python_write_identical_csv(built: Path, img: Image
 # ------------------------------------------------------------------------ known defects
 
 
-@pytest.mark.xfail(strict=True, reason="BUG: with q.out == q.cmd (accepted by the loader) the "
-                   "generated round_shift(x, 0) shifts 1 by (0u − 1u): undefined behaviour, "
-                   "flagged by UBSan")
 def test_zero_output_shift_is_refused_or_well_defined_in_c(img: Image, tmp_path: Path) -> None:
     """An image without guard bits (q.out = q.cmd) is either refused on load, or its C is free
     of undefined behaviour (UBSan, abort on the first report) and equal to Python."""

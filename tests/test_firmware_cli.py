@@ -281,8 +281,6 @@ def test_console_script_good_and_bad(built: Path, tmp_path: Path) -> None:
 # ------------------------------------------------------------------------ known defects
 
 
-@pytest.mark.xfail(strict=True, reason="BUG: read_inputs catches only FileNotFoundError: a "
-                   "directory or a non-UTF-8 file as --inputs escapes as a traceback")
 @pytest.mark.parametrize("kind", ["directory", "not-utf8"])
 def test_replay_unreadable_inputs(built: Path, tmp_path: Path,
                                   capsys: pytest.CaptureFixture[str], kind: str) -> None:
@@ -297,8 +295,6 @@ def test_replay_unreadable_inputs(built: Path, tmp_path: Path,
     assert_one_line_error(*r, str(inp))
 
 
-@pytest.mark.xfail(strict=True, reason="BUG: read_inputs refuses −2147483648 (a valid int32, "
-                   "which fw_step takes and clamps) as 'value outside int32'")
 def test_replay_accepts_int32_min(built: Path, img: Image, tmp_path: Path,
                                   capsys: pytest.CaptureFixture[str]) -> None:
     """−2^31 is an int32 error count; fw_step clamps it like any other beyond emax."""
@@ -311,9 +307,6 @@ def test_replay_accepts_int32_min(built: Path, img: Image, tmp_path: Path,
     assert [int(v) for v in row[1:3]] == list(Compensator(img).step(-(2**31), 0))
 
 
-@pytest.mark.xfail(strict=True, reason="BUG: the loader does not require the blocks inspect and "
-                   "codegen read (design, design_point, scaling, controller): a sealed image "
-                   "without one passes load and crashes them with a KeyError traceback")
 @pytest.mark.parametrize("block", ["design", "design_point", "scaling", "controller"])
 def test_sealed_image_without_a_required_block_is_refused(built: Path, tmp_path: Path,
                                                           capsys: pytest.CaptureFixture[str],
@@ -328,8 +321,6 @@ def test_sealed_image_without_a_required_block_is_refused(built: Path, tmp_path:
         assert_one_line_error(*run(argv, capsys), str(bad))
 
 
-@pytest.mark.xfail(strict=True, reason="BUG: a sealed image with q.A[0] = 0 loads, and "
-                   "Compensator's 1 << (qA − 1) raises a bare ValueError: replay traceback")
 def test_replay_of_an_image_with_a_zero_rounding_shift(built: Path, tmp_path: Path,
                                                        capsys: pytest.CaptureFixture[str]) -> None:
     """A sealed image the loader accepts must replay or be refused in one line."""

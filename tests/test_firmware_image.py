@@ -376,9 +376,6 @@ def _zero_qA0(r: dict) -> None:
     r["q"]["B"][0] = r["q"]["x"] - r["q"]["e"]
 
 
-@pytest.mark.xfail(strict=True, reason="BUG: from_dict accepts a zero rounding shift (q.A[i] = 0 "
-                   "or q.out = q.cmd); the step's rounding needs s ≥ 1: Compensator raises a "
-                   "bare ValueError, the generated C shifts by 2^32−1 (UB)")
 @pytest.mark.parametrize("edit", [_zero_qA0, lambda r: r["q"].__setitem__("out", r["q"]["cmd"])],
                          ids=["qA0=0", "qout=qcmd"])
 def test_loader_refuses_a_zero_rounding_shift(raw: dict, edit: Edit) -> None:
@@ -388,9 +385,6 @@ def test_loader_refuses_a_zero_rounding_shift(raw: dict, edit: Edit) -> None:
         from_dict(resealed(raw, edit))
 
 
-@pytest.mark.xfail(strict=True, reason="BUG: from_dict does not re-prove the int64 accumulator "
-                   "bound, so a sealed image whose coefficients break it loads; the C step then "
-                   "overflows int64 silently (UB) where the Python step raises OverflowError")
 def test_loader_refuses_an_image_whose_accumulator_bound_fails(raw: dict) -> None:
     """2^31·Σ|A_ij| + 2^sB_i·Σ|B_ik|·emax_k ≥ 2^63 for a row: refuse on load."""
     with pytest.raises(ImageError):

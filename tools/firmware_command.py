@@ -181,11 +181,13 @@ def read_inputs(path: str) -> list[tuple[int, int]]:
                 except ValueError:
                     raise UsageError(f"{path}:{n}: error counts must be integers, got "
                                      f"{row}") from None
-                if max(abs(a), abs(b)) > 2**31 - 1:
+                if not (min(a, b) >= -(2**31) and max(a, b) <= 2**31 - 1):
                     raise UsageError(f"{path}:{n}: value outside int32")
                 rows.append((a, b))
     except FileNotFoundError:
         raise UsageError(f"{path}: no such input file") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise UsageError(f"{path}: cannot read ({exc})") from None
     return rows
 
 
