@@ -29,13 +29,15 @@ class FirmwareNode:
     """FirmwareApp + codecs + a bus."""
 
     def __init__(self, app: FirmwareApp, bus: can.BusABC, rate_hz: int = 10,
-                 command_source=None) -> None:
+                 command_source=None, link=None, pre_step=None) -> None:
         self.app = app
         self.bus = bus
         self.enc = Encoder()
         self.dec = Decoder(accept=READS, physical=False)  # raw counts: integer firmware
         self.rate_hz = rate_hz
         self.command_source = command_source  # callable(tick) → (counts, counts) | None
+        self.link = link  # the MAVLink endpoint (firmware_sim.mavlink_link.MavlinkVehicle)
+        self.pre_step = pre_step  # in one process: run the ground station before the step
         self.tick = 0
         self.syncs = 0
 
@@ -49,6 +51,10 @@ class FirmwareNode:
             return False
         self.tick = fr.raw["Tick"]
         self.syncs += 1
+        if self.pre_step is not None:
+            self.pre_step()
+        if self.link is not None:
+            self.link.poll(self.tick)
         if self.command_source is not None:
             cmd = self.command_source(self.tick)
             if cmd is not None:
@@ -60,6 +66,8 @@ class FirmwareNode:
                                           raw=True))
         if out is not None:
             self.bus.send(self.enc.encode("FIN_CMD", out, raw=True))
+        if self.link is not None:
+            self.link.telemetry(self.tick)
         return True
 
     def service(self) -> None:
@@ -101,6 +109,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--scenario", default=None, help="play this scenario's commands (until the "
                     "MAVLink operator link replaces it)")
     ap.add_argument("--controller", default=None)
+    ap.add_argument("--mavlink", default=None, metavar="ENDPOINT",
+                    help="the operator link, e.g. udpout:127.0.0.1:14550")
+    ap.add_argument("--mavlink-key", default=None, metavar="FILE")
+    ap.add_argument("--tlog", default=None, metavar="FILE")
     args = ap.parse_args(argv)
     try:
         img = load(args.image)
@@ -116,6 +128,13 @@ def main(argv: list[str] | None = None) -> int:
     stopping = []
     signal.signal(signal.SIGTERM, lambda *_: stopping.append(1))
     node = FirmwareNode(app, bus, img.rate_hz if img else 10)
+    if args.mavlink:
+        from firmware_sim.mavlink_link import MavlinkVehicle, load_key
+
+        key = load_key(args.mavlink_key) if args.mavlink_key else None
+        node.link = MavlinkVehicle(app, args.mavlink, key=key, tlog=args.tlog,
+                                   rate_hz=img.rate_hz if img else 10,
+                                   controller=img.raw["controller"] if img else "psi-zdot")
     play = None
     if args.scenario and img is not None:
         from tools.run import command_counts
@@ -136,6 +155,8 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         pass
     finally:
+        if node.link is not None:
+            node.link.close()
         bus.shutdown()
     return 0
 

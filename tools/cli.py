@@ -18,6 +18,7 @@ COMMANDS = {
     "simulate": "tools.plant_commands", "calibrate": "tools.calibrate",
     "design": "tools.design_command", "firmware": "tools.firmware_command",
     "vcan": "tools.vcan_command", "run": "tools.run", "compare": "tools.compare",
+    "console": "tools.console", "sim": "tools.sim_command",
 }
 
 

@@ -81,10 +81,23 @@ def command_counts(img, scen):
     return source
 
 
+def free_udp_port() -> int:
+    """A free loopback UDP port for a run's operator link."""
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
 def simulate(*, vehicle, img_path: Path, scen, out: Path, spec: str, realtime: bool = False,
              processes: bool = False, engine: str = "fixed", sensors: bool = False,
-             seed: int | None = None, log_name: str = "can.log") -> tuple[dict, PlantNode]:
-    """One run; returns (summary, plant node)."""
+             seed: int | None = None, log_name: str = "can.log",
+             mavlink: bool = True) -> tuple[dict, PlantNode]:
+    """One run; returns (summary, plant node). With `mavlink` (the default) the scenario is
+    played by the console's ScenarioPlayer over loopback UDP to the firmware's MAVLink endpoint
+    (and the traffic goes to mavlink.tlog); without, the commands go straight to the
+    application (for tests that isolate the CAN side)."""
     img = load_image(img_path)
     dp = img.raw["design_point"]
     plant_trim = trim_mod.at(__import__("plant.dynamics", fromlist=["Plant"]).Plant(vehicle),
@@ -95,13 +108,24 @@ def simulate(*, vehicle, img_path: Path, scen, out: Path, spec: str, realtime: b
     log = can.Logger(str(out / log_name))  # candump format, written by the time master
     proc = None
     fw_node = None
+    gcs = player = link = None
+    port = free_udp_port()
+    tlog = out / log_name.replace("can", "mavlink").replace(".log", ".tlog")
+    if mavlink and tlog.exists():
+        tlog.unlink()
     try:
         fw_bus = None
+        if mavlink:
+            from tools.console import GroundStation, ScenarioPlayer
+
+            gcs = GroundStation(f"udpin:127.0.0.1:{port}")
         if processes:
             plant_bus = open_bus(spec)
-            proc = subprocess.Popen([sys.executable, "-m", "firmware_sim.node", "--image",
-                                     str(img_path), "--can", spec, "--scenario", scen.path,
-                                     "--controller", scen.controller, "--arm"])
+            argv = [sys.executable, "-m", "firmware_sim.node", "--image", str(img_path),
+                    "--can", spec]
+            argv += (["--mavlink", f"udpout:127.0.0.1:{port}", "--tlog", str(tlog)] if mavlink
+                     else ["--scenario", scen.path, "--controller", scen.controller, "--arm"])
+            proc = subprocess.Popen(argv)
             _wait_boot_up(plant_bus, proc)
             app = None
         else:
@@ -110,8 +134,19 @@ def simulate(*, vehicle, img_path: Path, scen, out: Path, spec: str, realtime: b
             if engine == "float":
                 from tools.float_reference import FloatEngine
                 app.comp = FloatEngine(img)
-            app.arm(0)
-            fw_node = FirmwareNode(app, fw_bus, img.rate_hz, command_counts(img, scen))
+            if mavlink:
+                from firmware_sim.mavlink_link import MavlinkVehicle
+
+                link = MavlinkVehicle(app, f"udpout:127.0.0.1:{port}", tlog=tlog,
+                                      rate_hz=img.rate_hz, controller=scen.controller)
+                fw_node = FirmwareNode(app, fw_bus, img.rate_hz, link=link)
+            else:
+                app.arm(0)
+                fw_node = FirmwareNode(app, fw_bus, img.rate_hz, command_counts(img, scen))
+        if mavlink:
+            player = ScenarioPlayer(gcs, scen, 1.0 / img.rate_hz, dp["speed_mps"])
+            if fw_node is not None and not realtime:
+                fw_node.pre_step = player.pump  # lockstep: the operator acts before each step
         if not processes:
             plant_bus = open_bus(spec)
         pump = fw_node.service if (fw_node is not None and not realtime) else None
@@ -125,6 +160,10 @@ def simulate(*, vehicle, img_path: Path, scen, out: Path, spec: str, realtime: b
         if fw_node is not None and realtime:
             th = threading.Thread(target=fw_node.run, args=(stop.is_set,), daemon=True)
             th.start()
+        gth = None
+        if player is not None and (realtime or processes):
+            gth = threading.Thread(target=_play, args=(player, stop), daemon=True)
+            gth.start()
         t0 = time.perf_counter()
         for _ in range(n):
             plant.step()
@@ -132,7 +171,13 @@ def simulate(*, vehicle, img_path: Path, scen, out: Path, spec: str, realtime: b
         stop.set()
         if th is not None:
             th.join()
+        if gth is not None:
+            gth.join()
     finally:
+        if link is not None:
+            link.close()
+        if gcs is not None:
+            gcs.close()
         if proc is not None:
             proc.terminate()
             proc.wait(10)
@@ -149,6 +194,18 @@ def simulate(*, vehicle, img_path: Path, scen, out: Path, spec: str, realtime: b
     if fw_bus is not None:
         fw_bus.shutdown()
     return summary, plant
+
+
+def _play(player, stop) -> None:
+    """The ground station's own loop (real time or separate processes): a step of the player
+    whenever the vehicle's simulated time advances."""
+    last = None
+    while not stop.is_set():
+        player.gcs.drain()
+        if player.gcs.vehicle_time_ms != last or last is None:
+            last = player.gcs.vehicle_time_ms
+            player.pump()
+        time.sleep(0.002)
 
 
 def _app_from_bus(plant: PlantNode, img):

@@ -1,0 +1,209 @@
+"""`finhil console`: the operator's ground station over MAVLink 2 (pymavlink).
+
+It plays a scenario's command schedule against the vehicle's simulated time (SYSTEM_TIME):
+arms the vehicle, then sends each period's commanded outputs as SET_POSITION_TARGET_LOCAL_NED
+(vz and yaw_rate only) and its own HEARTBEAT once a second of vehicle time. Or, without a
+scenario, it runs interactively in a terminal: keys change the commanded ψ̇ and ż, arm and
+disarm, with a live status line. `finhil run` plays its scenario with this same player over
+loopback UDP, pumped by the time master in lockstep, so every run exercises the MAVLink path.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import sys
+import time
+from pathlib import Path
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import ardupilotmega as mav
+
+from tools.errors import UsageError
+from tools.scenario import Scenario
+
+SETPOINT_MASK = 0x007 | 0x008 | 0x010 | 0x1C0 | 0x400  # use only vz and yaw_rate
+GCS_SYSID = 255
+
+
+class GroundStation:
+    """A MAVLink connection as a ground station (sysid 255), optionally signing."""
+
+    def __init__(self, endpoint: str = "udpin:127.0.0.1:14550", key: bytes | None = None,
+                 target: int = 1) -> None:
+        self.conn = mavutil.mavlink_connection(endpoint, source_system=GCS_SYSID,
+                                               source_component=mav.MAV_COMP_ID_MISSIONPLANNER,
+                                               dialect="ardupilotmega")
+        self.conn.mav.WIRE_PROTOCOL_VERSION = "2.0"
+        if key is not None:
+            self.conn.setup_signing(key, sign_outgoing=True)
+        self.target = target
+        self.vehicle_time_ms: int | None = None
+        self.status: dict[str, object] = {}
+        self.texts: list[str] = []
+
+    def drain(self) -> None:
+        """Read what the vehicle sent: SYSTEM_TIME, HEARTBEAT, STATUSTEXT, outputs."""
+        while True:
+            m = self.conn.recv_match(blocking=False)
+            if m is None:
+                return
+            t = m.get_type()
+            if t == "SYSTEM_TIME":
+                self.vehicle_time_ms = m.time_boot_ms
+            elif t == "HEARTBEAT" and m.type == mav.MAV_TYPE_SUBMARINE:
+                self.status["armed"] = bool(m.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)
+                self.status["system_status"] = m.system_status
+            elif t == "STATUSTEXT":
+                self.texts.append(m.text)
+            elif t == "NAMED_VALUE_FLOAT":
+                self.status[m.name] = m.value
+
+    def heartbeat(self) -> None:
+        self.conn.mav.heartbeat_send(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0,
+                                     mav.MAV_STATE_ACTIVE)
+
+    def arm(self, arm: bool = True) -> None:
+        self.conn.mav.command_long_send(self.target, 1, mav.MAV_CMD_COMPONENT_ARM_DISARM, 0,
+                                        1.0 if arm else 0.0, 0, 0, 0, 0, 0, 0)
+
+    def setpoint(self, yaw_rate: float, vz: float) -> None:
+        """Exact setpoint: bearing rate (rad/s) and depth rate (m/s, down positive)."""
+        self.conn.mav.set_position_target_local_ned_send(
+            0, self.target, 1, mav.MAV_FRAME_LOCAL_NED, SETPOINT_MASK, 0, 0, 0, 0, 0, vz,
+            0, 0, 0, 0, yaw_rate)
+
+    def close(self) -> None:
+        self.conn.close()
+
+
+class ScenarioPlayer:
+    """Plays a scenario against the vehicle's simulated time. `pump()` is called once per
+    vehicle period (by the time master in lockstep, or by a wall-clock loop)."""
+
+    def __init__(self, gcs: GroundStation, scen: Scenario, period_s: float = 0.1,
+                 speed_mps: float = 15.0) -> None:
+        self.gcs, self.scen, self.period_s = gcs, scen, period_s
+        self.speed = speed_mps
+        self.armed = False
+        self.last_hb_s = -math.inf
+        self.last_sent: tuple[float, float] | None = None
+
+    def pump(self) -> None:
+        g = self.gcs
+        g.drain()
+        now = 0.0 if g.vehicle_time_ms is None else g.vehicle_time_ms / 1000.0
+        t = now + self.period_s if g.vehicle_time_ms is not None else 0.0  # the next step
+        if t - self.last_hb_s >= 1.0:
+            g.heartbeat()
+            self.last_hb_s = t
+        if not self.armed:
+            g.arm(True)
+            self.armed = True
+        a, b = self.scen.commands(t)
+        if self.scen.controller == "r-theta":  # θ travels as the depth rate it gives
+            b = -self.speed * math.sin(b)
+        cmd = (a, b)
+        if cmd != self.last_sent:
+            g.setpoint(a, b)
+            self.last_sent = cmd
+
+
+def cmd_console(args: argparse.Namespace) -> int:
+    from firmware_sim.mavlink_link import load_key
+    from tools.scenario import ScenarioError, load
+
+    key = None
+    if args.key:
+        try:
+            key = load_key(args.key)
+        except (OSError, ValueError) as exc:
+            raise UsageError(str(exc)) from None
+    g = GroundStation(args.mavlink, key)
+    try:
+        if args.scenario:
+            try:
+                scen = load(args.scenario)
+            except ScenarioError as exc:
+                raise UsageError(str(exc)) from None
+            player = ScenarioPlayer(g, scen)
+            last = None
+            end = time.monotonic() + args.timeout
+            while time.monotonic() < end:
+                g.drain()
+                if g.vehicle_time_ms != last:
+                    last = g.vehicle_time_ms
+                    player.pump()
+                    if last is not None and last / 1000.0 >= scen.duration_s:
+                        break
+                time.sleep(0.005)
+            sys.stdout.write(f"played {scen.name} to vehicle time "
+                             f"{(last or 0) / 1000.0:.1f} s\n")
+        else:
+            interactive(g)
+    finally:
+        g.close()
+    return 0
+
+
+def interactive(g: GroundStation) -> None:
+    """Keys: ←/→ bearing rate ∓0.1 °/s, ↑/↓ depth rate ∓0.1 m/s (↑ is up), a arm, d disarm,
+    0 zero both, q quit."""
+    import curses
+
+    def loop(scr) -> None:
+        scr.nodelay(True)
+        rate, depth = 0.0, 0.0
+        last_hb = 0.0
+        while True:
+            g.drain()
+            if time.monotonic() - last_hb > 0.5:
+                g.heartbeat()
+                g.setpoint(math.radians(rate), depth)
+                last_hb = time.monotonic()
+            k = scr.getch()
+            if k == ord("q"):
+                return
+            changes = {curses.KEY_LEFT: (-0.1, 0), curses.KEY_RIGHT: (0.1, 0),
+                       curses.KEY_UP: (0, -0.1), curses.KEY_DOWN: (0, 0.1)}
+            if k in changes:
+                rate += changes[k][0]
+                depth += changes[k][1]
+                g.setpoint(math.radians(rate), depth)
+            elif k == ord("a"):
+                g.arm(True)
+            elif k == ord("d"):
+                g.arm(False)
+            elif k == ord("0"):
+                rate = depth = 0.0
+                g.setpoint(0.0, 0.0)
+            scr.erase()
+            st = g.status
+            scr.addstr(0, 0, f"commanded psidot {rate:+.2f} deg/s  zdot {depth:+.2f} m/s   "
+                             f"(arrows, a/d arm/disarm, 0 zero, q quit)")
+            scr.addstr(1, 0, f"vehicle time {(g.vehicle_time_ms or 0) / 1000:.1f} s  armed "
+                             f"{st.get('armed')}  status {st.get('system_status')}")
+            scr.addstr(2, 0, f"measured psidot {math.degrees(float(st.get('psidot', 0))):+.3f} "
+                             f"deg/s  zdot {float(st.get('zdot', 0)):+.3f} m/s")
+            for i, text in enumerate(g.texts[-5:]):
+                scr.addstr(4 + i, 0, text[:78])
+            scr.refresh()
+            time.sleep(0.05)
+
+    curses.wrapper(loop)
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("console", help="the operator's ground station (MAVLink)")
+    p.add_argument("--mavlink", default="udpin:127.0.0.1:14550", metavar="ENDPOINT")
+    p.add_argument("--scenario", default=None, metavar="NAME|PATH",
+                   help="play this schedule against the vehicle's time (default: interactive)")
+    p.add_argument("--key", default=None, metavar="FILE", help="MAVLink 2 signing key file")
+    p.add_argument("--timeout", type=float, default=3600.0,
+                   help="give up after this many seconds of wall time")
+    p.set_defaults(func=cmd_console)
+
+
+__all__ = ["Path", "register"]

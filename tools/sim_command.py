@@ -1,0 +1,118 @@
+"""`finhil sim`: the vehicle in real time — plant, firmware and its MAVLink link — waiting for
+a ground station (QGroundControl, MAVProxy, `finhil console`) until SIGINT or SIGTERM, when it
+shuts down cleanly and closes its recordings (can.log, mavlink.tlog, summary.json)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import sys
+import threading
+import time
+from pathlib import Path
+
+import can
+
+from bus.transport import open_bus, parse_spec
+from firmware_sim.app import FirmwareApp, Params
+from firmware_sim.image import load as load_image
+from firmware_sim.mavlink_link import MavlinkVehicle, load_key
+from firmware_sim.node import FirmwareNode
+from plant import trim as trim_mod
+from plant.dynamics import Plant
+from plant.node import PlantNode
+from plant.vehicle import load as load_vehicle
+from tools.errors import UsageError
+
+
+def cmd_sim(args: argparse.Namespace) -> int:
+    out = Path(args.out)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UsageError(f"cannot create {out}: {exc.strerror}") from None
+    key = None
+    if args.mavlink_key:
+        try:
+            key = load_key(args.mavlink_key)
+        except (OSError, ValueError) as exc:
+            raise UsageError(str(exc)) from None
+    from tools.run import prepare
+
+    spec = args.can or f"virtual:finhil-sim-{os.getpid()}"
+    if args.processes and parse_spec(spec)[0] == "virtual":
+        raise UsageError("--processes needs a bus between processes: add --can socketcan:vcan0")
+    vehicle = load_vehicle(args.vehicle)
+    img_path = prepare(out, args.controller, args.vehicle, None, args.image)
+    img = load_image(img_path)
+    dp = img.raw["design_point"]
+    t = trim_mod.at(Plant(vehicle), dp["speed_mps"], dp["trim_fins_rad"]["rudder_rad"])
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    log = can.Logger(str(out / "can.log"))
+    proc = None
+    link = None
+    fw_bus = open_bus(spec) if not args.processes else None
+    plant_bus = open_bus(spec)
+    try:
+        if args.processes:
+            import subprocess
+
+            argv = [sys.executable, "-m", "firmware_sim.node", "--image", str(img_path),
+                    "--can", spec, "--mavlink", args.mavlink, "--tlog", str(out / "mavlink.tlog")]
+            if args.mavlink_key:
+                argv += ["--mavlink-key", args.mavlink_key]
+            proc = subprocess.Popen(argv)
+            from tools.run import _wait_boot_up
+            _wait_boot_up(plant_bus, proc)
+            th = None
+        else:
+            app = FirmwareApp(img, Params())
+            link = MavlinkVehicle(app, args.mavlink, key=key, tlog=out / "mavlink.tlog",
+                                  rate_hz=img.rate_hz, controller=img.raw["controller"])
+            node = FirmwareNode(app, fw_bus, img.rate_hz, link=link)
+            th = threading.Thread(target=node.run, args=(stop.is_set,), daemon=True)
+            th.start()
+        plant = PlantNode(vehicle, plant_bus, t, realtime=True, log=log, record=False)
+        sys.stdout.write(f"finhil sim: {vehicle.name}, {img.raw['controller']} controller, "
+                         f"MAVLink on {args.mavlink}, CAN on {spec}; Ctrl-C to stop\n")
+        sys.stdout.flush()
+        t0 = time.monotonic()
+        while not stop.is_set():
+            plant.step()
+        wall = time.monotonic() - t0
+        if th is not None:
+            th.join(5)
+    finally:
+        if proc is not None:
+            proc.terminate()
+            proc.wait(10)
+        if link is not None:
+            link.close()
+        log.stop()
+        plant_bus.shutdown()
+        if fw_bus is not None:
+            fw_bus.shutdown()
+    summary = {"sim_s": plant.tick * plant.period_s, "wall_s": wall,
+               "answers_missing": plant.master.stats.missing,
+               "answers_late": plant.master.stats.late,
+               "mavlink": dict(link.counts) if link is not None else {}}
+    (out / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
+    sys.stdout.write(f"finhil sim: stopped after {summary['sim_s']:.1f} s; wrote {out}\n")
+    return 0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("sim", help="the vehicle in real time, waiting for a ground station")
+    p.add_argument("--vehicle", default=None)
+    p.add_argument("--controller", choices=("psi-zdot", "r-theta"), default="psi-zdot")
+    p.add_argument("--image", default=None, metavar="fw-image.json")
+    p.add_argument("--mavlink", default="udpout:127.0.0.1:14550", metavar="ENDPOINT")
+    p.add_argument("--mavlink-key", default=None, metavar="FILE")
+    p.add_argument("--can", default=None, metavar="SPEC")
+    p.add_argument("--processes", action="store_true")
+    p.add_argument("--out", default="sim", metavar="DIR")
+    p.set_defaults(func=cmd_sim)
