@@ -95,6 +95,7 @@ def realtime(img: Path, minutes: float) -> dict:
     im = load_image(img)
     dp = im.raw["design_point"]
     t = trim_mod.at(Plant(v), dp["speed_mps"], dp["trim_fins_rad"]["rudder_rad"])
+    sys.setswitchinterval(1e-4)  # as `finhil run --realtime` and `finhil sim` do
     spec = "virtual:bench-rt"
     app = FirmwareApp(im)
     app.arm(0)

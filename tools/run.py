@@ -103,6 +103,9 @@ def simulate(*, vehicle, img_path: Path, scen, out: Path, spec: str, realtime: b
     plant_trim = trim_mod.at(__import__("plant.dynamics", fromlist=["Plant"]).Plant(vehicle),
                              dp["speed_mps"], dp["trim_fins_rad"]["rudder_rad"])
     n = round(scen.duration_s * img.rate_hz)
+    if realtime:
+        # threads hand the GIL over every 0.1 ms instead of 5 ms: SYNC → FIN_CMD latency
+        sys.setswitchinterval(1e-4)
     import can
 
     log = can.Logger(str(out / log_name))  # candump format, written by the time master

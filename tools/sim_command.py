@@ -49,6 +49,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
     img = load_image(img_path)
     dp = img.raw["design_point"]
     t = trim_mod.at(Plant(vehicle), dp["speed_mps"], dp["trim_fins_rad"]["rudder_rad"])
+    sys.setswitchinterval(1e-4)  # real time: threads hand over the GIL every 0.1 ms, not 5 ms
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
