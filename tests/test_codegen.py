@@ -107,10 +107,19 @@ def test_source_has_no_float_no_malloc_and_includes_only_stdint(csrc: Path) -> N
 
 
 def test_source_carries_the_image_coefficients(img: Image, csrc: Path) -> None:
-    """The C tables are the image's integers (a wrong image would not match)."""
+    """The C code's terms are exactly the image's nonzero integers, row by row (a wrong image
+    would not match): the generator writes each row's nonzero products inline."""
     src = (csrc / codegen.SOURCE).read_text()
-    table = src.split("static const int32_t A[FW_N_STATES][FW_N_STATES] = {")[1].split("};")[0]
-    assert [int(v) for v in re.findall(r"-?\d+", table)] == [v for row in img.A for v in row]
+    blocks = re.findall(r"/\* state (\d+) \*/\n\s*int64_t acc = ([^;]*);\n\s*int64_t be = "
+                        r"([^;]*);", src)
+    assert [int(b[0]) for b in blocks] == list(range(len(img.A)))
+    for i, acc, be in blocks:
+        terms = dict((int(j), int(c)) for c, j in re.findall(
+            r"\(int64_t\)(-?\d+) \* s->z\[(\d+)\]", acc))
+        assert terms == {j: c for j, c in enumerate(img.A[int(i)]) if c}
+        eterms = dict((int(j), int(c)) for c, j in re.findall(
+            r"\(int64_t\)(-?\d+) \* e\[(\d+)\]", be))
+        assert eterms == {k: b for k, b in enumerate(img.B[int(i)]) if b}
     assert f"0x{img.raw['crc32']}u" in (csrc / codegen.HEADER).read_text()
 
 
