@@ -1,0 +1,173 @@
+"""Helpers shared by the HIL loop tests (issue 7): one firmware image per session, frames from a
+state, and the plant and firmware nodes wired on python-can virtual buses.
+
+Not a conftest: each test module declares its own fixtures and calls these functions. The image
+is built once per session (design + firmware build, ~15 s) under pytest's base temp folder and
+reused by every module that asks for it, the way `test_firmware_image.shared_build` does it.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import itertools
+import json
+import os
+import threading
+from collections.abc import Callable, Iterator, Sequence
+from pathlib import Path
+
+import can
+import pytest
+
+from bus.codec import Decoder, Encoder, Frame
+from bus.transport import open_bus
+from firmware_sim.app import FirmwareApp, Params
+from firmware_sim.image import Image, seal
+from firmware_sim.node import FirmwareNode
+from plant import trim as trim_mod
+from plant.dynamics import Plant
+from plant.node import PlantNode
+from plant.vehicle import Vehicle
+from plant.vehicle import load as load_vehicle
+
+FIN_STATUS_LSB = 2.0**-13  # rad per FIN_STATUS angle count (bus/finhil.dbc)
+FIN_CMD_LSB = 2.0**-15  # rad per FIN_CMD count (bus/finhil.dbc)
+_CHANNELS = itertools.count()
+
+
+def shared_image(factory: pytest.TempPathFactory) -> Path:
+    """The psi-zdot image of the default vehicle, built once per session by `tools.run.prepare`
+    (the same path `finhil run` takes without --image)."""
+    root = factory.getbasetemp() / "hil-shared"
+    done = root / "done"
+    if not done.exists():
+        from tools.run import prepare
+
+        root.mkdir(exist_ok=True)
+        prepare(root, "psi-zdot", None, None, None)
+        done.touch()
+    return root / "fw-image.json"
+
+
+def forged_controller_image(src: Path, dst: Path, controller: str) -> Path:
+    """A copy of `src` that claims another controller, resealed so its CRC is valid: what an
+    image of the other controller looks like to the run's controller check (cheaper than a
+    second design and build)."""
+    raw = json.loads(src.read_text())
+    raw["controller"] = controller
+    dst.write_text(json.dumps(seal({k: v for k, v in raw.items() if k != "crc32"})))
+    return dst
+
+
+def channel(prefix: str) -> str:
+    """A fresh virtual-bus spec, private to one test (no crosstalk between tests)."""
+    return f"virtual:{prefix}-{os.getpid()}-{next(_CHANNELS)}"
+
+
+def design_trim(vehicle: Vehicle, img: Image) -> trim_mod.Trim:
+    """The plant's trim at the image's design point (as `tools.run.simulate` computes it)."""
+    dp = img.raw["design_point"]
+    return trim_mod.at(Plant(vehicle), dp["speed_mps"], dp["trim_fins_rad"]["rudder_rad"])
+
+
+def default_vehicle() -> Vehicle:
+    """The project's default vehicle (the one the shared image was designed for)."""
+    return load_vehicle(None)
+
+
+def output_counts(img: Image, values: Sequence[float]) -> tuple[int, int]:
+    """SI output values → raw counts of the image's output signals (the operator edge)."""
+    lsb = [o["lsb"] for o in img.raw["io"]["outputs"]]
+    return round(values[0] / lsb[0]), round(values[1] / lsb[1])
+
+
+class Collector:
+    """A python-can listener-like sink for PlantNode's `log`: keeps (message, sent) in order."""
+
+    def __init__(self) -> None:
+        self.messages: list[can.Message] = []
+
+    def on_message_received(self, msg: can.Message) -> None:
+        self.messages.append(msg)
+
+    def decoded(self, name: str) -> list[Frame]:
+        """Every logged frame called `name`, decoded by a fresh decoder (E2E counters checked
+        only within this frame's own stream)."""
+        dec = Decoder(accept={name})
+        out = []
+        for m in self.messages:
+            fr = dec.decode(m)
+            if fr is not None:
+                out.append(fr)
+        return out
+
+
+def sensor_frames(enc: Encoder, psidot: float, zdot: float) -> list[can.Message]:
+    """The SENS_DEPTH frame the firmware's outputs come from (other channels at zero)."""
+    return [enc.encode("SENS_DEPTH", {"Depth": 10.0, "DepthRate": zdot, "PsiDot": psidot})]
+
+
+def fin_status_frame(enc: Encoder, stern: float, rudder: float, *, rate_limited: bool = False,
+                     pos_limited: bool = False) -> can.Message:
+    """A FIN_STATUS frame with the given actual angles (rad) and flags on both fins."""
+    v: dict[str, float] = {}
+    for fin, ang in (("Stern", stern), ("Rudder", rudder), ("Sail", 0.0)):
+        v[f"{fin}Angle"] = ang
+        v[f"{fin}RateLimited"] = int(rate_limited)
+        v[f"{fin}PosLimited"] = int(pos_limited)
+        v[f"{fin}Timeout"] = 0
+    return enc.encode("FIN_STATUS", v)
+
+
+def raw_decoder() -> Decoder:
+    """What the firmware node uses: raw counts only."""
+    return Decoder(physical=False)
+
+
+class FirmwareThread:
+    """A FirmwareNode running `run(stop, watchdog_s)` in its own thread on its own bus
+    connection; armed at its first SYNC (or after `arm_after` more), then playing `command`
+    (tick → counts or None)."""
+
+    def __init__(self, img: Image, spec: str, *, watchdog_s: float = 1.0,
+                 params: Params | None = None, arm_after: int = 0,
+                 command: Callable[[int], tuple[int, int] | None] | None = None) -> None:
+        self.bus = open_bus(spec)
+        self.app = FirmwareApp(img, params or Params())
+        self.first_tick: int | None = None  # the SYNC it was armed at
+        self._skip = arm_after
+        self._command = command
+        self.node = FirmwareNode(self.app, self.bus, img.rate_hz, self._source)
+        self._stop = threading.Event()
+        self.thread = threading.Thread(target=self.node.run, args=(self._stop.is_set,),
+                                       kwargs={"watchdog_s": watchdog_s}, daemon=True)
+
+    def _source(self, tick: int) -> tuple[int, int] | None:
+        if self.first_tick is None:
+            if self._skip > 0:
+                self._skip -= 1
+            else:
+                self.first_tick = tick
+                self.app.arm(tick)
+        return self._command(tick) if self._command is not None else None
+
+    def start(self) -> FirmwareThread:
+        self.thread.start()
+        return self
+
+    def kill(self, timeout_s: float = 10.0) -> None:
+        """Stop the node's loop and close its bus connection (the firmware is gone)."""
+        self._stop.set()
+        self.thread.join(timeout_s)
+        assert not self.thread.is_alive(), "the firmware thread did not stop"
+        self.bus.shutdown()
+
+
+@contextlib.contextmanager
+def plant_on(spec: str, vehicle: Vehicle, img: Image, **kwargs) -> Iterator[PlantNode]:
+    """A PlantNode (lockstep time master, stepped by the caller) on its own bus connection."""
+    bus = open_bus(spec)
+    try:
+        yield PlantNode(vehicle, bus, design_trim(vehicle, img), **kwargs)
+    finally:
+        bus.shutdown()
