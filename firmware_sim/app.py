@@ -93,7 +93,6 @@ class FirmwareApp:
         self._hold_left = 0
         self._follow_bad = [0, 0]
         self._tick = 0
-        self._sensor_tick = -(10**9)
         if self.image is None:
             self.faults |= 1 << Fault.IMAGE_INVALID
             self.comp = None
@@ -157,15 +156,13 @@ class FirmwareApp:
             return None
         img = self.image
         measured = []
-        fresh = True
+        received = []
         for key, _mult, _shift in self._outs:
             v = self._sensors.get(key)
-            if v is None or tick - v[1] > self.params.sensor_timeout:
-                fresh = False
             measured.append(v[0] if v is not None else 0)
-        if fresh:
-            self._sensor_tick = tick
-        stale = tick - self._sensor_tick > self.params.sensor_timeout
+            received.append(v[1] if v is not None else None)
+        # stale: an output signal never received, or its latest frame older than the timeout
+        stale = None in received or tick - min(received) > self.params.sensor_timeout
         if stale:
             self.faults |= 1 << Fault.SENSOR_STALE
         else:

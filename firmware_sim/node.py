@@ -40,6 +40,7 @@ class FirmwareNode:
         self.pre_step = pre_step  # in one process: run the ground station before the step
         self.tick = 0
         self.syncs = 0
+        self._pending: list = []  # frames since the last SYNC: they belong to the next one
 
     def handle(self, msg: can.Message) -> bool:
         """One received frame; True when it was SYNC and the step ran."""
@@ -47,9 +48,12 @@ class FirmwareNode:
         if fr is None:
             return False
         if fr.name != "SYNC":
-            self.app.on_frame(fr, self.tick)
+            self._pending.append(fr)
             return False
         self.tick = fr.raw["Tick"]
+        for p in self._pending:
+            self.app.on_frame(p, self.tick)
+        self._pending.clear()
         self.syncs += 1
         if self.pre_step is not None:
             self.pre_step()

@@ -16,6 +16,15 @@ import numpy as np
 from plant.dynamics import depth_rate, heading_rate
 from plant.vehicle import Sensor
 
+TAU = 2.0 * math.pi
+
+
+def wrap_2pi(a: float) -> float:
+    """a in [0, 2π): `a % 2π` alone returns 2π for tiny negative a (rounding)."""
+    w = a % TAU
+    return 0.0 if w >= TAU else w
+
+
 CHANNELS = ("p", "q", "r", "phi", "theta", "psi", "psidot", "depth", "depth_rate", "u", "v", "w")
 
 
@@ -23,7 +32,7 @@ def truth(x: Sequence[float]) -> dict[str, float]:
     """The exact value of every channel for a 12-element state."""
     return {
         "p": x[3], "q": x[4], "r": x[5], "phi": x[6], "theta": x[7],
-        "psi": x[11] % (2.0 * math.pi), "psidot": heading_rate(x), "depth": x[10],
+        "psi": wrap_2pi(x[11]), "psidot": heading_rate(x), "depth": x[10],
         "depth_rate": depth_rate(x), "u": x[0], "v": x[1], "w": x[2],
     }
 
@@ -52,5 +61,5 @@ class SensorSuite:
                 v = round(v / m.resolution) * m.resolution
             out[k] = v
         if "psi" in out:
-            out["psi"] %= 2.0 * math.pi
+            out["psi"] = wrap_2pi(out["psi"])
         return out

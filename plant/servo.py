@@ -4,7 +4,7 @@ rate limits 6 and 7 °/s; all from the vehicle file).
 
     δ̈ = ωn² (δc − δ) − 2 ζ ωn δ̇,  |δ̇| ≤ rate limit,  |δ| ≤ deflection limit
 
-integrated by semi-implicit Euler on sub-steps of a twentieth of a 0.1 s period (ωn·h ≈ 0.07;
+integrated by semi-implicit Euler on sub-steps of a twentieth of a 0.1 s period (ωn·h ≈ 0.007;
 the step response's error against the exact solution is below 0.5 % of the step — tested). At
 the deflection limit the rate toward the limit is zeroed.
 """
@@ -73,10 +73,10 @@ class FinServo:
             elif r < -rmax:
                 r, flags.rate_limited = -rmax, True
             a += h * r
-            if a > lim:
-                a, r, flags.position_limited = lim, 0.0, True
-            elif a < -lim:
-                a, r, flags.position_limited = -lim, 0.0, True
+            if a >= lim:
+                a, r, flags.position_limited = lim, min(r, 0.0), True
+            elif a <= -lim:
+                a, r, flags.position_limited = -lim, max(r, 0.0), True
             total += a
         self.angle, self.rate = a, r
         self.flags = flags

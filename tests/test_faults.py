@@ -148,12 +148,7 @@ def test_firmware_killed_servos_time_out(img: Image, vehicle: Vehicle, behaviour
             assert abs(fs[f"{f.capitalize()}Angle"] * FIN_STATUS_LSB - s.angle) <= FIN_STATUS_LSB
 
 
-@pytest.mark.parametrize("arm_after", [
-    pytest.param(0, marks=pytest.mark.xfail(
-        strict=True, reason="FirmwareNode stamps frames with the tick of the last SYNC it saw "
-        "(0 before its first): a firmware restarted mid-run and armed at its first SYNC finds "
-        "its sensor frames 'stale' and goes straight to FAILSAFE, commanding trim")),
-    1])
+@pytest.mark.parametrize("arm_after", [0, 1])
 def test_firmware_restart_rearms_bumplessly(img: Image, vehicle: Vehicle,
                                             arm_after: int) -> None:
     """The firmware dies and a new one (new app, node and bus connection) starts mid-run, armed

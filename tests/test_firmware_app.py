@@ -262,9 +262,6 @@ def _run_until_failsafe(rig: Rig, stop_sensors_after: int, limit: int = 200) -> 
     raise AssertionError("never entered FAILSAFE")
 
 
-@pytest.mark.xfail(strict=True, reason="firmware_sim.app refreshes its 'last fresh' tick while "
-                   "the last frame is still within sensor_timeout, so FAILSAFE comes "
-                   "2·sensor_timeout + 1 periods after the last frame instead of sensor_timeout")
 def test_stale_sensors_enter_failsafe_after_sensor_timeout(img: Image) -> None:
     """The last sensor frame arrives before SYNC 10; with sensor_timeout = 5 the frames are
     stale at SYNC 15 (5 periods without one) or at the latest SYNC 16 (older than 5)."""

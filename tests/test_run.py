@@ -389,9 +389,6 @@ def test_image_of_the_other_controller(image: Path, tmp_path: Path) -> None:
 # --------------------------------------------------------------------- summary internals
 
 
-@pytest.mark.xfail(strict=True, reason="tools.run_summary lists failsafe events of kind "
-                   "'re-armed', but FirmwareApp logs a re-arm as kind 'active' (detail "
-                   "'FAILSAFE → ACTIVE: re-armed'), so re-arms never reach failsafe_events")
 def test_failsafe_events_include_the_rearm(image: Path, tmp_path: Path) -> None:
     """A firmware that went ACTIVE → FAILSAFE → re-armed: failsafe_events lists the failsafe
     and the re-arm (the summary's own filter names 're-armed')."""

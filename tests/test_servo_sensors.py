@@ -158,10 +158,6 @@ def test_deflection_limit_holds(fin_name: str, sign: float) -> None:
     assert any(pos_flags)
 
 
-@pytest.mark.xfail(strict=True, reason="FinServo sets position_limited only on the substep that "
-                   "crosses the limit; a fin resting on its limit reports 0 (DBC: 'the fin is "
-                   "at its deflection limit'), so FIN_STATUS and summary.json's "
-                   "time_position_limited_s undercount")
 def test_position_flag_stays_set_while_resting_on_the_limit() -> None:
     """Commanded beyond its limit for 100 s, the rudder sits on its limit for ~90 s: every
     period it spends there must report PosLimited."""
@@ -334,8 +330,6 @@ def test_psi_wrapped(psi: float) -> None:
     assert math.isclose(math.cos(m), math.cos(psi + 3.5), abs_tol=1e-12)
 
 
-@pytest.mark.xfail(strict=True, reason="plant.sensors wraps with `x % 2π`, which returns 2π "
-                   "itself (not < 2π) for tiny negative headings such as -1e-17")
 def test_psi_wrap_edge_tiny_negative() -> None:
     """A heading a hair below zero (after turning to port from 0) must still be < 2π."""
     assert truth(a_state(-1e-17))["psi"] < TAU

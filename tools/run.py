@@ -38,6 +38,9 @@ from tools.scenario import DEFAULT_SCENARIO, ScenarioError
 from tools.scenario import load as load_scenario
 
 _RUNS = itertools.count()
+# Runs start at 600 m: deep enough for appendix-c's 556 m of net ascent to stay below the
+# surface (the plant has no free surface; the Depth signal's range is 0..1048 m).
+START_DEPTH_M = 600.0
 
 
 def prepare(out: Path, controller: str, vehicle_name: str | None, design: str | None,
@@ -81,6 +84,18 @@ def command_counts(img, scen):
     return source
 
 
+def start_trim(vehicle, dp: dict):
+    """The design point's trim, at the starting depth."""
+    import dataclasses
+
+    from plant.dynamics import Plant
+
+    t = trim_mod.at(Plant(vehicle), dp["speed_mps"], dp["trim_fins_rad"]["rudder_rad"])
+    state = t.state.copy()
+    state[10] = START_DEPTH_M
+    return dataclasses.replace(t, state=state)
+
+
 def free_udp_port() -> int:
     """A free loopback UDP port for a run's operator link."""
     import socket
@@ -100,9 +115,9 @@ def simulate(*, vehicle, img_path: Path, scen, out: Path, spec: str, realtime: b
     application (for tests that isolate the CAN side)."""
     img = load_image(img_path)
     dp = img.raw["design_point"]
-    plant_trim = trim_mod.at(__import__("plant.dynamics", fromlist=["Plant"]).Plant(vehicle),
-                             dp["speed_mps"], dp["trim_fins_rad"]["rudder_rad"])
+    plant_trim = start_trim(vehicle, dp)
     n = round(scen.duration_s * img.rate_hz)
+    switch = sys.getswitchinterval()
     if realtime:
         # threads hand the GIL over every 0.1 ms instead of 5 ms: SYNC → FIN_CMD latency
         sys.setswitchinterval(1e-4)
@@ -133,7 +148,8 @@ def simulate(*, vehicle, img_path: Path, scen, out: Path, spec: str, realtime: b
             app = None
         else:
             fw_bus = open_bus(spec)
-            app = FirmwareApp(img, Params())
+            # lockstep has no wall-clock deadline: a descheduled step must not set DEADLINE_MISS
+            app = FirmwareApp(img, Params() if realtime else Params(step_budget_us=10**9))
             if engine == "float":
                 from tools.float_reference import FloatEngine
                 app.comp = FloatEngine(img)
@@ -177,6 +193,7 @@ def simulate(*, vehicle, img_path: Path, scen, out: Path, spec: str, realtime: b
         if gth is not None:
             gth.join()
     finally:
+        sys.setswitchinterval(switch)
         if link is not None:
             link.close()
         if gcs is not None:

@@ -127,7 +127,8 @@ def summarize(*, scen: Scenario, plant_node, app, outputs: dict, log: Path, wall
             "failsafe_events": [{"t_s": ev.tick * dt, "kind": ev.kind, "detail": ev.detail}
                                 for ev in app.events
                                 if ev.kind in ("failsafe", "operator_lost",
-                                               "fin_not_following", "re-armed")],
+                                               "fin_not_following")
+                                or (ev.kind == "active" and ev.detail.endswith("re-armed"))],
             "events": [{"t_s": ev.tick * dt, "kind": ev.kind, "detail": ev.detail}
                        for ev in app.events],
             "final_state": app.state.name,

@@ -20,8 +20,6 @@ from firmware_sim.app import FirmwareApp, Params
 from firmware_sim.image import load as load_image
 from firmware_sim.mavlink_link import MavlinkVehicle, load_key
 from firmware_sim.node import FirmwareNode
-from plant import trim as trim_mod
-from plant.dynamics import Plant
 from plant.node import PlantNode
 from plant.vehicle import load as load_vehicle
 from tools.errors import UsageError
@@ -48,7 +46,9 @@ def cmd_sim(args: argparse.Namespace) -> int:
     img_path = prepare(out, args.controller, args.vehicle, None, args.image)
     img = load_image(img_path)
     dp = img.raw["design_point"]
-    t = trim_mod.at(Plant(vehicle), dp["speed_mps"], dp["trim_fins_rad"]["rudder_rad"])
+    from tools.run import start_trim
+
+    t = start_trim(vehicle, dp)
     sys.setswitchinterval(1e-4)  # real time: threads hand over the GIL every 0.1 ms, not 5 ms
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
