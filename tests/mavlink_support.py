@@ -1,0 +1,298 @@
+"""Helpers for the operator-link tests (issue 8): the shared firmware image, a vehicle/ground
+station rig on loopback UDP, and MAVProxy's installation.
+
+Not a conftest: the MAVLink test modules import what they use. Run as a script it installs
+MAVProxy the way the tests do (``python tests/mavlink_support.py``).
+
+The image is built once per session under pytest's base temp folder, in the same folder and with
+the same done-marker as ``hil_fixtures.shared_image`` (so a session that runs both the HIL and
+the MAVLink tests builds it once).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import importlib
+import importlib.util
+import os
+import shutil
+import subprocess
+import sys
+import sysconfig
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+import pytest
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import ardupilotmega as mav
+
+from bus.codec import Frame
+from firmware_sim.app import FirmwareApp, Params
+from firmware_sim.image import Image
+from firmware_sim.mavlink_link import MavlinkVehicle
+from tools.run import free_udp_port
+
+MAVPROXY_VERSION = "1.8.75"  # the version the verified recipe was tried with
+GCS_SYSID, GCS_COMPID = 255, mav.MAV_COMP_ID_MISSIONPLANNER
+# physical LSBs of the sensor signals (bus/finhil.dbc), for raw frames built by hand
+LSB = {"PsiDot": 2.0**-17, "DepthRate": 2.0**-12, "Depth": 0.001, "U": 2.0**-11,
+       "Phi": 2.0**-15, "Theta": 2.0**-15, "Psi": 9.587379924285257e-05, "P": 2.0**-17,
+       "Q": 2.0**-17, "R": 2.0**-17}
+SENSOR_MESSAGES = {"SENS_DEPTH": ("Depth", "DepthRate", "PsiDot"),
+                   "SENS_ATTITUDE": ("Phi", "Theta", "Psi"), "SENS_RATES": ("P", "Q", "R"),
+                   "SENS_SPEED": ("U",)}
+SETPOINT_MASK = 0x007 | 0x008 | 0x010 | 0x1C0 | 0x400  # only vz and yaw_rate used
+SENTINEL = "rig-sentinel"
+
+
+def shared_image(factory: pytest.TempPathFactory) -> Path:
+    """The psi-zdot image of the default vehicle, built once per session by `tools.run.prepare`
+    (the same path `finhil run` takes without --image; ~15 s)."""
+    root = factory.getbasetemp() / "hil-shared"
+    done = root / "done"
+    if not done.exists():
+        from tools.run import prepare
+
+        root.mkdir(exist_ok=True)
+        prepare(root, "psi-zdot", None, None, None)
+        done.touch()
+    return root / "fw-image.json"
+
+
+def udp_bound(port: int) -> bool:
+    """Whether some socket on this machine is bound to UDP `port` (Linux's /proc/net/udp):
+    how a test knows another process's `udpin` endpoint is listening, without binding."""
+    try:
+        table = Path("/proc/net/udp").read_text().splitlines()[1:]
+    except OSError:
+        return True  # cannot tell: let the caller go on
+    return any(int(line.split()[1].split(":")[1], 16) == port for line in table)
+
+
+def wait_bound(port: int, timeout_s: float = 60.0) -> None:
+    """Until a process has bound UDP `port` (the limit only catches one that never does)."""
+    end = time.monotonic() + timeout_s
+    while not udp_bound(port):
+        if time.monotonic() > end:
+            raise AssertionError(f"nothing bound UDP port {port} within {timeout_s} s")
+        time.sleep(0.05)
+
+
+def key_file(path: Path, key: bytes) -> Path:
+    """A signing key file as `sim` and `console` read it: 64 hexadecimal characters."""
+    path.write_text(key.hex() + "\n")
+    return path
+
+
+def encoder(src_system: int = GCS_SYSID, src_component: int = GCS_COMPID,
+            key: bytes | None = None, link_id: int = 0) -> mav.MAVLink:
+    """A bare MAVLink 2 encoder (no socket) for packets built byte by byte: other senders,
+    forged signatures, replays."""
+    m = mav.MAVLink(None, srcSystem=src_system, srcComponent=src_component)
+    m.WIRE_PROTOCOL_VERSION = "2.0"
+    if key is not None:
+        m.signing.secret_key = key
+        m.signing.sign_outgoing = True
+        m.signing.link_id = link_id
+        m.signing.timestamp = int((time.time() - 1420070400) * 100 * 1000)
+    return m
+
+
+class Rig:
+    """A MavlinkVehicle around a FirmwareApp on ``udpout:127.0.0.1:PORT`` and a pymavlink
+    ground station (sysid 255) on ``udpin:127.0.0.1:PORT``; the test is the clock.
+
+    `step` runs control periods in the firmware node's order (link.poll, sensor frames, the
+    application's step, link.telemetry); the sensor frames carry `sensors` (raw counts) unless
+    `fresh` is False. Packets from the ground station reach the vehicle only when it polls:
+    `expect` polls until a counter of the link moved, which proves the packet was handled.
+    """
+
+    def __init__(self, img: Image | None, *, key: bytes | None = None,
+                 gcs_key: bytes | None = None, tlog: Path | None = None,
+                 params: Params | None = None) -> None:
+        self.port = free_udp_port()
+        self.gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{self.port}",
+                                              source_system=GCS_SYSID,
+                                              source_component=GCS_COMPID,
+                                              dialect="ardupilotmega")
+        self.gcs.mav.WIRE_PROTOCOL_VERSION = "2.0"
+        if gcs_key is not None:
+            self.gcs.setup_signing(gcs_key, sign_outgoing=True)
+        self.app = FirmwareApp(img, params or Params())
+        self.link = MavlinkVehicle(self.app, f"udpout:127.0.0.1:{self.port}", key=key,
+                                   tlog=tlog)
+        hb = self.gcs.wait_heartbeat(timeout=5)  # the boot announcement: the GCS learns where
+        assert hb is not None, "no boot heartbeat from the vehicle"
+        self.tick = 0
+        self.fresh = True
+        self.sensors: dict[str, int] = {"Depth": 10_000, "DepthRate": 0, "PsiDot": 0,
+                                        "Phi": 0, "Theta": 0, "Psi": 0, "P": 0, "Q": 0,
+                                        "R": 0, "U": round(15.4 / LSB["U"])}
+        self.fin_cmds: list[tuple[int, dict | None]] = []
+        self.inbox: list = []  # every message the GCS has read (collect)
+        self._pending: list = []  # read by _drain, not yet returned by collect
+        self._sentinels = 0
+
+    # ---------------------------------------------------------------- the vehicle's clock
+    def step(self, n: int = 1) -> None:
+        """n control periods."""
+        for _ in range(n):
+            self.tick += 1
+            self.link.poll(self.tick)
+            if self.fresh:
+                self.feed(self.app, self.tick)
+            self.fin_cmds.append((self.tick, self.app.on_sync(self.tick)))
+            self.link.telemetry(self.tick)
+            self._drain()
+
+    def _drain(self) -> None:
+        """Read what has arrived (loopback delivery happens inside the sender's sendto), so
+        the ground station's socket buffer never overflows during a long run of periods."""
+        while (m := self.gcs.recv_match(blocking=False)) is not None:
+            if m.get_type() != "BAD_DATA":
+                self._pending.append(m)
+
+    def feed(self, app: FirmwareApp, tick: int) -> None:
+        """This period's sensor frames (raw counts from `sensors`) into `app`."""
+        for name, sigs in SENSOR_MESSAGES.items():
+            app.on_frame(Frame(name, 0, {}, {s: self.sensors[s] for s in sigs}, 0.0), tick)
+
+    def count(self, key: str) -> int:
+        return self.link.counts[key]
+
+    def poll_until(self, done: Callable[[], bool], timeout_s: float = 5.0) -> None:
+        """Poll the link (without a step) until `done()`; fails after `timeout_s` (loopback UDP
+        delivers in microseconds: the limit only catches a packet that never comes)."""
+        end = time.monotonic() + timeout_s
+        while True:
+            self.link.poll(self.tick)
+            if done():
+                return
+            if time.monotonic() > end:
+                raise AssertionError(f"the link did not get there in {timeout_s} s: "
+                                     f"{dict(self.link.counts)}")
+            time.sleep(0.001)
+
+    @contextlib.contextmanager
+    def expect(self, key: str, n: int = 1) -> Iterator[None]:
+        """Send inside the block; on leaving, poll until the link's counter `key` grew by n."""
+        before = self.count(key)
+        yield
+        self.poll_until(lambda: self.count(key) >= before + n)
+
+    def send(self, msg, key: str | None = None) -> None:
+        """Send `msg` from the ground station and wait until the vehicle handled it (counted
+        as rx_<TYPE>, or under `key` for a packet the link rejects)."""
+        with self.expect(key or f"rx_{msg.get_type()}"):
+            self.gcs.mav.send(msg)
+
+    def write(self, data: bytes, key: str, n: int = 1) -> None:
+        """Raw bytes to the vehicle through the ground station's socket; wait for `key`."""
+        with self.expect(key, n):
+            self.gcs.write(data)
+
+    # ---------------------------------------------------------------- what the GCS hears
+    def collect(self, timeout_s: float = 5.0) -> list:
+        """Everything the vehicle sent since the last call, in order: the vehicle sends a
+        sentinel STATUSTEXT through its own socket, and loopback UDP keeps the order."""
+        self._sentinels += 1
+        tag = f"{SENTINEL} {self._sentinels}"
+        self.link.conn.mav.statustext_send(mav.MAV_SEVERITY_DEBUG, tag.encode())
+        out, self._pending = self._pending, []
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end:
+            m = self.gcs.recv_match(blocking=True, timeout=0.2)
+            if m is None or m.get_type() == "BAD_DATA":
+                continue
+            if m.get_type() == "STATUSTEXT" and m.text == tag:
+                self.inbox += out
+                return out
+            out.append(m)
+        raise AssertionError("the vehicle's sentinel never arrived")
+
+    def close(self) -> None:
+        self.link.close()
+        self.gcs.close()
+
+
+def by_type(msgs: list, name: str) -> list:
+    """The messages of one type."""
+    return [m for m in msgs if m.get_type() == name]
+
+
+def with_ticks(msgs: list) -> list[tuple[int | None, object]]:
+    """(tick, message) pairs: each period's telemetry starts with SYSTEM_TIME (time_boot_ms =
+    tick × 100), so a message belongs to the tick of the SYSTEM_TIME before it (None before the
+    first: the boot announcement)."""
+    tick = None
+    out = []
+    for m in msgs:
+        if m.get_type() == "SYSTEM_TIME":
+            tick = m.time_boot_ms // 100
+        out.append((tick, m))
+    return out
+
+
+def counts_of(img: Image, rate_rad_s: float, depth_m_s: float) -> tuple[int, int]:
+    """SI commands → raw counts of the image's output signals (the io table's LSBs)."""
+    lsb = [o["lsb"] for o in img.raw["io"]["outputs"]]
+    return round(rate_rad_s / lsb[0]), round(depth_m_s / lsb[1])
+
+
+def near_counts(got: list[int] | tuple[int, int], want: tuple[int, int]) -> bool:
+    """Equal within one count per output: SI → counts rounds once, and the link's arithmetic
+    (deadzone scaling, degrees → radians) may order the float operations differently from the
+    test's, which can move a value that sits on a rounding boundary by one count."""
+    return all(abs(int(g) - w) <= 1 for g, w in zip(got, want, strict=True))
+
+
+# -------------------------------------------------------------------- MAVProxy
+def _mavproxy_script() -> Path | None:
+    for d in (sysconfig.get_path("scripts"), str(Path(sys.executable).parent)):
+        p = Path(d) / "mavproxy.py"
+        if p.is_file():
+            return p
+    found = shutil.which("mavproxy.py")
+    return Path(found) if found else None
+
+
+def _installed() -> bool:
+    importlib.invalidate_caches()
+    return (importlib.util.find_spec("MAVProxy") is not None
+            and importlib.util.find_spec("serial") is not None
+            and _mavproxy_script() is not None)
+
+
+def install_mavproxy() -> Path:
+    """MAVProxy's script, installed if missing with the small recipe (the package without its
+    1.3 GB of GUI dependencies, then pyserial; pymavlink is already a project dependency).
+    Raises RuntimeError when the install fails."""
+    if not _installed():
+        for argv in (["--no-deps", f"MAVProxy=={MAVPROXY_VERSION}"], ["pyserial"]):
+            r = subprocess.run([sys.executable, "-m", "pip", "install", "-q", *argv],
+                               capture_output=True, text=True, timeout=600)
+            if r.returncode != 0:
+                raise RuntimeError(f"pip install {' '.join(argv)} failed:\n{r.stdout}{r.stderr}")
+    script = _mavproxy_script()
+    if not _installed() or script is None:
+        raise RuntimeError("MAVProxy was installed but mavproxy.py or its modules are missing")
+    return script
+
+
+def mavproxy_or_skip() -> Path:
+    """For a test: MAVProxy's script. Under CI (CI=true) an install failure fails the test;
+    elsewhere (e.g. a machine without a registry) it skips with the reason."""
+    try:
+        return install_mavproxy()
+    except (RuntimeError, OSError, subprocess.TimeoutExpired) as exc:
+        if os.environ.get("CI", "").lower() == "true":
+            pytest.fail(f"MAVProxy is needed and could not be installed: {exc}")
+        pytest.skip(f"MAVProxy could not be installed: {exc}")
+
+
+if __name__ == "__main__":
+    print(install_mavproxy())
