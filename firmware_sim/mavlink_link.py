@@ -34,7 +34,7 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from bus.codec import layouts
-from firmware_sim.app import FirmwareApp, State
+from firmware_sim.app import Fault, FirmwareApp, State
 
 MANUAL_MODE = 19  # ArduSub MANUAL: ground stations show it by name for a submarine
 STATE_STATUS = {State.BOOT: mav.MAV_STATE_BOOT, State.STANDBY: mav.MAV_STATE_STANDBY,
@@ -83,6 +83,7 @@ class MavlinkVehicle:
         if key is not None:
             self.conn.setup_signing(key, sign_outgoing=True,
                                     allow_unsigned_callback=lambda *_: False)
+            self._guard_stream_timestamps()
         self.tlog = open(tlog, "ab") if tlog else None  # noqa: SIM115 — closed in close()
         if self.tlog is not None:
             self.conn.mav.set_send_callback(self._log_sent)
@@ -103,6 +104,21 @@ class MavlinkVehicle:
         self.conn.mav.heartbeat_send(mav.MAV_TYPE_SUBMARINE, mav.MAV_AUTOPILOT_ARDUPILOTMEGA,
                                      mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, MANUAL_MODE,
                                      STATE_STATUS[self.app.state])
+
+    def _guard_stream_timestamps(self) -> None:
+        """pymavlink's check_signature stores a packet's timestamp for its stream before it
+        compares the signature: keep the stream timestamps of packets whose signature fails
+        (else one forged packet with a future timestamp locks the operator out)."""
+        mv = self.conn.mav
+        check = mv.check_signature
+
+        def checked(msgbuf, src_system, src_component) -> bool:
+            saved = dict(mv.signing.stream_timestamps)
+            if check(msgbuf, src_system, src_component):
+                return True
+            mv.signing.stream_timestamps = saved
+            return False
+        mv.check_signature = checked
 
     # ------------------------------------------------------------------ params
     def params(self) -> dict[str, float]:
@@ -150,21 +166,28 @@ class MavlinkVehicle:
     def poll(self, tick: int, budget: int = 5000) -> None:
         """Handle every packet that has arrived (at most `budget`), before the step."""
         self.tick = tick
+        mv = self.conn.mav
         for _ in range(budget):
+            data = self.conn.recv()  # one UDP datagram
+            if not data:
+                break
             try:
-                m = self.conn.recv_match(blocking=False)
+                msgs = mv.parse_buffer(bytearray(data)) or []
             except Exception:  # a malformed datagram must not stop the node
                 self.counts["malformed"] += 1
-                continue
-            if m is None:
-                break
-            self._handle(m)
+                msgs = []
+            if mv.buf_len() > 0:  # the datagram ended inside a packet: drop it, count it
+                self.counts["truncated"] += 1
+                mv.buf, mv.buf_index = bytearray(), 0
+                mv.expected_length = mav.HEADER_LEN_V1 + 2
+            for m in msgs:
+                self._handle(m)
         self._sign_counts()
 
     def _sign_counts(self) -> None:
         if self.signed:
             s = self.conn.mav.signing
-            self.counts["unsigned_rejected"] = s.unsigned_count
+            self.counts["unsigned_rejected"] = s.reject_count - s.badsig_count
             self.counts["bad_signature"] = s.badsig_count
             self.counts["signature_rejected"] = s.reject_count
 
@@ -179,7 +202,7 @@ class MavlinkVehicle:
         if m.get_srcSystem() != self.gcs:
             self.counts["wrong_source"] += 1
             return
-        target = getattr(m, "target_system", None)
+        target = m.target if t == "MANUAL_CONTROL" else getattr(m, "target_system", None)
         if target is not None and target not in (0, self.sysid):
             self.counts["wrong_target"] += 1
             return
@@ -271,13 +294,16 @@ class MavlinkVehicle:
     def _command_long(self, m) -> None:
         cmd = m.command
         result = mav.MAV_RESULT_UNSUPPORTED
-        if cmd == mav.MAV_CMD_COMPONENT_ARM_DISARM:
-            ok = self.app.arm(self.tick) if m.param1 >= 0.5 else self.app.disarm(self.tick)
+        if cmd == mav.MAV_CMD_COMPONENT_ARM_DISARM and m.param1 not in (0.0, 1.0):
+            self.counts["out_of_range"] += 1
+            result = mav.MAV_RESULT_DENIED
+        elif cmd == mav.MAV_CMD_COMPONENT_ARM_DISARM:
+            ok = self.app.arm(self.tick) if m.param1 == 1.0 else self.app.disarm(self.tick)
             result = mav.MAV_RESULT_ACCEPTED if ok else mav.MAV_RESULT_DENIED
-            if ok and m.param1 >= 0.5:
+            if ok and m.param1 == 1.0:
                 self._operator_alive()
         elif cmd == mav.MAV_CMD_DO_SET_MODE:
-            result = (mav.MAV_RESULT_ACCEPTED if int(m.param2) == MANUAL_MODE
+            result = (mav.MAV_RESULT_ACCEPTED if m.param2 == MANUAL_MODE
                       else mav.MAV_RESULT_UNSUPPORTED)
         else:
             self.counts["command_unsupported"] += 1
@@ -288,7 +314,7 @@ class MavlinkVehicle:
     def telemetry(self, tick: int) -> None:
         """The period's telemetry (after the step)."""
         app, c = self.app, self.conn.mav
-        t_ms = round(tick * 1000 / self.rate_hz)
+        t_ms = round(tick * 1000 / self.rate_hz) & 0xFFFFFFFF  # uint32: wraps after 49.7 days
         c.system_time_send(int(self._stamp() * 1e6), t_ms)
         while self._events_sent < len(app.events):
             ev = app.events[self._events_sent]
@@ -313,10 +339,13 @@ class MavlinkVehicle:
             fins = app.comp.cmd if app.comp is not None else [0, 0]
             lim = app.image.cmd_limit if app.image is not None else (1, 1)
             pwm = [1500 + round(500 * f / max(1, li)) for f, li in zip(fins, lim, strict=True)]
-            c.servo_output_raw_send(t_ms * 1000, 0, pwm[0], pwm[1], 1500, 0, 0, 0, 0, 0)
+            c.servo_output_raw_send((t_ms * 1000) & 0xFFFFFFFF, 0, pwm[0], pwm[1], 1500,
+                                    0, 0, 0, 0, 0)
             names = ("psidot", "zdot") if self.controller == "psi-zdot" else ("r", "theta")
+            lost = app.faults & (1 << Fault.OPERATOR_LOST)
+            cmd = [0.0, 0.0] if lost else self._cmd_si  # the failsafe holds course and depth
             for i, n in enumerate(names):
-                c.named_value_float_send(t_ms, f"{n}_cmd".encode(), self._cmd_si[i])
+                c.named_value_float_send(t_ms, f"{n}_cmd".encode(), cmd[i])
                 c.named_value_float_send(t_ms, n.encode(), s[n])
 
     def _measured(self) -> dict[str, float]:

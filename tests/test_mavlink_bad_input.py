@@ -143,10 +143,6 @@ def test_truncated_packet_is_ignored(rig: Rig, keep: int) -> None:
     assert snapshot(rig) == before
 
 
-@pytest.mark.xfail(strict=True, reason="bug: the link parses UDP as a byte stream, so a "
-                   "truncated datagram stays in pymavlink's parser buffer and swallows the "
-                   "next datagram (the genuine command is lost, a garbage 'packet' is parsed "
-                   "from the two) and the truncation is never counted")
 def test_truncated_packet_does_not_swallow_the_next(rig: Rig, img: Image) -> None:
     """A truncated datagram followed by a genuine setpoint: the setpoint takes effect, the
     truncated one is counted."""
@@ -201,9 +197,6 @@ def test_broadcast_target_is_accepted(rig: Rig) -> None:
     assert rig.app.state == State.STANDBY
 
 
-@pytest.mark.xfail(strict=True, reason="bug: MANUAL_CONTROL's target system field is called "
-                   "'target' (not 'target_system'), so _handle never checks it: a joystick "
-                   "addressed to another vehicle steers this one")
 def test_manual_control_for_another_system_is_ignored(rig: Rig) -> None:
     """MANUAL_CONTROL with target 2: not for this vehicle."""
     before = snapshot(rig)
@@ -247,9 +240,6 @@ def test_manual_control_beyond_its_axes_is_clamped(rig: Rig, img: Image, r: int,
     assert rig.count("clamped") >= 1
 
 
-@pytest.mark.xfail(strict=True, reason="bug: DO_SET_MODE does int(param2): a NaN or infinite "
-                   "mode raises ValueError/OverflowError out of MavlinkVehicle.poll, which "
-                   "kills the firmware node (its thread in `finhil sim`, the run in lockstep)")
 @pytest.mark.parametrize("mode", [math.nan, math.inf])
 def test_do_set_mode_with_a_non_finite_mode_does_not_crash(rig: Rig, mode: float) -> None:
     """DO_SET_MODE with a NaN or infinite mode is refused with an ACK, not an exception."""
@@ -260,9 +250,6 @@ def test_do_set_mode_with_a_non_finite_mode_does_not_crash(rig: Rig, mode: float
     assert acks[-1].result != mav.MAV_RESULT_ACCEPTED
 
 
-@pytest.mark.xfail(strict=True, reason="bug: ARM_DISARM treats any param1 < 0.5 as disarm, so "
-                   "a NaN (or 0.3) param1 disarms an ACTIVE vehicle; MAVLink defines only 0 "
-                   "and 1 (ArduPilot answers other values UNSUPPORTED)")
 def test_arm_disarm_with_a_nan_param_is_refused(rig: Rig) -> None:
     """ARM_DISARM with param1 = NaN leaves an armed vehicle armed and is not ACCEPTED."""
     rig.send(mav.MAVLink_command_long_message(1, 1, AD, 0, math.nan, 0, 0, 0, 0, 0, 0))

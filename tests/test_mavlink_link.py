@@ -183,9 +183,6 @@ def test_attitude_vfr_hud_named_values_and_servos(rig: Rig, img: Image) -> None:
     assert servo.servo3_raw == 1500  # the sail, locked at 0
 
 
-@pytest.mark.xfail(strict=True, reason="bug: SERVO_OUTPUT_RAW.time_usec is uint32 and the link "
-                   "sends t_ms * 1000 unwrapped: after 4295 s (71.6 min) of simulated time "
-                   "telemetry() raises struct.error and the firmware node's thread dies")
 def test_telemetry_survives_71_minutes(rig: Rig) -> None:
     """Telemetry at tick 42950 (4295 s): the µs timestamps of the MAVLink messages are uint32
     and wrap (the MAVLink definition); sending must not raise."""
@@ -495,10 +492,6 @@ def test_unsigned_commands_are_rejected(signed) -> None:
     assert rig.count("rx_MANUAL_CONTROL") == 0 and rig.count("rx_COMMAND_LONG") == 0
 
 
-@pytest.mark.xfail(strict=True, reason="bug: counts['unsigned_rejected'] is pymavlink's "
-                   "signing.unsigned_count, which counts unsigned packets ACCEPTED by "
-                   "allow_unsigned_callback; with a callback that refuses all it stays 0 and "
-                   "the unsigned rejections are only in signature_rejected")
 def test_unsigned_rejections_have_their_own_counter(signed) -> None:
     """The summary's unsigned_rejected counts the unsigned packets refused."""
     rig, _key = signed
@@ -540,10 +533,6 @@ def test_replayed_command_is_refused(signed, img: Image) -> None:
     assert rig.count("bad_signature") == 2
 
 
-@pytest.mark.xfail(strict=True, reason="bug: pymavlink's check_signature stores a packet's "
-                   "timestamp for its stream before it compares the signature, so ONE wrongly "
-                   "signed packet with a far-future timestamp makes every later genuine "
-                   "packet of the ground station look like a replay (operator locked out)")
 def test_wrongly_signed_packet_cannot_lock_out_the_operator(signed, img: Image) -> None:
     """A forged packet with the ground station's ids and a timestamp years ahead is rejected
     and leaves the genuine stream working."""
@@ -604,9 +593,6 @@ def test_ground_station_heartbeat_keeps_the_operator(rig: Rig, img: Image) -> No
     assert near_counts(rig.app._command, counts_of(img, math.radians(1.0), 0.0))
 
 
-@pytest.mark.xfail(strict=True, reason="bug: after the operator-loss failsafe the firmware "
-                   "holds course and depth (commands 0, 0) but NAMED_VALUE_FLOAT psidot_cmd/"
-                   "zdot_cmd keep showing the operator's last command (the link's _cmd_si)")
 def test_commanded_telemetry_shows_the_failsafe_command(rig: Rig) -> None:
     """What the ground station shows as commanded is what the firmware follows."""
     arm(rig)
