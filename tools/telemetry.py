@@ -1,36 +1,37 @@
 """The telemetry tap (issue 9): listens passively to the CAN bus and streams to rerun.
 
 `TelemetryTap` is a python-can `Listener`. The plant node's time master hands it every frame of
-the bus, sent or received, in bus order (`PlantNode(log=...)`; with a `can.Logger` beside it through
-`FanOut`). The tap decodes the frames with its own `bus.codec.Decoder` (so it counts its own
-rejections), groups them into control periods and records every period in a rerun recording:
+the bus, sent or received, in bus order (`PlantNode(log=...)`; beside the candump `can.Logger`
+through `FanOut`). The tap decodes the frames with its own `bus.codec.Decoder` (so it counts its
+own rejections), groups them into control periods and records every period in a rerun recording:
 
 - timelines `tick` (the SYNC tick), `sim_time` (DIAG_POS_Z.SimTimeMs, else tick x period: in
   lockstep the frames' timestamps) and `wall_time` (when the tap saw the period's SYNC);
-- commanded against measured ψ̇, ż, r, θ and their errors (command − measured). The commands are
-  not on the bus (the firmware gets them over the operator link): give the scenario, or call
+- commanded against measured ψ̇, ż, r, θ and their errors (commanded − measured). The commands
+  are not on the bus (the firmware gets them over the operator link): give the scenario, or call
   `set_commands(t, {...})` (held from t on). Measured: SENS_DEPTH.PsiDot, SENS_DEPTH.DepthRate,
   SENS_RATES.R, SENS_ATTITUDE.Theta;
 - per fin FIN_CMD against the FIN_STATUS angle, with its rate-limit, position-limit and timeout
   flags; FW_STATUS saturation counters, state, faults and step time; bus load over the last
-  simulated second (`bus.load.frame_bits`, every frame seen) and the tap's rejection counters;
+  simulated second (`bus.load.frame_bits` of every frame seen) and the tap's rejection counters;
 - text-log events: firmware state changes, fault bits set and cleared, missing or late FIN_CMD
   answers, servo command timeouts, rejected frames, SYNC tick jumps;
-- 3D: the boat (hull, fairwater, fins at their actual angles) in its attitude (DIAG_ATT), and its
-  track in the earth frame (DIAG_POS_XY/DIAG_POS_Z: x north, y east, z down, drawn with z down and
-  coloured by depth);
+- 3D: the track in the earth frame (DIAG_POS_XY/DIAG_POS_Z: x north, y east, z down; drawn
+  with z down, coloured by depth) with the boat at its position in its attitude (DIAG_ATT);
+  and the boat (hull, fairwater, fins at their actual angles, red while rate- or
+  position-limited) pitched and rolled, its heading taken out, seen from port;
 - the layout (`tools.telemetry_blueprint`).
 
 A period is the traffic of one SYNC: the frames the plant side sends before SYNC(k) (sensors,
 FIN_STATUS, truth, heartbeats) and the firmware's answers after it (the DBC says who sends what).
-Every period is one row of every per-period entity: nothing is sampled or dropped (`tests/
-test_telemetry.py` reads the recording back and counts).
+Every period is one row of every per-period entity: nothing is sampled or dropped
+(`tests/test_telemetry.py` reads the recording back and counts).
 
 Cost: decoding every frame in Python costs about a fifth of a lockstep run, more than the 15 %
 the run may lose. So by default (`process=True`) the tap only packs each frame into a buffer
-(~1 µs) and a worker process decodes and streams, in columns (`rr.send_columns`) of up to
-`chunk_steps` periods, on the machine's other core. `process=False` does the same work in the
-caller's process (deterministic, for tests and small runs).
+(~1 µs) and a worker process (`python -m tools.telemetry --worker`, fed through a pipe) decodes
+and streams, in columns (`rr.send_columns`) of up to `chunk_steps` periods, on another core.
+`process=False` does the same work in the caller's process (deterministic; tests, small runs).
 
 Sinks: `save` (the default: DIR/telemetry.rrd only), `spawn` (also a local viewer),
 `connect [URL]` (also a running viewer), `serve` (also the web viewer on 127.0.0.1). The file is
@@ -46,11 +47,14 @@ import contextlib
 import importlib.util
 import math
 import os
+import pickle
+import queue
 import shutil
 import socket
 import struct
 import subprocess
 import sys
+import threading
 import time
 import uuid
 from collections import deque
@@ -58,7 +62,7 @@ from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import SimpleNamespace
-from urllib.parse import urlsplit
+from urllib.parse import quote, urlsplit
 
 import can
 import numpy as np
@@ -73,7 +77,7 @@ DEFAULT_CONNECT_URL = "rerun+http://127.0.0.1:9876/proxy"
 APPLICATION_ID = "finhil"
 RAD_TO_DEG = 180.0 / math.pi
 
-# one frame as the tap's front end packs it: sim/bus timestamp, wall time, id, flags, dlc, data
+# one frame as the tap's front end packs it: bus timestamp, wall time, id, flags, dlc, data
 # length, 8 data bytes
 _REC = struct.Struct("<ddIBBB8s")
 _F_EXT, _F_RTR, _F_ERR, _F_RX, _F_FD, _F_LONG = 1, 2, 4, 8, 16, 32
@@ -106,8 +110,8 @@ class Period:
     frames: dict[str, Frame]
     commands: dict[str, float] = field(default_factory=dict)  # SI, the outputs commanded
     answered: bool = False  # a FIN_CMD with this tick arrived
-    load_percent: float = 0.0
-    frames_seen: int = 0  # from this SYNC to the next, rejected ones too
+    load_percent: float = 0.0  # bus load over the last simulated second (or since the start)
+    frames_seen: int = 0  # the period's frames, SYNC and rejected ones included
     rejected: dict[str, int] = field(default_factory=dict)  # cumulative, by reason
 
 
@@ -122,7 +126,7 @@ class _Rx:
         self.arbitration_id = arb
         self.is_extended_id = bool(flags & _F_EXT)
         self.is_remote_frame = bool(flags & _F_RTR)
-        self.is_error_frame = bool(flags & _F_ERR or flags & _F_LONG)
+        self.is_error_frame = bool(flags & (_F_ERR | _F_LONG))  # longer than 8: malformed
         self.is_fd = bool(flags & _F_FD)
         self.dlc = dlc
         self.data = data
@@ -166,7 +170,7 @@ class TelemetryModel:
         self.state_names = {int(k): str(v) for k, v in (fw.choices or {}).items()}
         self._answer_tick_bits = db.get_message_by_name("FIN_CMD").get_signal_by_name(
             "Tick").length
-        from firmware_sim.app import Fault  # the fault bit numbers (FW_STATUS.Faults)
+        from firmware_sim.app import Fault  # the fault bit numbers of FW_STATUS.Faults
 
         self.fault_names = {int(f): f.name.lower().replace("_", " ") for f in Fault}
         self.scenario = scenario
@@ -174,8 +178,8 @@ class TelemetryModel:
         self._schedule: list[tuple[float, dict[str, float]]] = []
         self._pending: dict[str, Frame] = {}
         self._cur: Period | None = None
-        self._bits = 0
-        self._frames = 0
+        self._bits = self._frames = 0  # the open period's traffic
+        self._next_bits = self._next_frames = 0  # the plant side's, before the next SYNC
         self._window: deque[int] = deque(maxlen=max(1, round(1.0 / self.period_s)))
         self._periods: list[Period] = []
         self._events: list[Event] = []
@@ -191,7 +195,9 @@ class TelemetryModel:
 
     # -------------------------------------------------------------------- input
     def set_commands(self, t: float, values: Mapping[str, float]) -> None:
-        """Commands (SI, by output name: psidot, zdot, r, theta) in effect from sim time t on."""
+        """Commands (SI, by output name: psidot, zdot, r, theta) in effect from sim time t on.
+        Declare every output before the first period is written (its plot has one series per
+        value)."""
         self._schedule.append((float(t), dict(values)))
         self._schedule.sort(key=lambda e: e[0])
         for name in values:
@@ -211,9 +217,14 @@ class TelemetryModel:
 
     def feed(self, msg, wall_s: float) -> None:
         """One frame (a can.Message or anything with its attributes), in bus order."""
-        self._frames += 1
-        self._bits += frame_bits(min(max(int(msg.dlc), 0), 8), bool(msg.is_extended_id))
+        bits = frame_bits(min(max(int(msg.dlc), 0), 8), bool(msg.is_extended_id))
         fr = self.dec.decode(msg)
+        if fr is None or (fr.name in self._answers and self._cur is not None):
+            self._bits += bits  # the open period's (rejected frames: where they were seen)
+            self._frames += 1
+        else:  # the plant side's frames and SYNC: the coming period's
+            self._next_bits += bits
+            self._next_frames += 1
         if fr is None:
             return
         if fr.frame_id == self._sync_id:
@@ -243,11 +254,18 @@ class TelemetryModel:
         self._periods, self._events = [], []
         return p, e
 
+    @property
+    def finished(self) -> int:
+        """Periods finished and not drained yet."""
+        return len(self._periods)
+
     # -------------------------------------------------------------------- periods
     def _on_sync(self, fr: Frame, wall_s: float) -> None:
         tick = fr.raw["Tick"]
         if self._cur is not None:
             self._commit(self._cur)
+        self._bits, self._frames = self._next_bits, self._next_frames
+        self._next_bits = self._next_frames = 0
         z = self._pending.get("DIAG_POS_Z")
         sim = z.signals["SimTimeMs"] / 1000.0 if z is not None else tick * self.period_s
         frames = self._pending
@@ -264,35 +282,22 @@ class TelemetryModel:
         p.frames_seen = self._frames
         p.load_percent = 100.0 * sum(self._window) / (len(self._window) * self.period_s) / (
             self.bitrate)
-        self._bits = self._frames = 0
+        if self.periods_total == 0:
+            what = (f"scenario {self.scenario.name} ({self.scenario.controller})"
+                    if self.scenario is not None else "no scenario")
+            self._event(p, "INFO", f"telemetry from tick {p.tick}: {what}, control period "
+                        f"{self.period_s:g} s, commanded: {', '.join(self.commanded) or 'none'}")
         p.rejected = dict(self.dec.rejected)
         p.commands = self.commands_at(p.sim_s)
         total = sum(p.rejected.values())
         if total > self._rejected_seen:
-            new = ", ".join(f"{r} {n}" for r, n in p.rejected.items() if n)
+            so_far = ", ".join(f"{r} {n}" for r, n in p.rejected.items() if n)
             self._event(p, "WARN", f"the tap rejected {total - self._rejected_seen} frame(s); "
-                        f"so far: {new}")
+                        f"so far: {so_far}")
             self._rejected_seen = total
         fw = p.frames.get("FW_STATUS")
         if fw is not None:
-            st = fw.raw["State"]
-            if st != self._state:
-                old = "none" if self._state is None else self.state_names.get(self._state,
-                                                                                str(self._state))
-                new_name = self.state_names.get(st, str(st))
-                self._event(p, "ERROR" if new_name == "FAILSAFE" else "INFO",
-                            f"firmware state {old} → {new_name}")
-                self._state = st
-            faults = fw.raw["Faults"]
-            if faults != self._faults:
-                for bit in range(8):
-                    m = 1 << bit
-                    name = self.fault_names.get(bit, f"bit {bit}")
-                    if faults & m and not self._faults & m:
-                        self._event(p, "WARN", f"fault set: {name}")
-                    elif self._faults & m and not faults & m:
-                        self._event(p, "INFO", f"fault cleared: {name}")
-                self._faults = faults
+            self._firmware_events(p, fw)
         if not p.answered and self._answering:
             self._event(p, "WARN", f"no FIN_CMD answer to SYNC {p.tick}")
             self._answering, self._missing_since = False, p.tick
@@ -312,12 +317,32 @@ class TelemetryModel:
         self.periods_total += 1
         self._periods.append(p)
 
+    def _firmware_events(self, p: Period, fw: Frame) -> None:
+        st = fw.raw["State"]
+        if st != self._state:
+            old = "none" if self._state is None else self.state_names.get(self._state,
+                                                                            str(self._state))
+            new = self.state_names.get(st, str(st))
+            self._event(p, "ERROR" if new == "FAILSAFE" else "INFO",
+                        f"firmware state {old} → {new}")
+            self._state = st
+        faults = fw.raw["Faults"]
+        if faults != self._faults:
+            for bit in range(8):
+                m = 1 << bit
+                name = self.fault_names.get(bit, f"bit {bit}")
+                if faults & m and not self._faults & m:
+                    self._event(p, "WARN", f"fault set: {name}")
+                elif self._faults & m and not faults & m:
+                    self._event(p, "INFO", f"fault cleared: {name}")
+            self._faults = faults
+
     def _event(self, p: Period, level: str, text: str) -> None:
         self._events.append(Event(p.tick, p.sim_s, p.wall_s, level, text))
 
 
 # ============================================================================ rerun side
-def _quaternions(phi: np.ndarray, theta: np.ndarray, psi: np.ndarray) -> np.ndarray:
+def quaternions(phi: np.ndarray, theta: np.ndarray, psi: np.ndarray) -> np.ndarray:
     """Body → NED rotation R = Rz(ψ) Ry(θ) Rx(φ) as quaternions (x, y, z, w), n × 4."""
     cr, sr = np.cos(phi / 2), np.sin(phi / 2)
     cp, sp = np.cos(theta / 2), np.sin(theta / 2)
@@ -340,9 +365,22 @@ def _depth_colors(z: np.ndarray) -> np.ndarray:
     return np.column_stack([rgb, np.full(len(z), 255)]).astype(np.uint8)
 
 
+def _nanos(seconds: np.ndarray) -> np.ndarray:
+    """Seconds → exact integer nanoseconds (4.1 s is 4100000000 ns, not 4099999999)."""
+    return np.rint(np.asarray(seconds, dtype=float) * 1e9).astype(np.int64).astype(
+        "timedelta64[ns]")
+
+
+Series = list[tuple[str, tuple[int, int, int], float]]  # (name, colour, width) per value
+
+
 class RerunWriter:
     """Periods and events → rerun entities, in columns; one or more recording streams (the file
-    first: a viewer stream that fails is dropped with one warning, the file goes on)."""
+    first: a viewer stream that fails is dropped with one warning, the file goes on).
+
+    A plotted entity carries all its series in one row per period (`series()`: e.g. commanded,
+    measured, error), NaN where a frame of the period was missing; a row is written for every
+    period that carried any of them."""
 
     def __init__(self, streams: list, *, commanded: tuple[str, ...], length_m: float,
                  warn: Callable[[str], None] = _warn, track_max_points: int = 5000) -> None:
@@ -355,7 +393,6 @@ class RerunWriter:
         self.shape = lay.BoatShape(length_m)
         self.track_max_points = track_max_points
         self._track: list[np.ndarray] = []
-        self._static_done: set[str] = set()
         self.rows_sent: dict[str, int] = {}
         self._static()
 
@@ -373,16 +410,42 @@ class RerunWriter:
     def _log_static(self, path: str, *archetypes) -> None:
         self._each(lambda rec: rec.log(path, *archetypes, static=True))
 
-    def _send(self, path: str, idx: list, columns) -> None:
+    def _send(self, path: str, idx: list, columns, count: int | None = None) -> None:
         self._each(lambda rec: self.rr.send_columns(path, indexes=idx, columns=columns,
                                                     recording=rec))
+        if count is not None:
+            self.rows_sent[path] = self.rows_sent.get(path, 0) + count
 
-    def _series_style(self, path: str, name: str, color: tuple[int, int, int],
-                      width: float = 1.5) -> None:
-        if path not in self._static_done:
-            self._log_static(path, self.rr.SeriesLines(names=name, colors=[color],
-                                                       widths=width))
-            self._static_done.add(path)
+    def series(self) -> dict[str, Series]:
+        """The plotted entities: path → its series, in the order of each row's values."""
+        out: dict[str, Series] = {}
+        for name, (path, _f, label) in lay.OUTPUTS.items():
+            cmd = name in self.commanded
+            out[path] = ([(f"{label} commanded", lay.COMMANDED, 2.0)] if cmd else []) + [
+                (f"{label} measured", lay.MEASURED, 1.5)] + (
+                [(f"{label} error", lay.ERROR, 1.0)] if cmd else [])
+        for fin, path in lay.FIN_ENTITIES.items():
+            out[path] = [(f"{fin} commanded (FIN_CMD)", lay.COMMANDED, 2.0),
+                         (f"{fin} actual (FIN_STATUS)", lay.MEASURED, 1.5)]
+        out[lay.DEPTH] = [("depth sensor", lay.MEASURED, 1.5),
+                          ("depth truth (DIAG_POS_Z)", lay.TRUTH, 1.5)]
+        palette = [(31, 119, 180), (255, 127, 14), (44, 160, 44)]
+        out[lay.FIN_LIMITS] = [(f"{fin} {flag}", palette[i], 1.0 + 0.75 * j)
+                               for i, fin in enumerate(lay.FIN_ORDER)
+                               for j, flag in enumerate(lay.FIN_FLAGS)]
+        out[lay.SATURATION] = [("state saturations", (148, 103, 189), 1.5),
+                               ("rate-limit events", (255, 127, 14), 1.5),
+                               ("position-limit events", (214, 39, 40), 1.5)]
+        out[lay.REJECTED] = [("total", (214, 39, 40), 2.0)] + [
+            (r.replace("_", " "), (100 + 20 * i, 110, 210 - 20 * i), 1.0)
+            for i, r in enumerate(REASONS)]
+        for path, name in ((lay.FW_STATE, "state"), (lay.FW_FAULTS, "fault bits"),
+                           (lay.FW_STEP_TIME, "step time (µs)"),
+                           (lay.FW_ANSWERED, "FIN_CMD answered (1/0)"),
+                           (lay.BUS_LOAD, "bus load (%)"),
+                           (lay.BUS_FRAMES, "frames per period")):
+            out[path] = [(name, (31, 119, 180), 1.5)]
+        return out
 
     def _static(self) -> None:
         rr = self.rr
@@ -398,167 +461,147 @@ class RerunWriter:
             centers=[c], half_sizes=[h], colors=[(120, 130, 145)], fill_mode="solid"))
         for fin, (_pos, _axis, half) in sh.fins().items():
             self._log_static(f"{lay.BODY}/{fin}_fin", rr.Boxes3D(
-                half_sizes=[half], colors=[(255, 170, 60)], fill_mode="solid",
-                labels=[fin], show_labels=False))
+                half_sizes=[half], fill_mode="solid"))
         a = 0.75 * L
-        self._log_static(f"{lay.ATTITUDE}/ned", rr.Arrows3D(
+        self._log_static(f"{lay.ATTITUDE}/level", rr.Arrows3D(
             vectors=[[a, 0, 0], [0, a, 0], [0, 0, a / 2]],
             colors=[(230, 80, 80), (80, 200, 80), (90, 140, 255)],
-            labels=["north", "east", "down"], show_labels=True))
+            labels=["ahead (level)", "starboard", "down"], show_labels=True))
         c, h = sh.hull()
         self._log_static(f"{lay.WORLD_SUB}/marker", rr.Ellipsoids3D(
             centers=[c], half_sizes=[h], colors=[(255, 200, 80)], fill_mode="solid"))
-        for name, (path, _f, label) in lay.OUTPUTS.items():
-            if name in self.commanded:
-                self._series_style(f"{path}/commanded", f"{label} commanded", lay.COMMANDED)
-                self._series_style(f"{path}/error", f"{label} error", lay.ERROR, 1.0)
-            self._series_style(f"{path}/measured", f"{label} measured", lay.MEASURED)
-        for fin, path in lay.FIN_ENTITIES.items():
-            self._series_style(f"{path}/commanded", f"{fin} commanded (FIN_CMD)", lay.COMMANDED)
-            self._series_style(f"{path}/actual", f"{fin} actual (FIN_STATUS)", lay.MEASURED)
-        self._series_style(f"{lay.DEPTH}/measured", "depth sensor", lay.MEASURED)
-        self._series_style(f"{lay.DEPTH}/truth", "depth truth (DIAG_POS_Z)", lay.TRUTH)
+        for path, series in self.series().items():
+            self._log_static(path, rr.SeriesLines(names=[n for n, _c, _w in series],
+                                                  colors=[c for _n, c, _w in series],
+                                                  widths=[w for _n, _c, w in series]))
 
     # -------------------------------------------------------------------- rows
     def write(self, periods: list[Period], events: list[Event]) -> None:
-        """Send these periods (every one a row of every entity whose frame it carried)."""
+        """Send these periods and events."""
         rr = self.rr
         if periods:
             self._write_periods(periods)
         if events:
             idx = [rr.TimeColumn(lay.TICK, sequence=[e.tick for e in events]),
-                   rr.TimeColumn(lay.SIM_TIME, duration=[e.sim_s for e in events]),
+                   rr.TimeColumn(lay.SIM_TIME, duration=_nanos(np.array([e.sim_s
+                                                                          for e in events]))),
                    rr.TimeColumn(lay.WALL_TIME, timestamp=[e.wall_s for e in events])]
             self._send(lay.EVENTS, idx, rr.TextLog.columns(text=[e.text for e in events],
-                                                           level=[e.level for e in events]))
-            self.rows_sent[lay.EVENTS] = self.rows_sent.get(lay.EVENTS, 0) + len(events)
+                                                           level=[e.level for e in events]),
+                       len(events))
 
     def _write_periods(self, periods: list[Period]) -> None:
         rr = self.rr
+        n = len(periods)
         ticks = np.array([p.tick for p in periods], dtype=np.int64)
         sim = np.array([p.sim_s for p in periods])
         wall = np.array([p.wall_s for p in periods])
-        cache: dict[str, tuple[np.ndarray, list]] = {}
+        frames: dict[str, tuple[np.ndarray, list[Frame]]] = {}
 
         def index(sel: np.ndarray | None) -> list:
-            if sel is None:
-                return [rr.TimeColumn(lay.TICK, sequence=ticks),
-                        rr.TimeColumn(lay.SIM_TIME, duration=sim),
-                        rr.TimeColumn(lay.WALL_TIME, timestamp=wall)]
-            return [rr.TimeColumn(lay.TICK, sequence=ticks[sel]),
-                    rr.TimeColumn(lay.SIM_TIME, duration=sim[sel]),
-                    rr.TimeColumn(lay.WALL_TIME, timestamp=wall[sel])]
+            t, s, w = (ticks, sim, wall) if sel is None else (ticks[sel], sim[sel], wall[sel])
+            return [rr.TimeColumn(lay.TICK, sequence=t),
+                    rr.TimeColumn(lay.SIM_TIME, duration=_nanos(s)),
+                    rr.TimeColumn(lay.WALL_TIME, timestamp=w)]
 
-        def frame(name: str) -> tuple[np.ndarray, list]:
-            if name not in cache:
+        def frame(name: str) -> tuple[np.ndarray, list[Frame]]:
+            if name not in frames:
                 sel = [i for i, p in enumerate(periods) if name in p.frames]
-                cache[name] = (np.array(sel, dtype=np.int64),
-                               [periods[i].frames[name] for i in sel])
-            return cache[name]
+                frames[name] = (np.array(sel, dtype=np.int64), [periods[i].frames[name]
+                                                                for i in sel])
+            return frames[name]
 
-        def signal(name: str, sig: str, scale: float = 1.0, raw: bool = False
-                   ) -> tuple[np.ndarray, np.ndarray]:
+        def signal(name: str, sig: str, scale: float = 1.0, raw: bool = False) -> np.ndarray:
+            """The signal over all periods (NaN where the frame was missing)."""
             sel, frs = frame(name)
-            vals = np.fromiter(((f.raw if raw else f.signals)[sig] for f in frs), float,
-                               len(frs))
-            return sel, vals * scale
+            out = np.full(n, math.nan)
+            out[sel] = np.fromiter(((f.raw if raw else f.signals)[sig] for f in frs), float,
+                                   len(frs)) * scale
+            return out
 
-        def scalars(path: str, sel: np.ndarray | None, vals: np.ndarray) -> None:
-            if sel is not None and len(sel) == 0:
+        def scalars(path: str, *cols: np.ndarray) -> None:
+            M = np.column_stack(cols)
+            rows = np.flatnonzero(~np.all(np.isnan(M), axis=1))
+            if not len(rows):
                 return
-            self._send(path, index(sel), rr.Scalars.columns(scalars=vals))
-            self.rows_sent[path] = self.rows_sent.get(path, 0) + len(vals)
+            k = M.shape[1]
+            sel = None if len(rows) == n else rows
+            self._send(path, index(sel), rr.Scalars.columns(scalars=M[rows].ravel()).partition(
+                np.full(len(rows), k, dtype=np.int32)), len(rows))
 
-        # controlled outputs: measured, commanded, error
         measured = {"psidot": ("SENS_DEPTH", "PsiDot"), "zdot": ("SENS_DEPTH", "DepthRate"),
                     "r": ("SENS_RATES", "R"), "theta": ("SENS_ATTITUDE", "Theta")}
         for name, (fname, sig) in measured.items():
             path, unit, _label = lay.OUTPUTS[name]
-            sel, y = signal(fname, sig, unit)
-            scalars(f"{path}/measured", sel, y)
+            y = signal(fname, sig, unit)
             if name in self.commanded:
                 c = np.array([p.commands.get(name, math.nan) for p in periods]) * unit
-                scalars(f"{path}/commanded", None, c)
-                scalars(f"{path}/error", sel, c[sel] - y)
-        # fins: commanded, actual, flags
+                scalars(path, c, y, c - y)
+            else:
+                scalars(path, y)
         for fin, path in lay.FIN_ENTITIES.items():
             cap = fin.capitalize()
-            scalars(f"{path}/commanded", *signal("FIN_CMD", cap, RAD_TO_DEG))
-            scalars(f"{path}/actual", *signal("FIN_STATUS", f"{cap}Angle", RAD_TO_DEG))
-            for flag, sig in (("rate_limited", "RateLimited"), ("position_limited", "PosLimited"),
-                              ("timeout", "Timeout")):
-                scalars(f"{lay.FIN_LIMITS}/{fin}/{flag}",
-                        *signal("FIN_STATUS", f"{cap}{sig}", raw=True))
-        scalars(f"{lay.DEPTH}/measured", *signal("SENS_DEPTH", "Depth"))
-        scalars(f"{lay.DEPTH}/truth", *signal("DIAG_POS_Z", "Z"))
-        # firmware
-        for ent, sig in (("saturation/state", "SatState"), ("saturation/rate", "SatRate"),
-                         ("saturation/position", "SatPos"), ("state", "State"),
-                         ("faults", "Faults"), ("step_time_us", "StepTimeUs")):
-            scalars(f"{lay.FIRMWARE}/{ent}", *signal("FW_STATUS", sig, raw=True))
-        scalars(f"{lay.FIRMWARE}/answered", None,
-                np.array([1.0 if p.answered else 0.0 for p in periods]))
-        # bus
-        scalars(f"{lay.BUS}/load_percent", None, np.array([p.load_percent for p in periods]))
-        scalars(f"{lay.BUS}/frames", None, np.array([float(p.frames_seen) for p in periods]))
-        for reason in REASONS:
-            scalars(f"{lay.BUS}/rejected/{reason}", None,
-                    np.array([float(p.rejected.get(reason, 0)) for p in periods]))
-        scalars(f"{lay.BUS}/rejected/total", None,
-                np.array([float(sum(p.rejected.values())) for p in periods]))
-        self._write_3d(periods, index, frame, signal)
+            scalars(path, signal("FIN_CMD", cap, RAD_TO_DEG),
+                    signal("FIN_STATUS", f"{cap}Angle", RAD_TO_DEG))
+        scalars(lay.FIN_LIMITS, *[signal("FIN_STATUS", f"{fin.capitalize()}{sig}", raw=True)
+                                  for fin in lay.FIN_ORDER
+                                  for sig in ("RateLimited", "PosLimited", "Timeout")])
+        scalars(lay.DEPTH, signal("SENS_DEPTH", "Depth"), signal("DIAG_POS_Z", "Z"))
+        scalars(lay.SATURATION, *[signal("FW_STATUS", s, raw=True)
+                                  for s in ("SatState", "SatRate", "SatPos")])
+        scalars(lay.FW_STATE, signal("FW_STATUS", "State", raw=True))
+        scalars(lay.FW_FAULTS, signal("FW_STATUS", "Faults", raw=True))
+        scalars(lay.FW_STEP_TIME, signal("FW_STATUS", "StepTimeUs", raw=True))
+        scalars(lay.FW_ANSWERED, np.array([1.0 if p.answered else 0.0 for p in periods]))
+        scalars(lay.BUS_LOAD, np.array([p.load_percent for p in periods]))
+        scalars(lay.BUS_FRAMES, np.array([float(p.frames_seen) for p in periods]))
+        rej = np.array([[p.rejected.get(r, 0) for r in REASONS] for p in periods], dtype=float)
+        scalars(lay.REJECTED, rej.sum(axis=1), *rej.T)
+        self._write_3d(n, index, frame, signal)
 
-    def _write_3d(self, periods, index, frame, signal) -> None:
+    def _write_3d(self, n: int, index, frame, signal) -> None:
         rr = self.rr
-        sel_a, phi = signal("DIAG_ATT", "Phi")
-        _, theta = signal("DIAG_ATT", "Theta")
-        _, psi = signal("DIAG_ATT", "Psi")
-        if len(sel_a):
-            q = _quaternions(phi, theta, psi)
-            self._send(lay.BODY, index(sel_a), rr.Transform3D.columns(quaternion=q))
-            self.rows_sent[lay.BODY] = self.rows_sent.get(lay.BODY, 0) + len(q)
-        for fin, (pos, axis, _half) in self.shape.fins().items():
-            sel, ang = signal("FIN_STATUS", f"{fin.capitalize()}Angle")
-            if not len(sel):
-                continue
-            path = f"{lay.BODY}/{fin}_fin"
-            self._send(path, index(sel), rr.Transform3D.columns(
-                translation=np.tile(pos, (len(sel), 1)), quaternion=_axis_quaternions(axis, ang)))
-            self.rows_sent[path] = self.rows_sent.get(path, 0) + len(sel)
-            flags = [bool(f.raw[f"{fin.capitalize()}RateLimited"] or
-                          f.raw[f"{fin.capitalize()}PosLimited"]) for f in frame("FIN_STATUS")[1]]
-            colors = np.array([(230, 40, 40, 255) if f else (255, 170, 60, 255) for f in flags],
-                              dtype=np.uint8)
-            self._send(path, index(sel), rr.Boxes3D.columns(colors=colors))
-        # track: positions where both position frames came, attitude where it came too
-        sel_xy, frs_xy = frame("DIAG_POS_XY")
-        sel_z, frs_z = frame("DIAG_POS_Z")
-        both = np.intersect1d(sel_xy, sel_z)
-        if not len(both):
+        att = np.column_stack([signal("DIAG_ATT", s) for s in ("Phi", "Theta", "Psi")])
+        has_att = ~np.isnan(att[:, 0])
+        q = np.tile([0.0, 0.0, 0.0, 1.0], (n, 1))
+        q[has_att] = quaternions(att[has_att, 0], att[has_att, 1], att[has_att, 2])
+        sel_a = np.flatnonzero(has_att)
+        if len(sel_a):  # the attitude view: pitch and roll, heading taken out (the track has it)
+            level = quaternions(att[sel_a, 0], att[sel_a, 1], np.zeros(len(sel_a)))
+            self._send(lay.BODY, index(sel_a), rr.Transform3D.columns(quaternion=level),
+                       len(sel_a))
+        sel_f, frs = frame("FIN_STATUS")
+        if len(sel_f):
+            for fin, (pos, axis, _half) in self.shape.fins().items():
+                cap = fin.capitalize()
+                ang = np.array([f.signals[f"{cap}Angle"] for f in frs])
+                limited = np.array([bool(f.raw[f"{cap}RateLimited"] or f.raw[f"{cap}PosLimited"])
+                                    for f in frs])
+                colors = np.where(limited[:, None], np.array([230, 40, 40, 255]),
+                                  np.array([255, 170, 60, 255])).astype(np.uint8)
+                path = f"{lay.BODY}/{fin}_fin"
+                self._send(path, index(sel_f), rr.Transform3D.columns(
+                    translation=np.tile(pos, (len(sel_f), 1)),
+                    quaternion=_axis_quaternions(axis, ang)), len(sel_f))
+                self._send(path, index(sel_f), rr.Boxes3D.columns(colors=colors))
+        pos = np.column_stack([signal("DIAG_POS_XY", "X"), signal("DIAG_POS_XY", "Y"),
+                               signal("DIAG_POS_Z", "Z")])
+        sel_p = np.flatnonzero(~np.isnan(pos).any(axis=1))
+        if not len(sel_p):
             return
-        xy = {int(i): f for i, f in zip(sel_xy, frs_xy, strict=True)}
-        zz = {int(i): f for i, f in zip(sel_z, frs_z, strict=True)}
-        pos = np.array([[xy[i].signals["X"], xy[i].signals["Y"], zz[i].signals["Z"]]
-                        for i in both.tolist()])
-        att = {int(i): k for k, i in enumerate(sel_a)}
-        has_att = np.array([int(i) in att for i in both])
-        quat = np.tile([0.0, 0.0, 0.0, 1.0], (len(both), 1))
-        if len(sel_a):
-            q = _quaternions(phi, theta, psi)
-            quat[has_att] = q[[att[int(i)] for i in both[has_att]]]
-        self._send(lay.WORLD_SUB, index(both), rr.Transform3D.columns(translation=pos,
-                                                                       quaternion=quat))
-        self.rows_sent[lay.WORLD_SUB] = self.rows_sent.get(lay.WORLD_SUB, 0) + len(both)
-        self._track.append(pos)
+        self._send(lay.WORLD_SUB, index(sel_p), rr.Transform3D.columns(
+            translation=pos[sel_p], quaternion=q[sel_p]), len(sel_p))
+        # the track so far, once per chunk, at the chunk's last position (thinned when long)
+        self._track.append(pos[sel_p])
         track = np.concatenate(self._track)
-        if len(track) > self.track_max_points:  # older history thinned, the last point kept
+        if len(track) > self.track_max_points:
             stride = math.ceil(len(track) / self.track_max_points)
             track = np.concatenate([track[:-1:stride], track[-1:]])
-        last = np.array([both[-1]])
-        extent = float(np.ptp(track, axis=0).max()) if len(track) > 1 else 0.0
+        last = sel_p[-1:]
         self._send(lay.WORLD_TRACK, index(last), rr.Points3D.columns(
             positions=track, colors=_depth_colors(track[:, 2]),
             radii=np.full(len(track), -1.5, dtype=np.float32)).partition([len(track)]))
+        extent = float(np.ptp(track, axis=0).max()) if len(track) > 1 else 0.0
         k = max(1.0, 0.06 * extent / self.shape.length_m)  # the marker is drawn k times larger
         self._send(f"{lay.WORLD_SUB}/marker", index(last),
                    rr.Transform3D.columns(scale=[[k, k, k]]))
@@ -582,7 +625,7 @@ class RerunWriter:
         self.streams = []
 
 
-# ============================================================================ configuration
+# ============================================================================ back end
 @dataclass
 class TelemetryConfig:
     """Everything the tap's back end needs (picklable: it goes to the worker process)."""
@@ -592,10 +635,11 @@ class TelemetryConfig:
     scenario: object | None = None
     period_s: float | None = None
     length_m: float = 90.0
-    chunk_steps: int = 300
-    flush_interval_s: float = 0.25
+    chunk_steps: int = 600
+    flush_interval_s: float = 0.5
     recording_id: str = field(default_factory=lambda: str(uuid.uuid4()))
     recording_name: str | None = None
+    commanded: tuple[str, ...] = ()  # outputs that set_commands will give (no scenario)
 
 
 class Backend:
@@ -609,9 +653,14 @@ class Backend:
         self._warned: set[str] = set()
         self._warn_out = warn
         self.model = TelemetryModel(period_s=cfg.period_s, scenario=cfg.scenario)
-        bp = lay.blueprint(self.model.commanded)
+        if cfg.commanded and cfg.scenario is None:
+            self.model.commanded = tuple(cfg.commanded)
+        scen = cfg.scenario
+        bp = lay.blueprint(self.model.commanded,
+                           getattr(scen, "duration_s", None) if scen is not None else None,
+                           cfg.length_m)
         file_rec = rr.RecordingStream(APPLICATION_ID, recording_id=cfg.recording_id)
-        cfg.path.parent.mkdir(parents=True, exist_ok=True)
+        Path(cfg.path).parent.mkdir(parents=True, exist_ok=True)
         file_rec.set_sinks(rr.FileSink(str(cfg.path)), default_blueprint=bp)
         streams = [file_rec]
         if cfg.viewer_url:
@@ -627,8 +676,7 @@ class Backend:
                 s.send_recording_name(cfg.recording_name)
         self.writer = RerunWriter(streams, commanded=self.model.commanded,
                                   length_m=cfg.length_m, warn=self.warn)
-        self._last_flush = time.monotonic()
-        self._buffered = 0
+        self._last_write = time.monotonic()
 
     def warn(self, text: str) -> None:
         """Warn once per kind of trouble (its text up to the first parenthesis)."""
@@ -640,10 +688,13 @@ class Backend:
         self._warn_out(text)
 
     def feed(self, msg, wall_s: float) -> None:
+        """One frame."""
         self.model.feed(msg, wall_s)
-        self._maybe_write()
+        if self.model.finished:
+            self._maybe_write()
 
     def feed_packed(self, buf: bytes) -> None:
+        """A buffer of packed frames (`pack`)."""
         for rx, wall in unpack_all(buf):
             self.model.feed(rx, wall)
         self._maybe_write()
@@ -652,11 +703,11 @@ class Backend:
         self.model.set_commands(t, values)
 
     def _maybe_write(self) -> None:
-        n = len(self.model._periods)
+        n = self.model.finished
         if n and (n >= self.cfg.chunk_steps
-                  or time.monotonic() - self._last_flush >= self.cfg.flush_interval_s):
+                  or time.monotonic() - self._last_write >= self.cfg.flush_interval_s):
             self.writer.write(*self.model.drain())
-            self._last_flush = time.monotonic()
+            self._last_write = time.monotonic()
 
     def close(self) -> dict:
         """The last period, the rest of the rows, the file closed; returns the tap's stats."""
@@ -664,31 +715,54 @@ class Backend:
         self.writer.write(*self.model.drain())
         self.writer.close()
         return {"periods": self.model.periods_total, "rejected": dict(self.model.dec.rejected),
-                "accepted": dict(self.model.dec.accepted), "late_answers":
-                self.model.late_answers, "rows": dict(self.writer.rows_sent),
+                "accepted": dict(self.model.dec.accepted),
+                "late_answers": self.model.late_answers, "rows": dict(self.writer.rows_sent),
                 "warnings": list(self.warnings)}
 
 
-def _worker_main(cfg: TelemetryConfig, inbox, outbox) -> None:
-    """The worker process: messages from the tap's front end until ("stop",)."""
+_LEN = struct.Struct("<I")
+
+
+def _send_msg(stream, obj) -> None:
+    data = pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL)
+    stream.write(_LEN.pack(len(data)) + data)
+
+
+def _recv_msg(stream):
+    head = stream.read(_LEN.size)
+    if len(head) < _LEN.size:
+        return None
+    (n,) = _LEN.unpack(head)
+    data = stream.read(n)
+    return pickle.loads(data) if len(data) == n else None
+
+
+def worker_main(inp=None, out=None) -> int:
+    """The worker process (`python -m tools.telemetry --worker`): a pickled TelemetryConfig,
+    then ("frames", bytes) / ("commands", t, dict) messages on stdin until ("stop",) or EOF; the
+    stats, pickled, on stdout. Only this process imports rerun."""
+    inp = inp or sys.stdin.buffer
+    if out is None:  # keep fd 1 for the result; anything printed goes to stderr
+        out = os.fdopen(os.dup(1), "wb")
+        os.dup2(2, 1)
+        with contextlib.suppress(OSError, AttributeError):
+            os.nice(10)  # on a busy machine the run comes first; the worker catches up at stop
+    cfg = _recv_msg(inp)
     try:
         be = Backend(cfg)
     except Exception as exc:
-        outbox.put({"error": f"telemetry could not start: {exc}"})
-        while inbox.get()[0] != "stop":  # keep draining so the front end never blocks
-            pass
-        return
+        while (m := _recv_msg(inp)) is not None and m[0] != "stop":
+            pass  # keep draining so the front end never blocks
+        _send_msg(out, {"error": f"telemetry could not start: {type(exc).__name__}: {exc}"})
+        out.flush()
+        return 1
     error = None
-    while True:
-        msg = inbox.get()
-        kind = msg[0]
+    while (msg := _recv_msg(inp)) is not None and msg[0] != "stop":
         try:
-            if kind == "frames":
+            if msg[0] == "frames":
                 be.feed_packed(msg[1])
-            elif kind == "commands":
+            elif msg[0] == "commands":
                 be.set_commands(msg[1], msg[2])
-            elif kind == "stop":
-                break
         except Exception as exc:  # keep draining: the run must not notice
             if error is None:
                 error = f"telemetry failed: {type(exc).__name__}: {exc}"
@@ -699,13 +773,15 @@ def _worker_main(cfg: TelemetryConfig, inbox, outbox) -> None:
         stats = {"error": f"telemetry could not close the recording: {exc}"}
     if error:
         stats["error"] = error
-    outbox.put(stats)
+    _send_msg(out, stats)
+    out.flush()
+    return 0
 
 
 # ============================================================================ viewers
 def rerun_binary() -> str | None:
     """The rerun viewer binary itself (the `rerun` on PATH may be a Python wrapper whose child
-    outlives it when stopped)."""
+    outlives it when the wrapper is stopped)."""
     spec = importlib.util.find_spec("rerun_cli")
     if spec is not None and spec.origin:
         exe = Path(spec.origin).with_name("rerun.exe" if sys.platform == "win32" else "rerun")
@@ -773,7 +849,7 @@ def stop_process(proc: subprocess.Popen | None, timeout_s: float = 5.0) -> None:
 
 @dataclass
 class WebServer:
-    """`rerun --serve-web` on 127.0.0.1: a gRPC server (data in) and the web viewer."""
+    """`rerun --serve-web` on 127.0.0.1 (started by this module): gRPC in, the web viewer out."""
 
     proc: subprocess.Popen
     grpc_port: int
@@ -785,8 +861,6 @@ class WebServer:
 
     @property
     def viewer_url(self) -> str:
-        from urllib.parse import quote
-
         return f"http://127.0.0.1:{self.web_port}/?url={quote(self.grpc_url, safe='')}"
 
     def stop(self) -> None:
@@ -796,7 +870,8 @@ class WebServer:
 def start_web_server(rrd: Path | None = None, *, grpc_port: int | None = None,
                      web_port: int | None = None, timeout_s: float = 20.0,
                      quiet: bool = True) -> WebServer | None:
-    """Start the web viewer server (optionally serving `rrd`); None if it cannot start."""
+    """Start the web viewer server on 127.0.0.1 (serving `rrd`, if given: the viewer binary
+    itself, so stopping it stops everything); None if it cannot start."""
     exe = rerun_binary()
     if exe is None:
         return None
@@ -820,7 +895,7 @@ def spawn_viewer(port: int = 9876, timeout_s: float = 10.0) -> tuple[str | None,
     """Start a native viewer listening on `port` (like `rr.spawn`, with a handle, so a viewer
     that cannot open its window is noticed); (gRPC URL or None, why not)."""
     if not has_display():
-        return None, "no display for a local viewer (DISPLAY/WAYLAND_DISPLAY unset)"
+        return None, "no display for a local viewer (DISPLAY and WAYLAND_DISPLAY unset)"
     exe = rerun_binary()
     if exe is None:
         return None, "no rerun viewer binary found"
@@ -839,19 +914,20 @@ def spawn_viewer(port: int = 9876, timeout_s: float = 10.0) -> tuple[str | None,
 class TelemetryTap(can.Listener):
     """The telemetry tap: a python-can Listener that records every frame of the bus to rerun.
 
-    `sink`: save | spawn | connect | serve (see the module docstring); `path`: the .rrd file;
-    `url`: the viewer for `connect`; `scenario`: the command schedule (or call `set_commands`);
-    `period_s`: the control period (default: the DBC's SYNC cycle time); `length_m`: the boat's
-    length for the 3D drawing; `process`: decode and stream in a worker process (default; see
-    the module docstring for why). `keep_serving`: for `serve`, leave the web viewer running after
-    `stop()` until `hold()` returns. Never raises into the bus loop; problems are warnings.
+    `path`: the .rrd file (always written); `sink`: save | spawn | connect | serve; `url`: the
+    viewer for `connect` (default DEFAULT_CONNECT_URL); `scenario`: the command schedule (else
+    call `set_commands`; name its outputs in `commanded` up front); `period_s`: the control
+    period (default: the DBC's SYNC cycle time); `length_m`: the boat's length for the 3D drawing;
+    `process`: decode and stream in a worker process (the default; see the module docstring);
+    `keep_serving`: for `serve`, leave the web viewer up after `stop()` until `hold()` returns.
+    Never raises into the bus loop: trouble is a warning (`warnings`), once.
     """
 
     def __init__(self, path: str | Path, *, sink: str = "save", url: str | None = None,
-                 scenario=None, period_s: float | None = None, length_m: float = 90.0,
-                 process: bool = True, chunk_steps: int = 300, flush_interval_s: float = 0.25,
-                 recording_name: str | None = None, keep_serving: bool = False,
-                 warn: Callable[[str], None] = _warn) -> None:
+                 scenario=None, commanded: tuple[str, ...] = (), period_s: float | None = None,
+                 length_m: float = 90.0, process: bool = True, chunk_steps: int = 600,
+                 flush_interval_s: float = 0.5, recording_name: str | None = None,
+                 keep_serving: bool = False, warn: Callable[[str], None] = _warn) -> None:
         if sink not in SINKS:
             raise ValueError(f"telemetry sink must be one of {', '.join(SINKS)}, not {sink!r}")
         self.path = Path(path)
@@ -862,27 +938,19 @@ class TelemetryTap(can.Listener):
         self.keep_serving = keep_serving
         self.stats: dict = {}
         self._stopped = False
-        viewer = self._open_viewer(sink, url)
-        self.viewer_url = viewer
-        self.cfg = TelemetryConfig(self.path, viewer, scenario, period_s, length_m, chunk_steps,
-                                   flush_interval_s, recording_name=recording_name)
+        self._dead = False
+        self.viewer_url = self._open_viewer(sink, url)
+        self.cfg = TelemetryConfig(self.path, self.viewer_url, scenario, period_s, length_m,
+                                   chunk_steps, flush_interval_s, recording_name=recording_name,
+                                   commanded=tuple(commanded))
         self._sync_id = database().get_message_by_name("SYNC").frame_id
-        self._process = process
         self._buf = bytearray()
         self._syncs = 0
         self._last_ship = time.monotonic()
-        self._dead = False
+        self._proc: subprocess.Popen | None = None
+        self._backend: Backend | None = None
         if process:
-            import multiprocessing as mp
-
-            ctx = mp.get_context("spawn")  # no fork of a process with rerun's threads
-            self._inbox = ctx.Queue()
-            self._outbox = ctx.Queue()
-            self._proc = ctx.Process(target=_worker_main, args=(self.cfg, self._inbox,
-                                                                self._outbox),
-                                     name="finhil-telemetry", daemon=True)
-            self._proc.start()
-            self._backend = None
+            self._start_worker()
         else:
             self._backend = Backend(self.cfg, warn=self._warn)
         atexit.register(self._atexit)
@@ -917,6 +985,39 @@ class TelemetryTap(can.Listener):
         sys.stderr.write(f"finhil telemetry: web viewer at {self.server.viewer_url}\n")
         return self.server.grpc_url
 
+    def _start_worker(self) -> None:
+        """The worker: `python -m tools.telemetry --worker`, fed through a pipe by a thread
+        (the bus loop never waits for the pipe)."""
+        env = dict(os.environ)
+        root = str(Path(__file__).resolve().parent.parent)
+        env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH")
+                                    else "")
+        self._proc = subprocess.Popen([sys.executable, "-m", "tools.telemetry", "--worker"],
+                                      stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env)
+        self._queue: queue.SimpleQueue = queue.SimpleQueue()
+        self._queue.put(self.cfg)
+        self._feeder = threading.Thread(target=self._feed_worker, name="finhil-telemetry-feed",
+                                        daemon=True)
+        self._feeder.start()
+
+    def _feed_worker(self) -> None:
+        stdin = self._proc.stdin
+        while True:
+            item = self._queue.get()
+            if item is None:
+                break
+            if self._dead:
+                continue
+            try:
+                _send_msg(stdin, item)
+                if isinstance(item, tuple) and item[0] == "stop":
+                    stdin.flush()
+            except (BrokenPipeError, OSError, ValueError):
+                self._dead = True
+                self._warn("the telemetry worker is gone; the run goes on without telemetry")
+        with contextlib.suppress(OSError, ValueError):
+            stdin.close()
+
     # -------------------------------------------------------------------- listener
     def on_message_received(self, msg: can.Message) -> None:
         """One frame of the bus (sent or received), in bus order."""
@@ -931,57 +1032,62 @@ class TelemetryTap(can.Listener):
                 self._syncs += 1
                 if self._syncs >= 64 or len(self._buf) > 65536:
                     now = time.monotonic()
-                    if len(self._buf) > 65536 or now - self._last_ship >= self.cfg.flush_interval_s:
+                    if len(self._buf) > 65536 or now - self._last_ship >= (
+                            self.cfg.flush_interval_s / 2):
                         self._ship(now)
         except Exception as exc:  # never into the bus loop
             self._warn(f"telemetry dropped a frame ({type(exc).__name__}: {exc})")
 
     def _ship(self, now: float) -> None:
         if self._buf and not self._dead:
-            if not self._proc.is_alive():
-                self._dead = True
-                self._warn("the telemetry worker is gone; the run goes on without telemetry")
-            else:
-                self._inbox.put(("frames", bytes(self._buf)))
+            self._queue.put(("frames", bytes(self._buf)))
         self._buf = bytearray()
         self._syncs = 0
         self._last_ship = now
 
     def set_commands(self, t: float, values: Mapping[str, float]) -> None:
-        """Operator commands (SI, by output: psidot, zdot, r, theta) in effect from sim time t:
-        the bus does not carry them."""
+        """Operator commands (SI, by output: psidot, zdot, r, theta) in effect from sim time t
+        (the bus does not carry them)."""
+        if self._stopped:
+            return
         if self._backend is not None:
             self._backend.set_commands(t, values)
             return
-        self._ship(time.monotonic())  # keep the order: frames so far, then the command
+        self._ship(time.monotonic())  # keep the order: the frames so far, then the command
         if not self._dead:
-            self._inbox.put(("commands", float(t), dict(values)))
+            self._queue.put(("commands", float(t), dict(values)))
 
     def on_error(self, exc: Exception) -> None:
         """python-can Listener API: a bus error is a warning here."""
         self._warn(f"bus error seen by the telemetry tap ({exc})")
 
     def stop(self, timeout_s: float = 300.0) -> dict:
-        """Finish the recording (every period buffered is written, the file closed); returns the
-        tap's counters. Idempotent."""
+        """Finish the recording (every period seen is written, the file closed); returns the
+        tap's counters (periods, rejected, accepted, rows per entity, warnings). Idempotent."""
         if self._stopped:
             return self.stats
         self._stopped = True
         if self._backend is not None:
-            self.stats = self._backend.close()
-        else:
-            self._ship(time.monotonic())
-            self._inbox.put(("stop",))
             try:
-                self.stats = self._outbox.get(timeout=timeout_s)
-            except Exception:
+                self.stats = self._backend.close()
+            except Exception as exc:
+                self.stats = {"error": f"telemetry could not close the recording: {exc}"}
+        elif self._proc is not None:
+            self._ship(time.monotonic())
+            self._queue.put(("stop",))
+            self._queue.put(None)
+            self._feeder.join(timeout_s)
+            try:
+                self._proc.wait(timeout_s)
+                got = _recv_msg(self._proc.stdout)
+                self.stats = got if isinstance(got, dict) else {
+                    "error": f"the telemetry worker ended with status {self._proc.returncode} "
+                             "and no result"}
+            except subprocess.TimeoutExpired:
+                stop_process(self._proc)
                 self.stats = {"error": f"the telemetry worker did not finish in {timeout_s:g} s"}
-            self._proc.join(10)
-            if self._proc.is_alive():
-                self._proc.terminate()
-                self._proc.join(5)
-            self._inbox.close()
-            self._outbox.close()
+            with contextlib.suppress(OSError):
+                self._proc.stdout.close()
         for w in self.stats.get("warnings", []):
             if w not in self.warnings:
                 self.warnings.append(w)  # the worker printed it already
@@ -1034,20 +1140,20 @@ class FanOut(can.Listener):
 
 
 # ============================================================================ command line
-def _rerun_spec(values: list[str]) -> SimpleNamespace:
-    mode = values[0]
-    if mode not in SINKS:
-        raise argparse.ArgumentTypeError(f"--rerun must be one of {', '.join(SINKS)}")
-    if len(values) > 2 or (len(values) == 2 and mode != "connect"):
-        raise argparse.ArgumentTypeError("only `--rerun connect` takes a URL")
-    return SimpleNamespace(mode=mode, url=values[1] if len(values) == 2 else None)
+def parse_rerun(values: list[str]) -> SimpleNamespace:
+    """`--rerun` words → (mode, url); ValueError with the reason."""
+    if not values or values[0] not in SINKS:
+        raise ValueError(f"--rerun must be one of {', '.join(SINKS)}")
+    if len(values) > 2 or (len(values) == 2 and values[0] != "connect"):
+        raise ValueError("only `--rerun connect` takes a URL")
+    return SimpleNamespace(mode=values[0], url=values[1] if len(values) == 2 else None)
 
 
 class _RerunAction(argparse.Action):
     def __call__(self, parser, namespace, values, option_string=None) -> None:
         try:
-            setattr(namespace, self.dest, _rerun_spec(list(values)))
-        except argparse.ArgumentTypeError as exc:
+            setattr(namespace, self.dest, parse_rerun(list(values)))
+        except ValueError as exc:
             parser.error(str(exc))
 
 
@@ -1074,4 +1180,13 @@ def open_tap(spec, out: Path, *, scenario=None, period_s: float | None = None,
 
 __all__ = ["DEFAULT_FILE", "SINKS", "Backend", "Event", "FanOut", "Period", "RerunWriter",
            "TelemetryConfig", "TelemetryModel", "TelemetryTap", "add_rerun_argument",
-           "open_tap", "rerun_binary", "start_web_server"]
+           "open_tap", "parse_rerun", "quaternions", "rerun_binary", "start_web_server"]
+
+
+if __name__ == "__main__":
+    if sys.argv[1:] == ["--worker"]:
+        from tools.telemetry import worker_main as _main  # the module's classes, not __main__'s
+
+        sys.exit(_main())
+    sys.stderr.write("usage: python -m tools.telemetry --worker (started by TelemetryTap)\n")
+    sys.exit(2)

@@ -20,17 +20,25 @@ WALL_TIME = "wall_time"  # when the tap saw the period's SYNC (timestamp)
 
 # --- controlled outputs: name → (entity, unit factor from SI, label) --------------------------
 OUTPUTS: dict[str, tuple[str, float, str]] = {
-    "psidot": ("heading/psidot_deg_s", 57.29577951308232, "ψ̇ (deg/s)"),
+    "psidot": ("heading/psidot_deg_s", 57.29577951308232, "dψ/dt (deg/s)"),
     "r": ("heading/r_deg_s", 57.29577951308232, "r (deg/s)"),
     "zdot": ("depth/zdot_m_s", 1.0, "ż (m/s, down +)"),
     "theta": ("depth/theta_deg", 57.29577951308232, "θ (deg)"),
 }
 FIN_ENTITIES: dict[str, str] = {"rudder": "heading/rudder_deg", "stern": "depth/stern_deg",
                                 "sail": "fins/sail_deg"}
-DEPTH = "depth/depth_m"
-FIN_LIMITS = "fins/limits"  # /<fin>/<flag>
-FIRMWARE = "firmware"
-BUS = "bus"
+FIN_ORDER = ("stern", "rudder", "sail")
+FIN_FLAGS = ("rate limited", "position limited", "command timeout")
+DEPTH = "depth/depth_m"  # sensor, truth
+FIN_LIMITS = "fins/limit_flags"  # per fin in FIN_ORDER: FIN_FLAGS (0/1)
+SATURATION = "firmware/saturation"  # SatState, SatRate, SatPos (FW_STATUS, mod 256)
+FW_STATE = "firmware/state"
+FW_FAULTS = "firmware/faults"
+FW_STEP_TIME = "firmware/step_time_us"
+FW_ANSWERED = "firmware/answered"  # 1 when FIN_CMD answered this period's SYNC
+BUS_LOAD = "bus/load_percent"
+BUS_FRAMES = "bus/frames"
+REJECTED = "bus/rejected"  # total, then per reason (bus.codec.REASONS), cumulative
 EVENTS = "events"
 WORLD = "world"
 WORLD_SUB = "world/sub"
@@ -84,15 +92,25 @@ class BoatShape:
         }
 
 
-def blueprint(commanded: tuple[str, ...] = ()):
+def blueprint(commanded: tuple[str, ...] = (), duration_s: float | None = None,
+              length_m: float = 90.0):
     """The default layout of a finhil recording (a `rerun.blueprint.Blueprint`).
 
-    `commanded`: the outputs the operator commands (their plots come first on each axis)."""
+    `commanded`: the outputs the operator commands (their plots come first on each axis);
+    `duration_s`: the run's simulated length, if known: every plot then shows the whole run
+    (0 to duration on `sim_time`) instead of a window around the time cursor; `length_m`: the
+    boat's length (the attitude view looks at it from port, a little above)."""
     import rerun.blueprint as rrb
+    from rerun.encodings import TimeRange
+
+    B = rrb.TimeRangeBoundary
+    whole = TimeRange(start=B.absolute(seconds=0.0), end=B.absolute(seconds=duration_s)) if (
+        duration_s) else TimeRange(start=B.infinite(), end=B.infinite())
 
     def plot(origin: str, name: str) -> rrb.TimeSeriesView:
         return rrb.TimeSeriesView(origin=origin, name=name,
-                                  plot_legend=rrb.PlotLegend(corner="LeftTop"))
+                                  plot_legend=rrb.PlotLegend(corner="LeftTop"),
+                                  axis_x=rrb.TimeAxis(view_range=whole))
 
     def outputs_of(axis: tuple[str, ...]) -> list:
         names = sorted(axis, key=lambda n: n not in commanded)
@@ -102,30 +120,31 @@ def blueprint(commanded: tuple[str, ...] = ()):
 
     heading = rrb.Vertical(*outputs_of(("psidot", "r")),
                            plot(FIN_ENTITIES["rudder"], "rudder (deg) — commanded, actual"),
-                           name="heading axis: ψ̇, r, rudder")
+                           name="heading axis: dψ/dt, r, rudder")
     depth = rrb.Vertical(*outputs_of(("zdot", "theta")),
                          plot(FIN_ENTITIES["stern"], "stern planes (deg) — commanded, actual"),
                          plot(DEPTH, "depth (m, down +)"),
                          name="depth axis: ż, θ, depth, stern planes")
     views3d = rrb.Horizontal(
-        rrb.Spatial3DView(origin=WORLD, name="track, earth frame (N, E, depth down)",
-                          background=(12, 24, 48)),
-        rrb.Spatial3DView(origin=ATTITUDE, name="attitude and fins (body in NED)",
-                          background=(12, 24, 48)),
+        rrb.Spatial3DView(origin=WORLD, name="track (N, E, depth ↓)", background=(12, 24, 48)),
+        rrb.Spatial3DView(origin=ATTITUDE, name="pitch, roll, fins", background=(12, 24, 48),
+                          eye_controls=rrb.EyeControls3D(
+                              position=(0.35 * length_m, -1.5 * length_m, -0.35 * length_m),
+                              look_target=(0.0, 0.0, 0.0), eye_up=(0.0, 0.0, -1.0))),
     )
     health = rrb.Tabs(
-        plot(f"{FIRMWARE}/saturation", "compensator saturation counters (FW_STATUS, mod 256)"),
-        plot(f"{BUS}/load_percent", "bus load (% of bit rate, 1 s window)"),
-        plot(f"{BUS}/rejected", "rejected frames (tap's decoder, cumulative)"),
+        plot(SATURATION, "compensator saturation counters (FW_STATUS, mod 256)"),
+        plot(BUS_LOAD, "bus load (% of bit rate, 1 s window)"),
+        plot(REJECTED, "rejected frames (tap's decoder, cumulative)"),
         plot(FIN_LIMITS, "fin rate / position limit and timeout flags"),
         plot(FIN_ENTITIES["sail"], "sail planes (deg)"),
-        plot(f"{FIRMWARE}/state", "firmware state (0 BOOT 1 STANDBY 2 ACTIVE 3 FAILSAFE)"),
+        plot(FW_STATE, "firmware state (0 BOOT 1 STANDBY 2 ACTIVE 3 FAILSAFE)"),
         name="health",
     )
     events = rrb.TextLogView(origin=EVENTS, name="events: firmware state, faults, bus")
     right = rrb.Vertical(views3d, health, events, row_shares=[3, 2, 2])
     return rrb.Blueprint(
         rrb.Horizontal(heading, depth, right, column_shares=[1, 1, 1.3]),
-        rrb.TimePanel(timeline=SIM_TIME, play_state="following"),
+        rrb.TimePanel(timeline=SIM_TIME, play_state="following", state="collapsed"),
         collapse_panels=True,
     )
