@@ -36,6 +36,7 @@ from tools.output import emit_json
 from tools.run_summary import summarize
 from tools.scenario import DEFAULT_SCENARIO, ScenarioError
 from tools.scenario import load as load_scenario
+from tools.telemetry import FanOut, add_rerun_argument, open_tap
 
 _RUNS = itertools.count()
 # Runs start at 600 m: deep enough for appendix-c's 556 m of net ascent to stay below the
@@ -108,11 +109,12 @@ def free_udp_port() -> int:
 def simulate(*, vehicle, img_path: Path, scen, out: Path, spec: str, realtime: bool = False,
              processes: bool = False, engine: str = "fixed", sensors: bool = False,
              seed: int | None = None, log_name: str = "can.log",
-             mavlink: bool = True) -> tuple[dict, PlantNode]:
+             mavlink: bool = True, telemetry=None) -> tuple[dict, PlantNode]:
     """One run; returns (summary, plant node). With `mavlink` (the default) the scenario is
     played by the console's ScenarioPlayer over loopback UDP to the firmware's MAVLink endpoint
     (and the traffic goes to mavlink.tlog); without, the commands go straight to the
-    application (for tests that isolate the CAN side)."""
+    application (for tests that isolate the CAN side). `telemetry`: a parsed `--rerun` (mode,
+    url): the telemetry tap listens beside the candump log and records DIR/telemetry.rrd."""
     img = load_image(img_path)
     dp = img.raw["design_point"]
     plant_trim = start_trim(vehicle, dp)
@@ -124,6 +126,10 @@ def simulate(*, vehicle, img_path: Path, scen, out: Path, spec: str, realtime: b
     import can
 
     log = can.Logger(str(out / log_name))  # candump format, written by the time master
+    if telemetry is not None:  # the telemetry tap beside it: every frame to both
+        log = FanOut(log, open_tap(telemetry, out, scenario=scen, period_s=1.0 / img.rate_hz,
+                                   length_m=vehicle.length,
+                                   keep_serving=telemetry.mode == "serve" and sys.stdin.isatty()))
     proc = None
     fw_node = None
     gcs = player = link = None
@@ -297,7 +303,8 @@ def cmd_run(args: argparse.Namespace) -> int:
                          "one process): add --can socketcan:vcan0")
     img_path = prepare(out, args.controller, args.vehicle, args.design, args.image)
     summary, plant = simulate(vehicle=vehicle, img_path=img_path, scen=scen, out=out,
-                              spec=spec, realtime=args.realtime, processes=args.processes)
+                              spec=spec, realtime=args.realtime, processes=args.processes,
+                              telemetry=args.rerun)
     if args.float_reference:
         fspec = f"virtual:finhil-{os.getpid()}-{next(_RUNS)}" if interface == "virtual" else spec
         _, fplant = simulate(vehicle=vehicle, img_path=img_path, scen=scen, out=out, spec=fspec,
@@ -325,8 +332,12 @@ def cmd_run(args: argparse.Namespace) -> int:
                      f"{summary['firmware']['deadline_misses']} deadline misses; bus load "
                      f"{summary['bus']['load_percent']:.1f} %, rejected "
                      f"{sum(summary['bus']['rejected'].values())}")
-        lines.append(f"wrote {out}/summary.json and {out}/can.log")
+        lines.append(f"wrote {out}/summary.json, {out}/can.log and {out}/telemetry.rrd "
+                     f"(`finhil view {out}`)")
         sys.stdout.write("\n".join(lines) + "\n")
+    if hasattr(plant.log, "hold"):  # --rerun serve, interactive: keep the web viewer up
+        sys.stdout.flush()
+        plant.log.hold()
     return 0
 
 
@@ -349,6 +360,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--image", metavar="fw-image.json", default=None)
     p.add_argument("--out", required=True, metavar="DIR")
     p.add_argument("--json", action="store_true")
+    add_rerun_argument(p)
     p.set_defaults(func=cmd_run)
 
 

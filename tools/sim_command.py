@@ -1,6 +1,7 @@
 """`finhil sim`: the vehicle in real time — plant, firmware and its MAVLink link — waiting for
 a ground station (QGroundControl, MAVProxy, `finhil console`) until SIGINT or SIGTERM, when it
-shuts down cleanly and closes its recordings (can.log, mavlink.tlog, summary.json)."""
+shuts down cleanly and closes its recordings (can.log, mavlink.tlog, telemetry.rrd,
+summary.json)."""
 
 from __future__ import annotations
 
@@ -54,6 +55,10 @@ def cmd_sim(args: argparse.Namespace) -> int:
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
     log = can.Logger(str(out / "can.log"))
+    from tools.telemetry import FanOut, open_tap
+
+    log = FanOut(log, open_tap(args.rerun, out, period_s=1.0 / img.rate_hz,
+                               length_m=vehicle.length))
     proc = None
     link = None
     fw_bus = open_bus(spec) if not args.processes else None
@@ -116,4 +121,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--can", default=None, metavar="SPEC")
     p.add_argument("--processes", action="store_true")
     p.add_argument("--out", default="sim", metavar="DIR")
+    from tools.telemetry import add_rerun_argument
+
+    add_rerun_argument(p)
     p.set_defaults(func=cmd_sim)
