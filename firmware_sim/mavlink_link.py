@@ -69,11 +69,15 @@ class MavlinkVehicle:
     def __init__(self, app: FirmwareApp, endpoint: str = "udpout:127.0.0.1:14550", *,
                  sysid: int = 1, compid: int = 1, gcs_sysid: int = 255,
                  key: bytes | None = None, tlog: str | Path | None = None,
-                 rate_hz: int = 10, controller: str = "psi-zdot") -> None:
+                 rate_hz: int = 10, controller: str = "psi-zdot",
+                 telemetry_every: int = 2) -> None:
         self.app = app
         self.sysid, self.compid, self.gcs = sysid, compid, gcs_sysid
         self.rate_hz = rate_hz
         self.controller = controller
+        # ATTITUDE, VFR_HUD, SERVO_OUTPUT_RAW and NAMED_VALUE_FLOAT every this many periods
+        # (2: 5 Hz); HEARTBEAT and SYS_STATUS at 1 Hz; SYSTEM_TIME every period
+        self.telemetry_every = max(1, int(telemetry_every))
         self.p = LinkParams()
         self.conn = mavutil.mavlink_connection(endpoint, source_system=sysid,
                                                source_component=compid, dialect="ardupilotmega",
@@ -330,7 +334,7 @@ class MavlinkVehicle:
                              armed | mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, MANUAL_MODE,
                              STATE_STATUS[app.state])
             c.sys_status_send(0, 0, 0, 0, 0, -1, -1, 0, 0, 0, 0, 0, 0)
-        if tick % 2 == 0:
+        if tick % self.telemetry_every == 0:
             s = self._measured()
             c.attitude_send(t_ms, s["phi"], s["theta"], s["psi"], s["p"], s["q"], s["r"])
             c.vfr_hud_send(s["u"], s["u"], round(math.degrees(s["psi"])) % 360, 0,

@@ -184,13 +184,19 @@ def test_run_commands_go_through_mavlink(img_path: Path, tmp_path: Path) -> None
     for m in mavlogdump(tlog, "NAMED_VALUE_FLOAT"):
         if m["meta"]["srcSystem"] == 1:
             named[(m["data"]["time_boot_ms"], m["data"]["name"])] = m["data"]["value"]
+    from tools.run import LOCKSTEP_TELEMETRY_EVERY
+
+    every = LOCKSTEP_TELEMETRY_EVERY
+
     checked = 0
-    for k in range(2, n, 2):
+    for k in range(every, n, every):
         rate, depth = scen.commands(k * 0.1)
         assert named[(100 * k, "psidot_cmd")] == pytest.approx(rate, rel=F32, abs=1e-9), k
         assert named[(100 * k, "zdot_cmd")] == pytest.approx(depth, rel=F32, abs=1e-9), k
         checked += 1
-    assert checked == n // 2 - 1
+    assert checked == (n - 1) // every
+    # and nothing in between: the decimation is what the run asked for
+    assert not any(t % (100 * every) for t, name in named if name == "psidot_cmd")
 
 
 # ----------------------------------------------------------------------- interactive

@@ -42,6 +42,11 @@ _RUNS = itertools.count()
 # Runs start at 600 m: deep enough for appendix-c's 556 m of net ascent to stay below the
 # surface (the plant has no free surface; the Depth signal's range is 0..1048 m).
 START_DEPTH_M = 600.0
+# In lockstep nobody watches the operator link at 100× real time: its ATTITUDE/VFR_HUD/servo/
+# named-value telemetry goes at 1 Hz of simulated time (SYSTEM_TIME still every period, for the
+# player); in real time at the link's default 5 Hz. Parsing it costs the ground station more
+# than the whole CAN side.
+LOCKSTEP_TELEMETRY_EVERY = 10
 
 
 def prepare(out: Path, controller: str, vehicle_name: str | None, design: str | None,
@@ -163,7 +168,9 @@ def simulate(*, vehicle, img_path: Path, scen, out: Path, spec: str, realtime: b
                 from firmware_sim.mavlink_link import MavlinkVehicle
 
                 link = MavlinkVehicle(app, f"udpout:127.0.0.1:{port}", tlog=tlog,
-                                      rate_hz=img.rate_hz, controller=scen.controller)
+                                      rate_hz=img.rate_hz, controller=scen.controller,
+                                      telemetry_every=2 if realtime else
+                                      LOCKSTEP_TELEMETRY_EVERY)
                 fw_node = FirmwareNode(app, fw_bus, img.rate_hz, link=link)
             else:
                 app.arm(0)
