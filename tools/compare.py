@@ -22,6 +22,7 @@ import numpy as np
 
 from plant.vehicle import load as load_vehicle
 from tools.errors import UsageError
+from tools.output import ensure_dir
 from tools.run import prepare, simulate
 from tools.scenario import Scenario
 from tools.scenario import load as load_scenario
@@ -176,10 +177,7 @@ def markdown(res: dict, images: list[str]) -> str:
 
 def cmd_compare(args: argparse.Namespace) -> int:
     out = Path(args.out)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise UsageError(f"cannot create {out}: {exc.strerror}") from None
+    ensure_dir(out)
     sweep = SWEEP_DEG_S
     if args.sweep:
         try:

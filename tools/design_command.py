@@ -12,9 +12,8 @@ from plant.vehicle import load
 from tools import design_report
 from tools.design import THESIS_Q, DesignRequest, run_design
 from tools.design_analysis import analyse
-from tools.errors import UsageError
 from tools.lqg_ltr import CONTROLLERS
-from tools.output import emit_json
+from tools.output import emit_json, ensure_dir
 
 
 def _q(text: str) -> float | None:
@@ -42,10 +41,7 @@ def _positive(text: str) -> float:
 
 def write_design(out: Path, req: DesignRequest, vehicle_name: str | None) -> dict:
     """Design, analyse and write DIR/design.json, DIR/report.md and DIR/*.png; the summary."""
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise UsageError(f"cannot create the output folder {out}: {exc.strerror}") from None
+    ensure_dir(out)
     vehicle = load(vehicle_name)
     d = run_design(vehicle, req)
     a = analyse(d)

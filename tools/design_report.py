@@ -21,6 +21,7 @@ from matplotlib.figure import Figure
 from plant.vehicle import KNOT
 from tools.design import Design
 from tools.design_analysis import SPEC_SETTLING_S, Analysis
+from tools.output import json_safe
 
 _LABELS = {"psi-zdot": ("ψ̇–ż", "ψ̇", "ż"), "r-theta": ("r–θ", "r", "θ")}
 
@@ -142,17 +143,6 @@ def figures(d: Design, a: Analysis) -> dict[str, Figure]:
     return figs
 
 
-def _finite(x):
-    """JSON-safe: non-finite numbers become None (JSON has no inf or NaN)."""
-    if isinstance(x, dict):
-        return {k: _finite(v) for k, v in x.items()}
-    if isinstance(x, list | tuple):
-        return [_finite(v) for v in x]
-    if isinstance(x, float | np.floating):
-        return float(x) if math.isfinite(x) else None
-    return x
-
-
 def _cplx(z: np.ndarray) -> list[list[float]]:
     return [[float(v.real), float(v.imag)] for v in z]
 
@@ -161,7 +151,7 @@ def summary(d: Design, a: Analysis) -> dict:
     """The `finhil design --json` summary (keys are a contract)."""
     cl = a.closed_loop_poles
     holds = a.robust_up_to_rad_s
-    return _finite({
+    return json_safe({
         "controller": d.request.controller,
         "mu": d.mu,
         "q": d.q,

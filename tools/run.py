@@ -32,7 +32,7 @@ from plant.node import PlantNode
 from plant.vehicle import KNOT
 from plant.vehicle import load as load_vehicle
 from tools.errors import UsageError
-from tools.output import emit_json
+from tools.output import emit_json, ensure_dir
 from tools.run_summary import summarize
 from tools.scenario import DEFAULT_SCENARIO, ScenarioError
 from tools.scenario import load as load_scenario
@@ -293,10 +293,7 @@ def float_comparison(fixed: PlantNode, flt: PlantNode, scen) -> dict:
 
 def cmd_run(args: argparse.Namespace) -> int:
     out = Path(args.out)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise UsageError(f"cannot create {out}: {exc.strerror}") from None
+    ensure_dir(out)
     vehicle = load_vehicle(args.vehicle)
     try:
         scen = load_scenario(args.scenario or DEFAULT_SCENARIO[args.controller])

@@ -10,24 +10,13 @@ from pathlib import Path
 import numpy as np
 
 from bus.load import measured
+from tools.output import json_safe
 from tools.scenario import Scenario
 
 SETTLED_AFTER_S = 60.0  # thesis 2.5: settled within 50-60 s of a command change
 BAND_FLOOR = {"psidot": math.radians(0.01), "r": math.radians(0.01), "zdot": 0.01,
               "theta": math.radians(0.05)}
 BAND_FRACTION = 0.05
-
-
-def _finite(x):
-    if isinstance(x, dict):
-        return {k: _finite(v) for k, v in x.items()}
-    if isinstance(x, list | tuple):
-        return [_finite(v) for v in x]
-    if isinstance(x, float | np.floating):
-        return float(x) if math.isfinite(x) else None
-    if isinstance(x, np.integer):
-        return int(x)
-    return x
 
 
 def output_metrics(t: np.ndarray, y: np.ndarray, cmd: np.ndarray, scen: Scenario,
@@ -140,4 +129,4 @@ def summarize(*, scen: Scenario, plant_node, app, outputs: dict, log: Path, wall
     }
     if extra:
         summary.update(extra)
-    return _finite(summary)
+    return json_safe(summary)

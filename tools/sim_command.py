@@ -24,14 +24,12 @@ from firmware_sim.node import FirmwareNode
 from plant.node import PlantNode
 from plant.vehicle import load as load_vehicle
 from tools.errors import UsageError
+from tools.output import ensure_dir
 
 
 def cmd_sim(args: argparse.Namespace) -> int:
     out = Path(args.out)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise UsageError(f"cannot create {out}: {exc.strerror}") from None
+    ensure_dir(out)
     key = None
     if args.mavlink_key:
         try:
