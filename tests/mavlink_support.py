@@ -26,6 +26,8 @@ from pathlib import Path
 import pytest
 
 os.environ.setdefault("MAVLINK20", "1")
+# the HIL tests' image: one build per session, one cache folder (re-exported for the callers)
+from hil_fixtures import shared_image  # noqa: F401
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
@@ -46,20 +48,6 @@ SENSOR_MESSAGES = {"SENS_DEPTH": ("Depth", "DepthRate", "PsiDot"),
                    "SENS_SPEED": ("U",)}
 SETPOINT_MASK = 0x007 | 0x008 | 0x010 | 0x1C0 | 0x400  # only vz and yaw_rate used
 SENTINEL = "rig-sentinel"
-
-
-def shared_image(factory: pytest.TempPathFactory) -> Path:
-    """The psi-zdot image of the default vehicle, built once per session by `tools.run.prepare`
-    (the same path `finhil run` takes without --image; ~15 s)."""
-    root = factory.getbasetemp() / "hil-shared"
-    done = root / "done"
-    if not done.exists():
-        from tools.run import prepare
-
-        root.mkdir(exist_ok=True)
-        prepare(root, "psi-zdot", None, None, None)
-        done.touch()
-    return root / "fw-image.json"
 
 
 def udp_bound(port: int) -> bool:
