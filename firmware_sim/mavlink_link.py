@@ -13,7 +13,10 @@ selected, COMMAND_LONG ARM_DISARM and DO_SET_MODE answered by COMMAND_ACK. Comma
 envelope (LIM_* parameters) are clamped; the first clamp of each kind is reported by STATUSTEXT and
 every one is counted. Only the configured ground-station system may command; with a signing key,
 unsigned or wrongly signed packets and replays are rejected (pymavlink's signing) and counted.
-Every packet in and out is written to a tlog when one is given.
+Every packet in and out is written to a tlog when one is given (flushed every period, so another
+process can follow it) and handed to a `monitor` (the telemetry tap) as the same tlog record.
+SYS_STATUS.errors_comm carries the number of packets the link rejected (`LINK_REJECTIONS`), so a
+listener sees the rejections, not just the packets that got through.
 
 Floats exist here only at the edge: a command in SI units becomes raw counts of the output
 signals (what the integer firmware consumes); measured counts become SI for telemetry.
@@ -26,6 +29,7 @@ import os
 import struct
 import time
 from collections import Counter
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -41,6 +45,9 @@ STATE_STATUS = {State.BOOT: mav.MAV_STATE_BOOT, State.STANDBY: mav.MAV_STATE_STA
                 State.ACTIVE: mav.MAV_STATE_ACTIVE, State.FAILSAFE: mav.MAV_STATE_CRITICAL}
 # SET_POSITION_TARGET_LOCAL_NED type_mask: position, acceleration and yaw must be ignored
 POS_BITS, VZ_BIT, ACC_BITS, YAW_BIT, YAWRATE_BIT = 0x007, 0x020, 0x1C0, 0x400, 0x800
+# the counts of packets the link refused, summed into SYS_STATUS.errors_comm
+LINK_REJECTIONS = ("malformed", "truncated", "wrong_source", "wrong_target", "non_finite",
+                   "setpoint_unsupported", "signature_rejected")
 
 
 def load_key(path: str | Path) -> bytes:
@@ -70,7 +77,8 @@ class MavlinkVehicle:
                  sysid: int = 1, compid: int = 1, gcs_sysid: int = 255,
                  key: bytes | None = None, tlog: str | Path | None = None,
                  rate_hz: int = 10, controller: str = "psi-zdot",
-                 telemetry_every: int = 2) -> None:
+                 telemetry_every: int = 2,
+                 monitor: Callable[[bytes], None] | None = None) -> None:
         self.app = app
         self.sysid, self.compid, self.gcs = sysid, compid, gcs_sysid
         self.rate_hz = rate_hz
@@ -89,13 +97,18 @@ class MavlinkVehicle:
                                     allow_unsigned_callback=lambda *_: False)
             self._guard_stream_timestamps()
         self.tlog = open(tlog, "ab") if tlog else None  # noqa: SIM115 — closed in close()
-        if self.tlog is not None:
+        # every packet in and out, as a tlog record: the tlog file, the telemetry tap
+        self._sinks: list[Callable[[bytes], object]] = [self.tlog.write] if self.tlog else []
+        if monitor is not None:
+            self._sinks.append(monitor)
+        if self._sinks:
             self.conn.mav.set_send_callback(self._log_sent)
         self.counts: Counter[str] = Counter()
         self.clamp_reported: set[str] = set()
         self.tick = 0
         self._events_sent = 0
         self._cmd_si = [0.0, 0.0]
+        self._cmd_reported: list[float] | None = None  # the commanded values last sent
         io = app.image.raw["io"]["outputs"] if app.image is not None else []
         self._lsb = [o["lsb"] for o in io] or [1.0, 1.0]
         self._speed = app.image.raw["design_point"]["speed_mps"] if app.image else 15.0
@@ -197,7 +210,7 @@ class MavlinkVehicle:
 
     def _handle(self, m) -> None:
         t = m.get_type()
-        if self.tlog is not None and t != "BAD_DATA":
+        if self._sinks and t != "BAD_DATA":
             self._log(m.get_msgbuf())
         if t == "BAD_DATA":
             self.counts["malformed"] += 1
@@ -333,8 +346,17 @@ class MavlinkVehicle:
             c.heartbeat_send(mav.MAV_TYPE_SUBMARINE, mav.MAV_AUTOPILOT_ARDUPILOTMEGA,
                              armed | mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, MANUAL_MODE,
                              STATE_STATUS[app.state])
-            c.sys_status_send(0, 0, 0, 0, 0, -1, -1, 0, 0, 0, 0, 0, 0)
-        if tick % self.telemetry_every == 0:
+            rejected = min(0xFFFF, sum(self.counts[k] for k in LINK_REJECTIONS))
+            c.sys_status_send(0, 0, 0, 0, 0, -1, -1, 0, rejected, 0, 0, 0, 0)
+        names = ("psidot", "zdot") if self.controller == "psi-zdot" else ("r", "theta")
+        lost = app.faults & (1 << Fault.OPERATOR_LOST)
+        cmd = [0.0, 0.0] if lost else list(self._cmd_si)  # the failsafe holds course and depth
+        periodic = tick % self.telemetry_every == 0
+        if periodic or cmd != self._cmd_reported:  # every change of the command, when it acts
+            for i, n in enumerate(names):
+                c.named_value_float_send(t_ms, f"{n}_cmd".encode(), cmd[i])
+            self._cmd_reported = cmd
+        if periodic:
             s = self._measured()
             c.attitude_send(t_ms, s["phi"], s["theta"], s["psi"], s["p"], s["q"], s["r"])
             c.vfr_hud_send(s["u"], s["u"], round(math.degrees(s["psi"])) % 360, 0,
@@ -345,12 +367,10 @@ class MavlinkVehicle:
             pwm = [1500 + round(500 * f / max(1, li)) for f, li in zip(fins, lim, strict=True)]
             c.servo_output_raw_send((t_ms * 1000) & 0xFFFFFFFF, 0, pwm[0], pwm[1], 1500,
                                     0, 0, 0, 0, 0)
-            names = ("psidot", "zdot") if self.controller == "psi-zdot" else ("r", "theta")
-            lost = app.faults & (1 << Fault.OPERATOR_LOST)
-            cmd = [0.0, 0.0] if lost else self._cmd_si  # the failsafe holds course and depth
-            for i, n in enumerate(names):
-                c.named_value_float_send(t_ms, f"{n}_cmd".encode(), cmd[i])
+            for n in names:
                 c.named_value_float_send(t_ms, n.encode(), s[n])
+        if self.tlog is not None:
+            self.tlog.flush()  # a follower in another process sees the period
 
     def _measured(self) -> dict[str, float]:
         raw = {k: v[0] for k, v in self.app._sensors.items()}
@@ -376,12 +396,15 @@ class MavlinkVehicle:
 
     # ------------------------------------------------------------------ tlog
     def _log(self, buf: bytes) -> None:
-        self.tlog.write(struct.pack(">Q", int(self._stamp() * 1e6)) + bytes(buf))
+        record = struct.pack(">Q", int(self._stamp() * 1e6)) + bytes(buf)
+        for sink in self._sinks:
+            sink(record)
 
     def _log_sent(self, msg, *args) -> None:
         self._log(msg.get_msgbuf())
 
     def close(self) -> None:
+        self._sinks = []
         if self.tlog is not None:
             self.tlog.close()
         self.conn.close()

@@ -162,8 +162,8 @@ def test_sim_played_by_the_console(img_path: Path, tmp_path: Path) -> None:
 def test_run_commands_go_through_mavlink(img_path: Path, tmp_path: Path) -> None:
     """`finhil run` writes DIR/mavlink.tlog; the console's player sent a setpoint at every
     change of the (sampled) schedule, and the vehicle's commanded values (NAMED_VALUE_FLOAT,
-    every second period) equal the schedule at each period: the run's commands arrived over
-    MAVLink, not around it."""
+    periodic and at each change) equal the schedule at their periods: the run's commands
+    arrived over MAVLink, not around it."""
     from tools.cli import main
 
     scen_path = tmp_path / "run.toml"
@@ -188,15 +188,17 @@ def test_run_commands_go_through_mavlink(img_path: Path, tmp_path: Path) -> None
 
     every = LOCKSTEP_TELEMETRY_EVERY
 
-    checked = 0
-    for k in range(every, n, every):
-        rate, depth = scen.commands(k * 0.1)
+    # the commanded values: every `every` periods (the decimation the run asked for) and at
+    # every change of the command, stamped with the step it acts on (what the telemetry tap
+    # reads as "commanded"), each equal to the schedule
+    want = {k for k in range(n) if k % every == 0 or (k and sampled[k] != sampled[k - 1])}
+    got = {t // 100 for t, name in named if name == "psidot_cmd"}
+    assert got == want
+    for k in sorted(want - {0}):
+        rate, depth = sampled[k]
         assert named[(100 * k, "psidot_cmd")] == pytest.approx(rate, rel=F32, abs=1e-9), k
         assert named[(100 * k, "zdot_cmd")] == pytest.approx(depth, rel=F32, abs=1e-9), k
-        checked += 1
-    assert checked == (n - 1) // every
-    # and nothing in between: the decimation is what the run asked for
-    assert not any(t % (100 * every) for t, name in named if name == "psidot_cmd")
+    assert len(want) > n // every + 40  # the ramps' changes are in it
 
 
 # ----------------------------------------------------------------------- interactive

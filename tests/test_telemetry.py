@@ -2,10 +2,9 @@
 rerun's own tools (lossless against the control steps, values against the plant's record), the
 sinks and their failures, `finhil view`, and the web viewer in headless Chromium.
 
-How a HIL run gets the tap without touching tools/run.py: `can.Logger` is monkeypatched (in
-`tools.run.simulate` it is looked up on the `can` module at call time) with a factory that returns
-`FanOut(real can.Logger, tap)` — exactly what `finhil run --rerun ...` does. No timing
-assertions; every wait is a bounded poll.
+A HIL run gets its tap through `simulate(telemetry=tap)`: beside the candump log on the bus
+(`FanOut`) and as the monitor of the firmware's MAVLink endpoint — what `finhil run --rerun ...`
+does. No timing assertions; every wait is a bounded poll.
 """
 
 from __future__ import annotations
@@ -28,7 +27,6 @@ from bus.codec import REASONS, Encoder
 from bus.load import frame_bits
 from tools import telemetry_blueprint as lay
 from tools.telemetry import (
-    FanOut,
     TelemetryModel,
     TelemetryTap,
     parse_rerun,
@@ -224,14 +222,8 @@ def hil_run(image: Path, tmp_path_factory: pytest.TempPathFactory):
     scen = load(SCENARIO)
     vehicle = load_vehicle(None)
     tap = TelemetryTap(out / "telemetry.rrd", scenario=scen, length_m=vehicle.length)
-    real = can.Logger
-    mp = pytest.MonkeyPatch()
-    mp.setattr(can, "Logger", lambda path: FanOut(real(path), tap))
-    try:
-        summary, plant = simulate(vehicle=vehicle, img_path=image, scen=scen, out=out,
-                                  spec=f"virtual:telemetry-{os.getpid()}")
-    finally:
-        mp.undo()
+    summary, plant = simulate(vehicle=vehicle, img_path=image, scen=scen, out=out,
+                              spec=f"virtual:telemetry-{os.getpid()}", telemetry=tap)
     return out, summary, plant, tap, scen
 
 

@@ -36,7 +36,7 @@ from tools.output import emit_json, ensure_dir
 from tools.run_summary import summarize
 from tools.scenario import DEFAULT_SCENARIO, ScenarioError
 from tools.scenario import load as load_scenario
-from tools.telemetry import FanOut, add_rerun_argument, open_tap
+from tools.telemetry import FanOut, TelemetryTap, add_rerun_argument, open_tap
 
 _RUNS = itertools.count()
 # Runs start at 600 m: deep enough for appendix-c's 556 m of net ascent to stay below the
@@ -119,7 +119,8 @@ def simulate(*, vehicle, img_path: Path, scen, out: Path, spec: str, realtime: b
     played by the console's ScenarioPlayer over loopback UDP to the firmware's MAVLink endpoint
     (and the traffic goes to mavlink.tlog); without, the commands go straight to the
     application (for tests that isolate the CAN side). `telemetry`: a parsed `--rerun` (mode,
-    url): the telemetry tap listens beside the candump log and records DIR/telemetry.rrd."""
+    url), or a `TelemetryTap`: the tap listens beside the candump log to every frame and to
+    every packet of the operator link, and records DIR/telemetry.rrd."""
     img = load_image(img_path)
     dp = img.raw["design_point"]
     plant_trim = start_trim(vehicle, dp)
@@ -131,10 +132,12 @@ def simulate(*, vehicle, img_path: Path, scen, out: Path, spec: str, realtime: b
     import can
 
     log = can.Logger(str(out / log_name))  # candump format, written by the time master
+    tap = None
     if telemetry is not None:  # the telemetry tap beside it: every frame to both
-        log = FanOut(log, open_tap(telemetry, out, scenario=scen, period_s=1.0 / img.rate_hz,
-                                   length_m=vehicle.length,
-                                   keep_serving=telemetry.mode == "serve" and sys.stdin.isatty()))
+        tap = telemetry if isinstance(telemetry, TelemetryTap) else open_tap(
+            telemetry, out, scenario=scen, period_s=1.0 / img.rate_hz, length_m=vehicle.length,
+            keep_serving=telemetry.mode == "serve" and sys.stdin.isatty())
+        log = FanOut(log, tap)
     proc = None
     fw_node = None
     gcs = player = link = None
@@ -155,6 +158,8 @@ def simulate(*, vehicle, img_path: Path, scen, out: Path, spec: str, realtime: b
             argv += (["--mavlink", f"udpout:127.0.0.1:{port}", "--tlog", str(tlog)] if mavlink
                      else ["--scenario", scen.path, "--controller", scen.controller, "--arm"])
             proc = subprocess.Popen(argv)
+            if tap is not None and mavlink:
+                tap.follow_tlog(tlog)  # the link lives in the firmware's process
             _wait_boot_up(plant_bus, proc)
             app = None
         else:
@@ -170,7 +175,8 @@ def simulate(*, vehicle, img_path: Path, scen, out: Path, spec: str, realtime: b
                 link = MavlinkVehicle(app, f"udpout:127.0.0.1:{port}", tlog=tlog,
                                       rate_hz=img.rate_hz, controller=scen.controller,
                                       telemetry_every=2 if realtime else
-                                      LOCKSTEP_TELEMETRY_EVERY)
+                                      LOCKSTEP_TELEMETRY_EVERY,
+                                      monitor=tap.on_mavlink if tap is not None else None)
                 fw_node = FirmwareNode(app, fw_bus, img.rate_hz, link=link)
             else:
                 app.arm(0)

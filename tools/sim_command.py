@@ -53,10 +53,12 @@ def cmd_sim(args: argparse.Namespace) -> int:
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
     log = can.Logger(str(out / "can.log"))
+    from tools.scenario import CONTROLLER_OUTPUTS
     from tools.telemetry import FanOut, open_tap
 
-    log = FanOut(log, open_tap(args.rerun, out, period_s=1.0 / img.rate_hz,
-                               length_m=vehicle.length))
+    tap = open_tap(args.rerun, out, period_s=1.0 / img.rate_hz, length_m=vehicle.length,
+                   commanded=CONTROLLER_OUTPUTS[img.raw["controller"]])  # as the link reports them
+    log = FanOut(log, tap)
     proc = None
     link = None
     fw_bus = open_bus(spec) if not args.processes else None
@@ -70,13 +72,15 @@ def cmd_sim(args: argparse.Namespace) -> int:
             if args.mavlink_key:
                 argv += ["--mavlink-key", args.mavlink_key]
             proc = subprocess.Popen(argv)
+            tap.follow_tlog(out / "mavlink.tlog")  # the link lives in the firmware's process
             from tools.run import _wait_boot_up
             _wait_boot_up(plant_bus, proc)
             th = None
         else:
             app = FirmwareApp(img, Params())
             link = MavlinkVehicle(app, args.mavlink, key=key, tlog=out / "mavlink.tlog",
-                                  rate_hz=img.rate_hz, controller=img.raw["controller"])
+                                  rate_hz=img.rate_hz, controller=img.raw["controller"],
+                                  monitor=tap.on_mavlink)
             node = FirmwareNode(app, fw_bus, img.rate_hz, link=link)
             th = threading.Thread(target=node.run, args=(stop.is_set,), daemon=True)
             th.start()

@@ -45,6 +45,7 @@ import argparse
 import atexit
 import contextlib
 import importlib.util
+import itertools
 import math
 import os
 import pickle
@@ -70,6 +71,8 @@ import numpy as np
 from bus.codec import REASONS, Decoder, Frame, database
 from bus.load import frame_bits
 from tools import telemetry_blueprint as lay
+from tools.telemetry_link import SERIES as LINK_SERIES
+from tools.telemetry_link import LinkModel, LinkSample, TlogFollower
 
 SINKS = ("save", "spawn", "connect", "serve")
 DEFAULT_FILE = "telemetry.rrd"
@@ -81,6 +84,10 @@ RAD_TO_DEG = 180.0 / math.pi
 # length, 8 data bytes
 _REC = struct.Struct("<ddIBBB8s")
 _F_EXT, _F_RTR, _F_ERR, _F_RX, _F_FD, _F_LONG = 1, 2, 4, 8, 16, 32
+# one operator-link packet as the front end buffers it: how many frames of the frame buffer came
+# before it (the order of the two), its length; then the tlog record
+_MREC = struct.Struct("<II")
+LINK_WAIT_S = 3.0  # a period waits at most this long (sim time) for the link's command reports
 
 
 def _warn(text: str) -> None:
@@ -192,6 +199,8 @@ class TelemetryModel:
         self._rejected_seen = 0
         self.late_answers = 0
         self.periods_total = 0
+        self.link: LinkModel | None = None  # the operator link, once a packet of it arrives
+        self._final = False
 
     # -------------------------------------------------------------------- input
     def set_commands(self, t: float, values: Mapping[str, float]) -> None:
@@ -205,15 +214,41 @@ class TelemetryModel:
                 self.commanded = (*self.commanded, name)
 
     def commands_at(self, t: float) -> dict[str, float]:
-        """The commanded outputs at sim time t (SI)."""
+        """The commanded outputs at sim time t (SI): as the operator link reported them when it
+        carries them (what the firmware took, after its envelope and failsafe), else from the
+        scenario or `set_commands`."""
         if self.scenario is not None:
-            return dict(zip(self.scenario.outputs, self.scenario.commands(t), strict=True))
-        out: dict[str, float] = {}
-        for t0, vals in self._schedule:
-            if t0 > t + 1e-9:
-                break
-            out.update(vals)
+            out = dict(zip(self.scenario.outputs, self.scenario.commands(t), strict=True))
+        else:
+            out = {}
+            for t0, vals in self._schedule:
+                if t0 > t + 1e-9:
+                    break
+                out.update(vals)
+        if self.link is not None:
+            for name in self.link.schedule:
+                v = self.link.command_at(name, t)
+                if v is None:
+                    out.pop(name, None)
+                else:
+                    out[name] = v
         return out
+
+    def feed_mavlink(self, record: bytes) -> None:
+        """One packet of the operator link, as a tlog record (8-byte µs stamp + packet)."""
+        if self.link is None:
+            self.link = LinkModel(self.period_s)
+        self.link.feed(record)
+        for e in self.link.events:
+            self._events.append(Event(round(e.sim_s / self.period_s), e.sim_s, e.wall_s,
+                                      e.level, e.text))
+        self.link.events = []
+
+    def drain_link(self) -> list[LinkSample]:
+        """The operator link's rows since the last call."""
+        if self.link is None:
+            return []
+        return self.link.drain()[0]
 
     def feed(self, msg, wall_s: float) -> None:
         """One frame (a can.Message or anything with its attributes), in bus order."""
@@ -243,21 +278,35 @@ class TelemetryModel:
             self._pending[fr.name] = fr
 
     def finish(self) -> None:
-        """Close the open period (the end of the run)."""
+        """Close the open period (the end of the run): every period can be drained now."""
         if self._cur is not None:
             self._commit(self._cur)
             self._cur = None
+        self._final = True
 
     def drain(self) -> tuple[list[Period], list[Event]]:
-        """The periods and events finished since the last drain."""
-        p, e = self._periods, self._events
-        self._periods, self._events = [], []
+        """The periods ready (`finished`) and the events since the last drain. A period's
+        commands are looked up here: with an operator link, once the link's time has reached
+        the period (its command reports are in), or when it is `LINK_WAIT_S` behind."""
+        k = self.finished
+        p, self._periods = self._periods[:k], self._periods[k:]
+        for q in p:
+            q.commands = self.commands_at(q.sim_s)
+        e, self._events = self._events, []
         return p, e
 
     @property
     def finished(self) -> int:
-        """Periods finished and not drained yet."""
-        return len(self._periods)
+        """Periods finished and ready to drain."""
+        n = len(self._periods)
+        if self._final or self.link is None or not n:
+            return n
+        covered = self.link.time_ms / 1000.0 + 1e-9 if self.link.time_ms is not None else -1.0
+        oldest = self._periods[-1].sim_s - LINK_WAIT_S
+        k = 0
+        while k < n and (self._periods[k].sim_s <= covered or self._periods[k].sim_s < oldest):
+            k += 1
+        return k
 
     # -------------------------------------------------------------------- periods
     def _on_sync(self, fr: Frame, wall_s: float) -> None:
@@ -288,7 +337,6 @@ class TelemetryModel:
             self._event(p, "INFO", f"telemetry from tick {p.tick}: {what}, control period "
                         f"{self.period_s:g} s, commanded: {', '.join(self.commanded) or 'none'}")
         p.rejected = dict(self.dec.rejected)
-        p.commands = self.commands_at(p.sim_s)
         total = sum(p.rejected.values())
         if total > self._rejected_seen:
             so_far = ", ".join(f"{r} {n}" for r, n in p.rejected.items() if n)
@@ -383,10 +431,12 @@ class RerunWriter:
     period that carried any of them."""
 
     def __init__(self, streams: list, *, commanded: tuple[str, ...], length_m: float,
-                 warn: Callable[[str], None] = _warn, track_max_points: int = 5000) -> None:
+                 warn: Callable[[str], None] = _warn, track_max_points: int = 5000,
+                 period_s: float = 0.1) -> None:
         import rerun as rr
 
         self.rr = rr
+        self.period_s = period_s
         self.streams = list(streams)
         self.warn = warn
         self.commanded = commanded
@@ -445,6 +495,7 @@ class RerunWriter:
                            (lay.BUS_LOAD, "bus load (%)"),
                            (lay.BUS_FRAMES, "frames per period")):
             out[path] = [(name, (31, 119, 180), 1.5)]
+        out.update(LINK_SERIES)
         return out
 
     def _static(self) -> None:
@@ -476,11 +527,24 @@ class RerunWriter:
                                                   widths=[w for _n, _c, w in series]))
 
     # -------------------------------------------------------------------- rows
-    def write(self, periods: list[Period], events: list[Event]) -> None:
-        """Send these periods and events."""
+    def write(self, periods: list[Period], events: list[Event],
+              link: list[LinkSample] = ()) -> None:
+        """Send these periods, events and operator-link rows."""
         rr = self.rr
         if periods:
             self._write_periods(periods)
+        by_path: dict[str, list[LinkSample]] = {}
+        for s in link:
+            by_path.setdefault(s.path, []).append(s)
+        for path, rows in by_path.items():
+            sim = np.array([s.sim_s for s in rows])
+            idx = [rr.TimeColumn(lay.TICK, sequence=np.round(sim / self.period_s).astype(
+                       np.int64)),
+                   rr.TimeColumn(lay.SIM_TIME, duration=_nanos(sim)),
+                   rr.TimeColumn(lay.WALL_TIME, timestamp=[s.wall_s for s in rows])]
+            M = np.array([s.values for s in rows], dtype=float)
+            self._send(path, idx, rr.Scalars.columns(scalars=M.ravel()).partition(
+                np.full(len(rows), M.shape[1], dtype=np.int32)), len(rows))
         if events:
             idx = [rr.TimeColumn(lay.TICK, sequence=[e.tick for e in events]),
                    rr.TimeColumn(lay.SIM_TIME, duration=_nanos(np.array([e.sim_s
@@ -675,7 +739,8 @@ class Backend:
             for s in streams:
                 s.send_recording_name(cfg.recording_name)
         self.writer = RerunWriter(streams, commanded=self.model.commanded,
-                                  length_m=cfg.length_m, warn=self.warn)
+                                  length_m=cfg.length_m, warn=self.warn,
+                                  period_s=self.model.period_s)
         self._last_write = time.monotonic()
 
     def warn(self, text: str) -> None:
@@ -693,9 +758,25 @@ class Backend:
         if self.model.finished:
             self._maybe_write()
 
-    def feed_packed(self, buf: bytes) -> None:
-        """A buffer of packed frames (`pack`)."""
-        for rx, wall in unpack_all(buf):
+    def feed_mavlink(self, record: bytes) -> None:
+        """One operator-link packet (a tlog record)."""
+        self.model.feed_mavlink(record)
+
+    def feed_packed(self, buf: bytes, link: bytes = b"") -> None:
+        """A buffer of packed frames (`pack`) and the link records that came among them
+        (`_MREC` + record each: the number of frames before it), in their order."""
+        frames = unpack_all(buf)
+        done = 0
+        i = 0
+        while i < len(link):
+            before, n = _MREC.unpack_from(link, i)
+            i += _MREC.size
+            for rx, wall in itertools.islice(frames, before - done):
+                self.model.feed(rx, wall)
+            done = max(done, before)
+            self.model.feed_mavlink(bytes(link[i:i + n]))
+            i += n
+        for rx, wall in frames:
             self.model.feed(rx, wall)
         self._maybe_write()
 
@@ -706,15 +787,18 @@ class Backend:
         n = self.model.finished
         if n and (n >= self.cfg.chunk_steps
                   or time.monotonic() - self._last_write >= self.cfg.flush_interval_s):
-            self.writer.write(*self.model.drain())
+            self.writer.write(*self.model.drain(), self.model.drain_link())
             self._last_write = time.monotonic()
 
     def close(self) -> dict:
         """The last period, the rest of the rows, the file closed; returns the tap's stats."""
         self.model.finish()
-        self.writer.write(*self.model.drain())
+        self.writer.write(*self.model.drain(), self.model.drain_link())
         self.writer.close()
+        link = self.model.link
         return {"periods": self.model.periods_total, "rejected": dict(self.model.dec.rejected),
+                "link": ({"commanded": sorted(link.schedule), **dict(link.counts)}
+                         if link is not None else {}),
                 "accepted": dict(self.model.dec.accepted),
                 "late_answers": self.model.late_answers, "rows": dict(self.writer.rows_sent),
                 "warnings": list(self.warnings)}
@@ -739,8 +823,8 @@ def _recv_msg(stream):
 
 def worker_main(inp=None, out=None) -> int:
     """The worker process (`python -m tools.telemetry --worker`): a pickled TelemetryConfig,
-    then ("frames", bytes) / ("commands", t, dict) messages on stdin until ("stop",) or EOF; the
-    stats, pickled, on stdout. Only this process imports rerun."""
+    then ("frames", bytes, link bytes) / ("commands", t, dict) messages on stdin until ("stop",)
+    or EOF; the stats, pickled, on stdout. Only this process imports rerun."""
     inp = inp or sys.stdin.buffer
     if out is None:  # keep fd 1 for the result; anything printed goes to stderr
         out = os.fdopen(os.dup(1), "wb")
@@ -760,7 +844,7 @@ def worker_main(inp=None, out=None) -> int:
     while (msg := _recv_msg(inp)) is not None and msg[0] != "stop":
         try:
             if msg[0] == "frames":
-                be.feed_packed(msg[1])
+                be.feed_packed(*msg[1:])
             elif msg[0] == "commands":
                 be.set_commands(msg[1], msg[2])
         except Exception as exc:  # keep draining: the run must not notice
@@ -944,7 +1028,10 @@ class TelemetryTap(can.Listener):
                                    chunk_steps, flush_interval_s, recording_name=recording_name,
                                    commanded=tuple(commanded))
         self._sync_id = database().get_message_by_name("SYNC").frame_id
+        self._lock = threading.Lock()  # the bus loop and the link may call from two threads
         self._buf = bytearray()
+        self._link = bytearray()  # operator-link records among the frames (`_MREC` + record)
+        self._followers: list[TlogFollower] = []
         self._syncs = 0
         self._last_ship = time.monotonic()
         self._proc: subprocess.Popen | None = None
@@ -1024,24 +1111,45 @@ class TelemetryTap(can.Listener):
         if self._stopped:
             return
         try:
-            if self._backend is not None:
-                self._backend.feed(msg, time.time())
-                return
-            self._buf += pack(msg, time.time())
-            if msg.arbitration_id == self._sync_id:
-                self._syncs += 1
-                if self._syncs >= 64 or len(self._buf) > 65536:
-                    now = time.monotonic()
-                    if len(self._buf) > 65536 or now - self._last_ship >= (
-                            self.cfg.flush_interval_s / 2):
-                        self._ship(now)
+            with self._lock:
+                if self._backend is not None:
+                    self._backend.feed(msg, time.time())
+                    return
+                self._buf += pack(msg, time.time())
+                if msg.arbitration_id == self._sync_id:
+                    self._syncs += 1
+                    if self._syncs >= 64 or len(self._buf) > 65536:
+                        now = time.monotonic()
+                        if len(self._buf) > 65536 or now - self._last_ship >= (
+                                self.cfg.flush_interval_s / 2):
+                            self._ship(now)
         except Exception as exc:  # never into the bus loop
             self._warn(f"telemetry dropped a frame ({type(exc).__name__}: {exc})")
 
+    def on_mavlink(self, record: bytes) -> None:
+        """One packet of the operator link, in or out, as a tlog record (8-byte big-endian µs
+        + the packet): `MavlinkVehicle(monitor=tap.on_mavlink)` hands over every one."""
+        if self._stopped:
+            return
+        try:
+            with self._lock:
+                if self._backend is not None:
+                    self._backend.feed_mavlink(bytes(record))
+                    return
+                self._link += _MREC.pack(len(self._buf) // _REC.size, len(record))
+                self._link += record
+        except Exception as exc:  # never into the link's loop
+            self._warn(f"telemetry dropped a link packet ({type(exc).__name__}: {exc})")
+
+    def follow_tlog(self, path: str | Path) -> None:
+        """Listen to an operator link in another process through the tlog it appends to."""
+        self._followers.append(TlogFollower(path, self.on_mavlink))
+
     def _ship(self, now: float) -> None:
-        if self._buf and not self._dead:
-            self._queue.put(("frames", bytes(self._buf)))
+        if (self._buf or self._link) and not self._dead:
+            self._queue.put(("frames", bytes(self._buf), bytes(self._link)))
         self._buf = bytearray()
+        self._link = bytearray()
         self._syncs = 0
         self._last_ship = now
 
@@ -1050,12 +1158,13 @@ class TelemetryTap(can.Listener):
         (the bus does not carry them)."""
         if self._stopped:
             return
-        if self._backend is not None:
-            self._backend.set_commands(t, values)
-            return
-        self._ship(time.monotonic())  # keep the order: the frames so far, then the command
-        if not self._dead:
-            self._queue.put(("commands", float(t), dict(values)))
+        with self._lock:
+            if self._backend is not None:
+                self._backend.set_commands(t, values)
+                return
+            self._ship(time.monotonic())  # keep the order: the frames so far, then the command
+            if not self._dead:
+                self._queue.put(("commands", float(t), dict(values)))
 
     def on_error(self, exc: Exception) -> None:
         """python-can Listener API: a bus error is a warning here."""
@@ -1066,6 +1175,8 @@ class TelemetryTap(can.Listener):
         tap's counters (periods, rejected, accepted, rows per entity, warnings). Idempotent."""
         if self._stopped:
             return self.stats
+        for f in self._followers:
+            f.stop()  # what the other process wrote last, before the recording closes
         self._stopped = True
         if self._backend is not None:
             try:
@@ -1073,7 +1184,8 @@ class TelemetryTap(can.Listener):
             except Exception as exc:
                 self.stats = {"error": f"telemetry could not close the recording: {exc}"}
         elif self._proc is not None:
-            self._ship(time.monotonic())
+            with self._lock:
+                self._ship(time.monotonic())
             self._queue.put(("stop",))
             self._queue.put(None)
             self._feeder.join(timeout_s)
@@ -1168,14 +1280,16 @@ def add_rerun_argument(parser: argparse.ArgumentParser) -> None:
 
 
 def open_tap(spec, out: Path, *, scenario=None, period_s: float | None = None,
-             length_m: float = 90.0, keep_serving: bool = False) -> TelemetryTap:
-    """The tap for a run folder from a parsed `--rerun` (mode, url)."""
+             length_m: float = 90.0, keep_serving: bool = False,
+             commanded: tuple[str, ...] = ()) -> TelemetryTap:
+    """The tap for a run folder from a parsed `--rerun` (mode, url); `commanded`: the outputs
+    the operator commands when there is no scenario (the link reports their values)."""
     name = None
     if scenario is not None:
         name = f"{getattr(scenario, 'name', 'run')} ({getattr(scenario, 'controller', '')})"
     return TelemetryTap(Path(out) / DEFAULT_FILE, sink=spec.mode, url=spec.url,
-                        scenario=scenario, period_s=period_s, length_m=length_m,
-                        recording_name=name, keep_serving=keep_serving)
+                        scenario=scenario, commanded=commanded, period_s=period_s,
+                        length_m=length_m, recording_name=name, keep_serving=keep_serving)
 
 
 __all__ = ["DEFAULT_FILE", "SINKS", "Backend", "Event", "FanOut", "Period", "RerunWriter",

@@ -40,6 +40,9 @@ BUS_LOAD = "bus/load_percent"
 BUS_FRAMES = "bus/frames"
 REJECTED = "bus/rejected"  # total, then per reason (bus.codec.REASONS), cumulative
 EVENTS = "events"
+LINK_SETPOINT = "link/setpoint"  # the ground station's SET_POSITION_TARGET (yaw rate, vz)
+LINK_MANUAL = "link/manual_control"  # its MANUAL_CONTROL axes
+LINK_PACKETS = "link/packets"  # packets per vehicle second each way, rejections
 WORLD = "world"
 WORLD_SUB = "world/sub"
 WORLD_TRACK = "world/track"
@@ -139,9 +142,13 @@ def blueprint(commanded: tuple[str, ...] = (), duration_s: float | None = None,
         plot(FIN_LIMITS, "fin rate / position limit and timeout flags"),
         plot(FIN_ENTITIES["sail"], "sail planes (deg)"),
         plot(FW_STATE, "firmware state (0 BOOT 1 STANDBY 2 ACTIVE 3 FAILSAFE)"),
+        plot(LINK_SETPOINT, "operator link: setpoints (ground station → vehicle)"),
+        plot(LINK_MANUAL, "operator link: joystick (MANUAL_CONTROL)"),
+        plot(LINK_PACKETS, "operator link: packets and rejections"),
         name="health",
     )
-    events = rrb.TextLogView(origin=EVENTS, name="events: firmware state, faults, bus")
+    events = rrb.TextLogView(origin=EVENTS,
+                             name="events: firmware state, faults, bus, operator link")
     right = rrb.Vertical(views3d, health, events, row_shares=[3, 2, 2])
     return rrb.Blueprint(
         rrb.Horizontal(heading, depth, right, column_shares=[1, 1, 1.3]),
