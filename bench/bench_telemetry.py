@@ -1,11 +1,12 @@
 """Benchmark of the telemetry tap (issue 9 §4): a lockstep run of appendix-c (600 s simulated,
 6000 control periods) with and without the tap, interleaved in one process, medians.
 
-Without: `tools.run.simulate` as it is (can.log written by the time master). With: the same, with
-`can.Logger` replaced by a `FanOut` of the real logger and a `TelemetryTap` (sink `save`,
-DIR/telemetry.rrd) — what `finhil run --rerun save` does. Two figures per run: the stepping
-loop (`summary["wall_s"]`) and the whole `simulate()` call, which includes `tap.stop()`: the
-worker finishing the last columns and closing the file, so nothing is left out of the cost.
+Without: `tools.run.simulate` as it is (can.log written by the time master, the scenario played
+over MAVLink). With: the same with a `TelemetryTap` (sink `save`, DIR/telemetry.rrd) listening to
+every CAN frame and every MAVLink packet — what `finhil run --rerun save` does. Two figures per
+run: the stepping loop (`summary["wall_s"]`) and the whole `simulate()` call, which includes
+`tap.stop()`: the worker finishing the last columns and closing the file, so nothing is left out
+of the cost.
 `--in-process` also measures the tap with `process=False` (decoding in the run's own process).
 
     python bench/bench_telemetry.py [--repeat 3] [--in-process]
@@ -27,28 +28,21 @@ os.environ.setdefault("RERUN_ANALYTICS", "0")
 
 def run_once(img: Path, out: Path, k: int, tap_mode: str | None) -> tuple[float, float, dict]:
     """(loop wall s, simulate() wall s, tap stats) of one appendix-c lockstep run."""
-    import can
-
     from plant.vehicle import load as load_vehicle
     from tools.run import simulate
     from tools.scenario import load
-    from tools.telemetry import FanOut, TelemetryTap
+    from tools.telemetry import TelemetryTap
 
     out.mkdir(parents=True)
     scen = load("appendix-c")
     vehicle = load_vehicle(None)
-    real = can.Logger
     tap = None
     t0 = time.perf_counter()
     if tap_mode is not None:
         tap = TelemetryTap(out / "telemetry.rrd", scenario=scen, length_m=vehicle.length,
                            process=tap_mode == "process")
-        can.Logger = lambda path: FanOut(real(path), tap)  # type: ignore[misc]
-    try:
-        summary, _ = simulate(vehicle=vehicle, img_path=img, scen=scen, out=out,
-                              spec=f"virtual:bench-tel-{os.getpid()}-{k}")
-    finally:
-        can.Logger = real  # type: ignore[misc]
+    summary, _ = simulate(vehicle=vehicle, img_path=img, scen=scen, out=out,
+                          spec=f"virtual:bench-tel-{os.getpid()}-{k}", telemetry=tap)
     total = time.perf_counter() - t0
     return summary["wall_s"], total, (tap.stats if tap is not None else {})
 
@@ -105,6 +99,11 @@ def main() -> None:
                   f"{max(rows.values()) if rows else 0}, rejected "
                   f"{sum(stats.get('rejected', {}).values())}, warnings "
                   f"{len(stats.get('warnings', []))}")
+            link = stats.get("link", {})
+            print(f"  link: {link.get('from_vehicle', 0)} packets from the vehicle, "
+                  f"{link.get('from_gcs', 0)} from the ground station, undecodable "
+                  f"{link.get('undecodable', 0)}, commanded from the link: "
+                  f"{', '.join(link.get('commanded', [])) or 'none'}")
             size = (tmp / f"run{k - 1}" / "telemetry.rrd")
             if size.exists():
                 print(f"  telemetry.rrd: {size.stat().st_size / 1e6:.1f} MB")

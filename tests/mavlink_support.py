@@ -101,7 +101,7 @@ class Rig:
 
     def __init__(self, img: Image | None, *, key: bytes | None = None,
                  gcs_key: bytes | None = None, tlog: Path | None = None,
-                 params: Params | None = None) -> None:
+                 params: Params | None = None, monitor=None) -> None:
         self.port = free_udp_port()
         self.gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{self.port}",
                                               source_system=GCS_SYSID,
@@ -112,7 +112,7 @@ class Rig:
             self.gcs.setup_signing(gcs_key, sign_outgoing=True)
         self.app = FirmwareApp(img, params or Params())
         self.link = MavlinkVehicle(self.app, f"udpout:127.0.0.1:{self.port}", key=key,
-                                   tlog=tlog)
+                                   tlog=tlog, monitor=monitor)
         hb = self.gcs.wait_heartbeat(timeout=5)  # the boot announcement: the GCS learns where
         assert hb is not None, "no boot heartbeat from the vehicle"
         self.tick = 0

@@ -156,6 +156,17 @@ def test_sim_played_by_the_console(img_path: Path, tmp_path: Path) -> None:
     kinds = [(m.get_type(), m._signed) for m in iter(log.recv_match, None)]
     log.close()
     assert len(kinds) > 100 and {s for _t, s in kinds} == {True}
+    # the sim's telemetry tap listened to the (signed) link: with no scenario, its commanded
+    # series are the vehicle's reports, its setpoint rows the console's
+    from test_telemetry import read_recording
+
+    rec = read_recording(out / "telemetry.rrd")
+    psidot = rec["/heading/psidot_deg_s#Scalars:scalars"]["values"]
+    assert len(psidot[-1]) == 3  # commanded, measured, error
+    assert psidot[-1][0] == pytest.approx(-1.0, rel=F32)
+    assert rec["/depth/zdot_m_s#Scalars:scalars"]["values"][-1][0] == pytest.approx(0.3, rel=F32)
+    sp = rec["/link/setpoint#Scalars:scalars"]["values"]
+    assert sp[-1] == pytest.approx([-1.0, 0.3], rel=F32)
 
 
 # ------------------------------------------------------------------------- finhil run

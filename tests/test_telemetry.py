@@ -272,15 +272,14 @@ def test_every_control_step_is_in_the_recording(hil_run, recording) -> None:
 
 
 def test_recorded_values_match_the_plant(hil_run, recording) -> None:
-    """Content: commands from the scenario, measurements and fins against the plant's own record
+    """Content: measurements and fins against the plant's own record
     (within one LSB of their frames), errors = commanded − measured, the 3D track = truth."""
-    _, _, plant, _, scen = hil_run
+    _, _, plant, _, _ = hil_run
     rec = plant.rec
     truth = plant.outputs()
     psidot = by_tick(recording["/heading/psidot_deg_s#Scalars:scalars"])
     for k in (0, 1, 500, 1999):
         c, y, e = psidot[k]
-        assert c == pytest.approx(scen.commands(k * 0.1)[0] * DEG, abs=1e-12)
         assert y == pytest.approx(truth["psidot"][k] * DEG, abs=2.0**-17 * DEG)
         assert e == pytest.approx(c - y, abs=1e-12)
     zdot = by_tick(recording["/depth/zdot_m_s#Scalars:scalars"])
@@ -303,6 +302,56 @@ def test_recorded_values_match_the_plant(hil_run, recording) -> None:
     assert 1.0 < load[1999][0] < 10.0  # the DBC's budget is 3.5 %
     events = recording["/events#TextLog:text"]["values"]
     assert any("firmware state none → ACTIVE" in str(e) for e in events)
+
+
+def test_commanded_values_come_from_the_link(hil_run, recording) -> None:
+    """The commanded series are what the firmware reported over MAVLink (NAMED_VALUE_FLOAT
+    `*_cmd`, float32), at every control step equal to the scenario the ground station played:
+    the link's reports line up with the bus periods in time."""
+    _, _, _, tap, scen = hil_run
+    assert tap.stats["link"]["commanded"] == ["psidot", "zdot"]
+    psidot = by_tick(recording["/heading/psidot_deg_s#Scalars:scalars"])
+    zdot = by_tick(recording["/depth/zdot_m_s#Scalars:scalars"])
+    for k in range(len(psidot)):
+        rate, depth = scen.commands(k * 0.1)
+        assert psidot[k][0] == pytest.approx(rate * DEG, rel=2.0**-23), k
+        assert psidot[k][0] != rate * DEG  # float32 from the link, not the scenario's float
+        assert zdot[k][0] == pytest.approx(depth, rel=2.0**-23, abs=1e-12), k
+
+
+def test_the_operator_link_is_recorded(hil_run, recording) -> None:
+    """The link's own rows and events: one packet-count row per vehicle second (SYS_STATUS)
+    with no rejections, the ground station's setpoints at the steps that took them, equal to
+    the scenario (as the tlog has them), and the operator's arm command with its answer."""
+    from tools.telemetry_link import STAMP, split_records
+
+    out, _, plant, tap, scen = hil_run
+    n = len(plant.rec.t)
+    packets = recording["/link/packets#Scalars:scalars"]
+    assert sorted(packets["tick"]) == list(range(0, n, 10))  # SYS_STATUS at 1 Hz
+    assert all(v[2] == 0.0 and v[3] == 0.0 for v in packets["values"])  # nothing rejected
+    # every packet of the tlog was seen by the tap, each way
+    records, rest, skipped = split_records((out / "mavlink.tlog").read_bytes())
+    assert rest == b"" and skipped == 0
+    link = tap.stats["link"]
+    assert link["from_vehicle"] + link["from_gcs"] == len(records)
+    assert link.get("undecodable", 0) == 0
+    up = sum(v[0] for v in packets["values"])
+    down = sum(v[1] for v in packets["values"])
+    assert up <= link["from_vehicle"] and down <= link["from_gcs"]  # the last second's wait
+    assert link["from_gcs"] - down < 15 and link["from_vehicle"] - up < 40
+    sp = recording["/link/setpoint#Scalars:scalars"]
+    assert len(sp["values"]) >= 1
+    for tick, (rate_deg, vz) in zip(sp["tick"], sp["values"], strict=True):
+        rate, depth = scen.commands(tick * 0.1)
+        assert rate_deg == pytest.approx(rate * DEG, rel=2.0**-23)
+        assert vz == pytest.approx(depth, rel=2.0**-23, abs=1e-12)
+    assert STAMP.unpack_from(records[0])[0] > 0
+    events = [str(e) for e in recording["/events#TextLog:text"]["values"]]
+    assert any("operator link: ground station (system 255) heard" in e for e in events)
+    assert any("operator commands COMPONENT_ARM_DISARM (arm)" in e for e in events)
+    assert any("vehicle answers COMPONENT_ARM_DISARM: ACCEPTED" in e for e in events)
+    assert any("vehicle says: STANDBY -> ACTIVE" in e for e in events)
 
 
 # ------------------------------------------------------------------------------ sinks

@@ -1,16 +1,23 @@
-"""The telemetry tap (issue 9): listens passively to the CAN bus and streams to rerun.
+"""The telemetry tap (issue 9): listens passively to the CAN bus and the MAVLink operator link and
+streams to rerun.
 
 `TelemetryTap` is a python-can `Listener`. The plant node's time master hands it every frame of
 the bus, sent or received, in bus order (`PlantNode(log=...)`; beside the candump `can.Logger`
-through `FanOut`). The tap decodes the frames with its own `bus.codec.Decoder` (so it counts its
-own rejections), groups them into control periods and records every period in a rerun recording:
+through `FanOut`). The firmware's MAVLink endpoint hands it every packet in and out
+(`MavlinkVehicle(monitor=tap.on_mavlink)`), or the tap follows the endpoint's tlog when the
+firmware runs in another process (`follow_tlog`); `tools.telemetry_link` reads those. The tap
+decodes the frames with its own `bus.codec.Decoder` (so it counts its own rejections), groups
+them into control periods and records every period in a rerun recording:
 
 - timelines `tick` (the SYNC tick), `sim_time` (DIAG_POS_Z.SimTimeMs, else tick x period: in
   lockstep the frames' timestamps) and `wall_time` (when the tap saw the period's SYNC);
 - commanded against measured ψ̇, ż, r, θ and their errors (commanded − measured). The commands
-  are not on the bus (the firmware gets them over the operator link): give the scenario, or call
+  are not on the bus: they come from the operator link (the vehicle's NAMED_VALUE_FLOAT
+  `<output>_cmd` reports: what the firmware took), else from the scenario or
   `set_commands(t, {...})` (held from t on). Measured: SENS_DEPTH.PsiDot, SENS_DEPTH.DepthRate,
   SENS_RATES.R, SENS_ATTITUDE.Theta;
+- the operator link's own rows (ground-station setpoints and joystick, packets each way and the
+  vehicle's rejections) and events (STATUSTEXT, the operator's commands and their answers);
 - per fin FIN_CMD against the FIN_STATUS angle, with its rate-limit, position-limit and timeout
   flags; FW_STATUS saturation counters, state, faults and step time; bus load over the last
   simulated second (`bus.load.frame_bits` of every frame seen) and the tap's rejection counters;

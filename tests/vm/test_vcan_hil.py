@@ -52,3 +52,17 @@ def test_full_loop_as_two_processes_over_vcan0(vcan_runner, tmp_path, image):
     dec = subprocess.run([sys.executable, "-m", "cantools", "decode", "bus/finhil.dbc"],
                          input=log, capture_output=True, text=True, check=True)
     assert dec.stdout.count("FIN_CMD(") == 120 and dec.stdout.count("SYNC(") == 120
+    # the telemetry tap followed the firmware process's operator link through its tlog: the
+    # commanded series are the link's reports (float32), the link's own rows are there
+    from test_telemetry import by_tick, read_recording
+
+    rec = read_recording(out / "telemetry.rrd")
+    psidot = by_tick(rec["/heading/psidot_deg_s#Scalars:scalars"])
+    zdot = by_tick(rec["/depth/zdot_m_s#Scalars:scalars"])
+    assert len(psidot) == 120
+    assert psidot[20][0] == pytest.approx(-1.0, rel=1e-6)  # on the plateaus of the scenario
+    assert psidot[110][0] == pytest.approx(-1.5, rel=1e-6) and psidot[110][0] != -1.5
+    assert zdot[110][0] == pytest.approx(0.2, rel=1e-6)
+    assert len(rec["/link/packets#Scalars:scalars"]["values"]) >= 10
+    assert any("operator commands COMPONENT_ARM_DISARM (arm)" in str(e)
+               for e in rec["/events#TextLog:text"]["values"])

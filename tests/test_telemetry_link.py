@@ -1,0 +1,344 @@
+"""The telemetry tap's ear on the operator link (issue 9 §1): tlog records → commanded values,
+the ground station's inputs, link counters and events; the ordering of link packets among bus
+frames; following another process's tlog; and the firmware's MAVLink endpoint feeding the tap.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from pathlib import Path
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+os.environ.setdefault("MAVLINK20", "1")
+os.environ.setdefault("RERUN_ANALYTICS", "0")
+from pymavlink.dialects.v20 import ardupilotmega as mav
+from test_telemetry import period_traffic, read_recording
+
+from bus.codec import Encoder
+from tools.telemetry import LINK_WAIT_S, TelemetryModel, TelemetryTap
+from tools.telemetry_link import GCS_SILENT_S, STAMP, LinkModel, TlogFollower, split_records
+
+DEG = 180.0 / math.pi
+SETPOINT_MASK = 0x007 | 0x008 | 0x010 | 0x1C0 | 0x400  # only vz and yaw_rate
+
+
+def encoder(sysid: int, key: bytes | None = None) -> mav.MAVLink:
+    m = mav.MAVLink(None, srcSystem=sysid, srcComponent=1)
+    m.WIRE_PROTOCOL_VERSION = "2.0"
+    if key is not None:
+        m.signing.secret_key = key
+        m.signing.sign_outgoing = True
+        m.signing.timestamp = 1
+    return m
+
+
+VEHICLE, GCS = encoder(1), encoder(255)
+
+
+def record(enc: mav.MAVLink, msg, wall_s: float = 1000.0) -> bytes:
+    """A tlog record: 8-byte big-endian µs + the packet."""
+    return STAMP.pack(round(wall_s * 1e6)) + bytes(msg.pack(enc))
+
+
+def sys_time(ms: int) -> bytes:
+    return record(VEHICLE, mav.MAVLink_system_time_message(0, ms))
+
+
+def cmd(name: str, ms: int, value: float) -> bytes:
+    return record(VEHICLE, mav.MAVLink_named_value_float_message(ms, f"{name}_cmd".encode(),
+                                                                  value))
+
+
+def setpoint(rate: float, vz: float, mask: int = SETPOINT_MASK) -> bytes:
+    return record(GCS, mav.MAVLink_set_position_target_local_ned_message(
+        0, 1, 1, mav.MAV_FRAME_LOCAL_NED, mask, 0, 0, 0, 0, 0, vz, 0, 0, 0, 0, rate))
+
+
+def heartbeat(enc: mav.MAVLink, kind: int) -> bytes:
+    return record(enc, mav.MAVLink_heartbeat_message(kind, 0, 0, 0, 0, 3))
+
+
+# ------------------------------------------------------------------------------ records
+packets = st.one_of(
+    st.builds(lambda ms, v: cmd("psidot", ms, v), st.integers(0, 2**32 - 1),
+              st.floats(-10, 10, width=32)),
+    st.builds(sys_time, st.integers(0, 2**32 - 1)),
+    st.builds(lambda t: record(encoder(1, b"k" * 32), mav.MAVLink_statustext_message(
+        4, t.encode())), st.text("abc xyz", max_size=50)),
+    st.builds(lambda x: record(GCS, mav.MAVLink_manual_control_message(1, x, 0, 500, -x, 0)),
+              st.integers(-1000, 1000)),
+)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(packets, min_size=1, max_size=20), st.data())
+def test_split_records_finds_every_record_however_the_bytes_arrive(recs, data) -> None:
+    """A follower reads a tlog in arbitrary pieces: the records come out whole, in order,
+    signed ones included (their 13-byte signature is part of the length)."""
+    blob = b"".join(recs)
+    cuts = sorted(data.draw(st.lists(st.integers(0, len(blob)), max_size=6)))
+    got, rest = [], b""
+    for a, b in zip([0, *cuts], [*cuts, len(blob)], strict=True):
+        out, rest, skipped = split_records(rest + blob[a:b])
+        got += out
+        assert skipped == 0
+    assert got == recs and rest == b""
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.binary(max_size=300))
+def test_split_records_accounts_for_every_byte_of_garbage(blob: bytes) -> None:
+    out, rest, skipped = split_records(blob)
+    assert sum(map(len, out)) + len(rest) + skipped == len(blob)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.binary(max_size=80))
+def test_garbage_records_are_counted_never_raised(blob: bytes) -> None:
+    m = LinkModel(0.1)
+    m.feed(blob)
+    m.feed(cmd("zdot", 0, 0.5))  # a good one after it still counts
+    assert m.command_at("zdot", 0.0) == 0.5
+    assert m.counts["undecodable"] <= 1
+
+
+def test_a_record_with_a_broken_crc_is_undecodable() -> None:
+    r = bytearray(cmd("psidot", 100, 0.01))
+    r[-1] ^= 0xFF
+    m = LinkModel(0.1)
+    m.feed(bytes(r))
+    assert m.counts["undecodable"] == 1 and m.schedule == {}
+
+
+# ------------------------------------------------------------------------------ the model
+def test_commands_setpoints_and_packet_counts() -> None:
+    """Commands hold from the step they act on; a setpoint polled after SYSTEM_TIME(k) acts at
+    k + 1; SYS_STATUS closes a row of packets each way and the vehicle's rejection count."""
+    m = LinkModel(0.1)
+    m.feed(heartbeat(VEHICLE, mav.MAV_TYPE_SUBMARINE))
+    m.feed(sys_time(0))
+    m.feed(cmd("psidot", 0, -0.01))
+    m.feed(sys_time(100))
+    m.feed(setpoint(0.02, 1.5))  # polled before step 2
+    m.feed(sys_time(200))
+    m.feed(cmd("psidot", 200, 0.02))
+    m.feed(cmd("zdot", 200, 1.5))
+    m.feed(record(VEHICLE, mav.MAVLink_sys_status_message(0, 0, 0, 0, 0, -1, -1, 0, 7, 0,
+                                                          0, 0, 0)))
+    assert m.command_at("psidot", 0.0) == pytest.approx(-0.01)
+    assert m.command_at("psidot", 0.19) == pytest.approx(-0.01)
+    assert m.command_at("psidot", 0.2) == pytest.approx(0.02)
+    assert m.command_at("zdot", 0.1) is None and m.command_at("zdot", 5.0) == 1.5
+    rows, _ = m.drain()
+    sp = [r for r in rows if r.path == "link/setpoint"]
+    assert [(r.sim_s, r.values) for r in sp] == [(pytest.approx(0.2),
+                                                  (pytest.approx(0.02 * DEG), 1.5))]
+    (pk,) = [r for r in rows if r.path == "link/packets"]
+    assert pk.values == (8.0, 1.0, 7.0, 0.0)  # 8 from the vehicle incl. SYS_STATUS, 1 from GCS
+    assert pk.wall_s == 1000.0
+
+
+def test_masked_setpoint_fields_are_nan() -> None:
+    m = LinkModel(0.1)
+    m.feed(setpoint(0.0, 2.0, SETPOINT_MASK | 0x800))  # yaw rate ignored
+    (r,) = m.drain()[0]
+    assert math.isnan(r.values[0]) and r.values[1] == 2.0
+
+
+def test_events_text_commands_acks_and_the_operator_heartbeat() -> None:
+    m = LinkModel(0.1)
+    m.feed(heartbeat(VEHICLE, mav.MAV_TYPE_SUBMARINE))
+    m.feed(sys_time(0))
+    m.feed(heartbeat(GCS, mav.MAV_TYPE_GCS))
+    m.feed(record(GCS, mav.MAVLink_command_long_message(
+        1, 1, mav.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)))
+    m.feed(record(VEHICLE, mav.MAVLink_command_ack_message(
+        mav.MAV_CMD_COMPONENT_ARM_DISARM, mav.MAV_RESULT_DENIED)))
+    m.feed(record(GCS, mav.MAVLink_param_set_message(1, 1, b"OP_TIMEOUT_S", 2.5, 9)))
+    m.feed(record(VEHICLE, mav.MAVLink_statustext_message(mav.MAV_SEVERITY_CRITICAL,
+                                                          b"FAILSAFE: sync lost")))
+    m.feed(record(VEHICLE, mav.MAVLink_statustext_message(mav.MAV_SEVERITY_WARNING,
+                                                          b"clamped")))
+    for ms in range(100, round((GCS_SILENT_S + 1.0) * 1000), 100):
+        m.feed(sys_time(ms))
+    m.feed(heartbeat(GCS, mav.MAV_TYPE_GCS))
+    ev = [(round(e.sim_s, 3), e.level, e.text) for e in m.drain()[1]]
+    assert ev[:5] == [
+        (0.1, "INFO", "operator link: ground station (system 255) heard"),
+        (0.1, "INFO", "operator commands COMPONENT_ARM_DISARM (arm)"),
+        (0.0, "WARN", "vehicle answers COMPONENT_ARM_DISARM: DENIED"),
+        (0.1, "INFO", "operator sets OP_TIMEOUT_S = 2.5"),
+        (0.0, "ERROR", "vehicle says: FAILSAFE: sync lost")]
+    assert ev[5] == (0.0, "WARN", "vehicle says: clamped")
+    silent = [e for e in ev if "no ground-station heartbeat" in e[2]]
+    assert len(silent) == 1 and silent[0][0] == pytest.approx(0.1 + GCS_SILENT_S + 0.1)
+    assert ev[-1][2] == "operator link: ground-station heartbeat back"
+
+
+def test_a_signed_link_is_read_without_its_key() -> None:
+    """The tap listens; it does not authenticate (the vehicle does, and counts)."""
+    m = LinkModel(0.1)
+    m.feed(record(encoder(1, b"s" * 32), mav.MAVLink_named_value_float_message(
+        0, b"theta_cmd", 0.05)))
+    assert m.command_at("theta", 1.0) == pytest.approx(0.05) and not m.counts["undecodable"]
+
+
+# ------------------------------------------------------------------------------ with the bus
+def _feed_periods(model: TelemetryModel, enc: Encoder, ticks) -> None:
+    for k in ticks:
+        for msg in period_traffic(enc, k):
+            model.feed(msg, 0.0)
+
+
+def test_periods_wait_for_the_links_report_of_their_command() -> None:
+    """A period's commands are taken once the link's time has reached it: a report that comes
+    after the bus frames still lands in its period; without reports a period waits at most
+    LINK_WAIT_S."""
+    enc = Encoder()
+    m = TelemetryModel()
+    m.set_commands(0.0, {"psidot": 0.5, "zdot": 0.0})  # a scenario-like fallback
+    m.feed_mavlink(sys_time(0))
+    m.feed_mavlink(cmd("psidot", 0, 0.01))
+    _feed_periods(m, enc, range(4))  # periods 0..2 closed (3 open)
+    assert m.finished == 1  # only period 0 is covered by the link's time
+    m.feed_mavlink(sys_time(100))
+    m.feed_mavlink(sys_time(200))
+    m.feed_mavlink(cmd("psidot", 200, 0.03))  # arrives after the bus closed period 2
+    assert m.finished == 3
+    periods, _ = m.drain()
+    assert [p.commands["psidot"] for p in periods] == pytest.approx([0.01, 0.01, 0.03])
+    assert periods[0].commands["zdot"] == 0.0  # not on the link: the fallback
+    n_wait = round(LINK_WAIT_S / 0.1)
+    _feed_periods(m, enc, range(4, 4 + n_wait + 5))  # the link falls silent
+    assert 0 < m.finished <= 6
+    m.finish()
+    assert m.finished == len(m._periods)  # at the end every period goes
+
+
+def test_the_tap_orders_link_packets_among_frames_through_its_worker(tmp_path: Path) -> None:
+    """Front end → worker process → recording: the commanded series follows the link packets
+    as they came between the frames."""
+    tap = TelemetryTap(tmp_path / "t.rrd", commanded=("psidot", "zdot"))
+    enc = Encoder()
+    for k in range(30):
+        tap.on_mavlink(sys_time(100 * (k - 1)) if k else sys_time(0))
+        if k in (0, 10, 20):
+            tap.on_mavlink(cmd("psidot", 100 * k, 0.001 * (k + 1)))
+            tap.on_mavlink(cmd("zdot", 100 * k, -0.1 * k))
+        for msg in period_traffic(enc, k):
+            tap.on_message_received(msg)
+    tap.on_mavlink(sys_time(2900))
+    stats = tap.stop()
+    assert stats["periods"] == 30 and stats["link"]["commanded"] == ["psidot", "zdot"]
+    rec = read_recording(tmp_path / "t.rrd")
+    rows = dict(zip(rec["/heading/psidot_deg_s#Scalars:scalars"]["tick"],
+                    rec["/heading/psidot_deg_s#Scalars:scalars"]["values"], strict=True))
+    want = {k: 0.001 * (1 if k < 10 else 11 if k < 20 else 21) * DEG for k in range(30)}
+    assert {k: v[0] for k, v in rows.items()} == pytest.approx(want, rel=1e-6)
+    zrows = dict(zip(rec["/depth/zdot_m_s#Scalars:scalars"]["tick"],
+                     rec["/depth/zdot_m_s#Scalars:scalars"]["values"], strict=True))
+    assert zrows[15][0] == pytest.approx(-1.0, rel=1e-6)
+
+
+# ------------------------------------------------------------------------------ a tlog follower
+def test_the_follower_delivers_what_another_process_appends(tmp_path: Path) -> None:
+    path = tmp_path / "mavlink.tlog"
+    old = cmd("psidot", 0, 9.0)
+    path.write_bytes(old)  # an older run's traffic: not this one's
+    got: list[bytes] = []
+    f = TlogFollower(path, got.append, poll_s=0.01)
+    recs = [cmd("psidot", 100 * k, 0.01 * k) for k in range(50)]
+    blob = b"".join(recs)
+    with path.open("ab") as out:
+        for i in range(0, len(blob), 37):  # pieces that cut records anywhere
+            out.write(blob[i:i + 37])
+            out.flush()
+            if i % 370 == 0:
+                time.sleep(0.02)
+    f.stop()
+    assert got == recs
+
+
+def test_the_follower_waits_for_a_file_that_is_not_there_yet(tmp_path: Path) -> None:
+    path = tmp_path / "later.tlog"
+    got: list[bytes] = []
+    f = TlogFollower(path, got.append, poll_s=0.01)
+    path.write_bytes(sys_time(0) + sys_time(100)[:5])
+    f.stop()
+    assert got == [sys_time(0)]
+
+
+# ------------------------------------------------------------------------------ the vehicle
+@pytest.fixture(scope="module")
+def img(tmp_path_factory: pytest.TempPathFactory):
+    from mavlink_support import shared_image
+
+    from firmware_sim.image import load
+
+    return load(shared_image(tmp_path_factory))
+
+
+def test_the_vehicle_hands_every_packet_to_its_monitor(img, tmp_path: Path) -> None:
+    """MavlinkVehicle(monitor=...) gets exactly the tlog's records; through a LinkModel the
+    commanded values are the ones the firmware took: clamped to the envelope at the step that
+    took the setpoint, zero after the operator is lost; rejected packets reach SYS_STATUS."""
+    from mavlink_support import Rig
+
+    from firmware_sim.mavlink_link import LINK_REJECTIONS
+
+    seen: list[bytes] = []
+    rig = Rig(img, tlog=tmp_path / "v.tlog", monitor=seen.append)
+    model = LinkModel(0.1)
+    try:
+        rig.step(2)
+        g = rig.gcs.mav
+        rig.send(mav.MAVLink_heartbeat_message(mav.MAV_TYPE_GCS, 8, 0, 0, 4, 3))
+        g.command_long_send(1, 1, mav.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
+        rig.poll_until(lambda: rig.count("rx_COMMAND_LONG") >= 1)
+        rig.step(1)
+        big = math.radians(rig.link.p.lim_rate_deg_s) * 2  # twice the envelope
+        rig.send(mav.MAVLink_set_position_target_local_ned_message(
+            0, 1, 1, mav.MAV_FRAME_LOCAL_NED, SETPOINT_MASK, 0, 0, 0, 0, 0, 0.5, 0, 0, 0, 0,
+            big))
+        took = rig.tick + 1
+        rig.step(1)
+        # a stranger's packet (system 7): rejected as wrong_source
+        rig.write(bytes(mav.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3).pack(encoder(7))),
+                  "wrong_source")
+        rig.step(round(rig.link.p.op_timeout_s * 10) + 12)  # the operator goes silent
+    finally:
+        rig.close()
+    assert b"".join(seen) == (tmp_path / "v.tlog").read_bytes()
+    for r in seen:
+        model.feed(r)
+    assert not model.counts["undecodable"]
+    lim = math.radians(rig.link.p.lim_rate_deg_s)
+    assert model.command_at("psidot", (took - 1) * 0.1) != pytest.approx(lim)
+    assert model.command_at("psidot", took * 0.1) == pytest.approx(lim, rel=1e-6)
+    assert model.command_at("zdot", took * 0.1) == pytest.approx(0.5, rel=1e-6)
+    assert model.command_at("psidot", rig.tick * 0.1) == 0.0  # the failsafe holds course
+    rows = [r for r in model.drain()[0] if r.path == "link/packets"]
+    assert rows[-1].values[2] == sum(rig.link.counts[k] for k in LINK_REJECTIONS) >= 1
+
+
+def test_sys_status_errors_comm_saturates(img) -> None:
+    from mavlink_support import Rig
+
+    seen: list[bytes] = []
+    rig = Rig(img, monitor=seen.append)
+    try:
+        rig.link.counts["malformed"] = 70_000
+        rig.step(10)
+    finally:
+        rig.close()
+    model = LinkModel(0.1)
+    for r in seen:
+        model.feed(r)
+    (row,) = [r for r in model.drain()[0] if r.path == "link/packets"]
+    assert row.values[2] == 0xFFFF
+
