@@ -66,8 +66,14 @@ class LinkParams:
     js_depth_fs: float = 3.0  # z = 0/1000 ↔ ±this depth rate (m/s), or pitch (deg) for r-theta
     js_deadzone: float = 0.05  # fraction of full deflection ignored around neutral
     lim_rate_deg_s: float = 3.0  # envelope of the bearing-rate command
-    lim_depth: float = 3.0  # envelope of the depth-rate (m/s) or pitch (deg) command
+    lim_depth: float = 3.6  # envelope of the depth-rate (m/s) or pitch (deg) command: see
+    # LIM_DEPTH_DEFAULT (the vehicle sets it by its controller)
     op_timeout_s: float = 3.0  # operator-loss failsafe
+
+
+# The depth-axis envelope by controller: the thesis's largest command with 20 % margin, so its
+# own schedules pass unclipped (Appendix C-1: ż 10 ft/s = 3.048 m/s; Table 5-1: θ 5°).
+LIM_DEPTH_DEFAULT = {"psi-zdot": 3.6, "r-theta": 6.0}  # m/s, deg
 
 
 class MavlinkVehicle:
@@ -86,7 +92,7 @@ class MavlinkVehicle:
         # ATTITUDE, VFR_HUD, SERVO_OUTPUT_RAW and NAMED_VALUE_FLOAT every this many periods
         # (2: 5 Hz); HEARTBEAT and SYS_STATUS at 1 Hz; SYSTEM_TIME every period
         self.telemetry_every = max(1, int(telemetry_every))
-        self.p = LinkParams()
+        self.p = LinkParams(lim_depth=LIM_DEPTH_DEFAULT.get(controller, 3.6))
         self.conn = mavutil.mavlink_connection(endpoint, source_system=sysid,
                                                source_component=compid, dialect="ardupilotmega",
                                                autoreconnect=True)

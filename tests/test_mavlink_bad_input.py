@@ -219,10 +219,12 @@ def test_non_finite_setpoint_is_ignored_and_counted(rig: Rig, yaw_rate: float,
 
 
 def test_huge_setpoint_is_clamped_and_counted(rig: Rig, img: Image) -> None:
-    """±3e38 (float32's edge) becomes the envelope's edge (LIM_RATE 3 °/s, LIM_DEPTH 3 m/s);
-    both clamps counted."""
+    """±3e38 (float32's edge) becomes the envelope's edge (LIM_RATE, LIM_DEPTH); both clamps
+    counted."""
     rig.send(setpoint(3e38, -3e38))
-    assert near_counts(rig.app._command, counts_of(img, math.radians(3.0), -3.0))
+    p = rig.link.params()
+    assert near_counts(rig.app._command, counts_of(img, math.radians(p["LIM_RATE"]),
+                                                   -p["LIM_DEPTH"]))
     assert rig.count("clamped") == 2
     rig.step(3)
     assert rig.app.state == State.ACTIVE

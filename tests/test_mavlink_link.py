@@ -408,14 +408,15 @@ def test_request_data_stream_is_tolerated(rig: Rig, img: Image) -> None:
 def test_beyond_envelope_is_clamped_reported_once_counted_each_time(rig: Rig,
                                                                     img: Image) -> None:
     """A bearing-rate setpoint beyond LIM_RATE (3 °/s) and a depth rate beyond LIM_DEPTH
-    (3 m/s) become the envelope's edge; each kind is reported once by STATUSTEXT and counted
-    every time."""
+    (3.6 m/s for psi-zdot) become the envelope's edge; each kind is reported once by
+    STATUSTEXT and counted every time."""
     for _ in range(3):
         rig.send(setpoint(math.radians(10.0), 0.0))
     assert near_counts(rig.app._command, counts_of(img, math.radians(3.0), 0.0))
     for _ in range(2):
         rig.send(setpoint(math.radians(-1.0), -5.0))
-    assert near_counts(rig.app._command, counts_of(img, math.radians(-1.0), -3.0))
+    assert rig.link.params()["LIM_DEPTH"] == 3.6
+    assert near_counts(rig.app._command, counts_of(img, math.radians(-1.0), -3.6))
     assert rig.count("clamped") == 5
     warn = [t for s, t in texts(rig.collect()) if "clamp" in t]
     assert len(warn) == 2 and len(set(warn)) == 2

@@ -192,3 +192,22 @@ def test_scenario_is_immutable_data() -> None:
     assert isinstance(s, Scenario)
     with pytest.raises(AttributeError):
         s.name = "x"  # type: ignore[misc]
+
+
+def test_shipped_scenarios_fit_the_operator_links_default_envelope() -> None:
+    """The firmware's MAVLink envelope (LIM_RATE, LIM_DEPTH by controller) must pass the
+    thesis's own schedules unclipped (it clipped Table 5-1's θ = 5° to 3° once), also when the
+    other controller plays them."""
+    from firmware_sim.mavlink_link import LIM_DEPTH_DEFAULT, LinkParams
+
+    lim_rate = math.radians(LinkParams().lim_rate_deg_s)
+    for name in SHIPPED:
+        s = load(name)
+        plays = [s] + ([s.for_controller("r-theta")] if s.controller == "psi-zdot" and not
+                       np.any(s.values[:, 1]) else [])
+        for p in plays:
+            lim = LIM_DEPTH_DEFAULT[p.controller]
+            depth = np.abs(p.values[:, 1]) * (1.0 if p.controller == "psi-zdot"
+                                              else 180.0 / math.pi)
+            assert np.all(np.abs(p.values[:, 0]) <= lim_rate), (name, p.controller)
+            assert np.all(depth <= lim), (name, p.controller, depth.max(), lim)
