@@ -386,6 +386,17 @@ def test_image_of_the_other_controller(image: Path, tmp_path: Path) -> None:
     assert "r-theta image" in line
 
 
+def test_the_controller_defaults_to_the_scenarios(image: Path, tmp_path: Path) -> None:
+    """Without --controller a scenario written for r-theta asks for the r-theta controller
+    (here refused: the image given is psi-zdot's, and the message says which was wanted)."""
+    scen = tmp_path / "rt.toml"
+    scen.write_text('name = "rt"\ncontroller = "r-theta"\ncolumns = ["t_s", "r_deg_s", '
+                    '"theta_deg"]\npoints = [[0.0, -1.0, 0.0], [5.0, -1.0, 1.0]]\n')
+    line = _one_line_error(*cli(["run", "--scenario", str(scen), "--image", str(image),
+                                 "--out", str(tmp_path / "a")]))
+    assert "psi-zdot image, not r-theta" in line
+
+
 # --------------------------------------------------------------------- summary internals
 
 

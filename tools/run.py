@@ -297,12 +297,26 @@ def float_comparison(fixed: PlantNode, flt: PlantNode, scen) -> dict:
     return out
 
 
+def _image_controller(path: str) -> str:
+    """The controller an image was built for (a bad image: the usual refusal, from prepare)."""
+    try:
+        return str(load_image(Path(path)).raw["controller"])
+    except (ValueError, OSError, KeyError):
+        return "psi-zdot"
+
+
 def cmd_run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     ensure_dir(out)
     vehicle = load_vehicle(args.vehicle)
     try:
-        scen = load_scenario(args.scenario or DEFAULT_SCENARIO[args.controller])
+        scen = load_scenario(args.scenario) if args.scenario else None
+        # without --controller: the scenario's own, else the image's, else psi-zdot
+        if args.controller is None:
+            args.controller = (scen.controller if scen is not None else
+                               _image_controller(args.image) if args.image else "psi-zdot")
+        if scen is None:
+            scen = load_scenario(DEFAULT_SCENARIO[args.controller])
         scen = scen.for_controller(args.controller)
     except ScenarioError as exc:
         raise UsageError(str(exc)) from None
@@ -356,7 +370,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("run", help="the HIL loop: plant and firmware on CAN, a scenario")
     p.add_argument("--scenario", metavar="NAME|PATH", default=None,
                    help="default: appendix-c (psi-zdot) or table-5-1 (r-theta)")
-    p.add_argument("--controller", choices=("psi-zdot", "r-theta"), default="psi-zdot")
+    p.add_argument("--controller", choices=("psi-zdot", "r-theta"), default=None,
+                   help="default: the scenario's controller (or the image's; else psi-zdot)")
     p.add_argument("--vehicle", metavar="NAME|PATH", default=None)
     p.add_argument("--realtime", action="store_true", help="pace SYNC by the wall clock")
     p.add_argument("--can", metavar="SPEC", default=None,
