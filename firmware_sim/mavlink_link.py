@@ -13,7 +13,7 @@ selected, COMMAND_LONG ARM_DISARM and DO_SET_MODE answered by COMMAND_ACK. Comma
 envelope (LIM_* parameters) are clamped; the first clamp of each kind is reported by STATUSTEXT and
 every one is counted. Only the configured ground-station system may command; with a signing key,
 unsigned or wrongly signed packets and replays are rejected (pymavlink's signing) and counted.
-Every packet in and out is written to a tlog when one is given (flushed every period, so another
+Every packet in and out is written to a tlog when one is given (flushed every second, so another
 process can follow it) and handed to a `monitor` (the telemetry tap) as the same tlog record.
 SYS_STATUS.errors_comm carries the number of packets the link rejected (`LINK_REJECTIONS`), so a
 listener sees the rejections, not just the packets that got through.
@@ -59,6 +59,31 @@ def load_key(path: str | Path) -> bytes:
 
 
 @dataclass
+class Datagram:
+    """What one datagram (or tlog record) held: its packets, and what was wrong with it."""
+
+    msgs: list
+    malformed: bool = False  # the parser raised
+    truncated: bool = False  # it ended inside a packet
+
+
+def parse_datagram(mv: mav.MAVLink, data: bytes | bytearray) -> Datagram:
+    """The packets of one UDP datagram through pymavlink's parser `mv` (signature checks
+    included when `mv` has a key). A datagram holds whole packets: a packet it cuts off is
+    dropped, not joined with the next datagram's bytes (whose first packet it would swallow)."""
+    out = Datagram([])
+    try:
+        out.msgs = mv.parse_buffer(bytearray(data)) or []
+    except Exception:  # pymavlink raises on some malformed input; the node goes on
+        out.malformed = True
+    if mv.buf_len() > 0:
+        out.truncated = True
+        mv.buf, mv.buf_index = bytearray(), 0
+        mv.expected_length = mav.HEADER_LEN_V1 + 2
+    return out
+
+
+@dataclass
 class LinkParams:
     """The operator-side parameters (SI inside; the PARAM protocol shows the units in names)."""
 
@@ -83,7 +108,7 @@ class MavlinkVehicle:
                  sysid: int = 1, compid: int = 1, gcs_sysid: int = 255,
                  key: bytes | None = None, tlog: str | Path | None = None,
                  rate_hz: int = 10, controller: str = "psi-zdot",
-                 telemetry_every: int = 2,
+                 telemetry_every: int = 2, system_time_every: int = 1,
                  monitor: Callable[[bytes], None] | None = None) -> None:
         self.app = app
         self.sysid, self.compid, self.gcs = sysid, compid, gcs_sysid
@@ -92,6 +117,9 @@ class MavlinkVehicle:
         # ATTITUDE, VFR_HUD, SERVO_OUTPUT_RAW and NAMED_VALUE_FLOAT every this many periods
         # (2: 5 Hz); HEARTBEAT and SYS_STATUS at 1 Hz; SYSTEM_TIME every period
         self.telemetry_every = max(1, int(telemetry_every))
+        # SYSTEM_TIME every this many periods (1: every period, what a ground station pacing
+        # itself on the vehicle's clock needs; lockstep runs, whose player counts periods, less)
+        self.system_time_every = max(1, int(system_time_every))
         self.p = LinkParams(lim_depth=LIM_DEPTH_DEFAULT.get(controller, 3.6))
         self.conn = mavutil.mavlink_connection(endpoint, source_system=sysid,
                                                source_component=compid, dialect="ardupilotmega",
@@ -194,16 +222,10 @@ class MavlinkVehicle:
             data = self.conn.recv()  # one UDP datagram
             if not data:
                 break
-            try:
-                msgs = mv.parse_buffer(bytearray(data)) or []
-            except Exception:  # a malformed datagram must not stop the node
-                self.counts["malformed"] += 1
-                msgs = []
-            if mv.buf_len() > 0:  # the datagram ended inside a packet: drop it, count it
-                self.counts["truncated"] += 1
-                mv.buf, mv.buf_index = bytearray(), 0
-                mv.expected_length = mav.HEADER_LEN_V1 + 2
-            for m in msgs:
+            d = parse_datagram(mv, data)
+            self.counts["malformed"] += d.malformed
+            self.counts["truncated"] += d.truncated
+            for m in d.msgs:
                 self._handle(m)
         self._sign_counts()
 
@@ -338,7 +360,8 @@ class MavlinkVehicle:
         """The period's telemetry (after the step)."""
         app, c = self.app, self.conn.mav
         t_ms = round(tick * 1000 / self.rate_hz) & 0xFFFFFFFF  # uint32: wraps after 49.7 days
-        c.system_time_send(int(self._stamp() * 1e6), t_ms)
+        if tick % self.system_time_every == 0:
+            c.system_time_send(int(self._stamp() * 1e6), t_ms)
         while self._events_sent < len(app.events):
             ev = app.events[self._events_sent]
             self._events_sent += 1
@@ -375,8 +398,8 @@ class MavlinkVehicle:
                                     0, 0, 0, 0, 0)
             for n in names:
                 c.named_value_float_send(t_ms, n.encode(), s[n])
-        if self.tlog is not None:
-            self.tlog.flush()  # a follower in another process sees the period
+        if self.tlog is not None and tick % self.rate_hz == 0:
+            self.tlog.flush()  # once a second: a follower in another process sees the traffic
 
     def _measured(self) -> dict[str, float]:
         raw = {k: v[0] for k, v in self.app._sensors.items()}

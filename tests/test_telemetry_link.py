@@ -196,19 +196,19 @@ def _feed_periods(model: TelemetryModel, enc: Encoder, ticks) -> None:
 
 
 def test_periods_wait_for_the_links_report_of_their_command() -> None:
-    """A period's commands are taken once the link's time has reached it: a report that comes
-    after the bus frames still lands in its period; without reports a period waits at most
-    LINK_WAIT_S."""
+    """A followed tlog (not in order with the frames): a period's commands are taken once the
+    link's time has reached it: a report that comes after the bus frames still lands in its
+    period; without reports a period waits at most LINK_WAIT_S."""
     enc = Encoder()
     m = TelemetryModel()
     m.set_commands(0.0, {"psidot": 0.5, "zdot": 0.0})  # a scenario-like fallback
-    m.feed_mavlink(sys_time(0))
-    m.feed_mavlink(cmd("psidot", 0, 0.01))
+    m.feed_mavlink(sys_time(0), in_order=False)
+    m.feed_mavlink(cmd("psidot", 0, 0.01), in_order=False)
     _feed_periods(m, enc, range(4))  # periods 0..2 closed (3 open)
     assert m.finished == 1  # only period 0 is covered by the link's time
-    m.feed_mavlink(sys_time(100))
-    m.feed_mavlink(sys_time(200))
-    m.feed_mavlink(cmd("psidot", 200, 0.03))  # arrives after the bus closed period 2
+    m.feed_mavlink(sys_time(100), in_order=False)
+    m.feed_mavlink(sys_time(200), in_order=False)
+    m.feed_mavlink(cmd("psidot", 200, 0.03), in_order=False)  # after the bus closed period 2
     assert m.finished == 3
     periods, _ = m.drain()
     assert [p.commands["psidot"] for p in periods] == pytest.approx([0.01, 0.01, 0.03])
@@ -218,6 +218,23 @@ def test_periods_wait_for_the_links_report_of_their_command() -> None:
     assert 0 < m.finished <= 6
     m.finish()
     assert m.finished == len(m._periods)  # at the end every period goes
+
+
+def test_packets_in_order_with_the_frames_take_the_open_periods_time() -> None:
+    """In one process the vehicle hands its packets over between the bus frames: a setpoint
+    polled after SYNC(k) acts at step k, a SYS_STATUS row belongs to period k — no SYSTEM_TIME
+    needed (lockstep runs send it once a second)."""
+    enc = Encoder()
+    m = TelemetryModel()
+    _feed_periods(m, enc, range(3))  # period 2 open
+    m.feed_mavlink(setpoint(0.01, 0.2))
+    m.feed_mavlink(record(VEHICLE, mav.MAVLink_sys_status_message(0, 0, 0, 0, 0, -1, -1, 0, 0,
+                                                                  0, 0, 0, 0)))
+    _feed_periods(m, enc, range(3, 5))
+    rows = m.drain_link()
+    assert [(r.path, round(r.sim_s, 6)) for r in rows] == [("link/setpoint", 0.2),
+                                                            ("link/packets", 0.2)]
+    assert m.finished == 4  # every closed period is covered: nothing waits
 
 
 def test_the_tap_orders_link_packets_among_frames_through_its_worker(tmp_path: Path) -> None:

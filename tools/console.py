@@ -21,6 +21,7 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
+from firmware_sim.mavlink_link import parse_datagram
 from tools.errors import UsageError
 from tools.scenario import Scenario
 
@@ -45,21 +46,24 @@ class GroundStation:
         self.texts: list[str] = []
 
     def drain(self) -> None:
-        """Read what the vehicle sent: SYSTEM_TIME, HEARTBEAT, STATUSTEXT, outputs."""
-        while True:
-            m = self.conn.recv_match(blocking=False)
-            if m is None:
-                return
-            t = m.get_type()
-            if t == "SYSTEM_TIME":
-                self.vehicle_time_ms = m.time_boot_ms
-            elif t == "HEARTBEAT" and m.type == mav.MAV_TYPE_SUBMARINE:
-                self.status["armed"] = bool(m.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)
-                self.status["system_status"] = m.system_status
-            elif t == "STATUSTEXT":
-                self.texts.append(m.text)
-            elif t == "NAMED_VALUE_FLOAT":
-                self.status[m.name] = m.value
+        """Read what the vehicle sent: SYSTEM_TIME, HEARTBEAT, STATUSTEXT, outputs. A datagram
+        at a time through pymavlink's parser (`recv_match` costs twice as much per packet: its
+        bookkeeping is for features the player does not use)."""
+        while data := self.conn.recv():  # one UDP datagram: whole packets
+            for m in parse_datagram(self.conn.mav, data).msgs:
+                self._take(m)
+
+    def _take(self, m) -> None:
+        t = m.get_type()
+        if t == "SYSTEM_TIME":
+            self.vehicle_time_ms = m.time_boot_ms
+        elif t == "HEARTBEAT" and m.type == mav.MAV_TYPE_SUBMARINE:
+            self.status["armed"] = bool(m.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)
+            self.status["system_status"] = m.system_status
+        elif t == "STATUSTEXT":
+            self.texts.append(m.text)
+        elif t == "NAMED_VALUE_FLOAT":
+            self.status[m.name] = m.value
 
     def heartbeat(self) -> None:
         self.conn.mav.heartbeat_send(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0,
@@ -90,12 +94,22 @@ class ScenarioPlayer:
         self.armed = False
         self.last_hb_s = -math.inf
         self.last_sent: tuple[float, float] | None = None
+        self._seen_ms: int | None = None  # the vehicle time last heard (SYSTEM_TIME)
+        self._pumps_since = 0  # pumps since it: a vehicle that sends SYSTEM_TIME less often
 
     def pump(self) -> None:
+        """One vehicle period: the vehicle's time is its last SYSTEM_TIME plus a period for
+        every pump since (one pump per period), the commands are the next step's."""
         g = self.gcs
         g.drain()
-        now = 0.0 if g.vehicle_time_ms is None else g.vehicle_time_ms / 1000.0
-        t = now + self.period_s if g.vehicle_time_ms is not None else 0.0  # the next step
+        if g.vehicle_time_ms != self._seen_ms:
+            self._seen_ms, self._pumps_since = g.vehicle_time_ms, 0
+        else:
+            self._pumps_since += 1
+        if g.vehicle_time_ms is None:
+            t = 0.0  # before the vehicle's clock is heard: the first step
+        else:
+            t = g.vehicle_time_ms / 1000.0 + (1 + self._pumps_since) * self.period_s
         if t - self.last_hb_s >= 1.0:
             g.heartbeat()
             self.last_hb_s = t

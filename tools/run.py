@@ -43,9 +43,10 @@ _RUNS = itertools.count()
 # surface (the plant has no free surface; the Depth signal's range is 0..1048 m).
 START_DEPTH_M = 600.0
 # In lockstep nobody watches the operator link at 100× real time: its ATTITUDE/VFR_HUD/servo/
-# named-value telemetry goes at 1 Hz of simulated time (SYSTEM_TIME still every period, for the
-# player); in real time at the link's default 5 Hz. Parsing it costs the ground station more
-# than the whole CAN side.
+# named-value telemetry and SYSTEM_TIME go at 1 Hz of simulated time (the player, pumped once
+# per period, counts the periods between; commanded values still at every change); in real
+# time at the link's default 5 Hz, SYSTEM_TIME every period. Each packet costs the ground
+# station ~50 µs to parse.
 LOCKSTEP_TELEMETRY_EVERY = 10
 
 
@@ -175,6 +176,8 @@ def simulate(*, vehicle, img_path: Path, scen, out: Path, spec: str, realtime: b
                 link = MavlinkVehicle(app, f"udpout:127.0.0.1:{port}", tlog=tlog,
                                       rate_hz=img.rate_hz, controller=scen.controller,
                                       telemetry_every=2 if realtime else
+                                      LOCKSTEP_TELEMETRY_EVERY,
+                                      system_time_every=1 if realtime else
                                       LOCKSTEP_TELEMETRY_EVERY,
                                       monitor=tap.on_mavlink if tap is not None else None)
                 fw_node = FirmwareNode(app, fw_bus, img.rate_hz, link=link)

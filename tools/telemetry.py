@@ -93,7 +93,7 @@ _REC = struct.Struct("<ddIBBB8s")
 _F_EXT, _F_RTR, _F_ERR, _F_RX, _F_FD, _F_LONG = 1, 2, 4, 8, 16, 32
 # one operator-link packet as the front end buffers it: how many frames of the frame buffer came
 # before it (the order of the two), its length; then the tlog record
-_MREC = struct.Struct("<II")
+_MREC = struct.Struct("<IIB")  # ... and whether it came in order with the frames
 LINK_WAIT_S = 3.0  # a period waits at most this long (sim time) for the link's command reports
 
 
@@ -207,6 +207,7 @@ class TelemetryModel:
         self.late_answers = 0
         self.periods_total = 0
         self.link: LinkModel | None = None  # the operator link, once a packet of it arrives
+        self._link_lags = False  # its packets come from a followed tlog: periods wait for them
         self._final = False
 
     # -------------------------------------------------------------------- input
@@ -241,11 +242,19 @@ class TelemetryModel:
                     out[name] = v
         return out
 
-    def feed_mavlink(self, record: bytes) -> None:
-        """One packet of the operator link, as a tlog record (8-byte µs stamp + packet)."""
+    def feed_mavlink(self, record: bytes, in_order: bool = True) -> None:
+        """One packet of the operator link, as a tlog record (8-byte µs stamp + packet).
+        `in_order`: it came in its place among the bus frames (the vehicle's monitor, one
+        process): it belongs to the open period; else (a followed tlog) its time comes from
+        the vehicle's SYSTEM_TIME."""
         if self.link is None:
             self.link = LinkModel(self.period_s)
-        self.link.feed(record)
+        now = None
+        if in_order:
+            now = self._cur.sim_s if self._cur is not None else 0.0
+        else:
+            self._link_lags = True
+        self.link.feed(record, now)
         for e in self.link.events:
             self._events.append(Event(round(e.sim_s / self.period_s), e.sim_s, e.wall_s,
                                       e.level, e.text))
@@ -293,8 +302,9 @@ class TelemetryModel:
 
     def drain(self) -> tuple[list[Period], list[Event]]:
         """The periods ready (`finished`) and the events since the last drain. A period's
-        commands are looked up here: with an operator link, once the link's time has reached
-        the period (its command reports are in), or when it is `LINK_WAIT_S` behind."""
+        commands are looked up here: with a followed operator link, once the link's time has
+        reached the period (its command reports are in), or when it is `LINK_WAIT_S` behind;
+        packets in order with the frames are in before their period closes."""
         k = self.finished
         p, self._periods = self._periods[:k], self._periods[k:]
         for q in p:
@@ -306,7 +316,7 @@ class TelemetryModel:
     def finished(self) -> int:
         """Periods finished and ready to drain."""
         n = len(self._periods)
-        if self._final or self.link is None or not n:
+        if self._final or not self._link_lags or not n:
             return n
         covered = self.link.time_ms / 1000.0 + 1e-9 if self.link.time_ms is not None else -1.0
         oldest = self._periods[-1].sim_s - LINK_WAIT_S
@@ -765,9 +775,9 @@ class Backend:
         if self.model.finished:
             self._maybe_write()
 
-    def feed_mavlink(self, record: bytes) -> None:
+    def feed_mavlink(self, record: bytes, in_order: bool = True) -> None:
         """One operator-link packet (a tlog record)."""
-        self.model.feed_mavlink(record)
+        self.model.feed_mavlink(record, in_order)
 
     def feed_packed(self, buf: bytes, link: bytes = b"") -> None:
         """A buffer of packed frames (`pack`) and the link records that came among them
@@ -776,12 +786,12 @@ class Backend:
         done = 0
         i = 0
         while i < len(link):
-            before, n = _MREC.unpack_from(link, i)
+            before, n, in_order = _MREC.unpack_from(link, i)
             i += _MREC.size
             for rx, wall in itertools.islice(frames, before - done):
                 self.model.feed(rx, wall)
             done = max(done, before)
-            self.model.feed_mavlink(bytes(link[i:i + n]))
+            self.model.feed_mavlink(bytes(link[i:i + n]), bool(in_order))
             i += n
         for rx, wall in frames:
             self.model.feed(rx, wall)
@@ -1133,24 +1143,25 @@ class TelemetryTap(can.Listener):
         except Exception as exc:  # never into the bus loop
             self._warn(f"telemetry dropped a frame ({type(exc).__name__}: {exc})")
 
-    def on_mavlink(self, record: bytes) -> None:
+    def on_mavlink(self, record: bytes, in_order: bool = True) -> None:
         """One packet of the operator link, in or out, as a tlog record (8-byte big-endian µs
-        + the packet): `MavlinkVehicle(monitor=tap.on_mavlink)` hands over every one."""
+        + the packet): `MavlinkVehicle(monitor=tap.on_mavlink)` hands over every one, in its
+        order with the bus frames; a followed tlog (`follow_tlog`) is not in order."""
         if self._stopped:
             return
         try:
             with self._lock:
                 if self._backend is not None:
-                    self._backend.feed_mavlink(bytes(record))
+                    self._backend.feed_mavlink(bytes(record), in_order)
                     return
-                self._link += _MREC.pack(len(self._buf) // _REC.size, len(record))
+                self._link += _MREC.pack(len(self._buf) // _REC.size, len(record), in_order)
                 self._link += record
         except Exception as exc:  # never into the link's loop
             self._warn(f"telemetry dropped a link packet ({type(exc).__name__}: {exc})")
 
     def follow_tlog(self, path: str | Path) -> None:
         """Listen to an operator link in another process through the tlog it appends to."""
-        self._followers.append(TlogFollower(path, self.on_mavlink))
+        self._followers.append(TlogFollower(path, lambda r: self.on_mavlink(r, False)))
 
     def _ship(self, now: float) -> None:
         if (self._buf or self._link) and not self._dead:

@@ -19,8 +19,9 @@ What it takes from the packets:
   vehicle's answers (COMMAND_ACK), the ground station's heartbeat appearing, going silent and
   coming back.
 
-Simulated time is the vehicle's: SYSTEM_TIME.time_boot_ms (every period), or the packet's own
-time_boot_ms.
+Simulated time: the packet's own time_boot_ms where it has one (the commanded values); else the
+control period it arrived in, when the packets come in order with the bus frames (one process);
+else the vehicle's last SYSTEM_TIME (a followed tlog: SYSTEM_TIME comes every period there).
 """
 
 from __future__ import annotations
@@ -39,6 +40,7 @@ from pathlib import Path
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
+from firmware_sim.mavlink_link import parse_datagram
 from tools import telemetry_blueprint as lay
 
 STAMP = struct.Struct(">Q")  # a tlog record's wall time, µs
@@ -139,20 +141,24 @@ class LinkModel:
         self._up = self._down = 0  # packets since the last SYS_STATUS
         self._gcs_hb: float | None = None  # vehicle time of the last ground-station heartbeat
         self._gcs_silent = False
+        self._clock: float | None = None  # the caller's period for this packet (feed)
 
     # -------------------------------------------------------------------- input
-    def feed(self, record: bytes) -> None:
-        """One tlog record (stamp + packet). Never raises: what cannot be read is counted."""
+    def feed(self, record: bytes, now_s: float | None = None) -> None:
+        """One tlog record (stamp + packet). `now_s`: the control period it came in, when the
+        caller knows (packets handed over in order with the bus frames): the clock of the
+        packets without a time of their own, and of the ground station's (the step that polls
+        them); else the vehicle's last SYSTEM_TIME. Never raises: what cannot be read is
+        counted."""
+        self._clock = now_s
+        if now_s is not None:
+            ms = round(now_s * 1000)
+            self.time_ms = ms if self.time_ms is None else max(self.time_ms, ms)
         if len(record) <= STAMP.size:
             self.counts["undecodable"] += 1
             return
         wall = STAMP.unpack_from(record)[0] / 1e6
-        try:
-            msgs = self.parser.parse_buffer(record[STAMP.size:]) or []
-        except Exception:
-            msgs = []
-        self.parser.buf, self.parser.buf_index = bytearray(), 0  # one record, one packet
-        self.parser.expected_length = mav.HEADER_LEN_V1 + 2
+        msgs = parse_datagram(self.parser, record[STAMP.size:]).msgs  # one record, one packet
         good = [m for m in msgs if m.get_type() not in ("BAD_DATA", "UNKNOWN")]
         if not good:
             self.counts["undecodable"] += 1
@@ -178,6 +184,8 @@ class LinkModel:
 
     # -------------------------------------------------------------------- packets
     def _now(self) -> float:
+        if self._clock is not None:
+            return self._clock
         return 0.0 if self.time_ms is None else self.time_ms / 1000.0
 
     def _packet(self, m, wall: float) -> None:
@@ -194,7 +202,8 @@ class LinkModel:
         self._up += 1
         self.counts["from_vehicle"] += 1
         if t == "SYSTEM_TIME":
-            self.time_ms = m.time_boot_ms
+            if self._clock is None:
+                self.time_ms = m.time_boot_ms
             self._check_gcs(wall)
         elif t == "NAMED_VALUE_FLOAT" and m.name.endswith("_cmd"):
             name = m.name.removesuffix("_cmd")
@@ -224,7 +233,10 @@ class LinkModel:
     def _from_gcs(self, t: str, m, wall: float, src: int) -> None:
         self._down += 1
         self.counts["from_gcs"] += 1
-        at = self._now() + (self.period_s if self.time_ms is not None else 0.0)  # next step
+        if self._clock is not None:
+            at = self._clock  # polled at the start of this period's step
+        else:  # polled before the step after the vehicle's last SYSTEM_TIME
+            at = self._now() + (self.period_s if self.time_ms is not None else 0.0)
         if t == "HEARTBEAT":
             if self._gcs_hb is None:
                 self._event(at, wall, "INFO", f"operator link: ground station (system {src}) "
