@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from plant.coefficients import NAMES
+from plant.shipped import shipped_file
 
 VEHICLE_DIR = Path(__file__).parent / "vehicles"
 DEFAULT_VEHICLE = "thesis-30kt"
@@ -118,18 +119,7 @@ class Vehicle:
 
 def resolve(name_or_path: str | None) -> Path:
     """Map a vehicle name (a file in plant/vehicles) or a path to an existing file."""
-    if name_or_path is None:
-        name_or_path = DEFAULT_VEHICLE
-    p = Path(name_or_path)
-    if p.suffix == ".toml" or p.exists() or "/" in name_or_path:
-        if not p.is_file():
-            raise VehicleError(f"vehicle file {name_or_path!r} does not exist")
-        return p
-    candidate = VEHICLE_DIR / f"{name_or_path}.toml"
-    if not candidate.is_file():
-        known = ", ".join(sorted(f.stem for f in VEHICLE_DIR.glob("*.toml")))
-        raise VehicleError(f"unknown vehicle {name_or_path!r} (shipped vehicles: {known})")
-    return candidate
+    return shipped_file(name_or_path or DEFAULT_VEHICLE, VEHICLE_DIR, "vehicle", VehicleError)
 
 
 def load(name_or_path: str | None = None) -> Vehicle:

@@ -89,3 +89,46 @@ def straight_lin(plant: Plant, straight_trim: trim_mod.Trim) -> Linearization:
 def turn_lin(plant: Plant, turn_trim: trim_mod.Trim) -> Linearization:
     """Linearization at the +2 degree turn."""
     return linearize(plant, turn_trim)
+
+
+# ------------------------------------------------------------------ the thesis's designs
+@pytest.fixture(scope="session")
+def thesis_vehicle() -> Vehicle:
+    """The default vehicle, thesis-30kt."""
+    return load(None)
+
+
+@pytest.fixture(scope="session")
+def lin(thesis_vehicle: Vehicle) -> Linearization:
+    """The linearization at the vehicle's design point (30 kn, +2° rudder)."""
+    from tools import design as ds
+
+    return ds.design_point(thesis_vehicle, None, None)
+
+
+@pytest.fixture(scope="session")
+def designs(thesis_vehicle: Vehicle, lin: Linearization) -> dict:
+    """One default design (ω0 = 0.09 rad/s, q = 10, automatic scaling) per controller, shared
+    by the design tests (read only)."""
+    from tools import design as ds
+    from tools.lqg_ltr import CONTROLLERS
+
+    return {c: ds.run_design(thesis_vehicle, ds.DesignRequest(controller=c), lin=lin)
+            for c in CONTROLLERS}
+
+
+# ------------------------------------------------------------------ the firmware tests' build
+@pytest.fixture(scope="session")
+def built(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The session's shared design + image folder (`test_firmware_image.shared_build`)."""
+    from test_firmware_image import shared_build
+
+    return shared_build(tmp_path_factory)
+
+
+@pytest.fixture(scope="session")
+def img(built: Path):
+    """The image of the default design at 10 Hz (modules with their own `img` override it)."""
+    from firmware_sim.image import load as load_image
+
+    return load_image(built / "img.json")

@@ -16,11 +16,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from test_firmware_image import resealed, shared_build
+from test_firmware_image import resealed
 from test_firmware_step import tie_cases
 
 from firmware_sim.compensator import Compensator
-from firmware_sim.image import Image, ImageError, from_dict, load
+from firmware_sim.image import Image, ImageError, from_dict
 from tools import codegen
 from tools.cli import main
 
@@ -29,18 +29,6 @@ pytestmark = pytest.mark.skipif(GCC is None, reason="gcc not on PATH")
 INT32_MAX = 2**31 - 1
 STRICT = ("-Wconversion", "-Wsign-conversion", "-Wshadow", "-Wstrict-prototypes",
           "-Wmissing-prototypes", "-Wcast-qual")
-
-
-@pytest.fixture(scope="module")
-def built(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """The session's shared design + image folder."""
-    return shared_build(tmp_path_factory)
-
-
-@pytest.fixture(scope="module")
-def img(built: Path) -> Image:
-    """The image of the default design at 10 Hz."""
-    return load(built / "img.json")
 
 
 @pytest.fixture(scope="module")

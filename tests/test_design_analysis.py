@@ -18,8 +18,6 @@ import numpy as np
 import pytest
 from scipy.optimize import linear_sum_assignment
 
-from plant import vehicle as vehicle_mod
-from plant.linearize import Linearization
 from plant.vehicle import Vehicle
 from tools import design as ds
 from tools import design_analysis as da
@@ -33,25 +31,7 @@ EXACT = 1e-9
 
 
 # ------------------------------------------------------------------------------- fixtures
-
-
-@pytest.fixture(scope="module")
-def thesis_vehicle() -> Vehicle:
-    """The default vehicle, thesis-30kt."""
-    return vehicle_mod.load(None)
-
-
-@pytest.fixture(scope="module")
-def lin(thesis_vehicle: Vehicle) -> Linearization:
-    """The linearization at the design point (30 kn, +2° rudder)."""
-    return ds.design_point(thesis_vehicle, None, None)
-
-
-@pytest.fixture(scope="module")
-def designs(thesis_vehicle: Vehicle, lin: Linearization) -> dict[str, ds.Design]:
-    """One default design per controller."""
-    return {c: ds.run_design(thesis_vehicle, ds.DesignRequest(controller=c), lin=lin)
-            for c in CONTROLLERS}
+# thesis_vehicle, lin, designs: tests/conftest.py (built once per session)
 
 
 @pytest.fixture(scope="module")

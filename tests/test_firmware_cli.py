@@ -12,24 +12,12 @@ import subprocess
 from pathlib import Path
 
 import pytest
-from test_firmware_image import edited, resealed, shared_build
+from test_firmware_image import edited, resealed
 
 from firmware_sim.compensator import Compensator
 from firmware_sim.image import Image, load
 from tools import codegen
 from tools.cli import main
-
-
-@pytest.fixture(scope="module")
-def built(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """The session's shared design + image folder (built through `finhil firmware build`)."""
-    return shared_build(tmp_path_factory)
-
-
-@pytest.fixture(scope="module")
-def img(built: Path) -> Image:
-    """The image of the default design at 10 Hz."""
-    return load(built / "img.json")
 
 
 def run(argv: list[str], capsys: pytest.CaptureFixture[str]) -> tuple[int, str, str]:

@@ -55,10 +55,7 @@ def shared_build(factory: pytest.TempPathFactory) -> Path:
     return root
 
 
-@pytest.fixture(scope="module")
-def built(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """The session's shared build folder."""
-    return shared_build(tmp_path_factory)
+# built, img: tests/conftest.py
 
 
 @pytest.fixture(scope="module")

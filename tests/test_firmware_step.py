@@ -24,29 +24,17 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from test_firmware_image import resealed, shared_build
+from test_firmware_image import resealed
 
 from firmware_sim import compensator as comp_mod
 from firmware_sim import fixed_point
 from firmware_sim.compensator import Compensator
 from firmware_sim.fixed_point import round_shift, sat32
-from firmware_sim.image import Image, from_dict, load
+from firmware_sim.image import Image, from_dict
 
 Z_MAX = 2**31 - 1  # the documented symmetric int32 range of every saturated store
 I64_MAX, I64_MIN = 2**63 - 1, -(2**63)
 HALF = Fraction(1, 2)
-
-
-@pytest.fixture(scope="module")
-def built(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """The session's shared design + image folder."""
-    return shared_build(tmp_path_factory)
-
-
-@pytest.fixture(scope="module")
-def img(built: Path) -> Image:
-    """The image of the default design at 10 Hz."""
-    return load(built / "img.json")
 
 
 # ------------------------------------------------------------- the independent reference

@@ -125,17 +125,23 @@ class ScenarioPlayer:
             self.last_sent = cmd
 
 
-def cmd_console(args: argparse.Namespace) -> int:
+def signing_key(path: str | None) -> bytes | None:
+    """The MAVLink signing key of a `--key`/`--mavlink-key` file, or None without one; a file
+    that is missing or not 64 hex characters is the user's mistake (UsageError)."""
+    if not path:
+        return None
     from firmware_sim.mavlink_link import load_key
+
+    try:
+        return load_key(path)
+    except (OSError, ValueError) as exc:
+        raise UsageError(str(exc)) from None
+
+
+def cmd_console(args: argparse.Namespace) -> int:
     from tools.scenario import ScenarioError, load
 
-    key = None
-    if args.key:
-        try:
-            key = load_key(args.key)
-        except (OSError, ValueError) as exc:
-            raise UsageError(str(exc)) from None
-    g = GroundStation(args.mavlink, key)
+    g = GroundStation(args.mavlink, signing_key(args.key))
     try:
         if args.scenario:
             try:

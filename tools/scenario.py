@@ -14,6 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
+from plant.shipped import shipped_file
+
 SCENARIO_DIR = Path(__file__).resolve().parent.parent / "scenarios"
 UNITS = {"psidot_deg_s": ("psidot", math.pi / 180), "zdot_m_s": ("zdot", 1.0),
          "r_deg_s": ("r", math.pi / 180), "theta_deg": ("theta", math.pi / 180)}
@@ -79,16 +81,8 @@ class Scenario:
 
 
 def resolve(name_or_path: str) -> Path:
-    p = Path(name_or_path)
-    if p.suffix == ".toml" or "/" in name_or_path:
-        if not p.is_file():
-            raise ScenarioError(f"scenario file {name_or_path!r} does not exist")
-        return p
-    c = SCENARIO_DIR / f"{name_or_path}.toml"
-    if not c.is_file():
-        known = ", ".join(sorted(f.stem for f in SCENARIO_DIR.glob("*.toml")))
-        raise ScenarioError(f"unknown scenario {name_or_path!r} (shipped: {known})")
-    return c
+    """Map a scenario name (a file in scenarios/) or a path to an existing file."""
+    return shipped_file(name_or_path, SCENARIO_DIR, "scenario", ScenarioError)
 
 
 def load(name_or_path: str) -> Scenario:

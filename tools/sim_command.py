@@ -19,10 +19,11 @@ import can
 from bus.transport import open_bus, parse_spec
 from firmware_sim.app import FirmwareApp, Params
 from firmware_sim.image import load as load_image
-from firmware_sim.mavlink_link import MavlinkVehicle, load_key
+from firmware_sim.mavlink_link import MavlinkVehicle
 from firmware_sim.node import FirmwareNode
 from plant.node import PlantNode
 from plant.vehicle import load as load_vehicle
+from tools.console import signing_key
 from tools.errors import UsageError
 from tools.output import ensure_dir
 
@@ -30,12 +31,7 @@ from tools.output import ensure_dir
 def cmd_sim(args: argparse.Namespace) -> int:
     out = Path(args.out)
     ensure_dir(out)
-    key = None
-    if args.mavlink_key:
-        try:
-            key = load_key(args.mavlink_key)
-        except (OSError, ValueError) as exc:
-            raise UsageError(str(exc)) from None
+    key = signing_key(args.mavlink_key)
     from tools.run import prepare
 
     spec = args.can or f"virtual:finhil-sim-{os.getpid()}"
