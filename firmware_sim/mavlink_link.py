@@ -40,6 +40,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 from bus.codec import layouts
 from firmware_sim.app import Fault, FirmwareApp, State
 
+GCS_SYSID = 255  # the operator's system id: MAVLink's convention for a ground station
 MANUAL_MODE = 19  # ArduSub MANUAL: ground stations show it by name for a submarine
 STATE_STATUS = {State.BOOT: mav.MAV_STATE_BOOT, State.STANDBY: mav.MAV_STATE_STANDBY,
                 State.ACTIVE: mav.MAV_STATE_ACTIVE, State.FAILSAFE: mav.MAV_STATE_CRITICAL}
@@ -105,7 +106,7 @@ class MavlinkVehicle:
     """The vehicle side of the operator link."""
 
     def __init__(self, app: FirmwareApp, endpoint: str = "udpout:127.0.0.1:14550", *,
-                 sysid: int = 1, compid: int = 1, gcs_sysid: int = 255,
+                 sysid: int = 1, compid: int = 1, gcs_sysid: int = GCS_SYSID,
                  key: bytes | None = None, tlog: str | Path | None = None,
                  rate_hz: int = 10, controller: str = "psi-zdot",
                  telemetry_every: int = 2, system_time_every: int = 1,

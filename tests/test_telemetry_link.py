@@ -180,6 +180,23 @@ def test_events_text_commands_acks_and_the_operator_heartbeat() -> None:
     assert ev[-1][2] == "operator link: ground-station heartbeat back"
 
 
+def test_a_third_systems_packets_are_counted_not_plotted() -> None:
+    """Only the ground station (system 255) commands the vehicle: a setpoint from system 7 is
+    no operator row; it is counted and named once in the log."""
+    m = LinkModel(0.1)
+    stranger = encoder(7)
+    msg = mav.MAVLink_set_position_target_local_ned_message(
+        0, 1, 1, mav.MAV_FRAME_LOCAL_NED, SETPOINT_MASK, 0, 0, 0, 0, 0, 1.0, 0, 0, 0, 0, 0.1)
+    for _ in range(3):
+        m.feed(record(stranger, msg))
+    m.feed(setpoint(0.02, 0.5))
+    rows, events = m.drain()
+    assert [r.values for r in rows] == [(pytest.approx(0.02 * DEG), 0.5)]
+    assert m.counts["other_source"] == 3 and m.counts["from_gcs"] == 1
+    assert [e.text for e in events] == [
+        "operator link: packets from system 7, neither the vehicle nor the ground station"]
+
+
 def test_a_signed_link_is_read_without_its_key() -> None:
     """The tap listens; it does not authenticate (the vehicle does, and counts)."""
     m = LinkModel(0.1)
@@ -334,6 +351,7 @@ def test_the_vehicle_hands_every_packet_to_its_monitor(img, tmp_path: Path) -> N
     for r in seen:
         model.feed(r)
     assert not model.counts["undecodable"]
+    assert model.counts["other_source"] == 1  # the stranger, which the vehicle refused too
     lim = math.radians(rig.link.p.lim_rate_deg_s)
     assert model.command_at("psidot", (took - 1) * 0.1) != pytest.approx(lim)
     assert model.command_at("psidot", took * 0.1) == pytest.approx(lim, rel=1e-6)

@@ -21,12 +21,11 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from firmware_sim.mavlink_link import parse_datagram
+from firmware_sim.mavlink_link import GCS_SYSID, parse_datagram
 from tools.errors import UsageError
 from tools.scenario import Scenario
 
 SETPOINT_MASK = 0x007 | 0x008 | 0x010 | 0x1C0 | 0x400  # use only vz and yaw_rate
-GCS_SYSID = 255
 
 
 class GroundStation:

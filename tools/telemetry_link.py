@@ -40,7 +40,7 @@ from pathlib import Path
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from firmware_sim.mavlink_link import parse_datagram
+from firmware_sim.mavlink_link import GCS_SYSID, parse_datagram
 from tools import telemetry_blueprint as lay
 
 STAMP = struct.Struct(">Q")  # a tlog record's wall time, µs
@@ -128,9 +128,12 @@ def _enum_name(enum: str, value: int, prefix: str) -> str:
 class LinkModel:
     """MAVLink tlog records → command schedule, link rows and events. No I/O, no rerun."""
 
-    def __init__(self, period_s: float, vehicle_sysid: int = 1) -> None:
+    def __init__(self, period_s: float, vehicle_sysid: int = 1,
+                 gcs_sysid: int = GCS_SYSID) -> None:
         self.period_s = period_s
         self.vehicle = vehicle_sysid
+        self.gcs = gcs_sysid
+        self._strangers: set[int] = set()
         self.parser = mav.MAVLink(None)
         self.parser.robust_parsing = True
         self.time_ms: int | None = None  # the vehicle's simulated time, latest seen
@@ -195,8 +198,14 @@ class LinkModel:
             self.vehicle = src
         if src == self.vehicle:
             self._from_vehicle(t, m, wall)
-        else:
+        elif src == self.gcs:
             self._from_gcs(t, m, wall, src)
+        else:  # a third system: the vehicle ignores it (and counts it); so does the tap
+            self.counts["other_source"] += 1
+            if src not in self._strangers:
+                self._strangers.add(src)
+                self._event(self._now(), wall, "WARN", f"operator link: packets from system "
+                            f"{src}, neither the vehicle nor the ground station")
 
     def _from_vehicle(self, t: str, m, wall: float) -> None:
         self._up += 1
