@@ -46,6 +46,15 @@ STATE_STATUS = {State.BOOT: mav.MAV_STATE_BOOT, State.STANDBY: mav.MAV_STATE_STA
                 State.ACTIVE: mav.MAV_STATE_ACTIVE, State.FAILSAFE: mav.MAV_STATE_CRITICAL}
 # SET_POSITION_TARGET_LOCAL_NED type_mask: position, acceleration and yaw must be ignored
 POS_BITS, VZ_BIT, ACC_BITS, YAW_BIT, YAWRATE_BIT = 0x007, 0x020, 0x1C0, 0x400, 0x800
+
+
+def setpoint_usable(mask: int) -> bool:
+    """Whether a SET_POSITION_TARGET_LOCAL_NED type_mask asks only for what this vehicle does:
+    position, acceleration and yaw ignored, at least one of vz and yaw rate used."""
+    return ((mask & POS_BITS) == POS_BITS and (mask & ACC_BITS) == ACC_BITS
+            and bool(mask & YAW_BIT) and not (mask & VZ_BIT and mask & YAWRATE_BIT))
+
+
 # the counts of packets the link refused, summed into SYS_STATUS.errors_comm
 LINK_REJECTIONS = ("malformed", "truncated", "wrong_source", "wrong_target", "non_finite",
                    "setpoint_unsupported", "signature_rejected")
@@ -269,8 +278,7 @@ class MavlinkVehicle:
             self._command(rate, depth if self.controller == "psi-zdot" else math.radians(depth))
         elif t == "SET_POSITION_TARGET_LOCAL_NED":
             mask = m.type_mask
-            if (mask & POS_BITS) != POS_BITS or (mask & ACC_BITS) != ACC_BITS or not (
-                    mask & YAW_BIT) or (mask & VZ_BIT and mask & YAWRATE_BIT):
+            if not setpoint_usable(mask):
                 self.counts["setpoint_unsupported"] += 1
                 return
             rate = self._cmd_si[0] if mask & YAWRATE_BIT else m.yaw_rate

@@ -35,7 +35,14 @@ from tools.telemetry import (
 )
 
 ROOT = Path(__file__).resolve().parent.parent
-SCENARIO = "nominal-small"  # 200 s, 2000 control periods
+# 200 s, 2000 control periods, with ramps on both axes (the link's command reports must line up
+# with the bus periods at every change, not just on a constant command)
+RAMPS = """name = "telemetry-ramps"
+controller = "psi-zdot"
+columns = ["t_s", "psidot_deg_s", "zdot_m_s"]
+points = [[0.0, -1.0, 0.0], [40.0, -1.0, 0.0], [45.0, -1.5, 0.5], [100.0, -1.5, 0.5],
+          [103.0, -0.5, -0.3], [200.0, -0.5, -0.3]]
+"""
 DEG = 180.0 / math.pi
 
 
@@ -212,14 +219,15 @@ def image(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 @pytest.fixture(scope="module")
 def hil_run(image: Path, tmp_path_factory: pytest.TempPathFactory):
-    """nominal-small in lockstep with the tap (worker process, sink save) beside the candump
-    log: (run folder, summary, plant node, tap, scenario)."""
+    """A 200 s scenario with ramps in lockstep with the tap (worker process, sink save) beside
+    the candump log: (run folder, summary, plant node, tap, scenario)."""
     from plant.vehicle import load as load_vehicle
     from tools.run import simulate
     from tools.scenario import load
 
     out = tmp_path_factory.mktemp("telemetry-run")
-    scen = load(SCENARIO)
+    (out / "ramps.toml").write_text(RAMPS)
+    scen = load(str(out / "ramps.toml"))
     vehicle = load_vehicle(None)
     tap = TelemetryTap(out / "telemetry.rrd", scenario=scen, length_m=vehicle.length)
     summary, plant = simulate(vehicle=vehicle, img_path=image, scen=scen, out=out,
@@ -312,11 +320,14 @@ def test_commanded_values_come_from_the_link(hil_run, recording) -> None:
     assert tap.stats["link"]["commanded"] == ["psidot", "zdot"]
     psidot = by_tick(recording["/heading/psidot_deg_s#Scalars:scalars"])
     zdot = by_tick(recording["/depth/zdot_m_s#Scalars:scalars"])
+    changes = 0
     for k in range(len(psidot)):
         rate, depth = scen.commands(k * 0.1)
         assert psidot[k][0] == pytest.approx(rate * DEG, rel=2.0**-23), k
         assert psidot[k][0] != rate * DEG  # float32 from the link, not the scenario's float
         assert zdot[k][0] == pytest.approx(depth, rel=2.0**-23, abs=1e-12), k
+        changes += k > 0 and scen.commands(k * 0.1) != scen.commands((k - 1) * 0.1)
+    assert changes == 80  # the ramps (5 s + 3 s): a report a period early or late would not match
 
 
 def test_the_operator_link_is_recorded(hil_run, recording) -> None:

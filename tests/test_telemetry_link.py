@@ -197,6 +197,95 @@ def test_a_third_systems_packets_are_counted_not_plotted() -> None:
         "operator link: packets from system 7, neither the vehicle nor the ground station"]
 
 
+def test_the_vehicle_is_learned_once() -> None:
+    """A third system announcing itself as a submarine does not become "the vehicle": the real
+    one's reports stay the commanded values."""
+    m = LinkModel(0.1)
+    m.feed(heartbeat(VEHICLE, mav.MAV_TYPE_SUBMARINE))
+    m.feed(cmd("psidot", 0, 0.02))
+    impostor = encoder(7)
+    m.feed(record(impostor, mav.MAVLink_heartbeat_message(mav.MAV_TYPE_SUBMARINE, 3, 0, 0, 4,
+                                                          3)))
+    m.feed(record(impostor, mav.MAVLink_named_value_float_message(100, b"psidot_cmd", 99.0)))
+    assert m.vehicle == 1 and m.command_at("psidot", 5.0) == pytest.approx(0.02)
+    assert m.counts["other_source"] == 2
+
+
+def test_setpoints_the_vehicle_refuses_make_no_rows() -> None:
+    """Another target, a mask asking for position control, an infinite value: counted, no row
+    (the vehicle refuses them too); an unknown message id is undecodable, not a stranger."""
+    m = LinkModel(0.1)
+    other = mav.MAVLink_set_position_target_local_ned_message(
+        0, 9, 1, mav.MAV_FRAME_LOCAL_NED, SETPOINT_MASK, 0, 0, 0, 0, 0, 1.0, 0, 0, 0, 0, 0.1)
+    m.feed(record(GCS, other))
+    m.feed(setpoint(0.01, 1.0, mask=SETPOINT_MASK & ~0x007))  # position bits used
+    m.feed(setpoint(0.01, math.inf))
+    m.feed(setpoint(math.nan, 1.0))
+    m.feed(record(GCS, mav.MAVLink_manual_control_message(9, 0, 0, 500, 0, 0)))
+    assert m.drain() == ([], [])
+    assert m.counts["setpoint_refused"] == 4 and m.counts["manual_refused"] == 1
+    unknown = bytearray(sys_time(0))
+    unknown[STAMP.size + 7] = 0x39  # message id 12345: not in the dialect (CRC left as is)
+    unknown[STAMP.size + 8] = 0x30
+    m.feed(bytes(unknown))
+    assert m.counts["undecodable"] == 1 and not m.counts["other_source"]
+
+
+any_float = st.floats(width=32, allow_nan=True, allow_infinity=True)
+int16 = st.integers(-32768, 32767)
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.lists(st.one_of(
+    st.builds(lambda ms, name, v: mav.MAVLink_named_value_float_message(ms, name, v),
+              st.integers(0, 2**32 - 1), st.binary(max_size=10), any_float),
+    st.builds(lambda mask, tgt, vz, yr: mav.MAVLink_set_position_target_local_ned_message(
+        0, tgt, 1, 1, mask, 0, 0, 0, 0, 0, vz, 0, 0, 0, 0, yr),
+        st.integers(0, 0xFFFF), st.integers(0, 255), any_float, any_float),
+    st.builds(lambda t, x, y, z, r: mav.MAVLink_manual_control_message(t, x, y, z, r, 0),
+              st.integers(0, 255), int16, int16, int16, int16),
+    st.builds(lambda c, p1, p2: mav.MAVLink_command_long_message(1, 1, c, 0, p1, p2, 0, 0, 0,
+                                                                 0, 0),
+              st.integers(0, 0xFFFF), any_float, any_float),
+    st.builds(lambda sev, txt: mav.MAVLink_statustext_message(sev, txt), st.integers(0, 255),
+              st.binary(max_size=50)),
+    st.builds(lambda c, r: mav.MAVLink_command_ack_message(c, r), st.integers(0, 0xFFFF),
+              st.integers(0, 255)),
+    st.builds(lambda name, v: mav.MAVLink_param_set_message(1, 1, name, v, 9),
+              st.binary(max_size=16), any_float),
+    st.builds(lambda e: mav.MAVLink_sys_status_message(0, 0, 0, 0, 0, -1, -1, 0, e, 0, 0, 0, 0),
+              st.integers(0, 0xFFFF)),
+    st.builds(lambda ms: mav.MAVLink_system_time_message(0, ms), st.integers(0, 2**32 - 1)),
+), max_size=12), st.lists(st.sampled_from([1, 255, 7]), min_size=12, max_size=12))
+def test_well_formed_packets_with_any_fields_never_raise_and_rows_stay_finite(msgs, srcs) -> None:
+    """Packets that pass the parser (right CRC) with any field values — NaN and ±inf floats,
+    odd names, unknown commands and severities — from the vehicle, the ground station or a third
+    system: the model never raises, and its rows and command schedule hold finite values only
+    (a masked-out setpoint field is NaN by design)."""
+    m = LinkModel(0.1)
+    m.feed(heartbeat(VEHICLE, mav.MAV_TYPE_SUBMARINE))
+    for msg, src in zip(msgs, srcs, strict=False):
+        m.feed(record(encoder(src), msg))
+    for sched in m.schedule.values():
+        assert all(math.isfinite(v) for _t, v in sched)
+    rows, events = m.drain()
+    for r in rows:
+        vals = [v for v in r.values if not math.isnan(v)] if r.path == "link/setpoint" else r.values
+        assert all(math.isfinite(v) for v in vals), r
+        assert math.isfinite(r.sim_s)
+    assert all(isinstance(e.text, str) for e in events)
+
+
+def test_a_magic_byte_in_a_stamp_does_not_swallow_records() -> None:
+    """After one byte of garbage a stamp whose low byte is 0xFD looks like a packet start; the
+    checksum tells: both records come back, the garbage byte counted."""
+    r1 = STAMP.pack(0x0006_1234_5678_9AFD) + bytes(
+        mav.MAVLink_system_time_message(0, 1).pack(VEHICLE))
+    r2 = sys_time(2)
+    out, rest, skipped = split_records(b"\x00" + r1 + r2)
+    assert out == [r1, r2] and rest == b"" and skipped == 1
+
+
 def test_a_signed_link_is_read_without_its_key() -> None:
     """The tap listens; it does not authenticate (the vehicle does, and counts)."""
     m = LinkModel(0.1)
@@ -206,33 +295,37 @@ def test_a_signed_link_is_read_without_its_key() -> None:
 
 
 # ------------------------------------------------------------------------------ with the bus
-def _feed_periods(model: TelemetryModel, enc: Encoder, ticks) -> None:
+def _feed_periods(model: TelemetryModel, enc: Encoder, ticks, wall=lambda k: 0.0) -> None:
     for k in ticks:
         for msg in period_traffic(enc, k):
-            model.feed(msg, 0.0)
+            model.feed(msg, wall(k))
 
 
 def test_periods_wait_for_the_links_report_of_their_command() -> None:
     """A followed tlog (not in order with the frames): a period's commands are taken once the
-    link's time has reached it: a report that comes after the bus frames still lands in its
-    period; without reports a period waits at most LINK_WAIT_S."""
+    link has reported a later period (SYSTEM_TIME(k) precedes period k's own reports), so a
+    report that comes after the bus frames still lands in its period; without reports a period
+    waits LINK_WAIT_S of wall time."""
     enc = Encoder()
     m = TelemetryModel()
     m.set_commands(0.0, {"psidot": 0.5, "zdot": 0.0})  # a scenario-like fallback
     m.feed_mavlink(sys_time(0), in_order=False)
     m.feed_mavlink(cmd("psidot", 0, 0.01), in_order=False)
-    _feed_periods(m, enc, range(4))  # periods 0..2 closed (3 open)
-    assert m.finished == 1  # only period 0 is covered by the link's time
+    _feed_periods(m, enc, range(4), wall=float)  # periods 0..2 closed (3 open), 1 s apart
+    assert m.finished == 0  # SYSTEM_TIME(0) alone does not cover period 0
     m.feed_mavlink(sys_time(100), in_order=False)
+    assert m.finished == 1
     m.feed_mavlink(sys_time(200), in_order=False)
     m.feed_mavlink(cmd("psidot", 200, 0.03), in_order=False)  # after the bus closed period 2
+    assert m.finished == 2  # period 2 waits for the next SYSTEM_TIME
+    m.feed_mavlink(sys_time(300), in_order=False)
     assert m.finished == 3
     periods, _ = m.drain()
     assert [p.commands["psidot"] for p in periods] == pytest.approx([0.01, 0.01, 0.03])
     assert periods[0].commands["zdot"] == 0.0  # not on the link: the fallback
-    n_wait = round(LINK_WAIT_S / 0.1)
-    _feed_periods(m, enc, range(4, 4 + n_wait + 5))  # the link falls silent
-    assert 0 < m.finished <= 6
+    assert LINK_WAIT_S == 3.0
+    _feed_periods(m, enc, range(4, 11), wall=float)  # the link falls silent; 9 the newest
+    assert m.finished == 3  # periods 3, 4, 5: more than 3 s of wall time before period 9
     m.finish()
     assert m.finished == len(m._periods)  # at the end every period goes
 
@@ -255,9 +348,10 @@ def test_packets_in_order_with_the_frames_take_the_open_periods_time() -> None:
 
 
 def test_the_tap_orders_link_packets_among_frames_through_its_worker(tmp_path: Path) -> None:
-    """Front end → worker process → recording: the commanded series follows the link packets
-    as they came between the frames."""
-    tap = TelemetryTap(tmp_path / "t.rrd", commanded=("psidot", "zdot"))
+    """Front end → worker process → recording: the link packets keep their places among the
+    frames (a setpoint handed over after SYNC(k) is period k's row), and the commanded series
+    follows the command reports."""
+    tap = TelemetryTap(tmp_path / "t.rrd", commanded=("psidot", "zdot"), chunk_steps=8)
     enc = Encoder()
     for k in range(30):
         tap.on_mavlink(sys_time(100 * (k - 1)) if k else sys_time(0))
@@ -266,6 +360,8 @@ def test_the_tap_orders_link_packets_among_frames_through_its_worker(tmp_path: P
             tap.on_mavlink(cmd("zdot", 100 * k, -0.1 * k))
         for msg in period_traffic(enc, k):
             tap.on_message_received(msg)
+        if k in (5, 17):
+            tap.on_mavlink(setpoint(0.001 * k, 0.1 * k))
     tap.on_mavlink(sys_time(2900))
     stats = tap.stop()
     assert stats["periods"] == 30 and stats["link"]["commanded"] == ["psidot", "zdot"]
@@ -277,6 +373,9 @@ def test_the_tap_orders_link_packets_among_frames_through_its_worker(tmp_path: P
     zrows = dict(zip(rec["/depth/zdot_m_s#Scalars:scalars"]["tick"],
                      rec["/depth/zdot_m_s#Scalars:scalars"]["values"], strict=True))
     assert zrows[15][0] == pytest.approx(-1.0, rel=1e-6)
+    sp = rec["/link/setpoint#Scalars:scalars"]
+    assert sp["tick"] == [5, 17]
+    assert sp["values"] == [pytest.approx([0.005 * DEG, 0.5]), pytest.approx([0.017 * DEG, 1.7])]
 
 
 # ------------------------------------------------------------------------------ a tlog follower

@@ -94,7 +94,7 @@ _F_EXT, _F_RTR, _F_ERR, _F_RX, _F_FD, _F_LONG = 1, 2, 4, 8, 16, 32
 # one operator-link packet as the front end buffers it: how many frames of the frame buffer came
 # before it (the order of the two), its length; then the tlog record
 _MREC = struct.Struct("<IIB")  # ... and whether it came in order with the frames
-LINK_WAIT_S = 3.0  # a period waits at most this long (sim time) for the link's command reports
+LINK_WAIT_S = 3.0  # a period waits at most this long (wall time) for a followed link's reports
 
 
 def _warn(text: str) -> None:
@@ -303,7 +303,7 @@ class TelemetryModel:
     def drain(self) -> tuple[list[Period], list[Event]]:
         """The periods ready (`finished`) and the events since the last drain. A period's
         commands are looked up here: with a followed operator link, once the link's time has
-        reached the period (its command reports are in), or when it is `LINK_WAIT_S` behind;
+        passed the period (its command reports are in), or `LINK_WAIT_S` of wall time after it;
         packets in order with the frames are in before their period closes."""
         k = self.finished
         p, self._periods = self._periods[:k], self._periods[k:]
@@ -318,10 +318,12 @@ class TelemetryModel:
         n = len(self._periods)
         if self._final or not self._link_lags or not n:
             return n
-        covered = self.link.time_ms / 1000.0 + 1e-9 if self.link.time_ms is not None else -1.0
-        oldest = self._periods[-1].sim_s - LINK_WAIT_S
+        # covered: the link has reported a later period (SYSTEM_TIME(k) comes before the
+        # period's command reports, so k itself is not in yet)
+        covered = self.link.time_ms / 1000.0 - 1e-9 if self.link.time_ms is not None else -1.0
+        oldest = self._periods[-1].wall_s - LINK_WAIT_S
         k = 0
-        while k < n and (self._periods[k].sim_s <= covered or self._periods[k].sim_s < oldest):
+        while k < n and (self._periods[k].sim_s < covered or self._periods[k].wall_s < oldest):
             k += 1
         return k
 
@@ -1129,6 +1131,8 @@ class TelemetryTap(can.Listener):
             return
         try:
             with self._lock:
+                if self._stopped:
+                    return
                 if self._backend is not None:
                     self._backend.feed(msg, time.time())
                     return
@@ -1146,11 +1150,15 @@ class TelemetryTap(can.Listener):
     def on_mavlink(self, record: bytes, in_order: bool = True) -> None:
         """One packet of the operator link, in or out, as a tlog record (8-byte big-endian µs
         + the packet): `MavlinkVehicle(monitor=tap.on_mavlink)` hands over every one, in its
-        order with the bus frames; a followed tlog (`follow_tlog`) is not in order."""
+        order with the bus frames in cooperative lockstep; in real time (the firmware in its own
+        thread may poll before the tap has seen the SYNC) and from a followed tlog
+        (`follow_tlog`) they are not: `in_order=False`, and their time is SYSTEM_TIME's."""
         if self._stopped:
             return
         try:
             with self._lock:
+                if self._stopped:
+                    return
                 if self._backend is not None:
                     self._backend.feed_mavlink(bytes(record), in_order)
                     return
@@ -1195,10 +1203,12 @@ class TelemetryTap(can.Listener):
             return self.stats
         for f in self._followers:
             f.stop()  # what the other process wrote last, before the recording closes
-        self._stopped = True
+        with self._lock:  # a frame or packet being fed right now finishes first
+            self._stopped = True
         if self._backend is not None:
             try:
-                self.stats = self._backend.close()
+                with self._lock:
+                    self.stats = self._backend.close()
             except Exception as exc:
                 self.stats = {"error": f"telemetry could not close the recording: {exc}"}
         elif self._proc is not None:

@@ -40,7 +40,13 @@ from pathlib import Path
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from firmware_sim.mavlink_link import GCS_SYSID, parse_datagram
+from firmware_sim.mavlink_link import (
+    GCS_SYSID,
+    VZ_BIT,
+    YAWRATE_BIT,
+    parse_datagram,
+    setpoint_usable,
+)
 from tools import telemetry_blueprint as lay
 
 STAMP = struct.Struct(">Q")  # a tlog record's wall time, µs
@@ -60,7 +66,6 @@ SERIES: dict[str, list[tuple[str, tuple[int, int, int], float]]] = {
               ("rejected by the vehicle (SYS_STATUS, cumulative)", (214, 39, 40), 2.0),
               ("undecodable at the tap (cumulative)", (120, 120, 120), 1.0)],
 }
-_VZ_BIT, _YAWRATE_BIT = 0x020, 0x800
 
 
 def packet_length(buf: bytes | bytearray, i: int) -> int | None:
@@ -78,25 +83,53 @@ def packet_length(buf: bytes | bytearray, i: int) -> int | None:
     return 0
 
 
+def packet_checks(pkt: bytes | bytearray) -> bool:
+    """Whether a whole packet's checksum is right for its message (the dialect's CRC extra):
+    what tells a real record boundary from a magic byte that happens to stand in the data."""
+    if pkt[0] == V2:
+        n, head = pkt[1], 10
+        msgid = pkt[7] | pkt[8] << 8 | pkt[9] << 16
+    else:
+        n, head = pkt[1], 6
+        msgid = pkt[5]
+    kind = mav.mavlink_map.get(msgid)
+    if kind is None or len(pkt) < head + n + 2:
+        return False
+    crc = mav.x25crc(bytes(pkt[1:head + n]) + bytes([kind.crc_extra])).crc
+    return crc == (pkt[head + n] | pkt[head + n + 1] << 8)
+
+
+def _record_at(buf: bytes | bytearray, i: int) -> int | None:
+    """The end of a whole, checking record at buf[i], else None."""
+    if i + STAMP.size >= len(buf):
+        return None
+    length = packet_length(buf, i + STAMP.size)
+    end = i + STAMP.size + (length or 0)
+    if not length or end > len(buf) or not packet_checks(buf[i + STAMP.size:end]):
+        return None
+    return end
+
+
 def split_records(buf: bytes | bytearray) -> tuple[list[bytes], bytes, int]:
     """(whole tlog records, the unfinished rest, bytes skipped as garbage) of a tlog byte
-    stream. A record whose packet has no magic byte is garbage: skipped a byte at a time until a
-    record boundary makes sense again."""
+    stream. A record is a stamp and a packet whose checksum is right; anything else is skipped
+    a byte at a time until a record checks again (a packet of a message outside the dialect is
+    skipped too: the tap could not read it anyway). A record cut off by the end of `buf` is the
+    rest, unless a whole record checks after its start (then it was garbage)."""
     out: list[bytes] = []
     i, skipped, n = 0, 0, len(buf)
     while i + STAMP.size < n:
-        length = packet_length(buf, i + STAMP.size)
-        if length is None:
-            break
-        if length == 0:
-            i += 1
-            skipped += 1
+        end = _record_at(buf, i)
+        if end is not None:
+            out.append(bytes(buf[i:end]))
+            i = end
             continue
-        end = i + STAMP.size + length
-        if end > n:
-            break
-        out.append(bytes(buf[i:end]))
-        i = end
+        length = packet_length(buf, i + STAMP.size)
+        cut = length is None or (length and i + STAMP.size + length > n)
+        if cut and not any(_record_at(buf, j) for j in range(i + 1, n - STAMP.size)):
+            break  # the start of a record still being written
+        i += 1
+        skipped += 1
     return out, bytes(buf[i:]), skipped
 
 
@@ -133,6 +166,7 @@ class LinkModel:
         self.period_s = period_s
         self.vehicle = vehicle_sysid
         self.gcs = gcs_sysid
+        self._vehicle_known = False  # a packet from the vehicle seen: its id is fixed
         self._strangers: set[int] = set()
         self.parser = mav.MAVLink(None)
         self.parser.robust_parsing = True
@@ -162,7 +196,8 @@ class LinkModel:
             return
         wall = STAMP.unpack_from(record)[0] / 1e6
         msgs = parse_datagram(self.parser, record[STAMP.size:]).msgs  # one record, one packet
-        good = [m for m in msgs if m.get_type() not in ("BAD_DATA", "UNKNOWN")]
+        good = [m for m in msgs if m.get_type() != "BAD_DATA"
+                and not m.get_type().startswith("UNKNOWN")]
         if not good:
             self.counts["undecodable"] += 1
             return
@@ -194,9 +229,11 @@ class LinkModel:
     def _packet(self, m, wall: float) -> None:
         t = m.get_type()
         src = m.get_srcSystem()
-        if t == "HEARTBEAT" and m.type == mav.MAV_TYPE_SUBMARINE:
-            self.vehicle = src
+        if (t == "HEARTBEAT" and m.type == mav.MAV_TYPE_SUBMARINE and not self._vehicle_known
+                and src != self.gcs):
+            self.vehicle = src  # learned once, from the vehicle's first (boot) heartbeat
         if src == self.vehicle:
+            self._vehicle_known = True
             self._from_vehicle(t, m, wall)
         elif src == self.gcs:
             self._from_gcs(t, m, wall, src)
@@ -254,10 +291,19 @@ class LinkModel:
                 self._event(at, wall, "INFO", "operator link: ground-station heartbeat back")
             self._gcs_hb, self._gcs_silent = at, False
         elif t == "SET_POSITION_TARGET_LOCAL_NED":
-            rate = math.nan if m.type_mask & _YAWRATE_BIT else m.yaw_rate * DEG
-            vz = math.nan if m.type_mask & _VZ_BIT else m.vz
+            used = [v for v, bit in ((m.yaw_rate, YAWRATE_BIT), (m.vz, VZ_BIT))
+                    if not m.type_mask & bit]
+            rate = math.nan if m.type_mask & YAWRATE_BIT else m.yaw_rate * DEG
+            vz = math.nan if m.type_mask & VZ_BIT else m.vz
+            if (m.target_system not in (0, self.vehicle) or not setpoint_usable(m.type_mask)
+                    or not all(math.isfinite(v) for v in used)):
+                self.counts["setpoint_refused"] += 1  # the vehicle refuses it too: no row
+                return
             self.samples.append(LinkSample(SETPOINT, at, wall, (rate, vz)))
         elif t == "MANUAL_CONTROL":
+            if m.target not in (0, self.vehicle):
+                self.counts["manual_refused"] += 1
+                return
             self.samples.append(LinkSample(MANUAL, at, wall, (float(m.x), float(m.y),
                                                                float(m.z), float(m.r))))
         elif t == "COMMAND_LONG":
@@ -320,7 +366,11 @@ class TlogFollower:
             self._read()
 
     def stop(self) -> None:
-        """Stop following, after delivering every whole record written so far."""
+        """Stop following, after delivering every whole record written so far (what is left of
+        an unfinished one counts as skipped)."""
         self._stop.set()
         self._thread.join(5.0)
-        self._read()
+        if not self._thread.is_alive():  # else its own last read is still running
+            self._read()
+        self.skipped += len(self._rest)
+        self._rest = b""
