@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from cli_support import run
 from conftest import NPSAUV2_PATH
 
 from plant import trim as trim_mod
@@ -25,7 +26,6 @@ from plant.dynamics import CONTROLS, DESIGN_STATES, STATES, Plant
 from plant.integrate import simulate
 from plant.linearize import linearize
 from plant.vehicle import KNOT, load
-from tools.cli import main
 
 BASE = ["--vehicle", "npsauv2", "--speed-kn", "3", "--rudder-deg", "2"]
 TRIM_KEYS = {"vehicle", "speed_mps", "state", "controls", "residual"}
@@ -33,15 +33,6 @@ STATE_KEYS = ["u", "v", "w", "p", "q", "r", "phi", "theta"]
 CONTROL_KEYS = ["stern_rad", "sail_rad", "rudder_rad", "propeller_rps"]
 
 
-def run(argv: list[str], capsys: pytest.CaptureFixture[str]) -> tuple[int, str, str]:
-    """Run finhil in-process: (exit status, stdout, stderr). argparse errors exit via SystemExit,
-    exactly as the console script would."""
-    try:
-        code = main(argv)
-    except SystemExit as exc:
-        code = exc.code if isinstance(exc.code, int) else 1
-    out, err = capsys.readouterr()
-    return code, out, err
 
 
 @pytest.fixture(scope="module")

@@ -12,23 +12,12 @@ import subprocess
 from pathlib import Path
 
 import pytest
+from cli_support import run
 from test_firmware_image import edited, resealed
 
 from firmware_sim.compensator import Compensator
 from firmware_sim.image import Image, load
 from tools import codegen
-from tools.cli import main
-
-
-def run(argv: list[str], capsys: pytest.CaptureFixture[str]) -> tuple[int, str, str]:
-    """Run finhil in-process: (exit status, stdout, stderr); argparse errors exit through
-    SystemExit exactly as the console script would."""
-    try:
-        code = main(argv)
-    except SystemExit as exc:
-        code = exc.code if isinstance(exc.code, int) else 1
-    out, err = capsys.readouterr()
-    return code, out, err
 
 
 def assert_one_line_error(code: int, out: str, err: str, *needles: str) -> None:
