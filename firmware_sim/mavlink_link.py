@@ -93,6 +93,11 @@ def parse_datagram(mv: mav.MAVLink, data: bytes | bytearray) -> Datagram:
     return out
 
 
+# The depth-axis envelope by controller: the thesis's largest command with 20 % margin, so its
+# own schedules pass unclipped (Appendix C-1: ż 10 ft/s = 3.048 m/s; Table 5-1: θ 5°).
+LIM_DEPTH_DEFAULT = {"psi-zdot": 3.6, "r-theta": 6.0}  # m/s, deg
+
+
 @dataclass
 class LinkParams:
     """The operator-side parameters (SI inside; the PARAM protocol shows the units in names)."""
@@ -101,14 +106,10 @@ class LinkParams:
     js_depth_fs: float = 3.0  # z = 0/1000 ↔ ±this depth rate (m/s), or pitch (deg) for r-theta
     js_deadzone: float = 0.05  # fraction of full deflection ignored around neutral
     lim_rate_deg_s: float = 3.0  # envelope of the bearing-rate command
-    lim_depth: float = 3.6  # envelope of the depth-rate (m/s) or pitch (deg) command: see
-    # LIM_DEPTH_DEFAULT (the vehicle sets it by its controller)
+    # envelope of the depth-rate (m/s) or pitch (deg) command (the vehicle sets it by its
+    # controller)
+    lim_depth: float = LIM_DEPTH_DEFAULT["psi-zdot"]
     op_timeout_s: float = 3.0  # operator-loss failsafe
-
-
-# The depth-axis envelope by controller: the thesis's largest command with 20 % margin, so its
-# own schedules pass unclipped (Appendix C-1: ż 10 ft/s = 3.048 m/s; Table 5-1: θ 5°).
-LIM_DEPTH_DEFAULT = {"psi-zdot": 3.6, "r-theta": 6.0}  # m/s, deg
 
 
 class MavlinkVehicle:
@@ -130,7 +131,9 @@ class MavlinkVehicle:
         # SYSTEM_TIME every this many periods (1: every period, what a ground station pacing
         # itself on the vehicle's clock needs; lockstep runs, whose player counts periods, less)
         self.system_time_every = max(1, int(system_time_every))
-        self.p = LinkParams(lim_depth=LIM_DEPTH_DEFAULT.get(controller, 3.6))
+        self.p = LinkParams(lim_depth=LIM_DEPTH_DEFAULT.get(controller, LinkParams.lim_depth))
+        # the commanded outputs' names in NAMED_VALUE_FLOAT (with _cmd: the command)
+        self._names = ("psidot", "zdot") if controller == "psi-zdot" else ("r", "theta")
         self.conn = mavutil.mavlink_connection(endpoint, source_system=sysid,
                                                source_component=compid, dialect="ardupilotmega",
                                                autoreconnect=True)
@@ -386,7 +389,7 @@ class MavlinkVehicle:
                              STATE_STATUS[app.state])
             rejected = min(0xFFFF, sum(self.counts[k] for k in LINK_REJECTIONS))
             c.sys_status_send(0, 0, 0, 0, 0, -1, -1, 0, rejected, 0, 0, 0, 0)
-        names = ("psidot", "zdot") if self.controller == "psi-zdot" else ("r", "theta")
+        names = self._names
         lost = app.faults & (1 << Fault.OPERATOR_LOST)
         cmd = [0.0, 0.0] if lost else list(self._cmd_si)  # the failsafe holds course and depth
         periodic = tick % self.telemetry_every == 0

@@ -179,7 +179,8 @@ def simulate(*, vehicle, img_path: Path, scen, out: Path, spec: str, realtime: b
                                       LOCKSTEP_TELEMETRY_EVERY,
                                       system_time_every=1 if realtime else
                                       LOCKSTEP_TELEMETRY_EVERY,
-                                      monitor=link_monitor(tap, in_order=not realtime))
+                                      monitor=tap.monitor(in_order=not realtime)
+                                      if tap is not None else None)
                 fw_node = FirmwareNode(app, fw_bus, img.rate_hz, link=link)
             else:
                 app.arm(0)
@@ -236,14 +237,6 @@ def simulate(*, vehicle, img_path: Path, scen, out: Path, spec: str, realtime: b
     if fw_bus is not None:
         fw_bus.shutdown()
     return summary, plant
-
-
-def link_monitor(tap: TelemetryTap | None, *, in_order: bool):
-    """The operator link's packets to the tap: in order with the bus frames only in cooperative
-    lockstep (in real time the firmware thread may poll before the tap sees the SYNC)."""
-    if tap is None:
-        return None
-    return tap.on_mavlink if in_order else lambda record: tap.on_mavlink(record, False)
 
 
 def _play(player, stop) -> None:

@@ -32,7 +32,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
     out = Path(args.out)
     ensure_dir(out)
     key = signing_key(args.mavlink_key)
-    from tools.run import link_monitor, prepare
+    from tools.run import prepare
 
     spec = args.can or f"virtual:finhil-sim-{os.getpid()}"
     if args.processes and parse_spec(spec)[0] == "virtual":
@@ -76,7 +76,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
             app = FirmwareApp(img, Params())
             link = MavlinkVehicle(app, args.mavlink, key=key, tlog=out / "mavlink.tlog",
                                   rate_hz=img.rate_hz, controller=img.raw["controller"],
-                                  monitor=link_monitor(tap, in_order=False))  # real time
+                                  monitor=tap.monitor(in_order=False))  # real time
             node = FirmwareNode(app, fw_bus, img.rate_hz, link=link)
             th = threading.Thread(target=node.run, args=(stop.is_set,), daemon=True)
             th.start()

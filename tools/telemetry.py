@@ -1127,8 +1127,6 @@ class TelemetryTap(can.Listener):
     # -------------------------------------------------------------------- listener
     def on_message_received(self, msg: can.Message) -> None:
         """One frame of the bus (sent or received), in bus order."""
-        if self._stopped:
-            return
         try:
             with self._lock:
                 if self._stopped:
@@ -1153,8 +1151,6 @@ class TelemetryTap(can.Listener):
         order with the bus frames in cooperative lockstep; in real time (the firmware in its own
         thread may poll before the tap has seen the SYNC) and from a followed tlog
         (`follow_tlog`) they are not: `in_order=False`, and their time is SYSTEM_TIME's."""
-        if self._stopped:
-            return
         try:
             with self._lock:
                 if self._stopped:
@@ -1167,9 +1163,14 @@ class TelemetryTap(can.Listener):
         except Exception as exc:  # never into the link's loop
             self._warn(f"telemetry dropped a link packet ({type(exc).__name__}: {exc})")
 
+    def monitor(self, *, in_order: bool) -> Callable[[bytes], None]:
+        """`on_mavlink` for one source of link packets: the vehicle's monitor (in order in
+        cooperative lockstep, not in real time) or a followed tlog (never)."""
+        return self.on_mavlink if in_order else lambda record: self.on_mavlink(record, False)
+
     def follow_tlog(self, path: str | Path) -> None:
         """Listen to an operator link in another process through the tlog it appends to."""
-        self._followers.append(TlogFollower(path, lambda r: self.on_mavlink(r, False)))
+        self._followers.append(TlogFollower(path, self.monitor(in_order=False)))
 
     def _ship(self, now: float) -> None:
         if (self._buf or self._link) and not self._dead:
@@ -1182,9 +1183,9 @@ class TelemetryTap(can.Listener):
     def set_commands(self, t: float, values: Mapping[str, float]) -> None:
         """Operator commands (SI, by output: psidot, zdot, r, theta) in effect from sim time t
         (the bus does not carry them)."""
-        if self._stopped:
-            return
         with self._lock:
+            if self._stopped:
+                return
             if self._backend is not None:
                 self._backend.set_commands(t, values)
                 return

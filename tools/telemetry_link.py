@@ -236,7 +236,7 @@ class LinkModel:
             self._vehicle_known = True
             self._from_vehicle(t, m, wall)
         elif src == self.gcs:
-            self._from_gcs(t, m, wall, src)
+            self._from_gcs(t, m, wall)
         else:  # a third system: the vehicle ignores it (and counts it); so does the tap
             self.counts["other_source"] += 1
             if src not in self._strangers:
@@ -256,11 +256,8 @@ class LinkModel:
             sched = self.schedule.setdefault(name, [])
             at = m.time_boot_ms / 1000.0
             if math.isfinite(m.value) and (not sched or sched[-1][1] != m.value):
-                if sched and at < sched[-1][0]:  # out of order (a follower): keep it sorted
-                    sched.append((at, float(m.value)))
-                    sched.sort(key=lambda e: e[0])
-                else:
-                    sched.append((at, float(m.value)))
+                # in time order, also when a follower delivers out of order
+                bisect.insort(sched, (at, float(m.value)), key=lambda e: e[0])
         elif t == "STATUSTEXT":
             level = ("ERROR" if m.severity <= mav.MAV_SEVERITY_ERROR else
                      "WARN" if m.severity == mav.MAV_SEVERITY_WARNING else "INFO")
@@ -276,7 +273,7 @@ class LinkModel:
                 float(self.counts["undecodable"]))))
             self._up = self._down = 0
 
-    def _from_gcs(self, t: str, m, wall: float, src: int) -> None:
+    def _from_gcs(self, t: str, m, wall: float) -> None:
         self._down += 1
         self.counts["from_gcs"] += 1
         if self._clock is not None:
@@ -285,7 +282,7 @@ class LinkModel:
             at = self._now() + (self.period_s if self.time_ms is not None else 0.0)
         if t == "HEARTBEAT":
             if self._gcs_hb is None:
-                self._event(at, wall, "INFO", f"operator link: ground station (system {src}) "
+                self._event(at, wall, "INFO", f"operator link: ground station (system {self.gcs}) "
                             "heard")
             elif self._gcs_silent:
                 self._event(at, wall, "INFO", "operator link: ground-station heartbeat back")
