@@ -152,6 +152,6 @@ def blueprint(commanded: tuple[str, ...] = (), duration_s: float | None = None,
     right = rrb.Vertical(views3d, health, events, row_shares=[3, 2, 2])
     return rrb.Blueprint(
         rrb.Horizontal(heading, depth, right, column_shares=[1, 1, 1.3]),
-        rrb.TimePanel(timeline=SIM_TIME, play_state="following", state="collapsed"),
+        rrb.TimePanel(timeline=SIM_TIME, state="collapsed"),
         collapse_panels=True,
     )
