@@ -12,7 +12,7 @@ import statistics
 import threading
 import time
 
-from bus.codec import Decoder, Encoder, layouts
+from finhil.bus.codec import Decoder, Encoder, layouts
 
 
 def _values(name: str) -> dict[str, int]:
@@ -43,7 +43,7 @@ def codec_costs(repeat: int = 5, number: int = 4096) -> dict[str, tuple[float, f
 
 
 def throughput(spec: str, n: int = 20000) -> float:
-    from bus.transport import open_bus
+    from finhil.bus.transport import open_bus
 
     tx, rx = open_bus(spec), open_bus(spec)
     msg = Encoder().encode("SENS_RATES", {"P": 0.0, "Q": 0.0, "R": 0.0})

@@ -19,9 +19,9 @@ from pathlib import Path
 
 
 def in_process(out: Path) -> float:
-    from tools import design as design_mod
-    from tools.design import DesignRequest
-    from tools.design_command import write_design
+    from finhil.tools import design as design_mod
+    from finhil.tools.design import DesignRequest
+    from finhil.tools.design_command import write_design
 
     design_mod._LINEARIZATIONS.clear()  # no cache carried between repetitions
     t0 = time.perf_counter()
@@ -32,8 +32,9 @@ def in_process(out: Path) -> float:
 
 def two_processes(out: Path) -> float:
     t0 = time.perf_counter()
-    procs = [subprocess.Popen([sys.executable, "-m", "tools.cli", "design", "--controller", ctl,
-                               "--out", str(out / f"cli-{ctl}")], stdout=subprocess.DEVNULL)
+    procs = [subprocess.Popen([sys.executable, "-m", "finhil.tools.cli", "design",
+                               "--controller", ctl, "--out", str(out / f"cli-{ctl}")],
+                              stdout=subprocess.DEVNULL)
              for ctl in ("psi-zdot", "r-theta")]
     codes = [p.wait() for p in procs]
     if any(codes):
@@ -46,7 +47,7 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=3)
     args = ap.parse_args()
     t_import = time.perf_counter()
-    import tools.design_command  # noqa: F401  (imports counted separately)
+    import finhil.tools.design_command  # noqa: F401  (imports counted separately)
     t_import = time.perf_counter() - t_import
     a, b = [], []
     with tempfile.TemporaryDirectory() as tmp:

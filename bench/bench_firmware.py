@@ -29,7 +29,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
-    from firmware_sim.image import Image
+    from finhil.firmware_sim.image import Image
 
 HARNESS = r"""
 #define _POSIX_C_SOURCE 199309L
@@ -77,13 +77,13 @@ int main(int argc, char **argv)
 
 def get_image(path: str | None, work: Path) -> Image:
     """The image to benchmark: the given file, or the default design built in-process."""
-    from firmware_sim.image import from_dict, load
+    from finhil.firmware_sim.image import from_dict, load
 
     if path:
         return load(path)
-    from plant.vehicle import load as load_vehicle
-    from tools.design import DesignRequest, run_design
-    from tools.firmware_command import build
+    from finhil.plant.vehicle import load as load_vehicle
+    from finhil.tools.design import DesignRequest, run_design
+    from finhil.tools.firmware_command import build
 
     design = run_design(load_vehicle(None), DesignRequest())
     dpath = work / "design.json"
@@ -96,7 +96,7 @@ def python_step(img: Image, steps: int, repeat: int) -> tuple[float, float]:
     """Median and min µs per step of Compensator.step over `steps` varying inputs."""
     import numpy as np
 
-    from firmware_sim.compensator import Compensator
+    from finhil.firmware_sim.compensator import Compensator
 
     rng = np.random.default_rng(0)
     em = np.array(img.emax)
@@ -117,7 +117,7 @@ def python_step(img: Image, steps: int, repeat: int) -> tuple[float, float]:
 
 def build_harness(img: Image, work: Path, opt: str) -> Path:
     """Generated code + harness, compiled with the project's CFLAGS at `opt`."""
-    from tools import codegen
+    from finhil.tools import codegen
 
     codegen.write(img, work)
     (work / "main.c").write_text(HARNESS.replace("EMAX0", str(img.emax[0]))
@@ -154,7 +154,7 @@ def callgrind_ir(exe: Path, n: int, work: Path) -> int:
 
 def sizes(cc: list[str], src: Path, opt: str, work: Path, tag: str) -> tuple[int, int, int]:
     """text, data, bss of the generated object."""
-    from tools import codegen
+    from finhil.tools import codegen
 
     obj = work / f"fw-{tag}{opt}.o"
     flags = [f for f in codegen.CFLAGS if f != "-O2"]
@@ -175,7 +175,7 @@ def main() -> None:
     args = ap.parse_args()
     if args.repeat < 5 or args.steps < 20_000:
         sys.exit("use --repeat ≥ 5 and --steps ≥ 20000 (the issue's measurement)")
-    from tools import codegen
+    from finhil.tools import codegen
 
     rows: list[tuple[str, str, str]] = []
     with tempfile.TemporaryDirectory(prefix="bench-fw-") as tmp:

@@ -23,15 +23,15 @@ import numpy as np
 
 
 def prepared_image(tmp: Path) -> Path:
-    from tools.run import prepare
+    from finhil.tools.run import prepare
 
     return prepare(tmp, "psi-zdot", None, None, None)
 
 
 def lockstep(img: Path, tmp: Path, k: int) -> float:
-    from plant.vehicle import load as load_vehicle
-    from tools.run import simulate
-    from tools.scenario import load
+    from finhil.plant.vehicle import load as load_vehicle
+    from finhil.tools.run import simulate
+    from finhil.tools.scenario import load
 
     out = tmp / f"run{k}"
     out.mkdir()
@@ -42,15 +42,15 @@ def lockstep(img: Path, tmp: Path, k: int) -> float:
 
 def bare(img: Path) -> float:
     """Plant + servos + compensator, errors from the truth, no bus, no codec, 6000 periods."""
-    from firmware_sim.compensator import Compensator
-    from firmware_sim.image import load as load_image
-    from plant import trim as trim_mod
-    from plant.dynamics import Plant
-    from plant.integrate import rk4_step
-    from plant.sensors import truth
-    from plant.servo import FinServo
-    from plant.vehicle import load as load_vehicle
-    from tools.scenario import load
+    from finhil.firmware_sim.compensator import Compensator
+    from finhil.firmware_sim.image import load as load_image
+    from finhil.plant import trim as trim_mod
+    from finhil.plant.dynamics import Plant
+    from finhil.plant.integrate import rk4_step
+    from finhil.plant.sensors import truth
+    from finhil.plant.servo import FinServo
+    from finhil.plant.vehicle import load as load_vehicle
+    from finhil.tools.scenario import load
 
     v = load_vehicle(None)
     im = load_image(img)
@@ -80,16 +80,16 @@ def bare(img: Path) -> float:
 
 
 def realtime(img: Path, minutes: float) -> dict:
-    from bus.transport import open_bus
-    from firmware_sim.app import FirmwareApp
-    from firmware_sim.image import load as load_image
-    from firmware_sim.node import FirmwareNode
-    from plant import trim as trim_mod
-    from plant.dynamics import Plant
-    from plant.node import PlantNode
-    from plant.vehicle import load as load_vehicle
-    from tools.run import command_counts
-    from tools.scenario import load
+    from finhil.bus.transport import open_bus
+    from finhil.firmware_sim.app import FirmwareApp
+    from finhil.firmware_sim.image import load as load_image
+    from finhil.firmware_sim.node import FirmwareNode
+    from finhil.plant import trim as trim_mod
+    from finhil.plant.dynamics import Plant
+    from finhil.plant.node import PlantNode
+    from finhil.plant.vehicle import load as load_vehicle
+    from finhil.tools.run import command_counts
+    from finhil.tools.scenario import load
 
     v = load_vehicle(None)
     im = load_image(img)

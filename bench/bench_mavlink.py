@@ -53,16 +53,16 @@ def run(img_path: Path, samples: int, seed: int) -> dict:
     from pymavlink import mavutil
     from pymavlink.dialects.v20 import ardupilotmega as mav
 
-    from bus.codec import database
-    from bus.transport import open_bus
-    from firmware_sim.app import FirmwareApp, Params, State
-    from firmware_sim.image import load as load_image
-    from firmware_sim.mavlink_link import MavlinkVehicle
-    from firmware_sim.node import FirmwareNode
-    from plant.node import PlantNode
-    from plant.vehicle import load as load_vehicle
-    from tools.console import SETPOINT_MASK
-    from tools.run import free_udp_port, start_trim
+    from finhil.bus.codec import database
+    from finhil.bus.transport import open_bus
+    from finhil.firmware_sim.app import FirmwareApp, Params, State
+    from finhil.firmware_sim.image import load as load_image
+    from finhil.firmware_sim.mavlink_link import MavlinkVehicle
+    from finhil.firmware_sim.node import FirmwareNode
+    from finhil.plant.node import PlantNode
+    from finhil.plant.vehicle import load as load_vehicle
+    from finhil.tools.console import SETPOINT_MASK
+    from finhil.tools.run import free_udp_port, start_trim
 
     img = load_image(img_path)
     vehicle = load_vehicle(None)
@@ -174,7 +174,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.image:
             img = Path(args.image)
         else:
-            from tools.run import prepare
+            from finhil.tools.run import prepare
 
             img = prepare(Path(tmp), "psi-zdot", None, None, None)
         r = run(img, args.samples, args.seed)

@@ -26,11 +26,11 @@ import timeit
 
 import numpy as np
 
-from plant import trim as trim_mod
-from plant.dynamics import Plant
-from plant.integrate import choose_step, simulate
-from plant.linearize import linearize
-from plant.vehicle import KNOT, VEHICLE_DIR, VehicleError, load
+from finhil.plant import trim as trim_mod
+from finhil.plant.dynamics import Plant
+from finhil.plant.integrate import choose_step, simulate
+from finhil.plant.linearize import linearize
+from finhil.plant.vehicle import KNOT, VEHICLE_DIR, VehicleError, load
 
 SIM_SECONDS = 600.0
 DT = 0.1

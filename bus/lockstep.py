@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 
 import can
 
-from bus.codec import Decoder, Encoder, Frame
+from finhil.bus.codec import Decoder, Encoder, Frame
 
 
 @dataclass

@@ -14,7 +14,7 @@ BOOT → STANDBY (fins at trim, compensator held) → ACTIVE (closed loop) → F
 - Leaving FAILSAFE takes an explicit re-arm and is bumpless: the integrators restart at the fins'
   actual positions (from FIN_STATUS) and the compensator states at zero.
 
-The node (`firmware_sim.node`) feeds decoded frames in and sends what `on_sync` returns.
+The node (`finhil.firmware_sim.node`) feeds decoded frames in and sends what `on_sync` returns.
 Everything here is integers: raw CAN counts in, raw counts out.
 """
 
@@ -24,10 +24,10 @@ import time
 from dataclasses import dataclass, field
 from enum import IntEnum
 
-from bus.codec import Frame
-from firmware_sim.compensator import Compensator
-from firmware_sim.fixed_point import round_shift
-from firmware_sim.image import Image
+from finhil.bus.codec import Frame
+from finhil.firmware_sim.compensator import Compensator
+from finhil.firmware_sim.fixed_point import round_shift
+from finhil.firmware_sim.image import Image
 
 
 class State(IntEnum):

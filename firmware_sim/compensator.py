@@ -22,8 +22,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from firmware_sim.fixed_point import INT32_MAX, INT32_MIN, INT64_MAX, INT64_MIN, round_shift
-from firmware_sim.image import N_FINS, Image
+from finhil.firmware_sim.fixed_point import INT32_MAX, INT32_MIN, INT64_MAX, INT64_MIN, round_shift
+from finhil.firmware_sim.image import N_FINS, Image
 
 
 @dataclass

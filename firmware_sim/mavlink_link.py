@@ -37,8 +37,8 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from bus.codec import layouts
-from firmware_sim.app import Fault, FirmwareApp, State
+from finhil.bus.codec import layouts
+from finhil.firmware_sim.app import Fault, FirmwareApp, State
 
 GCS_SYSID = 255  # the operator's system id: MAVLink's convention for a ground station
 MANUAL_MODE = 19  # ArduSub MANUAL: ground stations show it by name for a submarine

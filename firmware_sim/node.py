@@ -16,10 +16,10 @@ import sys
 
 import can
 
-from bus.codec import Decoder, Encoder
-from bus.transport import BusError, open_bus
-from firmware_sim.app import FirmwareApp, Params, State
-from firmware_sim.image import ImageError, load
+from finhil.bus.codec import Decoder, Encoder
+from finhil.bus.transport import BusError, open_bus
+from finhil.firmware_sim.app import FirmwareApp, Params, State
+from finhil.firmware_sim.image import ImageError, load
 
 READS = {"SYNC", "SENS_RATES", "SENS_ATTITUDE", "SENS_DEPTH", "SENS_SPEED", "FIN_STATUS"}
 NMT = {State.BOOT: 0, State.STANDBY: 127, State.ACTIVE: 5, State.FAILSAFE: 4}
@@ -106,7 +106,8 @@ class FirmwareNode:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="firmware_sim.node", description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(prog="finhil.firmware_sim.node",
+                                 description=__doc__.splitlines()[0])
     ap.add_argument("--image", required=True)
     ap.add_argument("--can", default="socketcan:vcan0")
     ap.add_argument("--arm", action="store_true", help="arm at the first SYNC")
@@ -133,7 +134,7 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, lambda *_: stopping.append(1))
     node = FirmwareNode(app, bus, img.rate_hz if img else 10)
     if args.mavlink:
-        from firmware_sim.mavlink_link import MavlinkVehicle, load_key
+        from finhil.firmware_sim.mavlink_link import MavlinkVehicle, load_key
 
         key = load_key(args.mavlink_key) if args.mavlink_key else None
         node.link = MavlinkVehicle(app, args.mavlink, key=key, tlog=args.tlog,
@@ -141,8 +142,8 @@ def main(argv: list[str] | None = None) -> int:
                                    controller=img.raw["controller"] if img else "psi-zdot")
     play = None
     if args.scenario and img is not None:
-        from tools.run import command_counts
-        from tools.scenario import load as load_scenario
+        from finhil.tools.run import command_counts
+        from finhil.tools.scenario import load as load_scenario
 
         scen = load_scenario(args.scenario)
         play = command_counts(img, scen.for_controller(args.controller or scen.controller))

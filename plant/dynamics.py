@@ -15,7 +15,7 @@ followed and the place is marked "OCR:" below.
 
 The right-hand side is written once in plain scalar Python and instantiated for two math
 backends: floats (fast, for simulation) and complex numbers (for complex-step derivatives in
-`plant.linearize`, where |z| is the analytic z·sign(Re z)).
+`finhil.plant.linearize`, where |z| is the analytic z·sign(Re z)).
 """
 
 from __future__ import annotations
@@ -26,9 +26,9 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
-from plant import propulsion
-from plant.coefficients import COEFFICIENTS
-from plant.vehicle import Vehicle, mass_matrix
+from finhil.plant import propulsion
+from finhil.plant.coefficients import COEFFICIENTS
+from finhil.plant.vehicle import Vehicle, mass_matrix
 
 STATES = ("u", "v", "w", "p", "q", "r", "phi", "theta", "x", "y", "z", "psi")
 DESIGN_STATES = STATES[:8]

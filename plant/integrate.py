@@ -15,7 +15,7 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
-from plant.dynamics import Plant
+from finhil.plant.dynamics import Plant
 
 MAX_LAMBDA_DT = 0.25
 

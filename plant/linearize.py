@@ -12,8 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from plant.dynamics import DESIGN_STATES, Plant
-from plant.trim import Trim
+from finhil.plant.dynamics import DESIGN_STATES, Plant
+from finhil.plant.trim import Trim
 
 INPUTS = ("stern", "sail", "rudder")
 OUTPUTS = {"psidot_zdot": ("psidot", "zdot"), "r_theta": ("r", "theta")}

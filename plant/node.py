@@ -17,14 +17,14 @@ from dataclasses import dataclass, field
 import can
 import numpy as np
 
-from bus.codec import Decoder, Encoder, layouts
-from bus.lockstep import TimeMaster
-from plant.dynamics import Plant
-from plant.integrate import rk4_step
-from plant.sensors import SensorSuite, truth
-from plant.servo import FinServo
-from plant.trim import Trim
-from plant.vehicle import Vehicle
+from finhil.bus.codec import Decoder, Encoder, layouts
+from finhil.bus.lockstep import TimeMaster
+from finhil.plant.dynamics import Plant
+from finhil.plant.integrate import rk4_step
+from finhil.plant.sensors import SensorSuite, truth
+from finhil.plant.servo import FinServo
+from finhil.plant.trim import Trim
+from finhil.plant.vehicle import Vehicle
 
 FINS = ("stern", "sail", "rudder")
 READS = {"FIN_CMD", "FW_STATUS", "HB_FIRMWARE"}

@@ -13,7 +13,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 
-from plant.vehicle import Vehicle
+from finhil.plant.vehicle import Vehicle
 
 PropulsionFn = Callable[[complex, complex], tuple[complex, complex]]
 

@@ -13,8 +13,8 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from plant.dynamics import depth_rate, heading_rate
-from plant.vehicle import Sensor
+from finhil.plant.dynamics import depth_rate, heading_rate
+from finhil.plant.vehicle import Sensor
 
 TAU = 2.0 * math.pi
 

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from plant.vehicle import Fin
+from finhil.plant.vehicle import Fin
 
 TIMEOUT_BEHAVIOURS = ("hold-then-trim", "hold-then-centre", "hold")
 

@@ -22,8 +22,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import root
 
-from plant.dynamics import Plant
-from plant.vehicle import KNOT
+from finhil.plant.dynamics import Plant
+from finhil.plant.vehicle import KNOT
 
 TOLERANCE = 1e-9  # max |derivative| (m/s², rad/s², rad/s, m/s) accepted as a trim
 

@@ -1,7 +1,7 @@
 """Vehicle files: TOML, one per vehicle, loaded and validated into a `Vehicle`.
 
 A vehicle file is the one place a vehicle's facts live: geometry, mass properties, every
-hydrodynamic coefficient by its Gertler–Hagen name (see `plant.coefficients`), the propulsion
+hydrodynamic coefficient by its Gertler–Hagen name (see `finhil.plant.coefficients`), the propulsion
 model, the cross-flow hull profile, the fins and their servos, the sensors and the nominal design
 point. Loading checks everything and raises `VehicleError` with the file, the key and what is
 wrong; nothing is guessed or defaulted silently.
@@ -19,8 +19,8 @@ from typing import Any
 
 import numpy as np
 
-from plant.coefficients import NAMES
-from plant.shipped import shipped_file
+from finhil.plant.coefficients import NAMES
+from finhil.plant.shipped import shipped_file
 
 VEHICLE_DIR = Path(__file__).parent / "vehicles"
 DEFAULT_VEHICLE = "thesis-30kt"

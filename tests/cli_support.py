@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import pytest
 
-from tools.cli import main
+from finhil.tools.cli import main
 
 
 def run(argv: list[str], capsys: pytest.CaptureFixture[str]) -> tuple[int, str, str]:

@@ -14,11 +14,11 @@ from pathlib import Path
 
 import pytest
 
-from plant import trim as trim_mod
-from plant.coefficients import NAMES
-from plant.dynamics import Plant
-from plant.linearize import Linearization, linearize
-from plant.vehicle import KNOT, VEHICLE_DIR, Vehicle, from_dict, load
+from finhil.plant import trim as trim_mod
+from finhil.plant.coefficients import NAMES
+from finhil.plant.dynamics import Plant
+from finhil.plant.linearize import Linearization, linearize
+from finhil.plant.vehicle import KNOT, VEHICLE_DIR, Vehicle, from_dict, load
 
 NPSAUV2_PATH: Path = VEHICLE_DIR / "npsauv2.toml"
 SPEED_MPS: float = 3.0 * KNOT  # npsauv2's design point (3 kn), inside its 1-2.5 m/s range
@@ -101,7 +101,7 @@ def thesis_vehicle() -> Vehicle:
 @pytest.fixture(scope="session")
 def lin(thesis_vehicle: Vehicle) -> Linearization:
     """The linearization at the vehicle's design point (30 kn, +2° rudder)."""
-    from tools import design as ds
+    from finhil.tools import design as ds
 
     return ds.design_point(thesis_vehicle, None, None)
 
@@ -110,8 +110,8 @@ def lin(thesis_vehicle: Vehicle) -> Linearization:
 def designs(thesis_vehicle: Vehicle, lin: Linearization) -> dict:
     """One default design (ω0 = 0.09 rad/s, q = 10, automatic scaling) per controller, shared
     by the design tests (read only)."""
-    from tools import design as ds
-    from tools.lqg_ltr import CONTROLLERS
+    from finhil.tools import design as ds
+    from finhil.tools.lqg_ltr import CONTROLLERS
 
     return {c: ds.run_design(thesis_vehicle, ds.DesignRequest(controller=c), lin=lin)
             for c in CONTROLLERS}
@@ -129,6 +129,6 @@ def built(tmp_path_factory: pytest.TempPathFactory) -> Path:
 @pytest.fixture(scope="session")
 def img(built: Path):
     """The image of the default design at 10 Hz (modules with their own `img` override it)."""
-    from firmware_sim.image import load as load_image
+    from finhil.firmware_sim.image import load as load_image
 
     return load_image(built / "img.json")

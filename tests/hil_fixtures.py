@@ -19,16 +19,16 @@ from pathlib import Path
 import can
 import pytest
 
-from bus.codec import Decoder, Encoder, Frame
-from bus.transport import open_bus
-from firmware_sim.app import FirmwareApp, Params
-from firmware_sim.image import Image, seal
-from firmware_sim.node import FirmwareNode
-from plant import trim as trim_mod
-from plant.dynamics import Plant
-from plant.node import PlantNode
-from plant.vehicle import Vehicle
-from plant.vehicle import load as load_vehicle
+from finhil.bus.codec import Decoder, Encoder, Frame
+from finhil.bus.transport import open_bus
+from finhil.firmware_sim.app import FirmwareApp, Params
+from finhil.firmware_sim.image import Image, seal
+from finhil.firmware_sim.node import FirmwareNode
+from finhil.plant import trim as trim_mod
+from finhil.plant.dynamics import Plant
+from finhil.plant.node import PlantNode
+from finhil.plant.vehicle import Vehicle
+from finhil.plant.vehicle import load as load_vehicle
 
 FIN_STATUS_LSB = 2.0**-13  # rad per FIN_STATUS angle count (bus/finhil.dbc)
 FIN_CMD_LSB = 2.0**-15  # rad per FIN_CMD count (bus/finhil.dbc)
@@ -41,7 +41,7 @@ def shared_image(factory: pytest.TempPathFactory) -> Path:
     root = factory.getbasetemp() / "hil-shared"
     done = root / "done"
     if not done.exists():
-        from tools.run import prepare
+        from finhil.tools.run import prepare
 
         root.mkdir(exist_ok=True)
         prepare(root, "psi-zdot", None, None, None)
@@ -65,7 +65,7 @@ def channel(prefix: str) -> str:
 
 
 def design_trim(vehicle: Vehicle, img: Image) -> trim_mod.Trim:
-    """The plant's trim at the image's design point (as `tools.run.simulate` computes it)."""
+    """The plant's trim at the image's design point (as `finhil.tools.run.simulate` computes it)."""
     dp = img.raw["design_point"]
     return trim_mod.at(Plant(vehicle), dp["speed_mps"], dp["trim_fins_rad"]["rudder_rad"])
 

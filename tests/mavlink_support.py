@@ -1,8 +1,7 @@
 """Helpers for the operator-link tests (issue 8): the shared firmware image, a vehicle/ground
-station rig on loopback UDP, and MAVProxy's installation.
+station rig on loopback UDP, and where MAVProxy is (``scripts/provision.sh`` installs it).
 
-Not a conftest: the MAVLink test modules import what they use. Run as a script it installs
-MAVProxy the way the tests do (``python tests/mavlink_support.py``).
+Not a conftest: the MAVLink test modules import what they use.
 
 The image is built once per session under pytest's base temp folder, in the same folder and with
 the same done-marker as ``hil_fixtures.shared_image`` (so a session that runs both the HIL and
@@ -16,7 +15,6 @@ import importlib
 import importlib.util
 import os
 import shutil
-import subprocess
 import sys
 import sysconfig
 import time
@@ -31,13 +29,12 @@ from hil_fixtures import shared_image  # noqa: F401
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from bus.codec import Frame
-from firmware_sim.app import FirmwareApp, Params
-from firmware_sim.image import Image
-from firmware_sim.mavlink_link import MavlinkVehicle
-from tools.run import free_udp_port
+from finhil.bus.codec import Frame
+from finhil.firmware_sim.app import FirmwareApp, Params
+from finhil.firmware_sim.image import Image
+from finhil.firmware_sim.mavlink_link import MavlinkVehicle
+from finhil.tools.run import free_udp_port
 
-MAVPROXY_VERSION = "1.8.75"  # the version the verified recipe was tried with
 GCS_SYSID, GCS_COMPID = 255, mav.MAV_COMP_ID_MISSIONPLANNER
 # physical LSBs of the sensor signals (bus/finhil.dbc), for raw frames built by hand
 LSB = {"PsiDot": 2.0**-17, "DepthRate": 2.0**-12, "Depth": 0.001, "U": 2.0**-11,
@@ -255,32 +252,13 @@ def _installed() -> bool:
             and _mavproxy_script() is not None)
 
 
-def install_mavproxy() -> Path:
-    """MAVProxy's script, installed if missing with the small recipe (the package without its
-    1.3 GB of GUI dependencies, then pyserial; pymavlink is already a project dependency).
-    Raises RuntimeError when the install fails."""
-    if not _installed():
-        for argv in (["--no-deps", f"MAVProxy=={MAVPROXY_VERSION}"], ["pyserial"]):
-            r = subprocess.run([sys.executable, "-m", "pip", "install", "-q", *argv],
-                               capture_output=True, text=True, timeout=600)
-            if r.returncode != 0:
-                raise RuntimeError(f"pip install {' '.join(argv)} failed:\n{r.stdout}{r.stderr}")
-    script = _mavproxy_script()
-    if not _installed() or script is None:
-        raise RuntimeError("MAVProxy was installed but mavproxy.py or its modules are missing")
-    return script
-
-
 def mavproxy_or_skip() -> Path:
-    """For a test: MAVProxy's script. Under CI (CI=true) an install failure fails the test;
-    elsewhere (e.g. a machine without a registry) it skips with the reason."""
-    try:
-        return install_mavproxy()
-    except (RuntimeError, OSError, subprocess.TimeoutExpired) as exc:
-        if os.environ.get("CI", "").lower() == "true":
-            pytest.fail(f"MAVProxy is needed and could not be installed: {exc}")
-        pytest.skip(f"MAVProxy could not be installed: {exc}")
-
-
-if __name__ == "__main__":
-    print(install_mavproxy())
+    """For a test: MAVProxy's script, as `scripts/provision.sh` installs it (the test suite
+    installs nothing). Missing: under CI (CI=true) the test fails, elsewhere it skips."""
+    script = _mavproxy_script()
+    if _installed() and script is not None:
+        return script
+    reason = "MAVProxy is not installed: run `bash scripts/provision.sh`"
+    if os.environ.get("CI", "").lower() == "true":
+        pytest.fail(f"CI=true: {reason}", pytrace=False)
+    pytest.skip(reason)

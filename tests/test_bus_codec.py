@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from bus.codec import (
+from finhil.bus.codec import (
     REASONS,
     CodecError,
     Decoder,
@@ -213,7 +213,7 @@ def test_encoder_refuses_nan_and_counts_clamps():
 def test_compiled_layout_packs_exactly_as_cantools(name, data):
     """Our fast shift-and-mask packers are the DBC's bits: cantools encodes and decodes the
     same raw values to and from the same bytes."""
-    from bus.codec import layouts, pack, unpack
+    from finhil.bus.codec import layouts, pack, unpack
 
     m = DB.get_message_by_name(name)
     lay = layouts()[name]

@@ -10,10 +10,10 @@ import threading
 import can
 import pytest
 
-from bus.codec import DBC_PATH, Decoder, Encoder, database
-from bus.load import budget, frame_bits, measured
-from bus.lockstep import Follower, TimeMaster
-from bus.transport import BusError, TrafficLog, open_bus, parse_spec
+from finhil.bus.codec import DBC_PATH, Decoder, Encoder, database
+from finhil.bus.load import budget, frame_bits, measured
+from finhil.bus.lockstep import Follower, TimeMaster
+from finhil.bus.transport import BusError, TrafficLog, open_bus, parse_spec
 
 
 def test_frame_bits_worst_case_stuffing():

@@ -8,10 +8,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from plant.vehicle import VEHICLE_DIR, load
-from tools.calibrate import SPEC_DIR, Calibration, _get_path, load_spec, write_vehicle
-from tools.cli import main
-from tools.errors import UsageError
+from finhil.plant.vehicle import VEHICLE_DIR, load
+from finhil.tools.calibrate import SPEC_DIR, Calibration, _get_path, load_spec, write_vehicle
+from finhil.tools.cli import main
+from finhil.tools.errors import UsageError
 
 
 def _copy_spec_and_vehicle(tmp_path: Path, edit=None) -> Path:

@@ -21,11 +21,11 @@ import pytest
 from cli_support import run
 from conftest import NPSAUV2_PATH
 
-from plant import trim as trim_mod
-from plant.dynamics import CONTROLS, DESIGN_STATES, STATES, Plant
-from plant.integrate import simulate
-from plant.linearize import linearize
-from plant.vehicle import KNOT, load
+from finhil.plant import trim as trim_mod
+from finhil.plant.dynamics import CONTROLS, DESIGN_STATES, STATES, Plant
+from finhil.plant.integrate import simulate
+from finhil.plant.linearize import linearize
+from finhil.plant.vehicle import KNOT, load
 
 BASE = ["--vehicle", "npsauv2", "--speed-kn", "3", "--rudder-deg", "2"]
 TRIM_KEYS = {"vehicle", "speed_mps", "state", "controls", "residual"}

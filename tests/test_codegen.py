@@ -19,10 +19,10 @@ import pytest
 from test_firmware_image import resealed
 from test_firmware_step import tie_cases
 
-from firmware_sim.compensator import Compensator
-from firmware_sim.image import Image, ImageError, from_dict
-from tools import codegen
-from tools.cli import main
+from finhil.firmware_sim.compensator import Compensator
+from finhil.firmware_sim.image import Image, ImageError, from_dict
+from finhil.tools import codegen
+from finhil.tools.cli import main
 
 GCC = shutil.which("gcc")
 pytestmark = pytest.mark.skipif(GCC is None, reason="gcc not on PATH")

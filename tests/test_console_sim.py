@@ -34,14 +34,14 @@ import pytest
 from mavlink_support import counts_of, key_file, near_counts, shared_image, wait_bound
 from pymavlink import mavutil
 
-from firmware_sim.app import FirmwareApp, Params, State
-from firmware_sim.image import Image
-from firmware_sim.image import load as load_image
-from firmware_sim.mavlink_link import MavlinkVehicle, load_key
-from tools.run import free_udp_port
-from tools.scenario import load as load_scenario
+from finhil.firmware_sim.app import FirmwareApp, Params, State
+from finhil.firmware_sim.image import Image
+from finhil.firmware_sim.image import load as load_image
+from finhil.firmware_sim.mavlink_link import MavlinkVehicle, load_key
+from finhil.tools.run import free_udp_port
+from finhil.tools.scenario import load as load_scenario
 
-FINHIL = [sys.executable, "-m", "tools.cli"]
+FINHIL = [sys.executable, "-m", "finhil.tools.cli"]
 SHORT = """name = "console-short"
 controller = "psi-zdot"
 columns = ["t_s", "psidot_deg_s", "zdot_m_s"]
@@ -175,7 +175,7 @@ def test_run_commands_go_through_mavlink(img_path: Path, tmp_path: Path) -> None
     change of the (sampled) schedule, and the vehicle's commanded values (NAMED_VALUE_FLOAT,
     periodic and at each change) equal the schedule at their periods: the run's commands
     arrived over MAVLink, not around it."""
-    from tools.cli import main
+    from finhil.tools.cli import main
 
     scen_path = tmp_path / "run.toml"
     scen_path.write_text(RUN)
@@ -195,7 +195,7 @@ def test_run_commands_go_through_mavlink(img_path: Path, tmp_path: Path) -> None
     for m in mavlogdump(tlog, "NAMED_VALUE_FLOAT"):
         if m["meta"]["srcSystem"] == 1:
             named[(m["data"]["time_boot_ms"], m["data"]["name"])] = m["data"]["value"]
-    from tools.run import LOCKSTEP_TELEMETRY_EVERY
+    from finhil.tools.run import LOCKSTEP_TELEMETRY_EVERY
 
     every = LOCKSTEP_TELEMETRY_EVERY
 
@@ -215,7 +215,7 @@ def test_run_commands_go_through_mavlink(img_path: Path, tmp_path: Path) -> None
 # ----------------------------------------------------------------------- interactive
 def test_interactive_console_exists() -> None:
     """The interactive mode's entry point is there (the tmux test drives it)."""
-    from tools.console import interactive
+    from finhil.tools.console import interactive
 
     assert callable(interactive)
     assert "arm" in (interactive.__doc__ or "")
@@ -226,7 +226,7 @@ class VehicleLoop:
     fresh sensor frames (all zero apart from depth and speed) each period."""
 
     def __init__(self, img: Image, port: int) -> None:
-        from bus.codec import Frame
+        from finhil.bus.codec import Frame
 
         self.app = FirmwareApp(img, Params())
         self.link = MavlinkVehicle(self.app, f"udpout:127.0.0.1:{port}")

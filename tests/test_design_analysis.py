@@ -18,10 +18,10 @@ import numpy as np
 import pytest
 from scipy.optimize import linear_sum_assignment
 
-from plant.vehicle import Vehicle
-from tools import design as ds
-from tools import design_analysis as da
-from tools import lqg_ltr as lt
+from finhil.plant.vehicle import Vehicle
+from finhil.tools import design as ds
+from finhil.tools import design_analysis as da
+from finhil.tools import lqg_ltr as lt
 
 W = ds.FREQ
 CONTROLLERS = tuple(lt.CONTROLLERS)

@@ -9,11 +9,11 @@ import math
 import numpy as np
 import pytest
 
-from plant.vehicle import load
-from tools import design_report
-from tools.cli import main
-from tools.design import DesignRequest, run_design
-from tools.design_analysis import analyse
+from finhil.plant.vehicle import load
+from finhil.tools import design_report
+from finhil.tools.cli import main
+from finhil.tools.design import DesignRequest, run_design
+from finhil.tools.design_analysis import analyse
 
 SUMMARY_KEYS = {"controller", "mu", "q", "Sy", "crossover_rad_s", "min_sigma_I_plus_GKF",
                 "min_sigma_I_plus_GKF_inv", "closed_loop_stable", "max_closed_loop_pole_real",
@@ -75,7 +75,7 @@ def test_artifact_contract_and_consistency(run, cli_result):
     vehicle = load(None)
     assert art["vehicle"]["name"] == vehicle.name and art["vehicle"]["sha256"] == vehicle.sha256
     # C carries the scaling: C = Sy⁻¹ C_unscaled, and the unscaled one is the linearized ψ̇–ż map
-    from plant.linearize import output_matrices
+    from finhil.plant.linearize import output_matrices
     trim_state = art["design_point"]["trim_state"]
     x = [trim_state[k] for k in ("u", "v", "w", "p", "q", "r", "phi", "theta")]
     c8 = output_matrices(x)["psidot_zdot"]

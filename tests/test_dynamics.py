@@ -24,11 +24,11 @@ from conftest import SPEED_MPS, symmetric_inertia, variant, zero_hydrodynamics
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from plant import trim as trim_mod
-from plant.coefficients import ADDED_MASS, COEFFICIENTS, NAMES
-from plant.dynamics import STATES, Plant, depth_rate, heading_rate
-from plant.integrate import simulate
-from plant.vehicle import Vehicle, mass_matrix
+from finhil.plant import trim as trim_mod
+from finhil.plant.coefficients import ADDED_MASS, COEFFICIENTS, NAMES
+from finhil.plant.dynamics import STATES, Plant, depth_rate, heading_rate
+from finhil.plant.integrate import simulate
+from finhil.plant.vehicle import Vehicle, mass_matrix
 
 IDX = {name: i for i, name in enumerate(STATES)}
 LATERAL = ("v", "p", "r", "phi", "y", "psi")  # flip sign under the port/starboard mirror
@@ -216,7 +216,7 @@ def test_published_npsauv2_is_only_approximately_mirror_symmetric() -> None:
     """With Ixy = Iyz = −13.58 kg·m² the published vehicle breaks the mirror: far beyond
     rounding (so the test above could fail), yet small, as the products of inertia are ~0.1 %
     of Iy, Iz (at most 1 % relative here)."""
-    from plant.vehicle import load
+    from finhil.plant.vehicle import load
 
     err, _ = _mirror_error(load("npsauv2"), 5.0, 120.0)
     assert 1e-6 < err < 1e-2

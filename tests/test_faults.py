@@ -29,12 +29,12 @@ from hil_fixtures import (
     shared_image,
 )
 
-from bus.codec import Decoder, e2e_crc, layouts
-from bus.transport import open_bus
-from firmware_sim.app import State
-from firmware_sim.image import Image, load
-from plant.sensors import truth
-from plant.vehicle import Vehicle
+from finhil.bus.codec import Decoder, e2e_crc, layouts
+from finhil.bus.transport import open_bus
+from finhil.firmware_sim.app import State
+from finhil.firmware_sim.image import Image, load
+from finhil.plant.sensors import truth
+from finhil.plant.vehicle import Vehicle
 
 TURN = math.radians(-2.0)  # a commanded bearing rate that moves the fins away from trim
 LOCKSTEP_TIMEOUT_S = 5.0  # generous: a thread answer on a loaded machine

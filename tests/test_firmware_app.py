@@ -26,11 +26,11 @@ from hil_fixtures import (
     shared_image,
 )
 
-from bus.codec import Decoder, Encoder
-from bus.transport import open_bus
-from firmware_sim.app import Fault, FirmwareApp, Params, State
-from firmware_sim.image import Image, ImageError, load
-from firmware_sim.node import FirmwareNode
+from finhil.bus.codec import Decoder, Encoder
+from finhil.bus.transport import open_bus
+from finhil.firmware_sim.app import Fault, FirmwareApp, Params, State
+from finhil.firmware_sim.image import Image, ImageError, load
+from finhil.firmware_sim.node import FirmwareNode
 
 # the measured outputs the sensor frames carry in these tests: near the design point
 PSIDOT = -0.0185  # rad/s

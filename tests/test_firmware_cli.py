@@ -1,5 +1,5 @@
 """`finhil firmware build | inspect | replay | codegen` (issue 5): the happy paths through
-`tools.cli.main`, and bad inputs — exit status 2, one line on stderr naming the problem, no
+`finhil.tools.cli.main`, and bad inputs — exit status 2, one line on stderr naming the problem, no
 traceback. One good and one bad call also go through the installed console script.
 """
 
@@ -15,9 +15,9 @@ import pytest
 from cli_support import run
 from test_firmware_image import edited, resealed
 
-from firmware_sim.compensator import Compensator
-from firmware_sim.image import Image, load
-from tools import codegen
+from finhil.firmware_sim.compensator import Compensator
+from finhil.firmware_sim.image import Image, load
+from finhil.tools import codegen
 
 
 def assert_one_line_error(code: int, out: str, err: str, *needles: str) -> None:

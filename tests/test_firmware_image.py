@@ -21,8 +21,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from firmware_sim.image import FIN_ORDER, Image, ImageError, from_dict, load, seal
-from tools.cli import main
+from finhil.firmware_sim.image import FIN_ORDER, Image, ImageError, from_dict, load, seal
+from finhil.tools.cli import main
 
 Edit = Callable[[dict], object]  # an in-place change to an image dict
 
@@ -32,13 +32,13 @@ Edit = Callable[[dict], object]  # an in-place change to an image dict
 def shared_build(factory: pytest.TempPathFactory) -> Path:
     """Folder holding design.json, img.json (+ img.report.json) and build.stdout, made once per
     session: the default design (what `finhil design` writes) and `finhil firmware build` on it
-    at the default 10 Hz, run in-process through `tools.cli.main`."""
+    at the default 10 Hz, run in-process through `finhil.tools.cli.main`."""
     root = factory.getbasetemp() / "firmware-shared"
     done = root / "done"
     if done.exists():
         return root
-    from plant.vehicle import load as load_vehicle
-    from tools.design import DesignRequest, run_design
+    from finhil.plant.vehicle import load as load_vehicle
+    from finhil.tools.design import DesignRequest, run_design
 
     root.mkdir(exist_ok=True)
     design = run_design(load_vehicle(None), DesignRequest())

@@ -24,10 +24,10 @@ from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 from scipy import linalg
 
-from plant.linearize import Linearization
-from plant.vehicle import Vehicle
-from tools import design as ds
-from tools import lqg_ltr as lt
+from finhil.plant.linearize import Linearization
+from finhil.plant.vehicle import Vehicle
+from finhil.tools import design as ds
+from finhil.tools import lqg_ltr as lt
 
 W = ds.FREQ  # the design grid, 1e-4 … 1e2 rad/s, 100 points per decade
 CONTROLLERS = tuple(lt.CONTROLLERS)  # ("psi-zdot", "r-theta")

@@ -1,7 +1,7 @@
 """The firmware's MAVLink 2 endpoint (issue 8 §1-§3): telemetry, the PARAM protocol, commands,
 who may command (source system, signing, replays) and the operator-loss failsafe.
 
-Each test runs a `firmware_sim.mavlink_link.MavlinkVehicle` around a `FirmwareApp` with a
+Each test runs a `finhil.firmware_sim.mavlink_link.MavlinkVehicle` around a `FirmwareApp` with a
 verified image on ``udpout:127.0.0.1:PORT`` and an independent pymavlink ground station on
 ``udpin:127.0.0.1:PORT`` (`mavlink_support.Rig`). The test is the clock: it runs the periods in
 the firmware node's order and feeds sensor frames built from raw counts, so every expected value
@@ -32,10 +32,10 @@ from mavlink_support import (
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from firmware_sim.app import Fault, Params, State
-from firmware_sim.image import Image
-from firmware_sim.image import load as load_image
-from firmware_sim.mavlink_link import load_key
+from finhil.firmware_sim.app import Fault, Params, State
+from finhil.firmware_sim.image import Image
+from finhil.firmware_sim.image import load as load_image
+from finhil.firmware_sim.mavlink_link import load_key
 
 STATUS_OF = {State.STANDBY: mav.MAV_STATE_STANDBY, State.ACTIVE: mav.MAV_STATE_ACTIVE,
              State.FAILSAFE: mav.MAV_STATE_CRITICAL}

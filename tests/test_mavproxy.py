@@ -2,10 +2,10 @@
 `finhil sim`.
 
 `finhil sim` runs as a subprocess in real time with its MAVLink endpoint `udpout` to MAVProxy's
-`udpin` on a free loopback port; MAVProxy (installed by `mavlink_support.install_mavproxy` when
-missing: the package without its GUI dependencies, then pyserial) is driven through its
-standard input, its printed replies are matched, and it forwards the vehicle's traffic (`--out`)
-to a passive pymavlink listener of ours, which sees what the vehicle reports. Checked: it
+`udpin` on a free loopback port; MAVProxy (installed by `scripts/provision.sh`: the package
+without its GUI dependencies, then pyserial; without it the test skips, under CI=true it
+fails) is driven through its standard input, its printed replies are matched, and it forwards
+the vehicle's traffic (`--out`) to a passive pymavlink listener of ours, which sees what the vehicle reports. Checked: it
 connects and sees a submarine heartbeat; it fetches the parameters with PARAM_REQUEST_LIST
 (`param_ftp 0`); `param set` is applied and echoed; `arm throttle` is ACCEPTED and the
 heartbeat shows the vehicle armed; `velocity 0 0 0.5` (SET_POSITION_TARGET_LOCAL_NED) and
@@ -32,10 +32,10 @@ import pytest
 from mavlink_support import mavproxy_or_skip, shared_image, wait_bound
 from pymavlink import mavutil
 
-from firmware_sim.app import FirmwareApp
-from firmware_sim.image import load as load_image
-from firmware_sim.mavlink_link import MavlinkVehicle
-from tools.run import free_udp_port
+from finhil.firmware_sim.app import FirmwareApp
+from finhil.firmware_sim.image import load as load_image
+from finhil.firmware_sim.mavlink_link import MavlinkVehicle
+from finhil.tools.run import free_udp_port
 
 F32 = 1e-6  # relative: NAMED_VALUE_FLOAT carries float32
 
@@ -160,7 +160,7 @@ def test_mavproxy_drives_finhil_sim(mavproxy: Path, img_path: Path, tmp_path: Pa
     sim = None
     try:
         wait_bound(port)  # MAVProxy listens before the vehicle starts
-        sim = subprocess.Popen([sys.executable, "-m", "tools.cli", "sim", "--image",
+        sim = subprocess.Popen([sys.executable, "-m", "finhil.tools.cli", "sim", "--image",
                                 str(img_path), "--mavlink", f"udpout:127.0.0.1:{port}",
                                 "--out", str(out)],
                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)

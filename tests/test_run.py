@@ -26,13 +26,13 @@ import numpy as np
 import pytest
 from hil_fixtures import FIN_CMD_LSB, forged_controller_image, shared_image
 
-from bus.codec import DBC_PATH, e2e_crc
-from firmware_sim.app import FirmwareApp
-from firmware_sim.image import load as load_image
-from plant.node import Record
-from tools.cli import main
-from tools.run_summary import summarize
-from tools.scenario import load as load_scenario
+from finhil.bus.codec import DBC_PATH, e2e_crc
+from finhil.firmware_sim.app import FirmwareApp
+from finhil.firmware_sim.image import load as load_image
+from finhil.plant.node import Record
+from finhil.tools.cli import main
+from finhil.tools.run_summary import summarize
+from finhil.tools.scenario import load as load_scenario
 
 # the short scenario: a bearing-rate step at 5-7 s, a depth-rate step at 10-12 s, then 68 s to
 # settle (the summary's "after settling" starts 60 s after the last change)

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tools.scenario import SCENARIO_DIR, Scenario, ScenarioError, load
+from finhil.tools.scenario import SCENARIO_DIR, Scenario, ScenarioError, load
 
 FT = 0.3048  # m per international foot
 
@@ -198,7 +198,7 @@ def test_shipped_scenarios_fit_the_operator_links_default_envelope() -> None:
     """The firmware's MAVLink envelope (LIM_RATE, LIM_DEPTH by controller) must pass the
     thesis's own schedules unclipped (it clipped Table 5-1's θ = 5° to 3° once), also when the
     other controller plays them."""
-    from firmware_sim.mavlink_link import LIM_DEPTH_DEFAULT, LinkParams
+    from finhil.firmware_sim.mavlink_link import LIM_DEPTH_DEFAULT, LinkParams
 
     lim_rate = math.radians(LinkParams().lim_rate_deg_s)
     for name in SHIPPED:

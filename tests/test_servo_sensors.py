@@ -15,9 +15,9 @@ import math
 import numpy as np
 import pytest
 
-from plant.sensors import CHANNELS, SensorSuite, truth
-from plant.servo import TIMEOUT_BEHAVIOURS, FinServo
-from plant.vehicle import Fin, Sensor, load
+from finhil.plant.sensors import CHANNELS, SensorSuite, truth
+from finhil.plant.servo import TIMEOUT_BEHAVIOURS, FinServo
+from finhil.plant.vehicle import Fin, Sensor, load
 
 PERIOD_S = 0.1  # the control period the plant advances its servos by
 TAU = 2.0 * math.pi

@@ -19,9 +19,9 @@ os.environ.setdefault("RERUN_ANALYTICS", "0")
 from pymavlink.dialects.v20 import ardupilotmega as mav
 from test_telemetry import period_traffic, read_recording
 
-from bus.codec import Encoder
-from tools.telemetry import LINK_WAIT_S, TelemetryModel, TelemetryTap
-from tools.telemetry_link import GCS_SILENT_S, STAMP, LinkModel, TlogFollower, split_records
+from finhil.bus.codec import Encoder
+from finhil.tools.telemetry import LINK_WAIT_S, TelemetryModel, TelemetryTap
+from finhil.tools.telemetry_link import GCS_SILENT_S, STAMP, LinkModel, TlogFollower, split_records
 
 DEG = 180.0 / math.pi
 SETPOINT_MASK = 0x007 | 0x008 | 0x010 | 0x1C0 | 0x400  # only vz and yaw_rate
@@ -411,7 +411,7 @@ def test_the_follower_waits_for_a_file_that_is_not_there_yet(tmp_path: Path) -> 
 def img(tmp_path_factory: pytest.TempPathFactory):
     from mavlink_support import shared_image
 
-    from firmware_sim.image import load
+    from finhil.firmware_sim.image import load
 
     return load(shared_image(tmp_path_factory))
 
@@ -422,7 +422,7 @@ def test_the_vehicle_hands_every_packet_to_its_monitor(img, tmp_path: Path) -> N
     took the setpoint, zero after the operator is lost; rejected packets reach SYS_STATUS."""
     from mavlink_support import Rig
 
-    from firmware_sim.mavlink_link import LINK_REJECTIONS
+    from finhil.firmware_sim.mavlink_link import LINK_REJECTIONS
 
     seen: list[bytes] = []
     rig = Rig(img, tlog=tmp_path / "v.tlog", monitor=seen.append)

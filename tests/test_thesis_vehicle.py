@@ -12,12 +12,12 @@ import math
 import numpy as np
 import pytest
 
-from plant import trim
-from plant.dynamics import Plant
-from plant.linearize import linearize
-from plant.vehicle import KNOT, load, mass_matrix
-from tools.calibrate import FT, load_spec, matched_eigenvalues
-from tools.cli import main
+from finhil.plant import trim
+from finhil.plant.dynamics import Plant
+from finhil.plant.linearize import linearize
+from finhil.plant.vehicle import KNOT, load, mass_matrix
+from finhil.tools.calibrate import FT, load_spec, matched_eigenvalues
+from finhil.tools.cli import main
 
 
 @pytest.fixture(scope="module")

@@ -22,16 +22,16 @@ from conftest import SPEED_MPS, TURN_RUDDER_RAD, symmetric_inertia, variant
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from plant import trim as trim_mod
-from plant.dynamics import STATES, Plant, depth_rate, heading_rate
-from plant.integrate import simulate
-from plant.linearize import (
+from finhil.plant import trim as trim_mod
+from finhil.plant.dynamics import STATES, Plant, depth_rate, heading_rate
+from finhil.plant.integrate import simulate
+from finhil.plant.linearize import (
     Linearization,
     complex_step_jacobian,
     linearize,
     output_matrices,
 )
-from plant.vehicle import KNOT, Vehicle, mass_matrix
+from finhil.plant.vehicle import KNOT, Vehicle, mass_matrix
 
 IDX = {name: i for i, name in enumerate(STATES)}
 

@@ -17,8 +17,8 @@ from conftest import NPSAUV2_PATH, variant, zero_hydrodynamics
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from plant.coefficients import ADDED_MASS, COEFFICIENTS, NAMES
-from plant.vehicle import Vehicle, VehicleError, load, mass_matrix
+from finhil.plant.coefficients import ADDED_MASS, COEFFICIENTS, NAMES
+from finhil.plant.vehicle import Vehicle, VehicleError, load, mass_matrix
 
 # --------------------------------------------------------------------- the shipped vehicle
 

@@ -27,11 +27,11 @@ from pathlib import Path
 import numpy as np
 from scipy.optimize import least_squares, linear_sum_assignment
 
-from plant import trim as trim_mod
-from plant.dynamics import DESIGN_STATES, Plant
-from plant.linearize import INPUTS, complex_step_jacobian, linearize
-from plant.vehicle import KNOT, VehicleError, from_dict, resolve
-from tools.errors import UsageError
+from finhil.plant import trim as trim_mod
+from finhil.plant.dynamics import DESIGN_STATES, Plant
+from finhil.plant.linearize import INPUTS, complex_step_jacobian, linearize
+from finhil.plant.vehicle import KNOT, VehicleError, from_dict, resolve
+from finhil.tools.errors import UsageError
 
 FT = 0.3048
 SPEC_DIR = Path(__file__).parent / "calibration"

@@ -10,15 +10,15 @@ import argparse
 import importlib
 import sys
 
-from tools.errors import UsageError
+from finhil.tools.errors import UsageError
 
 # subcommand → module with a register(subparsers) function
 COMMANDS = {
-    "trim": "tools.plant_commands", "linearize": "tools.plant_commands",
-    "simulate": "tools.plant_commands", "calibrate": "tools.calibrate",
-    "design": "tools.design_command", "firmware": "tools.firmware_command",
-    "vcan": "tools.vcan_command", "run": "tools.run", "compare": "tools.compare",
-    "console": "tools.console", "sim": "tools.sim_command",
+    "trim": "finhil.tools.plant_commands", "linearize": "finhil.tools.plant_commands",
+    "simulate": "finhil.tools.plant_commands", "calibrate": "finhil.tools.calibrate",
+    "design": "finhil.tools.design_command", "firmware": "finhil.tools.firmware_command",
+    "vcan": "finhil.tools.vcan_command", "run": "finhil.tools.run", "compare": "finhil.tools.compare",
+    "console": "finhil.tools.console", "sim": "finhil.tools.sim_command",
 }
 
 
@@ -43,18 +43,18 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
 
 def _user_errors() -> tuple[type[Exception], ...]:
     """The exceptions that are answers to a user's request, not bugs."""
-    from bus.codec import CodecError
-    from bus.transport import BusError
-    from firmware_sim.image import ImageError
-    from plant.trim import TrimError
-    from plant.vehicle import VehicleError
+    from finhil.bus.codec import CodecError
+    from finhil.bus.transport import BusError
+    from finhil.firmware_sim.image import ImageError
+    from finhil.plant.trim import TrimError
+    from finhil.plant.vehicle import VehicleError
 
     errors: list[type[Exception]] = [UsageError, VehicleError, TrimError, ImageError, BusError,
                                      CodecError]
-    if "tools.lqg_ltr" in sys.modules:
-        errors.append(sys.modules["tools.lqg_ltr"].DesignError)
-    if "tools.scenario" in sys.modules:
-        errors.append(sys.modules["tools.scenario"].ScenarioError)
+    if "finhil.tools.lqg_ltr" in sys.modules:
+        errors.append(sys.modules["finhil.tools.lqg_ltr"].DesignError)
+    if "finhil.tools.scenario" in sys.modules:
+        errors.append(sys.modules["finhil.tools.scenario"].ScenarioError)
     return tuple(errors)
 
 

@@ -2,7 +2,7 @@
 
 The generated `fw_compensator.h` / `fw_compensator.c` use int32_t/int64_t only: no float, no
 malloc, nothing from the C library beyond <stdint.h>. The arithmetic is that of
-`firmware_sim.compensator`: each row's nonzero terms written inline (the modal realization is
+`finhil.firmware_sim.compensator`: each row's nonzero terms written inline (the modal realization is
 sparse: 70 of 196 coefficients), int64 accumulators, the one rounding rule (add 2^(s−1), arithmetic
 shift right by s: round half up), saturation on every store with counters, anti-windup and slew
 limits. Left shifts of possibly negative values are written as multiplications by 2^s (a left
@@ -19,7 +19,7 @@ import subprocess
 import tempfile
 from pathlib import Path
 
-from firmware_sim.image import FIN_ORDER, Image
+from finhil.firmware_sim.image import FIN_ORDER, Image
 
 HEADER = "fw_compensator.h"
 SOURCE = "fw_compensator.c"

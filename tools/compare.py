@@ -20,12 +20,12 @@ from pathlib import Path
 
 import numpy as np
 
-from plant.vehicle import load as load_vehicle
-from tools.errors import UsageError
-from tools.output import ensure_dir
-from tools.run import prepare, simulate
-from tools.scenario import Scenario
-from tools.scenario import load as load_scenario
+from finhil.plant.vehicle import load as load_vehicle
+from finhil.tools.errors import UsageError
+from finhil.tools.output import ensure_dir
+from finhil.tools.run import prepare, simulate
+from finhil.tools.scenario import Scenario
+from finhil.tools.scenario import load as load_scenario
 
 SWEEP_DEG_S = (-3.0, -2.5, -2.0, -1.5, -1.0, -0.5, 0.0, 0.5, 1.0)
 MATCHING = {"psi-zdot": ("appendix-c", "nominal-small", "turn-2dps"),
@@ -69,7 +69,7 @@ def run_all(out: Path, vehicle_name: str | None, sweep=SWEEP_DEG_S) -> dict:
     for ctl in MATCHING:
         for cmd in sweep:
             if start is None:
-                from firmware_sim.image import load as load_image
+                from finhil.firmware_sim.image import load as load_image
 
                 start = math.degrees(load_image(images[ctl]).raw["design_point"]
                                      ["trim_outputs"].get("psidot", -0.0183))

@@ -21,9 +21,9 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from firmware_sim.mavlink_link import GCS_SYSID, parse_datagram
-from tools.errors import UsageError
-from tools.scenario import Scenario
+from finhil.firmware_sim.mavlink_link import GCS_SYSID, parse_datagram
+from finhil.tools.errors import UsageError
+from finhil.tools.scenario import Scenario
 
 SETPOINT_MASK = 0x007 | 0x008 | 0x010 | 0x1C0 | 0x400  # use only vz and yaw_rate
 
@@ -129,7 +129,7 @@ def signing_key(path: str | None) -> bytes | None:
     that is missing or not 64 hex characters is the user's mistake (UsageError)."""
     if not path:
         return None
-    from firmware_sim.mavlink_link import load_key
+    from finhil.firmware_sim.mavlink_link import load_key
 
     try:
         return load_key(path)
@@ -138,7 +138,7 @@ def signing_key(path: str | None) -> bytes | None:
 
 
 def cmd_console(args: argparse.Namespace) -> int:
-    from tools.scenario import ScenarioError, load
+    from finhil.tools.scenario import ScenarioError, load
 
     g = GroundStation(args.mavlink, signing_key(args.key))
     try:

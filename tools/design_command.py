@@ -8,12 +8,12 @@ import math
 import sys
 from pathlib import Path
 
-from plant.vehicle import load
-from tools import design_report
-from tools.design import THESIS_Q, DesignRequest, run_design
-from tools.design_analysis import analyse
-from tools.lqg_ltr import CONTROLLERS
-from tools.output import emit_json, ensure_dir
+from finhil.plant.vehicle import load
+from finhil.tools import design_report
+from finhil.tools.design import THESIS_Q, DesignRequest, run_design
+from finhil.tools.design_analysis import analyse
+from finhil.tools.lqg_ltr import CONTROLLERS
+from finhil.tools.output import emit_json, ensure_dir
 
 
 def _q(text: str) -> float | None:

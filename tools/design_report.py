@@ -18,10 +18,10 @@ import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.figure import Figure
 
-from plant.vehicle import KNOT
-from tools.design import Design
-from tools.design_analysis import SPEC_SETTLING_S, Analysis
-from tools.output import json_safe
+from finhil.plant.vehicle import KNOT
+from finhil.tools.design import Design
+from finhil.tools.design_analysis import SPEC_SETTLING_S, Analysis
+from finhil.tools.output import json_safe
 
 _LABELS = {"psi-zdot": ("ψ̇–ż", "ψ̇", "ż"), "r-theta": ("r–θ", "r", "θ")}
 

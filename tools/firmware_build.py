@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import linalg
 
-from firmware_sim.fixed_point import INT32_MAX, to_q
+from finhil.firmware_sim.fixed_point import INT32_MAX, to_q
 
 # The largest |output| the firmware accepts per channel (SI); the error input saturates at
 # Sy⁻¹·(2·range) so the bounds below hold by construction. ψ̇ and r: 0.2 rad/s (11.5 °/s, beyond
@@ -362,7 +362,7 @@ def io_block(outputs: list[str], Sy: np.ndarray, qe: int, qcmd: int) -> dict:
     and the fixed-point multiplier taking (command − measured) in that signal's raw counts to the
     scaled error e = Sy⁻¹(r − y) in Q(qe): e = round((cmd − y)·mult / 2^shift). And the shift
     taking FIN_STATUS's angle counts to the integrators' Q(qcmd), for bumpless re-arm."""
-    from bus.codec import database
+    from finhil.bus.codec import database
 
     db = database()
     outs = []
@@ -384,7 +384,7 @@ def io_block(outputs: list[str], Sy: np.ndarray, qe: int, qcmd: int) -> dict:
 def output_q_from_dbc() -> int:
     """The fin commands leave the firmware as the raw values of FIN_CMD's signals: their Q
     format is the DBC's scale (a power of two), so the DBC stays the one definition."""
-    from bus.codec import database
+    from finhil.bus.codec import database
 
     m = database().get_message_by_name("FIN_CMD")
     scales = {m.get_signal_by_name(s).scale for s in ("Stern", "Rudder", "Sail")}
@@ -402,7 +402,7 @@ def build_image(art: dict, design_sha256: str, rate_hz: int, fins: dict) -> tupl
 
     `fins`: per fin ("stern", "rudder") the vehicle's max_deflection_rad and rate_limit_rad_s.
     """
-    from firmware_sim.image import FORMAT, VERSION, seal
+    from finhil.firmware_sim.image import FORMAT, VERSION, seal
 
     T = 1.0 / rate_hz
     Sy = np.array(art["Sy"], dtype=float)

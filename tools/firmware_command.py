@@ -11,13 +11,13 @@ import subprocess
 import sys
 from pathlib import Path
 
-from firmware_sim.compensator import Compensator
-from firmware_sim.image import FIN_ORDER, Image, ImageError, load
-from plant.vehicle import load as load_vehicle
-from tools import codegen
-from tools.errors import UsageError
-from tools.firmware_build import build_image
-from tools.firmware_fidelity import closed_loop, open_loop
+from finhil.firmware_sim.compensator import Compensator
+from finhil.firmware_sim.image import FIN_ORDER, Image, ImageError, load
+from finhil.plant.vehicle import load as load_vehicle
+from finhil.tools import codegen
+from finhil.tools.errors import UsageError
+from finhil.tools.firmware_build import build_image
+from finhil.tools.firmware_fidelity import closed_loop, open_loop
 
 REQUIRED = ("controller", "vehicle", "design_point", "A", "B", "C", "H", "G", "Sy", "outputs")
 
@@ -51,7 +51,7 @@ def build(design_path: str, rate_hz: int) -> tuple[dict, dict, dict]:
     fins = {f: {"max_deflection_rad": vehicle.fins[f].max_deflection_rad,
                 "rate_limit_rad_s": vehicle.fins[f].rate_limit_rad_s} for f in FIN_ORDER}
     image, report = build_image(art, hashlib.sha256(data).hexdigest(), rate_hz, fins)
-    from firmware_sim.image import from_dict
+    from finhil.firmware_sim.image import from_dict
 
     img = from_dict(image, "<new image>")
     fidelity = {"open_loop": open_loop(img), "closed_loop": closed_loop(img, art)}

@@ -12,10 +12,10 @@ import math
 
 import numpy as np
 
-from firmware_sim.compensator import Compensator
-from firmware_sim.image import Image
-from tools.firmware_build import plant_discrete
-from tools.float_reference import FloatCompensator
+from finhil.firmware_sim.compensator import Compensator
+from finhil.firmware_sim.image import Image
+from finhil.tools.firmware_build import plant_discrete
+from finhil.tools.float_reference import FloatCompensator
 
 
 def _counts(e: np.ndarray, img: Image) -> tuple[int, int]:

@@ -1,7 +1,7 @@
 """A float64 copy of the firmware's discrete compensator, for fidelity comparisons.
 
 Same realization, same order of operations and the same limiting logic as
-`firmware_sim.compensator.Compensator`, in floating point and SI units (errors in the scaled
+`finhil.firmware_sim.compensator.Compensator`, in floating point and SI units (errors in the scaled
 output units, fin commands in rad). It is the reference the fixed-point step is measured against.
 """
 
@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from firmware_sim.image import FIN_ORDER, Image
+from finhil.firmware_sim.image import FIN_ORDER, Image
 
 
 class FloatCompensator:
@@ -54,7 +54,7 @@ class FloatEngine:
     counts in, FIN_CMD counts out, so the same application and node can run it."""
 
     def __init__(self, image: Image) -> None:
-        from firmware_sim.compensator import Counters
+        from finhil.firmware_sim.compensator import Counters
 
         self.image = image
         self.f = FloatCompensator(image)

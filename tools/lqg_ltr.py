@@ -21,7 +21,7 @@ import control
 import numpy as np
 from scipy import linalg
 
-from plant.linearize import Linearization
+from finhil.plant.linearize import Linearization
 
 AUG_STATES = ("u", "v", "w", "p", "q", "r", "phi", "theta", "stern_act", "rudder_act",
               "stern_cmd", "rudder_cmd")

@@ -8,7 +8,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from tools.errors import UsageError
+from finhil.tools.errors import UsageError
 
 
 def emit_json(obj: object) -> None:

@@ -14,13 +14,13 @@ import sys
 
 import numpy as np
 
-from plant import trim as trim_mod
-from plant.dynamics import CONTROLS, DESIGN_STATES, STATES, Plant
-from plant.integrate import simulate
-from plant.linearize import INPUTS, Linearization, linearize
-from plant.vehicle import KNOT, Vehicle, load
-from tools.errors import UsageError
-from tools.output import emit_json, fmt_matrix
+from finhil.plant import trim as trim_mod
+from finhil.plant.dynamics import CONTROLS, DESIGN_STATES, STATES, Plant
+from finhil.plant.integrate import simulate
+from finhil.plant.linearize import INPUTS, Linearization, linearize
+from finhil.plant.vehicle import KNOT, Vehicle, load
+from finhil.tools.errors import UsageError
+from finhil.tools.output import emit_json, fmt_matrix
 
 
 def add_design_point_args(p: argparse.ArgumentParser) -> None:

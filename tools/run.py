@@ -23,20 +23,20 @@ from pathlib import Path
 
 import numpy as np
 
-from bus.transport import DEFAULT_SPEC, open_bus, parse_spec
-from firmware_sim.app import FirmwareApp, Params
-from firmware_sim.image import load as load_image
-from firmware_sim.node import FirmwareNode
-from plant import trim as trim_mod
-from plant.node import PlantNode
-from plant.vehicle import KNOT
-from plant.vehicle import load as load_vehicle
-from tools.errors import UsageError
-from tools.output import emit_json, ensure_dir
-from tools.run_summary import summarize
-from tools.scenario import DEFAULT_SCENARIO, ScenarioError
-from tools.scenario import load as load_scenario
-from tools.telemetry import FanOut, TelemetryTap, add_rerun_argument, open_tap
+from finhil.bus.transport import DEFAULT_SPEC, open_bus, parse_spec
+from finhil.firmware_sim.app import FirmwareApp, Params
+from finhil.firmware_sim.image import load as load_image
+from finhil.firmware_sim.node import FirmwareNode
+from finhil.plant import trim as trim_mod
+from finhil.plant.node import PlantNode
+from finhil.plant.vehicle import KNOT
+from finhil.plant.vehicle import load as load_vehicle
+from finhil.tools.errors import UsageError
+from finhil.tools.output import emit_json, ensure_dir
+from finhil.tools.run_summary import summarize
+from finhil.tools.scenario import DEFAULT_SCENARIO, ScenarioError
+from finhil.tools.scenario import load as load_scenario
+from finhil.tools.telemetry import FanOut, TelemetryTap, add_rerun_argument, open_tap
 
 _RUNS = itertools.count()
 # Runs start at 600 m: deep enough for appendix-c's 556 m of net ascent to stay below the
@@ -58,11 +58,11 @@ def prepare(out: Path, controller: str, vehicle_name: str | None, design: str | 
         if img.raw["controller"] != controller:
             raise UsageError(f"{image} is a {img.raw['controller']} image, not {controller}")
         return Path(image)
-    from tools.firmware_command import build
+    from finhil.tools.firmware_command import build
 
     if design is None:
-        from tools.design import DesignRequest
-        from tools.design_command import write_design
+        from finhil.tools.design import DesignRequest
+        from finhil.tools.design_command import write_design
 
         write_design(out / "design", DesignRequest(controller=controller), vehicle_name)
         design = str(out / "design" / "design.json")
@@ -95,7 +95,7 @@ def start_trim(vehicle, dp: dict):
     """The design point's trim, at the starting depth."""
     import dataclasses
 
-    from plant.dynamics import Plant
+    from finhil.plant.dynamics import Plant
 
     t = trim_mod.at(Plant(vehicle), dp["speed_mps"], dp["trim_fins_rad"]["rudder_rad"])
     state = t.state.copy()
@@ -149,12 +149,12 @@ def simulate(*, vehicle, img_path: Path, scen, out: Path, spec: str, realtime: b
     try:
         fw_bus = None
         if mavlink:
-            from tools.console import GroundStation, ScenarioPlayer
+            from finhil.tools.console import GroundStation, ScenarioPlayer
 
             gcs = GroundStation(f"udpin:127.0.0.1:{port}")
         if processes:
             plant_bus = open_bus(spec)
-            argv = [sys.executable, "-m", "firmware_sim.node", "--image", str(img_path),
+            argv = [sys.executable, "-m", "finhil.firmware_sim.node", "--image", str(img_path),
                     "--can", spec]
             argv += (["--mavlink", f"udpout:127.0.0.1:{port}", "--tlog", str(tlog)] if mavlink
                      else ["--scenario", scen.path, "--controller", scen.controller, "--arm"])
@@ -168,10 +168,10 @@ def simulate(*, vehicle, img_path: Path, scen, out: Path, spec: str, realtime: b
             # lockstep has no wall-clock deadline: a descheduled step must not set DEADLINE_MISS
             app = FirmwareApp(img, Params() if realtime else Params(step_budget_us=10**9))
             if engine == "float":
-                from tools.float_reference import FloatEngine
+                from finhil.tools.float_reference import FloatEngine
                 app.comp = FloatEngine(img)
             if mavlink:
-                from firmware_sim.mavlink_link import MavlinkVehicle
+                from finhil.firmware_sim.mavlink_link import MavlinkVehicle
 
                 link = MavlinkVehicle(app, f"udpout:127.0.0.1:{port}", tlog=tlog,
                                       rate_hz=img.rate_hz, controller=scen.controller,
@@ -256,8 +256,8 @@ def _app_from_bus(plant: PlantNode, img):
     saturation counters (mod 256) and state changes from FW_STATUS."""
     from types import SimpleNamespace
 
-    from firmware_sim.app import Event, State
-    from firmware_sim.compensator import Counters
+    from finhil.firmware_sim.app import Event, State
+    from finhil.firmware_sim.compensator import Counters
 
     st = plant.fw_status or {}
     c = Counters(state_saturated=st.get("SatState", 0), rate_limited=[st.get("SatRate", 0), 0],

@@ -9,9 +9,9 @@ from pathlib import Path
 
 import numpy as np
 
-from bus.load import measured
-from tools.output import json_safe
-from tools.scenario import Scenario
+from finhil.bus.load import measured
+from finhil.tools.output import json_safe
+from finhil.tools.scenario import Scenario
 
 SETTLED_AFTER_S = 60.0  # thesis 2.5: settled within 50-60 s of a command change
 BAND_FLOOR = {"psidot": math.radians(0.01), "r": math.radians(0.01), "zdot": 0.01,

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from plant.shipped import shipped_file
+from finhil.plant.shipped import shipped_file
 
 SCENARIO_DIR = Path(__file__).resolve().parent.parent / "scenarios"
 UNITS = {"psidot_deg_s": ("psidot", math.pi / 180), "zdot_m_s": ("zdot", 1.0),

@@ -16,23 +16,23 @@ from pathlib import Path
 
 import can
 
-from bus.transport import open_bus, parse_spec
-from firmware_sim.app import FirmwareApp, Params
-from firmware_sim.image import load as load_image
-from firmware_sim.mavlink_link import MavlinkVehicle
-from firmware_sim.node import FirmwareNode
-from plant.node import PlantNode
-from plant.vehicle import load as load_vehicle
-from tools.console import signing_key
-from tools.errors import UsageError
-from tools.output import ensure_dir
+from finhil.bus.transport import open_bus, parse_spec
+from finhil.firmware_sim.app import FirmwareApp, Params
+from finhil.firmware_sim.image import load as load_image
+from finhil.firmware_sim.mavlink_link import MavlinkVehicle
+from finhil.firmware_sim.node import FirmwareNode
+from finhil.plant.node import PlantNode
+from finhil.plant.vehicle import load as load_vehicle
+from finhil.tools.console import signing_key
+from finhil.tools.errors import UsageError
+from finhil.tools.output import ensure_dir
 
 
 def cmd_sim(args: argparse.Namespace) -> int:
     out = Path(args.out)
     ensure_dir(out)
     key = signing_key(args.mavlink_key)
-    from tools.run import prepare
+    from finhil.tools.run import prepare
 
     spec = args.can or f"virtual:finhil-sim-{os.getpid()}"
     if args.processes and parse_spec(spec)[0] == "virtual":
@@ -41,7 +41,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
     img_path = prepare(out, args.controller, args.vehicle, None, args.image)
     img = load_image(img_path)
     dp = img.raw["design_point"]
-    from tools.run import start_trim
+    from finhil.tools.run import start_trim
 
     t = start_trim(vehicle, dp)
     sys.setswitchinterval(1e-4)  # real time: threads hand over the GIL every 0.1 ms, not 5 ms
@@ -49,8 +49,8 @@ def cmd_sim(args: argparse.Namespace) -> int:
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
     log = can.Logger(str(out / "can.log"))
-    from tools.scenario import CONTROLLER_OUTPUTS
-    from tools.telemetry import FanOut, open_tap
+    from finhil.tools.scenario import CONTROLLER_OUTPUTS
+    from finhil.tools.telemetry import FanOut, open_tap
 
     tap = open_tap(args.rerun, out, period_s=1.0 / img.rate_hz, length_m=vehicle.length,
                    commanded=CONTROLLER_OUTPUTS[img.raw["controller"]])  # as the link reports them
@@ -63,13 +63,13 @@ def cmd_sim(args: argparse.Namespace) -> int:
         if args.processes:
             import subprocess
 
-            argv = [sys.executable, "-m", "firmware_sim.node", "--image", str(img_path),
+            argv = [sys.executable, "-m", "finhil.firmware_sim.node", "--image", str(img_path),
                     "--can", spec, "--mavlink", args.mavlink, "--tlog", str(out / "mavlink.tlog")]
             if args.mavlink_key:
                 argv += ["--mavlink-key", args.mavlink_key]
             proc = subprocess.Popen(argv)
             tap.follow_tlog(out / "mavlink.tlog")  # the link lives in the firmware's process
-            from tools.run import _wait_boot_up
+            from finhil.tools.run import _wait_boot_up
             _wait_boot_up(plant_bus, proc)
             th = None
         else:
@@ -119,7 +119,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--can", default=None, metavar="SPEC")
     p.add_argument("--processes", action="store_true")
     p.add_argument("--out", default="sim", metavar="DIR")
-    from tools.telemetry import add_rerun_argument
+    from finhil.tools.telemetry import add_rerun_argument
 
     add_rerun_argument(p)
     p.set_defaults(func=cmd_sim)

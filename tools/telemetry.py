@@ -5,8 +5,8 @@ streams to rerun.
 the bus, sent or received, in bus order (`PlantNode(log=...)`; beside the candump `can.Logger`
 through `FanOut`). The firmware's MAVLink endpoint hands it every packet in and out
 (`MavlinkVehicle(monitor=tap.on_mavlink)`), or the tap follows the endpoint's tlog when the
-firmware runs in another process (`follow_tlog`); `tools.telemetry_link` reads those. The tap
-decodes the frames with its own `bus.codec.Decoder` (so it counts its own rejections), groups
+firmware runs in another process (`follow_tlog`); `finhil.tools.telemetry_link` reads those. The tap
+decodes the frames with its own `finhil.bus.codec.Decoder` (so it counts its own rejections), groups
 them into control periods and records every period in a rerun recording:
 
 - timelines `tick` (the SYNC tick), `sim_time` (DIAG_POS_Z.SimTimeMs, else tick x period: in
@@ -27,7 +27,7 @@ them into control periods and records every period in a rerun recording:
   with z down, coloured by depth) with the boat at its position in its attitude (DIAG_ATT);
   and the boat (hull, fairwater, fins at their actual angles, red while rate- or
   position-limited) pitched and rolled, its heading taken out, seen from port;
-- the layout (`tools.telemetry_blueprint`).
+- the layout (`finhil.tools.telemetry_blueprint`).
 
 A period is the traffic of one SYNC: the frames the plant side sends before SYNC(k) (sensors,
 FIN_STATUS, truth, heartbeats) and the firmware's answers after it (the DBC says who sends what).
@@ -75,11 +75,11 @@ from urllib.parse import quote, urlsplit
 import can
 import numpy as np
 
-from bus.codec import REASONS, Decoder, Frame, database
-from bus.load import frame_bits
-from tools import telemetry_blueprint as lay
-from tools.telemetry_link import SERIES as LINK_SERIES
-from tools.telemetry_link import LinkModel, LinkSample, TlogFollower
+from finhil.bus.codec import REASONS, Decoder, Frame, database
+from finhil.bus.load import frame_bits
+from finhil.tools import telemetry_blueprint as lay
+from finhil.tools.telemetry_link import SERIES as LINK_SERIES
+from finhil.tools.telemetry_link import LinkModel, LinkSample, TlogFollower
 
 SINKS = ("save", "spawn", "connect", "serve")
 DEFAULT_FILE = "telemetry.rrd"
@@ -167,7 +167,7 @@ class TelemetryModel:
 
     `feed(msg, wall_s)` every frame in bus order; `drain()` takes the periods and events finished
     so far; `finish()` closes the last period. Commands: `scenario.commands(t)` (a
-    `tools.scenario.Scenario`) or the schedule given to `set_commands`.
+    `finhil.tools.scenario.Scenario`) or the schedule given to `set_commands`.
     """
 
     def __init__(self, *, period_s: float | None = None, scenario=None,
@@ -184,7 +184,7 @@ class TelemetryModel:
         self.state_names = {int(k): str(v) for k, v in (fw.choices or {}).items()}
         self._answer_tick_bits = db.get_message_by_name("FIN_CMD").get_signal_by_name(
             "Tick").length
-        from firmware_sim.app import Fault  # the fault bit numbers of FW_STATUS.Faults
+        from finhil.firmware_sim.app import Fault  # the fault bit numbers of FW_STATUS.Faults
 
         self.fault_names = {int(f): f.name.lower().replace("_", " ") for f in Fault}
         self.scenario = scenario
@@ -1098,7 +1098,7 @@ class TelemetryTap(can.Listener):
         root = str(Path(__file__).resolve().parent.parent)
         env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH")
                                     else "")
-        self._proc = subprocess.Popen([sys.executable, "-m", "tools.telemetry", "--worker"],
+        self._proc = subprocess.Popen([sys.executable, "-m", "finhil.tools.telemetry", "--worker"],
                                       stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env)
         self._queue: queue.SimpleQueue = queue.SimpleQueue()
         self._queue.put(self.cfg)
@@ -1328,7 +1328,9 @@ __all__ = ["DEFAULT_FILE", "SINKS", "Backend", "Event", "FanOut", "Period", "Rer
 
 if __name__ == "__main__":
     if sys.argv[1:] == ["--worker"]:
-        from tools.telemetry import worker_main as _main  # the module's classes, not __main__'s
+        from finhil.tools.telemetry import (
+            worker_main as _main,  # the module's classes, not __main__'s
+        )
 
         sys.exit(_main())
     sys.stderr.write("usage: python -m tools.telemetry --worker (started by TelemetryTap)\n")

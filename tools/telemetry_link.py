@@ -40,14 +40,14 @@ from pathlib import Path
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from firmware_sim.mavlink_link import (
+from finhil.firmware_sim.mavlink_link import (
     GCS_SYSID,
     VZ_BIT,
     YAWRATE_BIT,
     parse_datagram,
     setpoint_usable,
 )
-from tools import telemetry_blueprint as lay
+from finhil.tools import telemetry_blueprint as lay
 
 STAMP = struct.Struct(">Q")  # a tlog record's wall time, µs
 V1, V2 = 0xFE, 0xFD

@@ -10,7 +10,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from tools.errors import UsageError
+from finhil.tools.errors import UsageError
 
 
 def _run(argv: list[str]) -> subprocess.CompletedProcess:

@@ -19,9 +19,9 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
-from bus.codec import Decoder, Encoder, layouts
-from bus.lockstep import Follower, TimeMaster
-from bus.transport import open_bus
+from finhil.bus.codec import Decoder, Encoder, layouts
+from finhil.bus.lockstep import Follower, TimeMaster
+from finhil.bus.transport import open_bus
 
 MASTER_SENDS = ("SENS_RATES", "SENS_ATTITUDE", "SENS_DEPTH", "SENS_SPEED", "FIN_STATUS",
                 "DIAG_POS_XY", "DIAG_POS_Z", "DIAG_VEL", "DIAG_RATES", "DIAG_ATT", "HB_PLANT",

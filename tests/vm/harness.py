@@ -511,9 +511,19 @@ def _find_qemu() -> Path | None:
     return Path(found) if found else None
 
 
-def _ensure_host_packages(apt: _Apt, notes: list[str]) -> Path:
-    """Install qemu and can-utils where missing; return the qemu binary."""
+PROVISION_SCRIPT: str = "scripts/provision.sh"
+"""The one script that installs what the VM path needs (named in every refusal)."""
+
+
+def _not_provisioned(what: str) -> VMUnavailable:
+    return VMUnavailable(f"{what}; run `bash {PROVISION_SCRIPT}` (as root) to provision the VM")
+
+
+def _ensure_host_packages(apt: _Apt, notes: list[str], install: bool) -> Path:
+    """Install qemu and can-utils where missing (only when ``install``); return the qemu binary."""
     missing = [pkg for tool, pkg in HOST_PACKAGES.items() if not shutil.which(tool)]
+    if missing and not install:
+        raise _not_provisioned(f"missing host packages: {' '.join(missing)}")
     if missing:
         apt.install(missing)
         notes.append(f"installed {' '.join(missing)}")
@@ -682,14 +692,16 @@ def _cached_kernel_dirs(root: Path) -> list[Path]:
 _VM_INFO: VMInfo | None = None
 
 
-def ensure_vm(*, refresh: bool = False) -> VMInfo:
-    """Make the VM bootable: host packages, kernel, modules and initramfs (cached, idempotent).
+def ensure_vm(*, refresh: bool = False, provision: bool = False) -> VMInfo:
+    """The bootable VM: host packages, kernel, modules and initramfs (cached, idempotent).
 
-    Installs missing host packages with apt (root only; ``apt-get update`` first when a package or
-    the kernel cannot be found). Uses a cached kernel when one exists (newest first) unless
-    ``refresh`` or ``FINHIL_VM_REFRESH=1``: then it resolves the version Debian's
-    ``linux-image-amd64`` depends on and downloads it. Serialized with a file lock, so concurrent
-    test sessions share one cache. Raises :class:`VMUnavailable` with the reason on failure.
+    Only with ``provision`` (``harness.py provision``, run by ``scripts/provision.sh``) does it
+    change the machine: install missing host packages with apt (root only; ``apt-get update``
+    first when a package or the kernel cannot be found), download the kernel Debian's
+    ``linux-image-amd64`` depends on and build the initramfs. Without it (the test suite) it uses
+    what is there and raises :class:`VMUnavailable` naming the provisioning script when something
+    is missing. Uses a cached kernel when one exists (newest first) unless ``refresh`` or
+    ``FINHIL_VM_REFRESH=1``. Serialized with a file lock, so concurrent sessions share one cache.
     """
     global _VM_INFO
     if _VM_INFO is not None and not refresh:
@@ -699,18 +711,20 @@ def ensure_vm(*, refresh: bool = False) -> VMInfo:
         raise VMUnavailable(f"the VM harness needs a Linux host (this is {platform.system()})")
     if not Path("/").joinpath("usr/bin/dpkg-deb").exists() and not shutil.which("dpkg-deb"):
         raise VMUnavailable("not a Debian-family host (no dpkg-deb): cannot fetch the kernel")
-    refresh = refresh or os.environ.get("FINHIL_VM_REFRESH") == "1"
+    refresh = provision and (refresh or os.environ.get("FINHIL_VM_REFRESH") == "1")
     root = cache_root()
     notes: list[str] = []
     apt = _Apt()
     built = False
     with _file_lock(root / ".lock"):
-        qemu = _ensure_host_packages(apt, notes)
+        qemu = _ensure_host_packages(apt, notes, provision)
         cached = [] if refresh else _cached_kernel_dirs(root)
         if os.environ.get("FINHIL_VM_KERNEL_PACKAGE"):
             cached = [c for c in cached if c.name == os.environ["FINHIL_VM_KERNEL_PACKAGE"]]
         if cached:
             kdir = cached[0]
+        elif not provision:
+            raise _not_provisioned(f"no kernel for the VM in {root}")
         else:
             package = apt.kernel_package()
             kdir = root / package
@@ -719,6 +733,8 @@ def ensure_vm(*, refresh: bool = False) -> VMInfo:
                 built = True
                 notes.append(f"downloaded {package}")
         _ensure_pvh(kdir)
+        if not _initrd_ok(kdir) and not provision:
+            raise _not_provisioned(f"the VM's initramfs in {kdir} is missing or out of date")
         if not _initrd_ok(kdir):
             _build_initrd(kdir)
             built = True
@@ -992,7 +1008,7 @@ def main(args: Sequence[str] | None = None) -> int:
     ns = parser.parse_args(args)
     try:
         if ns.cmd == "provision":
-            info = ensure_vm(refresh=ns.refresh)
+            info = ensure_vm(refresh=ns.refresh, provision=True)
             print(json.dumps(dataclasses.asdict(info), default=str, indent=2))
             return 0
         command = ns.command[1:] if ns.command[:1] == ["--"] else ns.command

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from bus.codec import DBC_PATH, database
+from finhil.bus.codec import DBC_PATH, database
 
 pytestmark = pytest.mark.vcan
 

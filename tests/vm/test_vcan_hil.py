@@ -22,7 +22,7 @@ points = [[0, -1.0, 0.0], [3, -1.0, 0.0], [5, -1.5, 0.2], [12, -1.5, 0.2]]
 
 @pytest.fixture(scope="module")
 def image(tmp_path_factory) -> Path:
-    from tools.run import prepare
+    from finhil.tools.run import prepare
 
     d = tmp_path_factory.mktemp("img")
     return prepare(d, "psi-zdot", None, None, None)
@@ -34,7 +34,7 @@ def test_full_loop_as_two_processes_over_vcan0(vcan_runner, tmp_path, image):
     img = tmp_path / "fw-image.json"
     img.write_bytes(image.read_bytes())
     out = tmp_path / "run"
-    res = vcan_runner([sys.executable, "-m", "tools.cli", "run", "--processes", "--can",
+    res = vcan_runner([sys.executable, "-m", "finhil.tools.cli", "run", "--processes", "--can",
                        "socketcan:vcan0", "--image", str(img), "--scenario", str(scen),
                        "--out", str(out)], 900.0, tmp_path)
     assert res.ok, res.describe()
