@@ -21,7 +21,7 @@ from pathlib import Path
 def in_process(out: Path) -> float:
     from finhil.tools import design as design_mod
     from finhil.tools.design import DesignRequest
-    from finhil.tools.design_command import write_design
+    from finhil.tools.design_report import write_design
 
     design_mod._LINEARIZATIONS.clear()  # no cache carried between repetitions
     t0 = time.perf_counter()
@@ -47,7 +47,7 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=3)
     args = ap.parse_args()
     t_import = time.perf_counter()
-    import finhil.tools.design_command  # noqa: F401  (imports counted separately)
+    import finhil.tools.commands.design  # noqa: F401  (imports counted separately)
     t_import = time.perf_counter() - t_import
     a, b = [], []
     with tempfile.TemporaryDirectory() as tmp:

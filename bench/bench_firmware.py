@@ -83,7 +83,7 @@ def get_image(path: str | None, work: Path) -> Image:
         return load(path)
     from finhil.plant.vehicle import load as load_vehicle
     from finhil.tools.design import DesignRequest, run_design
-    from finhil.tools.firmware_command import build
+    from finhil.tools.firmware_toolchain import build
 
     design = run_design(load_vehicle(None), DesignRequest())
     dpath = work / "design.json"

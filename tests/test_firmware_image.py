@@ -42,7 +42,7 @@ def shared_build(factory: pytest.TempPathFactory) -> Path:
 
     root.mkdir(exist_ok=True)
     design = run_design(load_vehicle(None), DesignRequest())
-    # exactly what `finhil design` writes (tools.design_command.write_design)
+    # exactly what `finhil design` writes (tools.design_report.write_design)
     (root / "design.json").write_text(json.dumps(design.artifact(), indent=1,
                                                  allow_nan=False) + "\n")
     buf = io.StringIO()

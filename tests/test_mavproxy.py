@@ -2,14 +2,14 @@
 `finhil sim`.
 
 `finhil sim` runs as a subprocess in real time with its MAVLink endpoint `udpout` to MAVProxy's
-`udpin` on a free loopback port; MAVProxy (installed by `scripts/provision.sh`: the package
-without its GUI dependencies, then pyserial; without it the test skips, under CI=true it
-fails) is driven through its standard input, its printed replies are matched, and it forwards
-the vehicle's traffic (`--out`) to a passive pymavlink listener of ours, which sees what the vehicle reports. Checked: it
+`udpin` on a free loopback port; MAVProxy (installed by `scripts/provision.sh`: the package without
+its GUI dependencies, then pyserial; without it the test skips, under CI=true it fails) is driven
+through its standard input, its printed replies are matched, and it forwards the vehicle's traffic
+(`--out`) to a passive pymavlink listener of ours, which sees what the vehicle reports. Checked: it
 connects and sees a submarine heartbeat; it fetches the parameters with PARAM_REQUEST_LIST
-(`param_ftp 0`); `param set` is applied and echoed; `arm throttle` is ACCEPTED and the
-heartbeat shows the vehicle armed; `velocity 0 0 0.5` (SET_POSITION_TARGET_LOCAL_NED) and
-`message MANUAL_CONTROL …` change the vehicle's commanded rates; its GET_HOME_POSITION and
+(`param_ftp 0`); `param set` is applied and echoed; `arm throttle` is ACCEPTED and the heartbeat
+shows the vehicle armed; `velocity 0 0 0.5` (SET_POSITION_TARGET_LOCAL_NED) and `message
+MANUAL_CONTROL …` change the vehicle's commanded rates; its GET_HOME_POSITION and
 REQUEST_DATA_STREAM are tolerated; the sim stops on SIGTERM with exit 0.
 
 Under CI (CI=true) a MAVProxy that cannot be installed fails the test; elsewhere it skips.

@@ -469,7 +469,7 @@ def test_view_command_errors(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
                              capsys: pytest.CaptureFixture[str]) -> None:
     import argparse
 
-    from finhil.tools.view_command import register
+    from finhil.tools.commands.view import register
 
     parser = argparse.ArgumentParser(prog="finhil")
     register(parser.add_subparsers(dest="command"))

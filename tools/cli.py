@@ -1,4 +1,5 @@
-"""The `finhil` command: one entry point, one subcommand per job (cantools-style).
+"""The `finhil` command: one entry point, one subcommand per job (cantools-style), each found as
+a module of `finhil.tools.commands`.
 
 Only the module of the requested subcommand is imported (the design bench pulls in matplotlib
 and python-control; a node or `finhil run` inside an emulated VM should not pay for them).
@@ -10,16 +11,8 @@ import argparse
 import importlib
 import sys
 
+from finhil.tools import commands
 from finhil.tools.errors import UsageError
-
-# subcommand → module with a register(subparsers) function
-COMMANDS = {
-    "trim": "finhil.tools.plant_commands", "linearize": "finhil.tools.plant_commands",
-    "simulate": "finhil.tools.plant_commands", "calibrate": "finhil.tools.calibrate",
-    "design": "finhil.tools.design_command", "firmware": "finhil.tools.firmware_command",
-    "vcan": "finhil.tools.vcan_command", "run": "finhil.tools.run", "compare": "finhil.tools.compare",
-    "console": "finhil.tools.console", "sim": "finhil.tools.sim_command",
-}
 
 
 class _Parser(argparse.ArgumentParser):
@@ -31,13 +24,14 @@ class _Parser(argparse.ArgumentParser):
 
 
 def build_parser(only: str | None = None) -> argparse.ArgumentParser:
-    """The finhil argument parser (with only the `only` command's module, if given)."""
+    """The finhil argument parser: every command of `finhil.tools.commands`, or only the `only`
+    command's module when that names one (the others are not imported)."""
     parser = _Parser(prog="finhil", description="submarine fin-control HIL emulator")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
-    modules = [COMMANDS[only]] if only in COMMANDS else list(dict.fromkeys(COMMANDS.values()))
-    for name in modules:
-        importlib.import_module(name).register(sub)
+    available = commands.names()
+    for name in [only] if only in available else available:
+        importlib.import_module(f"{commands.__name__}.{name}").register(sub)
     return parser
 
 

@@ -11,18 +11,14 @@ controller holds depth better in a turn, by how much, and where each degrades.
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import os
-import sys
 from pathlib import Path
 
 import numpy as np
 
 from finhil.plant.vehicle import load as load_vehicle
-from finhil.tools.errors import UsageError
-from finhil.tools.output import ensure_dir
 from finhil.tools.run import prepare, simulate
 from finhil.tools.scenario import Scenario
 from finhil.tools.scenario import load as load_scenario
@@ -175,29 +171,3 @@ def markdown(res: dict, images: list[str]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def cmd_compare(args: argparse.Namespace) -> int:
-    out = Path(args.out)
-    ensure_dir(out)
-    sweep = SWEEP_DEG_S
-    if args.sweep:
-        try:
-            sweep = tuple(float(x) for x in args.sweep.split(","))
-        except ValueError:
-            raise UsageError(f"--sweep must be comma-separated deg/s values, got "
-                             f"{args.sweep!r}") from None
-    res = run_all(out, args.vehicle, sweep)
-    imgs = plot(res, out)
-    (out / "compare.json").write_text(json.dumps(res, indent=1, default=str) + "\n")
-    (out / "compare.md").write_text(markdown(res, imgs))
-    sys.stdout.write(markdown(res, imgs))
-    return 0
-
-
-def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("compare", help="both controllers on the thesis's scenarios and a "
-                                       "bearing-rate sweep (Chapter 5)")
-    p.add_argument("--vehicle", default=None)
-    p.add_argument("--sweep", default=None, metavar="DEG_S,...",
-                   help="commanded bearing rates (default -3 … +1 deg/s in 0.5 steps)")
-    p.add_argument("--out", required=True, metavar="DIR")
-    p.set_defaults(func=cmd_compare)

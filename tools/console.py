@@ -10,12 +10,9 @@ loopback UDP, pumped by the time master in lockstep, so every run exercises the 
 
 from __future__ import annotations
 
-import argparse
 import math
 import os
-import sys
 import time
-from pathlib import Path
 
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil
@@ -137,36 +134,6 @@ def signing_key(path: str | None) -> bytes | None:
         raise UsageError(str(exc)) from None
 
 
-def cmd_console(args: argparse.Namespace) -> int:
-    from finhil.tools.scenario import ScenarioError, load
-
-    g = GroundStation(args.mavlink, signing_key(args.key))
-    try:
-        if args.scenario:
-            try:
-                scen = load(args.scenario)
-            except ScenarioError as exc:
-                raise UsageError(str(exc)) from None
-            player = ScenarioPlayer(g, scen)
-            last = None
-            end = time.monotonic() + args.timeout
-            while time.monotonic() < end:
-                g.drain()
-                if g.vehicle_time_ms != last:
-                    last = g.vehicle_time_ms
-                    player.pump()
-                    if last is not None and last / 1000.0 >= scen.duration_s:
-                        break
-                time.sleep(0.005)
-            sys.stdout.write(f"played {scen.name} to vehicle time "
-                             f"{(last or 0) / 1000.0:.1f} s\n")
-        else:
-            interactive(g)
-    finally:
-        g.close()
-    return 0
-
-
 def interactive(g: GroundStation) -> None:
     """Keys: ←/→ bearing rate ∓0.1 °/s, ↑/↓ depth rate ∓0.1 m/s (↑ is up), a arm, d disarm,
     0 zero both, q quit."""
@@ -214,15 +181,3 @@ def interactive(g: GroundStation) -> None:
     curses.wrapper(loop)
 
 
-def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("console", help="the operator's ground station (MAVLink)")
-    p.add_argument("--mavlink", default="udpin:127.0.0.1:14550", metavar="ENDPOINT")
-    p.add_argument("--scenario", default=None, metavar="NAME|PATH",
-                   help="play this schedule against the vehicle's time (default: interactive)")
-    p.add_argument("--key", default=None, metavar="FILE", help="MAVLink 2 signing key file")
-    p.add_argument("--timeout", type=float, default=3600.0,
-                   help="give up after this many seconds of wall time")
-    p.set_defaults(func=cmd_console)
-
-
-__all__ = ["Path", "register"]

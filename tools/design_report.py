@@ -14,14 +14,16 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
+import json
+
 import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.figure import Figure
 
-from finhil.plant.vehicle import KNOT
-from finhil.tools.design import Design
-from finhil.tools.design_analysis import SPEC_SETTLING_S, Analysis
-from finhil.tools.output import json_safe
+from finhil.plant.vehicle import KNOT, load
+from finhil.tools.design import Design, DesignRequest, run_design
+from finhil.tools.design_analysis import SPEC_SETTLING_S, Analysis, analyse
+from finhil.tools.output import ensure_dir, json_safe
 
 _LABELS = {"psi-zdot": ("ψ̇–ż", "ψ̇", "ż"), "r-theta": ("r–θ", "r", "θ")}
 
@@ -279,3 +281,14 @@ def write(d: Design, a: Analysis, out: Path, stem: str = "") -> list[str]:
         plt.close(fig)
         names.append(fname)
     return names
+
+def write_design(out: Path, req: DesignRequest, vehicle_name: str | None) -> dict:
+    """Design, analyse and write DIR/design.json, DIR/report.md and DIR/*.png; the summary."""
+    ensure_dir(out)
+    vehicle = load(vehicle_name)
+    d = run_design(vehicle, req)
+    a = analyse(d)
+    images = write(d, a, out)
+    (out / "design.json").write_text(json.dumps(d.artifact(), indent=1, allow_nan=False) + "\n")
+    (out / "report.md").write_text(markdown(d, a, images))
+    return summary(d, a)

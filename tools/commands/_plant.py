@@ -1,4 +1,4 @@
-"""`finhil trim`, `finhil linearize`, `finhil simulate`: the plant on the command line.
+"""The plant on the command line: what `finhil trim`, `linearize` and `simulate` share and do.
 
 The JSON forms (`--json`) are contracts other tools rely on: SI units, radians, keys as in the
 issue (see README). The default output is a table for a person.
@@ -164,24 +164,3 @@ def _write_csv(fh, t: np.ndarray, xs: np.ndarray, us: np.ndarray) -> None:
     w.writerow(["t_s", *STATES, *(f"{c}_rad" if c != "propeller_rps" else c for c in CONTROLS)])
     for i in range(len(t)):
         w.writerow([f"{t[i]:.6g}", *(f"{a:.9g}" for a in xs[i]), *(f"{a:.9g}" for a in us[i])])
-
-
-def register(sub: argparse._SubParsersAction) -> None:
-    """Add the plant subcommands to the finhil parser."""
-    p = sub.add_parser("trim", help="equilibrium at a speed (and rudder angle)")
-    add_design_point_args(p)
-    p.add_argument("--json", action="store_true", help="machine-readable output")
-    p.set_defaults(func=cmd_trim)
-
-    p = sub.add_parser("linearize", help="A, B, C, modes and controllability at a trim")
-    add_design_point_args(p)
-    p.add_argument("--json", action="store_true", help="machine-readable output")
-    p.set_defaults(func=cmd_linearize)
-
-    p = sub.add_parser("simulate", help="open-loop rudder step from a straight run")
-    add_design_point_args(p)
-    p.add_argument("--duration", type=float, required=True, metavar="S", help="seconds")
-    p.add_argument("--step", type=float, default=0.1, metavar="DT",
-                   help="integration step in s (default 0.1, see plant/integrate.py)")
-    p.add_argument("--out", metavar="FILE.csv", help="write every step's state and controls")
-    p.set_defaults(func=cmd_simulate)

@@ -3,17 +3,14 @@
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import sys
 from pathlib import Path
 
-from finhil.plant.vehicle import load
-from finhil.tools import design_report
-from finhil.tools.design import THESIS_Q, DesignRequest, run_design
-from finhil.tools.design_analysis import analyse
+from finhil.tools.design import THESIS_Q, DesignRequest
+from finhil.tools.design_report import write_design
 from finhil.tools.lqg_ltr import CONTROLLERS
-from finhil.tools.output import emit_json, ensure_dir
+from finhil.tools.output import emit_json
 
 
 def _q(text: str) -> float | None:
@@ -37,18 +34,6 @@ def _positive(text: str) -> float:
     if not math.isfinite(value) or value <= 0:
         raise argparse.ArgumentTypeError(f"must be a positive number, got {text!r}")
     return value
-
-
-def write_design(out: Path, req: DesignRequest, vehicle_name: str | None) -> dict:
-    """Design, analyse and write DIR/design.json, DIR/report.md and DIR/*.png; the summary."""
-    ensure_dir(out)
-    vehicle = load(vehicle_name)
-    d = run_design(vehicle, req)
-    a = analyse(d)
-    images = design_report.write(d, a, out)
-    (out / "design.json").write_text(json.dumps(d.artifact(), indent=1, allow_nan=False) + "\n")
-    (out / "report.md").write_text(design_report.markdown(d, a, images))
-    return design_report.summary(d, a)
 
 
 def cmd_design(args: argparse.Namespace) -> int:

@@ -1,0 +1,40 @@
+"""`finhil compare`: both controllers over the shipped scenarios and a bearing-rate sweep."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from finhil.tools.compare import SWEEP_DEG_S, markdown, plot, run_all
+from finhil.tools.errors import UsageError
+from finhil.tools.output import ensure_dir
+
+
+def cmd_compare(args: argparse.Namespace) -> int:
+    out = Path(args.out)
+    ensure_dir(out)
+    sweep = SWEEP_DEG_S
+    if args.sweep:
+        try:
+            sweep = tuple(float(x) for x in args.sweep.split(","))
+        except ValueError:
+            raise UsageError(f"--sweep must be comma-separated deg/s values, got "
+                             f"{args.sweep!r}") from None
+    res = run_all(out, args.vehicle, sweep)
+    imgs = plot(res, out)
+    (out / "compare.json").write_text(json.dumps(res, indent=1, default=str) + "\n")
+    (out / "compare.md").write_text(markdown(res, imgs))
+    sys.stdout.write(markdown(res, imgs))
+    return 0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("compare", help="both controllers on the thesis's scenarios and a "
+                                       "bearing-rate sweep (Chapter 5)")
+    p.add_argument("--vehicle", default=None)
+    p.add_argument("--sweep", default=None, metavar="DEG_S,...",
+                   help="commanded bearing rates (default -3 … +1 deg/s in 0.5 steps)")
+    p.add_argument("--out", required=True, metavar="DIR")
+    p.set_defaults(func=cmd_compare)
