@@ -6,8 +6,9 @@
 #
 #   bash scripts/provision.sh
 #
-# 1. Debian packages: qemu-system-x86 (the small VM with a vcan-capable kernel, tests/vm) and
-#    can-utils (candump/cansend, run inside that VM).
+# 1. Debian packages: qemu-system-x86 (the small VM with a vcan-capable kernel, tests/vm),
+#    can-utils (candump/cansend, run inside that VM), gcc (the generated C is compiled and run
+#    against the Python step) and tmux (the interactive console is driven in a terminal).
 # 2. The VM's Debian kernel, its CAN/9p modules and a busybox initramfs, cached under
 #    $FINHIL_VM_CACHE (default ~/.cache/finhil-vm) by `python tests/vm/harness.py provision`.
 # 3. MAVProxy and pyserial into the active Python environment, at the versions in
@@ -21,6 +22,8 @@ say() { printf 'provision: %s\n' "$*"; }
 need_apt=()
 command -v qemu-system-x86_64 >/dev/null || need_apt+=(qemu-system-x86)
 command -v candump >/dev/null || need_apt+=(can-utils)
+command -v gcc >/dev/null || need_apt+=(gcc)
+command -v tmux >/dev/null || need_apt+=(tmux)
 if ((${#need_apt[@]})); then
     if [[ $(id -u) -ne 0 ]]; then
         say "missing ${need_apt[*]}: run this script as root (it calls apt-get install)" >&2

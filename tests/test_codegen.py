@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from provisioned import require_tool
 from test_firmware_image import resealed
 from test_firmware_step import tie_cases
 
@@ -25,7 +26,14 @@ from finhil.tools import codegen
 from finhil.tools.cli import main
 
 GCC = shutil.which("gcc")
-pytestmark = pytest.mark.skipif(GCC is None, reason="gcc not on PATH")
+
+
+@pytest.fixture(autouse=True)
+def _gcc() -> None:
+    """Every test here compiles the generated C with gcc (provisioned, never installed here)."""
+    require_tool("gcc")
+
+
 INT32_MAX = 2**31 - 1
 STRICT = ("-Wconversion", "-Wsign-conversion", "-Wshadow", "-Wstrict-prototypes",
           "-Wmissing-prototypes", "-Wcast-qual")

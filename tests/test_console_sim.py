@@ -32,6 +32,7 @@ from pathlib import Path
 
 import pytest
 from mavlink_support import counts_of, key_file, near_counts, shared_image, wait_bound
+from provisioned import require_tool
 from pymavlink import mavutil
 
 from finhil.firmware_sim.app import FirmwareApp, Params, State
@@ -266,12 +267,11 @@ def _until(cond, what: str, timeout_s: float = 20.0) -> None:
         time.sleep(0.05)
 
 
-@pytest.mark.skipif(shutil.which("tmux") is None, reason="tmux is not installed (optional: "
-                    "the interactive console needs a terminal)")
 def test_interactive_console_under_tmux(img_path: Path) -> None:
     """`finhil console` without a scenario in a tmux terminal: `a` arms, three → and two ↑
     command +0.3 °/s and −0.2 m/s (↑ is up), the status line shows them, `d` disarms, `q`
     quits."""
+    require_tool("tmux")
     img = load_image(img_path)
     port = free_udp_port()
     sock = f"finhil-test-{os.getpid()}-{port}"

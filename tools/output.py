@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import sys
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
+from pathlib import Path
 
 import numpy as np
 
@@ -36,12 +38,36 @@ def json_safe(x):
 
 def ensure_dir(path) -> None:
     """Create an output folder (and parents), or a one-line UsageError saying why not."""
-    from pathlib import Path
-
     try:
         Path(path).mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise UsageError(f"cannot create the output folder {path}: {exc.strerror}") from None
+
+
+@contextlib.contextmanager
+def output_folder(path: str | Path) -> Iterator[Path]:
+    """A command's output folder: created (with its parents) when missing, and removed again —
+    with the parents it created — when the command fails and leaves it empty, so that a failed
+    run leaves no empty folder behind. A folder that existed is never removed."""
+    path = Path(path)
+    created = [p for p in (path, *path.parents) if not p.exists()]
+    ensure_dir(path)
+    try:
+        yield path
+    except BaseException:
+        for p in created:  # deepest first
+            try:
+                p.rmdir()  # only if empty
+            except OSError:
+                break
+        raise
+
+
+def files_written(folder: Path, names: Sequence[str]) -> list[Path]:
+    """The files among `names` (relative to `folder`) that exist and are not empty: what a
+    command may say it wrote."""
+    found = [folder / n for n in names]
+    return [p for p in found if p.is_file() and p.stat().st_size > 0]
 
 
 def fmt_matrix(M: np.ndarray, row_names: Sequence[str]) -> str:

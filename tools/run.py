@@ -130,6 +130,7 @@ def simulate(*, vehicle, img_path: Path, scen, out: Path, spec: str, realtime: b
         tap = telemetry if isinstance(telemetry, TelemetryTap) else open_tap(
             telemetry, out, scenario=scen, period_s=1.0 / img.rate_hz, length_m=vehicle.length,
             keep_serving=telemetry.mode == "serve" and sys.stdin.isatty())
+    if tap is not None:
         log = FanOut(log, tap)
     proc = None
     fw_node = None

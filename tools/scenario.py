@@ -20,6 +20,14 @@ SCENARIO_DIR = Path(__file__).resolve().parent.parent / "scenarios"
 UNITS = {"psidot_deg_s": ("psidot", math.pi / 180), "zdot_m_s": ("zdot", 1.0),
          "r_deg_s": ("r", math.pi / 180), "theta_deg": ("theta", math.pi / 180)}
 CONTROLLER_OUTPUTS = {"psi-zdot": ("psidot", "zdot"), "r-theta": ("r", "theta")}
+# the SI unit of each output inside finhil (the scenario files' units are in UNITS' keys)
+OUTPUT_UNITS = {"psidot": "rad/s", "zdot": "m/s", "r": "rad/s", "theta": "rad"}
+
+
+def integral_unit(output: str) -> str:
+    """The unit of an output's error integrated over time, in seconds (rad/s → rad, rad → rad·s)."""
+    unit = OUTPUT_UNITS[output]
+    return unit.removesuffix("/s") if unit.endswith("/s") else f"{unit}·s"
 DEFAULT_SCENARIO = {"psi-zdot": "appendix-c", "r-theta": "table-5-1"}
 
 

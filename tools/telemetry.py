@@ -78,10 +78,18 @@ import numpy as np
 from finhil.bus.codec import REASONS, Decoder, Frame, database
 from finhil.bus.load import frame_bits
 from finhil.tools import telemetry_blueprint as lay
+from finhil.tools.errors import UsageError
 from finhil.tools.telemetry_link import SERIES as LINK_SERIES
 from finhil.tools.telemetry_link import LinkModel, LinkSample, TlogFollower
 
 SINKS = ("save", "spawn", "connect", "serve")
+RERUN_MODES = (*SINKS, "off")  # `--rerun`: a sink, or no recording at all
+WORKER_START_S = 60.0  # the worker imports rerun and opens the file; it says "ready" or why not
+
+
+class TelemetryError(UsageError):
+    """The recording asked for cannot be written: the one-line reason (a run stops before it
+    starts, exit status 2)."""
 DEFAULT_FILE = "telemetry.rrd"
 DEFAULT_CONNECT_URL = "rerun+http://127.0.0.1:9876/proxy"
 APPLICATION_ID = "finhil"
@@ -853,12 +861,12 @@ def worker_main(inp=None, out=None) -> int:
     cfg = _recv_msg(inp)
     try:
         be = Backend(cfg)
-    except Exception as exc:
-        while (m := _recv_msg(inp)) is not None and m[0] != "stop":
-            pass  # keep draining so the front end never blocks
-        _send_msg(out, {"error": f"telemetry could not start: {type(exc).__name__}: {exc}"})
+    except Exception as exc:  # the front end raises TelemetryError with this and stops us
+        _send_msg(out, {"error": f"{type(exc).__name__}: {exc}"})
         out.flush()
         return 1
+    _send_msg(out, {"ready": True})
+    out.flush()
     error = None
     while (msg := _recv_msg(inp)) is not None and msg[0] != "stop":
         try:
@@ -1055,10 +1063,18 @@ class TelemetryTap(can.Listener):
         self._last_ship = time.monotonic()
         self._proc: subprocess.Popen | None = None
         self._backend: Backend | None = None
-        if process:
-            self._start_worker()
-        else:
-            self._backend = Backend(self.cfg, warn=self._warn)
+        try:
+            if process:
+                self._start_worker()
+            else:
+                try:
+                    self._backend = Backend(self.cfg, warn=self._warn)
+                except Exception as exc:
+                    raise TelemetryError(f"{type(exc).__name__}: {exc}") from None
+        except TelemetryError as exc:
+            if self.server is not None:
+                self.server.stop()
+            raise TelemetryError(f"the recording {self.path} cannot be written ({exc})") from None
         atexit.register(self._atexit)
 
     # -------------------------------------------------------------------- sinks
@@ -1094,17 +1110,28 @@ class TelemetryTap(can.Listener):
     def _start_worker(self) -> None:
         """The worker: `python -m tools.telemetry --worker`, fed through a pipe by a thread
         (the bus loop never waits for the pipe)."""
-        env = dict(os.environ)
-        root = str(Path(__file__).resolve().parent.parent)
-        env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH")
-                                    else "")
         self._proc = subprocess.Popen([sys.executable, "-m", "finhil.tools.telemetry", "--worker"],
-                                      stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env)
+                                      stdin=subprocess.PIPE, stdout=subprocess.PIPE)
         self._queue: queue.SimpleQueue = queue.SimpleQueue()
         self._queue.put(self.cfg)
         self._feeder = threading.Thread(target=self._feed_worker, name="finhil-telemetry-feed",
                                         daemon=True)
         self._feeder.start()
+        answer: list = []
+        reader = threading.Thread(target=lambda: answer.append(_recv_msg(self._proc.stdout)),
+                                  daemon=True)
+        reader.start()
+        reader.join(WORKER_START_S)
+        got = answer[0] if answer else None
+        if isinstance(got, dict) and got.get("ready"):
+            return
+        self._queue.put(None)
+        stop_process(self._proc)
+        if reader.is_alive():
+            raise TelemetryError(f"the telemetry worker did not start in {WORKER_START_S:g} s")
+        if isinstance(got, dict) and "error" in got:
+            raise TelemetryError(got["error"])
+        raise TelemetryError(f"the telemetry worker exited with status {self._proc.returncode}")
 
     def _feed_worker(self) -> None:
         stdin = self._proc.stdin
@@ -1116,8 +1143,8 @@ class TelemetryTap(can.Listener):
                 continue
             try:
                 _send_msg(stdin, item)
-                if isinstance(item, tuple) and item[0] == "stop":
-                    stdin.flush()
+                if not isinstance(item, tuple) or item[0] == "stop":
+                    stdin.flush()  # the config (the worker answers "ready") and the stop
             except (BrokenPipeError, OSError, ValueError):
                 self._dead = True
                 self._warn("the telemetry worker is gone; the run goes on without telemetry")
@@ -1283,8 +1310,8 @@ class FanOut(can.Listener):
 # ============================================================================ command line
 def parse_rerun(values: list[str]) -> SimpleNamespace:
     """`--rerun` words → (mode, url); ValueError with the reason."""
-    if not values or values[0] not in SINKS:
-        raise ValueError(f"--rerun must be one of {', '.join(SINKS)}")
+    if not values or values[0] not in RERUN_MODES:
+        raise ValueError(f"--rerun must be one of {', '.join(RERUN_MODES)}")
     if len(values) > 2 or (len(values) == 2 and values[0] != "connect"):
         raise ValueError("only `--rerun connect` takes a URL")
     return SimpleNamespace(mode=values[0], url=values[1] if len(values) == 2 else None)
@@ -1304,15 +1331,57 @@ def add_rerun_argument(parser: argparse.ArgumentParser) -> None:
                         default=SimpleNamespace(mode="save", url=None),
                         help="telemetry: save (default, DIR/telemetry.rrd), spawn (a local "
                              "viewer), connect [URL] (a running viewer, default "
-                             f"{DEFAULT_CONNECT_URL}), serve (the web viewer on 127.0.0.1); "
-                             "the file is always written")
+                             f"{DEFAULT_CONNECT_URL}), serve (the web viewer on 127.0.0.1), "
+                             "off (no recording); but for off the file is always written, and "
+                             "a recording that cannot be written stops the run before it starts")
+
+
+def _tested_rerun() -> str:
+    """The rerun-sdk range finhil is tested with (its own requirement, read from the install)."""
+    import importlib.metadata as md
+
+    with contextlib.suppress(md.PackageNotFoundError, TypeError):
+        for req in md.requires("finhil") or []:
+            if req.replace("_", "-").startswith("rerun-sdk"):
+                return req.split(";")[0].strip()
+    return "rerun-sdk (see pyproject.toml)"
+
+
+def check_recording(path: Path) -> None:
+    """Before a run: can finhil write its recording at `path` with the rerun-sdk installed here?
+    Raises TelemetryError with the reason (rerun missing, an API this version lacks, a path that
+    cannot be written), so that a run that would lose its recording does not start."""
+    try:
+        import rerun
+    except ImportError as exc:
+        raise TelemetryError(f"rerun-sdk is not importable ({exc}); finhil needs "
+                             f"{_tested_rerun()}") from None
+    try:
+        lay.blueprint(("psidot", "zdot"), 1.0, 90.0)
+    except Exception as exc:
+        raise TelemetryError(
+            f"rerun-sdk {getattr(rerun, '__version__', '?')} cannot build finhil's recording "
+            f"layout ({type(exc).__name__}: {exc}); finhil is tested with {_tested_rerun()}"
+        ) from None
+    path = Path(path)
+    existed = path.exists()
+    try:
+        with open(path, "ab"):
+            pass
+    except OSError as exc:
+        raise TelemetryError(f"cannot write {path} ({exc.strerror})") from None
+    if not existed:
+        path.unlink()
 
 
 def open_tap(spec, out: Path, *, scenario=None, period_s: float | None = None,
              length_m: float = 90.0, keep_serving: bool = False,
-             commanded: tuple[str, ...] = ()) -> TelemetryTap:
-    """The tap for a run folder from a parsed `--rerun` (mode, url); `commanded`: the outputs
-    the operator commands when there is no scenario (the link reports their values)."""
+             commanded: tuple[str, ...] = ()) -> TelemetryTap | None:
+    """The tap for a run folder from a parsed `--rerun` (mode, url), None for `off`;
+    `commanded`: the outputs the operator commands when there is no scenario (the link reports
+    their values). Raises TelemetryError when the recording cannot be written."""
+    if spec.mode == "off":
+        return None
     name = None
     if scenario is not None:
         name = f"{getattr(scenario, 'name', 'run')} ({getattr(scenario, 'controller', '')})"
@@ -1321,9 +1390,27 @@ def open_tap(spec, out: Path, *, scenario=None, period_s: float | None = None,
                         length_m=length_m, recording_name=name, keep_serving=keep_serving)
 
 
-__all__ = ["DEFAULT_FILE", "SINKS", "Backend", "Event", "FanOut", "Period", "RerunWriter",
-           "TelemetryConfig", "TelemetryModel", "TelemetryTap", "add_rerun_argument",
-           "open_tap", "parse_rerun", "quaternions", "rerun_binary", "start_web_server"]
+__all__ = [
+    "DEFAULT_FILE",
+    "RERUN_MODES",
+    "SINKS",
+    "Backend",
+    "Event",
+    "FanOut",
+    "Period",
+    "RerunWriter",
+    "TelemetryConfig",
+    "TelemetryError",
+    "TelemetryModel",
+    "TelemetryTap",
+    "add_rerun_argument",
+    "check_recording",
+    "open_tap",
+    "parse_rerun",
+    "quaternions",
+    "rerun_binary",
+    "start_web_server",
+]
 
 
 if __name__ == "__main__":

@@ -13,11 +13,11 @@ from finhil.firmware_sim.image import load as load_image
 from finhil.plant.vehicle import KNOT
 from finhil.plant.vehicle import load as load_vehicle
 from finhil.tools.errors import UsageError
-from finhil.tools.output import emit_json, ensure_dir
-from finhil.tools.run import _RUNS, float_comparison, prepare, simulate
-from finhil.tools.scenario import DEFAULT_SCENARIO, ScenarioError
+from finhil.tools.output import emit_json, files_written, output_folder
+from finhil.tools.run import _RUNS, START_DEPTH_M, float_comparison, prepare, simulate
+from finhil.tools.scenario import DEFAULT_SCENARIO, OUTPUT_UNITS, ScenarioError, integral_unit
 from finhil.tools.scenario import load as load_scenario
-from finhil.tools.telemetry import add_rerun_argument
+from finhil.tools.telemetry import DEFAULT_FILE, add_rerun_argument, check_recording, open_tap
 
 
 def _image_controller(path: str) -> str:
@@ -28,63 +28,94 @@ def _image_controller(path: str) -> str:
         return "psi-zdot"
 
 
-def cmd_run(args: argparse.Namespace) -> int:
-    out = Path(args.out)
-    ensure_dir(out)
-    vehicle = load_vehicle(args.vehicle)
+def _scenario(args: argparse.Namespace):
+    """The scenario to play, and the controller settled from it (`args.controller` when given,
+    else the scenario's own, else the image's, else psi-zdot)."""
     try:
         scen = load_scenario(args.scenario) if args.scenario else None
-        # without --controller: the scenario's own, else the image's, else psi-zdot
         if args.controller is None:
             args.controller = (scen.controller if scen is not None else
                                _image_controller(args.image) if args.image else "psi-zdot")
         if scen is None:
             scen = load_scenario(DEFAULT_SCENARIO[args.controller])
-        scen = scen.for_controller(args.controller)
+        return scen.for_controller(args.controller)
     except ScenarioError as exc:
         raise UsageError(str(exc)) from None
+
+
+#: What a run folder may hold, in the order the closing line names them.
+RUN_FILES = ("summary.json", "can.log", "mavlink.tlog", DEFAULT_FILE, "can-float.log",
+             "mavlink-float.tlog", "fw-image.json", "fw-image.report.json", "design/design.json",
+             "design/report.md")
+
+
+def closing_lines(summary: dict, out: Path) -> list[str]:
+    """What `finhil run` prints: every figure with its unit, then the files that exist."""
+    lines = [f"{summary['scenario']} with the {summary['controller']} controller: "
+             f"{summary['sim_s']:g} s simulated in {summary['wall_s']:.2f} s "
+             f"({summary['realtime_factor']:.0f}x real time)"]
+    for name, m in summary["outputs"].items():
+        u = integral_unit(name)
+        lines.append(f"  {name} ({OUTPUT_UNITS[name]}): integral error {m['integral_error']:+.4g}"
+                     f" {u} (first 100 s {m['integral_error_0_100s']:+.4g} {u})")
+    dep = summary["depth_excursion_m"]
+    lines.append(f"  depth change: largest {dep['max_abs']:.2f} m, at the end {dep['final']:+.2f} m"
+                 f" (+ = deeper: z is down; the run starts at {summary['start_depth_m']:g} m)")
+    lines.append("  fins max: " + ", ".join(
+        f"{f} {v['max_angle_deg']:.2f} deg at {v['max_rate_deg_s']:.2f} deg/s"
+        for f, v in summary["fins"].items() if f != "sail"))
+    lines.append(f"  firmware {summary['firmware']['steps']} steps, "
+                 f"{summary['firmware']['deadline_misses']} deadline misses; bus load "
+                 f"{summary['bus']['load_percent']:.1f} %, "
+                 f"{sum(summary['bus']['rejected'].values())} frames rejected")
+    written = files_written(out, RUN_FILES)
+    lines.append("wrote " + ", ".join(str(p) for p in written))
+    if out / DEFAULT_FILE in written:
+        lines.append(f"view the recording: finhil view {out}")
+    return lines
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    vehicle = load_vehicle(args.vehicle)
+    scen = _scenario(args)
     spec = args.can or f"virtual:finhil-{os.getpid()}-{next(_RUNS)}"
     interface, _ = parse_spec(spec)
     if args.processes and interface == "virtual":
         raise UsageError("--processes needs a bus between processes (the virtual bus lives in "
                          "one process): add --can socketcan:vcan0")
-    img_path = prepare(out, args.controller, args.vehicle, args.design, args.image)
-    summary, plant = simulate(vehicle=vehicle, img_path=img_path, scen=scen, out=out,
-                              spec=spec, realtime=args.realtime, processes=args.processes,
-                              telemetry=args.rerun)
+    with output_folder(args.out) as out:
+        if args.rerun.mode != "off":
+            check_recording(out / DEFAULT_FILE)  # before the design: fail before the work
+        img_path = prepare(out, args.controller, args.vehicle, args.design, args.image)
+        img = load_image(img_path)
+        tap = open_tap(args.rerun, out, scenario=scen, period_s=1.0 / img.rate_hz,
+                       length_m=vehicle.length,
+                       keep_serving=args.rerun.mode == "serve" and sys.stdin.isatty())
+        summary, plant = simulate(vehicle=vehicle, img_path=img_path, scen=scen, out=out,
+                                  spec=spec, realtime=args.realtime, processes=args.processes,
+                                  telemetry=tap)
     if args.float_reference:
         fspec = f"virtual:finhil-{os.getpid()}-{next(_RUNS)}" if interface == "virtual" else spec
         _, fplant = simulate(vehicle=vehicle, img_path=img_path, scen=scen, out=out, spec=fspec,
                              engine="float", log_name="can-float.log")
         summary["float_reference"] = float_comparison(plant, fplant, scen)
     summary["vehicle"] = vehicle.name
-    summary["design_point"] = {"speed_kn": plant.master.period_s and
-                               load_image(img_path).raw["design_point"]["speed_mps"] / KNOT}
+    summary["start_depth_m"] = START_DEPTH_M
+    summary["design_point"] = {"speed_kn": img.raw["design_point"]["speed_mps"] / KNOT}
+    failed = tap.stats.get("error") if tap is not None else None
+    if failed:
+        summary["telemetry_error"] = failed
     (out / "summary.json").write_text(json.dumps(summary, indent=1, allow_nan=False) + "\n")
     if args.json:
         emit_json(summary)
     else:
-        o = summary["outputs"]
-        lines = [f"{summary['scenario']} with the {summary['controller']} controller: "
-                 f"{summary['sim_s']:g} s simulated in {summary['wall_s']:.2f} s "
-                 f"({summary['realtime_factor']:.0f}x real time)"]
-        for name, m in o.items():
-            lines.append(f"  {name}: integral error {m['integral_error']:+.4g} "
-                         f"(0-100 s {m['integral_error_0_100s']:+.4g}) SI")
-        lines.append(f"  depth excursion {summary['depth_excursion_m']['max_abs']:.2f} m; "
-                     f"fins max " + ", ".join(
-                         f"{f} {v['max_angle_deg']:.2f} deg ({v['max_rate_deg_s']:.2f} deg/s)"
-                         for f, v in summary["fins"].items() if f != "sail"))
-        lines.append(f"  firmware {summary['firmware']['steps']} steps, "
-                     f"{summary['firmware']['deadline_misses']} deadline misses; bus load "
-                     f"{summary['bus']['load_percent']:.1f} %, rejected "
-                     f"{sum(summary['bus']['rejected'].values())}")
-        lines.append(f"wrote {out}/summary.json, {out}/can.log and {out}/telemetry.rrd "
-                     f"(`finhil view {out}`)")
-        sys.stdout.write("\n".join(lines) + "\n")
-    if hasattr(plant.log, "hold"):  # --rerun serve, interactive: keep the web viewer up
+        sys.stdout.write("\n".join(closing_lines(summary, out)) + "\n")
+    if failed:
+        sys.stderr.write(f"finhil run: error: the recording failed during the run ({failed})\n")
+        return 1
+    if tap is not None and args.rerun.mode == "serve":  # interactive: keep the web viewer up
         sys.stdout.flush()
-        plant.log.hold()
+        tap.hold()
     return 0
 
 

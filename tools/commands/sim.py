@@ -25,36 +25,49 @@ from finhil.plant.node import PlantNode
 from finhil.plant.vehicle import load as load_vehicle
 from finhil.tools.console import signing_key
 from finhil.tools.errors import UsageError
-from finhil.tools.output import ensure_dir
+from finhil.tools.output import files_written, output_folder
+from finhil.tools.run import _wait_boot_up, prepare, start_trim
+from finhil.tools.scenario import CONTROLLER_OUTPUTS
+from finhil.tools.telemetry import (
+    DEFAULT_FILE,
+    FanOut,
+    add_rerun_argument,
+    check_recording,
+    open_tap,
+)
+
+#: What a sim folder may hold, in the order the closing line names them.
+SIM_FILES = ("summary.json", "can.log", "mavlink.tlog", DEFAULT_FILE, "fw-image.json",
+             "fw-image.report.json", "design/design.json", "design/report.md")
 
 
 def cmd_sim(args: argparse.Namespace) -> int:
-    out = Path(args.out)
-    ensure_dir(out)
     key = signing_key(args.mavlink_key)
-    from finhil.tools.run import prepare
-
     spec = args.can or f"virtual:finhil-sim-{os.getpid()}"
     if args.processes and parse_spec(spec)[0] == "virtual":
         raise UsageError("--processes needs a bus between processes: add --can socketcan:vcan0")
     vehicle = load_vehicle(args.vehicle)
-    img_path = prepare(out, args.controller, args.vehicle, None, args.image)
+    with output_folder(args.out) as out:
+        if args.rerun.mode != "off":
+            check_recording(out / DEFAULT_FILE)  # before the design: fail before the work
+        img_path = prepare(out, args.controller, args.vehicle, None, args.image)
+        return _sim(args, out, key, spec, vehicle, img_path)
+
+
+def _sim(args: argparse.Namespace, out: Path, key, spec: str, vehicle, img_path: Path) -> int:
+    """The real-time loop until SIGINT/SIGTERM, then the recordings closed and the summary."""
     img = load_image(img_path)
     dp = img.raw["design_point"]
-    from finhil.tools.run import start_trim
-
     t = start_trim(vehicle, dp)
     sys.setswitchinterval(1e-4)  # real time: threads hand over the GIL every 0.1 ms, not 5 ms
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
     log = can.Logger(str(out / "can.log"))
-    from finhil.tools.scenario import CONTROLLER_OUTPUTS
-    from finhil.tools.telemetry import FanOut, open_tap
-
     tap = open_tap(args.rerun, out, period_s=1.0 / img.rate_hz, length_m=vehicle.length,
                    commanded=CONTROLLER_OUTPUTS[img.raw["controller"]])  # as the link reports them
-    log = FanOut(log, tap)
+    if tap is not None:
+        log = FanOut(log, tap)
     proc = None
     link = None
     fw_bus = open_bus(spec) if not args.processes else None
@@ -68,15 +81,16 @@ def cmd_sim(args: argparse.Namespace) -> int:
             if args.mavlink_key:
                 argv += ["--mavlink-key", args.mavlink_key]
             proc = subprocess.Popen(argv)
-            tap.follow_tlog(out / "mavlink.tlog")  # the link lives in the firmware's process
-            from finhil.tools.run import _wait_boot_up
+            if tap is not None:
+                tap.follow_tlog(out / "mavlink.tlog")  # the link lives in the firmware's process
             _wait_boot_up(plant_bus, proc)
             th = None
         else:
             app = FirmwareApp(img, Params())
             link = MavlinkVehicle(app, args.mavlink, key=key, tlog=out / "mavlink.tlog",
                                   rate_hz=img.rate_hz, controller=img.raw["controller"],
-                                  monitor=tap.monitor(in_order=False))  # real time
+                                  monitor=tap.monitor(in_order=False)  # real time
+                                  if tap is not None else None)
             node = FirmwareNode(app, fw_bus, img.rate_hz, link=link)
             th = threading.Thread(target=node.run, args=(stop.is_set,), daemon=True)
             th.start()
@@ -104,8 +118,15 @@ def cmd_sim(args: argparse.Namespace) -> int:
                "answers_missing": plant.master.stats.missing,
                "answers_late": plant.master.stats.late,
                "mavlink": dict(link.counts) if link is not None else {}}
+    failed = tap.stats.get("error") if tap is not None else None
+    if failed:
+        summary["telemetry_error"] = failed
     (out / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
-    sys.stdout.write(f"finhil sim: stopped after {summary['sim_s']:.1f} s; wrote {out}\n")
+    written = ", ".join(str(p) for p in files_written(out, SIM_FILES))
+    sys.stdout.write(f"finhil sim: stopped after {summary['sim_s']:.1f} s; wrote {written}\n")
+    if failed:
+        sys.stderr.write(f"finhil sim: error: the recording failed during the run ({failed})\n")
+        return 1
     return 0
 
 
@@ -119,7 +140,5 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--can", default=None, metavar="SPEC")
     p.add_argument("--processes", action="store_true")
     p.add_argument("--out", default="sim", metavar="DIR")
-    from finhil.tools.telemetry import add_rerun_argument
-
     add_rerun_argument(p)
     p.set_defaults(func=cmd_sim)
