@@ -89,7 +89,11 @@ WORKER_START_S = 60.0  # the worker imports rerun and opens the file; it says "r
 
 class TelemetryError(UsageError):
     """The recording asked for cannot be written: the one-line reason (a run stops before it
-    starts, exit status 2)."""
+    starts, exit status 2), with the way out."""
+
+    def __init__(self, reason: str) -> None:
+        super().__init__(f"{reason}; `--rerun off` runs without a recording")
+        self.reason = reason
 DEFAULT_FILE = "telemetry.rrd"
 DEFAULT_CONNECT_URL = "rerun+http://127.0.0.1:9876/proxy"
 APPLICATION_ID = "finhil"
@@ -1074,7 +1078,8 @@ class TelemetryTap(can.Listener):
         except TelemetryError as exc:
             if self.server is not None:
                 self.server.stop()
-            raise TelemetryError(f"the recording {self.path} cannot be written ({exc})") from None
+            raise TelemetryError(f"the recording {self.path} cannot be written ({exc.reason})"
+                                 ) from None
         atexit.register(self._atexit)
 
     # -------------------------------------------------------------------- sinks

@@ -1,0 +1,143 @@
+"""What `finhil run` and `finhil sim` say they wrote (issue 13 §2): a recording that cannot be
+written stops the run before it starts (exit 2, one line), `--rerun off` runs without one, the
+closing lines list exactly the files that exist, and a failed run leaves no empty folder.
+
+The failure that made this issue: a rerun-sdk whose blueprint API had changed (TimePanel lost
+`play_state`), so the tap never started, no telemetry.rrd was written and the run still exited 0
+claiming it. Here the blueprint is made to raise the same TypeError.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+from cli_support import run
+from hil_fixtures import shared_image
+
+from finhil.tools import telemetry_blueprint
+from finhil.tools.commands.run import RUN_FILES
+from finhil.tools.telemetry import TelemetryError, TelemetryTap, check_recording
+
+SHORT = """name = "short-out"
+controller = "psi-zdot"
+columns = ["t_s", "psidot_deg_s", "zdot_m_s"]
+points = [[0.0, -1.0, 0.0], [2.0, -1.0, 0.0], [3.0, -1.2, 0.1], [10.0, -1.2, 0.1]]
+"""
+
+
+@pytest.fixture(scope="module")
+def image(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return shared_image(tmp_path_factory)
+
+
+@pytest.fixture()
+def scenario(tmp_path: Path) -> Path:
+    p = tmp_path / "short.toml"
+    p.write_text(SHORT)
+    return p
+
+
+def wrote(stdout: str) -> list[Path]:
+    """The files named on the closing `wrote ...` line."""
+    (line,) = [ln for ln in stdout.splitlines() if ln.startswith("wrote ")]
+    return [Path(p) for p in line.removeprefix("wrote ").split(", ")]
+
+
+def one_line_error(code: int, err: str, *needles: str) -> None:
+    assert code == 2, err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in err, err
+    for n in needles:
+        assert n in lines[0], (n, lines[0])
+
+
+def test_closing_line_lists_exactly_the_files_that_exist(image: Path, scenario: Path,
+                                                          tmp_path: Path, capsys) -> None:
+    out = tmp_path / "ok"
+    code, stdout, err = run(["run", "--image", str(image), "--scenario", str(scenario),
+                             "--out", str(out)], capsys)
+    assert code == 0, err
+    listed = wrote(stdout)
+    present = [out / n for n in RUN_FILES if (out / n).is_file()]
+    assert listed == present
+    assert out / "telemetry.rrd" in listed and out / "summary.json" in listed
+    assert f"finhil view {out}" in stdout
+    # the units of every figure are printed (no bare "SI")
+    assert "psidot (rad/s): integral error" in stdout and " rad (first 100 s" in stdout
+    assert "zdot (m/s): integral error" in stdout and " m (first 100 s" in stdout
+    assert "z is down; the run starts at 600 m" in stdout and " SI" not in stdout
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["start_depth_m"] == 600.0 and "telemetry_error" not in summary
+
+
+def test_rerun_off_runs_without_a_recording(image: Path, scenario: Path, tmp_path: Path,
+                                            capsys) -> None:
+    out = tmp_path / "off"
+    code, stdout, err = run(["run", "--image", str(image), "--scenario", str(scenario),
+                             "--out", str(out), "--rerun", "off"], capsys)
+    assert code == 0, err
+    assert not (out / "telemetry.rrd").exists()
+    assert "telemetry.rrd" not in stdout and "finhil view" not in stdout
+    assert wrote(stdout) == [out / "summary.json", out / "can.log", out / "mavlink.tlog"]
+
+
+def test_a_rerun_that_cannot_build_the_layout_stops_the_run(
+        image: Path, scenario: Path, tmp_path: Path, capsys,
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """The fresh-install failure: exit 2 before the run, one line naming rerun-sdk and the tested
+    range, and no output folder (nor its parents) left behind."""
+    def broken(*_a, **_k):
+        raise TypeError("TimePanel.__init__() got an unexpected keyword argument 'play_state'")
+
+    monkeypatch.setattr(telemetry_blueprint, "blueprint", broken)
+    out = tmp_path / "new" / "run"
+    code, stdout, err = run(["run", "--image", str(image), "--scenario", str(scenario),
+                             "--out", str(out)], capsys)
+    one_line_error(code, err, "finhil run: error:", "rerun-sdk", "play_state", "--rerun off")
+    assert stdout == "" and not (tmp_path / "new").exists()
+    # the same request with --rerun off runs
+    code, _stdout, err = run(["run", "--image", str(image), "--scenario", str(scenario),
+                              "--out", str(out), "--rerun", "off"], capsys)
+    assert code == 0, err
+
+
+def test_a_recording_path_that_cannot_be_written(image: Path, scenario: Path, tmp_path: Path,
+                                                 capsys) -> None:
+    out = tmp_path / "blocked"
+    (out / "telemetry.rrd").mkdir(parents=True)  # a folder where the file should go
+    code, stdout, err = run(["run", "--image", str(image), "--scenario", str(scenario),
+                             "--out", str(out)], capsys)
+    one_line_error(code, err, "cannot write", "telemetry.rrd")
+    assert stdout == "" and sorted(p.name for p in out.iterdir()) == ["telemetry.rrd"]
+    code, _o, err = run(["sim", "--image", str(image), "--out", str(out)], capsys)
+    one_line_error(code, err, "finhil sim: error:", "cannot write", "telemetry.rrd")
+
+
+def test_a_failed_run_leaves_no_empty_folder(tmp_path: Path, capsys) -> None:
+    """A bad image: exit 2, and the folder the run would have made is not there."""
+    bad = tmp_path / "bad.json"
+    bad.write_text("{}")
+    out = tmp_path / "a" / "b"
+    code, _o, err = run(["run", "--image", str(bad), "--out", str(out)], capsys)
+    assert code == 2 and "Traceback" not in err
+    assert not (tmp_path / "a").exists()
+    kept = tmp_path / "kept"
+    kept.mkdir()
+    code, _o, err = run(["run", "--image", str(bad), "--out", str(kept)], capsys)
+    assert code == 2 and kept.is_dir()  # a folder that existed is never removed
+
+
+def test_the_worker_says_why_it_cannot_start(tmp_path: Path) -> None:
+    """After the preflight, the tap's worker opens the file itself and answers ready or the
+    reason: a path under a file is refused at the tap's start, not discovered at the end."""
+    (tmp_path / "file").write_text("x")
+    with pytest.raises(TelemetryError, match="cannot be written"):
+        TelemetryTap(tmp_path / "file" / "telemetry.rrd", period_s=0.1)
+    with pytest.raises(TelemetryError, match="cannot be written"):
+        TelemetryTap(tmp_path / "file" / "telemetry.rrd", period_s=0.1, process=False)
+    with pytest.raises(TelemetryError, match="cannot write"):
+        check_recording(tmp_path / "file" / "telemetry.rrd")
+    check_recording(tmp_path / "telemetry.rrd")  # writable: passes and leaves nothing behind
+    assert not (tmp_path / "telemetry.rrd").exists()
