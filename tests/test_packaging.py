@@ -102,10 +102,27 @@ def test_readme_stands_alone() -> None:
     for target in re.findall(r"\]\(([^)]+)\)", text):
         assert "://" not in target, target
         assert (REPO / target.split("#")[0]).exists(), f"README links a missing file: {target}"
-    assert "Dreher" in text and "Massachusetts Institute of Technology" in text
+    prose = " ".join(text.split())
+    assert "L. J. Dreher" in prose and "Massachusetts Institute of Technology" in prose
 
 
 # ------------------------------------------------------------------------------------ wheel
+def test_every_package_folder_is_in_the_wheel_list() -> None:
+    """The wheel lists its packages by hand (a namespace mapped from folders): a new folder with
+    an __init__.py, or a data folder, must be listed, or the wheel silently lacks it."""
+    import tomllib
+
+    cfg = tomllib.loads((REPO / "pyproject.toml").read_text())["tool"]["setuptools"]
+    mapped = {Path(v) for v in cfg["package-dir"].values()}
+    assert set(cfg["packages"]) == set(cfg["package-dir"])
+    folders = {p.parent.relative_to(REPO) for root in ("plant", "bus", "firmware_sim", "tools")
+               for p in (REPO / root).rglob("__init__.py")}
+    assert folders <= mapped, f"package folders missing from pyproject.toml: {folders - mapped}"
+    data = {p.parent.relative_to(REPO) for p in REPO.glob("**/*.toml")
+            if p.parts[len(REPO.parts)] in ("plant", "tools", "scenarios")}
+    assert data <= mapped, f"data folders missing from pyproject.toml: {data - mapped}"
+
+
 def _tracked_copy(dest: Path) -> Path:
     """The repository's tracked files (what a clone has), copied to `dest`."""
     ls = subprocess.run(["git", "ls-files", "-z"], cwd=REPO, capture_output=True, timeout=60)

@@ -1,0 +1,110 @@
+"""Golden outputs for refactors that must keep behaviour: every shipped scenario's summary.json
+and can.log from `finhil run` in the default mode, taken before and compared after.
+
+    python scripts/golden.py take DIR            # runs every scenario in scenarios/ into DIR/NAME
+    python scripts/golden.py compare BEFORE AFTER
+
+`compare` ignores only what a run measures on the wall clock: the summary's wall_s and
+realtime_factor, and FW_STATUS.StepTimeUs (with the frame's CRC, which covers it) in can.log.
+Everything else — every other frame byte for byte, with its timestamp, and every other summary
+value exactly — must be identical. Exit status 0 when identical, 1 with the differences.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+WALL_CLOCK_KEYS = {"wall_s", "realtime_factor"}
+FW_STATUS_ID = 0x282  # bus/finhil.dbc: BO_ 642 FW_STATUS (CRC byte 0, StepTimeUs bytes 6-7)
+
+
+def scenarios() -> list[str]:
+    return sorted(p.stem for p in (REPO / "scenarios").glob("*.toml"))
+
+
+def take(dest: Path) -> int:
+    finhil = Path(sys.executable).with_name("finhil")
+    for i, name in enumerate(scenarios(), 1):
+        print(f"[{i}/{len(scenarios())}] finhil run --scenario {name}", flush=True)
+        r = subprocess.run([str(finhil), "run", "--scenario", name, "--out", str(dest / name)],
+                           capture_output=True, text=True)
+        if r.returncode != 0:
+            sys.stderr.write(r.stderr)
+            return r.returncode
+    print(f"golden outputs in {dest}")
+    return 0
+
+
+def _strip(obj):
+    if isinstance(obj, dict):
+        return {k: _strip(v) for k, v in obj.items() if k not in WALL_CLOCK_KEYS}
+    if isinstance(obj, list):
+        return [_strip(v) for v in obj]
+    return obj
+
+
+def _diff(a, b, path: str = "") -> list[str]:
+    if isinstance(a, dict) and isinstance(b, dict):
+        out = []
+        for k in sorted(set(a) | set(b)):
+            if k not in a or k not in b:
+                out.append(f"{path}/{k}: only in {'after' if k in b else 'before'}")
+            else:
+                out += _diff(a[k], b[k], f"{path}/{k}")
+        return out
+    if isinstance(a, list) and isinstance(b, list) and len(a) == len(b):
+        return [d for i, (x, y) in enumerate(zip(a, b, strict=True)) for d in _diff(x, y,
+                                                                                   f"{path}[{i}]")]
+    return [] if a == b else [f"{path}: {a!r} != {b!r}"]
+
+
+def _frames(log: Path) -> list[str]:
+    """can.log lines with FW_STATUS's measured step time and CRC blanked."""
+    lines = []
+    for line in log.read_text().splitlines():
+        stamp, channel, frame, *rest = line.split()
+        can_id, data = frame.split("#")
+        if int(can_id, 16) == FW_STATUS_ID:
+            data = "--" + data[2:12] + "----"
+        lines.append(" ".join([stamp, channel, f"{can_id}#{data}", *rest]))
+    return lines
+
+
+def compare(before: Path, after: Path) -> int:
+    problems = []
+    for name in scenarios():
+        a, b = before / name, after / name
+        sa = _strip(json.loads((a / "summary.json").read_text()))
+        sb = _strip(json.loads((b / "summary.json").read_text()))
+        problems += [f"{name} summary.json{d}" for d in _diff(sa, sb)]
+        fa, fb = _frames(a / "can.log"), _frames(b / "can.log")
+        if fa != fb:
+            first = next((i for i, (x, y) in enumerate(zip(fa, fb, strict=False)) if x != y),
+                         min(len(fa), len(fb)))
+            problems.append(f"{name} can.log: {len(fa)} vs {len(fb)} frames, first difference "
+                            f"at line {first + 1}: {fa[first:first + 1]} vs {fb[first:first + 1]}")
+        else:
+            print(f"{name}: summary.json and can.log ({len(fa)} frames) identical")
+    for p in problems[:50]:
+        print(p)
+    return 1 if problems else 0
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    sub.add_parser("take").add_argument("dest", type=Path)
+    c = sub.add_parser("compare")
+    c.add_argument("before", type=Path)
+    c.add_argument("after", type=Path)
+    args = ap.parse_args()
+    return take(args.dest) if args.cmd == "take" else compare(args.before, args.after)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
