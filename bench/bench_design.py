@@ -19,9 +19,9 @@ from pathlib import Path
 
 
 def in_process(out: Path) -> float:
-    from finhil.tools import design as design_mod
-    from finhil.tools.design import DesignRequest
-    from finhil.tools.design_report import write_design
+    from finhil.tools.design import point as design_mod
+    from finhil.tools.design.point import DesignRequest
+    from finhil.tools.design.report import write_design
 
     design_mod._LINEARIZATIONS.clear()  # no cache carried between repetitions
     t0 = time.perf_counter()

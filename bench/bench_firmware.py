@@ -82,8 +82,8 @@ def get_image(path: str | None, work: Path) -> Image:
     if path:
         return load(path)
     from finhil.plant.vehicle import load as load_vehicle
-    from finhil.tools.design import DesignRequest, run_design
-    from finhil.tools.firmware_toolchain import build
+    from finhil.tools.design.point import DesignRequest, run_design
+    from finhil.tools.firmware.toolchain import build
 
     design = run_design(load_vehicle(None), DesignRequest())
     dpath = work / "design.json"
@@ -117,7 +117,7 @@ def python_step(img: Image, steps: int, repeat: int) -> tuple[float, float]:
 
 def build_harness(img: Image, work: Path, opt: str) -> Path:
     """Generated code + harness, compiled with the project's CFLAGS at `opt`."""
-    from finhil.tools import codegen
+    from finhil.tools.firmware import codegen
 
     codegen.write(img, work)
     (work / "main.c").write_text(HARNESS.replace("EMAX0", str(img.emax[0]))
@@ -154,7 +154,7 @@ def callgrind_ir(exe: Path, n: int, work: Path) -> int:
 
 def sizes(cc: list[str], src: Path, opt: str, work: Path, tag: str) -> tuple[int, int, int]:
     """text, data, bss of the generated object."""
-    from finhil.tools import codegen
+    from finhil.tools.firmware import codegen
 
     obj = work / f"fw-{tag}{opt}.o"
     flags = [f for f in codegen.CFLAGS if f != "-O2"]
@@ -175,7 +175,7 @@ def main() -> None:
     args = ap.parse_args()
     if args.repeat < 5 or args.steps < 20_000:
         sys.exit("use --repeat ≥ 5 and --steps ≥ 20000 (the issue's measurement)")
-    from finhil.tools import codegen
+    from finhil.tools.firmware import codegen
 
     rows: list[tuple[str, str, str]] = []
     with tempfile.TemporaryDirectory(prefix="bench-fw-") as tmp:

@@ -23,15 +23,15 @@ import numpy as np
 
 
 def prepared_image(tmp: Path) -> Path:
-    from finhil.tools.run import prepare
+    from finhil.tools.session.run import prepare
 
     return prepare(tmp, "psi-zdot", None, None, None)
 
 
 def lockstep(img: Path, tmp: Path, k: int) -> float:
     from finhil.plant.vehicle import load as load_vehicle
-    from finhil.tools.run import simulate
-    from finhil.tools.scenario import load
+    from finhil.tools.session.run import simulate
+    from finhil.tools.session.scenario import load
 
     out = tmp / f"run{k}"
     out.mkdir()
@@ -50,7 +50,7 @@ def bare(img: Path) -> float:
     from finhil.plant.sensors import truth
     from finhil.plant.servo import FinServo
     from finhil.plant.vehicle import load as load_vehicle
-    from finhil.tools.scenario import load
+    from finhil.tools.session.scenario import load
 
     v = load_vehicle(None)
     im = load_image(img)
@@ -88,8 +88,8 @@ def realtime(img: Path, minutes: float) -> dict:
     from finhil.plant.dynamics import Plant
     from finhil.plant.node import PlantNode
     from finhil.plant.vehicle import load as load_vehicle
-    from finhil.tools.run import command_counts
-    from finhil.tools.scenario import load
+    from finhil.tools.session.run import command_counts
+    from finhil.tools.session.scenario import load
 
     v = load_vehicle(None)
     im = load_image(img)

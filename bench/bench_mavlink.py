@@ -61,8 +61,8 @@ def run(img_path: Path, samples: int, seed: int) -> dict:
     from finhil.firmware_sim.node import FirmwareNode
     from finhil.plant.node import PlantNode
     from finhil.plant.vehicle import load as load_vehicle
-    from finhil.tools.console import SETPOINT_MASK
-    from finhil.tools.run import free_udp_port, start_trim
+    from finhil.tools.console.station import SETPOINT_MASK
+    from finhil.tools.session.run import free_udp_port, start_trim
 
     img = load_image(img_path)
     vehicle = load_vehicle(None)
@@ -174,7 +174,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.image:
             img = Path(args.image)
         else:
-            from finhil.tools.run import prepare
+            from finhil.tools.session.run import prepare
 
             img = prepare(Path(tmp), "psi-zdot", None, None, None)
         r = run(img, args.samples, args.seed)

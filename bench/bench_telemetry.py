@@ -29,9 +29,9 @@ os.environ.setdefault("RERUN_ANALYTICS", "0")
 def run_once(img: Path, out: Path, k: int, tap_mode: str | None) -> tuple[float, float, dict]:
     """(loop wall s, simulate() wall s, tap stats) of one appendix-c lockstep run."""
     from finhil.plant.vehicle import load as load_vehicle
-    from finhil.tools.run import simulate
-    from finhil.tools.scenario import load
-    from finhil.tools.telemetry import TelemetryTap
+    from finhil.tools.session.run import simulate
+    from finhil.tools.session.scenario import load
+    from finhil.tools.telemetry.tap import TelemetryTap
 
     out.mkdir(parents=True)
     scen = load("appendix-c")
@@ -53,7 +53,7 @@ def main() -> None:
     ap.add_argument("--in-process", action="store_true",
                     help="also measure the tap decoding in the run's own process")
     args = ap.parse_args()
-    from finhil.tools.run import prepare
+    from finhil.tools.session.run import prepare
 
     modes: list[str | None] = [None, "process"] + (["in-process"] if args.in_process else [])
     with tempfile.TemporaryDirectory() as d:

@@ -142,8 +142,8 @@ def main(argv: list[str] | None = None) -> int:
                                    controller=img.raw["controller"] if img else "psi-zdot")
     play = None
     if args.scenario and img is not None:
-        from finhil.tools.run import command_counts
-        from finhil.tools.scenario import load as load_scenario
+        from finhil.tools.session.run import command_counts
+        from finhil.tools.session.scenario import load as load_scenario
 
         scen = load_scenario(args.scenario)
         play = command_counts(img, scen.for_controller(args.controller or scen.controller))

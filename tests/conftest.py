@@ -101,7 +101,7 @@ def thesis_vehicle() -> Vehicle:
 @pytest.fixture(scope="session")
 def lin(thesis_vehicle: Vehicle) -> Linearization:
     """The linearization at the vehicle's design point (30 kn, +2° rudder)."""
-    from finhil.tools import design as ds
+    from finhil.tools.design import point as ds
 
     return ds.design_point(thesis_vehicle, None, None)
 
@@ -110,8 +110,8 @@ def lin(thesis_vehicle: Vehicle) -> Linearization:
 def designs(thesis_vehicle: Vehicle, lin: Linearization) -> dict:
     """One default design (ω0 = 0.09 rad/s, q = 10, automatic scaling) per controller, shared
     by the design tests (read only)."""
-    from finhil.tools import design as ds
-    from finhil.tools.lqg_ltr import CONTROLLERS
+    from finhil.tools.design import point as ds
+    from finhil.tools.design.lqg_ltr import CONTROLLERS
 
     return {c: ds.run_design(thesis_vehicle, ds.DesignRequest(controller=c), lin=lin)
             for c in CONTROLLERS}

@@ -41,7 +41,7 @@ def shared_image(factory: pytest.TempPathFactory) -> Path:
     root = factory.getbasetemp() / "hil-shared"
     done = root / "done"
     if not done.exists():
-        from finhil.tools.run import prepare
+        from finhil.tools.session.run import prepare
 
         root.mkdir(exist_ok=True)
         prepare(root, "psi-zdot", None, None, None)
@@ -65,7 +65,8 @@ def channel(prefix: str) -> str:
 
 
 def design_trim(vehicle: Vehicle, img: Image) -> trim_mod.Trim:
-    """The plant's trim at the image's design point (as `finhil.tools.run.simulate` computes it)."""
+    """The plant's trim at the image's design point (as
+    `tools.session.run.simulate` computes it)."""
     dp = img.raw["design_point"]
     return trim_mod.at(Plant(vehicle), dp["speed_mps"], dp["trim_fins_rad"]["rudder_rad"])
 

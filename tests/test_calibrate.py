@@ -9,8 +9,14 @@ import numpy as np
 import pytest
 
 from finhil.plant.vehicle import VEHICLE_DIR, load
-from finhil.tools.calibrate import SPEC_DIR, Calibration, _get_path, load_spec, write_vehicle
 from finhil.tools.cli import main
+from finhil.tools.design.calibrate import (
+    SPEC_DIR,
+    Calibration,
+    _get_path,
+    load_spec,
+    write_vehicle,
+)
 from finhil.tools.errors import UsageError
 
 

@@ -22,8 +22,8 @@ from test_firmware_step import tie_cases
 
 from finhil.firmware_sim.compensator import Compensator
 from finhil.firmware_sim.image import Image, ImageError, from_dict
-from finhil.tools import codegen
 from finhil.tools.cli import main
+from finhil.tools.firmware import codegen
 
 GCC = shutil.which("gcc")
 

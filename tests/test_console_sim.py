@@ -39,8 +39,8 @@ from finhil.firmware_sim.app import FirmwareApp, Params, State
 from finhil.firmware_sim.image import Image
 from finhil.firmware_sim.image import load as load_image
 from finhil.firmware_sim.mavlink_link import MavlinkVehicle, load_key
-from finhil.tools.run import free_udp_port
-from finhil.tools.scenario import load as load_scenario
+from finhil.tools.session.run import free_udp_port
+from finhil.tools.session.scenario import load as load_scenario
 
 FINHIL = [sys.executable, "-m", "finhil.tools.cli"]
 SHORT = """name = "console-short"
@@ -196,7 +196,7 @@ def test_run_commands_go_through_mavlink(img_path: Path, tmp_path: Path) -> None
     for m in mavlogdump(tlog, "NAMED_VALUE_FLOAT"):
         if m["meta"]["srcSystem"] == 1:
             named[(m["data"]["time_boot_ms"], m["data"]["name"])] = m["data"]["value"]
-    from finhil.tools.run import LOCKSTEP_TELEMETRY_EVERY
+    from finhil.tools.session.run import LOCKSTEP_TELEMETRY_EVERY
 
     every = LOCKSTEP_TELEMETRY_EVERY
 
@@ -216,7 +216,7 @@ def test_run_commands_go_through_mavlink(img_path: Path, tmp_path: Path) -> None
 # ----------------------------------------------------------------------- interactive
 def test_interactive_console_exists() -> None:
     """The interactive mode's entry point is there (the tmux test drives it)."""
-    from finhil.tools.console import interactive
+    from finhil.tools.console.station import interactive
 
     assert callable(interactive)
     assert "arm" in (interactive.__doc__ or "")

@@ -19,9 +19,9 @@ import pytest
 from scipy.optimize import linear_sum_assignment
 
 from finhil.plant.vehicle import Vehicle
-from finhil.tools import design as ds
-from finhil.tools import design_analysis as da
-from finhil.tools import lqg_ltr as lt
+from finhil.tools.design import analysis as da
+from finhil.tools.design import lqg_ltr as lt
+from finhil.tools.design import point as ds
 
 W = ds.FREQ
 CONTROLLERS = tuple(lt.CONTROLLERS)

@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 
 from finhil.plant.vehicle import load
-from finhil.tools import design_report
 from finhil.tools.cli import main
-from finhil.tools.design import DesignRequest, run_design
-from finhil.tools.design_analysis import analyse
+from finhil.tools.design import report as design_report
+from finhil.tools.design.analysis import analyse
+from finhil.tools.design.point import DesignRequest, run_design
 
 SUMMARY_KEYS = {"controller", "mu", "q", "Sy", "crossover_rad_s", "min_sigma_I_plus_GKF",
                 "min_sigma_I_plus_GKF_inv", "closed_loop_stable", "max_closed_loop_pole_real",

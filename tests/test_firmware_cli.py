@@ -17,7 +17,7 @@ from test_firmware_image import edited, resealed
 
 from finhil.firmware_sim.compensator import Compensator
 from finhil.firmware_sim.image import Image, load
-from finhil.tools import codegen
+from finhil.tools.firmware import codegen
 
 
 def assert_one_line_error(code: int, out: str, err: str, *needles: str) -> None:

@@ -38,7 +38,7 @@ def shared_build(factory: pytest.TempPathFactory) -> Path:
     if done.exists():
         return root
     from finhil.plant.vehicle import load as load_vehicle
-    from finhil.tools.design import DesignRequest, run_design
+    from finhil.tools.design.point import DesignRequest, run_design
 
     root.mkdir(exist_ok=True)
     design = run_design(load_vehicle(None), DesignRequest())

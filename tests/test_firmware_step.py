@@ -675,7 +675,7 @@ def test_open_loop_fidelity_within_2_lsb(img: Image, report: dict) -> None:
     """Fixed point against the float64 reference on the same quantized inputs: ≤ 2 output LSB
     max (issue target) in the build's own measurement and in a fresh one with another seed;
     the same measurement on an image with 16-bit A coefficients exceeds it (it can fail)."""
-    from finhil.tools.firmware_fidelity import open_loop
+    from finhil.tools.firmware.fidelity import open_loop
 
     for fam, v in report["fidelity"]["open_loop"].items():
         assert v["max_lsb"] <= 2.0, fam
@@ -691,7 +691,7 @@ def test_open_loop_fidelity_within_2_lsb(img: Image, report: dict) -> None:
 def test_closed_loop_fidelity_within_half_a_percent(img: Image, art: dict, report: dict) -> None:
     """In the linear closed loop the outputs of the fixed-point and float loops differ by no
     more than 0.5 % of the command (issue target), in the build's report and recomputed."""
-    from finhil.tools.firmware_fidelity import closed_loop
+    from finhil.tools.firmware.fidelity import closed_loop
 
     for res in (report["fidelity"]["closed_loop"], closed_loop(img, art)):
         for name in art["outputs"]:
@@ -713,7 +713,7 @@ def test_quantized_closed_loop_poles_match_float(img: Image, art: dict, report: 
     |1 − z| ≈ 5e-3 for the slowest, so this is stricter than |Δz|/|z|)."""
     from scipy.optimize import linear_sum_assignment
 
-    from finhil.tools.firmware_build import closed_loop_matrix, plant_discrete
+    from finhil.tools.firmware.build import closed_loop_matrix, plant_discrete
 
     ref = img.raw["float_reference"]
     plant = plant_discrete(art, 1.0 / img.rate_hz)

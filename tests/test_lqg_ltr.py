@@ -26,8 +26,8 @@ from scipy import linalg
 
 from finhil.plant.linearize import Linearization
 from finhil.plant.vehicle import Vehicle
-from finhil.tools import design as ds
-from finhil.tools import lqg_ltr as lt
+from finhil.tools.design import lqg_ltr as lt
+from finhil.tools.design import point as ds
 
 W = ds.FREQ  # the design grid, 1e-4 … 1e2 rad/s, 100 points per decade
 CONTROLLERS = tuple(lt.CONTROLLERS)  # ("psi-zdot", "r-theta")

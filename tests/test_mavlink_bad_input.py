@@ -33,7 +33,7 @@ from finhil.firmware_sim.app import State
 from finhil.firmware_sim.image import Image
 from finhil.firmware_sim.image import load as load_image
 from finhil.plant.vehicle import load as load_vehicle
-from finhil.tools.scenario import load as load_scenario
+from finhil.tools.session.scenario import load as load_scenario
 
 AD = mav.MAV_CMD_COMPONENT_ARM_DISARM
 
@@ -283,7 +283,7 @@ points = [[0.0, 0.0, 0.0], [5.0, 0.0, 0.0], [6.0, -1.0, 0.2], [240.0, -1.0, 0.2]
 def test_manual_control_flood_during_a_lockstep_run(img_path: Path, tmp_path: Path,
                                                     monkeypatch: pytest.MonkeyPatch) -> None:
     """MANUAL_CONTROL at 1 kHz (every tenth from a foreign system) to the vehicle's socket for
-    the whole of a lockstep `finhil.tools.run.simulate` run (240 s simulated, a few seconds of wall
+    the whole of a lockstep `tools.session.run.simulate` run (240 s simulated, a few seconds of wall
     time): every period answered, no deadline miss, the run ends ACTIVE, and the link counted
     what it read. (A lockstep run gives its firmware no wall-clock step budget, so its
     deadline_misses is 0 by construction; what the flood could break here is the run itself:
@@ -329,7 +329,7 @@ def test_manual_control_flood_during_a_lockstep_run(img_path: Path, tmp_path: Pa
     scen = load_scenario(str(scen_path))
     th = threading.Thread(target=flood, daemon=True)
     th.start()
-    from finhil.tools.run import simulate
+    from finhil.tools.session.run import simulate
 
     try:
         summary, _plant = simulate(vehicle=load_vehicle(None), img_path=img_path, scen=scen,

@@ -155,7 +155,8 @@ def test_wheel_holds_one_namespace_and_the_data(wheel: Path) -> None:
     assert tops == {"finhil", next(t for t in tops if t.endswith(".dist-info"))}, tops
     for data in ("finhil/bus/finhil.dbc", "finhil/plant/vehicles/thesis-30kt.toml",
                  "finhil/plant/vehicles/npsauv2.toml", "finhil/scenarios/appendix-c.toml",
-                 "finhil/scenarios/nominal-small.toml", "finhil/tools/calibration/thesis-30kt.toml",
+                 "finhil/scenarios/nominal-small.toml",
+                 "finhil/tools/design/calibration/thesis-30kt.toml",
                  "finhil/tools/commands/run.py", "finhil/tools/commands/view.py"):
         assert data in names, data
     shipped = {p.name for p in (REPO / "scenarios").glob("*.toml")}

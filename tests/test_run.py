@@ -31,8 +31,8 @@ from finhil.firmware_sim.app import FirmwareApp
 from finhil.firmware_sim.image import load as load_image
 from finhil.plant.node import Record
 from finhil.tools.cli import main
-from finhil.tools.run_summary import summarize
-from finhil.tools.scenario import load as load_scenario
+from finhil.tools.session.scenario import load as load_scenario
+from finhil.tools.session.summary import summarize
 
 # the short scenario: a bearing-rate step at 5-7 s, a depth-rate step at 10-12 s, then 68 s to
 # settle (the summary's "after settling" starts 60 s after the last change)

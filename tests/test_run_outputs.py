@@ -16,9 +16,9 @@ import pytest
 from cli_support import run
 from hil_fixtures import shared_image
 
-from finhil.tools import telemetry_blueprint
 from finhil.tools.commands.run import RUN_FILES
-from finhil.tools.telemetry import TelemetryError, TelemetryTap, check_recording
+from finhil.tools.telemetry import blueprint as telemetry_blueprint
+from finhil.tools.telemetry.tap import TelemetryError, TelemetryTap, check_recording
 
 SHORT = """name = "short-out"
 controller = "psi-zdot"

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from finhil.tools.scenario import SCENARIO_DIR, Scenario, ScenarioError, load
+from finhil.tools.session.scenario import SCENARIO_DIR, Scenario, ScenarioError, load
 
 FT = 0.3048  # m per international foot
 

@@ -25,8 +25,8 @@ os.environ.setdefault("RERUN_ANALYTICS", "0")
 
 from finhil.bus.codec import REASONS, Encoder
 from finhil.bus.load import frame_bits
-from finhil.tools import telemetry_blueprint as lay
-from finhil.tools.telemetry import (
+from finhil.tools.telemetry import blueprint as lay
+from finhil.tools.telemetry.tap import (
     TelemetryModel,
     TelemetryTap,
     parse_rerun,
@@ -212,7 +212,7 @@ def test_tap_never_raises_on_garbage(tmp_path: Path) -> None:
 @pytest.fixture(scope="module")
 def image(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """The psi-zdot image of the default vehicle (the path `finhil run` takes, ~15 s)."""
-    from finhil.tools.run import prepare
+    from finhil.tools.session.run import prepare
 
     return prepare(tmp_path_factory.mktemp("telemetry-image"), "psi-zdot", None, None, None)
 
@@ -222,8 +222,8 @@ def hil_run(image: Path, tmp_path_factory: pytest.TempPathFactory):
     """A 200 s scenario with ramps in lockstep with the tap (worker process, sink save) beside
     the candump log: (run folder, summary, plant node, tap, scenario)."""
     from finhil.plant.vehicle import load as load_vehicle
-    from finhil.tools.run import simulate
-    from finhil.tools.scenario import load
+    from finhil.tools.session.run import simulate
+    from finhil.tools.session.scenario import load
 
     out = tmp_path_factory.mktemp("telemetry-run")
     (out / "ramps.toml").write_text(RAMPS)
@@ -334,7 +334,7 @@ def test_the_operator_link_is_recorded(hil_run, recording) -> None:
     """The link's own rows and events: one packet-count row per vehicle second (SYS_STATUS)
     with no rejections, the ground station's setpoints at the steps that took them, equal to
     the scenario (as the tlog has them), and the operator's arm command with its answer."""
-    from finhil.tools.telemetry_link import STAMP, split_records
+    from finhil.tools.telemetry.link import STAMP, split_records
 
     out, _, plant, tap, scen = hil_run
     n = len(plant.rec.t)
@@ -381,7 +381,7 @@ def _verify(path: Path) -> None:
 
 
 def test_connect_without_viewer_warns_once_and_records(tmp_path: Path) -> None:
-    from finhil.tools.telemetry import free_port
+    from finhil.tools.telemetry.tap import free_port
 
     warnings: list[str] = []
     url = f"rerun+http://127.0.0.1:{free_port()}/proxy"  # nobody listens there
@@ -446,7 +446,7 @@ def test_blueprint_names_every_plotted_entity() -> None:
     """Every plotted entity of the writer has a view in the blueprint (by origin)."""
     import rerun.blueprint as rrb
 
-    from finhil.tools.telemetry import RerunWriter
+    from finhil.tools.telemetry.tap import RerunWriter
 
     def views(node) -> list:
         if isinstance(node, rrb.View):

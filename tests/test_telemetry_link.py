@@ -20,8 +20,14 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 from test_telemetry import period_traffic, read_recording
 
 from finhil.bus.codec import Encoder
-from finhil.tools.telemetry import LINK_WAIT_S, TelemetryModel, TelemetryTap
-from finhil.tools.telemetry_link import GCS_SILENT_S, STAMP, LinkModel, TlogFollower, split_records
+from finhil.tools.telemetry.link import (
+    GCS_SILENT_S,
+    STAMP,
+    LinkModel,
+    TlogFollower,
+    split_records,
+)
+from finhil.tools.telemetry.tap import LINK_WAIT_S, TelemetryModel, TelemetryTap
 
 DEG = 180.0 / math.pi
 SETPOINT_MASK = 0x007 | 0x008 | 0x010 | 0x1C0 | 0x400  # only vz and yaw_rate

@@ -1,6 +1,7 @@
 """The shipped thesis-30kt vehicle reproduces the thesis's published linear model (issue 3).
 
-Targets and tolerances come from the calibration spec (tools/calibration/thesis-30kt.toml, the
+Targets and tolerances come from the calibration spec (tools/design/calibration/thesis-30kt.toml,
+the
 thesis's numbers as printed); the model side is computed here straight from the plant API, so a
 regression anywhere in the equations of motion, trim or linearization shows up as a failure.
 """
@@ -16,8 +17,8 @@ from finhil.plant import trim
 from finhil.plant.dynamics import Plant
 from finhil.plant.linearize import linearize
 from finhil.plant.vehicle import KNOT, load, mass_matrix
-from finhil.tools.calibrate import FT, load_spec, matched_eigenvalues
 from finhil.tools.cli import main
+from finhil.tools.design.calibrate import FT, load_spec, matched_eigenvalues
 
 
 @pytest.fixture(scope="module")

@@ -45,10 +45,10 @@ def _user_errors() -> tuple[type[Exception], ...]:
 
     errors: list[type[Exception]] = [UsageError, VehicleError, TrimError, ImageError, BusError,
                                      CodecError]
-    if "finhil.tools.lqg_ltr" in sys.modules:
-        errors.append(sys.modules["finhil.tools.lqg_ltr"].DesignError)
-    if "finhil.tools.scenario" in sys.modules:
-        errors.append(sys.modules["finhil.tools.scenario"].ScenarioError)
+    if "finhil.tools.design.lqg_ltr" in sys.modules:
+        errors.append(sys.modules["finhil.tools.design.lqg_ltr"].DesignError)
+    if "finhil.tools.session.scenario" in sys.modules:
+        errors.append(sys.modules["finhil.tools.session.scenario"].ScenarioError)
     return tuple(errors)
 
 

@@ -22,7 +22,7 @@ points = [[0, -1.0, 0.0], [3, -1.0, 0.0], [5, -1.5, 0.2], [12, -1.5, 0.2]]
 
 @pytest.fixture(scope="module")
 def image(tmp_path_factory) -> Path:
-    from finhil.tools.run import prepare
+    from finhil.tools.session.run import prepare
 
     d = tmp_path_factory.mktemp("img")
     return prepare(d, "psi-zdot", None, None, None)

@@ -8,7 +8,7 @@ import sys
 import numpy as np
 
 from finhil.plant import trim as trim_mod
-from finhil.tools.calibrate import (
+from finhil.tools.design.calibrate import (
     DOCS,
     Calibration,
     Spec,

@@ -7,9 +7,9 @@ import json
 import sys
 from pathlib import Path
 
-from finhil.tools.compare import SWEEP_DEG_S, markdown, plot, run_all
 from finhil.tools.errors import UsageError
 from finhil.tools.output import ensure_dir
+from finhil.tools.session.compare import SWEEP_DEG_S, markdown, plot, run_all
 
 
 def cmd_compare(args: argparse.Namespace) -> int:

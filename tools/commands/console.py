@@ -6,12 +6,17 @@ import argparse
 import sys
 import time
 
-from finhil.tools.console import GroundStation, ScenarioPlayer, interactive, signing_key
+from finhil.tools.console.station import (
+    GroundStation,
+    ScenarioPlayer,
+    interactive,
+    signing_key,
+)
 from finhil.tools.errors import UsageError
 
 
 def cmd_console(args: argparse.Namespace) -> int:
-    from finhil.tools.scenario import ScenarioError, load
+    from finhil.tools.session.scenario import ScenarioError, load
 
     g = GroundStation(args.mavlink, signing_key(args.key))
     try:

@@ -7,9 +7,9 @@ import math
 import sys
 from pathlib import Path
 
-from finhil.tools.design import THESIS_Q, DesignRequest
-from finhil.tools.design_report import write_design
-from finhil.tools.lqg_ltr import CONTROLLERS
+from finhil.tools.design.lqg_ltr import CONTROLLERS
+from finhil.tools.design.point import THESIS_Q, DesignRequest
+from finhil.tools.design.report import write_design
 from finhil.tools.output import emit_json
 
 

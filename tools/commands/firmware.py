@@ -12,9 +12,9 @@ from pathlib import Path
 
 from finhil.firmware_sim.compensator import Compensator
 from finhil.firmware_sim.image import FIN_ORDER, Image, ImageError, load
-from finhil.tools import codegen
 from finhil.tools.errors import UsageError
-from finhil.tools.firmware_toolchain import build
+from finhil.tools.firmware import codegen
+from finhil.tools.firmware.toolchain import build
 
 
 def _report_text(report: dict, fidelity: dict) -> str:

@@ -14,10 +14,20 @@ from finhil.plant.vehicle import KNOT
 from finhil.plant.vehicle import load as load_vehicle
 from finhil.tools.errors import UsageError
 from finhil.tools.output import emit_json, files_written, output_folder
-from finhil.tools.run import _RUNS, START_DEPTH_M, float_comparison, prepare, simulate
-from finhil.tools.scenario import DEFAULT_SCENARIO, OUTPUT_UNITS, ScenarioError, integral_unit
-from finhil.tools.scenario import load as load_scenario
-from finhil.tools.telemetry import DEFAULT_FILE, add_rerun_argument, check_recording, open_tap
+from finhil.tools.session.run import _RUNS, START_DEPTH_M, float_comparison, prepare, simulate
+from finhil.tools.session.scenario import (
+    DEFAULT_SCENARIO,
+    OUTPUT_UNITS,
+    ScenarioError,
+    integral_unit,
+)
+from finhil.tools.session.scenario import load as load_scenario
+from finhil.tools.telemetry.tap import (
+    DEFAULT_FILE,
+    add_rerun_argument,
+    check_recording,
+    open_tap,
+)
 
 
 def _image_controller(path: str) -> str:

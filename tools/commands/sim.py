@@ -23,12 +23,12 @@ from finhil.firmware_sim.mavlink_link import MavlinkVehicle
 from finhil.firmware_sim.node import FirmwareNode
 from finhil.plant.node import PlantNode
 from finhil.plant.vehicle import load as load_vehicle
-from finhil.tools.console import signing_key
+from finhil.tools.console.station import signing_key
 from finhil.tools.errors import UsageError
 from finhil.tools.output import files_written, output_folder
-from finhil.tools.run import _wait_boot_up, prepare, start_trim
-from finhil.tools.scenario import CONTROLLER_OUTPUTS
-from finhil.tools.telemetry import (
+from finhil.tools.session.run import _wait_boot_up, prepare, start_trim
+from finhil.tools.session.scenario import CONTROLLER_OUTPUTS
+from finhil.tools.telemetry.tap import (
     DEFAULT_FILE,
     FanOut,
     add_rerun_argument,

@@ -10,8 +10,8 @@ from pathlib import Path
 from finhil.firmware_sim.image import FIN_ORDER
 from finhil.plant.vehicle import load as load_vehicle
 from finhil.tools.errors import UsageError
-from finhil.tools.firmware_build import build_image
-from finhil.tools.firmware_fidelity import closed_loop, open_loop
+from finhil.tools.firmware.build import build_image
+from finhil.tools.firmware.fidelity import closed_loop, open_loop
 
 REQUIRED = ("controller", "vehicle", "design_point", "A", "B", "C", "H", "G", "Sy", "outputs")
 

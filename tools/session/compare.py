@@ -19,9 +19,9 @@ from pathlib import Path
 import numpy as np
 
 from finhil.plant.vehicle import load as load_vehicle
-from finhil.tools.run import prepare, simulate
-from finhil.tools.scenario import Scenario
-from finhil.tools.scenario import load as load_scenario
+from finhil.tools.session.run import prepare, simulate
+from finhil.tools.session.scenario import Scenario
+from finhil.tools.session.scenario import load as load_scenario
 
 SWEEP_DEG_S = (-3.0, -2.5, -2.0, -1.5, -1.0, -0.5, 0.0, 0.5, 1.0)
 MATCHING = {"psi-zdot": ("appendix-c", "nominal-small", "turn-2dps"),

@@ -20,7 +20,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from finhil.firmware_sim.mavlink_link import GCS_SYSID, parse_datagram
 from finhil.tools.errors import UsageError
-from finhil.tools.scenario import Scenario
+from finhil.tools.session.scenario import Scenario
 
 SETPOINT_MASK = 0x007 | 0x008 | 0x010 | 0x1C0 | 0x400  # use only vz and yaw_rate
 

@@ -1,7 +1,7 @@
 """The analysis of a design (thesis 3.3, 4.1–4.3, 5.3): zeros, robustness, recovery, steps.
 
 Every figure of the report and the `finhil design --json` summary is computed here, as plain
-numbers; `finhil.tools.design_report` only draws and writes them.
+numbers; `finhil.tools.design.report` only draws and writes them.
 """
 
 from __future__ import annotations
@@ -12,8 +12,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import linalg
 
-from finhil.tools import lqg_ltr as lt
-from finhil.tools.design import Design, design_point, loop_crossover
+from finhil.tools.design import lqg_ltr as lt
+from finhil.tools.design.point import Design, design_point, loop_crossover
 
 STEP_DURATION_S = 300.0
 STEP_DT_S = 0.1

@@ -5,7 +5,7 @@ streams to rerun.
 the bus, sent or received, in bus order (`PlantNode(log=...)`; beside the candump `can.Logger`
 through `FanOut`). The firmware's MAVLink endpoint hands it every packet in and out
 (`MavlinkVehicle(monitor=tap.on_mavlink)`), or the tap follows the endpoint's tlog when the
-firmware runs in another process (`follow_tlog`); `finhil.tools.telemetry_link` reads those. The tap
+firmware runs in another process (`follow_tlog`); `finhil.tools.telemetry.link` reads those. The tap
 decodes the frames with its own `finhil.bus.codec.Decoder` (so it counts its own rejections), groups
 them into control periods and records every period in a rerun recording:
 
@@ -27,7 +27,7 @@ them into control periods and records every period in a rerun recording:
   with z down, coloured by depth) with the boat at its position in its attitude (DIAG_ATT);
   and the boat (hull, fairwater, fins at their actual angles, red while rate- or
   position-limited) pitched and rolled, its heading taken out, seen from port;
-- the layout (`finhil.tools.telemetry_blueprint`).
+- the layout (`finhil.tools.telemetry.blueprint`).
 
 A period is the traffic of one SYNC: the frames the plant side sends before SYNC(k) (sensors,
 FIN_STATUS, truth, heartbeats) and the firmware's answers after it (the DBC says who sends what).
@@ -36,7 +36,8 @@ Every period is one row of every per-period entity: nothing is sampled or droppe
 
 Cost: decoding every frame in Python costs about a fifth of a lockstep run, more than the 15 %
 the run may lose. So by default (`process=True`) the tap only packs each frame into a buffer
-(~1 µs) and a worker process (`python -m tools.telemetry --worker`, fed through a pipe) decodes
+(~1 µs) and a worker process (`python -m finhil.tools.telemetry.tap --worker`, fed through a
+pipe) decodes
 and streams, in columns (`rr.send_columns`) of up to `chunk_steps` periods, on another core.
 `process=False` does the same work in the caller's process (deterministic; tests, small runs).
 
@@ -77,10 +78,10 @@ import numpy as np
 
 from finhil.bus.codec import REASONS, Decoder, Frame, database
 from finhil.bus.load import frame_bits
-from finhil.tools import telemetry_blueprint as lay
 from finhil.tools.errors import UsageError
-from finhil.tools.telemetry_link import SERIES as LINK_SERIES
-from finhil.tools.telemetry_link import LinkModel, LinkSample, TlogFollower
+from finhil.tools.telemetry import blueprint as lay
+from finhil.tools.telemetry.link import SERIES as LINK_SERIES
+from finhil.tools.telemetry.link import LinkModel, LinkSample, TlogFollower
 
 SINKS = ("save", "spawn", "connect", "serve")
 RERUN_MODES = (*SINKS, "off")  # `--rerun`: a sink, or no recording at all
@@ -179,7 +180,7 @@ class TelemetryModel:
 
     `feed(msg, wall_s)` every frame in bus order; `drain()` takes the periods and events finished
     so far; `finish()` closes the last period. Commands: `scenario.commands(t)` (a
-    `finhil.tools.scenario.Scenario`) or the schedule given to `set_commands`.
+    `finhil.tools.session.scenario.Scenario`) or the schedule given to `set_commands`.
     """
 
     def __init__(self, *, period_s: float | None = None, scenario=None,
@@ -853,7 +854,8 @@ def _recv_msg(stream):
 
 
 def worker_main(inp=None, out=None) -> int:
-    """The worker process (`python -m tools.telemetry --worker`): a pickled TelemetryConfig,
+    """The worker process (`python -m finhil.tools.telemetry.tap --worker`): a pickled
+    TelemetryConfig,
     then ("frames", bytes, link bytes) / ("commands", t, dict) messages on stdin until ("stop",)
     or EOF; the stats, pickled, on stdout. Only this process imports rerun."""
     inp = inp or sys.stdin.buffer
@@ -1113,9 +1115,10 @@ class TelemetryTap(can.Listener):
         return self.server.grpc_url
 
     def _start_worker(self) -> None:
-        """The worker: `python -m tools.telemetry --worker`, fed through a pipe by a thread
+        """The worker: `python -m finhil.tools.telemetry.tap --worker`, fed through a pipe by a
+        thread
         (the bus loop never waits for the pipe)."""
-        self._proc = subprocess.Popen([sys.executable, "-m", "finhil.tools.telemetry", "--worker"],
+        self._proc = subprocess.Popen([sys.executable, "-m", __name__, "--worker"],
                                       stdin=subprocess.PIPE, stdout=subprocess.PIPE)
         self._queue: queue.SimpleQueue = queue.SimpleQueue()
         self._queue.put(self.cfg)
@@ -1420,10 +1423,10 @@ __all__ = [
 
 if __name__ == "__main__":
     if sys.argv[1:] == ["--worker"]:
-        from finhil.tools.telemetry import (
+        from finhil.tools.telemetry.tap import (
             worker_main as _main,  # the module's classes, not __main__'s
         )
 
         sys.exit(_main())
-    sys.stderr.write("usage: python -m tools.telemetry --worker (started by TelemetryTap)\n")
+    sys.stderr.write(f"usage: python -m {__spec__.name} --worker (started by TelemetryTap)\n")
     sys.exit(2)

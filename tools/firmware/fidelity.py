@@ -14,8 +14,8 @@ import numpy as np
 
 from finhil.firmware_sim.compensator import Compensator
 from finhil.firmware_sim.image import Image
-from finhil.tools.firmware_build import plant_discrete
-from finhil.tools.float_reference import FloatCompensator
+from finhil.tools.firmware.build import plant_discrete
+from finhil.tools.firmware.float_reference import FloatCompensator
 
 
 def _counts(e: np.ndarray, img: Image) -> tuple[int, int]:

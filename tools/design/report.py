@@ -21,8 +21,8 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from finhil.plant.vehicle import KNOT, load
-from finhil.tools.design import Design, DesignRequest, run_design
-from finhil.tools.design_analysis import SPEC_SETTLING_S, Analysis, analyse
+from finhil.tools.design.analysis import SPEC_SETTLING_S, Analysis, analyse
+from finhil.tools.design.point import Design, DesignRequest, run_design
 from finhil.tools.output import ensure_dir, json_safe
 
 _LABELS = {"psi-zdot": ("ψ̇–ż", "ψ̇", "ż"), "r-theta": ("r–θ", "r", "θ")}

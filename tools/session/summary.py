@@ -11,7 +11,7 @@ import numpy as np
 
 from finhil.bus.load import measured
 from finhil.tools.output import json_safe
-from finhil.tools.scenario import Scenario
+from finhil.tools.session.scenario import Scenario
 
 SETTLED_AFTER_S = 60.0  # thesis 2.5: settled within 50-60 s of a command change
 BAND_FLOOR = {"psidot": math.radians(0.01), "r": math.radians(0.01), "zdot": 0.01,

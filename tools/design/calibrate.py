@@ -1,6 +1,6 @@
 """`finhil calibrate`: fit a vehicle's free coefficients to a published linear model.
 
-The spec (TOML, e.g. tools/calibration/thesis-30kt.toml) names the vehicle, the design point,
+The spec (TOML, e.g. tools/design/calibration/thesis-30kt.toml) names the vehicle, the design point,
 the targets as published (the thesis's feet, degrees, per radian — converted to SI here, at the
 edge), the acceptance tolerances, and the free parameters with priors and physical bounds. The fit
 is bounded nonlinear least squares (scipy.optimize.least_squares, trust-region reflective) on
@@ -33,7 +33,7 @@ from finhil.tools.errors import UsageError
 
 FT = 0.3048
 SPEC_DIR = Path(__file__).parent / "calibration"
-DOCS = Path(__file__).resolve().parent.parent / "docs" / "calibration.md"
+DOCS = Path(__file__).resolve().parents[2] / "docs" / "calibration.md"
 _VELOCITY_ROWS = (0, 1, 2)  # u v w rows of B are ft/s² per rad in the thesis
 
 
@@ -67,7 +67,7 @@ class Spec:
 
 
 def load_spec(name_or_path: str | None) -> Spec:
-    """Read a calibration spec by vehicle name (tools/calibration/NAME.toml) or path."""
+    """Read a calibration spec by vehicle name (tools/design/calibration/NAME.toml) or path."""
     path = Path(name_or_path or "thesis-30kt")
     if not path.suffix:
         path = SPEC_DIR / f"{path}.toml"

@@ -1,4 +1,4 @@
-"""One LQG/LTR design at a design point: the procedure of `finhil.tools.lqg_ltr` run end to end.
+"""One LQG/LTR design at a design point: the procedure of `tools.design.lqg_ltr` run end to end.
 
 `run_design` linearizes the vehicle at its design point, augments, shapes, scales, picks μ from
 the desired Kalman-filter crossover ω0 and q (given, or found for a target crossover of T), solves
@@ -20,7 +20,7 @@ from finhil.plant import trim as trim_mod
 from finhil.plant.dynamics import Plant, depth_rate, heading_rate
 from finhil.plant.linearize import Linearization, linearize
 from finhil.plant.vehicle import KNOT, Vehicle
-from finhil.tools import lqg_ltr as lt
+from finhil.tools.design import lqg_ltr as lt
 
 FREQ = np.logspace(-4, 2, 601)  # rad/s: the grid of every frequency-domain check and plot
 THESIS_Q = 10.0

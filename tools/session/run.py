@@ -27,8 +27,8 @@ from finhil.firmware_sim.node import FirmwareNode
 from finhil.plant import trim as trim_mod
 from finhil.plant.node import PlantNode
 from finhil.tools.errors import UsageError
-from finhil.tools.run_summary import summarize
-from finhil.tools.telemetry import FanOut, TelemetryTap, open_tap
+from finhil.tools.session.summary import summarize
+from finhil.tools.telemetry.tap import FanOut, TelemetryTap, open_tap
 
 _RUNS = itertools.count()
 # Runs start at 600 m: deep enough for appendix-c's 556 m of net ascent to stay below the
@@ -50,11 +50,11 @@ def prepare(out: Path, controller: str, vehicle_name: str | None, design: str | 
         if img.raw["controller"] != controller:
             raise UsageError(f"{image} is a {img.raw['controller']} image, not {controller}")
         return Path(image)
-    from finhil.tools.firmware_toolchain import build
+    from finhil.tools.firmware.toolchain import build
 
     if design is None:
-        from finhil.tools.design import DesignRequest
-        from finhil.tools.design_report import write_design
+        from finhil.tools.design.point import DesignRequest
+        from finhil.tools.design.report import write_design
 
         write_design(out / "design", DesignRequest(controller=controller), vehicle_name)
         design = str(out / "design" / "design.json")
@@ -142,7 +142,7 @@ def simulate(*, vehicle, img_path: Path, scen, out: Path, spec: str, realtime: b
     try:
         fw_bus = None
         if mavlink:
-            from finhil.tools.console import GroundStation, ScenarioPlayer
+            from finhil.tools.console.station import GroundStation, ScenarioPlayer
 
             gcs = GroundStation(f"udpin:127.0.0.1:{port}")
         if processes:
@@ -161,7 +161,7 @@ def simulate(*, vehicle, img_path: Path, scen, out: Path, spec: str, realtime: b
             # lockstep has no wall-clock deadline: a descheduled step must not set DEADLINE_MISS
             app = FirmwareApp(img, Params() if realtime else Params(step_budget_us=10**9))
             if engine == "float":
-                from finhil.tools.float_reference import FloatEngine
+                from finhil.tools.firmware.float_reference import FloatEngine
                 app.comp = FloatEngine(img)
             if mavlink:
                 from finhil.firmware_sim.mavlink_link import MavlinkVehicle

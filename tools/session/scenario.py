@@ -16,7 +16,7 @@ import numpy as np
 
 from finhil.plant.shipped import shipped_file
 
-SCENARIO_DIR = Path(__file__).resolve().parent.parent / "scenarios"
+SCENARIO_DIR = Path(__file__).resolve().parents[2] / "scenarios"  # finhil/scenarios when installed
 UNITS = {"psidot_deg_s": ("psidot", math.pi / 180), "zdot_m_s": ("zdot", 1.0),
          "r_deg_s": ("r", math.pi / 180), "theta_deg": ("theta", math.pi / 180)}
 CONTROLLER_OUTPUTS = {"psi-zdot": ("psidot", "zdot"), "r-theta": ("r", "theta")}

@@ -47,7 +47,7 @@ from finhil.firmware_sim.mavlink_link import (
     parse_datagram,
     setpoint_usable,
 )
-from finhil.tools import telemetry_blueprint as lay
+from finhil.tools.telemetry import blueprint as lay
 
 STAMP = struct.Struct(">Q")  # a tlog record's wall time, µs
 V1, V2 = 0xFE, 0xFD

@@ -1,0 +1,2 @@
+"""The HIL session: run configuration, participants on one simulated clock, scenarios, summaries
+and the controller comparison."""

@@ -1,0 +1,1 @@
+"""The telemetry tap: every CAN frame and MAVLink packet of a run, recorded for the rerun viewer."""
