@@ -29,15 +29,13 @@ def prepared_image(tmp: Path) -> Path:
 
 
 def lockstep(img: Path, tmp: Path, k: int) -> float:
-    from finhil.plant.vehicle import load as load_vehicle
-    from finhil.tools.session.run import simulate
+    from finhil.tools.session.config import load_config
+    from finhil.tools.session.run import run_scenario
     from finhil.tools.session.scenario import load
 
     out = tmp / f"run{k}"
     out.mkdir()
-    s, _ = simulate(vehicle=load_vehicle(None), img_path=img, scen=load("appendix-c"), out=out,
-                    spec=f"virtual:bench-{k}")
-    return s["wall_s"]
+    return run_scenario(load_config(img), load("appendix-c"), out).summary["wall_s"]
 
 
 def bare(img: Path) -> float:
@@ -55,8 +53,8 @@ def bare(img: Path) -> float:
     v = load_vehicle(None)
     im = load_image(img)
     pl = Plant(v)
-    dp = im.raw["design_point"]
-    t = trim_mod.at(pl, dp["speed_mps"], dp["trim_fins_rad"]["rudder_rad"])
+    dp = im.design_point
+    t = trim_mod.at(pl, dp.speed_mps, dp.trim_fins_rad["rudder"])
     x, ctrl = [float(a) for a in t.state], [float(a) for a in t.controls]
     servos = [FinServo(v.fins[f], ctrl[i], ctrl[i]) for i, f in enumerate(("stern", "sail",
                                                                             "rudder"))]
@@ -88,22 +86,23 @@ def realtime(img: Path, minutes: float) -> dict:
     from finhil.plant.dynamics import Plant
     from finhil.plant.node import PlantNode
     from finhil.plant.vehicle import load as load_vehicle
-    from finhil.tools.session.run import command_counts
-    from finhil.tools.session.scenario import load
+    from finhil.tools.session.config import load_config
+    from finhil.tools.session.scenario import command_schedule, load
 
     v = load_vehicle(None)
     im = load_image(img)
-    dp = im.raw["design_point"]
-    t = trim_mod.at(Plant(v), dp["speed_mps"], dp["trim_fins_rad"]["rudder_rad"])
+    dp = im.design_point
+    t = trim_mod.at(Plant(v), dp.speed_mps, dp.trim_fins_rad["rudder"])
     sys.setswitchinterval(1e-4)  # as `finhil run --realtime` and `finhil sim` do
     spec = "virtual:bench-rt"
-    app = FirmwareApp(im)
-    app.arm(0)
-    node = FirmwareNode(app, open_bus(spec), 10, command_counts(im, load("nominal-small")))
+    app = FirmwareApp(im, step_timer=time.perf_counter_ns)
+    schedule = command_schedule(load_config(img), load("nominal-small"))
+    node = FirmwareNode(app, open_bus(spec), im.rate_hz, schedule.source(app))
     stop = threading.Event()
     th = threading.Thread(target=node.run, args=(stop.is_set,), daemon=True)
     th.start()
-    plant = PlantNode(v, open_bus(spec), t, realtime=True, keep_latencies=True, record=False)
+    plant = PlantNode(v, open_bus(spec), t, period_s=im.period_s, realtime=True,
+                      keep_latencies=True, record=False)
     syncs = []
     orig = plant.bus.send
 

@@ -62,7 +62,8 @@ def run(img_path: Path, samples: int, seed: int) -> dict:
     from finhil.plant.node import PlantNode
     from finhil.plant.vehicle import load as load_vehicle
     from finhil.tools.console.station import SETPOINT_MASK
-    from finhil.tools.session.run import free_udp_port, start_trim
+    from finhil.tools.session.config import load_config
+    from finhil.tools.session.session import free_udp_port
 
     img = load_image(img_path)
     vehicle = load_vehicle(None)
@@ -100,7 +101,7 @@ def run(img_path: Path, samples: int, seed: int) -> dict:
                 fin[key] = time.perf_counter_ns()
 
     fw_bus.send = timed_send
-    lsb = img.raw["io"]["outputs"][0]["lsb"]
+    lsb = img.outputs[0].lsb
     stop = threading.Event()
     done = threading.Event()
 
@@ -136,8 +137,8 @@ def run(img_path: Path, samples: int, seed: int) -> dict:
     sys.setswitchinterval(1e-4)  # as `finhil sim` and `finhil run --realtime` do
     fw_thread = threading.Thread(target=node.run, args=(stop.is_set,), daemon=True)
     op_thread = threading.Thread(target=operator, daemon=True)
-    plant = PlantNode(vehicle, plant_bus, start_trim(vehicle, img.raw["design_point"]),
-                      realtime=True, record=False)
+    plant = PlantNode(vehicle, plant_bus, load_config(img_path).start_trim(),
+                      period_s=img.period_s, realtime=True, record=False)
     fw_thread.start()
     op_thread.start()
     t0 = time.perf_counter()

@@ -17,32 +17,29 @@ from __future__ import annotations
 import argparse
 import os
 import statistics
-import sys
 import tempfile
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # this checkout's packages
 os.environ.setdefault("RERUN_ANALYTICS", "0")
 
 
 def run_once(img: Path, out: Path, k: int, tap_mode: str | None) -> tuple[float, float, dict]:
     """(loop wall s, simulate() wall s, tap stats) of one appendix-c lockstep run."""
-    from finhil.plant.vehicle import load as load_vehicle
-    from finhil.tools.session.run import simulate
+    from finhil.tools.session.config import load_config
+    from finhil.tools.session.run import run_scenario
     from finhil.tools.session.scenario import load
     from finhil.tools.telemetry.tap import TelemetryTap
 
     out.mkdir(parents=True)
     scen = load("appendix-c")
-    vehicle = load_vehicle(None)
+    cfg = load_config(img)
     tap = None
     t0 = time.perf_counter()
     if tap_mode is not None:
-        tap = TelemetryTap(out / "telemetry.rrd", scenario=scen, length_m=vehicle.length,
+        tap = TelemetryTap(out / "telemetry.rrd", scenario=scen, length_m=cfg.vehicle.length,
                            process=tap_mode == "process")
-    summary, _ = simulate(vehicle=vehicle, img_path=img, scen=scen, out=out,
-                          spec=f"virtual:bench-tel-{os.getpid()}-{k}", telemetry=tap)
+    summary = run_scenario(cfg, scen, out, telemetry=tap).summary
     total = time.perf_counter() - t0
     return summary["wall_s"], total, (tap.stats if tap is not None else {})
 

@@ -14,20 +14,23 @@ BOOT → STANDBY (fins at trim, compensator held) → ACTIVE (closed loop) → F
 - Leaving FAILSAFE takes an explicit re-arm and is bumpless: the integrators restart at the fins'
   actual positions (from FIN_STATUS) and the compensator states at zero.
 
-The node (`finhil.firmware_sim.node`) feeds decoded frames in and sends what `on_sync` returns.
-Everything here is integers: raw CAN counts in, raw counts out.
+The node (`firmware_sim.node`) feeds decoded frames in and sends what `on_sync` returns.
+Everything here is integers: raw CAN counts in, raw counts out. The app reads no clock: the step
+timer that measures each step (FW_STATUS.StepTimeUs, the deadline check) is handed in — the wall
+clock in real time, the session's simulated clock in lockstep (where a step takes no time).
 """
 
 from __future__ import annotations
 
-import time
+import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from enum import IntEnum
 
 from finhil.bus.codec import Frame
 from finhil.firmware_sim.compensator import Compensator
 from finhil.firmware_sim.fixed_point import round_shift
-from finhil.firmware_sim.image import Image
+from finhil.firmware_sim.image import FIN_ORDER, Image
 
 
 class State(IntEnum):
@@ -55,10 +58,13 @@ class Params:
 
     sensor_timeout: int = 5
     failsafe_hold: int = 20
-    follow_tolerance_counts: int = 1144  # FIN_STATUS counts (2^-13 rad): 8° between command and fin
+    follow_tolerance_counts: int | None = None  # FIN_STATUS counts; None: FOLLOW_TOLERANCE_RAD
     follow_periods: int = 50
     operator_timeout: int = 30
     step_budget_us: int = 5000  # a step longer than this is a deadline miss
+
+
+FOLLOW_TOLERANCE_RAD = math.radians(8.0)  # default gap between a fin's command and its angle
 
 
 @dataclass
@@ -76,6 +82,7 @@ class FirmwareApp:
 
     image: Image | None
     params: Params = field(default_factory=Params)
+    step_timer: Callable[[], int] | None = None  # ns; None: steps are not timed (0 µs)
     state: State = State.BOOT
     faults: int = 0
     events: list[Event] = field(default_factory=list)
@@ -98,9 +105,10 @@ class FirmwareApp:
             self.comp = None
             return
         self.comp = Compensator(self.image)
-        self._io = self.image.raw["io"]
-        self._outs = [(f"{o['message']}.{o['signal']}", o["mult"], o["shift"])
-                      for o in self._io["outputs"]]
+        self._outs = [(f"{o.message}.{o.signal}", o.mult, o.shift) for o in self.image.outputs]
+        if self.params.follow_tolerance_counts is None:  # configuration time, not the step
+            self.params.follow_tolerance_counts = round(FOLLOW_TOLERANCE_RAD
+                                                        / self.image.fin_status_lsb)
         self._set(State.STANDBY, 0, "image verified (crc32 " + self.image.raw["crc32"] + ")")
 
     # ------------------------------------------------------------------ inputs
@@ -150,7 +158,7 @@ class FirmwareApp:
     def on_sync(self, tick: int) -> dict | None:
         """One period: returns the raw FIN_CMD signal values to send (None: send none), and
         updates FW_STATUS data (`status_raw`)."""
-        t0 = time.perf_counter_ns()
+        t0 = self.step_timer() if self.step_timer is not None else 0
         self._tick = tick
         if self.comp is None:
             return None
@@ -193,12 +201,12 @@ class FirmwareApp:
             self.comp.reset()
             out = self._trim_out()
         self.steps += 1
-        self.last_step_us = (time.perf_counter_ns() - t0) // 1000
+        self.last_step_us = ((self.step_timer() - t0) // 1000 if self.step_timer is not None
+                             else 0)
         if self.last_step_us > self.params.step_budget_us:
             self.deadline_misses += 1
             self.faults |= 1 << Fault.DEADLINE_MISS
-        sail = img.raw["fins"].get("sail_counts", 0)
-        return {"Tick": tick % 256, "Stern": out[0], "Rudder": out[1], "Sail": sail}
+        return {"Tick": tick % 256, "Stern": out[0], "Rudder": out[1], "Sail": img.sail_counts}
 
     def status_raw(self) -> dict:
         """FW_STATUS raw signal values for the current step."""
@@ -227,8 +235,7 @@ class FirmwareApp:
         """The fins' actual positions (FIN_STATUS) in the integrators' Q format, if known."""
         if not self._status:
             return None
-        sig = self._io["fin_status"]["signals"]
-        sh = self._io["fin_status"]["shift_to_cmd"]
+        sig, sh = self.image.fin_status_signals, self.image.fin_status_shift
         return [self._status[sig["stern"]] << sh, self._status[sig["rudder"]] << sh]
 
     def _check_following(self) -> None:
@@ -236,9 +243,8 @@ class FirmwareApp:
         if not self._status or self.comp is None or self.state != State.ACTIVE:
             self._follow_bad = [0, 0]
             return
-        sig = self._io["fin_status"]["signals"]
-        sh = self._io["fin_status"]["shift_to_cmd"]
-        for i, fin in enumerate(("stern", "rudder")):
+        sig, sh = self.image.fin_status_signals, self.image.fin_status_shift
+        for i, fin in enumerate(FIN_ORDER):
             cap = fin.capitalize()
             if self._status.get(f"{cap}RateLimited") or self._status.get(f"{cap}PosLimited"):
                 self._follow_bad[i] = 0

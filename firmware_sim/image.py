@@ -30,6 +30,47 @@ class ImageError(ValueError):
     """An image that must not be run; the message names the file and what is wrong."""
 
 
+@dataclass(frozen=True)
+class DesignVehicle:
+    """The vehicle file the image was designed for: its name, the sha256 of its bytes and the
+    path it was read from (a hint: the file may have moved; the hash decides)."""
+
+    name: str
+    sha256: str
+    path: str | None
+
+
+@dataclass(frozen=True)
+class DesignPoint:
+    """Where the compensator was designed (SI): speed, trim fin angles (stern, sail, rudder) and
+    the controlled outputs there; the firmware acts on deviations from it."""
+
+    speed_mps: float
+    trim_fins_rad: dict[str, float]  # stern, sail, rudder
+    trim_outputs: dict[str, float]  # by output name
+
+
+@dataclass(frozen=True)
+class OutputIO:
+    """One controlled output as the firmware reads it: the DBC signal, its LSB (SI per count)
+    and the fixed-point multiplier and shift taking a count difference to the scaled error."""
+
+    name: str
+    message: str
+    signal: str
+    mult: int
+    shift: int
+    lsb: float
+
+
+@dataclass(frozen=True)
+class FinLimits:
+    """A controlled fin's limits from the vehicle file (SI), kept in the image for the bench."""
+
+    max_deflection_rad: float
+    rate_limit_rad_s: float
+
+
 def canonical(obj: dict) -> bytes:
     """The bytes the CRC covers: sorted keys, no spaces, no NaN."""
     return json.dumps(obj, sort_keys=True, separators=(",", ":"), allow_nan=False).encode()
@@ -73,6 +114,24 @@ class Image:
     cmd_limit: tuple[int, ...]  # |fin command| limit, Q(qcmd) counts, absolute angle
     slew: tuple[int, ...]  # max |Δ fin command| per period, Q(qcmd) counts
     trim_cmd: tuple[int, ...]  # trim fin angles, Q(qcmd) counts
+    controller: str
+    vehicle: DesignVehicle
+    design_point: DesignPoint
+    outputs: tuple[OutputIO, ...]  # the controlled outputs, in the compensator's order
+    fin_status_signals: dict[str, str]  # fin → FIN_STATUS angle signal
+    fin_status_lsb: float  # rad per FIN_STATUS angle count
+    fin_status_shift: int  # FIN_STATUS counts → Q(qcmd)
+    fin_limits: dict[str, FinLimits]  # controlled fin → its limits
+    sail_counts: int  # the sail planes' fixed FIN_CMD value
+
+    @property
+    def period_s(self) -> float:
+        """The control period, s (one definition: the image's period_us)."""
+        return self.period_us / 1e6
+
+    @property
+    def output_names(self) -> tuple[str, ...]:
+        return tuple(o.name for o in self.outputs)
 
     @property
     def sB(self) -> tuple[int, ...]:
@@ -106,6 +165,75 @@ def _int_vector(raw, n: int, name: str, path: str, lo: int, hi: int) -> tuple[in
             isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi for v in raw):
         raise ImageError(f"{path}: {name} must be {n} integers in [{lo}, {hi}]")
     return tuple(raw)
+
+
+def _number(node: dict, key: str, where: str, path: str, *, positive: bool = False) -> float:
+    v = node.get(key) if isinstance(node, dict) else None
+    if isinstance(v, bool) or not isinstance(v, int | float) or v != v or abs(v) == float("inf"):
+        raise ImageError(f"{path}: {where}.{key} must be a finite number, not {v!r}")
+    if positive and v <= 0:
+        raise ImageError(f"{path}: {where}.{key} must be positive, not {v!r}")
+    return float(v)
+
+
+def _text(node: dict, key: str, where: str, path: str) -> str:
+    v = node.get(key) if isinstance(node, dict) else None
+    if not isinstance(v, str) or not v:
+        raise ImageError(f"{path}: {where}.{key} must be a name, not {v!r}")
+    return v
+
+
+def _typed_blocks(raw: dict, path: str) -> dict:
+    """The design point, io and fins blocks as typed values, each checked (a re-sealed image
+    with a wrong type or a zero LSB is refused here, not found out in a run)."""
+    dp, io, fins, des = raw["design_point"], raw["io"], raw["fins"], raw["design"]["vehicle"]
+    for name, node in (("design_point", dp), ("io", io), ("fins", fins),
+                       ("design_point.trim_fins_rad", dp.get("trim_fins_rad")),
+                       ("design_point.trim_outputs", dp.get("trim_outputs"))):
+        if not isinstance(node, dict):
+            raise ImageError(f"{path}: {name} must be an object")
+    trim_fins = {f: _number(dp["trim_fins_rad"], f"{f}_rad", "design_point.trim_fins_rad",
+                            path) for f in ("stern", "sail", "rudder")}
+    outs = io.get("outputs")
+    if not isinstance(outs, list) or len(outs) != N_IN:
+        raise ImageError(f"{path}: io.outputs must list {N_IN} outputs")
+    outputs = []
+    for k, o in enumerate(outs):
+        w = f"io.outputs[{k}]"
+        outputs.append(OutputIO(
+            name=_text(o, "name", w, path), message=_text(o, "message", w, path),
+            signal=_text(o, "signal", w, path),
+            mult=_int_vector([o.get("mult") if isinstance(o, dict) else None], 1, f"{w}.mult",
+                             path, 1, 2**31 - 1)[0],
+            shift=_int_vector([o.get("shift") if isinstance(o, dict) else None], 1,
+                              f"{w}.shift", path, 1, 62)[0],
+            lsb=_number(o, "lsb", w, path, positive=True)))
+    trim_outputs = {o.name: _number(dp["trim_outputs"], o.name, "design_point.trim_outputs",
+                                    path) for o in outputs}
+    st = io.get("fin_status")
+    if not isinstance(st, dict) or not isinstance(st.get("signals"), dict):
+        raise ImageError(f"{path}: io.fin_status must name its signals")
+    signals = {f: _text(st["signals"], f, "io.fin_status.signals", path)
+               for f in (*FIN_ORDER, "sail")}
+    shift = _int_vector([st.get("shift_to_cmd")], 1, "io.fin_status.shift_to_cmd", path, 0,
+                        31)[0]
+    lsb = 2.0 ** -(raw["q"]["cmd"] - shift)  # the DBC's FIN_STATUS scale, as the build took it
+    limits = {f: FinLimits(_number(fins[f], "max_deflection_rad", f"fins.{f}", path,
+                                   positive=True),
+                           _number(fins[f], "rate_limit_rad_s", f"fins.{f}", path,
+                                   positive=True)) for f in FIN_ORDER}
+    return dict(
+        controller=_text(raw, "controller", "image", path),
+        vehicle=DesignVehicle(_text(des, "name", "design.vehicle", path),
+                              _text(des, "sha256", "design.vehicle", path),
+                              des.get("path") if isinstance(des.get("path"), str) else None),
+        design_point=DesignPoint(_number(dp, "speed_mps", "design_point", path,
+                                         positive=True), trim_fins, trim_outputs),
+        outputs=tuple(outputs), fin_status_signals=signals,
+        fin_status_lsb=_number({"lsb": lsb}, "lsb", "io.fin_status", path, positive=True),
+        fin_status_shift=shift, fin_limits=limits,
+        sail_counts=_int_vector([fins.get("sail_counts", 0)], 1, "fins.sail_counts", path,
+                                -(2**31 - 1), 2**31 - 1)[0])
 
 
 def from_dict(raw: dict, path: str = "<image>") -> Image:
@@ -159,8 +287,9 @@ def from_dict(raw: dict, path: str = "<image>") -> Image:
                              "fins.*.slew_counts", path, 1, 2**31 - 1),
             trim_cmd=_int_vector([fins[f]["trim_counts"] for f in FIN_ORDER], N_FINS,
                                  "fins.*.trim_counts", path, -(2**31 - 1), 2**31 - 1),
+            **_typed_blocks(raw, path),
         )
-    except (KeyError, TypeError) as exc:
+    except (KeyError, TypeError, AttributeError) as exc:
         raise ImageError(f"{path}: missing or malformed field {exc}") from None
     if img.update not in ("delta", "shift"):
         raise ImageError(f"{path}: compensator.update must be 'delta' or 'shift'")

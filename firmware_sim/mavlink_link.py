@@ -133,7 +133,8 @@ class MavlinkVehicle:
         self.system_time_every = max(1, int(system_time_every))
         self.p = LinkParams(lim_depth=LIM_DEPTH_DEFAULT.get(controller, LinkParams.lim_depth))
         # the commanded outputs' names in NAMED_VALUE_FLOAT (with _cmd: the command)
-        self._names = ("psidot", "zdot") if controller == "psi-zdot" else ("r", "theta")
+        self._names = (app.image.output_names if app.image is not None
+                       else ("output0", "output1"))
         self.conn = mavutil.mavlink_connection(endpoint, source_system=sysid,
                                                source_component=compid, dialect="ardupilotmega",
                                                autoreconnect=True)
@@ -156,9 +157,10 @@ class MavlinkVehicle:
         self._events_sent = 0
         self._cmd_si = [0.0, 0.0]
         self._cmd_reported: list[float] | None = None  # the commanded values last sent
-        io = app.image.raw["io"]["outputs"] if app.image is not None else []
-        self._lsb = [o["lsb"] for o in io] or [1.0, 1.0]
-        self._speed = app.image.raw["design_point"]["speed_mps"] if app.image else 15.0
+        img = app.image
+        self._lsb = [o.lsb for o in img.outputs] if img is not None else [1.0, 1.0]
+        self._speed = img.design_point.speed_mps if img is not None else 0.0
+        self._fin_lsb = img.fin_status_lsb if img is not None else 0.0
         self._lays = layouts()
         self._stamp = time.time
         self._announce()
@@ -191,7 +193,7 @@ class MavlinkVehicle:
         return {
             "FS_SENS_TMO": float(a.sensor_timeout), "FS_HOLD": float(a.failsafe_hold),
             "FS_OP_TMO_S": self.p.op_timeout_s, "FS_FOLLOW_N": float(a.follow_periods),
-            "FS_FOLLOW_DEG": a.follow_tolerance_counts * 2.0**-13 * 180 / math.pi,
+            "FS_FOLLOW_DEG": math.degrees((a.follow_tolerance_counts or 0) * self._fin_lsb),
             "JS_RATE_FS": self.p.js_rate_fs_deg_s, "JS_DEPTH_FS": self.p.js_depth_fs,
             "JS_DEADZONE": self.p.js_deadzone, "LIM_RATE": self.p.lim_rate_deg_s,
             "LIM_DEPTH": self.p.lim_depth,
@@ -210,7 +212,7 @@ class MavlinkVehicle:
                                       setattr(a, "operator_timeout", round(v * self.rate_hz))),
             "FS_FOLLOW_N": lambda v: setattr(a, "follow_periods", int(v)),
             "FS_FOLLOW_DEG": lambda v: setattr(a, "follow_tolerance_counts",
-                                               round(math.radians(v) * 2**13)),
+                                               round(math.radians(v) / self._fin_lsb)),
             "JS_RATE_FS": lambda v: setattr(self.p, "js_rate_fs_deg_s", v),
             "JS_DEPTH_FS": lambda v: setattr(self.p, "js_depth_fs", v),
             "JS_DEADZONE": lambda v: setattr(self.p, "js_deadzone", v),

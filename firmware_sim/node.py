@@ -5,7 +5,12 @@ master when both nodes share one process, cooperative and deterministic), `run` 
 (a separate OS process, e.g. over socketcan). Its answer to SYNC(k) is FW_STATUS, the heartbeat
 once a second, and last FIN_CMD with tick k — the frame the master waits for.
 
-    python -m firmware_sim.node --image fw-image.json --can socketcan:vcan0 [--arm]
+    python -m finhil.firmware_sim.node --image fw-image.json --can socketcan:vcan0 \
+        [--lockstep] [--mavlink ENDPOINT [--tlog FILE]] [--commands FILE]
+
+In real time the node times its steps and watches SYNC on the wall clock; with `--lockstep`
+(the session's time master waits for every answer) its only clock is SYNC itself, as in every
+lockstep mode: a step takes no simulated time and SYNC is never late.
 """
 
 from __future__ import annotations
@@ -13,6 +18,8 @@ from __future__ import annotations
 import argparse
 import signal
 import sys
+import time
+from collections.abc import Callable
 
 import can
 
@@ -21,6 +28,7 @@ from finhil.bus.transport import BusError, open_bus
 from finhil.firmware_sim.app import FirmwareApp, Params, State
 from finhil.firmware_sim.image import ImageError, load
 
+BOOT_UP_ID = 0x702  # HB_FIRMWARE: its first heartbeat (NMT state 0) says the node is up
 READS = {"SYNC", "SENS_RATES", "SENS_ATTITUDE", "SENS_DEPTH", "SENS_SPEED", "FIN_STATUS"}
 NMT = {State.BOOT: 0, State.STANDBY: 127, State.ACTIVE: 5, State.FAILSAFE: 4}
 
@@ -28,7 +36,7 @@ NMT = {State.BOOT: 0, State.STANDBY: 127, State.ACTIVE: 5, State.FAILSAFE: 4}
 class FirmwareNode:
     """FirmwareApp + codecs + a bus."""
 
-    def __init__(self, app: FirmwareApp, bus: can.BusABC, rate_hz: int = 10,
+    def __init__(self, app: FirmwareApp, bus: can.BusABC, rate_hz: int,
                  command_source=None, link=None, pre_step=None) -> None:
         self.app = app
         self.bus = bus
@@ -82,19 +90,19 @@ class FirmwareNode:
                 return
             self.handle(msg)
 
-    def run(self, stop=lambda: False, watchdog_s: float = 1.0) -> None:
-        """Loop until `stop()` (its own thread or OS process). Without SYNC for `watchdog_s` of
-        wall time the application goes to FAILSAFE and the node keeps reporting FW_STATUS and its
-        heartbeat once per watchdog period."""
-        import time
-
+    def run(self, stop: Callable[[], bool] = lambda: False, watchdog_s: float = 1.0,
+            clock: Callable[[], float] = time.monotonic) -> None:
+        """Loop until `stop()` (its own thread or OS process). Without SYNC for `watchdog_s` on
+        `clock` (the wall clock in real time, the session's simulated clock in lockstep) the
+        application goes to FAILSAFE and the node keeps reporting FW_STATUS and its heartbeat
+        once per watchdog period."""
         # CANopen boot-up: a heartbeat with NMT state 0 tells the time master this node is there
         self.bus.send(self.enc.encode("HB_FIRMWARE", {"NmtState": 0}, raw=True))
-        last = time.monotonic()
+        last = clock()
         reported = last
         while not stop():
             msg = self.bus.recv(timeout=0.1)
-            now = time.monotonic()
+            now = clock()
             if msg is not None and self.handle(msg):
                 last = reported = now
             elif now - last > watchdog_s and now - reported > watchdog_s:
@@ -111,9 +119,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--image", required=True)
     ap.add_argument("--can", default="socketcan:vcan0")
     ap.add_argument("--arm", action="store_true", help="arm at the first SYNC")
-    ap.add_argument("--scenario", default=None, help="play this scenario's commands (until the "
-                    "MAVLink operator link replaces it)")
-    ap.add_argument("--controller", default=None)
+    ap.add_argument("--commands", default=None, metavar="FILE",
+                    help="play this command schedule (raw counts per period; arms at the first "
+                         "SYNC) instead of an operator link")
+    ap.add_argument("--lockstep", action="store_true",
+                    help="the time master waits for every answer: SYNC is the only clock")
     ap.add_argument("--mavlink", default=None, metavar="ENDPOINT",
                     help="the operator link, e.g. udpout:127.0.0.1:14550")
     ap.add_argument("--mavlink-key", default=None, metavar="FILE")
@@ -129,34 +139,36 @@ def main(argv: list[str] | None = None) -> int:
     except BusError as exc:
         sys.stderr.write(f"firmware: {exc}\n")
         return 2
-    app = FirmwareApp(img, Params())
+    app = FirmwareApp(img, Params(), step_timer=None if args.lockstep else time.perf_counter_ns)
     stopping = []
     signal.signal(signal.SIGTERM, lambda *_: stopping.append(1))
-    node = FirmwareNode(app, bus, img.rate_hz if img else 10)
+    rate_hz = img.rate_hz if img else 1  # without an image: heartbeats once per SYNC
+    node = FirmwareNode(app, bus, rate_hz)
     if args.mavlink:
         from finhil.firmware_sim.mavlink_link import MavlinkVehicle, load_key
 
         key = load_key(args.mavlink_key) if args.mavlink_key else None
-        node.link = MavlinkVehicle(app, args.mavlink, key=key, tlog=args.tlog,
-                                   rate_hz=img.rate_hz if img else 10,
-                                   controller=img.raw["controller"] if img else "psi-zdot")
-    play = None
-    if args.scenario and img is not None:
-        from finhil.tools.session.run import command_counts
-        from finhil.tools.session.scenario import load as load_scenario
+        node.link = MavlinkVehicle(app, args.mavlink, key=key, tlog=args.tlog, rate_hz=rate_hz,
+                                   controller=img.controller if img else "none")
+    if args.commands and img is not None:
+        from finhil.firmware_sim.commands import ScheduleError
+        from finhil.firmware_sim.commands import load as load_schedule
 
-        scen = load_scenario(args.scenario)
-        play = command_counts(img, scen.for_controller(args.controller or scen.controller))
-    armed = []
+        try:
+            node.command_source = load_schedule(args.commands).source(app)
+        except ScheduleError as exc:
+            sys.stderr.write(f"firmware: {exc}\n")
+            return 2
+    elif args.arm:
+        armed = []
 
-    def src(tick):
-        if args.arm and not armed:
-            app.arm(tick)
-            armed.append(1)
-        return play(tick) if play is not None else None
-    node.command_source = src
+        def arm_once(tick: int) -> None:
+            if not armed:
+                armed.append(app.arm(tick))
+        node.command_source = arm_once
+    clock = (lambda: node.tick * img.period_s) if args.lockstep and img else time.monotonic
     try:
-        node.run(stop=lambda: bool(stopping))
+        node.run(stop=lambda: bool(stopping), clock=clock)
     except KeyboardInterrupt:
         pass
     finally:

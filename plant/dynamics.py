@@ -32,6 +32,7 @@ from finhil.plant.vehicle import Vehicle, mass_matrix
 
 STATES = ("u", "v", "w", "p", "q", "r", "phi", "theta", "x", "y", "z", "psi")
 DESIGN_STATES = STATES[:8]
+STATE_INDEX = {name: i for i, name in enumerate(STATES)}  # x[STATE_INDEX["z"]] is the depth
 CONTROLS = ("stern", "sail", "rudder", "propeller_rps")
 FINS = CONTROLS[:3]
 

@@ -19,15 +19,16 @@ import numpy as np
 
 from finhil.bus.codec import Decoder, Encoder, layouts
 from finhil.bus.lockstep import TimeMaster
-from finhil.plant.dynamics import Plant
+from finhil.plant.dynamics import FINS, STATE_INDEX, Plant
 from finhil.plant.integrate import rk4_step
 from finhil.plant.sensors import SensorSuite, truth
 from finhil.plant.servo import FinServo
 from finhil.plant.trim import Trim
 from finhil.plant.vehicle import Vehicle
 
-FINS = ("stern", "sail", "rudder")
 READS = {"FIN_CMD", "FW_STATUS", "HB_FIRMWARE"}
+_U, _V, _W, _P, _Q, _R, _PHI, _THETA, _X, _Y, _Z, _PSI = (STATE_INDEX[n] for n in (
+    "u", "v", "w", "p", "q", "r", "phi", "theta", "x", "y", "z", "psi"))
 
 
 @dataclass
@@ -48,7 +49,7 @@ class Record:
 class PlantNode:
     """Plant + servos + sensors + time master on a bus."""
 
-    def __init__(self, vehicle: Vehicle, bus: can.BusABC, trim: Trim, *, period_s: float = 0.1,
+    def __init__(self, vehicle: Vehicle, bus: can.BusABC, trim: Trim, *, period_s: float,
                  realtime: bool = False, timeout_s: float = 2.0, pump=None,
                  sensors_enabled: bool = False, sensor_seed: int | None = None,
                  servo_timeout_s: float = 0.5, servo_hold_s: float = 2.0,
@@ -112,12 +113,12 @@ class PlantNode:
         out.append(e("FIN_STATUS", st, clamp=True))
         x = self.x
         out += [
-            e("DIAG_POS_XY", {"X": x[8], "Y": x[9]}, clamp=True),
-            e("DIAG_POS_Z", {"Z": x[10], "SimTimeMs": min(round(self.tick * self.period_s * 1000),
+            e("DIAG_POS_XY", {"X": x[_X], "Y": x[_Y]}, clamp=True),
+            e("DIAG_POS_Z", {"Z": x[_Z], "SimTimeMs": min(round(self.tick * self.period_s * 1000),
                                                          2**32 - 1)}, clamp=True),
-            e("DIAG_VEL", {"U": x[0], "V": x[1], "W": x[2]}, clamp=True),
-            e("DIAG_RATES", {"P": x[3], "Q": x[4], "R": x[5]}, clamp=True),
-            e("DIAG_ATT", {"Phi": x[6], "Theta": x[7], "Psi": x[11] % (2 * math.pi)},
+            e("DIAG_VEL", {"U": x[_U], "V": x[_V], "W": x[_W]}, clamp=True),
+            e("DIAG_RATES", {"P": x[_P], "Q": x[_Q], "R": x[_R]}, clamp=True),
+            e("DIAG_ATT", {"Phi": x[_PHI], "Theta": x[_THETA], "Psi": x[_PSI] % (2 * math.pi)},
               clamp=True),
         ]
         if self.tick % round(1.0 / self.period_s) == 0:
@@ -164,4 +165,4 @@ class PlantNode:
         vals = [truth(x) for x in X]
         return {"psidot": np.array([v["psidot"] for v in vals]),
                 "zdot": np.array([v["depth_rate"] for v in vals]),
-                "r": X[:, 5], "theta": X[:, 7], "depth": X[:, 10]}
+                "r": X[:, _R], "theta": X[:, _THETA], "depth": X[:, _Z]}

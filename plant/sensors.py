@@ -13,7 +13,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from finhil.plant.dynamics import depth_rate, heading_rate
+from finhil.plant.dynamics import STATE_INDEX, depth_rate, heading_rate
 from finhil.plant.vehicle import Sensor
 
 TAU = 2.0 * math.pi
@@ -30,10 +30,11 @@ CHANNELS = ("p", "q", "r", "phi", "theta", "psi", "psidot", "depth", "depth_rate
 
 def truth(x: Sequence[float]) -> dict[str, float]:
     """The exact value of every channel for a 12-element state."""
+    i = STATE_INDEX
     return {
-        "p": x[3], "q": x[4], "r": x[5], "phi": x[6], "theta": x[7],
-        "psi": wrap_2pi(x[11]), "psidot": heading_rate(x), "depth": x[10],
-        "depth_rate": depth_rate(x), "u": x[0], "v": x[1], "w": x[2],
+        **{n: x[i[n]] for n in ("p", "q", "r", "phi", "theta", "u", "v", "w")},
+        "psi": wrap_2pi(x[i["psi"]]), "psidot": heading_rate(x), "depth": x[i["z"]],
+        "depth_rate": depth_rate(x),
     }
 
 

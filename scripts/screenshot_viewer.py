@@ -6,7 +6,7 @@
 
 What it does (the recipe verified on these machines, /work/shared/reference/verified-recipes.md):
 1. serves the recording with `rerun --serve-web --bind 127.0.0.1 --port G --web-viewer-port W
-   FILE.rrd` (`finhil.tools.telemetry.tap.start_web_server`);
+   FILE.rrd` (`finhil.tools.telemetry.viewers.start_web_server`);
 2. starts Debian's `chromium --headless` with a DevTools port on
    `http://127.0.0.1:W/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3AG%2Fproxy` (software WebGL2 through
    SwiftShader; a fresh profile and HOME in a temporary folder);
@@ -43,11 +43,11 @@ import urllib.request
 from pathlib import Path
 from urllib.parse import urlsplit
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 os.environ.setdefault("RERUN_ANALYTICS", "0")
 
 from finhil.tools.telemetry.blueprint import COMMANDED, MEASURED
-from finhil.tools.telemetry.tap import DEFAULT_FILE, free_port, start_web_server
+from finhil.tools.telemetry.tap import DEFAULT_FILE
+from finhil.tools.telemetry.viewers import free_port, start_web_server
 
 CHROMIUM_NAMES = ("chromium", "chromium-browser", "google-chrome", "google-chrome-stable")
 FLAGS = ("--headless", "--no-sandbox", "--enable-unsafe-swiftshader", "--use-angle=swiftshader",

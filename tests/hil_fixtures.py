@@ -169,6 +169,6 @@ def plant_on(spec: str, vehicle: Vehicle, img: Image, **kwargs) -> Iterator[Plan
     """A PlantNode (lockstep time master, stepped by the caller) on its own bus connection."""
     bus = open_bus(spec)
     try:
-        yield PlantNode(vehicle, bus, design_trim(vehicle, img), **kwargs)
+        yield PlantNode(vehicle, bus, design_trim(vehicle, img), period_s=img.period_s, **kwargs)
     finally:
         bus.shutdown()

@@ -33,7 +33,7 @@ from finhil.bus.codec import Frame
 from finhil.firmware_sim.app import FirmwareApp, Params
 from finhil.firmware_sim.image import Image
 from finhil.firmware_sim.mavlink_link import MavlinkVehicle
-from finhil.tools.session.run import free_udp_port
+from finhil.tools.session.session import free_udp_port
 
 GCS_SYSID, GCS_COMPID = 255, mav.MAV_COMP_ID_MISSIONPLANNER
 # physical LSBs of the sensor signals (bus/finhil.dbc), for raw frames built by hand

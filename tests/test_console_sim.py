@@ -39,8 +39,8 @@ from finhil.firmware_sim.app import FirmwareApp, Params, State
 from finhil.firmware_sim.image import Image
 from finhil.firmware_sim.image import load as load_image
 from finhil.firmware_sim.mavlink_link import MavlinkVehicle, load_key
-from finhil.tools.session.run import free_udp_port
 from finhil.tools.session.scenario import load as load_scenario
+from finhil.tools.session.session import free_udp_port
 
 FINHIL = [sys.executable, "-m", "finhil.tools.cli"]
 SHORT = """name = "console-short"
@@ -196,9 +196,9 @@ def test_run_commands_go_through_mavlink(img_path: Path, tmp_path: Path) -> None
     for m in mavlogdump(tlog, "NAMED_VALUE_FLOAT"):
         if m["meta"]["srcSystem"] == 1:
             named[(m["data"]["time_boot_ms"], m["data"]["name"])] = m["data"]["value"]
-    from finhil.tools.session.run import LOCKSTEP_TELEMETRY_EVERY
+    from finhil.tools.session.session import LOCKSTEP_TELEMETRY_EVERY_S
 
-    every = LOCKSTEP_TELEMETRY_EVERY
+    every = round(LOCKSTEP_TELEMETRY_EVERY_S / load_image(img_path).period_s)
 
     # the commanded values: every `every` periods (the decimation the run asked for) and at
     # every change of the command, stamped with the step it acts on (what the telemetry tap

@@ -143,7 +143,7 @@ def test_node_without_image_reports_boot_and_sends_no_fin_cmd(img: Image) -> Non
     spec = channel("fw-boot")
     fw_bus, other = open_bus(spec), open_bus(spec)
     try:
-        node = FirmwareNode(FirmwareApp(None), fw_bus)
+        node = FirmwareNode(FirmwareApp(None), fw_bus, 10)
         assert node.handle(Encoder().encode("SYNC", {"Tick": 0}))
         dec = Decoder()
         got = []

@@ -32,7 +32,6 @@ import finhil.firmware_sim.mavlink_link as mavlink_link
 from finhil.firmware_sim.app import State
 from finhil.firmware_sim.image import Image
 from finhil.firmware_sim.image import load as load_image
-from finhil.plant.vehicle import load as load_vehicle
 from finhil.tools.session.scenario import load as load_scenario
 
 AD = mav.MAV_CMD_COMPONENT_ARM_DISARM
@@ -329,11 +328,11 @@ def test_manual_control_flood_during_a_lockstep_run(img_path: Path, tmp_path: Pa
     scen = load_scenario(str(scen_path))
     th = threading.Thread(target=flood, daemon=True)
     th.start()
-    from finhil.tools.session.run import simulate
+    from finhil.tools.session.config import load_config
+    from finhil.tools.session.run import run_scenario
 
     try:
-        summary, _plant = simulate(vehicle=load_vehicle(None), img_path=img_path, scen=scen,
-                                   out=tmp_path, spec=f"virtual:flood-{id(tmp_path)}")
+        summary = run_scenario(load_config(img_path), scen, tmp_path).summary
     finally:
         at_end = dict(sent)
         stop.set()

@@ -35,7 +35,7 @@ from pymavlink import mavutil
 from finhil.firmware_sim.app import FirmwareApp
 from finhil.firmware_sim.image import load as load_image
 from finhil.firmware_sim.mavlink_link import MavlinkVehicle
-from finhil.tools.session.run import free_udp_port
+from finhil.tools.session.session import free_udp_port
 
 F32 = 1e-6  # relative: NAMED_VALUE_FLOAT carries float32
 

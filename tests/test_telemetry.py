@@ -26,13 +26,11 @@ os.environ.setdefault("RERUN_ANALYTICS", "0")
 from finhil.bus.codec import REASONS, Encoder
 from finhil.bus.load import frame_bits
 from finhil.tools.telemetry import blueprint as lay
-from finhil.tools.telemetry.tap import (
-    TelemetryModel,
-    TelemetryTap,
-    parse_rerun,
-    quaternions,
-    rerun_binary,
-)
+from finhil.tools.telemetry.args import parse_rerun
+from finhil.tools.telemetry.model import TelemetryModel
+from finhil.tools.telemetry.tap import TelemetryTap
+from finhil.tools.telemetry.viewers import rerun_binary
+from finhil.tools.telemetry.writer import quaternions
 
 ROOT = Path(__file__).resolve().parent.parent
 # 200 s, 2000 control periods, with ramps on both axes (the link's command reports must line up
@@ -211,28 +209,27 @@ def test_tap_never_raises_on_garbage(tmp_path: Path) -> None:
 # ------------------------------------------------------------------------------ a HIL run
 @pytest.fixture(scope="module")
 def image(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """The psi-zdot image of the default vehicle (the path `finhil run` takes, ~15 s)."""
-    from finhil.tools.session.run import prepare
+    """The session's psi-zdot image of the default vehicle (built once per test run)."""
+    from hil_fixtures import shared_image
 
-    return prepare(tmp_path_factory.mktemp("telemetry-image"), "psi-zdot", None, None, None)
+    return shared_image(tmp_path_factory)
 
 
 @pytest.fixture(scope="module")
 def hil_run(image: Path, tmp_path_factory: pytest.TempPathFactory):
     """A 200 s scenario with ramps in lockstep with the tap (worker process, sink save) beside
     the candump log: (run folder, summary, plant node, tap, scenario)."""
-    from finhil.plant.vehicle import load as load_vehicle
-    from finhil.tools.session.run import simulate
+    from finhil.tools.session.config import load_config
+    from finhil.tools.session.run import run_scenario
     from finhil.tools.session.scenario import load
 
     out = tmp_path_factory.mktemp("telemetry-run")
     (out / "ramps.toml").write_text(RAMPS)
     scen = load(str(out / "ramps.toml"))
-    vehicle = load_vehicle(None)
-    tap = TelemetryTap(out / "telemetry.rrd", scenario=scen, length_m=vehicle.length)
-    summary, plant = simulate(vehicle=vehicle, img_path=image, scen=scen, out=out,
-                              spec=f"virtual:telemetry-{os.getpid()}", telemetry=tap)
-    return out, summary, plant, tap, scen
+    cfg = load_config(image)
+    tap = TelemetryTap(out / "telemetry.rrd", scenario=scen, length_m=cfg.vehicle.length)
+    res = run_scenario(cfg, scen, out, telemetry=tap)
+    return out, res.summary, res.plant, tap, scen
 
 
 @pytest.fixture(scope="module")
@@ -381,7 +378,7 @@ def _verify(path: Path) -> None:
 
 
 def test_connect_without_viewer_warns_once_and_records(tmp_path: Path) -> None:
-    from finhil.tools.telemetry.tap import free_port
+    from finhil.tools.telemetry.viewers import free_port
 
     warnings: list[str] = []
     url = f"rerun+http://127.0.0.1:{free_port()}/proxy"  # nobody listens there
@@ -446,7 +443,7 @@ def test_blueprint_names_every_plotted_entity() -> None:
     """Every plotted entity of the writer has a view in the blueprint (by origin)."""
     import rerun.blueprint as rrb
 
-    from finhil.tools.telemetry.tap import RerunWriter
+    from finhil.tools.telemetry.writer import RerunWriter
 
     def views(node) -> list:
         if isinstance(node, rrb.View):

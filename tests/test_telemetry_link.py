@@ -27,7 +27,8 @@ from finhil.tools.telemetry.link import (
     TlogFollower,
     split_records,
 )
-from finhil.tools.telemetry.tap import LINK_WAIT_S, TelemetryModel, TelemetryTap
+from finhil.tools.telemetry.model import LINK_WAIT_S, TelemetryModel
+from finhil.tools.telemetry.tap import TelemetryTap
 
 DEG = 180.0 / math.pi
 SETPOINT_MASK = 0x007 | 0x008 | 0x010 | 0x1C0 | 0x400  # only vz and yaw_rate

@@ -17,8 +17,6 @@ import sys
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
-
 from finhil.bus.codec import Decoder, Encoder, layouts
 from finhil.bus.lockstep import Follower, TimeMaster
 from finhil.bus.transport import open_bus

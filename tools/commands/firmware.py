@@ -14,6 +14,7 @@ from finhil.firmware_sim.compensator import Compensator
 from finhil.firmware_sim.image import FIN_ORDER, Image, ImageError, load
 from finhil.tools.errors import UsageError
 from finhil.tools.firmware import codegen
+from finhil.tools.firmware.build import DEFAULT_RATE_HZ
 from finhil.tools.firmware.toolchain import build
 
 
@@ -74,7 +75,7 @@ def _report_text(report: dict, fidelity: dict) -> str:
 def cmd_build(args: argparse.Namespace) -> int:
     if args.rate_hz < 1 or args.rate_hz > 1000:
         raise UsageError(f"--rate-hz must be an integer in 1..1000, got {args.rate_hz}")
-    image, report, fidelity = build(args.design, args.rate_hz)
+    image, report, fidelity = build(args.design, args.rate_hz, args.vehicle)
     out = Path(args.out)
     try:
         out.write_text(json.dumps(image, indent=1) + "\n")
@@ -193,7 +194,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     fsub.required = True
     b = fsub.add_parser("build", help="discretize, realize, quantize: design.json → image")
     b.add_argument("--design", required=True, metavar="DIR/design.json")
-    b.add_argument("--rate-hz", type=int, default=10, help="control rate (default 10)")
+    b.add_argument("--rate-hz", type=int, default=DEFAULT_RATE_HZ,
+                   help=f"control rate (default {DEFAULT_RATE_HZ})")
+    b.add_argument("--vehicle", metavar="NAME|PATH", default=None,
+                   help="the vehicle file (default: the one the design names; checked by hash)")
     b.add_argument("--out", required=True, metavar="fw-image.json")
     b.set_defaults(func=cmd_build)
     i = fsub.add_parser("inspect", help="print an image readably (verifies its CRC)")

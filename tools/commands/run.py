@@ -4,36 +4,30 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 from pathlib import Path
 
-from finhil.bus.transport import DEFAULT_SPEC, parse_spec
+from finhil.bus.transport import DEFAULT_SPEC
 from finhil.firmware_sim.image import load as load_image
 from finhil.plant.vehicle import KNOT
 from finhil.plant.vehicle import load as load_vehicle
+from finhil.tools.design.controllers import OUTPUT_UNITS, integral_unit
 from finhil.tools.errors import UsageError
+from finhil.tools.firmware.build import DEFAULT_RATE_HZ
 from finhil.tools.output import emit_json, files_written, output_folder
-from finhil.tools.session.run import _RUNS, START_DEPTH_M, float_comparison, prepare, simulate
-from finhil.tools.session.scenario import (
-    DEFAULT_SCENARIO,
-    OUTPUT_UNITS,
-    ScenarioError,
-    integral_unit,
-)
+from finhil.tools.session.config import load_config
+from finhil.tools.session.run import float_comparison, prepare, run_scenario
+from finhil.tools.session.scenario import DEFAULT_SCENARIO, ScenarioError
 from finhil.tools.session.scenario import load as load_scenario
-from finhil.tools.telemetry.tap import (
-    DEFAULT_FILE,
-    add_rerun_argument,
-    check_recording,
-    open_tap,
-)
+from finhil.tools.session.session import FIRMWARE_MODES, OPERATOR_MODES, Options
+from finhil.tools.telemetry.args import add_rerun_argument
+from finhil.tools.telemetry.tap import DEFAULT_FILE, check_recording, open_tap
 
 
 def _image_controller(path: str) -> str:
     """The controller an image was built for (a bad image: the usual refusal, from prepare)."""
     try:
-        return str(load_image(Path(path)).raw["controller"])
+        return load_image(Path(path)).controller
     except (ValueError, OSError, KeyError):
         return "psi-zdot"
 
@@ -85,33 +79,46 @@ def closing_lines(summary: dict, out: Path) -> list[str]:
     return lines
 
 
+def options(args: argparse.Namespace) -> Options:
+    """The session's options from `finhil run`'s flags (`--processes` = `--firmware process`;
+    `--realtime` runs an inline firmware in its own thread)."""
+    firmware = "process" if args.processes else args.firmware
+    if args.realtime and firmware == "inline":
+        firmware = "thread"
+    return Options(bus=args.can, realtime=args.realtime, firmware=firmware,
+                   operator=args.operator)
+
+
 def cmd_run(args: argparse.Namespace) -> int:
-    vehicle = load_vehicle(args.vehicle)
     scen = _scenario(args)
-    spec = args.can or f"virtual:finhil-{os.getpid()}-{next(_RUNS)}"
-    interface, _ = parse_spec(spec)
-    if args.processes and interface == "virtual":
-        raise UsageError("--processes needs a bus between processes (the virtual bus lives in "
-                         "one process): add --can socketcan:vcan0")
+    opts = options(args)
+    opts.check()
+    if args.vehicle is not None:
+        load_vehicle(args.vehicle)  # a bad vehicle file is refused before anything is made
     with output_folder(args.out) as out:
         if args.rerun.mode != "off":
             check_recording(out / DEFAULT_FILE)  # before the design: fail before the work
-        img_path = prepare(out, args.controller, args.vehicle, args.design, args.image)
-        img = load_image(img_path)
-        tap = open_tap(args.rerun, out, scenario=scen, period_s=1.0 / img.rate_hz,
-                       length_m=vehicle.length,
+        img_path = prepare(out, args.controller, args.vehicle, args.design, args.image,
+                           args.rate_hz)
+        cfg = load_config(img_path, args.vehicle, any_vehicle=args.any_vehicle,
+                          controller=args.controller)
+        tap = open_tap(args.rerun, out, scenario=scen, period_s=cfg.period_s,
+                       length_m=cfg.vehicle.length,
                        keep_serving=args.rerun.mode == "serve" and sys.stdin.isatty())
-        summary, plant = simulate(vehicle=vehicle, img_path=img_path, scen=scen, out=out,
-                                  spec=spec, realtime=args.realtime, processes=args.processes,
-                                  telemetry=tap)
+        res = run_scenario(cfg, scen, out, opts, telemetry=tap)
+    summary = res.summary
     if args.float_reference:
-        fspec = f"virtual:finhil-{os.getpid()}-{next(_RUNS)}" if interface == "virtual" else spec
-        _, fplant = simulate(vehicle=vehicle, img_path=img_path, scen=scen, out=out, spec=fspec,
-                             engine="float", log_name="can-float.log")
-        summary["float_reference"] = float_comparison(plant, fplant, scen)
-    summary["vehicle"] = vehicle.name
-    summary["start_depth_m"] = START_DEPTH_M
-    summary["design_point"] = {"speed_kn": img.raw["design_point"]["speed_mps"] / KNOT}
+        fopts = Options(bus=None if opts.bus is None or opts.bus.startswith("virtual")
+                        else opts.bus, operator=opts.operator, engine="float",
+                        log_name="can-float.log")
+        fres = run_scenario(cfg, scen, out, fopts)
+        summary["float_reference"] = float_comparison(res.plant, fres.plant, scen)
+    summary["vehicle"] = cfg.vehicle.name
+    if not cfg.vehicle_checked:
+        summary["vehicle_mismatch"] = {"image_designed_for": cfg.image.vehicle.name,
+                                       "vehicle_file": cfg.vehicle.path}
+    summary["start_depth_m"] = cfg.start_depth_m
+    summary["design_point"] = {"speed_kn": cfg.image.design_point.speed_mps / KNOT}
     failed = tap.stats.get("error") if tap is not None else None
     if failed:
         summary["telemetry_error"] = failed
@@ -141,8 +148,19 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--can", metavar="SPEC", default=None,
                    help=f"bus spec (default: a fresh in-process {DEFAULT_SPEC.split(':')[0]} "
                         "bus)")
-    p.add_argument("--processes", action="store_true",
-                   help="firmware as a separate OS process (needs --can socketcan:...)")
+    p.add_argument("--firmware", choices=FIRMWARE_MODES, default="inline",
+                   help="how the fin controller runs: inline (in the time master's period: "
+                        "cooperative lockstep, the default), thread (its own thread), process "
+                        "(its own OS process; needs --can socketcan:...)")
+    p.add_argument("--processes", action="store_true", help="the same as --firmware process")
+    p.add_argument("--operator", choices=OPERATOR_MODES, default="mavlink",
+                   help="mavlink: a ground station plays the scenario over the operator link "
+                        "(default); direct: the scenario goes to the firmware as a command "
+                        "schedule, no link")
+    p.add_argument("--rate-hz", type=int, default=DEFAULT_RATE_HZ,
+                   help=f"control rate of an image built here (default {DEFAULT_RATE_HZ})")
+    p.add_argument("--any-vehicle", action="store_true",
+                   help="run --vehicle even if the image was designed for another vehicle file")
     p.add_argument("--float-reference", action="store_true",
                    help="also run the float64 compensator and compare")
     p.add_argument("--design", metavar="design.json", default=None)

@@ -36,7 +36,7 @@ def recording_path(target: str) -> Path:
 
 
 def _viewer() -> str:
-    from finhil.tools.telemetry.tap import rerun_binary
+    from finhil.tools.telemetry.viewers import rerun_binary
 
     exe = rerun_binary()
     if exe is None:
@@ -61,7 +61,7 @@ def cmd_view(args: argparse.Namespace) -> int:
         sys.stdout.write(f"wrote {out}\n")
         return 0
     if args.web:
-        from finhil.tools.telemetry.tap import start_web_server
+        from finhil.tools.telemetry.viewers import start_web_server
 
         server = start_web_server(rrd, grpc_port=args.port, web_port=args.web_port)
         if server is None:
@@ -75,7 +75,7 @@ def cmd_view(args: argparse.Namespace) -> int:
         finally:
             server.stop()
         return 0
-    from finhil.tools.telemetry.tap import has_display
+    from finhil.tools.telemetry.viewers import has_display
 
     if not has_display():
         raise UsageError("no display for the native viewer (DISPLAY and WAYLAND_DISPLAY unset): "

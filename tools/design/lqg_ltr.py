@@ -22,12 +22,10 @@ import numpy as np
 from scipy import linalg
 
 from finhil.plant.linearize import Linearization
+from finhil.tools.design.controllers import CONTROLLERS
 
 AUG_STATES = ("u", "v", "w", "p", "q", "r", "phi", "theta", "stern_act", "rudder_act",
               "stern_cmd", "rudder_cmd")
-CONTROLLERS = {"psi-zdot": "psidot_zdot", "r-theta": "r_theta"}
-OUTPUT_NAMES = {"psi-zdot": ("psidot", "zdot"), "r-theta": ("r", "theta")}
-OUTPUT_UNITS = {"psi-zdot": ("rad/s", "m/s"), "r-theta": ("rad/s", "rad")}
 
 
 class DesignError(ValueError):

@@ -21,6 +21,7 @@ from finhil.plant.dynamics import Plant, depth_rate, heading_rate
 from finhil.plant.linearize import Linearization, linearize
 from finhil.plant.vehicle import KNOT, Vehicle
 from finhil.tools.design import lqg_ltr as lt
+from finhil.tools.design.controllers import CONTROLLER_OUTPUTS, OUTPUT_UNITS
 
 FREQ = np.logspace(-4, 2, 601)  # rad/s: the grid of every frequency-domain check and plot
 THESIS_Q = 10.0
@@ -63,7 +64,7 @@ class Design:
 
     @property
     def outputs(self) -> tuple[str, str]:
-        return lt.OUTPUT_NAMES[self.request.controller]
+        return CONTROLLER_OUTPUTS[self.request.controller]
 
     def trim_outputs(self) -> dict[str, float]:
         """The design-point values of the controlled outputs (SI)."""
@@ -92,7 +93,7 @@ class Design:
                 "trim_outputs": self.trim_outputs(),
             },
             "outputs": list(self.outputs),
-            "output_units": list(lt.OUTPUT_UNITS[self.request.controller]),
+            "output_units": [OUTPUT_UNITS[o] for o in CONTROLLER_OUTPUTS[self.request.controller]],
             "inputs": ["stern", "rudder"],
             "states": list(lt.AUG_STATES),
             "A": self.plant.A.tolist(),

@@ -62,11 +62,15 @@ def discretize(art: dict, T: float) -> Discrete:
     return Discrete(T, Phi_c[:n, :n], Gam_c[:n], Phi_c[n:, :n], Gam_c[n:])
 
 
+DEFAULT_RATE_HZ = 10  # the firmware's control rate unless a build asks for another
+
+
 def default_rate_hz(art: dict) -> tuple[float, str]:
-    """10 Hz, justified against the compensator's fastest pole (and the thesis's 30 kn boat)."""
+    """DEFAULT_RATE_HZ, justified against the compensator's fastest pole (and the thesis's
+    30 kn boat)."""
     AK, _, _ = continuous_compensator(art)
     fastest = float(np.abs(np.linalg.eigvals(AK)).max())
-    rate = 10.0
+    rate = float(DEFAULT_RATE_HZ)
     why = (f"fastest compensator pole |s| = {fastest:.3g} rad/s: at {rate:g} Hz that is "
            f"{fastest / (2 * math.pi * rate) * 100:.2g} % of the sample rate ({fastest / rate:.2g} "
            "rad per sample), well inside the range where ZOH keeps the design's phase; the "

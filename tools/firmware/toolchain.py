@@ -8,9 +8,10 @@ import json
 from pathlib import Path
 
 from finhil.firmware_sim.image import FIN_ORDER
+from finhil.plant.vehicle import Vehicle, VehicleError
 from finhil.plant.vehicle import load as load_vehicle
 from finhil.tools.errors import UsageError
-from finhil.tools.firmware.build import build_image
+from finhil.tools.firmware.build import DEFAULT_RATE_HZ, build_image
 from finhil.tools.firmware.fidelity import closed_loop, open_loop
 
 REQUIRED = ("controller", "vehicle", "design_point", "A", "B", "C", "H", "G", "Sy", "outputs")
@@ -35,13 +36,37 @@ def read_design(path: str) -> tuple[dict, bytes]:
     return art, data
 
 
-def build(design_path: str, rate_hz: int) -> tuple[dict, dict, dict]:
-    """Image, build report and fidelity for a design file."""
+def design_vehicle(art: dict, design_path: str, vehicle: str | None = None) -> Vehicle:
+    """The vehicle file a design was made for: `vehicle` (name or path) when given, else the
+    path the design names, else the shipped vehicle of its name — whichever it is, its bytes
+    must hash to the design's sha256 (a changed file is refused, not silently built)."""
+    want = art["vehicle"]
+    candidates = [vehicle] if vehicle is not None else [want.get("path"), want.get("name")]
+    seen = None
+    for cand in candidates:
+        if not cand or (cand == want.get("path") and not Path(cand).is_file()):
+            continue
+        try:
+            seen = load_vehicle(cand)
+        except VehicleError:
+            if vehicle is not None:
+                raise
+            continue
+        if seen.sha256 == want.get("sha256"):
+            return seen
+    if seen is None:
+        raise UsageError(f"{design_path}: its vehicle {want.get('name')!r} is neither at "
+                         f"{want.get('path')} nor shipped; name its file with --vehicle")
+    raise UsageError(f"{design_path}: designed for another version of vehicle "
+                     f"{want.get('name')!r} (file hash differs from {seen.path}); run "
+                     "`finhil design` again")
+
+
+def build(design_path: str, rate_hz: int = DEFAULT_RATE_HZ,
+          vehicle: str | None = None) -> tuple[dict, dict, dict]:
+    """Image, build report and fidelity for a design file (its vehicle: see design_vehicle)."""
     art, data = read_design(design_path)
-    vehicle = load_vehicle(art["vehicle"]["name"])
-    if vehicle.sha256 != art["vehicle"]["sha256"]:
-        raise UsageError(f"{design_path}: designed for another version of vehicle "
-                         f"{vehicle.name!r} (file hash differs); run `finhil design` again")
+    vehicle = design_vehicle(art, design_path, vehicle)
     fins = {f: {"max_deflection_rad": vehicle.fins[f].max_deflection_rad,
                 "rate_limit_rad_s": vehicle.fins[f].rate_limit_rad_s} for f in FIN_ORDER}
     image, report = build_image(art, hashlib.sha256(data).hexdigest(), rate_hz, fins)

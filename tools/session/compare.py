@@ -13,13 +13,13 @@ from __future__ import annotations
 
 import json
 import math
-import os
 from pathlib import Path
 
 import numpy as np
 
-from finhil.plant.vehicle import load as load_vehicle
-from finhil.tools.session.run import prepare, simulate
+from finhil.tools.design.controllers import CONTROLLER_OUTPUTS
+from finhil.tools.session.config import load_config
+from finhil.tools.session.run import prepare, run_scenario
 from finhil.tools.session.scenario import Scenario
 from finhil.tools.session.scenario import load as load_scenario
 
@@ -34,24 +34,21 @@ def sweep_scenario(psidot_deg_s: float, controller: str, start_deg_s: float) -> 
     """Ramp over 5 s from the design point's bearing rate to the command, then hold 100 s."""
     t = np.array([0.0, 5.0, SWEEP_S])
     a = np.radians([start_deg_s, psidot_deg_s, psidot_deg_s])
-    outs = ("psidot", "zdot") if controller == "psi-zdot" else ("r", "theta")
+    outs = CONTROLLER_OUTPUTS[controller]
     return Scenario(f"sweep {psidot_deg_s:+.1f} deg/s", "<sweep>", controller, outs, t,
                     np.column_stack([a, np.zeros(3)]))
 
 
 def run_all(out: Path, vehicle_name: str | None, sweep=SWEEP_DEG_S) -> dict:
-    vehicle = load_vehicle(vehicle_name)
-    images = {c: prepare(out / c, c, vehicle_name, None, None) for c in MATCHING}
+    configs = {c: load_config(prepare(out / c, c, vehicle_name, None, None), vehicle_name,
+                              controller=c) for c in MATCHING}
     res: dict = {"scenarios": {}, "sweep": {c: [] for c in MATCHING}}
-    n = 0
     for ctl, names in MATCHING.items():
         for name in names:
             scen = load_scenario(name).for_controller(ctl)
             d = out / ctl / name
             d.mkdir(parents=True, exist_ok=True)
-            s, _ = simulate(vehicle=vehicle, img_path=images[ctl], scen=scen, out=d,
-                            spec=f"virtual:compare-{os.getpid()}-{n}")
-            n += 1
+            s = run_scenario(configs[ctl], scen, d).summary
             (d / "summary.json").write_text(json.dumps(s, indent=1) + "\n")
             res["scenarios"].setdefault(name, {})[ctl] = {
                 "depth_excursion_m": s["depth_excursion_m"],
@@ -64,17 +61,14 @@ def run_all(out: Path, vehicle_name: str | None, sweep=SWEEP_DEG_S) -> dict:
     start = None
     for ctl in MATCHING:
         for cmd in sweep:
-            if start is None:
-                from finhil.firmware_sim.image import load as load_image
-
-                start = math.degrees(load_image(images[ctl]).raw["design_point"]
-                                     ["trim_outputs"].get("psidot", -0.0183))
+            if start is None:  # the first controller's design-point bearing rate, for both
+                start = math.degrees(configs[ctl].image.design_point.trim_outputs.get(
+                    "psidot", -0.0183))
             scen = sweep_scenario(cmd, ctl, start)
             d = out / ctl / f"sweep{cmd:+.1f}"
             d.mkdir(parents=True, exist_ok=True)
-            s, plant = simulate(vehicle=vehicle, img_path=images[ctl], scen=scen, out=d,
-                                spec=f"virtual:compare-{os.getpid()}-{n}")
-            n += 1
+            r = run_scenario(configs[ctl], scen, d)
+            s, plant = r.summary, r.plant
             y = plant.outputs()
             t = np.array(plant.rec.t)
             c = np.interp(t, scen.t, scen.values[:, 0])

@@ -14,20 +14,13 @@ from pathlib import Path
 
 import numpy as np
 
+from finhil.firmware_sim.commands import CommandSchedule
 from finhil.plant.shipped import shipped_file
+from finhil.tools.design.controllers import CONTROLLER_OUTPUTS
 
 SCENARIO_DIR = Path(__file__).resolve().parents[2] / "scenarios"  # finhil/scenarios when installed
 UNITS = {"psidot_deg_s": ("psidot", math.pi / 180), "zdot_m_s": ("zdot", 1.0),
          "r_deg_s": ("r", math.pi / 180), "theta_deg": ("theta", math.pi / 180)}
-CONTROLLER_OUTPUTS = {"psi-zdot": ("psidot", "zdot"), "r-theta": ("r", "theta")}
-# the SI unit of each output inside finhil (the scenario files' units are in UNITS' keys)
-OUTPUT_UNITS = {"psidot": "rad/s", "zdot": "m/s", "r": "rad/s", "theta": "rad"}
-
-
-def integral_unit(output: str) -> str:
-    """The unit of an output's error integrated over time, in seconds (rad/s → rad, rad → rad·s)."""
-    unit = OUTPUT_UNITS[output]
-    return unit.removesuffix("/s") if unit.endswith("/s") else f"{unit}·s"
 DEFAULT_SCENARIO = {"psi-zdot": "appendix-c", "r-theta": "table-5-1"}
 
 
@@ -129,3 +122,18 @@ def load(name_or_path: str) -> Scenario:
     scale = np.array([UNITS[c][1] for c in cols[1:]])
     return Scenario(str(data.get("name", path.stem)), str(path), ctl, outs, arr[:, 0],
                     arr[:, 1:] * scale)
+
+
+def command_schedule(config, scen: Scenario) -> CommandSchedule:
+    """The scenario as the firmware takes it without an operator link: per control period the
+    commanded outputs in their signals' raw counts (SI → counts: the edge where floats become the
+    firmware's integers). `config`: the run configuration (the image's period and LSBs)."""
+    img = config.image
+    if tuple(scen.outputs) != img.output_names:
+        raise ScenarioError(f"{scen.path}: commands {scen.outputs}, the image controls "
+                            f"{img.output_names}")
+    n = round(scen.duration_s / img.period_s) + 1
+    t = np.arange(n) * img.period_s
+    cols = [np.rint(np.interp(t, scen.t, scen.values[:, k]) / o.lsb).astype(int).tolist()
+            for k, o in enumerate(img.outputs)]
+    return CommandSchedule(tuple(zip(cols[0], cols[1], strict=True)))

@@ -1,0 +1,400 @@
+"""A HIL session: one run configuration, the participants, one simulated clock.
+
+The participants are the plant (the time master: sensors out, SYNC, FIN_CMD in, one period of
+physics), the fin controller (the firmware node), the ground station (the operator on MAVLink, or
+a command schedule handed straight to the firmware) and the telemetry tap (a listener on every
+frame the master sees). How they run is a choice of the session, not a different wiring:
+
+- `firmware="inline"`: the firmware node runs inside the master's period, between SYNC and the
+  answer (cooperative lockstep: deterministic, as fast as the machine allows);
+- `firmware="thread"`: the firmware node in its own thread; in lockstep the master waits for its
+  answer every period, in real time (`realtime=True`) it takes what arrived by the deadline;
+- `firmware="process"`: the firmware node as its own OS process on a bus between processes
+  (SocketCAN), lockstep or real time.
+
+In lockstep every timeout and watchdog of the firmware reads the session's `SimClock` (which only
+the time master advances): a step takes no simulated time, and a firmware never finds SYNC late.
+In real time they read the wall clock. The lockstep master's wait for an answer is bounded in
+wall time (`answer_timeout_s`) only to notice a participant that died.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import itertools
+import json
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import can
+
+from finhil.bus.transport import open_bus
+from finhil.firmware_sim.app import Event, FirmwareApp, Params, State
+from finhil.firmware_sim.commands import CommandSchedule
+from finhil.firmware_sim.compensator import Counters
+from finhil.firmware_sim.node import BOOT_UP_ID, FirmwareNode
+from finhil.plant.node import PlantNode
+from finhil.tools.errors import UsageError
+from finhil.tools.session.config import RunConfig
+from finhil.tools.session.scenario import Scenario, command_schedule
+from finhil.tools.session.summary import summarize
+from finhil.tools.telemetry.tap import FanOut
+
+FIRMWARE_MODES = ("inline", "thread", "process")
+OPERATOR_MODES = ("mavlink", "direct")
+# In lockstep nobody watches the operator link at 100× real time: its ATTITUDE/VFR_HUD/servo/
+# named-value telemetry and SYSTEM_TIME go at 1 Hz of simulated time (the player, pumped once
+# per period, counts the periods between; commanded values still at every change); in real
+# time at the link's default 5 Hz, SYSTEM_TIME every period. Each packet costs the ground
+# station ~50 µs to parse.
+LOCKSTEP_TELEMETRY_EVERY_S = 1.0
+BOOT_UP_TIMEOUT_S = 180.0  # a firmware process may import for a while before its boot-up frame
+_CHANNELS = itertools.count()
+
+
+class SimClock:
+    """The session's simulated time: the time master advances it one period per step; in
+    lockstep the firmware's step timer and watchdog read it."""
+
+    def __init__(self, period_s: float) -> None:
+        self.period_s = period_s
+        self.tick = 0
+
+    def now_s(self) -> float:
+        return self.tick * self.period_s
+
+    def now_ns(self) -> int:
+        return round(self.tick * self.period_s * 1e9)
+
+
+@dataclass
+class Options:
+    """How a session runs (see the module docstring); `bus`: a python-can spec (default: a
+    fresh in-process virtual bus); `link`: the operator link's endpoint for an outside ground
+    station (`finhil sim`; default: a loopback port to the session's own ground station)."""
+
+    bus: str | None = None
+    realtime: bool = False
+    firmware: str = "inline"
+    operator: str = "mavlink"
+    engine: str = "fixed"  # or "float": the float64 reference compensator in the firmware
+    sensors: bool = False
+    seed: int | None = None
+    log_name: str = "can.log"
+    link: str | None = None
+    link_key: bytes | None = None
+    link_key_file: str | None = None
+    answer_timeout_s: float | None = None
+    record: bool = True
+
+    def check(self) -> None:
+        """One-line refusals for combinations that cannot run."""
+        if self.firmware not in FIRMWARE_MODES:
+            raise UsageError(f"firmware mode must be one of {', '.join(FIRMWARE_MODES)}")
+        if self.operator not in OPERATOR_MODES:
+            raise UsageError(f"operator must be one of {', '.join(OPERATOR_MODES)}")
+        if self.firmware == "process" and (self.bus is None or self.bus.startswith("virtual")):
+            raise UsageError("the firmware as its own process needs a bus between processes "
+                             "(the virtual bus lives in one process): add --can socketcan:vcan0")
+        if self.firmware == "inline" and self.realtime:
+            raise UsageError("a real-time run needs the firmware in its own thread or process")
+        if self.engine not in ("fixed", "float"):
+            raise UsageError("engine must be 'fixed' or 'float'")
+        if self.engine == "float" and self.firmware == "process":
+            raise UsageError("the float reference runs in-process only")
+
+
+def free_udp_port() -> int:
+    """A free loopback UDP port for a session's operator link."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@dataclass
+class Result:
+    """What a session leaves: its summary, the plant node (records, master stats) and the
+    firmware as the bus saw it."""
+
+    summary: dict
+    plant: PlantNode
+    wall_s: float
+    app: object = None
+    link_counts: dict = field(default_factory=dict)
+
+
+class Session:
+    """The participants of one run on one bus and one clock. `run(periods)` or, in real time,
+    `run(stop=event)`; every participant is stopped and every file closed when it returns."""
+
+    def __init__(self, config: RunConfig, out: Path, options: Options,
+                 scenario: Scenario | None = None, telemetry=None,
+                 monitor: Callable[[bytes], None] | None = None) -> None:
+        options.check()
+        if options.operator == "direct" and scenario is None:
+            raise UsageError("a run without an operator link needs a scenario to play")
+        self.cfg, self.out, self.opt, self.scen = config, Path(out), options, scenario
+        self.tap = telemetry
+        self.clock = SimClock(config.period_s)
+        self.spec = options.bus or f"virtual:finhil-session-{next(_CHANNELS)}-{id(self):x}"
+        self.tlog = self.out / options.log_name.replace("can", "mavlink").replace(".log",
+                                                                                  ".tlog")
+        self._monitor = monitor
+        self._stack = contextlib.ExitStack()
+        self.app: FirmwareApp | None = None
+        self.fw_node: FirmwareNode | None = None
+        self.link = None
+        self.gcs = self.player = None
+        self.proc: subprocess.Popen | None = None
+        self._threads: list[threading.Thread] = []
+        self._stop = threading.Event()
+
+    # ------------------------------------------------------------------ participants
+    def _lockstep_every(self) -> int:
+        return max(1, round(LOCKSTEP_TELEMETRY_EVERY_S / self.cfg.period_s))
+
+    def _link_endpoint(self) -> str | None:
+        """Where the firmware's MAVLink endpoint sends (None: no operator link)."""
+        if self.opt.operator != "mavlink":
+            return None
+        if self.opt.link is not None:
+            return self.opt.link
+        from finhil.tools.console.station import GroundStation
+
+        port = free_udp_port()
+        self.gcs = GroundStation(f"udpin:127.0.0.1:{port}")
+        self._stack.callback(self.gcs.close)
+        return f"udpout:127.0.0.1:{port}"
+
+    def _tap_monitor(self, in_order: bool):
+        if self.tap is not None:
+            return self.tap.monitor(in_order=in_order)
+        return self._monitor
+
+    def _firmware_in_process(self, endpoint: str | None) -> FirmwareNode:
+        """The fin controller in this process (inline or its own thread)."""
+        lockstep = not self.opt.realtime
+        timer = self.clock.now_ns if lockstep else time.perf_counter_ns
+        app = FirmwareApp(self.cfg.image, Params(), step_timer=timer)
+        if self.opt.engine == "float":
+            from finhil.tools.firmware.float_reference import FloatEngine
+
+            app.comp = FloatEngine(self.cfg.image)
+        self.app = app
+        bus = self._stack.enter_context(_closing_bus(open_bus(self.spec)))
+        link = None
+        if endpoint is not None:
+            from finhil.firmware_sim.mavlink_link import MavlinkVehicle
+
+            every = self._lockstep_every()
+            # in cooperative lockstep the link's packets come in order with the bus frames
+            in_order = self.opt.firmware == "inline"
+            link = MavlinkVehicle(app, endpoint, key=self.opt.link_key, tlog=self.tlog,
+                                  rate_hz=self.cfg.rate_hz, controller=self.cfg.controller,
+                                  telemetry_every=every if lockstep else 2,
+                                  system_time_every=every if lockstep else 1,
+                                  monitor=self._tap_monitor(in_order))
+            self._stack.callback(link.close)
+            self.link = link
+        source = None
+        if self.opt.operator == "direct":
+            schedule = command_schedule(self.cfg, self.scen)
+            source = schedule.source(app)
+        return FirmwareNode(app, bus, self.cfg.rate_hz, command_source=source, link=link)
+
+    def _firmware_process(self, endpoint: str | None, plant_bus: can.BusABC) -> None:
+        """The fin controller as its own OS process (it speaks only CAN and, if asked, MAVLink)."""
+        argv = [sys.executable, "-m", "finhil.firmware_sim.node", "--image",
+                str(self.cfg.image_path), "--can", self.spec]
+        if not self.opt.realtime:
+            argv.append("--lockstep")
+        if endpoint is not None:
+            argv += ["--mavlink", endpoint, "--tlog", str(self.tlog)]
+            if self.opt.link_key_file:
+                argv += ["--mavlink-key", self.opt.link_key_file]
+            if self.tap is not None:
+                self.tap.follow_tlog(self.tlog)  # the link lives in the firmware's process
+        if self.opt.operator == "direct":
+            tmp = Path(self._stack.enter_context(tempfile.TemporaryDirectory()))
+            path = tmp / "commands.json"
+            path.write_text(json.dumps(command_schedule(self.cfg, self.scen).to_json()))
+            argv += ["--commands", str(path)]
+        self.proc = subprocess.Popen(argv)
+        self._stack.callback(_stop_process, self.proc)
+        _wait_boot_up(plant_bus, self.proc, BOOT_UP_TIMEOUT_S)
+
+    def _ground_station(self) -> None:
+        """The operator: the scenario played over MAVLink by the console's player."""
+        if self.gcs is None or self.scen is None:
+            return
+        from finhil.tools.console.station import ScenarioPlayer
+
+        self.player = ScenarioPlayer(self.gcs, self.scen, self.cfg.period_s,
+                                     self.cfg.image.design_point.speed_mps)
+
+    # ------------------------------------------------------------------ the run
+    def run(self, periods: int | None = None, stop: threading.Event | None = None) -> Result:
+        """Run `periods` control periods (or until `stop` is set); returns the Result."""
+        if periods is None and stop is None:
+            raise ValueError("a session runs for a number of periods or until stopped")
+        import can as _can
+
+        log_listener = _can.Logger(str(self.out / self.opt.log_name))  # candump format
+        log = FanOut(log_listener, self.tap) if self.tap is not None else log_listener
+        if self.tlog.exists() and self.opt.operator == "mavlink" and self.opt.link is None:
+            self.tlog.unlink()
+        switch = sys.getswitchinterval()
+        if self.opt.realtime:
+            sys.setswitchinterval(1e-4)  # threads hand the GIL over every 0.1 ms, not 5 ms
+        wall = 0.0
+        try:
+            with self._stack:
+                plant = self._start(log)
+                t0 = time.perf_counter()
+                n = 0
+                while (periods is None or n < periods) and not (stop is not None
+                                                                and stop.is_set()):
+                    plant.step()
+                    self.clock.tick = plant.tick
+                    n += 1
+                wall = time.perf_counter() - t0
+                self._stop.set()
+                for th in self._threads:
+                    th.join(5)
+        finally:
+            sys.setswitchinterval(switch)
+            log.stop()
+        return self._result(plant, wall)
+
+    def _start(self, log) -> PlantNode:
+        """Open the bus, start every participant, and build the time master."""
+        endpoint = self._link_endpoint()
+        plant_bus = self._stack.enter_context(_closing_bus(open_bus(self.spec)))
+        pump = None
+        if self.opt.firmware == "process":
+            self._firmware_process(endpoint, plant_bus)
+        else:
+            self.fw_node = self._firmware_in_process(endpoint)
+        self._ground_station()
+        node = self.fw_node
+        if self.opt.firmware == "inline":
+            pump = node.service  # the master runs the firmware between SYNC and the answer
+            if self.player is not None:
+                node.pre_step = self.player.pump  # the operator acts before each step
+        elif self.opt.firmware == "thread":
+            if self.player is not None and not self.opt.realtime:
+                node.pre_step = self.player.pump  # lockstep: in the firmware's thread
+            clock = self.clock.now_s if not self.opt.realtime else time.monotonic
+            self._spawn(lambda: node.run(self._stop.is_set, clock=clock), "firmware")
+        if self.player is not None and (self.opt.realtime or self.opt.firmware == "process"):
+            self._spawn(lambda: _play(self.player, self._stop), "ground-station")
+        timeout = self.opt.answer_timeout_s or (5.0 if self.opt.firmware != "inline" else 1.0)
+        spec_channel = self.spec.split(":", 1)[1] if not self.spec.startswith("virtual") \
+            else "vcan0"
+        plant = PlantNode(self.cfg.vehicle, plant_bus, self.cfg.start_trim(),
+                          period_s=self.cfg.period_s, realtime=self.opt.realtime, pump=pump,
+                          timeout_s=timeout, sensors_enabled=self.opt.sensors,
+                          sensor_seed=self.opt.seed, log=log, log_channel=spec_channel,
+                          record=self.opt.record)
+        return plant
+
+    def _spawn(self, target: Callable[[], None], name: str) -> None:
+        th = threading.Thread(target=target, name=f"finhil-{name}", daemon=True)
+        th.start()
+        self._threads.append(th)
+
+    def _result(self, plant: PlantNode, wall: float) -> Result:
+        rejected = dict(plant.dec.rejected)
+        if self.fw_node is not None:
+            for k, v in self.fw_node.dec.rejected.items():
+                rejected[k] = rejected.get(k, 0) + v
+        app = self.app if self.app is not None else app_from_bus(plant)
+        summary = None
+        if self.scen is not None and plant.rec is not None:
+            summary = summarize(scen=self.scen, plant_node=plant, app=app,
+                                outputs=plant.outputs(), log=self.out / self.opt.log_name,
+                                wall_s=wall, rejected=rejected)
+        counts = dict(self.link.counts) if self.link is not None else {}
+        return Result(summary=summary, plant=plant, wall_s=wall, app=app, link_counts=counts)
+
+
+# ---------------------------------------------------------------------------------- helpers
+@contextlib.contextmanager
+def _closing_bus(bus: can.BusABC):
+    try:
+        yield bus
+    finally:
+        bus.shutdown()
+
+
+def _stop_process(proc: subprocess.Popen) -> None:
+    if proc.poll() is None:
+        proc.terminate()
+        try:
+            proc.wait(10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(5)
+
+
+def _play(player, stop: threading.Event) -> None:
+    """The ground station's own loop (real time or a firmware process): a step of the player
+    whenever the vehicle's simulated time advances."""
+    last = None
+    while not stop.is_set():
+        player.gcs.drain()
+        if player.gcs.vehicle_time_ms != last or last is None:
+            last = player.gcs.vehicle_time_ms
+            player.pump()
+        time.sleep(0.002)
+
+
+def _wait_boot_up(bus: can.BusABC, proc: subprocess.Popen, timeout_s: float) -> None:
+    """Wait for the firmware process's CANopen boot-up heartbeat."""
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        if proc.poll() is not None:
+            raise UsageError(f"the firmware process exited with status {proc.returncode} "
+                             "before it came up")
+        msg = bus.recv(timeout=0.5)
+        if msg is not None and msg.arbitration_id == BOOT_UP_ID and not msg.is_extended_id:
+            return
+    raise UsageError(f"no boot-up heartbeat from the firmware process within {timeout_s:g} s")
+
+
+@dataclass
+class BusView:
+    """The firmware as the bus shows it (another process): answered periods, the saturation
+    counters (mod 256) and state changes from FW_STATUS — what the summary reads of an app."""
+
+    comp: object
+    steps: int
+    deadline_misses: int
+    events: list
+    state: State
+
+
+def app_from_bus(plant: PlantNode) -> BusView:
+    st = plant.fw_status or {}
+    c = Counters(state_saturated=st.get("SatState", 0), rate_limited=[st.get("SatRate", 0), 0],
+                 position_limited=[st.get("SatPos", 0), 0])
+    names = {int(v): v.name.lower() for v in State}
+    events = [Event(t, names.get(new, str(new)), f"{names.get(old, old)} → {names.get(new, new)}"
+                    " (FW_STATUS)") for t, old, new in plant.fw_transitions]
+
+    class _Comp:
+        counters = c
+    return BusView(comp=_Comp(), steps=plant.master.stats.answered, deadline_misses=0,
+                   events=events,
+                   state=State(plant.fw_state) if plant.fw_state in names else State.BOOT)
+
+
+__all__ = ["FIRMWARE_MODES", "OPERATOR_MODES", "BusView", "CommandSchedule", "Options", "Result",
+           "Session", "SimClock", "app_from_bus", "free_udp_port"]

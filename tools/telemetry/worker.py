@@ -1,0 +1,212 @@
+"""The tap's back end and the worker process that runs it: `TelemetryConfig` (everything the back
+end needs, picklable), `Backend` (the model and the writer together: frames in, rerun out, in
+whichever process), the pipe between the front end and the worker (length-prefixed pickles:
+`_send_msg`, `_recv_msg`) and `worker_main`, the worker's loop, with its entry point
+`python -m finhil.tools.telemetry.worker --worker` (started by `TelemetryTap`). It is a module of
+its own so that the worker imports only what it runs: not the front end, not the viewers.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import itertools
+import os
+import pickle
+import struct
+import sys
+import time
+import uuid
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import BinaryIO
+
+from finhil.tools.telemetry import blueprint as lay
+from finhil.tools.telemetry.frames import _MREC, unpack_all
+from finhil.tools.telemetry.model import TelemetryModel
+from finhil.tools.telemetry.writer import RerunWriter, _warn
+
+APPLICATION_ID = "finhil"
+
+
+@dataclass
+class TelemetryConfig:
+    """Everything the tap's back end needs (picklable: it goes to the worker process)."""
+
+    path: Path
+    viewer_url: str | None = None
+    scenario: object | None = None
+    period_s: float | None = None
+    length_m: float = 90.0
+    chunk_steps: int = 600
+    flush_interval_s: float = 0.5
+    recording_id: str = field(default_factory=lambda: str(uuid.uuid4()))
+    recording_name: str | None = None
+    commanded: tuple[str, ...] = ()  # outputs that set_commands will give (no scenario)
+
+
+class Backend:
+    """The model and the writer together: frames in, rerun out (in whichever process)."""
+
+    def __init__(self, cfg: TelemetryConfig, warn: Callable[[str], None] = _warn) -> None:
+        import rerun as rr
+
+        self.cfg = cfg
+        self.warnings: list[str] = []
+        self._warned: set[str] = set()
+        self._warn_out = warn
+        self.model = TelemetryModel(period_s=cfg.period_s, scenario=cfg.scenario)
+        if cfg.commanded and cfg.scenario is None:
+            self.model.commanded = tuple(cfg.commanded)
+        scen = cfg.scenario
+        bp = lay.blueprint(self.model.commanded,
+                           getattr(scen, "duration_s", None) if scen is not None else None,
+                           cfg.length_m)
+        file_rec = rr.RecordingStream(APPLICATION_ID, recording_id=cfg.recording_id)
+        Path(cfg.path).parent.mkdir(parents=True, exist_ok=True)
+        file_rec.set_sinks(rr.FileSink(str(cfg.path)), default_blueprint=bp)
+        streams = [file_rec]
+        if cfg.viewer_url:
+            try:
+                v = rr.RecordingStream(APPLICATION_ID, recording_id=cfg.recording_id)
+                v.connect_grpc(cfg.viewer_url, default_blueprint=bp)
+                streams.append(v)
+            except Exception as exc:
+                self.warn(f"cannot stream to the viewer at {cfg.viewer_url} ({exc}); "
+                          f"recording to {cfg.path} only")
+        if cfg.recording_name:
+            for s in streams:
+                s.send_recording_name(cfg.recording_name)
+        self.writer = RerunWriter(streams, commanded=self.model.commanded,
+                                  length_m=cfg.length_m, warn=self.warn,
+                                  period_s=self.model.period_s)
+        self._last_write = time.monotonic()
+
+    def warn(self, text: str) -> None:
+        """Warn once per kind of trouble (its text up to the first parenthesis)."""
+        key = text.split("(")[0]
+        if key in self._warned:
+            return
+        self._warned.add(key)
+        self.warnings.append(text)
+        self._warn_out(text)
+
+    def feed(self, msg, wall_s: float) -> None:
+        """One frame."""
+        self.model.feed(msg, wall_s)
+        if self.model.finished:
+            self._maybe_write()
+
+    def feed_mavlink(self, record: bytes, in_order: bool = True) -> None:
+        """One operator-link packet (a tlog record)."""
+        self.model.feed_mavlink(record, in_order)
+
+    def feed_packed(self, buf: bytes, link: bytes = b"") -> None:
+        """A buffer of packed frames (`pack`) and the link records that came among them
+        (`_MREC` + record each: the number of frames before it), in their order."""
+        frames = unpack_all(buf)
+        done = 0
+        i = 0
+        while i < len(link):
+            before, n, in_order = _MREC.unpack_from(link, i)
+            i += _MREC.size
+            for rx, wall in itertools.islice(frames, before - done):
+                self.model.feed(rx, wall)
+            done = max(done, before)
+            self.model.feed_mavlink(bytes(link[i:i + n]), bool(in_order))
+            i += n
+        for rx, wall in frames:
+            self.model.feed(rx, wall)
+        self._maybe_write()
+
+    def set_commands(self, t: float, values: Mapping[str, float]) -> None:
+        self.model.set_commands(t, values)
+
+    def _maybe_write(self) -> None:
+        n = self.model.finished
+        if n and (n >= self.cfg.chunk_steps
+                  or time.monotonic() - self._last_write >= self.cfg.flush_interval_s):
+            self.writer.write(*self.model.drain(), self.model.drain_link())
+            self._last_write = time.monotonic()
+
+    def close(self) -> dict:
+        """The last period, the rest of the rows, the file closed; returns the tap's stats."""
+        self.model.finish()
+        self.writer.write(*self.model.drain(), self.model.drain_link())
+        self.writer.close()
+        link = self.model.link
+        return {"periods": self.model.periods_total, "rejected": dict(self.model.dec.rejected),
+                "link": ({"commanded": sorted(link.schedule), **dict(link.counts)}
+                         if link is not None else {}),
+                "accepted": dict(self.model.dec.accepted),
+                "late_answers": self.model.late_answers, "rows": dict(self.writer.rows_sent),
+                "warnings": list(self.warnings)}
+
+
+_LEN = struct.Struct("<I")
+
+
+def _send_msg(stream: BinaryIO, obj: object) -> None:
+    data = pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL)
+    stream.write(_LEN.pack(len(data)) + data)
+
+
+def _recv_msg(stream: BinaryIO) -> object:
+    head = stream.read(_LEN.size)
+    if len(head) < _LEN.size:
+        return None
+    (n,) = _LEN.unpack(head)
+    data = stream.read(n)
+    return pickle.loads(data) if len(data) == n else None
+
+
+def worker_main(inp: BinaryIO | None = None, out: BinaryIO | None = None) -> int:
+    """The worker process (`python -m finhil.tools.telemetry.worker --worker`): a pickled
+    TelemetryConfig, then ("frames", bytes, link bytes) / ("commands", t, dict) messages on stdin
+    until ("stop",) or EOF; the stats, pickled, on stdout. Only this process imports rerun."""
+    inp = inp or sys.stdin.buffer
+    if out is None:  # keep fd 1 for the result; anything printed goes to stderr
+        out = os.fdopen(os.dup(1), "wb")
+        os.dup2(2, 1)
+        with contextlib.suppress(OSError, AttributeError):
+            os.nice(10)  # on a busy machine the run comes first; the worker catches up at stop
+    cfg = _recv_msg(inp)
+    try:
+        be = Backend(cfg)
+    except Exception as exc:  # the front end raises TelemetryError with this and stops us
+        _send_msg(out, {"error": f"{type(exc).__name__}: {exc}"})
+        out.flush()
+        return 1
+    _send_msg(out, {"ready": True})
+    out.flush()
+    error = None
+    while (msg := _recv_msg(inp)) is not None and msg[0] != "stop":
+        try:
+            if msg[0] == "frames":
+                be.feed_packed(*msg[1:])
+            elif msg[0] == "commands":
+                be.set_commands(msg[1], msg[2])
+        except Exception as exc:  # keep draining: the run must not notice
+            if error is None:
+                error = f"telemetry failed: {type(exc).__name__}: {exc}"
+                be.warn(error)
+    try:
+        stats = be.close()
+    except Exception as exc:
+        stats = {"error": f"telemetry could not close the recording: {exc}"}
+    if error:
+        stats["error"] = error
+    _send_msg(out, stats)
+    out.flush()
+    return 0
+
+
+if __name__ == "__main__":
+    if sys.argv[1:] == ["--worker"]:
+        from finhil.tools.telemetry.worker import (
+            worker_main as _main,  # the module's classes, not __main__'s
+        )
+
+        sys.exit(_main())
+    sys.stderr.write(f"usage: python -m {__spec__.name} --worker (started by TelemetryTap)\n")
+    sys.exit(2)
