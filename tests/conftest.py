@@ -120,8 +120,8 @@ def designs(thesis_vehicle: Vehicle, lin: Linearization) -> dict:
 # ------------------------------------------------------------------ the firmware tests' build
 @pytest.fixture(scope="session")
 def built(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """The session's shared design + image folder (`test_firmware_image.shared_build`)."""
-    from test_firmware_image import shared_build
+    """The session's shared design + image folder (`builds.shared_build`)."""
+    from builds import shared_build
 
     return shared_build(tmp_path_factory)
 

@@ -2,8 +2,7 @@
 state, and the plant and firmware nodes wired on python-can virtual buses.
 
 Not a conftest: each test module declares its own fixtures and calls these functions. The image
-is built once per session (design + firmware build, ~15 s) under pytest's base temp folder and
-reused by every module that asks for it, the way `test_firmware_image.shared_build` does it.
+is the test run's one build (`tests/builds.py`).
 """
 
 from __future__ import annotations
@@ -17,7 +16,7 @@ from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 
 import can
-import pytest
+from builds import shared_image  # noqa: F401  (the run's one image, re-exported)
 
 from finhil.bus.codec import Decoder, Encoder, Frame
 from finhil.bus.transport import open_bus
@@ -33,20 +32,6 @@ from finhil.plant.vehicle import load as load_vehicle
 FIN_STATUS_LSB = 2.0**-13  # rad per FIN_STATUS angle count (bus/finhil.dbc)
 FIN_CMD_LSB = 2.0**-15  # rad per FIN_CMD count (bus/finhil.dbc)
 _CHANNELS = itertools.count()
-
-
-def shared_image(factory: pytest.TempPathFactory) -> Path:
-    """The psi-zdot image of the default vehicle, built once per session by `tools.run.prepare`
-    (the same path `finhil run` takes without --image)."""
-    root = factory.getbasetemp() / "hil-shared"
-    done = root / "done"
-    if not done.exists():
-        from finhil.tools.session.run import prepare
-
-        root.mkdir(exist_ok=True)
-        prepare(root, "psi-zdot", None, None, None)
-        done.touch()
-    return root / "fw-image.json"
 
 
 def forged_controller_image(src: Path, dst: Path, controller: str) -> Path:

@@ -7,9 +7,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from cli_support import run_main
 
 from finhil.plant.vehicle import VEHICLE_DIR, load
-from finhil.tools.cli import main
 from finhil.tools.design.calibrate import (
     SPEC_DIR,
     Calibration,
@@ -71,7 +71,7 @@ def test_write_vehicle_round_trip(tmp_path):
     assert load(str(p)).name == "thesis-30kt"  # still a valid vehicle file
 
 
-def test_check_fails_when_the_vehicle_is_wrong(tmp_path, capsys):
+def test_check_fails_when_the_vehicle_is_wrong(tmp_path):
     """Failure injection: a rudder 50 % too strong moves B and the turn out of tolerance."""
     def stronger_rudder(text: str) -> str:
         line = next(s for s in text.splitlines() if s.startswith("Ydr = "))
@@ -79,24 +79,25 @@ def test_check_fails_when_the_vehicle_is_wrong(tmp_path, capsys):
         return text.replace(line, f"Ydr = {1.5 * value}")
 
     spec = _copy_spec_and_vehicle(tmp_path, stronger_rudder)
-    assert main(["calibrate", "--check", "--spec", str(spec)]) == 1
-    out = capsys.readouterr().out
+    code, out, _err = run_main(["calibrate", "--check", "--spec", str(spec)])
+    assert code == 1
     assert "outside tolerance:" in out and "B[v,rudder]" in out.split("outside tolerance:")[1]
 
 
-def test_check_passes_on_an_unchanged_copy(tmp_path, capsys):
+def test_check_passes_on_an_unchanged_copy(tmp_path):
     spec = _copy_spec_and_vehicle(tmp_path)
-    assert main(["calibrate", "--check", "--spec", str(spec)]) == 0
-    assert "all accepted targets within tolerance" in capsys.readouterr().out
+    code, out, _err = run_main(["calibrate", "--check", "--spec", str(spec)])
+    assert code == 0
+    assert "all accepted targets within tolerance" in out
 
 
-def test_spec_errors_are_clear(tmp_path, capsys):
+def test_spec_errors_are_clear(tmp_path):
     with pytest.raises(UsageError, match="does not exist"):
         load_spec(str(tmp_path / "missing.toml"))
     bad = tmp_path / "bad.toml"
     bad.write_text("vehicle = 'thesis-30kt'\n[targets.trim]\nu_ft_s = 47.38\n")
     with pytest.raises(UsageError, match="malformed calibration spec"):
         load_spec(str(bad))
-    assert main(["calibrate", "--check", "--spec", str(bad)]) == 2
-    err = capsys.readouterr().err
+    code, _out, err = run_main(["calibrate", "--check", "--spec", str(bad)])
+    assert code == 2
     assert "malformed calibration spec" in err and "Traceback" not in err

@@ -6,7 +6,6 @@ counters at every one of ≥ 100 000 steps of random and scenario-shaped inputs 
 
 from __future__ import annotations
 
-import contextlib
 import csv
 import io
 import re
@@ -16,13 +15,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from cli_support import run_main
 from provisioned import require_tool
 from test_firmware_image import resealed
 from test_firmware_step import tie_cases
 
 from finhil.firmware_sim.compensator import Compensator
 from finhil.firmware_sim.image import Image, ImageError, from_dict
-from finhil.tools.cli import main
 from finhil.tools.firmware import codegen
 
 GCC = shutil.which("gcc")
@@ -244,9 +243,8 @@ def test_c_reset_to_trim_matches_python(img: Image, tmp_path: Path) -> None:
 
 
 def _run(argv: list[str]) -> int:
-    """finhil in-process with its stdout swallowed: the exit status."""
-    with contextlib.redirect_stdout(io.StringIO()):
-        return main(argv)
+    """finhil in-process with its output swallowed: the exit status."""
+    return run_main(argv)[0]
 
 
 def test_replay_engines_c_and_python_write_identical_csv(built: Path, img: Image,

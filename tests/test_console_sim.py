@@ -31,6 +31,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+from cli_support import run_main
 from mavlink_support import counts_of, key_file, near_counts, shared_image, wait_bound
 from provisioned import require_tool
 from pymavlink import mavutil
@@ -176,13 +177,12 @@ def test_run_commands_go_through_mavlink(img_path: Path, tmp_path: Path) -> None
     change of the (sampled) schedule, and the vehicle's commanded values (NAMED_VALUE_FLOAT,
     periodic and at each change) equal the schedule at their periods: the run's commands
     arrived over MAVLink, not around it."""
-    from finhil.tools.cli import main
 
     scen_path = tmp_path / "run.toml"
     scen_path.write_text(RUN)
     out = tmp_path / "run"
-    assert main(["run", "--image", str(img_path), "--scenario", str(scen_path), "--out",
-                 str(out), "--json"]) == 0
+    assert run_main(["run", "--image", str(img_path), "--scenario", str(scen_path), "--out",
+                 str(out), "--json"])[0] == 0
     tlog = out / "mavlink.tlog"
     assert (out / "summary.json").is_file() and tlog.is_file()
     scen = load_scenario(str(scen_path))

@@ -8,9 +8,9 @@ import math
 
 import numpy as np
 import pytest
+from cli_support import run_main
 
 from finhil.plant.vehicle import load
-from finhil.tools.cli import main
 from finhil.tools.design import report as design_report
 from finhil.tools.design.analysis import analyse
 from finhil.tools.design.point import DesignRequest, run_design
@@ -32,13 +32,8 @@ def run(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def cli_result(run):
-    import contextlib
-    import io
-
-    buf = io.StringIO()
-    with contextlib.redirect_stdout(buf):
-        code = main(["design", "--out", str(run), "--json"])
-    return code, json.loads(buf.getvalue())
+    code, out, _err = run_main(["design", "--out", str(run), "--json"])
+    return code, json.loads(out)
 
 
 @pytest.fixture(scope="module")
@@ -157,7 +152,7 @@ def test_return_difference_plot_shows_the_bounds(design_and_analysis):
 
 def test_design_is_deterministic(tmp_path):
     for k in ("a", "b"):
-        assert main(["design", "--controller", "r-theta", "--out", str(tmp_path / k)]) == 0
+        assert run_main(["design", "--controller", "r-theta", "--out", str(tmp_path / k)])[0] == 0
     a = json.loads((tmp_path / "a" / "design.json").read_text())
     b = json.loads((tmp_path / "b" / "design.json").read_text())
     assert a == b
@@ -171,18 +166,16 @@ def test_design_is_deterministic(tmp_path):
     (["--q", "auto", "--t-crossover", "5"], "no q in"),
     (["--rudder-deg", "89"], "beyond its limit"),
 ])
-def test_bad_requests_are_one_line_errors(tmp_path, capsys, argv, message):
-    with pytest.raises(SystemExit) as exc:
-        code = main(["design", "--out", str(tmp_path / "x"), *argv])
-        raise SystemExit(code)
-    assert exc.value.code == 2
-    err = capsys.readouterr().err
+def test_bad_requests_are_one_line_errors(tmp_path, argv, message):
+    code, _out, err = run_main(["design", "--out", str(tmp_path / "x"), *argv])
+    assert code == 2
     assert message in err and "Traceback" not in err
     assert len(err.strip().splitlines()) == 1
 
 
-def test_unwritable_output_folder(tmp_path, capsys):
+def test_unwritable_output_folder(tmp_path):
     blocker = tmp_path / "file"
     blocker.write_text("x")
-    assert main(["design", "--out", str(blocker / "sub")]) == 2
-    assert "cannot create the output folder" in capsys.readouterr().err
+    code, _out, err = run_main(["design", "--out", str(blocker / "sub")])
+    assert code == 2
+    assert "cannot create the output folder" in err

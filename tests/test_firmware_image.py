@@ -1,16 +1,13 @@
 """The firmware image (issue 5 §2): build → load round trip, the CRC-32 over canonical JSON, and
 refusal of corrupt, edited, unknown-version, mis-shaped and non-image files with a clear error.
 
-`shared_build` makes one design and one image per test session through the real CLI
-(`finhil firmware build`), cached in the session's base temp folder; the other firmware test
-modules import it from here so the ~10 s build runs once.
+The image under test is the test run's one build (`tests/builds.py`: the default design and
+`finhil firmware build` through the real CLI).
 """
 
 from __future__ import annotations
 
-import contextlib
 import copy
-import io
 import json
 import re
 import zlib
@@ -18,41 +15,15 @@ from collections.abc import Callable
 from pathlib import Path
 
 import pytest
+from cli_support import run_main
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from finhil.firmware_sim.image import FIN_ORDER, Image, ImageError, from_dict, load, seal
-from finhil.tools.cli import main
 
 Edit = Callable[[dict], object]  # an in-place change to an image dict
 
 # ------------------------------------------------------------------------ shared fixtures
-
-
-def shared_build(factory: pytest.TempPathFactory) -> Path:
-    """Folder holding design.json, img.json (+ img.report.json) and build.stdout, made once per
-    session: the default design (what `finhil design` writes) and `finhil firmware build` on it
-    at the default 10 Hz, run in-process through `finhil.tools.cli.main`."""
-    root = factory.getbasetemp() / "firmware-shared"
-    done = root / "done"
-    if done.exists():
-        return root
-    from finhil.plant.vehicle import load as load_vehicle
-    from finhil.tools.design.point import DesignRequest, run_design
-
-    root.mkdir(exist_ok=True)
-    design = run_design(load_vehicle(None), DesignRequest())
-    # exactly what `finhil design` writes (tools.design_report.write_design)
-    (root / "design.json").write_text(json.dumps(design.artifact(), indent=1,
-                                                 allow_nan=False) + "\n")
-    buf = io.StringIO()
-    with contextlib.redirect_stdout(buf):
-        code = main(["firmware", "build", "--design", str(root / "design.json"),
-                     "--out", str(root / "img.json")])
-    assert code == 0, "finhil firmware build failed on the default design"
-    (root / "build.stdout").write_text(buf.getvalue())
-    done.touch()
-    return root
 
 
 # built, img: tests/conftest.py
@@ -337,14 +308,14 @@ def test_any_single_byte_mutation_of_a_coefficient_is_refused(raw: dict, tmp_pat
 
 
 def test_inspect_prints_rate_q_formats_fin_limits_and_verifies_the_crc(
-        built: Path, raw: dict, capsys: pytest.CaptureFixture[str]) -> None:
+        built: Path, raw: dict) -> None:
     """`finhil firmware inspect` shows the rate, every Q format, the fin limits and slews in
     degrees (recomputed here from the counts) and the verified CRC; an edited copy is refused
     with exit status 2 and one line on stderr."""
     import math
 
-    assert main(["firmware", "inspect", str(built / "img.json")]) == 0
-    out, err = capsys.readouterr()
+    code, out, err = run_main(["firmware", "inspect", str(built / "img.json")])
+    assert code == 0
     assert err == ""
     assert f"crc32 {raw['crc32']} (verified)" in out
     assert f"{raw['rate_hz']} Hz" in out
@@ -359,8 +330,8 @@ def test_inspect_prints_rate_q_formats_fin_limits_and_verifies_the_crc(
         assert f"fin {fin}: limit ±{limit:.4g} deg, slew {slew:.4g} deg/s" in out
     bad = built.parent / "inspect-edited.json"
     bad.write_text(json.dumps(edited(raw, _set_A00)))
-    assert main(["firmware", "inspect", str(bad)]) == 2
-    out, err = capsys.readouterr()
+    code, out, err = run_main(["firmware", "inspect", str(bad)])
+    assert code == 2
     assert out == "" and err.count("\n") == 1 and "CRC mismatch" in err
 
 

@@ -10,8 +10,6 @@ points) give the error e = command − output of eq. 5-1.
 
 from __future__ import annotations
 
-import contextlib
-import io
 import json
 import math
 import subprocess
@@ -24,13 +22,13 @@ import can
 import cantools
 import numpy as np
 import pytest
+from cli_support import run_main
 from hil_fixtures import FIN_CMD_LSB, forged_controller_image, shared_image
 
 from finhil.bus.codec import DBC_PATH, e2e_crc
 from finhil.firmware_sim.app import FirmwareApp
 from finhil.firmware_sim.image import load as load_image
 from finhil.plant.node import Record
-from finhil.tools.cli import main
 from finhil.tools.session.scenario import load as load_scenario
 from finhil.tools.session.summary import summarize
 
@@ -49,15 +47,7 @@ points = {json.dumps(POINTS)}
 WALL_CLOCK_KEYS = ("wall_s", "realtime_factor")
 
 
-def cli(argv: list[str]) -> tuple[int, str, str]:
-    """`finhil ...` in-process: (exit code, stdout, stderr)."""
-    out, err = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        try:
-            code = main(argv)
-        except SystemExit as exc:  # argparse errors
-            code = int(exc.code)
-    return code, out.getvalue(), err.getvalue()
+cli = run_main  # `finhil ...` in-process: (exit code, stdout, stderr)
 
 
 @pytest.fixture(scope="module")

@@ -12,12 +12,12 @@ import math
 
 import numpy as np
 import pytest
+from cli_support import run_main
 
 from finhil.plant import trim
 from finhil.plant.dynamics import Plant
 from finhil.plant.linearize import linearize
 from finhil.plant.vehicle import KNOT, load, mass_matrix
-from finhil.tools.cli import main
 from finhil.tools.design.calibrate import FT, load_spec, matched_eigenvalues
 
 
@@ -109,9 +109,9 @@ def test_rudder_and_stern_rates_are_the_thesis(model):
     assert 1 / vehicle.fins["stern"].time_constant_s == pytest.approx(2.0)
 
 
-def test_calibrate_check_reports_every_target(capsys):
-    assert main(["calibrate", "--check"]) == 0
-    out = capsys.readouterr().out
+def test_calibrate_check_reports_every_target():
+    code, out, _err = run_main(["calibrate", "--check"])
+    assert code == 0
     assert "all accepted targets within tolerance" in out
     for name in ("trim v", "trim phi", "trim stern", "B[v,rudder]", "eigenvalue 8"):
         assert name in out

@@ -22,10 +22,9 @@ points = [[0, -1.0, 0.0], [3, -1.0, 0.0], [5, -1.5, 0.2], [12, -1.5, 0.2]]
 
 @pytest.fixture(scope="module")
 def image(tmp_path_factory) -> Path:
-    from finhil.tools.session.run import prepare
+    from builds import shared_image
 
-    d = tmp_path_factory.mktemp("img")
-    return prepare(d, "psi-zdot", None, None, None)
+    return shared_image(tmp_path_factory)
 
 
 def test_full_loop_as_two_processes_over_vcan0(vcan_runner, tmp_path, image):
@@ -66,3 +65,41 @@ def test_full_loop_as_two_processes_over_vcan0(vcan_runner, tmp_path, image):
     assert len(rec["/link/packets#Scalars:scalars"]["values"]) >= 10
     assert any("operator commands COMPONENT_ARM_DISARM (arm)" in str(e)
                for e in rec["/events#TextLog:text"]["values"])
+
+
+def fin_cmd_stream(log: Path) -> list[str]:
+    """Every FIN_CMD of a run's can.log, as (timestamp, id#data): the stream the invariance
+    test compares bit for bit."""
+    return [f"{ln.split()[0]} {ln.split()[2]}" for ln in log.read_text().splitlines()
+            if ln.split()[2].startswith("182#")]
+
+
+def test_same_fin_cmd_stream_inline_thread_and_two_processes_over_vcan0(vcan_runner, tmp_path,
+                                                                       image):
+    """Invariance (ArduPilot SITL's test): the same scenario run cooperatively in one process,
+    with the firmware in its own thread stepped in lockstep, and as two OS processes over
+    vcan0 gives the identical FIN_CMD stream, bit for bit (the scenario goes to the firmware as
+    its command schedule: a UDP operator link between processes would race the SYNC frame)."""
+    from cli_support import run_main
+
+    scen = tmp_path / "short.toml"
+    scen.write_text(SHORT)
+    img = tmp_path / "fw-image.json"
+    img.write_bytes(image.read_bytes())
+    common = ["--image", str(img), "--scenario", str(scen), "--operator", "direct",
+              "--rerun", "off"]
+    streams = {}
+    for mode in ("inline", "thread"):
+        code, _out, err = run_main(["run", *common, "--firmware", mode, "--out",
+                                    str(tmp_path / mode)])
+        assert code == 0, err
+        streams[mode] = fin_cmd_stream(tmp_path / mode / "can.log")
+    res = vcan_runner([sys.executable, "-m", "finhil.tools.cli", "run", *common, "--firmware",
+                       "process", "--can", "socketcan:vcan0", "--out", str(tmp_path / "proc")],
+                      900.0, tmp_path)
+    assert res.ok, res.describe()
+    streams["process"] = fin_cmd_stream(tmp_path / "proc" / "can.log")
+    assert len(streams["inline"]) == 120
+    assert len(set(streams["inline"])) > 100  # the commands move: not a constant stream
+    assert streams["thread"] == streams["inline"]
+    assert streams["process"] == streams["inline"]

@@ -1,0 +1,43 @@
+"""The one design and firmware image a test run builds, shared by every test that needs one.
+
+`shared_build` makes the default design (what `finhil design` writes) and runs `finhil firmware
+build` on it at the default rate, in-process through the CLI, once per test session, cached in
+pytest's base temp folder (~10 s); `shared_image` is that image file. Modules declare their own
+fixtures over these (tests/conftest.py has `built` and `img`).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+from cli_support import run_main
+
+
+def shared_build(factory: pytest.TempPathFactory) -> Path:
+    """Folder holding design.json, img.json (+ img.report.json) and build.stdout."""
+    root = factory.getbasetemp() / "firmware-shared"
+    done = root / "done"
+    if done.exists():
+        return root
+    from finhil.plant.vehicle import load as load_vehicle
+    from finhil.tools.design.point import DesignRequest, run_design
+
+    root.mkdir(exist_ok=True)
+    design = run_design(load_vehicle(None), DesignRequest())
+    # exactly what `finhil design` writes (tools.design.report.write_design)
+    (root / "design.json").write_text(json.dumps(design.artifact(), indent=1,
+                                                 allow_nan=False) + "\n")
+    code, out, err = run_main(["firmware", "build", "--design", str(root / "design.json"),
+                               "--out", str(root / "img.json")])
+    assert code == 0, f"finhil firmware build failed on the default design: {err}"
+    (root / "build.stdout").write_text(out)
+    done.touch()
+    return root
+
+
+def shared_image(factory: pytest.TempPathFactory) -> Path:
+    """The psi-zdot image of the default vehicle at the default rate (the image `finhil run`
+    builds without --image)."""
+    return shared_build(factory) / "img.json"
