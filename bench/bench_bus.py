@@ -17,7 +17,7 @@ from finhil.bus.codec import Decoder, Encoder, layouts
 
 def _values(name: str) -> dict[str, int]:
     lay = layouts()[name]
-    return {s[0]: 0 for s in lay.signals if s[0] not in (lay.crc, lay.counter)}
+    return {s.name: 0 for s in lay.signals if s.name not in (lay.crc, lay.counter)}
 
 
 def codec_costs(repeat: int = 5, number: int = 4096) -> dict[str, tuple[float, float]]:

@@ -74,7 +74,8 @@ def run(img_path: Path, samples: int, seed: int) -> dict:
                                      source_component=190, dialect="ardupilotmega")
     gcs.mav.WIRE_PROTOCOL_VERSION = "2.0"
     app = FirmwareApp(img, Params())
-    link = MavlinkVehicle(app, f"udpout:127.0.0.1:{port}", rate_hz=img.rate_hz)
+    link = MavlinkVehicle(app, f"udpout:127.0.0.1:{port}", rate_hz=img.rate_hz,
+                          controller=img.controller)
     fw_bus, plant_bus = open_bus(spec), open_bus(spec)
     node = FirmwareNode(app, fw_bus, img.rate_hz, link=link)
 

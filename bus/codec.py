@@ -25,6 +25,7 @@ from collections import Counter
 from dataclasses import dataclass
 from functools import cache
 from pathlib import Path
+from typing import NamedTuple
 
 import can
 import cantools
@@ -110,16 +111,31 @@ def _e2e_signals(m: Message) -> tuple[str | None, str | None]:
     return crc_v, ctr_v
 
 
+class SignalLayout(NamedTuple):
+    """One signal of a compiled message: where its bits are and what they mean (a named tuple:
+    the hot loops unpack it positionally, everything else reads it by name)."""
+
+    name: str
+    start: int  # first bit, little-endian
+    length: int  # bits
+    signed: bool
+    scale: float  # SI per raw count
+    offset: float
+    raw_min: int  # what the bits can hold
+    raw_max: int
+    phys_min: float | None  # the DBC's [min, max], SI
+    phys_max: float | None
+
+
 @dataclass(frozen=True)
 class Layout:
-    """One message compiled from the DBC for fast packing: per signal (name, start, length,
-    signed, scale, offset, raw min, raw max, phys min, phys max)."""
+    """One message compiled from the DBC for fast packing."""
 
     name: str
     frame_id: int
     dlc: int
     extended: bool
-    signals: tuple[tuple, ...]
+    signals: tuple[SignalLayout, ...]
     allowed: tuple[tuple[str, int, int], ...]  # raw bounds equivalent to [phys min, phys max]
     crc: str | None
     counter: str | None
@@ -134,12 +150,14 @@ def compile_layout(m: Message) -> Layout:
         if s.byte_order != "little_endian" or s.is_float or s.is_multiplexer:
             raise ValueError(f"{m.name}.{s.name}: only little-endian integer signals supported")
         lo, hi = _raw_limits(s)
-        sigs.append((s.name, s.start, s.length, s.is_signed, float(s.scale), float(s.offset),
-                     lo, hi, s.minimum, s.maximum))
+        sigs.append(SignalLayout(s.name, s.start, s.length, s.is_signed, float(s.scale),
+                                 float(s.offset), lo, hi, s.minimum, s.maximum))
     crc, ctr = _e2e_signals(m)
     bits = m.get_signal_by_name(ctr).length if ctr else 0
     allowed = []
-    for name, _st, _ln, _sg, scale, offset, lo, hi, plo, phi in sigs:
+    for sig in sigs:
+        name, scale, offset, lo, hi = sig.name, sig.scale, sig.offset, sig.raw_min, sig.raw_max
+        plo, phi = sig.phys_min, sig.phys_max
         # 1e-9 relative: the DBC's decimal limits are the raw limits times the scale, rounded
         alo = lo if plo is None else max(lo, math.ceil((plo - offset) / scale * (
             1 + math.copysign(1e-9, -plo)) - 1e-9))

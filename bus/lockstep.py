@@ -34,7 +34,7 @@ class TimeMaster:
     """The plant's side: send a period's frames and SYNC, then collect the answer."""
 
     def __init__(self, bus: can.BusABC, encoder: Encoder, decoder: Decoder, *,
-                 answer: str = "FIN_CMD", realtime: bool = False, period_s: float = 0.1,
+                 period_s: float, answer: str = "FIN_CMD", realtime: bool = False,
                  timeout_s: float = 2.0, deadline_s: float | None = None,
                  keep_latencies: bool = False, after_sync=None, tap=None) -> None:
         self.bus, self.encoder, self.decoder = bus, encoder, decoder

@@ -20,7 +20,8 @@ VERSION = 1
 N_STATES = 12
 N_IN = 2
 N_FINS = 2
-FIN_ORDER = ("stern", "rudder")
+FIN_ORDER = ("stern", "rudder")  # the fins the compensator commands (sail planes locked)
+TRIM_FINS = ("stern", "sail", "rudder")  # the keys of design_point.trim_fins_rad
 REQUIRED_FIELDS = (("controller",), ("design", "sha256"), ("design", "vehicle", "name"),
                    ("design_point", "trim_fins_rad"), ("design_point", "trim_outputs"),
                    ("scaling", "Sy"), ("scaling", "outputs"), ("float_reference",), ("io",))
@@ -193,7 +194,7 @@ def _typed_blocks(raw: dict, path: str) -> dict:
         if not isinstance(node, dict):
             raise ImageError(f"{path}: {name} must be an object")
     trim_fins = {f: _number(dp["trim_fins_rad"], f"{f}_rad", "design_point.trim_fins_rad",
-                            path) for f in ("stern", "sail", "rudder")}
+                            path) for f in TRIM_FINS}
     outs = io.get("outputs")
     if not isinstance(outs, list) or len(outs) != N_IN:
         raise ImageError(f"{path}: io.outputs must list {N_IN} outputs")

@@ -118,7 +118,7 @@ class MavlinkVehicle:
     def __init__(self, app: FirmwareApp, endpoint: str = "udpout:127.0.0.1:14550", *,
                  sysid: int = 1, compid: int = 1, gcs_sysid: int = GCS_SYSID,
                  key: bytes | None = None, tlog: str | Path | None = None,
-                 rate_hz: int = 10, controller: str = "psi-zdot",
+                 rate_hz: int, controller: str,
                  telemetry_every: int = 2, system_time_every: int = 1,
                  monitor: Callable[[bytes], None] | None = None) -> None:
         self.app = app
@@ -419,9 +419,9 @@ class MavlinkVehicle:
         raw = {k: v[0] for k, v in self.app._sensors.items()}
 
         def si(msg: str, sig: str) -> float:
-            for name, _st, _ln, _sg, scale, offset, *_r in self._lays[msg].signals:
-                if name == sig:
-                    return raw.get(f"{msg}.{sig}", 0) * scale + offset
+            for s in self._lays[msg].signals:
+                if s.name == sig:
+                    return raw.get(f"{msg}.{sig}", 0) * s.scale + s.offset
             return 0.0
         return {"phi": si("SENS_ATTITUDE", "Phi"), "theta": si("SENS_ATTITUDE", "Theta"),
                 "psi": si("SENS_ATTITUDE", "Psi"), "p": si("SENS_RATES", "P"),

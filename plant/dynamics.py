@@ -28,13 +28,13 @@ import numpy as np
 
 from finhil.plant import propulsion
 from finhil.plant.coefficients import COEFFICIENTS
-from finhil.plant.vehicle import Vehicle, mass_matrix
+from finhil.plant.vehicle import FIN_NAMES, Vehicle, mass_matrix
 
 STATES = ("u", "v", "w", "p", "q", "r", "phi", "theta", "x", "y", "z", "psi")
 DESIGN_STATES = STATES[:8]
 STATE_INDEX = {name: i for i, name in enumerate(STATES)}  # x[STATE_INDEX["z"]] is the depth
-CONTROLS = ("stern", "sail", "rudder", "propeller_rps")
-FINS = CONTROLS[:3]
+FINS = FIN_NAMES  # the vehicle file's fins, in the thesis's design-input order
+CONTROLS = (*FINS, "propeller_rps")
 
 # The order in which dimensional coefficients are unpacked inside the right-hand side.
 _ORDER = tuple(

@@ -20,7 +20,7 @@ from finhil.plant.dynamics import Plant
 MAX_LAMBDA_DT = 0.25
 
 
-def choose_step(fastest_rad_s: float, period_s: float = 0.1) -> float:
+def choose_step(fastest_rad_s: float, period_s: float) -> float:
     """Largest period/k with k ≥ 1 such that fastest·dt ≤ MAX_LAMBDA_DT."""
     k = max(1, math.ceil(period_s * fastest_rad_s / MAX_LAMBDA_DT))
     return period_s / k

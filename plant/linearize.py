@@ -12,10 +12,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from finhil.plant.dynamics import DESIGN_STATES, Plant
+from finhil.plant.dynamics import DESIGN_STATES, FINS, Plant
 from finhil.plant.trim import Trim
 
-INPUTS = ("stern", "sail", "rudder")
+INPUTS = FINS  # the design inputs: every fin (Table 2-2 order)
 OUTPUTS = {"psidot_zdot": ("psidot", "zdot"), "r_theta": ("r", "theta")}
 _H = 1e-30
 _ANGLE_ROWS = (3, 4, 5, 6, 7)  # p q r phi theta: radians → degrees for the scaled eigenvectors

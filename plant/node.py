@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 import can
 import numpy as np
 
-from finhil.bus.codec import Decoder, Encoder, layouts
+from finhil.bus.codec import Decoder, Encoder
 from finhil.bus.lockstep import TimeMaster
 from finhil.plant.dynamics import FINS, STATE_INDEX, Plant
 from finhil.plant.integrate import rk4_step
@@ -78,8 +78,6 @@ class PlantNode:
         self.fw_status: dict | None = None  # the last FW_STATUS (raw), as the bus carried it
         self.fw_transitions: list[tuple[int, int, int]] = []
         self.rec = Record() if record else None
-        lay = layouts()["FIN_CMD"]
-        self._cmd_scale = {name: sc for name, _s, _l, _g, sc, *_ in lay.signals}
 
     def _log(self, msg: can.Message, sent: bool) -> None:
         """Log a frame: in lockstep with the simulated time as its timestamp, so two runs of the

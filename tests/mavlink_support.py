@@ -109,7 +109,9 @@ class Rig:
             self.gcs.setup_signing(gcs_key, sign_outgoing=True)
         self.app = FirmwareApp(img, params or Params())
         self.link = MavlinkVehicle(self.app, f"udpout:127.0.0.1:{self.port}", key=key,
-                                   tlog=tlog, monitor=monitor)
+                                   tlog=tlog, monitor=monitor,
+                                   rate_hz=img.rate_hz if img is not None else 10,
+                                   controller=img.controller if img is not None else "none")
         hb = self.gcs.wait_heartbeat(timeout=5)  # the boot announcement: the GCS learns where
         assert hb is not None, "no boot heartbeat from the vehicle"
         self.tick = 0

@@ -119,7 +119,8 @@ def test_lockstep_waits_for_the_answer_and_counts_missing_ones():
     th = threading.Thread(target=_follower, args=(spec, stop, skip), daemon=True)
     th.start()
     enc = Encoder()
-    m = TimeMaster(master_bus, enc, Decoder(accept={"FIN_CMD", "FW_STATUS"}), timeout_s=0.1)
+    m = TimeMaster(master_bus, enc, Decoder(accept={"FIN_CMD", "FW_STATUS"}), period_s=0.1,
+                   timeout_s=0.1)
     import time
     time.sleep(0.1)
     try:

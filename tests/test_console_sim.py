@@ -230,7 +230,8 @@ class VehicleLoop:
         from finhil.bus.codec import Frame
 
         self.app = FirmwareApp(img, Params())
-        self.link = MavlinkVehicle(self.app, f"udpout:127.0.0.1:{port}")
+        self.link = MavlinkVehicle(self.app, f"udpout:127.0.0.1:{port}", rate_hz=img.rate_hz,
+                                   controller=img.controller)
         self._frame = Frame
         self.stop = threading.Event()
         self.thread = threading.Thread(target=self._run, daemon=True)

@@ -148,7 +148,8 @@ def test_mavproxy_drives_finhil_sim(mavproxy: Path, img_path: Path, tmp_path: Pa
     change the commanded rates; the vehicle tolerates GET_HOME_POSITION and
     REQUEST_DATA_STREAM and stops cleanly."""
     img = load_image(img_path)
-    probe = MavlinkVehicle(FirmwareApp(img), f"udpout:127.0.0.1:{free_udp_port()}")
+    probe = MavlinkVehicle(FirmwareApp(img), f"udpout:127.0.0.1:{free_udp_port()}",
+                           rate_hz=img.rate_hz, controller=img.controller)
     expected_params = probe.params()
     probe.close()
     port, out_port = free_udp_port(), free_udp_port()

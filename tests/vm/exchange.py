@@ -31,12 +31,12 @@ def raw_values(name: str, tick: int) -> dict[str, int]:
     """Deterministic raw values for a frame at a tick, spread over each signal's range."""
     lay = layouts()[name]
     out = {}
-    for i, (sname, _st, _ln, _sg, _sc, _of, lo, hi, *_r) in enumerate(lay.signals):
-        if sname in (lay.crc, lay.counter):
+    for i, s in enumerate(lay.signals):
+        if s.name in (lay.crc, lay.counter):
             continue
         allowed = dict((n, (a, b)) for n, a, b in lay.allowed)
-        a, b = allowed.get(sname, (lo, hi))
-        out[sname] = a + ((tick * 7919 + i * 104729) % (b - a + 1))
+        a, b = allowed.get(s.name, (s.raw_min, s.raw_max))
+        out[s.name] = a + ((tick * 7919 + i * 104729) % (b - a + 1))
     if name == "FIN_CMD":
         out["Tick"] = tick % 256
     return out
@@ -46,7 +46,7 @@ def master(out: Path, periods: int, spec: str) -> None:
     bus = open_bus(spec)
     enc = Encoder()
     dec = Decoder(accept={"FIN_CMD", "FW_STATUS", "HB_FIRMWARE"})
-    m = TimeMaster(bus, enc, dec, timeout_s=20.0)
+    m = TimeMaster(bus, enc, dec, period_s=0.1, timeout_s=20.0)
     got: dict[str, int] = {}
     bad = []
     time.sleep(0.5)

@@ -15,7 +15,7 @@ import sys
 import numpy as np
 
 from finhil.plant import trim as trim_mod
-from finhil.plant.dynamics import CONTROLS, DESIGN_STATES, STATES, Plant
+from finhil.plant.dynamics import CONTROLS, DESIGN_STATES, FINS, STATES, Plant
 from finhil.plant.integrate import simulate
 from finhil.plant.linearize import INPUTS, Linearization, linearize
 from finhil.plant.vehicle import KNOT, Vehicle, load
@@ -63,7 +63,7 @@ def _trim_table(vehicle: Vehicle, t: trim_mod.Trim) -> str:
         out.write(f"  {name:<6} {s[i]:+12.6f} rad/s  ({math.degrees(s[i]):+9.4f} deg/s)\n")
     for i, name in enumerate(("phi", "theta"), start=6):
         out.write(f"  {name:<6} {s[i]:+12.6f} rad    ({math.degrees(s[i]):+9.4f} deg)\n")
-    for i, name in enumerate(("stern", "sail", "rudder")):
+    for i, name in enumerate(FINS):
         out.write(f"  {name:<6} {c[i]:+12.6f} rad    ({math.degrees(c[i]):+9.4f} deg)\n")
     out.write(f"  {'prop':<6} {c[3]:12.6f} rps\n")
     out.write(f"  residual {t.residual:.3g} (max |state derivative|)\n")

@@ -6,6 +6,7 @@ import argparse
 import sys
 import time
 
+from finhil.plant.vehicle import load as load_vehicle
 from finhil.tools.console.station import (
     GroundStation,
     ScenarioPlayer,
@@ -13,6 +14,7 @@ from finhil.tools.console.station import (
     signing_key,
 )
 from finhil.tools.errors import UsageError
+from finhil.tools.firmware.build import DEFAULT_RATE_HZ
 
 
 def cmd_console(args: argparse.Namespace) -> int:
@@ -25,7 +27,8 @@ def cmd_console(args: argparse.Namespace) -> int:
                 scen = load(args.scenario)
             except ScenarioError as exc:
                 raise UsageError(str(exc)) from None
-            player = ScenarioPlayer(g, scen)
+            vehicle = load_vehicle(args.vehicle)
+            player = ScenarioPlayer(g, scen, 1.0 / args.rate_hz, vehicle.design_speed_mps)
             last = None
             end = time.monotonic() + args.timeout
             while time.monotonic() < end:
@@ -51,6 +54,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--scenario", default=None, metavar="NAME|PATH",
                    help="play this schedule against the vehicle's time (default: interactive)")
     p.add_argument("--key", default=None, metavar="FILE", help="MAVLink 2 signing key file")
+    p.add_argument("--vehicle", default=None, metavar="NAME|PATH",
+                   help="the boat (its design speed turns an r-theta pitch command into the "
+                        "depth rate the link carries)")
+    p.add_argument("--rate-hz", type=int, default=DEFAULT_RATE_HZ,
+                   help=f"the vehicle's control rate (default {DEFAULT_RATE_HZ})")
     p.add_argument("--timeout", type=float, default=3600.0,
                    help="give up after this many seconds of wall time")
     p.set_defaults(func=cmd_console)

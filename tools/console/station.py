@@ -83,8 +83,8 @@ class ScenarioPlayer:
     """Plays a scenario against the vehicle's simulated time. `pump()` is called once per
     vehicle period (by the time master in lockstep, or by a wall-clock loop)."""
 
-    def __init__(self, gcs: GroundStation, scen: Scenario, period_s: float = 0.1,
-                 speed_mps: float = 15.0) -> None:
+    def __init__(self, gcs: GroundStation, scen: Scenario, period_s: float,
+                 speed_mps: float) -> None:
         self.gcs, self.scen, self.period_s = gcs, scen, period_s
         self.speed = speed_mps
         self.armed = False

@@ -23,6 +23,7 @@ import numpy as np
 from scipy import linalg
 
 from finhil.firmware_sim.fixed_point import INT32_MAX, to_q
+from finhil.firmware_sim.image import FIN_ORDER
 
 # The largest |output| the firmware accepts per channel (SI); the error input saturates at
 # Sy⁻¹·(2·range) so the bounds below hold by construction. ψ̇ and r: 0.2 rad/s (11.5 °/s, beyond
@@ -412,7 +413,7 @@ def build_image(art: dict, design_sha256: str, rate_hz: int, fins: dict) -> tupl
     Sy = np.array(art["Sy"], dtype=float)
     outs = art["outputs"]
     emax = 2.0 * np.array([OUTPUT_RANGE[o] for o in outs]) / Sy  # |r − y| ≤ 2·range
-    limit = np.array([fins[f]["max_deflection_rad"] for f in ("stern", "rudder")])
+    limit = np.array([fins[f]["max_deflection_rad"] for f in FIN_ORDER])
     rows = compare(art, T, emax, limit)
     form, update = choose(rows)
     disc = discretize(art, T)
@@ -425,7 +426,7 @@ def build_image(art: dict, design_sha256: str, rate_hz: int, fins: dict) -> tupl
         raise ValueError(f"the integrators (Q{r.qcmd}) need at least 8 guard bits over the "
                          f"output (Q{qout})")
     fin_block = {}
-    for i, f in enumerate(("stern", "rudder")):
+    for i, f in enumerate(FIN_ORDER):
         fin_block[f] = {
             "limit_counts": math.floor(limit[i] * 2**r.qcmd),
             "slew_counts": math.floor(fins[f]["rate_limit_rad_s"] * T * 2**r.qcmd),

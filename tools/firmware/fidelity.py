@@ -13,7 +13,7 @@ import math
 import numpy as np
 
 from finhil.firmware_sim.compensator import Compensator
-from finhil.firmware_sim.image import Image
+from finhil.firmware_sim.image import FIN_ORDER, Image
 from finhil.tools.firmware.build import plant_discrete
 from finhil.tools.firmware.float_reference import FloatCompensator
 
@@ -57,7 +57,7 @@ def closed_loop(img: Image, art: dict, duration_s: float = 400.0) -> dict:
     T = 1.0 / img.rate_hz
     Pp, Gp, Cp = plant_discrete(art, T)
     Sy = np.array(art["Sy"])
-    trim = np.array([art["design_point"]["trim_fins"][f"{f}_rad"] for f in ("stern", "rudder")])
+    trim = np.array([art["design_point"]["trim_fins"][f"{f}_rad"] for f in FIN_ORDER])
     n = round(duration_s / T)
     names = art["outputs"]
     size = {"psidot": math.radians(0.5), "zdot": 0.3, "r": math.radians(0.5),
@@ -90,7 +90,7 @@ def closed_loop(img: Image, art: dict, duration_s: float = 400.0) -> dict:
                          "max_diff_percent_of_command": float(
                              np.abs(Yf[:, i] - Yr[:, i]).max() / size[name] * 100)}
     lsb = 2.0**-img.qout
-    for i, fin in enumerate(("stern", "rudder")):
+    for i, fin in enumerate(FIN_ORDER):
         d = Uf[:, i] - Ur[:, i]
         results[f"{fin}_command"] = {"max_lsb": float(np.abs(d).max() / lsb),
                                      "rms_lsb": float(np.sqrt(np.mean(d**2)) / lsb),

@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from finhil.bus.load import measured
+from finhil.plant.dynamics import FINS
 from finhil.tools.output import json_safe
 from finhil.tools.session.scenario import Scenario
 
@@ -61,7 +62,7 @@ def fin_metrics(rec, dt: float) -> dict:
     rl = np.array(rec.rate_limited)
     pl = np.array(rec.pos_limited)
     out = {}
-    for i, f in enumerate(("stern", "sail", "rudder")):
+    for i, f in enumerate(FINS):
         out[f] = {"max_angle_deg": float(np.degrees(np.abs(fins[:, i]).max())),
                   "max_rate_deg_s": float(np.degrees(np.abs(rates[:, i]).max())),
                   "time_rate_limited_s": float(rl[:, i].sum() * dt),

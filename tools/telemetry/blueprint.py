@@ -56,13 +56,17 @@ ERROR = (214, 39, 40)
 TRUTH = (44, 160, 44)
 
 
+# the boat drawn when no vehicle is named (a bare tap, as in the tests); runs name theirs
+DRAWING_LENGTH_M = 90.0
+
+
 @dataclass(frozen=True)
 class BoatShape:
     """A generic submarine drawn from its length: hull ellipsoid, fairwater, stern planes, rudder
     and sail planes (body axes x forward, y starboard, z down; metres). Proportions only: the
     vehicle file has no drawing, and the picture needs none to be read."""
 
-    length_m: float = 90.0
+    length_m: float = DRAWING_LENGTH_M
 
     @property
     def diameter_m(self) -> float:
@@ -96,7 +100,7 @@ class BoatShape:
 
 
 def blueprint(commanded: tuple[str, ...] = (), duration_s: float | None = None,
-              length_m: float = 90.0):
+              length_m: float = DRAWING_LENGTH_M):
     """The default layout of a finhil recording (a `rerun.blueprint.Blueprint`).
 
     `commanded`: the outputs the operator commands (their plots come first on each axis);

@@ -87,9 +87,10 @@ class TelemetryTap(can.Listener):
 
     def __init__(self, path: str | Path, *, sink: str = "save", url: str | None = None,
                  scenario=None, commanded: tuple[str, ...] = (), period_s: float | None = None,
-                 length_m: float = 90.0, process: bool = True, chunk_steps: int = 600,
-                 flush_interval_s: float = 0.5, recording_name: str | None = None,
-                 keep_serving: bool = False, warn: Callable[[str], None] = _warn) -> None:
+                 length_m: float = lay.DRAWING_LENGTH_M, process: bool = True,
+                 chunk_steps: int = 600, flush_interval_s: float = 0.5,
+                 recording_name: str | None = None, keep_serving: bool = False,
+                 warn: Callable[[str], None] = _warn) -> None:
         if sink not in SINKS:
             raise ValueError(f"telemetry sink must be one of {', '.join(SINKS)}, not {sink!r}")
         self.path = Path(path)
@@ -380,7 +381,7 @@ def check_recording(path: Path) -> None:
         raise TelemetryError(f"rerun-sdk is not importable ({exc}); finhil needs "
                              f"{_tested_rerun()}") from None
     try:
-        lay.blueprint(("psidot", "zdot"), 1.0, 90.0)
+        lay.blueprint(("psidot", "zdot"), 1.0)
     except Exception as exc:
         raise TelemetryError(
             f"rerun-sdk {getattr(rerun, '__version__', '?')} cannot build finhil's recording "
@@ -398,7 +399,7 @@ def check_recording(path: Path) -> None:
 
 
 def open_tap(spec: SimpleNamespace, out: Path, *, scenario=None, period_s: float | None = None,
-             length_m: float = 90.0, keep_serving: bool = False,
+             length_m: float = lay.DRAWING_LENGTH_M, keep_serving: bool = False,
              commanded: tuple[str, ...] = ()) -> TelemetryTap | None:
     """The tap for a run folder from a parsed `--rerun` (mode, url), None for `off`;
     `commanded`: the outputs the operator commands when there is no scenario (the link reports

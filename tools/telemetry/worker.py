@@ -37,7 +37,7 @@ class TelemetryConfig:
     viewer_url: str | None = None
     scenario: object | None = None
     period_s: float | None = None
-    length_m: float = 90.0
+    length_m: float = lay.DRAWING_LENGTH_M
     chunk_steps: int = 600
     flush_interval_s: float = 0.5
     recording_id: str = field(default_factory=lambda: str(uuid.uuid4()))

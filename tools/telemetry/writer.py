@@ -91,7 +91,7 @@ class RerunWriter:
 
     def __init__(self, streams: list, *, commanded: tuple[str, ...], length_m: float,
                  warn: Callable[[str], None] = _warn, track_max_points: int = 5000,
-                 period_s: float = 0.1) -> None:
+                 period_s: float) -> None:
         import rerun as rr
 
         self.rr = rr
