@@ -53,7 +53,7 @@ def test_full_loop_as_two_processes_over_vcan0(vcan_runner, tmp_path, image):
     assert dec.stdout.count("FIN_CMD(") == 120 and dec.stdout.count("SYNC(") == 120
     # the telemetry tap followed the firmware process's operator link through its tlog: the
     # commanded series are the link's reports (float32), the link's own rows are there
-    from test_telemetry import by_tick, read_recording
+    from recording_support import by_tick, read_recording
 
     rec = read_recording(out / "telemetry.rrd")
     psidot = by_tick(rec["/heading/psidot_deg_s#Scalars:scalars"])

@@ -11,17 +11,15 @@ import copy
 import json
 import re
 import zlib
-from collections.abc import Callable
 from pathlib import Path
 
 import pytest
 from cli_support import run_main
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from image_support import Edit, edited, resealed
 
-from finhil.firmware_sim.image import FIN_ORDER, Image, ImageError, from_dict, load, seal
-
-Edit = Callable[[dict], object]  # an in-place change to an image dict
+from finhil.firmware_sim.image import FIN_ORDER, Image, ImageError, from_dict, load
 
 # ------------------------------------------------------------------------ shared fixtures
 
@@ -33,21 +31,6 @@ Edit = Callable[[dict], object]  # an in-place change to an image dict
 def raw(built: Path) -> dict:
     """The image file as parsed JSON (a fresh deep copy per use is the test's job)."""
     return json.loads((built / "img.json").read_text())
-
-
-def resealed(raw: dict, edit: Edit) -> dict:
-    """A deep copy of `raw` with `edit` applied and a correct CRC: only the content is wrong."""
-    r = copy.deepcopy(raw)
-    r.pop("crc32")
-    edit(r)
-    return seal(r)
-
-
-def edited(raw: dict, edit: Edit) -> dict:
-    """A deep copy of `raw` with `edit` applied and the old CRC kept (edited, not re-sealed)."""
-    r = copy.deepcopy(raw)
-    edit(r)
-    return r
 
 
 # ------------------------------------------------------------------------------ CRC-32

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 from cli_support import run
-from test_firmware_image import edited, resealed
+from image_support import edited, resealed
 
 from finhil.firmware_sim.compensator import Compensator
 from finhil.firmware_sim.image import Image, load

@@ -16,9 +16,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 from cli_support import run_main
+from image_support import resealed
 from provisioned import require_tool
-from test_firmware_image import resealed
-from test_firmware_step import tie_cases
+from step_support import tie_cases
 
 from finhil.firmware_sim.compensator import Compensator
 from finhil.firmware_sim.image import Image, ImageError, from_dict

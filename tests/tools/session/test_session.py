@@ -28,7 +28,7 @@ from hil_fixtures import shared_image
 from finhil.firmware_sim.image import load as load_image
 from finhil.tools.session.config import load_config
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[3]  # the repository
 SHORT = """name = "rig-short"
 controller = "psi-zdot"
 columns = ["t_s", "psidot_deg_s", "zdot_m_s"]

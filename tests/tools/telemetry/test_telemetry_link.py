@@ -17,7 +17,7 @@ from hypothesis import strategies as st
 os.environ.setdefault("MAVLINK20", "1")
 os.environ.setdefault("RERUN_ANALYTICS", "0")
 from pymavlink.dialects.v20 import ardupilotmega as mav
-from test_telemetry import period_traffic, read_recording
+from recording_support import period_traffic, read_recording
 
 from finhil.bus.codec import Encoder
 from finhil.tools.telemetry.link import (

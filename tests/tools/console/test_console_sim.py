@@ -160,7 +160,7 @@ def test_sim_played_by_the_console(img_path: Path, tmp_path: Path) -> None:
     assert len(kinds) > 100 and {s for _t, s in kinds} == {True}
     # the sim's telemetry tap listened to the (signed) link: with no scenario, its commanded
     # series are the vehicle's reports, its setpoint rows the console's
-    from test_telemetry import read_recording
+    from recording_support import read_recording
 
     rec = read_recording(out / "telemetry.rrd")
     psidot = rec["/heading/psidot_deg_s#Scalars:scalars"]["values"]
