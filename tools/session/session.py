@@ -42,6 +42,7 @@ from finhil.firmware_sim.compensator import Counters
 from finhil.firmware_sim.node import BOOT_UP_ID, FirmwareNode
 from finhil.plant.node import PlantNode
 from finhil.tools.errors import UsageError
+from finhil.tools.processes import stop_process
 from finhil.tools.session.config import RunConfig
 from finhil.tools.session.scenario import Scenario, command_schedule
 from finhil.tools.session.summary import summarize
@@ -227,7 +228,7 @@ class Session:
             path.write_text(json.dumps(command_schedule(self.cfg, self.scen).to_json()))
             argv += ["--commands", str(path)]
         self.proc = subprocess.Popen(argv)
-        self._stack.callback(_stop_process, self.proc)
+        self._stack.callback(stop_process, self.proc, 10.0)
         _wait_boot_up(plant_bus, self.proc, BOOT_UP_TIMEOUT_S)
 
     def _ground_station(self) -> None:
@@ -332,16 +333,6 @@ def _closing_bus(bus: can.BusABC):
         yield bus
     finally:
         bus.shutdown()
-
-
-def _stop_process(proc: subprocess.Popen) -> None:
-    if proc.poll() is None:
-        proc.terminate()
-        try:
-            proc.wait(10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(5)
 
 
 def _play(player, stop: threading.Event) -> None:

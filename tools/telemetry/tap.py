@@ -43,6 +43,7 @@ import can
 
 from finhil.bus.codec import database
 from finhil.tools.errors import UsageError
+from finhil.tools.processes import stop_process
 from finhil.tools.telemetry import blueprint as lay
 from finhil.tools.telemetry import worker
 from finhil.tools.telemetry.args import SINKS
@@ -54,7 +55,6 @@ from finhil.tools.telemetry.viewers import (
     port_open,
     spawn_viewer,
     start_web_server,
-    stop_process,
     url_host_port,
 )
 from finhil.tools.telemetry.worker import Backend, TelemetryConfig, _recv_msg, _send_msg

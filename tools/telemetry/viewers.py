@@ -1,6 +1,6 @@
 """The viewers a recording can go to besides its file: the rerun viewer binary, whether there is
 a display, TCP ports (free, open, waited for), a native viewer (`spawn_viewer`), the web viewer
-server on 127.0.0.1 (`start_web_server`) and stopping the processes this module starts. The tap's
+server on 127.0.0.1 (`start_web_server`). The tap's
 sinks (`spawn`, `connect`, `serve`) and `finhil view` use them; none of it touches the recording,
 so it imports neither rerun nor the bus.
 """
@@ -17,6 +17,8 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 from urllib.parse import quote, urlsplit
+
+from finhil.tools.processes import stop_process
 
 DEFAULT_CONNECT_URL = "rerun+http://127.0.0.1:9876/proxy"
 
@@ -75,18 +77,6 @@ def url_host_port(url: str) -> tuple[str, int]:
     """(host, port) of a rerun gRPC URL such as rerun+http://127.0.0.1:9876/proxy."""
     parts = urlsplit(url)
     return parts.hostname or "127.0.0.1", parts.port or 9876
-
-
-def stop_process(proc: subprocess.Popen | None, timeout_s: float = 5.0) -> None:
-    """Stop a process this module started (terminate, then kill)."""
-    if proc is None or proc.poll() is not None:
-        return
-    proc.terminate()
-    try:
-        proc.wait(timeout_s)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        proc.wait(timeout_s)
 
 
 @dataclass

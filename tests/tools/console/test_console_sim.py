@@ -40,6 +40,7 @@ from finhil.firmware_sim.app import FirmwareApp, Params, State
 from finhil.firmware_sim.image import Image
 from finhil.firmware_sim.image import load as load_image
 from finhil.firmware_sim.mavlink_link import MavlinkVehicle, load_key
+from finhil.tools.processes import stop_process
 from finhil.tools.session.scenario import load as load_scenario
 from finhil.tools.session.session import free_udp_port
 
@@ -70,13 +71,7 @@ def started(argv: list[str], **kw) -> Iterator[subprocess.Popen]:
     try:
         yield proc
     finally:
-        if proc.poll() is None:
-            proc.terminate()
-            try:
-                proc.wait(10)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait(10)
+        stop_process(proc, 10.0)
 
 
 def mavlogdump(tlog: Path, types: str) -> list[dict]:
