@@ -49,7 +49,10 @@ def master(out: Path, periods: int, spec: str) -> None:
     m = TimeMaster(bus, enc, dec, period_s=0.1, timeout_s=20.0)
     got: dict[str, int] = {}
     bad = []
-    time.sleep(0.5)
+    ready = out / "node.ready"  # the node's bus is open: its first SYNC cannot be missed
+    end = time.monotonic() + 120
+    while not ready.exists() and time.monotonic() < end:
+        time.sleep(0.05)
     for k in range(periods):
         frames = [enc.encode(n, raw_values(n, k), raw=True) for n in MASTER_SENDS]
         for fr in m.period(k, frames):
@@ -67,6 +70,7 @@ def node(out: Path, periods: int, spec: str) -> None:
     enc = Encoder()
     dec = Decoder()
     f = Follower(bus, dec)
+    (out / "node.ready").write_text("")
     got: dict[str, int] = {}
     bad = []
     syncs = 0
