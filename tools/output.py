@@ -3,8 +3,11 @@
 from __future__ import annotations
 
 import contextlib
+import fcntl
 import json
+import os
 import sys
+import tempfile
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 
@@ -44,23 +47,68 @@ def ensure_dir(path) -> None:
         raise UsageError(f"cannot create the output folder {path}: {exc.strerror}") from None
 
 
+LOCK_NAME = ".finhil.lock"  # held by the command writing into a folder, removed when it ends
+
+
+def write_atomic(path: str | Path, text: str) -> None:
+    """Write a file whole or not at all: to a temporary name beside it, then renamed over it
+    (a reader or a crash never sees half a summary, image or design)."""
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as fh:
+            fh.write(text)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
+
+
 @contextlib.contextmanager
 def output_folder(path: str | Path) -> Iterator[Path]:
-    """A command's output folder: created (with its parents) when missing, and removed again —
-    with the parents it created — when the command fails and leaves it empty, so that a failed
-    run leaves no empty folder behind. A folder that existed is never removed."""
+    """A command's output folder: created (with its parents) when missing, held with a lock
+    (another finhil command writing into it is refused in one line, not interleaved), and
+    removed again — with the parents it created — when the command fails and leaves it empty,
+    so that a failed run leaves no empty folder behind. A folder that existed is never removed."""
     path = Path(path)
     created = [p for p in (path, *path.parents) if not p.exists()]
     ensure_dir(path)
+    lock_path = path / LOCK_NAME
+    try:
+        lock = open(lock_path, "a+")  # noqa: SIM115 — closed below
+    except OSError as exc:
+        _remove_empty(created)
+        raise UsageError(f"cannot write into {path}: {exc.strerror}") from None
+    try:
+        fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        lock.close()
+        raise UsageError(f"{path} is in use by another finhil command; wait for it or choose "
+                         "another --out") from None
     try:
         yield path
     except BaseException:
-        for p in created:  # deepest first
-            try:
-                p.rmdir()  # only if empty
-            except OSError:
-                break
+        _release(lock, lock_path)
+        _remove_empty(created)
         raise
+    _release(lock, lock_path)
+
+
+def _release(lock, lock_path: Path) -> None:
+    with contextlib.suppress(OSError):
+        lock_path.unlink()
+    lock.close()
+
+
+def _remove_empty(created: list[Path]) -> None:
+    for p in created:  # deepest first
+        try:
+            p.rmdir()  # only if empty
+        except OSError:
+            break
 
 
 def files_written(folder: Path, names: Sequence[str]) -> list[Path]:

@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 
 from finhil.tools.errors import UsageError
-from finhil.tools.output import ensure_dir
+from finhil.tools.output import ensure_dir, write_atomic
 from finhil.tools.session.compare import SWEEP_DEG_S, markdown, plot, run_all
 
 
@@ -24,8 +24,8 @@ def cmd_compare(args: argparse.Namespace) -> int:
                              f"{args.sweep!r}") from None
     res = run_all(out, args.vehicle, sweep)
     imgs = plot(res, out)
-    (out / "compare.json").write_text(json.dumps(res, indent=1, default=str) + "\n")
-    (out / "compare.md").write_text(markdown(res, imgs))
+    write_atomic(out / "compare.json", json.dumps(res, indent=1, default=str) + "\n")
+    write_atomic(out / "compare.md", markdown(res, imgs))
     sys.stdout.write(markdown(res, imgs))
     return 0
 

@@ -16,6 +16,7 @@ from finhil.tools.errors import UsageError
 from finhil.tools.firmware import codegen
 from finhil.tools.firmware.build import DEFAULT_RATE_HZ
 from finhil.tools.firmware.toolchain import build
+from finhil.tools.output import write_atomic
 
 
 def _report_text(report: dict, fidelity: dict) -> str:
@@ -78,10 +79,10 @@ def cmd_build(args: argparse.Namespace) -> int:
     image, report, fidelity = build(args.design, args.rate_hz, args.vehicle)
     out = Path(args.out)
     try:
-        out.write_text(json.dumps(image, indent=1) + "\n")
+        write_atomic(out, json.dumps(image, indent=1) + "\n")
         rep = out.with_suffix(".report.json")
-        rep.write_text(json.dumps({"build": report, "fidelity": fidelity}, indent=1,
-                                  default=str) + "\n")
+        write_atomic(rep, json.dumps({"build": report, "fidelity": fidelity}, indent=1,
+                                     default=str) + "\n")
     except OSError as exc:
         raise UsageError(f"cannot write {out}: {exc.strerror}") from None
     sys.stdout.write(_report_text(report, fidelity))

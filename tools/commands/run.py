@@ -14,7 +14,7 @@ from finhil.plant.vehicle import load as load_vehicle
 from finhil.tools.design.controllers import OUTPUT_UNITS, integral_unit
 from finhil.tools.errors import UsageError
 from finhil.tools.firmware.build import DEFAULT_RATE_HZ
-from finhil.tools.output import emit_json, files_written, output_folder
+from finhil.tools.output import emit_json, files_written, output_folder, write_atomic
 from finhil.tools.session.config import load_config
 from finhil.tools.session.run import float_comparison, prepare, run_scenario
 from finhil.tools.session.scenario import DEFAULT_SCENARIO, ScenarioError
@@ -106,6 +106,11 @@ def cmd_run(args: argparse.Namespace) -> int:
                        length_m=cfg.vehicle.length,
                        keep_serving=args.rerun.mode == "serve" and sys.stdin.isatty())
         res = run_scenario(cfg, scen, out, opts, telemetry=tap)
+        return _finish(args, cfg, scen, opts, res, tap, out)
+
+
+def _finish(args: argparse.Namespace, cfg, scen, opts: Options, res, tap, out: Path) -> int:
+    """The float reference if asked, summary.json, the closing lines (inside the folder's lock)."""
     summary = res.summary
     if args.float_reference:
         fopts = Options(bus=None if opts.bus is None or opts.bus.startswith("virtual")
@@ -122,7 +127,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     failed = tap.stats.get("error") if tap is not None else None
     if failed:
         summary["telemetry_error"] = failed
-    (out / "summary.json").write_text(json.dumps(summary, indent=1, allow_nan=False) + "\n")
+    write_atomic(out / "summary.json", json.dumps(summary, indent=1, allow_nan=False) + "\n")
     if args.json:
         emit_json(summary)
     else:

@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from finhil.tools.design.controllers import CONTROLLER_OUTPUTS
+from finhil.tools.output import write_atomic
 from finhil.tools.session.config import load_config
 from finhil.tools.session.run import prepare, run_scenario
 from finhil.tools.session.scenario import Scenario
@@ -49,7 +50,7 @@ def run_all(out: Path, vehicle_name: str | None, sweep=SWEEP_DEG_S) -> dict:
             d = out / ctl / name
             d.mkdir(parents=True, exist_ok=True)
             s = run_scenario(configs[ctl], scen, d).summary
-            (d / "summary.json").write_text(json.dumps(s, indent=1) + "\n")
+            write_atomic(d / "summary.json", json.dumps(s, indent=1) + "\n")
             res["scenarios"].setdefault(name, {})[ctl] = {
                 "depth_excursion_m": s["depth_excursion_m"],
                 "outputs": {k: {kk: v[kk] for kk in ("integral_error", "integral_error_0_100s",

@@ -16,6 +16,7 @@ from finhil.plant.dynamics import FINS
 from finhil.plant.node import PlantNode
 from finhil.tools.errors import UsageError
 from finhil.tools.firmware.build import DEFAULT_RATE_HZ
+from finhil.tools.output import write_atomic
 from finhil.tools.session.config import RunConfig
 from finhil.tools.session.scenario import Scenario
 from finhil.tools.session.session import Options, Result, Session
@@ -37,10 +38,9 @@ def prepare(out: Path, controller: str, vehicle: str | None, design: str | None,
         design = str(out / "design" / "design.json")
     image_dict, report, fidelity = build(design, rate_hz, vehicle)
     path = out / "fw-image.json"
-    path.write_text(json.dumps(image_dict, indent=1) + "\n")
-    (out / "fw-image.report.json").write_text(json.dumps({"build": report,
-                                                          "fidelity": fidelity}, indent=1,
-                                                         default=str) + "\n")
+    write_atomic(path, json.dumps(image_dict, indent=1) + "\n")
+    write_atomic(out / "fw-image.report.json", json.dumps(
+        {"build": report, "fidelity": fidelity}, indent=1, default=str) + "\n")
     return path
 
 

@@ -13,7 +13,7 @@ import json
 from pathlib import Path
 
 import pytest
-from cli_support import run
+from cli_support import run, run_main
 from hil_fixtures import shared_image
 
 from finhil.tools.commands.run import RUN_FILES
@@ -141,3 +141,46 @@ def test_the_worker_says_why_it_cannot_start(tmp_path: Path) -> None:
         check_recording(tmp_path / "file" / "telemetry.rrd")
     check_recording(tmp_path / "telemetry.rrd")  # writable: passes and leaves nothing behind
     assert not (tmp_path / "telemetry.rrd").exists()
+
+
+def test_a_folder_in_use_by_another_run_is_refused(image: Path, scenario: Path,
+                                                   tmp_path: Path) -> None:
+    """While one command holds an output folder, a second `finhil run` into it is refused in
+    one line and writes nothing; once the first is done the folder can be used, and no lock
+    file is left behind."""
+    from finhil.tools.output import LOCK_NAME, output_folder
+
+    out = tmp_path / "busy"
+    with output_folder(out):
+        code, _stdout, err = run_main(["run", "--image", str(image), "--scenario",
+                                       str(scenario), "--out", str(out)])
+        one_line_error(code, err, "is in use by another finhil command")
+        assert sorted(p.name for p in out.iterdir()) == [LOCK_NAME]  # nothing written
+    assert list(out.iterdir()) == []  # the lock went with its holder
+    code, _o, err = run_main(["run", "--image", str(image), "--scenario", str(scenario),
+                              "--out", str(out), "--rerun", "off"])
+    assert code == 0, err
+    assert not (out / LOCK_NAME).exists()
+
+
+def test_files_are_written_whole_or_not_at_all(tmp_path: Path,
+                                               monkeypatch: pytest.MonkeyPatch) -> None:
+    """write_atomic: the new text replaces the old in one rename; a failure before the rename
+    leaves the old file as it was and no temporary file."""
+    import os
+
+    from finhil.tools import output
+
+    target = tmp_path / "summary.json"
+    output.write_atomic(target, "old\n")
+    output.write_atomic(target, "new\n")
+    assert target.read_text() == "new\n"
+
+    def broken(*_a):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(os, "replace", broken)
+    with pytest.raises(OSError):
+        output.write_atomic(target, "half")
+    assert target.read_text() == "new\n"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["summary.json"]
