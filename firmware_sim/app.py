@@ -9,8 +9,12 @@ BOOT → STANDBY (fins at trim, compensator held) → ACTIVE (closed loop) → F
 - Failsafes, each with a parameter: sensor frames stale for `sensor_timeout` periods → FAILSAFE,
   fins held at the last good command for `failsafe_hold` periods, then trim; FIN_STATUS showing a
   fin more than `follow_tolerance` away from its command for `follow_periods` periods while
-  neither rate- nor position-limited → the fin-not-following fault; no operator command for
-  `operator_timeout` periods → hold course and depth (commands 0, 0).
+  neither rate- nor position-limited → the fin-not-following fault; two operator failsafes as
+  ArduSub has them: no pilot input (a command: MANUAL_CONTROL, setpoint, RC override) for
+  `operator_timeout` periods, or no ground-station heartbeat for `gcs_timeout` periods (once one
+  was heard) → hold course and depth (commands 0, 0). Entering either drops the command held
+  before it, so nothing stale comes back: commands resume only from fresh input (and, after a
+  ground-station loss, only once its heartbeat is back).
 - Leaving FAILSAFE takes an explicit re-arm and is bumpless: the integrators restart at the fins'
   actual positions (from FIN_STATUS) and the compensator states at zero.
 
@@ -60,7 +64,8 @@ class Params:
     failsafe_hold: int = 20
     follow_tolerance_counts: int | None = None  # FIN_STATUS counts; None: FOLLOW_TOLERANCE_RAD
     follow_periods: int = 50
-    operator_timeout: int = 30
+    operator_timeout: int = 30  # pilot input (FS_PILOT_TIMEOUT)
+    gcs_timeout: int = 50  # ground-station heartbeat (FS_GCS_TIMEOUT), once one was heard
     step_budget_us: int = 5000  # a step longer than this is a deadline miss
 
 
@@ -96,6 +101,9 @@ class FirmwareApp:
         self._status_tick = -1
         self._command = [0, 0]  # commanded outputs, raw counts of their signals
         self._command_tick = 0
+        self._gcs_tick: int | None = None  # the ground station's last heartbeat (None: never)
+        self.pilot_lost = False  # the pilot-input failsafe holds
+        self.gcs_lost = False  # the ground-station failsafe holds
         self._last_good = None
         self._hold_left = 0
         self._follow_bad = [0, 0]
@@ -121,13 +129,37 @@ class FirmwareApp:
         for sig, v in frame.raw.items():
             self._sensors[f"{frame.name}.{sig}"] = (v, tick)
 
-    def set_command(self, counts: tuple[int, int], tick: int) -> None:
-        """Commanded outputs (raw counts of the output signals), e.g. from the operator link."""
+    def set_command(self, counts: tuple[int, int], tick: int) -> bool:
+        """Commanded outputs (raw counts of the output signals), e.g. from the operator link:
+        fresh pilot input. Refused (False) while the ground-station failsafe holds."""
+        if self.gcs_lost:
+            return False
         self._command = [int(counts[0]), int(counts[1])]
         self._command_tick = tick
-        if self.faults & (1 << Fault.OPERATOR_LOST):
+        if self.pilot_lost:
+            self.pilot_lost = False
+            self.events.append(Event(tick, "operator_regained", "pilot input again"))
+            self._update_operator_fault()
+        return True
+
+    def gcs_heartbeat(self, tick: int) -> None:
+        """The ground station's heartbeat: it keeps the ground-station failsafe off, never the
+        pilot-input one (a heartbeat is no command)."""
+        self._gcs_tick = tick
+        if self.gcs_lost:
+            self.gcs_lost = False
+            # the pilot timer restarts: the hold goes on until fresh input comes
+            self._command_tick = tick
+            self.pilot_lost = True
+            self.events.append(Event(tick, "gcs_regained",
+                                     "ground station back: holding until pilot input"))
+            self._update_operator_fault()
+
+    def _update_operator_fault(self) -> None:
+        if self.pilot_lost or self.gcs_lost:
+            self.faults |= 1 << Fault.OPERATOR_LOST
+        else:
             self.faults &= ~(1 << Fault.OPERATOR_LOST)
-            self.events.append(Event(tick, "operator_regained", "operator commands again"))
 
     def arm(self, tick: int) -> bool:
         """STANDBY/FAILSAFE → ACTIVE, bumpless from the fins' actual positions."""
@@ -178,12 +210,19 @@ class FirmwareApp:
         if self.state == State.ACTIVE and stale:
             self._set(State.FAILSAFE, tick, "sensor frames stale")
             self._hold_left = self.params.failsafe_hold
-        operator_lost = tick - self._command_tick > self.params.operator_timeout
-        if operator_lost and not self.faults & (1 << Fault.OPERATOR_LOST):
-            self.faults |= 1 << Fault.OPERATOR_LOST
-            self.events.append(Event(tick, "operator_lost", "no operator command: holding "
+        if not self.pilot_lost and tick - self._command_tick > self.params.operator_timeout:
+            self.pilot_lost = True
+            self._command = [0, 0]  # nothing stale comes back after the hold
+            self.events.append(Event(tick, "operator_lost", "no pilot input: holding "
                                      "course and depth"))
-        command = [0, 0] if operator_lost else self._command
+        if (not self.gcs_lost and self._gcs_tick is not None
+                and tick - self._gcs_tick > self.params.gcs_timeout):
+            self.gcs_lost = True
+            self._command = [0, 0]
+            self.events.append(Event(tick, "gcs_lost", "no ground station: holding course "
+                                     "and depth"))
+        self._update_operator_fault()
+        command = [0, 0] if self.pilot_lost or self.gcs_lost else self._command
         self._check_following()
 
         if self.state == State.ACTIVE:

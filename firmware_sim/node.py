@@ -127,6 +127,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--mavlink", default=None, metavar="ENDPOINT",
                     help="the operator link, e.g. udpout:127.0.0.1:14550")
     ap.add_argument("--mavlink-key", default=None, metavar="FILE")
+    ap.add_argument("--mavlink-insecure", action="store_true",
+                    help="listen beyond loopback without a signing key")
+    ap.add_argument("--sim-epoch", type=float, default=None, metavar="UNIX_S",
+                    help="stamp the tlog and SYSTEM_TIME with this epoch plus simulated time "
+                         "(lockstep) instead of the wall clock")
     ap.add_argument("--tlog", default=None, metavar="FILE")
     args = ap.parse_args(argv)
     try:
@@ -145,11 +150,18 @@ def main(argv: list[str] | None = None) -> int:
     rate_hz = img.rate_hz if img else 1  # without an image: heartbeats once per SYNC
     node = FirmwareNode(app, bus, rate_hz)
     if args.mavlink:
-        from finhil.firmware_sim.mavlink_link import MavlinkVehicle, load_key
+        from finhil.firmware_sim.mavlink_link import LinkSecurityError, MavlinkVehicle, load_key
 
         key = load_key(args.mavlink_key) if args.mavlink_key else None
-        node.link = MavlinkVehicle(app, args.mavlink, key=key, tlog=args.tlog, rate_hz=rate_hz,
-                                   controller=img.controller if img else "none")
+        try:
+            node.link = MavlinkVehicle(app, args.mavlink, key=key, tlog=args.tlog,
+                                       rate_hz=rate_hz, insecure=args.mavlink_insecure,
+                                       epoch_s=args.sim_epoch,
+                                       controller=img.controller if img else "none")
+        except LinkSecurityError as exc:
+            sys.stderr.write(f"firmware: {exc}\n")
+            bus.shutdown()
+            return 2
     if args.commands and img is not None:
         from finhil.firmware_sim.commands import ScheduleError
         from finhil.firmware_sim.commands import load as load_schedule

@@ -27,6 +27,9 @@ from finhil.plant.trim import Trim
 from finhil.plant.vehicle import Vehicle
 
 READS = {"FIN_CMD", "FW_STATUS", "HB_FIRMWARE"}
+# where simulated time starts in the logs of a lockstep run (can.log, mavlink.tlog): a real
+# epoch (2026-01-01T00:00:00Z), fixed so that two runs write the same logs
+LOG_EPOCH_S = 1767225600.0
 _U, _V, _W, _P, _Q, _R, _PHI, _THETA, _X, _Y, _Z, _PSI = (STATE_INDEX[n] for n in (
     "u", "v", "w", "p", "q", "r", "phi", "theta", "x", "y", "z", "psi"))
 
@@ -78,12 +81,20 @@ class PlantNode:
         self.fw_status: dict | None = None  # the last FW_STATUS (raw), as the bus carried it
         self.fw_transitions: list[tuple[int, int, int]] = []
         self.rec = Record() if record else None
+        self._log_last = 0.0  # the last can.log timestamp: the log never goes backwards
 
     def _log(self, msg: can.Message, sent: bool) -> None:
-        """Log a frame: in lockstep with the simulated time as its timestamp, so two runs of the
-        same scenario write the same log; on one fixed channel name (`log_channel`)."""
-        ts = msg.timestamp if self.realtime and not sent else (
-            self.tick * self.period_s if not self.realtime else time.time())
+        """Log a frame: in lockstep with the simulated time from a fixed real epoch
+        (`LOG_EPOCH_S`) as its timestamp, so two runs of the same scenario write the same log and
+        tools that read Unix time (can-utils' log2asc) see a real date; in real time with the wall
+        clock when the master logs it (a received frame's own stamp can be older than the SYNC
+        just logged). Never backwards in either mode; on one fixed channel name
+        (`log_channel`)."""
+        if self.realtime:
+            ts = max(time.time(), self._log_last)
+        else:
+            ts = LOG_EPOCH_S + self.tick * self.period_s
+        self._log_last = ts
         self.log.on_message_received(can.Message(
             timestamp=ts, arbitration_id=msg.arbitration_id, data=msg.data,
             is_extended_id=msg.is_extended_id, is_rx=not sent, channel=self.log_channel))

@@ -84,10 +84,27 @@ def settle(rig: Rig, quiet_polls: int = 5) -> None:
         time.sleep(0.01)
 
 
-def raw_socket(rig: Rig) -> tuple[socket.socket, tuple[str, int]]:
-    """A socket of our own and the vehicle's address (its udpout socket's local port)."""
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    return s, rig.link.conn.port.getsockname()
+class _GcsSocket:
+    """The ground station's own socket (the only address the vehicle listens to), as a
+    context manager that leaves it open."""
+
+    def __init__(self, rig: Rig) -> None:
+        self.port = rig.gcs.port
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        return None
+
+    def sendto(self, data: bytes, addr) -> int:
+        return self.port.sendto(data, addr)
+
+
+def raw_socket(rig: Rig) -> tuple[_GcsSocket, tuple[str, int]]:
+    """Raw datagrams from the ground station's address to the vehicle's (its udpout socket's
+    local port): what a broken ground station could send."""
+    return _GcsSocket(rig), rig.link.conn.port.getsockname()
 
 
 # ------------------------------------------------------------------ malformed / truncated
@@ -281,8 +298,9 @@ points = [[0.0, 0.0, 0.0], [5.0, 0.0, 0.0], [6.0, -1.0, 0.2], [240.0, -1.0, 0.2]
 
 def test_manual_control_flood_during_a_lockstep_run(img_path: Path, tmp_path: Path,
                                                     monkeypatch: pytest.MonkeyPatch) -> None:
-    """MANUAL_CONTROL at 1 kHz (every tenth from a foreign system) to the vehicle's socket for
-    the whole of a lockstep `tools.session.run.simulate` run (240 s simulated, a few seconds of wall
+    """MANUAL_CONTROL at 1 kHz from another address than the ground station's (every tenth
+    also from a foreign system) to the vehicle's socket for the whole of a lockstep
+    `tools.session.run.simulate` run (240 s simulated, a few seconds of wall
     time): every period answered, no deadline miss, the run ends ACTIVE, and the link counted
     what it read. (A lockstep run gives its firmware no wall-clock step budget, so its
     deadline_misses is 0 by construction; what the flood could break here is the run itself:
@@ -347,6 +365,7 @@ def test_manual_control_flood_during_a_lockstep_run(img_path: Path, tmp_path: Pa
     # the run polled was read (5000 per period allowed, the socket buffer holds hundreds):
     # at least half is a loose bound that still proves the flood went through the parser
     assert at_end["gcs"] >= 500
-    assert c["rx_MANUAL_CONTROL"] >= (at_end["gcs"] + at_end["foreign"]) // 2
-    assert c["wrong_source"] >= at_end["foreign"] // 2
+    # none of it came from the ground station's address: dropped before parsing, counted
+    assert c["wrong_peer"] >= (at_end["gcs"] + at_end["foreign"]) // 2
+    assert c["rx_MANUAL_CONTROL"] == 0 and c["wrong_source"] == 0
     assert c["malformed"] == 0

@@ -70,8 +70,14 @@ def command(cmd: int, p1: float = 0.0, p2: float = 0.0, target: int = 1,
     return mav.MAVLink_command_long_message(target, comp, cmd, 0, p1, p2, 0, 0, 0, 0, 0)
 
 
-def param_set(name: str, value: float) -> mav.MAVLink_param_set_message:
-    return mav.MAVLink_param_set_message(1, 1, name.encode(), value, mav.MAV_PARAM_TYPE_REAL32)
+INT_PARAMS = {"FS_SENS_TMO", "FS_HOLD", "FS_FOLLOW_N"}  # MAV_PARAM_TYPE_INT32, C-cast values
+
+
+def param_set(name: str, value: float, ptype: int | None = None) -> mav.MAVLink_param_set_message:
+    """PARAM_SET with the parameter's own type (as MAVProxy and QGC send it), or `ptype`."""
+    if ptype is None:
+        ptype = mav.MAV_PARAM_TYPE_INT32 if name in INT_PARAMS else mav.MAV_PARAM_TYPE_REAL32
+    return mav.MAVLink_param_set_message(1, 1, name.encode(), value, ptype)
 
 
 def arm(rig: Rig) -> None:
@@ -207,11 +213,13 @@ def test_param_request_list_sends_every_parameter_once(rig: Rig) -> None:
     assert sorted(m.param_index for m in pv) == list(range(len(params)))
     assert {m.param_count for m in pv} == {len(params)}
     assert {m.param_id: m.param_value for m in pv} == pytest.approx(params, rel=F32)
-    assert {"FS_OP_TMO_S", "FS_SENS_TMO", "JS_RATE_FS", "JS_DEPTH_FS", "JS_DEADZONE",
+    assert {"FS_PILOT_TIMEOUT", "FS_SENS_TMO", "JS_RATE_FS", "JS_DEPTH_FS", "JS_DEADZONE",
             "LIM_RATE", "LIM_DEPTH"} <= set(params)
     assert all(len(n) <= 16 for n in params)
-    assert all(m.param_type == mav.MAV_PARAM_TYPE_REAL32 for m in pv)
-    assert params["FS_OP_TMO_S"] == 3.0  # the issue's default
+    specs = rig.link.param_specs()
+    assert all(m.param_type == specs[m.param_id].ptype for m in pv)
+    assert {m.param_id for m in pv if m.param_type == mav.MAV_PARAM_TYPE_INT32} == INT_PARAMS
+    assert params["FS_PILOT_TIMEOUT"] == 3.0  # the issue's default
 
 
 def test_param_request_read_by_name_and_by_index(rig: Rig) -> None:
@@ -230,15 +238,15 @@ def test_param_request_read_by_name_and_by_index(rig: Rig) -> None:
 
 
 def test_param_set_applies_and_echoes(rig: Rig) -> None:
-    """PARAM_SET changes the firmware's parameters (FS_OP_TMO_S in seconds → operator_timeout
+    """PARAM_SET changes the firmware's parameters (FS_PILOT_TIMEOUT in seconds → operator_timeout
     in periods; FS_SENS_TMO → sensor_timeout) and is echoed by PARAM_VALUE with its index."""
     names = list(rig.link.params())
-    rig.send(param_set("FS_OP_TMO_S", 1.5))
+    rig.send(param_set("FS_PILOT_TIMEOUT", 1.5))
     rig.send(param_set("FS_SENS_TMO", 8))
     rig.send(param_set("JS_DEADZONE", 0.1))
     pv = _param_values(rig.collect())
     assert [(m.param_id, round(m.param_value, 6), m.param_index, m.param_count) for m in pv] == [
-        ("FS_OP_TMO_S", 1.5, names.index("FS_OP_TMO_S"), len(names)),
+        ("FS_PILOT_TIMEOUT", 1.5, names.index("FS_PILOT_TIMEOUT"), len(names)),
         ("FS_SENS_TMO", 8.0, names.index("FS_SENS_TMO"), len(names)),
         ("JS_DEADZONE", 0.1, names.index("JS_DEADZONE"), len(names))]
     assert rig.app.params.operator_timeout == 15  # 1.5 s at 10 Hz
@@ -247,9 +255,9 @@ def test_param_set_applies_and_echoes(rig: Rig) -> None:
 
 
 def test_param_set_timeout_changes_the_operator_failsafe(rig: Rig) -> None:
-    """The new FS_OP_TMO_S is the one the failsafe uses: with 1.5 s the operator is lost 16
+    """The new FS_PILOT_TIMEOUT is the one the failsafe uses: with 1.5 s the operator is lost 16
     periods after the last command (the application's test is `> timeout`), not 31."""
-    rig.send(param_set("FS_OP_TMO_S", 1.5))
+    rig.send(param_set("FS_PILOT_TIMEOUT", 1.5))
     arm(rig)
     rig.send(manual(r=600))
     last = rig.tick
@@ -258,20 +266,69 @@ def test_param_set_timeout_changes_the_operator_failsafe(rig: Rig) -> None:
     assert lost == [last + 16]
 
 
-@pytest.mark.parametrize(("name", "value"), [
-    ("JS_DEADZONE", 1.5), ("JS_DEADZONE", -0.1), ("FS_SENS_TMO", -1.0), ("FS_OP_TMO_S", 0.0),
-    ("LIM_RATE", math.nan), ("LIM_DEPTH", math.inf), ("JS_RATE_FS", -3.0),
-    ("NOT_A_PARAM", 1.0)])
-def test_param_set_invalid_is_rejected(rig: Rig, name: str, value: float) -> None:
-    """An invalid value or an unknown name: nothing changes, no PARAM_VALUE, the rejection is
-    counted and reported by STATUSTEXT."""
+@pytest.mark.parametrize(("name", "value", "ptype", "why"), [
+    ("JS_DEADZONE", 1.5, None, "param_out_of_range"),
+    ("JS_DEADZONE", -0.1, None, "param_out_of_range"),
+    ("FS_SENS_TMO", -1.0, None, "param_out_of_range"),
+    ("FS_SENS_TMO", 2.5, None, "param_wrong_type"),  # a fraction for an integer
+    ("FS_SENS_TMO", 8.0, mav.MAV_PARAM_TYPE_UINT8, "param_wrong_type"),
+    ("FS_SENS_TMO", 8.5, mav.MAV_PARAM_TYPE_REAL32, "param_wrong_type"),
+    ("LIM_RATE", 2.0, mav.MAV_PARAM_TYPE_INT32, "param_wrong_type"),
+    ("FS_PILOT_TIMEOUT", 0.0, None, "param_out_of_range"),
+    ("FS_PILOT_TIMEOUT", 1e30, None, "param_out_of_range"),  # the failsafe cannot be removed
+    ("FS_GCS_TIMEOUT", 1e30, None, "param_out_of_range"),
+    ("LIM_RATE", 1e30, None, "param_out_of_range"),  # nor the envelope widened
+    ("LIM_RATE", 3.5, None, "param_out_of_range"),
+    ("LIM_DEPTH", 1e30, None, "param_out_of_range"),
+    ("JS_RATE_FS", 1e30, None, "param_out_of_range"),
+    ("JS_DEPTH_FS", 1e30, None, "param_out_of_range"),
+    ("LIM_RATE", math.nan, None, "param_non_finite"),
+    ("LIM_DEPTH", math.inf, None, "param_non_finite"),
+    ("FS_HOLD", -math.inf, None, "param_non_finite"),
+    ("JS_RATE_FS", -3.0, None, "param_out_of_range")])
+def test_param_set_invalid_is_rejected_and_answered(rig: Rig, name: str, value: float,
+                                                    ptype: int | None, why: str) -> None:
+    """Out of range, the wrong type (or a fraction for an integer), not finite: nothing
+    changes, the rejection is counted by its reason and reported by STATUSTEXT, and PARAM_VALUE
+    answers with the value still in force (so a ground station shows the refusal instead of
+    timing out)."""
     before = (rig.link.params(), copy.copy(rig.app.params))
-    rig.send(param_set(name, value), key="param_rejected")
+    rig.send(param_set(name, value, ptype), key="param_rejected")
+    msgs = rig.collect()
+    pv = _param_values(msgs)
+    assert [(m.param_id, m.param_value) for m in pv] == [
+        (name, pytest.approx(before[0][name], rel=F32))]
+    assert (rig.link.params(), rig.app.params) == before
+    assert rig.count("param_rejected") == 1 and rig.count(why) == 1
+    assert any(name in t and "rejected" in t for _s, t in texts(msgs))
+
+
+def test_integer_parameter_as_a_real32_number(rig: Rig) -> None:
+    """MAVProxy sends every PARAM_SET of an ArduPilot vehicle as REAL32: an integral value for
+    an integer parameter is taken, and answered with the parameter's own type."""
+    rig.send(param_set("FS_SENS_TMO", 8.0, mav.MAV_PARAM_TYPE_REAL32))
+    pv = _param_values(rig.collect())
+    assert [(m.param_id, m.param_value, m.param_type) for m in pv] == [
+        ("FS_SENS_TMO", 8.0, mav.MAV_PARAM_TYPE_INT32)]
+    assert rig.app.params.sensor_timeout == 8
+
+
+def test_param_set_unknown_name_is_rejected(rig: Rig) -> None:
+    """An unknown name: counted, reported, no PARAM_VALUE (there is no value to show)."""
+    before = rig.link.params()
+    rig.send(param_set("NOT_A_PARAM", 1.0), key="param_rejected")
     msgs = rig.collect()
     assert _param_values(msgs) == []
-    assert (rig.link.params(), rig.app.params) == before
-    assert rig.count("param_rejected") == 1
-    assert any(name in t and "rejected" in t for _s, t in texts(msgs))
+    assert rig.link.params() == before and rig.count("param_unknown") == 1
+
+
+def test_every_parameter_has_type_range_unit_and_its_default_inside(rig: Rig) -> None:
+    for name, sp in rig.link.param_specs().items():
+        assert sp.unit and sp.lo < sp.hi, name
+        assert sp.lo <= rig.link.params()[name] <= sp.hi, name
+        assert rig.link.check_param(name, sp.hi) is None
+        over = sp.hi + 1 if sp.integer else sp.hi * 1.01 + 1e-3
+        assert rig.link.check_param(name, over) == "param_out_of_range"
 
 
 # -------------------------------------------------------------------------------- commands
@@ -380,10 +437,10 @@ def test_do_set_mode(rig: Rig) -> None:
     assert rig.app.state == State.STANDBY
 
 
-@pytest.mark.parametrize("cmd", [410, 520, 512, 0, 65535])
+@pytest.mark.parametrize("cmd", [410, 0, 31000, 65535])
 def test_unknown_command_is_unsupported(rig: Rig, cmd: int) -> None:
-    """Unknown commands (410 GET_HOME_POSITION, which MAVProxy sends every 2 s; 520
-    REQUEST_AUTOPILOT_CAPABILITIES; 512 REQUEST_MESSAGE; 0; 65535) are answered UNSUPPORTED,
+    """Unknown commands (410 GET_HOME_POSITION, which MAVProxy sends every 2 s: no home on this
+    vehicle; 0; 31000; 65535) are answered UNSUPPORTED,
     counted, and leave the vehicle as it was."""
     arm(rig)
     rig.send(command(cmd, 1.0, 1.0))
@@ -438,12 +495,12 @@ def test_other_source_system_is_ignored(rig: Rig, img: Image) -> None:
     before = list(rig.app._command)
     other = encoder(src_system=42)
     for m in (manual(r=-1000, z=0), setpoint(math.radians(-2.0), 1.0),
-              command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1.0), param_set("FS_OP_TMO_S", 9.0),
+              command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1.0), param_set("FS_PILOT_TIMEOUT", 9.0),
               mav.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3)):
         rig.write(m.pack(other), "wrong_source")
     assert rig.app._command == before
     assert rig.app.state == State.STANDBY
-    assert rig.link.params()["FS_OP_TMO_S"] == 3.0
+    assert rig.link.params()["FS_PILOT_TIMEOUT"] == 3.0
     assert rig.count("wrong_source") == 5
     assert _acks(rig) == []
 
@@ -551,7 +608,7 @@ def test_wrongly_signed_packet_cannot_lock_out_the_operator(signed, img: Image) 
 
 # -------------------------------------------------------------------- operator-loss failsafe
 def test_operator_loss_holds_course_and_depth(rig: Rig, img: Image) -> None:
-    """No MANUAL_CONTROL, setpoint or heartbeat for FS_OP_TMO_S (3 s = 30 periods): from the
+    """No MANUAL_CONTROL, setpoint or heartbeat for FS_PILOT_TIMEOUT (3 s = 30 periods): from the
     31st period the firmware steps with commands (0, 0) — its fin commands are those of a twin
     commanded (0, 0) at that period and differ from a twin still holding the old command —
     with the OPERATOR_LOST fault and a CRITICAL STATUSTEXT. A command brings it back."""
@@ -575,23 +632,27 @@ def test_operator_loss_holds_course_and_depth(rig: Rig, img: Image) -> None:
     assert ours != twins["still"]
     assert [e.tick for e in rig.app.events if e.kind == "operator_lost"] == [loss]
     assert rig.app.faults & (1 << Fault.OPERATOR_LOST)
-    lost = [(s, t) for s, t in texts(rig.collect()) if "no operator" in t]
-    assert lost == [(mav.MAV_SEVERITY_CRITICAL, "no operator command: holding course and depth")]
+    lost = [(s, t) for s, t in texts(rig.collect()) if "no pilot" in t]
+    assert lost == [(mav.MAV_SEVERITY_CRITICAL, "no pilot input: holding course and depth")]
     rig.send(manual(r=500))
     assert not rig.app.faults & (1 << Fault.OPERATOR_LOST)
 
 
-def test_ground_station_heartbeat_keeps_the_operator(rig: Rig, img: Image) -> None:
-    """A ground station that only sends its HEARTBEAT (1 Hz) is still there: no operator loss
-    over 8 s, and the last command stays in force."""
+def test_ground_station_heartbeat_does_not_keep_the_command(rig: Rig, img: Image) -> None:
+    """A ground station that only sends its HEARTBEAT (1 Hz) is there, but its pilot is not:
+    the pilot-input failsafe holds course and depth after FS_PILOT_TIMEOUT (issue 15: a heartbeat
+    alone does not refresh commands), and the ground-station failsafe stays off."""
     arm(rig)
-    rig.send(setpoint(math.radians(1.0), 0.0))
-    for _ in range(8):
+    rig.send(setpoint(math.radians(1.7), 0.0))
+    t_cmd = rig.tick
+    for _ in range(6):
         rig.step(10)
         rig.send(mav.MAVLink_heartbeat_message(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0,
                                                mav.MAV_STATE_ACTIVE, 3))
-    assert not [e for e in rig.app.events if e.kind == "operator_lost"]
-    assert near_counts(rig.app._command, counts_of(img, math.radians(1.0), 0.0))
+    assert [e.tick for e in rig.app.events if e.kind == "operator_lost"] == [t_cmd + 31]
+    assert not [e for e in rig.app.events if e.kind == "gcs_lost"]
+    assert rig.app.pilot_lost and not rig.app.gcs_lost
+    assert rig.app._command == [0, 0]
 
 
 def test_commanded_telemetry_shows_the_failsafe_command(rig: Rig) -> None:

@@ -14,6 +14,7 @@ from pathlib import Path
 
 from finhil.plant.vehicle import load as load_vehicle
 from finhil.tools.console.station import signing_key
+from finhil.tools.errors import UsageError
 from finhil.tools.output import files_written, output_folder
 from finhil.tools.session.config import RunConfig, load_config
 from finhil.tools.session.run import prepare
@@ -30,8 +31,15 @@ def cmd_sim(args: argparse.Namespace) -> int:
     key = signing_key(args.mavlink_key)
     opts = Options(bus=args.can or None, realtime=True,
                    firmware="process" if args.processes else "thread", link=args.mavlink,
-                   link_key=key, link_key_file=args.mavlink_key, record=False)
+                   link_key=key, link_key_file=args.mavlink_key,
+                   link_insecure=args.mavlink_insecure, record=False)
     opts.check()
+    from finhil.firmware_sim.mavlink_link import LinkSecurityError, check_endpoint
+
+    try:  # before the design: a refusal costs nothing
+        check_endpoint(args.mavlink, signed=key is not None, insecure=args.mavlink_insecure)
+    except LinkSecurityError as exc:
+        raise UsageError(str(exc)) from None
     if args.vehicle is not None:
         load_vehicle(args.vehicle)
     with output_folder(args.out) as out:
@@ -77,7 +85,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--controller", choices=("psi-zdot", "r-theta"), default="psi-zdot")
     p.add_argument("--image", default=None, metavar="fw-image.json")
     p.add_argument("--mavlink", default="udpout:127.0.0.1:14550", metavar="ENDPOINT")
-    p.add_argument("--mavlink-key", default=None, metavar="FILE")
+    p.add_argument("--mavlink-key", default=None, metavar="FILE",
+                   help="MAVLink 2 signing key (64 hex characters); needed beyond loopback")
+    p.add_argument("--mavlink-insecure", action="store_true",
+                   help="listen beyond loopback without a signing key: any host on the network "
+                        "can command the vehicle")
     p.add_argument("--can", default=None, metavar="SPEC")
     p.add_argument("--processes", action="store_true",
                    help="the firmware as its own OS process (needs --can socketcan:...)")

@@ -1,8 +1,10 @@
 """`finhil console`: the operator's ground station over MAVLink 2 (pymavlink).
 
 It plays a scenario's command schedule against the vehicle's simulated time (SYSTEM_TIME):
-arms the vehicle, then sends each period's commanded outputs as SET_POSITION_TARGET_LOCAL_NED
-(vz and yaw_rate only) and its own HEARTBEAT once a second of vehicle time. Or, without a
+arms the vehicle, then sends the commanded outputs as SET_POSITION_TARGET_LOCAL_NED (vz and
+yaw_rate only) at every change and, like a joystick, again once a second of vehicle time (the
+vehicle's pilot-input failsafe holds after FS_PILOT_TIMEOUT without input; a heartbeat is no
+input), and its own HEARTBEAT once a second of vehicle time. Or, without a
 scenario, it runs interactively in a terminal: keys change the commanded ψ̇ and ż, arm and
 disarm, with a live status line. `finhil run` plays its scenario with this same player over
 loopback UDP, pumped by the time master in lockstep, so every run exercises the MAVLink path.
@@ -23,6 +25,7 @@ from finhil.tools.errors import UsageError
 from finhil.tools.session.scenario import Scenario
 
 SETPOINT_MASK = 0x007 | 0x008 | 0x010 | 0x1C0 | 0x400  # use only vz and yaw_rate
+INPUT_EVERY_S = 1.0  # the player repeats its command this often (vehicle time)
 
 
 class GroundStation:
@@ -90,6 +93,7 @@ class ScenarioPlayer:
         self.armed = False
         self.last_hb_s = -math.inf
         self.last_sent: tuple[float, float] | None = None
+        self.last_sent_s = -math.inf
         self._seen_ms: int | None = None  # the vehicle time last heard (SYSTEM_TIME)
         self._pumps_since = 0  # pumps since it: a vehicle that sends SYSTEM_TIME less often
 
@@ -116,9 +120,9 @@ class ScenarioPlayer:
         if self.scen.controller == "r-theta":  # θ travels as the depth rate it gives
             b = -self.speed * math.sin(b)
         cmd = (a, b)
-        if cmd != self.last_sent:
+        if cmd != self.last_sent or t - self.last_sent_s >= INPUT_EVERY_S - 1e-9:
             g.setpoint(a, b)
-            self.last_sent = cmd
+            self.last_sent, self.last_sent_s = cmd, t
 
 
 def signing_key(path: str | None) -> bytes | None:

@@ -40,7 +40,7 @@ from finhil.firmware_sim.app import Event, FirmwareApp, Params, State
 from finhil.firmware_sim.commands import CommandSchedule
 from finhil.firmware_sim.compensator import Counters
 from finhil.firmware_sim.node import BOOT_UP_ID, FirmwareNode
-from finhil.plant.node import PlantNode
+from finhil.plant.node import LOG_EPOCH_S, PlantNode
 from finhil.tools.errors import UsageError
 from finhil.tools.processes import stop_process
 from finhil.tools.session.config import RunConfig
@@ -92,6 +92,7 @@ class Options:
     link: str | None = None
     link_key: bytes | None = None
     link_key_file: str | None = None
+    link_insecure: bool = False  # an endpoint beyond loopback without a signing key
     answer_timeout_s: float | None = None
     record: bool = True
 
@@ -198,9 +199,12 @@ class Session:
             # in cooperative lockstep the link's packets come in order with the bus frames
             in_order = self.opt.firmware == "inline"
             link = MavlinkVehicle(app, endpoint, key=self.opt.link_key, tlog=self.tlog,
+                                  insecure=self.opt.link_insecure,
                                   rate_hz=self.cfg.rate_hz, controller=self.cfg.controller,
                                   telemetry_every=every if lockstep else 2,
                                   system_time_every=every if lockstep else 1,
+                                  # lockstep: the tlog on simulated time from the logs' epoch
+                                  epoch_s=LOG_EPOCH_S if lockstep else None,
                                   monitor=self._tap_monitor(in_order))
             self._stack.callback(link.close)
             self.link = link
@@ -220,6 +224,10 @@ class Session:
             argv += ["--mavlink", endpoint, "--tlog", str(self.tlog)]
             if self.opt.link_key_file:
                 argv += ["--mavlink-key", self.opt.link_key_file]
+            if self.opt.link_insecure:
+                argv.append("--mavlink-insecure")
+            if not self.opt.realtime:
+                argv += ["--sim-epoch", repr(LOG_EPOCH_S)]
             if self.tap is not None:
                 self.tap.follow_tlog(self.tlog)  # the link lives in the firmware's process
         if self.opt.operator == "direct":

@@ -7,10 +7,13 @@ its GUI dependencies, then pyserial; without it the test skips, under CI=true it
 through its standard input, its printed replies are matched, and it forwards the vehicle's traffic
 (`--out`) to a passive pymavlink listener of ours, which sees what the vehicle reports. Checked: it
 connects and sees a submarine heartbeat; it fetches the parameters with PARAM_REQUEST_LIST
-(`param_ftp 0`); `param set` is applied and echoed; `arm throttle` is ACCEPTED and the heartbeat
-shows the vehicle armed; `velocity 0 0 0.5` (SET_POSITION_TARGET_LOCAL_NED) and `message
-MANUAL_CONTROL …` change the vehicle's commanded rates; its GET_HOME_POSITION and
-REQUEST_DATA_STREAM are tolerated; the sim stops on SIGTERM with exit 0.
+(`param_ftp 0`); `param set` is applied and echoed, one beyond its range is refused and answered
+with the unchanged value; `arm throttle` is ACCEPTED and the heartbeat shows the vehicle armed;
+`velocity 0 0 0.5` (SET_POSITION_TARGET_LOCAL_NED), `rc 4 …` (RC_CHANNELS_OVERRIDE) and `message
+MANUAL_CONTROL …` change the vehicle's commanded rates; both failsafes (issue 15: pilot input lost
+with the heartbeat alive, ground station lost) hold and recover only on fresh input; its
+GET_HOME_POSITION and REQUEST_DATA_STREAM are answered or taken; the sim stops on SIGTERM with
+exit 0, its can.log monotonic from a real epoch.
 
 Under CI (CI=true) a MAVProxy that cannot be installed fails the test; elsewhere it skips.
 """
@@ -143,10 +146,21 @@ class Listener:
         self.conn.close()
 
 
+def _hb_status(listener: Listener, status: int, what: str, after: int):
+    """The first vehicle HEARTBEAT with `status` among the messages after index `after`."""
+    return listener.wait(lambda m: m.get_type() == "HEARTBEAT" and m.type == 12
+                         and m.system_status == status and listener.msgs.index(m) >= after,
+                         what)
+
+
 def test_mavproxy_drives_finhil_sim(mavproxy: Path, img_path: Path, tmp_path: Path) -> None:
-    """Connect, submarine heartbeat, parameters, param set, arm, velocity and MANUAL_CONTROL
-    change the commanded rates; the vehicle tolerates GET_HOME_POSITION and
-    REQUEST_DATA_STREAM and stops cleanly."""
+    """Connect, submarine heartbeat, parameters, param set (applied, and a rejected one
+    answered with the unchanged value), arm, velocity, MANUAL_CONTROL and `rc` (ArduSub's
+    channel 4 yaw) change the commanded rates; the pilot-input failsafe holds when input stops
+    though MAVProxy's heartbeat goes on, and `rc` brings the vehicle back; the ground-station
+    failsafe holds when MAVProxy's heartbeat stops (`set heartbeat 0`) and after it is back
+    the hold stays until fresh input; GET_HOME_POSITION and REQUEST_DATA_STREAM are answered
+    or taken; the sim stops on SIGTERM with exit 0."""
     img = load_image(img_path)
     probe = MavlinkVehicle(FirmwareApp(img), f"udpout:127.0.0.1:{free_udp_port()}",
                            rate_hz=img.rate_hz, controller=img.controller)
@@ -159,6 +173,12 @@ def test_mavproxy_drives_finhil_sim(mavproxy: Path, img_path: Path, tmp_path: Pa
     listener = Listener(out_port)
     mp = MavProxy(mavproxy, f"udpin:127.0.0.1:{port}", f"udpout:127.0.0.1:{out_port}", home)
     sim = None
+    crit, active = 2 + 2 + 1, 4  # MAV_STATE_CRITICAL (5), MAV_STATE_ACTIVE (4)
+
+    def pv(name: str, value: float, what: str):
+        return listener.wait(lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == name
+                             and math.isclose(m.param_value, value, rel_tol=F32), what)
+
     try:
         wait_bound(port)  # MAVProxy listens before the vehicle starts
         sim = subprocess.Popen([sys.executable, "-m", "finhil.tools.cli", "sim", "--image",
@@ -178,26 +198,57 @@ def test_mavproxy_drives_finhil_sim(mavproxy: Path, img_path: Path, tmp_path: Pa
             m = mp.expect(r"([A-Z_]+)\s+(-?[0-9.e+-]+)\s*$")
             shown[m.group(1)] = float(m.group(2))
         assert shown == pytest.approx(expected_params, rel=F32)
-        mp.send("param set FS_OP_TMO_S 5")
-        listener.wait(lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == "FS_OP_TMO_S"
-                      and m.param_value == 5.0, "the PARAM_SET echo")
+        mp.send("param set FS_PILOT_TIMEOUT 1.5")
+        pv("FS_PILOT_TIMEOUT", 1.5, "the PARAM_SET echo")
+        mp.send("param set FS_GCS_TIMEOUT 2")
+        pv("FS_GCS_TIMEOUT", 2.0, "the FS_GCS_TIMEOUT echo")
+        mp.send("param set FS_SENS_TMO 6")  # an integer parameter, sent as REAL32
+        pv("FS_SENS_TMO", 6.0, "the FS_SENS_TMO echo")
+        mark = len(listener.msgs)
+        mp.send("param set LIM_RATE 1e30")  # the envelope cannot be removed
+        mp.expect(r"param LIM_RATE rejected")
+        listener.wait(lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == "LIM_RATE"
+                      and m.param_value == 3.0 and listener.msgs.index(m) >= mark,
+                      "PARAM_VALUE LIM_RATE 3 after the refusal")
         mp.send("set streamrate 2")  # REQUEST_DATA_STREAM
+        mp.send("module load message")
+        mp.expect(r"Loaded module message")
         mp.send("arm throttle")
         mp.expect(r"ARM_DISARM: ACCEPTED")
         mp.expect(r"ARMED")
         listener.wait(lambda m: m.get_type() == "HEARTBEAT" and m.base_mode & 128,
                       "an armed heartbeat")
-        listener.named("zdot_cmd", 0.0, "zdot_cmd = 0 before the commands")
         mp.send("velocity 0 0 0.5")
         listener.named("zdot_cmd", 0.5, "zdot_cmd = 0.5 after `velocity 0 0 0.5`")
-        mp.send("module load message")
-        mp.expect(r"Loaded module message")
-        # r = 300, z = 600: 3 °/s × (0.3 − 0.05)/0.95 and −3 m/s × (0.2 − 0.05)/0.95 (up)
-        mp.send("message MANUAL_CONTROL 1 500 0 600 300 0")
+        # one setpoint and no more input: the pilot-input failsafe, MAVProxy's heartbeat alive
+        mark = len(listener.msgs)
+        mp.expect(r"no pilot input: holding course and depth", 20)
+        _hb_status(listener, crit, "CRITICAL during the pilot-input hold", mark)
+        mp.send("rc 4 1700")  # yaw right: (200/400 − 0.05)/0.95 × 3 °/s, at 10 Hz
+        f = (0.5 - 0.05) / 0.95
+        listener.named("psidot_cmd", math.radians(3.0 * f), "psidot_cmd after `rc 4 1700`")
+        mp.expect(r"pilot input again")
+        mark = len(listener.msgs)
+        _hb_status(listener, active, "ACTIVE again with the RC override", mark)
+        mp.send("rc clear")  # released: no input any more
+        mp.expect(r"no pilot input: holding course and depth", 20)
+        mp.send("message MANUAL_CONTROL 1 500 0 500 300 0")  # fresh input
         listener.named("psidot_cmd", math.radians(3.0 * 0.25 / 0.95), "psidot_cmd after "
                        "MANUAL_CONTROL")
-        listener.named("zdot_cmd", -3.0 * 0.15 / 0.95, "zdot_cmd after MANUAL_CONTROL")
-        time.sleep(2.5)  # MAVProxy asks GET_HOME_POSITION every 2 s: let one more come
+        # the ground station goes silent while its last command stands
+        mp.send("set heartbeat 0")
+        mp.expect(r"no ground station: holding course and depth", 20)
+        mp.send("set heartbeat 1")
+        mp.expect(r"ground station back: holding until pilot input", 20)
+        mark = len(listener.msgs)
+        listener.wait(lambda m: m.get_type() == "NAMED_VALUE_FLOAT" and m.name == "psidot_cmd"
+                      and listener.msgs.index(m) >= mark, "psidot_cmd after the return")
+        held = [m.value for m in listener.msgs[mark:] if m.get_type() == "NAMED_VALUE_FLOAT"
+                and m.name == "psidot_cmd"]
+        assert held and all(v == 0.0 for v in held)  # nothing stale came back
+        mp.send("message MANUAL_CONTROL 1 500 0 500 -300 0")
+        listener.named("psidot_cmd", -math.radians(3.0 * 0.25 / 0.95), "psidot_cmd after "
+                       "fresh MANUAL_CONTROL")
         mp.close()
         assert sim.poll() is None, "the sim died"
         sim.send_signal(signal.SIGTERM)
@@ -209,11 +260,17 @@ def test_mavproxy_drives_finhil_sim(mavproxy: Path, img_path: Path, tmp_path: Pa
             sim.terminate()
             sim.wait(10)
         listener.close()
+    assert "fence breach" not in "\n".join(mp.lines)  # SYS_STATUS: a healthy fence bit
     counts = json.loads((out / "summary.json").read_text())["mavlink"]
-    assert counts["rx_PARAM_REQUEST_LIST"] >= 1 and counts["rx_PARAM_SET"] >= 1
+    assert counts["rx_PARAM_REQUEST_LIST"] >= 1 and counts["rx_PARAM_SET"] >= 4
+    assert counts["param_out_of_range"] >= 1 and counts["param_rejected"] >= 1
     assert counts["rx_SET_POSITION_TARGET_LOCAL_NED"] >= 1
-    assert counts["rx_MANUAL_CONTROL"] >= 1
+    assert counts["rx_MANUAL_CONTROL"] >= 2
+    assert counts["rx_RC_CHANNELS_OVERRIDE"] >= 5
     assert counts["rx_REQUEST_DATA_STREAM"] >= 1
     assert counts["command_unsupported"] >= 1  # GET_HOME_POSITION, answered UNSUPPORTED
-    assert counts.get("wrong_source", 0) == 0
+    assert counts.get("wrong_source", 0) == 0 and counts.get("wrong_peer", 0) == 0
     assert (out / "mavlink.tlog").stat().st_size > 0
+    stamps = [float(line.split(")")[0][1:]) for line in (out / "can.log").read_text()
+              .splitlines()]
+    assert stamps == sorted(stamps) and stamps[0] > 1.6e9  # monotonic, a real epoch
