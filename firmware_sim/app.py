@@ -64,12 +64,24 @@ class Params:
     failsafe_hold: int = 20
     follow_tolerance_counts: int | None = None  # FIN_STATUS counts; None: FOLLOW_TOLERANCE_RAD
     follow_periods: int = 50
-    operator_timeout: int = 30  # pilot input (FS_PILOT_TIMEOUT)
-    gcs_timeout: int = 50  # ground-station heartbeat (FS_GCS_TIMEOUT), once one was heard
+    operator_timeout: int | None = None  # pilot input (FS_PILOT_TIMEOUT); None: PILOT_TIMEOUT_S
+    gcs_timeout: int | None = None  # ground-station heartbeat (FS_GCS_TIMEOUT), once one was
+    # heard; None: GCS_TIMEOUT_S
     step_budget_us: int = 5000  # a step longer than this is a deadline miss
 
 
 FOLLOW_TOLERANCE_RAD = math.radians(8.0)  # default gap between a fin's command and its angle
+PILOT_TIMEOUT_S = 3.0  # default pilot-input failsafe (ArduSub's FS_PILOT_TIMEOUT), any rate
+GCS_TIMEOUT_S = 5.0  # default ground-station failsafe (ArduSub's FS_GCS_TIMEOUT), any rate
+
+
+def resolve_timeouts(params: Params, rate_hz: int) -> None:
+    """The failsafe timeouts in periods of this rate where they were left to their defaults
+    (seconds, so that a 20 Hz image waits as long as a 10 Hz one)."""
+    if params.operator_timeout is None:
+        params.operator_timeout = max(1, round(PILOT_TIMEOUT_S * rate_hz))
+    if params.gcs_timeout is None:
+        params.gcs_timeout = max(1, round(GCS_TIMEOUT_S * rate_hz))
 
 
 @dataclass
@@ -114,6 +126,7 @@ class FirmwareApp:
             return
         self.comp = Compensator(self.image)
         self._outs = [(f"{o.message}.{o.signal}", o.mult, o.shift) for o in self.image.outputs]
+        resolve_timeouts(self.params, self.image.rate_hz)
         if self.params.follow_tolerance_counts is None:  # configuration time, not the step
             self.params.follow_tolerance_counts = round(FOLLOW_TOLERANCE_RAD
                                                         / self.image.fin_status_lsb)

@@ -58,7 +58,7 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from finhil.bus.codec import layouts
-from finhil.firmware_sim.app import Fault, FirmwareApp, State
+from finhil.firmware_sim.app import Fault, FirmwareApp, State, resolve_timeouts
 
 GCS_SYSID = 255  # the operator's system id: MAVLink's convention for a ground station
 MANUAL_MODE = 19  # ArduSub MANUAL: ground stations show it by name for a submarine
@@ -285,6 +285,7 @@ class MavlinkVehicle:
         # epoch (Unix s) plus the simulated time of the period (`tick / rate_hz`)
         self.epoch_s = epoch_s
         self.p = LinkParams(lim_depth=LIM_DEPTH_DEFAULT.get(controller, LinkParams.lim_depth))
+        resolve_timeouts(app.params, rate_hz)  # an app without an image has not yet
         self.p.pilot_timeout_s = app.params.operator_timeout / rate_hz
         self.p.gcs_timeout_s = app.params.gcs_timeout / rate_hz
         # the commanded outputs' names in NAMED_VALUE_FLOAT (with _cmd: the command)
