@@ -40,6 +40,7 @@ from pathlib import Path
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
+from finhil.firmware_sim.app import GCS_TIMEOUT_S
 from finhil.firmware_sim.mavlink_link import (
     GCS_SYSID,
     VZ_BIT,
@@ -51,7 +52,8 @@ from finhil.tools.telemetry import blueprint as lay
 
 STAMP = struct.Struct(">Q")  # a tlog record's wall time, µs
 V1, V2 = 0xFE, 0xFD
-GCS_SILENT_S = 3.0  # the operator's heartbeat counts as lost after this much vehicle time
+# the operator's heartbeat counts as lost after the vehicle's default ground-station failsafe
+GCS_SILENT_S = GCS_TIMEOUT_S
 DEG = 180.0 / math.pi
 
 SETPOINT, MANUAL, PACKETS = lay.LINK_SETPOINT, lay.LINK_MANUAL, lay.LINK_PACKETS
