@@ -127,6 +127,12 @@ def built(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 @pytest.fixture(scope="session")
+def img_path(built: Path) -> Path:
+    """The run's one image file (`builds.shared_image`)."""
+    return built / "img.json"
+
+
+@pytest.fixture(scope="session")
 def img(built: Path):
     """The image of the default design at 10 Hz (modules with their own `img` override it)."""
     from finhil.firmware_sim.image import load as load_image

@@ -24,27 +24,15 @@ from mavlink_support import (
     counts_of,
     encoder,
     near_counts,
-    shared_image,
 )
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 import finhil.firmware_sim.mavlink_link as mavlink_link
 from finhil.firmware_sim.app import State
 from finhil.firmware_sim.image import Image
-from finhil.firmware_sim.image import load as load_image
 from finhil.tools.session.scenario import load as load_scenario
 
 AD = mav.MAV_CMD_COMPONENT_ARM_DISARM
-
-
-@pytest.fixture(scope="module")
-def img_path(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    return shared_image(tmp_path_factory)
-
-
-@pytest.fixture(scope="module")
-def img(img_path: Path) -> Image:
-    return load_image(img_path)
 
 
 @pytest.fixture

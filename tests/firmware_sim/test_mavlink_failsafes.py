@@ -22,13 +22,11 @@ from mavlink_support import (
     counts_of,
     encoder,
     near_counts,
-    shared_image,
 )
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from finhil.firmware_sim.app import Fault, State
 from finhil.firmware_sim.image import Image
-from finhil.firmware_sim.image import load as load_image
 from finhil.firmware_sim.mavlink_link import (
     LINK_REJECTIONS,
     MSG_ID_PROTOCOL_VERSION,
@@ -38,18 +36,6 @@ from finhil.firmware_sim.mavlink_link import (
 GCS_HB = mav.MAVLink_heartbeat_message(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0,
                                        mav.MAV_STATE_ACTIVE, 3)
 NON_FINITE = (math.nan, math.inf, -math.inf)
-
-
-@pytest.fixture(scope="module")
-def img(tmp_path_factory: pytest.TempPathFactory) -> Image:
-    return load_image(shared_image(tmp_path_factory))
-
-
-@pytest.fixture
-def rig(img: Image):
-    r = Rig(img)
-    yield r
-    r.close()
 
 
 def setpoint(yaw_rate: float, vz: float) -> mav.MAVLink_set_position_target_local_ned_message:

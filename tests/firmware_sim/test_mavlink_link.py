@@ -26,7 +26,6 @@ from mavlink_support import (
     encoder,
     key_file,
     near_counts,
-    shared_image,
     with_ticks,
 )
 from pymavlink import mavutil
@@ -34,25 +33,11 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from finhil.firmware_sim.app import Fault, Params, State
 from finhil.firmware_sim.image import Image
-from finhil.firmware_sim.image import load as load_image
 from finhil.firmware_sim.mavlink_link import load_key
 
 STATUS_OF = {State.STANDBY: mav.MAV_STATE_STANDBY, State.ACTIVE: mav.MAV_STATE_ACTIVE,
              State.FAILSAFE: mav.MAV_STATE_CRITICAL}
 F32 = 1e-6  # relative: telemetry floats travel as float32 (24-bit mantissa, 6e-8 relative)
-
-
-@pytest.fixture(scope="module")
-def img(tmp_path_factory: pytest.TempPathFactory) -> Image:
-    """The verified psi-zdot image (built once per session)."""
-    return load_image(shared_image(tmp_path_factory))
-
-
-@pytest.fixture
-def rig(img: Image):
-    r = Rig(img)
-    yield r
-    r.close()
 
 
 def manual(r: int = 0, z: int = 500, target: int = 1) -> mav.MAVLink_manual_control_message:

@@ -18,13 +18,12 @@ import sys
 from pathlib import Path
 
 import pytest
-from mavlink_support import SETPOINT_MASK, Rig, by_type, counts_of, near_counts, shared_image
+from mavlink_support import SETPOINT_MASK, Rig, by_type, counts_of, near_counts
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from finhil.firmware_sim.app import FirmwareApp, State
 from finhil.firmware_sim.image import Image
-from finhil.firmware_sim.image import load as load_image
 from finhil.firmware_sim.mavlink_link import (
     CAPABILITIES,
     MSG_ID_PROTOCOL_VERSION,
@@ -35,23 +34,6 @@ from finhil.firmware_sim.mavlink_link import (
 from finhil.tools.session.session import free_udp_port
 
 QGC_COMP = mav.MAV_COMP_ID_MISSIONPLANNER  # QGC's component id (190)
-
-
-@pytest.fixture(scope="module")
-def img_path(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    return shared_image(tmp_path_factory)
-
-
-@pytest.fixture(scope="module")
-def img(img_path: Path) -> Image:
-    return load_image(img_path)
-
-
-@pytest.fixture
-def rig(img: Image):
-    r = Rig(img)
-    yield r
-    r.close()
 
 
 def long(cmd: int, *p: float) -> mav.MAVLink_command_long_message:
