@@ -1,58 +1,20 @@
-"""Shared fixtures for the plant tests: the shipped NPS AUV II, its trims, and vehicle variants.
+"""Shared fixtures: the shipped NPS AUV II and its trims for the plant tests (helpers in
+vehicle_support), the thesis vehicle and its designs, and the run's one firmware build.
 
-Every test names the vehicle ``npsauv2`` explicitly: the project's default vehicle will change, and
-the published figures these tests check (Healey & Lienard 1993) belong to NPS AUV II.
+Test modules import helpers from support modules, never from a conftest (there is more than one).
 """
 
 from __future__ import annotations
 
-import copy
-import math
-import tomllib
-from collections.abc import Callable
 from pathlib import Path
 
 import pytest
+from vehicle_support import SPEED_MPS, TURN_RUDDER_RAD
 
 from finhil.plant import trim as trim_mod
-from finhil.plant.coefficients import NAMES
 from finhil.plant.dynamics import Plant
 from finhil.plant.linearize import Linearization, linearize
-from finhil.plant.vehicle import KNOT, VEHICLE_DIR, Vehicle, from_dict, load
-
-NPSAUV2_PATH: Path = VEHICLE_DIR / "npsauv2.toml"
-SPEED_MPS: float = 3.0 * KNOT  # npsauv2's design point (3 kn), inside its 1-2.5 m/s range
-TURN_RUDDER_RAD: float = math.radians(2.0)  # the thesis's +2 degree turn
-
-
-def npsauv2_data() -> dict:
-    """A fresh, mutable parse of the shipped npsauv2.toml."""
-    return tomllib.loads(NPSAUV2_PATH.read_text(encoding="utf-8"))
-
-
-def variant(edit: Callable[[dict], None] | None = None, name: str = "variant") -> Vehicle:
-    """npsauv2 with `edit` applied to a deep copy of its parsed file, validated by from_dict."""
-    data = copy.deepcopy(npsauv2_data())
-    if edit is not None:
-        edit(data)
-    return from_dict(data, path=f"<{name}>")
-
-
-def zero_hydrodynamics(data: dict, keep: tuple[str, ...] = ()) -> None:
-    """Set every Gertler–Hagen coefficient to zero except those in `keep`; no cross-flow drag,
-    no propulsion resistance (cd0 = 0)."""
-    for n in NAMES:
-        if n not in keep:
-            data["coefficients"][n] = 0.0
-    data["crossflow"]["cdy"] = 0.0
-    data["crossflow"]["cdz"] = 0.0
-    data["propulsion"]["cd0"] = 0.0
-
-
-def symmetric_inertia(data: dict) -> None:
-    """Zero the products of inertia that break port/starboard symmetry (Ixy, Iyz); keep Ixz."""
-    data["body"]["inertia_kg_m2"]["Ixy"] = 0.0
-    data["body"]["inertia_kg_m2"]["Iyz"] = 0.0
+from finhil.plant.vehicle import Vehicle, load
 
 
 @pytest.fixture(scope="session")

@@ -20,9 +20,9 @@ import math
 
 import numpy as np
 import pytest
-from conftest import SPEED_MPS, symmetric_inertia, variant, zero_hydrodynamics
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from vehicle_support import SPEED_MPS, symmetric_inertia, variant, zero_hydrodynamics
 
 from finhil.plant import trim as trim_mod
 from finhil.plant.coefficients import ADDED_MASS, COEFFICIENTS, NAMES

@@ -18,9 +18,9 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 import pytest
-from conftest import SPEED_MPS, TURN_RUDDER_RAD, symmetric_inertia, variant
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from vehicle_support import SPEED_MPS, TURN_RUDDER_RAD, symmetric_inertia, variant
 
 from finhil.plant import trim as trim_mod
 from finhil.plant.dynamics import STATES, Plant, depth_rate, heading_rate

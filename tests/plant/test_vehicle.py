@@ -13,9 +13,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import NPSAUV2_PATH, variant, zero_hydrodynamics
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from vehicle_support import NPSAUV2_PATH, variant, zero_hydrodynamics
 
 from finhil.plant.coefficients import ADDED_MASS, COEFFICIENTS, NAMES
 from finhil.plant.vehicle import Vehicle, VehicleError, load, mass_matrix

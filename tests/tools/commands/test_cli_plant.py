@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from cli_support import run
-from conftest import NPSAUV2_PATH
+from vehicle_support import NPSAUV2_PATH
 
 from finhil.plant import trim as trim_mod
 from finhil.plant.dynamics import CONTROLS, DESIGN_STATES, STATES, Plant
