@@ -9,7 +9,9 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import signal
 import sys
+import threading
 
 from finhil.tools import commands
 from finhil.tools.errors import UsageError
@@ -57,18 +59,33 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     first = next((a for a in argv if not a.startswith("-")), None)
     args = build_parser(first).parse_args(argv)
+    got: list[int] = []
+
+    def terminated(signum: int, _frame) -> None:
+        got.append(signum)
+        raise KeyboardInterrupt  # SIGTERM ends a command the way Ctrl-C does: files closed
+
+    previous = signal.getsignal(signal.SIGTERM)
+    in_main = threading.current_thread() is threading.main_thread()
+    if in_main:
+        signal.signal(signal.SIGTERM, terminated)
     try:
         return int(args.func(args) or 0)
     except _user_errors() as exc:
         sys.stderr.write(f"finhil {args.command}: error: {exc}\n")
         return 2
     except KeyboardInterrupt:
-        return 130
+        name = "SIGTERM" if got else "interrupt"
+        sys.stderr.write(f"finhil {args.command}: stopped by {name}; what it wrote is closed\n")
+        return 128 + (got[0] if got else signal.SIGINT)
     except BrokenPipeError:  # the reader went away (e.g. `| head`): stop quietly
         import os
 
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 141
+    finally:
+        if in_main:
+            signal.signal(signal.SIGTERM, previous)
 
 
 if __name__ == "__main__":

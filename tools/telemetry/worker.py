@@ -12,6 +12,7 @@ import contextlib
 import itertools
 import os
 import pickle
+import signal
 import struct
 import sys
 import time
@@ -165,6 +166,10 @@ def worker_main(inp: BinaryIO | None = None, out: BinaryIO | None = None) -> int
     TelemetryConfig, then ("frames", bytes, link bytes) / ("commands", t, dict) messages on stdin
     until ("stop",) or EOF; the stats, pickled, on stdout. Only this process imports rerun."""
     inp = inp or sys.stdin.buffer
+    if out is None:  # the worker process itself (not a test calling it in-process)
+        # Ctrl-C reaches the whole process group: the front end stops the worker through the
+        # pipe (or by closing it), so the recording is always closed, never cut by a signal
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
     if out is None:  # keep fd 1 for the result; anything printed goes to stderr
         out = os.fdopen(os.dup(1), "wb")
         os.dup2(2, 1)

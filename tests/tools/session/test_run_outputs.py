@@ -184,3 +184,42 @@ def test_files_are_written_whole_or_not_at_all(tmp_path: Path,
         output.write_atomic(target, "half")
     assert target.read_text() == "new\n"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["summary.json"]
+
+
+def test_sigterm_closes_the_run_like_ctrl_c(image: Path, tmp_path: Path) -> None:
+    """SIGTERM in the middle of `finhil run`: exit status 143 with one line, no traceback; the
+    recording is closed and verifies, and it holds every period the CAN log saw (the rows no
+    longer wait in the parent's queue to be lost)."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from recording_support import read_recording
+
+    out = tmp_path / "term"
+    proc = subprocess.Popen([sys.executable, "-m", "finhil.tools.cli", "run", "--image",
+                             str(image), "--scenario", "appendix-c", "--out", str(out)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        end = time.monotonic() + 120
+        log = out / "can.log"
+        while time.monotonic() < end and proc.poll() is None:
+            if log.exists() and log.stat().st_size > 400_000:  # ~650 periods in (600 B each)
+                break
+            time.sleep(0.05)
+        assert proc.poll() is None, "the run ended before it could be stopped"
+        proc.send_signal(signal.SIGTERM)
+        _out, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 143, err
+    assert err.strip().splitlines() == ["finhil run: stopped by SIGTERM; what it wrote is closed"]
+    syncs = sum(1 for ln in log.read_text().splitlines() if " 080#" in ln)
+    assert 300 < syncs < 6000
+    rec = read_recording(out / "telemetry.rrd")
+    rows = len(rec["/heading/psidot_deg_s#Scalars:scalars"]["values"])
+    assert syncs - 1 <= rows <= syncs
+    assert not (out / "summary.json").exists()  # no claim about a run that did not finish
