@@ -42,6 +42,7 @@ class Analysis:
     epre_sigma_max: np.ndarray
     inv_return_diff_min: np.ndarray
     robust_up_to_rad_s: float
+    robust_bands: list[dict]  # where 3-2 holds and fails, contiguous bands covering the grid
     off_nominal_rudder_deg: float
     steps: dict[str, dict]
     step_traces: dict[str, dict]
@@ -90,6 +91,7 @@ def analyse(d: Design) -> Analysis:
         zeros[ctl] = lt.transmission_zeros(a.A, a.B, a.C)
 
     epre, inv_rd, up_to = multiplicative_error(d, Tw)
+    bands = robust_bands(d.w, epre, inv_rd)
     steps, traces = step_responses(d)
     return Analysis(
         zeros=zeros, sv=sv, crossover=cross,
@@ -100,6 +102,7 @@ def analyse(d: Design) -> Analysis:
         filter_poles=_sorted(np.linalg.eigvals(p.A - d.H @ p.C)),
         compensator_poles=_sorted(np.linalg.eigvals(d.K.A)),
         epre_sigma_max=epre, inv_return_diff_min=inv_rd, robust_up_to_rad_s=up_to,
+        robust_bands=bands,
         off_nominal_rudder_deg=d.request.off_nominal_rudder_deg,
         steps=steps, step_traces=traces,
     )
@@ -133,6 +136,28 @@ def multiplicative_error(d: Design, Tw: np.ndarray) -> tuple[np.ndarray, np.ndar
     else:
         up_to = float(d.w[fails[0] - 1])
     return emax, bound, up_to
+
+
+def robust_bands(w: np.ndarray, emax: np.ndarray, bound: np.ndarray) -> list[dict]:
+    """The grid split into contiguous bands where 3-2 holds (σmax E_pre ≤ σmin(I + T⁻¹)) and
+    where it fails, each edge where the two curves cross (log-log interpolated between grid
+    points): [{"from_rad_s", "to_rad_s", "holds"}, …] in increasing frequency."""
+    holds = emax <= bound
+    gap = np.log(np.maximum(emax, 1e-300)) - np.log(np.maximum(bound, 1e-300))
+    bands, start = [], float(w[0])
+    for k in np.nonzero(holds[1:] != holds[:-1])[0]:
+        t = gap[k] / (gap[k] - gap[k + 1]) if gap[k] != gap[k + 1] else 0.5
+        edge = float(np.exp(np.log(w[k]) + t * (np.log(w[k + 1]) - np.log(w[k]))))
+        bands.append({"from_rad_s": start, "to_rad_s": edge, "holds": bool(holds[k])})
+        start = edge
+    bands.append({"from_rad_s": start, "to_rad_s": float(w[-1]), "holds": bool(holds[-1])})
+    return bands
+
+
+def bands_text(bands: list[dict]) -> str:
+    """The bands as a person reads them off the plot: 'fails 0.0001–0.05; holds 0.05–100'."""
+    return "; ".join(f"{'holds' if b['holds'] else 'fails'} {b['from_rad_s']:.3g}–"
+                     f"{b['to_rad_s']:.3g}" for b in bands) + " rad/s"
 
 
 def closed_loop(d: Design) -> tuple[np.ndarray, np.ndarray]:

@@ -21,7 +21,7 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from finhil.plant.vehicle import KNOT, load
-from finhil.tools.design.analysis import SPEC_SETTLING_S, Analysis, analyse
+from finhil.tools.design.analysis import SPEC_SETTLING_S, Analysis, analyse, bands_text
 from finhil.tools.design.point import Design, DesignRequest, run_design
 from finhil.tools.output import ensure_dir, json_safe
 
@@ -171,6 +171,7 @@ def summary(d: Design, a: Analysis) -> dict:
         "transmission_zeros": {k: _cplx(z) for k, z in a.zeros.items()},
         "non_minimum_phase_zeros": {k: _cplx(z[z.real > 0]) for k, z in a.zeros.items()},
         "robustness_3_2_holds_up_to_rad_s": holds if math.isfinite(holds) else float(d.w[-1]),
+        "robustness_3_2_bands": a.robust_bands,
         "robustness_3_2_holds_everywhere": not math.isfinite(holds),
         "off_nominal_rudder_deg": a.off_nominal_rudder_deg,
         "step": a.steps,
@@ -238,7 +239,7 @@ def markdown(d: Design, a: Analysis, images: list[str]) -> str:
         f"{'yes' if ok2 else 'NO'} |",
         f"| σmax E_pre ≤ σmin(I + T⁻¹) (3-2), E_pre at {a.off_nominal_rudder_deg:g}° rudder | "
         + ("holds over the whole grid" if s["robustness_3_2_holds_everywhere"] else
-           f"holds up to {s['robustness_3_2_holds_up_to_rad_s']:.3g} rad/s")
+           bands_text(a.robust_bands))
         + " | see plot |",
         "",
         "## Poles",

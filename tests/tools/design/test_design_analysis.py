@@ -11,6 +11,7 @@ default vehicle (thesis-30kt, 30 kn, +2° rudder) are shared by the module.
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
 
 import control
@@ -361,3 +362,40 @@ def test_robust_up_to_is_the_last_frequency_before_the_first_failure(
     assert emax.max() < 10.0 and emax.min() > 0.01  # so the bound alone decides
     want = W[300] if expected == "w[300]" else expected
     assert up_to == want
+
+
+def test_robust_bands_on_made_up_curves() -> None:
+    """Curves that cross twice: fails, holds, fails, with each edge where the curves cross
+    (log-log), the bands contiguous and covering the grid."""
+    w = np.logspace(-3, 2, 501)
+    bound = np.ones_like(w)
+    emax = 10 ** (np.abs(np.log10(w) + 0.5) - 1.0)  # below 1 for 10^-1.5 < w < 10^0.5
+    bands = da.robust_bands(w, emax, bound)
+    assert [b["holds"] for b in bands] == [False, True, False]
+    assert bands[0]["from_rad_s"] == w[0] and bands[-1]["to_rad_s"] == w[-1]
+    for a, b in itertools.pairwise(bands):
+        assert a["to_rad_s"] == b["from_rad_s"]
+    assert bands[1]["from_rad_s"] == pytest.approx(10**-1.5, rel=1e-3)
+    assert bands[1]["to_rad_s"] == pytest.approx(10**0.5, rel=1e-3)
+    assert da.bands_text(bands).startswith("fails 0.001–0.0316; holds 0.0316–3.16; fails")
+    assert da.robust_bands(w, bound * 0.5, bound) == [
+        {"from_rad_s": w[0], "to_rad_s": w[-1], "holds": True}]
+
+
+@pytest.mark.parametrize("ctl", CONTROLLERS)
+def test_the_robustness_line_says_what_the_plot_shows(ctl: str,
+                                                      analyses: dict[str, da.Analysis],
+                                                      designs: dict[str, ds.Design]) -> None:
+    """Every grid point strictly inside a band agrees with the band's verdict on the plotted
+    curves (σmax E_pre against σmin(I + T⁻¹)); the report line is those bands."""
+    from finhil.tools.design import report
+
+    a, d = analyses[ctl], designs[ctl]
+    for b in a.robust_bands:
+        inside = (d.w > b["from_rad_s"]) & (d.w < b["to_rad_s"])
+        assert np.all((a.epre_sigma_max[inside] <= a.inv_return_diff_min[inside]) == b["holds"])
+    text = report.markdown(d, a, [])
+    line = next(ln for ln in text.splitlines() if "(3-2)" in ln)
+    if len(a.robust_bands) > 1:
+        assert da.bands_text(a.robust_bands) in line and "holds up to" not in line
+    assert report.summary(d, a)["robustness_3_2_bands"] == a.robust_bands
