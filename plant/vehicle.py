@@ -135,6 +135,26 @@ def load(name_or_path: str | None = None) -> Vehicle:
     return from_dict(data, path=str(path), sha256=hashlib.sha256(raw).hexdigest())
 
 
+def find(name: str, sha256: str, path: str | None = None) -> Vehicle:
+    """The vehicle file a design or image recorded as (name, sha256, path): the file at `path`
+    when it still has that hash, else the shipped vehicle of that name. When neither has the
+    hash, the last one that loaded (the caller refuses or accepts the difference); VehicleError
+    when neither loads."""
+    found = None
+    for cand in (path, name):
+        if not cand or (cand == path and not Path(cand).is_file()):
+            continue
+        try:
+            found = load(cand)
+        except VehicleError:
+            continue
+        if found.sha256 == sha256:
+            return found
+    if found is None:
+        raise VehicleError(f"vehicle {name!r} is neither at {path} nor shipped")
+    return found
+
+
 class _Reader:
     """Pulls typed values out of nested tables, naming the file and dotted key on any fault."""
 

@@ -232,3 +232,23 @@ def test_wrong_type_description(tmp_path: Path) -> None:
     path = _write(tmp_path, 'description = "NPS AUV II, 5.3 m', 'description = 53 #"NPS AUV II')
     msg = _load_error(path)
     assert str(path) in msg and "vehicle.description" in msg and "string" in msg
+
+
+def test_find_a_recorded_vehicle_by_path_then_name_hash_first(tmp_path: Path) -> None:
+    """`find`: the recorded path while it has the recorded hash; the shipped vehicle of that
+    name when the file moved; a file whose hash differs is returned for the caller to refuse;
+    nothing loadable is a VehicleError naming both places."""
+    from finhil.plant.vehicle import find
+
+    shipped = load("npsauv2")
+    copy_ = tmp_path / "mine.toml"
+    copy_.write_bytes(NPSAUV2_PATH.read_bytes())
+    assert find("npsauv2", shipped.sha256, str(copy_)).path == str(copy_)
+    assert find("npsauv2", shipped.sha256, str(tmp_path / "gone.toml")).path == shipped.path
+    copy_.write_text(NPSAUV2_PATH.read_text() + "\n# changed\n")
+    got = find("npsauv2", shipped.sha256, str(copy_))
+    assert got.sha256 == shipped.sha256  # the shipped file still has the hash: it wins
+    other = find("nope", "0" * 64, str(copy_))
+    assert other.path == str(copy_) and other.sha256 != "0" * 64
+    with pytest.raises(VehicleError, match=r"neither at .*gone\.toml nor shipped"):
+        find("nope", "0" * 64, str(tmp_path / "gone.toml"))

@@ -9,6 +9,7 @@ from pathlib import Path
 
 from finhil.firmware_sim.image import FIN_ORDER
 from finhil.plant.vehicle import Vehicle, VehicleError
+from finhil.plant.vehicle import find as find_vehicle
 from finhil.plant.vehicle import load as load_vehicle
 from finhil.tools.errors import UsageError
 from finhil.tools.firmware.build import DEFAULT_RATE_HZ, build_image
@@ -41,22 +42,15 @@ def design_vehicle(art: dict, design_path: str, vehicle: str | None = None) -> V
     path the design names, else the shipped vehicle of its name — whichever it is, its bytes
     must hash to the design's sha256 (a changed file is refused, not silently built)."""
     want = art["vehicle"]
-    candidates = [vehicle] if vehicle is not None else [want.get("path"), want.get("name")]
-    seen = None
-    for cand in candidates:
-        if not cand or (cand == want.get("path") and not Path(cand).is_file()):
-            continue
+    if vehicle is not None:
+        seen = load_vehicle(vehicle)
+    else:
         try:
-            seen = load_vehicle(cand)
-        except VehicleError:
-            if vehicle is not None:
-                raise
-            continue
-        if seen.sha256 == want.get("sha256"):
-            return seen
-    if seen is None:
-        raise UsageError(f"{design_path}: its vehicle {want.get('name')!r} is neither at "
-                         f"{want.get('path')} nor shipped; name its file with --vehicle")
+            seen = find_vehicle(want.get("name"), want.get("sha256"), want.get("path"))
+        except VehicleError as exc:
+            raise UsageError(f"{design_path}: {exc}; name its file with --vehicle") from None
+    if seen.sha256 == want.get("sha256"):
+        return seen
     raise UsageError(f"{design_path}: designed for another version of vehicle "
                      f"{want.get('name')!r} (file hash differs from {seen.path}); run "
                      "`finhil design` again")

@@ -18,6 +18,7 @@ from finhil.firmware_sim.image import load as load_image
 from finhil.plant import trim as trim_mod
 from finhil.plant.dynamics import STATE_INDEX, Plant
 from finhil.plant.vehicle import Vehicle, VehicleError
+from finhil.plant.vehicle import find as find_vehicle
 from finhil.plant.vehicle import load as load_vehicle
 from finhil.tools.design.controllers import CONTROLLER_OUTPUTS
 from finhil.tools.errors import UsageError
@@ -79,21 +80,13 @@ def check_vehicle(image: Image, vehicle: Vehicle, image_path: str | Path) -> Non
 
 
 def design_vehicle(image: Image) -> Vehicle:
-    """The vehicle file an image was designed for: the path it names when that file still has
-    the image's hash, else the shipped vehicle of its name."""
-    path = image.vehicle.path
-    if path and Path(path).is_file():
-        try:
-            v = load_vehicle(path)
-        except VehicleError:
-            v = None
-        if v is not None and v.sha256 == image.vehicle.sha256:
-            return v
+    """The vehicle file an image was designed for (`plant.vehicle.find`: its path, else the
+    shipped vehicle of its name; the hash is checked by the caller)."""
+    v = image.vehicle
     try:
-        return load_vehicle(image.vehicle.name)
-    except VehicleError:
-        raise UsageError(f"{image.path}: its vehicle {image.vehicle.name!r} is neither at "
-                         f"{path} nor shipped; name its file with --vehicle") from None
+        return find_vehicle(v.name, v.sha256, v.path)
+    except VehicleError as exc:
+        raise UsageError(f"{image.path}: {exc}; name its file with --vehicle") from None
 
 
 def load_config(image_path: str | Path, vehicle: str | None = None, *,
