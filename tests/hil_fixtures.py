@@ -157,3 +157,10 @@ def plant_on(spec: str, vehicle: Vehicle, img: Image, **kwargs) -> Iterator[Plan
         yield PlantNode(vehicle, bus, design_trim(vehicle, img), period_s=img.period_s, **kwargs)
     finally:
         bus.shutdown()
+
+
+def fin_cmd_stream(log: Path) -> list[str]:
+    """Every FIN_CMD of a run's can.log as "(timestamp) id#data": the stream the invariance tests
+    compare bit for bit between ways of running the same participants."""
+    return [f"{ln.split()[0]} {ln.split()[2]}" for ln in log.read_text().splitlines()
+            if ln.split()[2].startswith("182#")]

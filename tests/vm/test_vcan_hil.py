@@ -67,13 +67,6 @@ def test_full_loop_as_two_processes_over_vcan0(vcan_runner, tmp_path, image):
                for e in rec["/events#TextLog:text"]["values"])
 
 
-def fin_cmd_stream(log: Path) -> list[str]:
-    """Every FIN_CMD of a run's can.log, as (timestamp, id#data): the stream the invariance
-    test compares bit for bit."""
-    return [f"{ln.split()[0]} {ln.split()[2]}" for ln in log.read_text().splitlines()
-            if ln.split()[2].startswith("182#")]
-
-
 def test_same_fin_cmd_stream_inline_thread_and_two_processes_over_vcan0(vcan_runner, tmp_path,
                                                                        image):
     """Invariance (ArduPilot SITL's test): the same scenario run cooperatively in one process,
@@ -81,6 +74,7 @@ def test_same_fin_cmd_stream_inline_thread_and_two_processes_over_vcan0(vcan_run
     vcan0 gives the identical FIN_CMD stream, bit for bit (the scenario goes to the firmware as
     its command schedule: a UDP operator link between processes would race the SYNC frame)."""
     from cli_support import run_main
+    from hil_fixtures import fin_cmd_stream
 
     scen = tmp_path / "short.toml"
     scen.write_text(SHORT)

@@ -31,7 +31,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
     key = signing_key(args.mavlink_key)
     opts = Options(bus=args.can or None, realtime=True,
                    firmware="process" if args.processes else "thread", link=args.mavlink,
-                   link_key=key, link_key_file=args.mavlink_key,
+                   link_key_file=args.mavlink_key,
                    link_insecure=args.mavlink_insecure, record=False)
     opts.check()
     from finhil.firmware_sim.mavlink_link import LinkSecurityError, check_endpoint

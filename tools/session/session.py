@@ -90,8 +90,7 @@ class Options:
     seed: int | None = None
     log_name: str = "can.log"
     link: str | None = None
-    link_key: bytes | None = None
-    link_key_file: str | None = None
+    link_key_file: str | None = None  # the MAVLink signing key (64 hex characters)
     link_insecure: bool = False  # an endpoint beyond loopback without a signing key
     answer_timeout_s: float | None = None
     record: bool = True
@@ -137,8 +136,7 @@ class Session:
     `run(stop=event)`; every participant is stopped and every file closed when it returns."""
 
     def __init__(self, config: RunConfig, out: Path, options: Options,
-                 scenario: Scenario | None = None, telemetry=None,
-                 monitor: Callable[[bytes], None] | None = None) -> None:
+                 scenario: Scenario | None = None, telemetry=None) -> None:
         options.check()
         if options.operator == "direct" and scenario is None:
             raise UsageError("a run without an operator link needs a scenario to play")
@@ -148,7 +146,6 @@ class Session:
         self.spec = options.bus or f"virtual:finhil-session-{next(_CHANNELS)}-{id(self):x}"
         self.tlog = self.out / options.log_name.replace("can", "mavlink").replace(".log",
                                                                                   ".tlog")
-        self._monitor = monitor
         self._stack = contextlib.ExitStack()
         self.app: FirmwareApp | None = None
         self.fw_node: FirmwareNode | None = None
@@ -176,9 +173,7 @@ class Session:
         return f"udpout:127.0.0.1:{port}"
 
     def _tap_monitor(self, in_order: bool):
-        if self.tap is not None:
-            return self.tap.monitor(in_order=in_order)
-        return self._monitor
+        return self.tap.monitor(in_order=in_order) if self.tap is not None else None
 
     def _firmware_in_process(self, endpoint: str | None) -> FirmwareNode:
         """The fin controller in this process (inline or its own thread)."""
@@ -198,7 +193,10 @@ class Session:
             every = self._lockstep_every()
             # in cooperative lockstep the link's packets come in order with the bus frames
             in_order = self.opt.firmware == "inline"
-            link = MavlinkVehicle(app, endpoint, key=self.opt.link_key, tlog=self.tlog,
+            from finhil.tools.console.station import signing_key
+
+            link = MavlinkVehicle(app, endpoint, key=signing_key(self.opt.link_key_file),
+                                  tlog=self.tlog,
                                   insecure=self.opt.link_insecure,
                                   rate_hz=self.cfg.rate_hz, controller=self.cfg.controller,
                                   telemetry_every=every if lockstep else 2,
@@ -253,9 +251,7 @@ class Session:
         """Run `periods` control periods (or until `stop` is set); returns the Result."""
         if periods is None and stop is None:
             raise ValueError("a session runs for a number of periods or until stopped")
-        import can as _can
-
-        log_listener = _can.Logger(str(self.out / self.opt.log_name))  # candump format
+        log_listener = can.Logger(str(self.out / self.opt.log_name))  # candump format
         log = FanOut(log_listener, self.tap) if self.tap is not None else log_listener
         if self.tlog.exists() and self.opt.operator == "mavlink" and self.opt.link is None:
             self.tlog.unlink()

@@ -23,7 +23,7 @@ from pathlib import Path
 
 import pytest
 from cli_support import run_main
-from hil_fixtures import shared_image
+from hil_fixtures import fin_cmd_stream, shared_image
 
 from finhil.firmware_sim.image import load as load_image
 from finhil.tools.session.config import load_config
@@ -51,12 +51,6 @@ def scenario(tmp_path_factory: pytest.TempPathFactory) -> Path:
     p = tmp_path_factory.mktemp("rig") / "short.toml"
     p.write_text(SHORT)
     return p
-
-
-def fin_cmds(folder: Path) -> list[str]:
-    """The run's FIN_CMD frames (timestamp and id#data) from its can.log."""
-    return [f"{ln.split()[0]} {ln.split()[2]}" for ln in (folder / "can.log").read_text()
-            .splitlines() if ln.split()[2].startswith("182#")]
 
 
 def run_ok(*argv: str) -> dict:
@@ -156,7 +150,7 @@ def test_inline_and_thread_lockstep_give_the_same_fin_cmd_stream(
     for mode in ("inline", "thread"):
         run_ok("--image", str(image), "--scenario", str(scenario), "--operator", operator,
                "--firmware", mode, "--out", str(tmp_path / mode))
-        streams[mode] = fin_cmds(tmp_path / mode)
+        streams[mode] = fin_cmd_stream(tmp_path / mode / "can.log")
     assert len(streams["inline"]) == 200 and len(set(streams["inline"])) > 150
     assert streams["thread"] == streams["inline"]
 
