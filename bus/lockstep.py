@@ -27,6 +27,7 @@ class MasterStats:
     answered: int = 0
     missing: int = 0
     late: int = 0  # answers for an earlier tick, arriving after their deadline
+    faulted: int = 0  # periods whose SYNC or answer a fault on purpose took (counted missing)
     latencies_s: list[float] = field(default_factory=list)  # SYNC sent → answer received
 
 
@@ -36,7 +37,7 @@ class TimeMaster:
     def __init__(self, bus: can.BusABC, encoder: Encoder, decoder: Decoder, *,
                  period_s: float, answer: str = "FIN_CMD", realtime: bool = False,
                  timeout_s: float = 2.0, deadline_s: float | None = None,
-                 keep_latencies: bool = False, after_sync=None, tap=None) -> None:
+                 keep_latencies: bool = False, after_sync=None, tap=None, port=None) -> None:
         self.bus, self.encoder, self.decoder = bus, encoder, decoder
         self.answer = answer
         self.realtime = realtime
@@ -49,8 +50,12 @@ class TimeMaster:
         # every frame sent or received goes to tap(msg, sent: bool): the master sees all the
         # traffic of a period, so the run's log is written here, in bus order
         self.tap = tap
+        # faults on purpose between the master and the wire (plant.port.FaultPort): what it
+        # sends and takes; None: a plain port
+        self.port = port
         self._t0: float | None = None
         answer_msg = decoder.db.get_message_by_name(answer)
+        self._answer_id = answer_msg.frame_id
         self._tick_bits = answer_msg.get_signal_by_name("Tick").length
 
     def period(self, tick: int, frames: list[can.Message]) -> list[Frame]:
@@ -63,13 +68,23 @@ class TimeMaster:
             if wait > 0:
                 time.sleep(wait)
         sync = self.encoder.encode("SYNC", {"Tick": tick & 0xFFFFFFFF})
-        for f in frames:
-            self.bus.send(f)
-        self.bus.send(sync)
-        if self.tap is not None:
+        port = self.port
+        if port is None:
             for f in frames:
-                self.tap(f, True)
-            self.tap(sync, True)
+                self.bus.send(f)
+            self.bus.send(sync)
+            if self.tap is not None:
+                for f in frames:
+                    self.tap(f, True)
+                self.tap(sync, True)
+            sync_sent = True
+        else:
+            wire = port.send(tick, [*frames, sync])
+            for f in wire:
+                self.bus.send(f)
+                if self.tap is not None:
+                    self.tap(f, True)
+            sync_sent = any(f is sync for f in wire)
         sent = time.perf_counter()
         if self.after_sync is not None:
             self.after_sync()
@@ -77,6 +92,17 @@ class TimeMaster:
         want = tick % (1 << self._tick_bits)
         got: list[Frame] = []
         self.stats.periods += 1
+        if port is not None:
+            for msg in port.released(tick):  # received frames a fault held back until now
+                if self.tap is not None:
+                    self.tap(msg, False)
+                fr = self.decoder.decode(msg)
+                if fr is not None:
+                    got.append(fr)
+            if not sync_sent:  # a fault took SYNC: no answer will come
+                self.stats.missing += 1
+                self.stats.faulted += 1
+                return got
         while True:
             left = limit - time.perf_counter()
             if left <= 0:
@@ -85,10 +111,24 @@ class TimeMaster:
             msg = self.bus.recv(timeout=left)
             if msg is None:
                 continue
+            if port is not None:
+                wire_id = msg.arbitration_id
+                msg = port.receive(tick, msg)
+                if msg is None:
+                    if wire_id == self._answer_id:  # the answer dropped or held by a fault
+                        self.stats.missing += 1
+                        self.stats.faulted += 1
+                        return got
+                    continue
             if self.tap is not None:
                 self.tap(msg, False)
             fr = self.decoder.decode(msg)
             if fr is None:
+                if port is not None and msg.arbitration_id == self._answer_id and (
+                        port.corrupted_last):
+                    self.stats.missing += 1  # the answer corrupted by a fault: rejected
+                    self.stats.faulted += 1
+                    return got
                 continue
             if fr.name == self.answer:
                 if fr.raw["Tick"] == want:

@@ -17,6 +17,16 @@ BOOT → STANDBY (fins at trim, compensator held) → ACTIVE (closed loop) → F
   ground-station loss, only once its heartbeat is back).
 - Leaving FAILSAFE takes an explicit re-arm and is bumpless: the integrators restart at the fins'
   actual positions (from FIN_STATUS) and the compensator states at zero.
+- A measured output that jumps more than a sixteenth of its signal's range from the last sample
+  taken (no boat does in one period: a garbage sample) is refused: the previous sample stays, the
+  sample does not count as fresh, and FW_STATUS shows SENSOR_IMPLAUSIBLE for that period; two
+  samples in a row that agree with each other are taken (the value really moved), and so is the
+  first sample once the outputs were declared stale. Refused for longer than `sensor_timeout`,
+  the output is stale and the firmware fails safe. The fin-not-following fault clears once both
+  fins follow again for `follow_periods`.
+- A reset (`reboot`, the node's answer to an NMT reset-node command) starts over from BOOT: the
+  image verified again, STANDBY with the fins at trim, every failsafe timer from now; the events
+  and step counts of the run are kept. Arming is again the operator's.
 
 The node (`firmware_sim.node`) feeds decoded frames in and sends what `on_sync` returns.
 Everything here is integers: raw CAN counts in, raw counts out. The app reads no clock: the step
@@ -54,6 +64,7 @@ class Fault(IntEnum):
     OPERATOR_LOST = 2
     DEADLINE_MISS = 3
     IMAGE_INVALID = 4
+    SENSOR_IMPLAUSIBLE = 5
 
 
 @dataclass
@@ -70,9 +81,10 @@ class Params:
     step_budget_us: int = 5000  # a step longer than this is a deadline miss
 
 
-FOLLOW_TOLERANCE_RAD = math.radians(8.0)  # default gap between a fin's command and its angle
+FOLLOW_TOLERANCE_RAD = math.radians(3.0)  # default gap between a fin's command and its angle
 PILOT_TIMEOUT_S = 3.0  # default pilot-input failsafe (ArduSub's FS_PILOT_TIMEOUT), any rate
 GCS_TIMEOUT_S = 5.0  # default ground-station failsafe (ArduSub's FS_GCS_TIMEOUT), any rate
+JUMP_FRACTION = 16  # a measured output jumping more than 1/16 of its signal's range is refused
 
 
 def resolve_timeouts(params: Params, rate_hz: int) -> None:
@@ -108,29 +120,48 @@ class FirmwareApp:
     last_step_us: int = 0
 
     def __post_init__(self) -> None:
+        self._boot(0)
+
+    def reboot(self, tick: int) -> None:
+        """A reset: BOOT again, then STANDBY once the image verifies (see the module
+        docstring); the run's events and counters stay."""
+        self.events.append(Event(tick, "reset", f"{self.state.name} → BOOT: reset"))
+        self.state = State.BOOT
+        self.faults = 0
+        engine = type(self.comp) if self.comp is not None else None
+        self._boot(tick)
+        if engine is not None and self.comp is not None and not isinstance(self.comp, engine):
+            self.comp = engine(self.image)  # the same engine (the float reference stays one)
+
+    def _boot(self, tick: int) -> None:
         self._sensors: dict[str, tuple[int, int]] = {}  # "MSG.Signal" → (raw, tick received)
+        self.implausible = getattr(self, "implausible", 0)  # samples refused, since power-on
+        self._implausible_now = False
+        self._candidate: dict[str, tuple[int, int]] = {}  # a refused sample, its tick
+        self._follow_good = 0
         self._status: dict[str, int] = {}
         self._status_tick = -1
         self._command = [0, 0]  # commanded outputs, raw counts of their signals
-        self._command_tick = 0
+        self._command_tick = tick
         self._gcs_tick: int | None = None  # the ground station's last heartbeat (None: never)
         self.pilot_lost = False  # the pilot-input failsafe holds
         self.gcs_lost = False  # the ground-station failsafe holds
         self._last_good = None
         self._hold_left = 0
         self._follow_bad = [0, 0]
-        self._tick = 0
+        self._tick = tick
         if self.image is None:
             self.faults |= 1 << Fault.IMAGE_INVALID
             self.comp = None
             return
         self.comp = Compensator(self.image)
         self._outs = [(f"{o.message}.{o.signal}", o.mult, o.shift) for o in self.image.outputs]
+        self._jump = _jump_limits(self.image)
         resolve_timeouts(self.params, self.image.rate_hz)
         if self.params.follow_tolerance_counts is None:  # configuration time, not the step
             self.params.follow_tolerance_counts = round(FOLLOW_TOLERANCE_RAD
                                                         / self.image.fin_status_lsb)
-        self._set(State.STANDBY, 0, "image verified (crc32 " + self.image.raw["crc32"] + ")")
+        self._set(State.STANDBY, tick, "image verified (crc32 " + self.image.raw["crc32"] + ")")
 
     # ------------------------------------------------------------------ inputs
     def on_frame(self, frame: Frame, tick: int) -> None:
@@ -140,7 +171,21 @@ class FirmwareApp:
             self._status_tick = tick
             return
         for sig, v in frame.raw.items():
-            self._sensors[f"{frame.name}.{sig}"] = (v, tick)
+            key = f"{frame.name}.{sig}"
+            limit = self._jump.get(key) if self.comp is not None else None
+            if limit is not None:
+                last = self._sensors.get(key)
+                cand = self._candidate.pop(key, None)
+                stale = self.faults & (1 << Fault.SENSOR_STALE)  # nothing to compare with
+                if last is not None and not stale and abs(v - last[0]) > limit and not (
+                        cand is not None and cand[1] == tick - 1 and abs(v - cand[0]) <= limit):
+                    # refused: the previous sample stays and is not fresh; two samples in a row
+                    # that agree are taken again (the value really moved)
+                    self.implausible += 1
+                    self._implausible_now = True
+                    self._candidate[key] = (v, tick)
+                    continue
+            self._sensors[key] = (v, tick)
 
     def set_command(self, counts: tuple[int, int], tick: int) -> bool:
         """Commanded outputs (raw counts of the output signals), e.g. from the operator link:
@@ -220,6 +265,14 @@ class FirmwareApp:
             self.faults |= 1 << Fault.SENSOR_STALE
         else:
             self.faults &= ~(1 << Fault.SENSOR_STALE)
+        if self._implausible_now:
+            if not self.faults & (1 << Fault.SENSOR_IMPLAUSIBLE):
+                self.events.append(Event(tick, "sensor_implausible",
+                                         "a measured output jumped: sample refused"))
+            self.faults |= 1 << Fault.SENSOR_IMPLAUSIBLE
+            self._implausible_now = False
+        else:
+            self.faults &= ~(1 << Fault.SENSOR_IMPLAUSIBLE)
         if self.state == State.ACTIVE and stale:
             self._set(State.FAILSAFE, tick, "sensor frames stale")
             self._hold_left = self.params.failsafe_hold
@@ -308,3 +361,25 @@ class FirmwareApp:
                 self.faults |= 1 << Fault.FIN_NOT_FOLLOWING
                 self.events.append(Event(self._tick, "fin_not_following",
                                          f"{fin} does not follow its command"))
+        if self.faults & (1 << Fault.FIN_NOT_FOLLOWING):
+            self._follow_good = self._follow_good + 1 if self._follow_bad == [0, 0] else 0
+            if self._follow_good >= self.params.follow_periods:
+                self.faults &= ~(1 << Fault.FIN_NOT_FOLLOWING)
+                self._follow_good = 0
+                self.events.append(Event(self._tick, "fin_following",
+                                         "both fins follow their commands again"))
+
+
+def _jump_limits(image: Image) -> dict[str, int]:
+    """Per measured output ("MSG.Signal"), the largest change in counts one period may show:
+    1/JUMP_FRACTION of what its DBC signal can hold (configuration time, not the step)."""
+    from finhil.bus.codec import layouts
+
+    lays = layouts()
+    out = {}
+    for o in image.outputs:
+        lay = lays.get(o.message)
+        sig = next((g for g in lay.signals if g.name == o.signal), None) if lay else None
+        if sig is not None:
+            out[f"{o.message}.{o.signal}"] = (sig.raw_max - sig.raw_min + 1) // JUMP_FRACTION
+    return out

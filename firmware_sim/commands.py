@@ -23,9 +23,11 @@ class ScheduleError(ValueError):
 
 @dataclass(frozen=True)
 class CommandSchedule:
-    """`counts[k]`: the commanded outputs' raw counts for period k (the last one holds on)."""
+    """`counts[k]`: the commanded outputs' raw counts for period k (the last one holds on);
+    `rearm`: the periods at which the operator arms again (after a failsafe or a reset)."""
 
     counts: tuple[tuple[int, int], ...]
+    rearm: tuple[int, ...] = ()
 
     def at(self, tick: int) -> tuple[int, int]:
         return self.counts[min(tick, len(self.counts) - 1)]
@@ -33,16 +35,18 @@ class CommandSchedule:
     def source(self, app) -> Callable[[int], tuple[int, int]]:
         """The firmware node's command source: arm the app at the first SYNC, then play."""
         armed = []
+        rearm = set(self.rearm)
 
         def src(tick: int) -> tuple[int, int]:
-            if not armed:
+            if not armed or tick in rearm:
                 app.arm(tick)
                 armed.append(tick)
             return self.at(tick)
         return src
 
     def to_json(self) -> dict:
-        return {"format": FORMAT, "counts": [list(c) for c in self.counts]}
+        return {"format": FORMAT, "counts": [list(c) for c in self.counts],
+                "rearm": list(self.rearm)}
 
 
 def load(path: str | Path) -> CommandSchedule:
@@ -51,9 +55,15 @@ def load(path: str | Path) -> CommandSchedule:
         raw = json.loads(Path(path).read_text())
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise ScheduleError(f"{path}: cannot read the command schedule ({exc})") from None
-    counts = raw.get("counts") if isinstance(raw, dict) else None
+    if not isinstance(raw, dict):
+        raise ScheduleError(f"{path}: not a command schedule (a JSON object)")
+    counts = raw.get("counts")
     if raw.get("format") != FORMAT or not isinstance(counts, list) or not counts or any(
             not isinstance(c, list) or len(c) != 2
             or any(isinstance(v, bool) or not isinstance(v, int) for v in c) for c in counts):
         raise ScheduleError(f"{path}: not a command schedule (pairs of integer counts)")
-    return CommandSchedule(tuple((c[0], c[1]) for c in counts))
+    rearm = raw.get("rearm", [])
+    if not isinstance(rearm, list) or any(isinstance(v, bool) or not isinstance(v, int)
+                                          or v < 0 for v in rearm):
+        raise ScheduleError(f"{path}: rearm must list period numbers")
+    return CommandSchedule(tuple((c[0], c[1]) for c in counts), tuple(rearm))

@@ -269,9 +269,15 @@ class MavlinkVehicle:
                  rate_hz: int, controller: str,
                  telemetry_every: int = 2, system_time_every: int = 1,
                  epoch_s: float | None = None,
-                 monitor: Callable[[bytes], None] | None = None) -> None:
+                 monitor: Callable[[bytes], None] | None = None,
+                 failure_injection: bool = False, injector=None) -> None:
         check_endpoint(endpoint, signed=key is not None, insecure=insecure)
         self.app = app
+        # faults injected live (MAV_CMD_INJECT_FAILURE): off unless enabled, as PX4's
+        # SYS_FAILURE_EN; `injector` (tools.session.live_faults.LiveFaults) puts them on the
+        # plant, None where the plant is out of reach (answered UNSUPPORTED)
+        self.failure_injection = bool(failure_injection)
+        self.injector = injector
         self.sysid, self.compid, self.gcs = sysid, compid, gcs_sysid
         self.rate_hz = rate_hz
         self.controller = controller
@@ -436,6 +442,9 @@ class MavlinkVehicle:
             ParamSpec("LIM_DEPTH", f32, 0.1, depth_max, depth_unit, lambda: lp.lim_depth,
                       lambda v: setattr(lp, "lim_depth", v),
                       "depth-rate (pitch for r-theta) envelope (can only be narrowed)"),
+            ParamSpec("SYS_FAILURE_EN", i32, 0, 1, "0/1", lambda: int(self.failure_injection),
+                      lambda v: setattr(self, "failure_injection", bool(v)),
+                      "1: MAV_CMD_INJECT_FAILURE takes effect (a bench; never on a boat)"),
         ]
         return {sp.name: sp for sp in specs}
 
@@ -697,11 +706,37 @@ class MavlinkVehicle:
                 mav.MAV_RESULT_UNSUPPORTED)
         elif cmd == mav.MAV_CMD_SET_MESSAGE_INTERVAL:
             result = self._set_interval(p1, p2)
+        elif cmd == mav.MAV_CMD_INJECT_FAILURE or (
+                cmd == mav.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN and p1 == 1.0):
+            result = self._inject(cmd, m, p1, p2, p3, p4)
         else:
             self.counts["command_unsupported"] += 1
         self.conn.mav.command_ack_send(cmd, result, 0, 0, src, comp)
         if after is not None:
             after()
+
+    def _inject(self, cmd: int, m, p1: float, p2: float, p3: float, p4: float) -> int:
+        """A failure on purpose: DENIED unless SYS_FAILURE_EN, UNSUPPORTED where the plant is
+        out of reach, DENIED for a unit, type or value that does not apply; each counted."""
+        if not self.failure_injection:
+            self.counts["inject_denied"] += 1
+            return mav.MAV_RESULT_DENIED
+        if self.injector is None:
+            self.counts["inject_unsupported"] += 1
+            return mav.MAV_RESULT_UNSUPPORTED
+        try:
+            if cmd == mav.MAV_CMD_INJECT_FAILURE:
+                p5 = float(getattr(m, "param5", getattr(m, "x", 0.0)) or 0.0)
+                text = self.injector.inject(p1, p2, p3, p4, p5)
+            else:
+                text = self.injector.reset_firmware()
+        except ValueError as exc:
+            self.counts["inject_invalid"] += 1
+            self._text(mav.MAV_SEVERITY_WARNING, f"failure refused: {exc}"[:50])
+            return mav.MAV_RESULT_DENIED
+        self.counts["inject_accepted"] += 1
+        self._text(mav.MAV_SEVERITY_WARNING, text[:50])
+        return mav.MAV_RESULT_ACCEPTED
 
     def _one_message(self, msg_id: float) -> Callable[[], None] | None:
         """MAV_CMD_REQUEST_MESSAGE: the message to send once (None: not one this vehicle has)."""

@@ -29,7 +29,9 @@ from finhil.firmware_sim.app import FirmwareApp, Params, State
 from finhil.firmware_sim.image import ImageError, load
 
 BOOT_UP_ID = 0x702  # HB_FIRMWARE: its first heartbeat (NMT state 0) says the node is up
-READS = {"SYNC", "SENS_RATES", "SENS_ATTITUDE", "SENS_DEPTH", "SENS_SPEED", "FIN_STATUS"}
+READS = {"SYNC", "SENS_RATES", "SENS_ATTITUDE", "SENS_DEPTH", "SENS_SPEED", "FIN_STATUS", "NMT"}
+NODE_ID = 2  # CANopen node ID of the fin controller (heartbeat 0x700 + 2)
+NMT_RESET_NODE = 129
 NMT = {State.BOOT: 0, State.STANDBY: 127, State.ACTIVE: 5, State.FAILSAFE: 4}
 
 
@@ -48,17 +50,33 @@ class FirmwareNode:
         self.pre_step = pre_step  # in one process: run the ground station before the step
         self.tick = 0
         self.syncs = 0
+        self.resets = 0
         self._pending: list = []  # frames since the last SYNC: they belong to the next one
+        self._reset_pending = False
+        # the SYNC watchdog when the node is pumped (inline): the session's clock, or None
+        self.clock: Callable[[], float] | None = None
+        self.watchdog_s = 1.0
+        self._last_sync = self._reported = None
 
     def handle(self, msg: can.Message) -> bool:
         """One received frame; True when it was SYNC and the step ran."""
         fr = self.dec.decode(msg)
         if fr is None:
             return False
+        if fr.name == "NMT":
+            if fr.raw["Command"] == NMT_RESET_NODE and fr.raw["NodeId"] in (0, NODE_ID):
+                self._reset_pending = True  # the reset happens at the next SYNC's tick
+                self._pending.clear()  # what arrived before it is gone with the RAM
+            return False
         if fr.name != "SYNC":
             self._pending.append(fr)
             return False
         self.tick = fr.raw["Tick"]
+        if self._reset_pending:
+            self._reset_pending = False
+            self.resets += 1
+            self.app.reboot(self.tick)
+            self.bus.send(self.enc.encode("HB_FIRMWARE", {"NmtState": 0}, raw=True))
         for p in self._pending:
             self.app.on_frame(p, self.tick)
         self._pending.clear()
@@ -83,12 +101,28 @@ class FirmwareNode:
         return True
 
     def service(self) -> None:
-        """Process every frame already received (the cooperative, in-process mode)."""
+        """Process every frame already received (the cooperative, in-process mode); with a
+        `clock`, watch SYNC as `run` does (a fault on purpose may take it)."""
+        handled = False
         while True:
             msg = self.bus.recv(timeout=0.0)
             if msg is None:
-                return
-            self.handle(msg)
+                break
+            handled = self.handle(msg) or handled
+        if self.clock is not None:
+            self._watch(self.clock(), handled)
+
+    def _watch(self, now: float, handled: bool) -> None:
+        """The SYNC watchdog: FAILSAFE after `watchdog_s` without SYNC, then FW_STATUS and the
+        heartbeat once per watchdog period."""
+        if self._last_sync is None or handled:
+            self._last_sync = self._reported = now
+        elif now - self._last_sync > self.watchdog_s and now - self._reported > self.watchdog_s:
+            self.app.sync_lost()
+            self.bus.send(self.enc.encode("FW_STATUS", self.app.status_raw(), raw=True))
+            self.bus.send(self.enc.encode("HB_FIRMWARE", {"NmtState": NMT[self.app.state]},
+                                          raw=True))
+            self._reported = now
 
     def run(self, stop: Callable[[], bool] = lambda: False, watchdog_s: float = 1.0,
             clock: Callable[[], float] = time.monotonic) -> None:
@@ -98,19 +132,11 @@ class FirmwareNode:
         once per watchdog period."""
         # CANopen boot-up: a heartbeat with NMT state 0 tells the time master this node is there
         self.bus.send(self.enc.encode("HB_FIRMWARE", {"NmtState": 0}, raw=True))
-        last = clock()
-        reported = last
+        self.watchdog_s = watchdog_s
+        self._watch(clock(), True)
         while not stop():
             msg = self.bus.recv(timeout=0.1)
-            now = clock()
-            if msg is not None and self.handle(msg):
-                last = reported = now
-            elif now - last > watchdog_s and now - reported > watchdog_s:
-                self.app.sync_lost()
-                self.bus.send(self.enc.encode("FW_STATUS", self.app.status_raw(), raw=True))
-                self.bus.send(self.enc.encode("HB_FIRMWARE", {"NmtState": NMT[self.app.state]},
-                                              raw=True))
-                reported = now
+            self._watch(clock(), msg is not None and self.handle(msg))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -133,6 +159,9 @@ def main(argv: list[str] | None = None) -> int:
                     help="stamp the tlog and SYSTEM_TIME with this epoch plus simulated time "
                          "(lockstep) instead of the wall clock")
     ap.add_argument("--tlog", default=None, metavar="FILE")
+    ap.add_argument("--failure-injection", action="store_true",
+                    help="SYS_FAILURE_EN 1 (the plant is in another process: injections are "
+                         "answered UNSUPPORTED)")
     args = ap.parse_args(argv)
     try:
         img = load(args.image)
@@ -157,6 +186,7 @@ def main(argv: list[str] | None = None) -> int:
             node.link = MavlinkVehicle(app, args.mavlink, key=key, tlog=args.tlog,
                                        rate_hz=rate_hz, insecure=args.mavlink_insecure,
                                        epoch_s=args.sim_epoch,
+                                       failure_injection=args.failure_injection,
                                        controller=img.controller if img else "none")
         except LinkSecurityError as exc:
             sys.stderr.write(f"firmware: {exc}\n")

@@ -20,7 +20,9 @@ import numpy as np
 from finhil.bus.codec import Decoder, Encoder
 from finhil.bus.lockstep import TimeMaster
 from finhil.plant.dynamics import FINS, STATE_INDEX, Plant
+from finhil.plant.faults import Fault, FaultSet, SensorFaults
 from finhil.plant.integrate import rk4_step
+from finhil.plant.port import FaultPort
 from finhil.plant.sensors import SensorSuite, truth
 from finhil.plant.servo import FinServo
 from finhil.plant.trim import Trim
@@ -47,6 +49,8 @@ class Record:
     pos_limited: list[list[bool]] = field(default_factory=list)
     answered: list[bool] = field(default_factory=list)
     fw_state: list[int] = field(default_factory=list)
+    fw_faults: list[int] = field(default_factory=list)  # FW_STATUS.Faults as the bus carried it
+    servo_timeout: list[list[bool]] = field(default_factory=list)
 
 
 class PlantNode:
@@ -57,16 +61,25 @@ class PlantNode:
                  sensors_enabled: bool = False, sensor_seed: int | None = None,
                  servo_timeout_s: float = 0.5, servo_hold_s: float = 2.0,
                  servo_behaviour: str = "hold-then-trim", record: bool = True,
-                 keep_latencies: bool = False, log=None, log_channel: str = "vcan0") -> None:
+                 keep_latencies: bool = False, log=None, log_channel: str = "vcan0",
+                 faults: FaultSet | None = None, on_fault=None) -> None:
         self.vehicle = vehicle
         self.plant = Plant(vehicle)
         self.bus = bus
         self.period_s = period_s
         self.enc = Encoder()
         self.dec = Decoder(accept=READS)
+        # faults on purpose (plant.faults): scheduled and live; None: none can happen
+        self.faults = faults
+        self.on_fault = on_fault  # callable(tick, fault, started: bool), e.g. telemetry events
+        self.port = (FaultPort(faults, {m.name: m.frame_id for m in self.enc.db.messages})
+                     if faults is not None else None)
+        self._sensor_faults = SensorFaults(sensor_seed) if faults is not None else None
+        self._active: list[Fault] = []
         self.master = TimeMaster(bus, self.enc, self.dec, realtime=realtime, period_s=period_s,
                                  timeout_s=timeout_s, keep_latencies=keep_latencies,
-                                 after_sync=pump, tap=self._log if log is not None else None)
+                                 after_sync=pump, tap=self._log if log is not None else None,
+                                 port=self.port)
         self.log = log  # a python-can writer (candump format); timestamps: simulated time
         self.realtime = realtime
         self.log_channel = log_channel
@@ -99,18 +112,43 @@ class PlantNode:
             timestamp=ts, arbitration_id=msg.arbitration_id, data=msg.data,
             is_extended_id=msg.is_extended_id, is_rx=not sent, channel=self.log_channel))
 
+    def _apply_faults(self) -> None:
+        """This period's faults: which are active, the fins' servo faults, the events."""
+        f = self.faults
+        if f is None:
+            return
+        before = self._active
+        self._active = f.active(self.tick)
+        if self.on_fault is not None:
+            for x in self._active:
+                if x not in before:
+                    self.on_fault(self.tick, x, True)
+            for x in before:
+                if x not in self._active:
+                    self.on_fault(self.tick, x, False)
+        fin_faults = {x.name: (x.type, x.value) for x in self._active if x.kind == "fin"}
+        for fin, servo in self.servos.items():
+            servo.fault = fin_faults.get(fin)
+
     def frames(self) -> list[can.Message]:
         """This period's frames, before SYNC."""
         m = self.sensors.measure(self.x)
+        silent: set[str] = set()
+        out = []
         e = self.enc.encode
-        out = [
-            e("SENS_RATES", {"P": m["p"], "Q": m["q"], "R": m["r"]}, clamp=True),
-            e("SENS_ATTITUDE", {"Phi": m["phi"], "Theta": m["theta"], "Psi": m["psi"]},
-              clamp=True),
-            e("SENS_DEPTH", {"Depth": m["depth"], "DepthRate": m["depth_rate"],
-                             "PsiDot": m["psidot"]}, clamp=True),
-            e("SENS_SPEED", {"U": m["u"], "V": m["v"], "W": m["w"]}, clamp=True),
+        if self._sensor_faults is not None and self._active:
+            silent = self._sensor_faults.apply(m, self._active)
+            if any(x.target == "firmware" and x.start == self.tick for x in self._active):
+                out.append(e("NMT", {"Command": 129, "NodeId": 2}, raw=True))  # reset node 2
+        sens = [
+            ("SENS_RATES", {"P": m["p"], "Q": m["q"], "R": m["r"]}),
+            ("SENS_ATTITUDE", {"Phi": m["phi"], "Theta": m["theta"], "Psi": m["psi"] % (
+                2 * math.pi)}),
+            ("SENS_DEPTH", {"Depth": m["depth"], "DepthRate": m["depth_rate"],
+                            "PsiDot": m["psidot"]}),
+            ("SENS_SPEED", {"U": m["u"], "V": m["v"], "W": m["w"]}),
         ]
+        out += [e(name, vals, clamp=True) for name, vals in sens if name not in silent]
         st = {}
         for f in FINS:
             s = self.servos[f]
@@ -137,6 +175,7 @@ class PlantNode:
 
     def step(self) -> None:
         """One control period."""
+        self._apply_faults()
         answers = self.master.period(self.tick, self.frames())
         answered = False
         for fr in answers:
@@ -162,6 +201,8 @@ class PlantNode:
             r.pos_limited.append([self.servos[f].flags.position_limited for f in FINS])
             r.answered.append(answered)
             r.fw_state.append(self.fw_state)
+            r.fw_faults.append(self.fw_status["Faults"] if self.fw_status else 0)
+            r.servo_timeout.append([self.servos[f].flags.timeout for f in FINS])
         self.x = rk4_step(self.plant, self.x, u, self.period_s)
         if not all(math.isfinite(v) for v in self.x):
             raise FloatingPointError(f"plant state is not finite at t = {self.tick * self.period_s}"

@@ -7,6 +7,11 @@ rate limits 6 and 7 °/s; all from the vehicle file).
 integrated by semi-implicit Euler on sub-steps of a twentieth of a 0.1 s period (ωn·h ≈ 0.007;
 the step response's error against the exact solution is below 0.5 % of the step — tested). At
 the deflection limit the rate toward the limit is zeroed.
+
+Faults on purpose (`plant.faults`, set by the plant node as `fault = (type, value)`): `off` —
+unpowered, the fin trails to 0 in the flow and takes no command; `stuck` — it stays where it is;
+`slow` — the rate limit times `value`; `jammed` — it drives to `value` (rad) and stays. The
+position sensor lives on: FIN_STATUS reports the angle as it is.
 """
 
 from __future__ import annotations
@@ -45,6 +50,7 @@ class FinServo:
         self.behaviour = behaviour
         self.since_command = 0.0
         self.flags = ServoFlags()
+        self.fault: tuple[str, float] | None = None  # (type, value) of an injected fault
 
     def command_received(self, angle: float) -> None:
         """A valid FIN_CMD arrived: follow it (clamped to the deflection limit)."""
@@ -64,6 +70,18 @@ class FinServo:
         rmax, lim = self.fin.rate_limit_rad_s, self.fin.max_deflection_rad
         h = dt / substeps
         flags = ServoFlags(timeout=timed_out)
+        if self.fault is not None:
+            kind, value = self.fault
+            if kind == "stuck":
+                self.rate = 0.0
+                self.flags = flags
+                return self.angle
+            if kind == "off":
+                target = 0.0
+            elif kind == "jammed":
+                target = min(max(value, -lim), lim)
+            elif kind == "slow":
+                rmax *= value
         total = 0.0
         a, r = self.angle, self.rate
         for _ in range(substeps):

@@ -77,8 +77,12 @@ def _frames(log: Path) -> list[str]:
 
 def compare(before: Path, after: Path) -> int:
     problems = []
-    for name in scenarios():
+    names = sorted(d.name for d in before.iterdir() if (d / "summary.json").is_file())
+    for name in names:
         a, b = before / name, after / name
+        if not (b / "summary.json").is_file():
+            problems.append(f"{name}: in {before} but not in {after}")
+            continue
         sa = _strip(json.loads((a / "summary.json").read_text()))
         sb = _strip(json.loads((b / "summary.json").read_text()))
         problems += [f"{name} summary.json{d}" for d in _diff(sa, sb)]

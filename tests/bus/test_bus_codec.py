@@ -58,7 +58,11 @@ def test_database_defines_the_required_frames():
         assert DB.get_message_by_name(name).frame_id == 0x700 + node  # CANopen heartbeat
     assert any(n.startswith("DIAG_") for n in names)
     for m in DB.messages:
-        assert m.cycle_time, f"{m.name} has no GenMsgCycleTime"
+        event = m.dbc.attributes.get("GenMsgSendType")
+        if event is not None and event.value == 1:  # "Event": sent when something happens
+            assert not m.cycle_time, f"{m.name} is event-driven and has a cycle time"
+        else:
+            assert m.cycle_time, f"{m.name} has no GenMsgCycleTime"
         assert m.senders, f"{m.name} has no sender"
         for s in m.signals:
             assert s.comment, f"{m.name}.{s.name} has no reasoning comment"

@@ -28,7 +28,7 @@ from hil_fixtures import (
 
 from finhil.bus.codec import Decoder, Encoder
 from finhil.bus.transport import open_bus
-from finhil.firmware_sim.app import Fault, FirmwareApp, Params, State
+from finhil.firmware_sim.app import FOLLOW_TOLERANCE_RAD, Fault, FirmwareApp, Params, State
 from finhil.firmware_sim.image import Image, ImageError, load
 from finhil.firmware_sim.node import FirmwareNode
 
@@ -339,13 +339,15 @@ def test_sync_lost_enters_failsafe(img: Image) -> None:
 @pytest.mark.parametrize("case,expect", [("far", True), ("far_rate_limited", False),
                                          ("near", False), ("interrupted", False)])
 def test_fin_not_following(img: Image, case: str, expect: bool) -> None:
-    """FIN_STATUS 10° from the command (tolerance 8°), not limited, for follow_periods = 6
-    periods → FIN_NOT_FOLLOWING and an event, on the 6th. Not when the servo says it is rate
-    limited, not within tolerance (7°), not when one good period breaks the run."""
+    """FIN_STATUS 2° beyond the tolerance (FOLLOW_TOLERANCE_RAD, 3°) from the command, not
+    limited, for follow_periods = 6 periods → FIN_NOT_FOLLOWING and an event, on the 6th. Not
+    when the servo says it is rate limited, not within tolerance (1° inside it), not when one
+    good period breaks the run."""
     p = Params(follow_periods=6)
     rig = armed(img, p)
     rig.period(1, command=rig.measured_counts())  # comp.cmd = the fins' actual position
-    offset = math.radians(7.0 if case == "near" else 10.0)
+    tol = math.degrees(FOLLOW_TOLERANCE_RAD)
+    offset = math.radians(tol - 1.0 if case == "near" else tol + 2.0)
     rig.limited = case == "far_rate_limited"
     base = rig.stern
     flagged_at = None

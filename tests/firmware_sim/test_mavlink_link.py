@@ -31,7 +31,7 @@ from mavlink_support import (
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from finhil.firmware_sim.app import Fault, Params, State
+from finhil.firmware_sim.app import FOLLOW_TOLERANCE_RAD, Fault, Params, State
 from finhil.firmware_sim.image import Image
 from finhil.firmware_sim.mavlink_link import load_key
 
@@ -55,7 +55,8 @@ def command(cmd: int, p1: float = 0.0, p2: float = 0.0, target: int = 1,
     return mav.MAVLink_command_long_message(target, comp, cmd, 0, p1, p2, 0, 0, 0, 0, 0)
 
 
-INT_PARAMS = {"FS_SENS_TMO", "FS_HOLD", "FS_FOLLOW_N"}  # MAV_PARAM_TYPE_INT32, C-cast values
+# MAV_PARAM_TYPE_INT32, C-cast values
+INT_PARAMS = {"FS_SENS_TMO", "FS_HOLD", "FS_FOLLOW_N", "SYS_FAILURE_EN"}
 
 
 def param_set(name: str, value: float, ptype: int | None = None) -> mav.MAVLink_param_set_message:
@@ -680,6 +681,8 @@ def test_params_default_match_the_application(img: Image) -> None:
     try:
         p = rig.link.params()
         assert (p["FS_SENS_TMO"], p["FS_HOLD"], p["FS_FOLLOW_N"]) == (7.0, 11.0, 40.0)
-        assert p["FS_FOLLOW_DEG"] == pytest.approx(1144 * 2.0**-13 * 180 / math.pi)
+        # the tolerance in FIN_STATUS counts (2^-13 rad), shown in degrees
+        counts = round(FOLLOW_TOLERANCE_RAD / 2.0**-13)
+        assert p["FS_FOLLOW_DEG"] == pytest.approx(counts * 2.0**-13 * 180 / math.pi)
     finally:
         rig.close()

@@ -72,6 +72,11 @@ def closing_lines(summary: dict, out: Path) -> list[str]:
                  f"{summary['firmware']['deadline_misses']} deadline misses; bus load "
                  f"{summary['bus']['load_percent']:.1f} %, "
                  f"{sum(summary['bus']['rejected'].values())} frames rejected")
+    for f in summary.get("faults", []):
+        r = f["reaction"]
+        bits = ", ".join(r["fault_bits"]) or "no fault bit"
+        lines.append(f"  fault at {f['start_s']:g} s: {f['what']} → {' → '.join(r['states'])}"
+                     f" ({bits}){'' if r['recovered'] else '; not recovered'}")
     written = files_written(out, RUN_FILES)
     lines.append("wrote " + ", ".join(str(p) for p in written))
     if out / DEFAULT_FILE in written:
@@ -86,7 +91,7 @@ def options(args: argparse.Namespace) -> Options:
     if args.realtime and firmware == "inline":
         firmware = "thread"
     return Options(bus=args.can, realtime=args.realtime, firmware=firmware,
-                   operator=args.operator)
+                   operator=args.operator, failure_injection=args.failure_injection)
 
 
 def cmd_run(args: argparse.Namespace) -> int:
@@ -162,6 +167,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="mavlink: a ground station plays the scenario over the operator link "
                         "(default); direct: the scenario goes to the firmware as a command "
                         "schedule, no link")
+    p.add_argument("--failure-injection", action="store_true",
+                   help="let MAV_CMD_INJECT_FAILURE take effect (SYS_FAILURE_EN 1): faults "
+                        "injected live by the ground station")
     p.add_argument("--rate-hz", type=int, default=DEFAULT_RATE_HZ,
                    help=f"control rate of an image built here (default {DEFAULT_RATE_HZ})")
     p.add_argument("--any-vehicle", action="store_true",

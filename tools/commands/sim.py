@@ -32,7 +32,8 @@ def cmd_sim(args: argparse.Namespace) -> int:
     opts = Options(bus=args.can or None, realtime=True,
                    firmware="process" if args.processes else "thread", link=args.mavlink,
                    link_key_file=args.mavlink_key,
-                   link_insecure=args.mavlink_insecure, record=False)
+                   link_insecure=args.mavlink_insecure, record=False,
+                   failure_injection=args.failure_injection)
     opts.check()
     from finhil.firmware_sim.mavlink_link import LinkSecurityError, check_endpoint
 
@@ -87,6 +88,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--mavlink", default="udpout:127.0.0.1:14550", metavar="ENDPOINT")
     p.add_argument("--mavlink-key", default=None, metavar="FILE",
                    help="MAVLink 2 signing key (64 hex characters); needed beyond loopback")
+    p.add_argument("--failure-injection", action="store_true",
+                   help="let MAV_CMD_INJECT_FAILURE take effect (SYS_FAILURE_EN 1)")
     p.add_argument("--mavlink-insecure", action="store_true",
                    help="listen beyond loopback without a signing key: any host on the network "
                         "can command the vehicle")

@@ -94,6 +94,7 @@ class ScenarioPlayer:
         self.last_hb_s = -math.inf
         self.last_sent: tuple[float, float] | None = None
         self.last_sent_s = -math.inf
+        self._rearm = list(scen.rearm_s)  # the operator arms again at these times
         self._seen_ms: int | None = None  # the vehicle time last heard (SYSTEM_TIME)
         self._pumps_since = 0  # pumps since it: a vehicle that sends SYSTEM_TIME less often
 
@@ -116,6 +117,9 @@ class ScenarioPlayer:
         if not self.armed:
             g.arm(True)
             self.armed = True
+        while self._rearm and t >= self._rearm[0] - 1e-9:
+            self._rearm.pop(0)
+            g.arm(True)  # after a failsafe or a reset: arming is the operator's
         a, b = self.scen.commands(t)
         if self.scen.controller == "r-theta":  # θ travels as the depth rate it gives
             b = -self.speed * math.sin(b)

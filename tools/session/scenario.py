@@ -3,6 +3,10 @@
 A file names its controller and its columns (`t_s` and one per controlled output with its
 unit: `psidot_deg_s`, `zdot_m_s`, `r_deg_s`, `theta_deg`), and lists points; between points the
 command is a ramp, as in the thesis's tables. `commands(t)` returns SI values.
+
+Optionally, faults on purpose (`[[faults]]`: `t_s`, `target`, `type`, `duration_s`, `value`;
+see `plant.faults`) and the times the operator arms again after a failsafe or a reset
+(`rearm_s = [...]`: explicit, as an operator would).
 """
 
 from __future__ import annotations
@@ -15,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from finhil.firmware_sim.commands import CommandSchedule
+from finhil.plant.faults import Fault, FaultError, parse_faults
 from finhil.plant.shipped import shipped_file
 from finhil.tools.design.controllers import CONTROLLER_OUTPUTS
 
@@ -22,6 +27,9 @@ SCENARIO_DIR = Path(__file__).resolve().parents[2] / "scenarios"  # finhil/scena
 UNITS = {"psidot_deg_s": ("psidot", math.pi / 180), "zdot_m_s": ("zdot", 1.0),
          "r_deg_s": ("r", math.pi / 180), "theta_deg": ("theta", math.pi / 180)}
 DEFAULT_SCENARIO = {"psi-zdot": "appendix-c", "r-theta": "table-5-1"}
+MAX_DURATION_S = 86_400.0  # one simulated day: the longest scenario a run takes
+MAX_POINTS = 100_000
+_CHECK_PERIOD_S = 0.1  # faults are checked at load on the default period, placed on the image's
 
 
 class ScenarioError(ValueError):
@@ -38,6 +46,16 @@ class Scenario:
     outputs: tuple[str, str]
     t: np.ndarray
     values: np.ndarray  # len(t) × 2, SI
+    fault_entries: tuple = ()  # the file's [[faults]] (checked), placed by `faults(period_s)`
+    rearm_s: tuple[float, ...] = ()  # the operator arms again at these times
+
+    def faults(self, period_s: float) -> list[Fault]:
+        """The scheduled faults on a control period's ticks."""
+        if not self.fault_entries:
+            return []
+        return parse_faults(list(self.fault_entries), period_s=period_s,
+                            duration_s=self.duration_s, frames=_frame_names(),
+                            path=self.path)
 
     @property
     def duration_s(self) -> float:
@@ -76,7 +94,8 @@ class Scenario:
                 raise ScenarioError(f"{self.path}: commands a depth rate, which has no r-theta "
                                     "equivalent; choose a scenario written for r-theta")
             return Scenario(self.name, self.path, controller, ("r", "theta"), self.t,
-                            np.column_stack([self.values[:, 0], np.zeros(len(self.t))]))
+                            np.column_stack([self.values[:, 0], np.zeros(len(self.t))]),
+                            self.fault_entries, self.rearm_s)
         raise ScenarioError(f"{self.path}: written for {self.controller}, cannot be played by "
                             f"the {controller} controller")
 
@@ -90,10 +109,15 @@ def load(name_or_path: str) -> Scenario:
     """Read and validate a scenario."""
     path = resolve(name_or_path)
     try:
-        data = tomllib.loads(path.read_text())
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except UnicodeDecodeError as exc:
+        raise ScenarioError(f"{path}: not UTF-8 text (byte {exc.start})") from None
+    except OSError as exc:
+        raise ScenarioError(f"{path}: cannot read it ({exc.strerror or exc})") from None
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"{path}: not valid TOML: {exc}") from None
-    unknown = set(data) - {"name", "controller", "source", "columns", "points", "description"}
+    unknown = set(data) - {"name", "controller", "source", "columns", "points", "description",
+                           "faults", "rearm_s"}
     if unknown:
         raise ScenarioError(f"{path}: unknown key(s) {', '.join(sorted(unknown))}")
     ctl = data.get("controller")
@@ -111,17 +135,46 @@ def load(name_or_path: str) -> Scenario:
     pts = data.get("points")
     if not isinstance(pts, list) or len(pts) < 2:
         raise ScenarioError(f"{path}: points must list at least two [t, a, b] rows")
+    if len(pts) > MAX_POINTS:
+        raise ScenarioError(f"{path}: {len(pts)} points, at most {MAX_POINTS}")
+    for i, row in enumerate(pts):
+        if not isinstance(row, list) or len(row) != 3 or any(
+                isinstance(v, bool) or not isinstance(v, int | float) for v in row):
+            raise ScenarioError(f"{path}: points[{i}] must be three numbers [t, a, b]")
     try:
         arr = np.array(pts, dtype=float)
-    except (ValueError, TypeError):
-        raise ScenarioError(f"{path}: every point must be three numbers") from None
+    except (ValueError, TypeError, OverflowError):
+        raise ScenarioError(f"{path}: every point must be three numbers small enough for a "
+                            "float") from None
     if arr.ndim != 2 or arr.shape[1] != 3 or not np.all(np.isfinite(arr)):
         raise ScenarioError(f"{path}: every point must be three finite numbers")
     if arr[0, 0] != 0 or np.any(np.diff(arr[:, 0]) <= 0):
         raise ScenarioError(f"{path}: times must start at 0 and increase")
+    if arr[-1, 0] > MAX_DURATION_S:
+        raise ScenarioError(f"{path}: lasts {arr[-1, 0]:g} s, at most {MAX_DURATION_S:g} s "
+                            "(one simulated day) in one run")
     scale = np.array([UNITS[c][1] for c in cols[1:]])
+    duration = float(arr[-1, 0])
+    faults = data.get("faults", [])
+    try:
+        parse_faults(faults, period_s=_CHECK_PERIOD_S, duration_s=duration,
+                     frames=_frame_names(), path=str(path))
+    except FaultError as exc:
+        raise ScenarioError(str(exc)) from None
+    rearm = data.get("rearm_s", [])
+    if not isinstance(rearm, list) or any(
+            isinstance(v, bool) or not isinstance(v, int | float) or not 0 <= v <= duration
+            for v in rearm):
+        raise ScenarioError(f"{path}: rearm_s must list times within the scenario "
+                            f"(0…{duration:g} s)")
     return Scenario(str(data.get("name", path.stem)), str(path), ctl, outs, arr[:, 0],
-                    arr[:, 1:] * scale)
+                    arr[:, 1:] * scale, tuple(faults), tuple(sorted(float(v) for v in rearm)))
+
+
+def _frame_names() -> tuple[str, ...]:
+    from finhil.bus.codec import layouts
+
+    return tuple(layouts())
 
 
 def command_schedule(config, scen: Scenario) -> CommandSchedule:
@@ -136,4 +189,5 @@ def command_schedule(config, scen: Scenario) -> CommandSchedule:
     t = np.arange(n) * img.period_s
     cols = [np.rint(np.interp(t, scen.t, scen.values[:, k]) / o.lsb).astype(int).tolist()
             for k, o in enumerate(img.outputs)]
-    return CommandSchedule(tuple(zip(cols[0], cols[1], strict=True)))
+    rearm = tuple(sorted({round(v / img.period_s) for v in scen.rearm_s}))
+    return CommandSchedule(tuple(zip(cols[0], cols[1], strict=True)), rearm)

@@ -40,10 +40,12 @@ from finhil.firmware_sim.app import Event, FirmwareApp, Params, State
 from finhil.firmware_sim.commands import CommandSchedule
 from finhil.firmware_sim.compensator import Counters
 from finhil.firmware_sim.node import BOOT_UP_ID, FirmwareNode
+from finhil.plant.faults import Fault, FaultSet
 from finhil.plant.node import LOG_EPOCH_S, PlantNode
 from finhil.tools.errors import UsageError
 from finhil.tools.processes import stop_process
 from finhil.tools.session.config import RunConfig
+from finhil.tools.session.fault_report import reactions
 from finhil.tools.session.scenario import Scenario, command_schedule
 from finhil.tools.session.summary import summarize
 from finhil.tools.telemetry.tap import FanOut
@@ -94,6 +96,7 @@ class Options:
     link_insecure: bool = False  # an endpoint beyond loopback without a signing key
     answer_timeout_s: float | None = None
     record: bool = True
+    failure_injection: bool = False  # MAV_CMD_INJECT_FAILURE takes effect (SYS_FAILURE_EN 1)
 
     def check(self) -> None:
         """One-line refusals for combinations that cannot run."""
@@ -154,6 +157,11 @@ class Session:
         self.proc: subprocess.Popen | None = None
         self._threads: list[threading.Thread] = []
         self._stop = threading.Event()
+        # faults on purpose: the scenario's, and live ones when injection is enabled
+        scheduled = scenario.faults(config.period_s) if scenario is not None else []
+        self.faults = (FaultSet(scheduled) if scheduled or options.failure_injection
+                       else None)
+        self.fault_log: list[tuple[int, Fault, bool]] = []
 
     # ------------------------------------------------------------------ participants
     def _lockstep_every(self) -> int:
@@ -203,7 +211,9 @@ class Session:
                                   system_time_every=every if lockstep else 1,
                                   # lockstep: the tlog on simulated time from the logs' epoch
                                   epoch_s=LOG_EPOCH_S if lockstep else None,
-                                  monitor=self._tap_monitor(in_order))
+                                  monitor=self._tap_monitor(in_order),
+                                  failure_injection=self.opt.failure_injection,
+                                  injector=self._injector())
             self._stack.callback(link.close)
             self.link = link
         source = None
@@ -211,6 +221,23 @@ class Session:
             schedule = command_schedule(self.cfg, self.scen)
             source = schedule.source(app)
         return FirmwareNode(app, bus, self.cfg.rate_hz, command_source=source, link=link)
+
+    def _injector(self):
+        """Live faults for the operator link (None: no fault set to put them on)."""
+        if self.faults is None:
+            return None
+        from finhil.tools.session.live_faults import LiveFaults
+        from finhil.tools.session.scenario import _frame_names
+
+        return LiveFaults(self.faults, lambda: self.clock.tick, _frame_names())
+
+    def _on_fault(self, tick: int, fault: Fault, started: bool) -> None:
+        """A fault starts or ends: the log for the summary, an event for the recording."""
+        self.fault_log.append((tick, fault, started))
+        if self.tap is not None and hasattr(self.tap, "note_event"):
+            what = fault.describe(self.cfg.period_s)
+            self.tap.note_event(tick * self.cfg.period_s, "WARN" if started else "INFO",
+                                f"fault {'on' if started else 'over'}: {what}")
 
     def _firmware_process(self, endpoint: str | None, plant_bus: can.BusABC) -> None:
         """The fin controller as its own OS process (it speaks only CAN and, if asked, MAVLink)."""
@@ -224,6 +251,8 @@ class Session:
                 argv += ["--mavlink-key", self.opt.link_key_file]
             if self.opt.link_insecure:
                 argv.append("--mavlink-insecure")
+            if self.opt.failure_injection:
+                argv.append("--failure-injection")
             if not self.opt.realtime:
                 argv += ["--sim-epoch", repr(LOG_EPOCH_S)]
             if self.tap is not None:
@@ -291,6 +320,7 @@ class Session:
         node = self.fw_node
         if self.opt.firmware == "inline":
             pump = node.service  # the master runs the firmware between SYNC and the answer
+            node.clock = self.clock.now_s  # its SYNC watchdog, on simulated time
             if self.player is not None:
                 node.pre_step = self.player.pump  # the operator acts before each step
         elif self.opt.firmware == "thread":
@@ -307,7 +337,7 @@ class Session:
                           period_s=self.cfg.period_s, realtime=self.opt.realtime, pump=pump,
                           timeout_s=timeout, sensors_enabled=self.opt.sensors,
                           sensor_seed=self.opt.seed, log=log, log_channel=spec_channel,
-                          record=self.opt.record)
+                          record=self.opt.record, faults=self.faults, on_fault=self._on_fault)
         return plant
 
     def _spawn(self, target: Callable[[], None], name: str) -> None:
@@ -323,9 +353,15 @@ class Session:
         app = self.app if self.app is not None else app_from_bus(plant)
         summary = None
         if self.scen is not None and plant.rec is not None:
+            extra = None
+            if self.faults is not None:
+                extra = {"faults": reactions(self.faults.faults, plant.rec, self.cfg.period_s,
+                                             getattr(app, "events", None)),
+                         "fault_port": dict(plant.port.counts),
+                         "answers_faulted": plant.master.stats.faulted}
             summary = summarize(scen=self.scen, plant_node=plant, app=app,
                                 outputs=plant.outputs(), log=self.out / self.opt.log_name,
-                                wall_s=wall, rejected=rejected)
+                                wall_s=wall, rejected=rejected, extra=extra)
         counts = dict(self.link.counts) if self.link is not None else {}
         return Result(summary=summary, plant=plant, wall_s=wall, app=app, link_counts=counts)
 

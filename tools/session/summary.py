@@ -106,7 +106,8 @@ def summarize(*, scen: Scenario, plant_node, app, outputs: dict, log: Path, wall
         "fins": fin_metrics(rec, dt),
         "firmware": {
             "steps": app.steps,
-            "deadline_misses": m.missing + m.late,  # answers missing or late at the master
+            # answers missing or late at the master, less those a fault on purpose took
+            "deadline_misses": m.missing - getattr(m, "faulted", 0) + m.late,
             "answers_missing": m.missing, "answers_late": m.late,
             "step_overruns": app.deadline_misses,  # steps longer than the firmware's budget
             "saturation": {"error_clamped": list(c.error_clamped) if c else [],
@@ -117,7 +118,8 @@ def summarize(*, scen: Scenario, plant_node, app, outputs: dict, log: Path, wall
             "failsafe_events": [{"t_s": ev.tick * dt, "kind": ev.kind, "detail": ev.detail}
                                 for ev in app.events
                                 if ev.kind in ("failsafe", "operator_lost",
-                                               "fin_not_following")
+                                               "fin_not_following", "reset",
+                                               "sensor_implausible")
                                 or (ev.kind == "active" and ev.detail.endswith("re-armed"))],
             "events": [{"t_s": ev.tick * dt, "kind": ev.kind, "detail": ev.detail}
                        for ev in app.events],

@@ -273,6 +273,19 @@ class TelemetryTap(can.Listener):
             if not self._dead:
                 self._queue.put(("commands", float(t), dict(values)))
 
+    def note_event(self, t: float, level: str, text: str) -> None:
+        """An event at sim time t that the bus does not carry (a fault on purpose), for the
+        recording's event log (level: INFO, WARN, ERROR)."""
+        with self._lock:
+            if self._stopped:
+                return
+            if self._backend is not None:
+                self._backend.add_event(t, level, text)
+                return
+            self._ship(time.monotonic())
+            if not self._dead:
+                self._queue.put(("event", float(t), str(level), str(text)))
+
     def on_error(self, exc: Exception) -> None:
         """python-can Listener API: a bus error is a warning here."""
         self._warn(f"bus error seen by the telemetry tap ({exc})")

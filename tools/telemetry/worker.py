@@ -123,6 +123,9 @@ class Backend:
     def set_commands(self, t: float, values: Mapping[str, float]) -> None:
         self.model.set_commands(t, values)
 
+    def add_event(self, t: float, level: str, text: str) -> None:
+        self.model.add_event(t, level, text)
+
     def _maybe_write(self) -> None:
         n = self.model.finished
         if n and (n >= self.cfg.chunk_steps
@@ -191,6 +194,8 @@ def worker_main(inp: BinaryIO | None = None, out: BinaryIO | None = None) -> int
                 be.feed_packed(*msg[1:])
             elif msg[0] == "commands":
                 be.set_commands(msg[1], msg[2])
+            elif msg[0] == "event":
+                be.add_event(msg[1], msg[2], msg[3])
         except Exception as exc:  # keep draining: the run must not notice
             if error is None:
                 error = f"telemetry failed: {type(exc).__name__}: {exc}"

@@ -1,0 +1,112 @@
+"""Faults injected live over MAVLink (MAV_CMD_INJECT_FAILURE, 420): off unless SYS_FAILURE_EN,
+mapped onto the bench's faults (tools/session/live_faults.py), every refusal counted."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+from mavlink_support import Rig, by_type
+from pymavlink.dialects.v20 import ardupilotmega as mav
+
+from finhil.bus.codec import layouts
+from finhil.plant.faults import FaultSet
+from finhil.tools.session.live_faults import LiveFaults
+
+
+def _inject(rig: Rig, unit: int, ftype: int, instance: int, p4: float = 0.0,
+            cmd: int = mav.MAV_CMD_INJECT_FAILURE) -> int:
+    rig.send(rig.gcs.mav.command_long_encode(1, 1, cmd, 0, unit, ftype, instance, p4, 0, 0, 0))
+    acks = [m for m in by_type(rig.collect(), "COMMAND_ACK") if m.command == cmd]
+    assert len(acks) == 1
+    return acks[0].result
+
+
+@pytest.fixture
+def live(rig: Rig):
+    faults = FaultSet()
+    rig.link.injector = LiveFaults(faults, lambda: rig.tick, tuple(layouts()))
+    return rig, faults
+
+
+def test_injection_is_denied_and_counted_unless_enabled(live) -> None:
+    rig, faults = live
+    assert rig.link.params()["SYS_FAILURE_EN"] == 0.0
+    assert _inject(rig, mav.FAILURE_UNIT_SYSTEM_SERVO, mav.FAILURE_TYPE_STUCK, 3) == (
+        mav.MAV_RESULT_DENIED)
+    assert rig.count("inject_denied") == 1 and faults.faults == []
+
+
+def test_enabled_by_parameter_a_stuck_rudder_and_its_clearing(live) -> None:
+    rig, faults = live
+    rig.send(rig.gcs.mav.param_set_encode(1, 1, b"SYS_FAILURE_EN", 1,
+                                          mav.MAV_PARAM_TYPE_INT32))
+    rig.step(3)
+    assert _inject(rig, mav.FAILURE_UNIT_SYSTEM_SERVO, mav.FAILURE_TYPE_STUCK, 3) == (
+        mav.MAV_RESULT_ACCEPTED)
+    (f,) = faults.faults
+    assert (f.target, f.type, f.start, f.end, f.source) == ("fin.rudder", "stuck", 3, None,
+                                                            "mavlink")
+    rig.step(2)
+    assert _inject(rig, mav.FAILURE_UNIT_SYSTEM_SERVO, mav.FAILURE_TYPE_OK, 3) == (
+        mav.MAV_RESULT_ACCEPTED)
+    assert faults.faults[0].end == 5
+    texts = [m.text for m in by_type(rig.inbox, "STATUSTEXT")]
+    assert any("failure injected: fin.rudder stuck" in t for t in texts)
+
+
+@pytest.mark.parametrize("unit,ftype,instance,p4,want", [
+    (mav.FAILURE_UNIT_SYSTEM_SERVO, mav.FAILURE_TYPE_OFF, 0,
+     0.0, [("fin.stern", "off"), ("fin.sail", "off"), ("fin.rudder", "off")]),
+    (mav.FAILURE_UNIT_SYSTEM_SERVO, mav.FAILURE_TYPE_SLOW, 1, 0.5, [("fin.stern", "slow")]),
+    (mav.FAILURE_UNIT_SYSTEM_SERVO, mav.FAILURE_TYPE_WRONG, 1, -7.0, [("fin.stern", "jammed")]),
+    (mav.FAILURE_UNIT_SENSOR_BARO, mav.FAILURE_TYPE_GARBAGE, 2, 0.0,
+     [("sensor.depth_rate", "garbage")]),
+    (mav.FAILURE_UNIT_SENSOR_BARO, mav.FAILURE_TYPE_OFF, 0, 0.0,
+     [("sensor.depth", "off"), ("sensor.depth_rate", "off")]),
+    (mav.FAILURE_UNIT_SENSOR_GYRO, mav.FAILURE_TYPE_WRONG, 4, 0.3, [("sensor.psidot", "bias")]),
+    (mav.FAILURE_UNIT_SENSOR_GYRO, mav.FAILURE_TYPE_DELAYED, 4, 2.0,
+     [("frame.SENS_DEPTH", "delay")]),
+])
+def test_failure_units_and_types_map_onto_the_benchs_faults(live, unit, ftype, instance, p4,
+                                                            want) -> None:
+    rig, faults = live
+    rig.link.failure_injection = True
+    assert _inject(rig, unit, ftype, instance, p4) == mav.MAV_RESULT_ACCEPTED
+    assert [(f.target, f.type) for f in faults.faults] == want
+    if ftype == mav.FAILURE_TYPE_WRONG and unit == mav.FAILURE_UNIT_SYSTEM_SERVO:
+        assert faults.faults[0].value == pytest.approx(math.radians(p4))
+
+
+@pytest.mark.parametrize("unit,ftype,instance,p4", [
+    (mav.FAILURE_UNIT_SENSOR_GPS, mav.FAILURE_TYPE_OFF, 0, 0.0),  # no GPS under water
+    (mav.FAILURE_UNIT_SYSTEM_SERVO, mav.FAILURE_TYPE_GARBAGE, 1, 0.0),  # no such fin fault
+    (mav.FAILURE_UNIT_SYSTEM_SERVO, mav.FAILURE_TYPE_OFF, 9, 0.0),  # no ninth fin
+    (mav.FAILURE_UNIT_SYSTEM_SERVO, mav.FAILURE_TYPE_WRONG, 1, 500.0),  # beyond any jam
+    (mav.FAILURE_UNIT_SYSTEM_SERVO, mav.FAILURE_TYPE_OFF, 1.5, 0.0),  # not a whole instance
+    (mav.FAILURE_UNIT_SENSOR_BARO, mav.FAILURE_TYPE_WRONG, 1, math.nan),
+])
+def test_a_failure_that_does_not_apply_is_denied_counted_and_changes_nothing(
+        live, unit, ftype, instance, p4) -> None:
+    rig, faults = live
+    rig.link.failure_injection = True
+    assert _inject(rig, unit, ftype, instance, p4) == mav.MAV_RESULT_DENIED
+    assert rig.count("inject_invalid") == 1 and faults.faults == []
+
+
+def test_reboot_is_a_firmware_reset_on_purpose(live) -> None:
+    rig, faults = live
+    rig.link.failure_injection = True
+    rig.step(4)
+    assert _inject(rig, 1, 0, 0, cmd=mav.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN) == (
+        mav.MAV_RESULT_ACCEPTED)
+    (f,) = faults.faults
+    assert (f.target, f.type, f.start) == ("firmware", "reset", 5)
+
+
+def test_without_the_plant_in_reach_injection_is_unsupported(rig: Rig) -> None:
+    """The firmware as its own process: its link cannot reach the plant's faults."""
+    rig.link.failure_injection = True
+    assert _inject(rig, mav.FAILURE_UNIT_SYSTEM_SERVO, mav.FAILURE_TYPE_OFF, 1) == (
+        mav.MAV_RESULT_UNSUPPORTED)
+    assert rig.count("inject_unsupported") == 1
