@@ -45,7 +45,7 @@ def open_bus(spec: str = DEFAULT_SPEC, **kwargs) -> can.BusABC:
         kwargs.setdefault("receive_own_messages", False)
     try:
         return can.Bus(interface=interface, channel=channel, **kwargs)
-    except (can.CanError, OSError, ImportError, ValueError) as exc:
+    except Exception as exc:  # a backend may raise anything for a missing driver or device
         hint = ""
         if interface == "socketcan":
             hint = (" (is the interface up? `finhil vcan up` creates vcan0 where the kernel "

@@ -173,9 +173,16 @@ def check_endpoint(endpoint: str, *, signed: bool, insecure: bool = False) -> No
     """Refuse (LinkSecurityError) a UDP or TCP endpoint beyond loopback unless the link signs
     or `insecure` says so explicitly; a serial port passes (it reaches no network)."""
     kind, _, rest = endpoint.partition(":")
-    if kind not in ("udp", "udpin", "udpout", "udpbcast", "tcp", "tcpin") or not rest:
-        return
-    host = rest.rpartition(":")[0] or rest
+    if kind not in ("udp", "udpin", "udpout", "udpbcast", "tcp", "tcpin"):
+        if endpoint.startswith(("/", "COM")) and ":" not in endpoint.split(",")[0][4:]:
+            return  # a serial port (a path, or COMn on Windows), with an optional ,baud
+        raise LinkSecurityError(f"{endpoint}: not a MAVLink endpoint (udpin:HOST:PORT, "
+                                "udpout:HOST:PORT, tcp:HOST:PORT, tcpin:HOST:PORT or a serial "
+                                "port such as /dev/ttyACM0,115200)")
+    host, _, port = rest.rpartition(":")
+    if not host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise LinkSecurityError(f"{endpoint}: the endpoint needs HOST:PORT with a port "
+                                "1…65535")
     if (kind == "udpbcast" or not _loopback(host)) and not (signed or insecure):
         raise LinkSecurityError(
             f"{endpoint}: a MAVLink endpoint beyond loopback needs a signing key "

@@ -132,6 +132,9 @@ def load(name_or_path: str | None = None) -> Vehicle:
         raise VehicleError(f"{path}: not UTF-8 text ({exc})") from None
     except tomllib.TOMLDecodeError as exc:
         raise VehicleError(f"{path}: not valid TOML: {exc}") from None
+    except ValueError as exc:  # an integer longer than Python converts (4300 digits)
+        raise VehicleError(f"{path}: a number too long to read ({str(exc).split(':')[0]})"
+                           ) from None
     return from_dict(data, path=str(path), sha256=hashlib.sha256(raw).hexdigest())
 
 
@@ -187,9 +190,15 @@ class _Reader:
         value = self.sub(data, key, name)
         if isinstance(value, bool) or not isinstance(value, int | float):
             raise self.fail(f"{key}.{name}", f"must be a number, got {type(value).__name__}")
-        value = float(value)
+        try:
+            value = float(value)
+        except OverflowError:
+            raise self.fail(f"{key}.{name}", "is too large for a float") from None
         if not math.isfinite(value):
             raise self.fail(f"{key}.{name}", f"must be finite, got {value}")
+        if abs(value) > MAX_MAGNITUDE:
+            raise self.fail(f"{key}.{name}", f"must be within ±{MAX_MAGNITUDE:g}, got {value:g}"
+                            " (no boat's fact is that large)")
         if positive and value <= 0:
             raise self.fail(f"{key}.{name}", f"must be positive, got {value}")
         if nonneg and value < 0:
@@ -209,11 +218,16 @@ class _Reader:
             raise self.fail(f"{key}.{name}", f"must be a list{size}, got {value!r}")
         out = []
         for i, v in enumerate(value):
-            if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
-                raise self.fail(f"{key}.{name}[{i}]", f"must be a finite number, got {v!r}")
+            if isinstance(v, bool) or not isinstance(v, int | float) or not (
+                    abs(v) <= MAX_MAGNITUDE):
+                raise self.fail(f"{key}.{name}[{i}]", "must be a finite number within "
+                                f"±{MAX_MAGNITUDE:g}, got {str(v)[:40]}")
             out.append(float(v))
         return tuple(out)
 
+
+MAX_MAGNITUDE = 1e12  # beyond any boat's mass (kg), weight (N) or inertia (kg m^2)
+MAX_LENGTH_M = 1000.0
 
 _TOP = {"vehicle", "environment", "body", "coefficients", "propulsion", "crossflow", "fins",
         "sensors", "design_point", "notes"}
@@ -310,7 +324,7 @@ def from_dict(data: dict, path: str = "<dict>", sha256: str = "") -> Vehicle:
         sha256=sha256,
         rho=r.number(env, "environment", "water_density_kg_m3", positive=True),
         g=r.number(env, "environment", "gravity_m_s2", positive=True),
-        length=r.number(body, "body", "length_m", positive=True),
+        length=_length(r.number(body, "body", "length_m", positive=True), r),
         mass=r.number(body, "body", "mass_kg", positive=True),
         weight=r.number(body, "body", "weight_n", positive=True),
         buoyancy=r.number(body, "body", "buoyancy_n", positive=True),
@@ -385,3 +399,10 @@ def _check_physics(v: Vehicle, r: _Reader) -> None:
     for name, fin in v.fins.items():
         if fin.max_deflection_rad >= math.pi / 2:
             raise r.fail(f"fins.{name}.max_deflection_deg", "must be below 90 degrees")
+
+
+def _length(value: float, r) -> float:
+    """The hull length, within what a submersible can be."""
+    if value > MAX_LENGTH_M:
+        raise r.fail("body.length_m", f"must be at most {MAX_LENGTH_M:g} m, got {value:g}")
+    return value

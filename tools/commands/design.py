@@ -7,6 +7,7 @@ import math
 import sys
 from pathlib import Path
 
+from finhil.tools.commands._args import bounded
 from finhil.tools.design.lqg_ltr import CONTROLLERS
 from finhil.tools.design.point import THESIS_Q, DesignRequest
 from finhil.tools.design.report import write_design
@@ -65,12 +66,14 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="straight-ahead speed (default: the vehicle's design point)")
     p.add_argument("--rudder-deg", type=float, default=None,
                    help="rudder of the design turn (default: the vehicle's design point)")
-    p.add_argument("--crossover", type=_positive, default=0.09, metavar="RAD_S",
+    p.add_argument("--crossover", type=bounded(0.0, 10.0, "rad/s"), default=0.09,
+                   metavar="RAD_S",
                    help="desired crossover ω0 of the Kalman filter loop, sets μ (default 0.09)")
     p.add_argument("--q", type=_q, default=THESIS_Q, metavar="Q|auto",
                    help=f"CARE weight q (default {THESIS_Q:g}, the thesis's); 'auto' chooses q "
                         "for --t-crossover")
-    p.add_argument("--t-crossover", type=_positive, default=0.075, metavar="RAD_S",
+    p.add_argument("--t-crossover", type=bounded(0.0, 10.0, "rad/s"), default=0.075,
+                   metavar="RAD_S",
                    help="target crossover of T(s) with --q auto (default 0.075)")
     p.add_argument("--scaling", default="auto", metavar="auto|auto-pow10|S1,S2",
                    help="output scaling: automatic, automatic rounded to powers of ten, or the "

@@ -94,12 +94,25 @@ def options(args: argparse.Namespace) -> Options:
                    operator=args.operator, failure_injection=args.failure_injection)
 
 
+def check_bus(spec: str) -> None:
+    """Open and close the bus once: a spec, driver or device that cannot be had is a one-line
+    refusal before anything is written."""
+    from finhil.bus.transport import BusError, open_bus
+
+    try:
+        open_bus(spec).shutdown()
+    except BusError as exc:
+        raise UsageError(str(exc)) from None
+
+
 def cmd_run(args: argparse.Namespace) -> int:
     scen = _scenario(args)
     opts = options(args)
     opts.check()
     if args.vehicle is not None:
         load_vehicle(args.vehicle)  # a bad vehicle file is refused before anything is made
+    if opts.bus is not None:
+        check_bus(opts.bus)  # a bus that cannot be opened, too
     with output_folder(args.out) as out:
         if args.rerun.mode != "off":
             check_recording(out / DEFAULT_FILE)  # before the design: fail before the work

@@ -28,6 +28,7 @@ UNITS = {"psidot_deg_s": ("psidot", math.pi / 180), "zdot_m_s": ("zdot", 1.0),
          "r_deg_s": ("r", math.pi / 180), "theta_deg": ("theta", math.pi / 180)}
 DEFAULT_SCENARIO = {"psi-zdot": "appendix-c", "r-theta": "table-5-1"}
 MAX_DURATION_S = 86_400.0  # one simulated day: the longest scenario a run takes
+MIN_DURATION_S = 1.0  # a period at the slowest control rate (1 Hz)
 MAX_POINTS = 100_000
 _CHECK_PERIOD_S = 0.1  # faults are checked at load on the default period, placed on the image's
 
@@ -150,6 +151,9 @@ def load(name_or_path: str) -> Scenario:
         raise ScenarioError(f"{path}: every point must be three finite numbers")
     if arr[0, 0] != 0 or np.any(np.diff(arr[:, 0]) <= 0):
         raise ScenarioError(f"{path}: times must start at 0 and increase")
+    if arr[-1, 0] < MIN_DURATION_S:
+        raise ScenarioError(f"{path}: lasts {arr[-1, 0]:g} s, at least {MIN_DURATION_S:g} s "
+                            "(a control period at the slowest rate)")
     if arr[-1, 0] > MAX_DURATION_S:
         raise ScenarioError(f"{path}: lasts {arr[-1, 0]:g} s, at most {MAX_DURATION_S:g} s "
                             "(one simulated day) in one run")

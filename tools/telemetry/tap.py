@@ -216,12 +216,12 @@ class TelemetryTap(can.Listener):
                     return
                 self._buf += pack(msg, time.time())
                 if msg.arbitration_id == self._sync_id:
-                    self._syncs += 1
-                    if self._syncs >= 64 or len(self._buf) > 65536:
-                        now = time.monotonic()
-                        if len(self._buf) > 65536 or now - self._last_ship >= (
-                                self.cfg.flush_interval_s / 2):
-                            self._ship(now)
+                    # to the worker every half flush interval of wall time (a lockstep run's
+                    # thousand periods a second or a real-time run's ten alike), or 64 KiB
+                    now = time.monotonic()
+                    if len(self._buf) > 65536 or now - self._last_ship >= (
+                            self.cfg.flush_interval_s / 2):
+                        self._ship(now)
         except Exception as exc:  # never into the bus loop
             self._warn(f"telemetry dropped a frame ({type(exc).__name__}: {exc})")
 

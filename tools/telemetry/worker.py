@@ -131,6 +131,9 @@ class Backend:
         if n and (n >= self.cfg.chunk_steps
                   or time.monotonic() - self._last_write >= self.cfg.flush_interval_s):
             self.writer.write(*self.model.drain(), self.model.drain_link())
+            # on disk, not in rerun's buffers: a run killed with -9 loses at most the last
+            # flush interval (0.5 s) of rows
+            self.writer.flush()
             self._last_write = time.monotonic()
 
     def close(self) -> dict:

@@ -223,3 +223,59 @@ def test_sigterm_closes_the_run_like_ctrl_c(image: Path, tmp_path: Path) -> None
     rows = len(rec["/heading/psidot_deg_s#Scalars:scalars"]["values"])
     assert syncs - 1 <= rows <= syncs
     assert not (out / "summary.json").exists()  # no claim about a run that did not finish
+
+
+def test_kill_9_loses_at_most_the_last_second_of_the_recording(image: Path,
+                                                               tmp_path: Path) -> None:
+    """kill -9 of the whole run (the command and its telemetry worker) at a random point: the
+    recording verifies with rerun's own reader, every per-period entity has the same rows, and
+    the last period it holds was seen less than a second of wall time before the kill (the
+    worker writes and flushes every 0.5 s)."""
+    import os
+    import random
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from recording_support import read_recording
+
+    out = tmp_path / "killed"
+    proc = subprocess.Popen([sys.executable, "-m", "finhil.tools.cli", "run", "--image",
+                             str(image), "--scenario", "appendix-c", "--out", str(out)],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                            start_new_session=True)
+    rrd = out / "telemetry.rrd"
+    try:
+        end = time.monotonic() + 120
+        while time.monotonic() < end and proc.poll() is None and not (
+                rrd.exists() and rrd.stat().st_size > 200_000):
+            time.sleep(0.02)
+        assert proc.poll() is None, "the run ended before it could be killed"
+        time.sleep(random.Random().uniform(0.0, 1.5))  # a random point of the run
+        killed_at = time.time()
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait(30)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    rec = read_recording(rrd)  # raises on a file rerun cannot read
+    rows = {k: len(v["values"]) for k, v in rec.items()
+            if k.startswith(("/heading/", "/depth/"))}
+    assert rows and len(set(rows.values())) == 1, rows
+    assert next(iter(rows.values())) > 100
+
+    import rerun as rr
+
+    walls = []
+    for ch in rr.chunk.RrdReader(rrd).stream():
+        if not ch.is_static and "wall_time" in ch.to_record_batch().schema.names:
+            walls += ch.to_record_batch().column("wall_time").cast("int64").to_pylist()
+    assert walls
+    assert killed_at - max(walls) / 1e9 < 1.0
+    # rerun's own check (a killed writer cannot have written the footer a close writes)
+    rerun = Path(sys.executable).with_name("rerun")
+    check = subprocess.run([str(rerun), "rrd", "verify", "--check-footers", "false", str(rrd)],
+                           capture_output=True, text=True, timeout=120)
+    assert check.returncode == 0, check.stderr
