@@ -90,6 +90,8 @@ def options(args: argparse.Namespace) -> Options:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
+    if args.campaign is not None or args.case is not None:
+        return _campaign_case(args)
     scen = _scenario(args)
     opts = options(args)
     opts.check()
@@ -107,6 +109,25 @@ def cmd_run(args: argparse.Namespace) -> int:
                        keep_serving=args.rerun.mode == "serve" and sys.stdin.isatty())
         res = run_scenario(cfg, scen, out, opts, telemetry=tap)
         return _finish(args, cfg, scen, opts, res, tap, out)
+
+
+def _campaign_case(args: argparse.Namespace) -> int:
+    """`--campaign DIR --case N`: that case again, exactly (its image, sampled plant, session
+    options), into a run folder with the usual files; its metrics in summary.json."""
+    if args.campaign is None or args.case is None:
+        raise UsageError("--campaign DIR and --case N go together")
+    from finhil.tools.campaign.rerun import case_summary, setup_case
+
+    s = setup_case(args.campaign, args.case)
+    with output_folder(args.out) as out:
+        if args.rerun.mode != "off":
+            check_recording(out / DEFAULT_FILE)
+        tap = open_tap(args.rerun, out, scenario=s.scenario, period_s=s.config.period_s,
+                       length_m=s.config.vehicle.length,
+                       keep_serving=args.rerun.mode == "serve" and sys.stdin.isatty())
+        res = run_scenario(s.config, s.scenario, out, s.options, telemetry=tap)
+        res.summary["campaign_case"] = case_summary(args.campaign, s, res.summary)
+        return _finish(args, s.config, s.scenario, s.options, res, tap, out)
 
 
 def _finish(args: argparse.Namespace, cfg, scen, opts: Options, res, tap, out: Path) -> int:
@@ -170,6 +191,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="also run the float64 compensator and compare")
     p.add_argument("--design", metavar="design.json", default=None)
     p.add_argument("--image", metavar="fw-image.json", default=None)
+    p.add_argument("--campaign", metavar="DIR", default=None,
+                   help="rerun a case of the campaign in DIR exactly (with --case)")
+    p.add_argument("--case", type=int, metavar="N", default=None,
+                   help="the case of --campaign to rerun")
     p.add_argument("--out", required=True, metavar="DIR")
     p.add_argument("--json", action="store_true")
     add_rerun_argument(p)

@@ -38,6 +38,10 @@ class RunConfig:
     vehicle: Vehicle
     vehicle_checked: bool = True
     start_depth_m: float = START_DEPTH_M
+    # a campaign case's start (tools.campaign): the speed it is trimmed at (None: the image's)
+    # and offsets (state name → SI) added to that trim
+    start_speed_mps: float | None = None
+    start_offsets: tuple[tuple[str, float], ...] = ()
 
     @property
     def period_s(self) -> float:
@@ -61,11 +65,15 @@ class RunConfig:
         return max(1, round(duration_s / self.period_s))
 
     def start_trim(self) -> trim_mod.Trim:
-        """The design point's trim (the image's speed and rudder), at the starting depth."""
+        """The design point's trim (the image's speed, or `start_speed_mps`, and its rudder),
+        at the starting depth, plus `start_offsets`."""
         dp = self.image.design_point
-        t = trim_mod.at(Plant(self.vehicle), dp.speed_mps, dp.trim_fins_rad["rudder"])
+        speed = dp.speed_mps if self.start_speed_mps is None else self.start_speed_mps
+        t = trim_mod.at(Plant(self.vehicle), speed, dp.trim_fins_rad["rudder"])
         state = t.state.copy()
         state[STATE_INDEX["z"]] = self.start_depth_m
+        for name, offset in self.start_offsets:
+            state[STATE_INDEX[name]] += offset
         return dataclasses.replace(t, state=state)
 
 

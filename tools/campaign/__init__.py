@@ -1,0 +1,1 @@
+"""Campaigns: Monte Carlo robustness over many HIL runs on Dask, reproducible case by case."""

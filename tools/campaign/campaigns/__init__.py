@@ -1,0 +1,1 @@
+"""The shipped campaign files (data), found by name: `finhil campaign coefficient-tolerance`."""

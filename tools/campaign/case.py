@@ -1,0 +1,116 @@
+"""One campaign case: a pure function of (campaign, case index) → one row of the results table.
+
+A case runs the arm's nominal image against its own sampled plant in one lockstep session with
+the firmware inline and the scenario handed to the firmware directly (deterministic, no sockets),
+on a bus channel of its own, its CAN log in a temporary folder of its own. `setup` is shared with
+`finhil run --campaign DIR --case N`, which reruns the case into a run folder.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tempfile
+import time
+import uuid
+from dataclasses import dataclass
+from pathlib import Path
+
+from finhil.plant.trim import TrimError
+from finhil.tools.campaign import criteria as crit
+from finhil.tools.campaign.perturb import perturbed
+from finhil.tools.campaign.sampling import sample
+from finhil.tools.campaign.spec import Arm, CampaignSpec
+from finhil.tools.session.config import RunConfig, load_config
+from finhil.tools.session.run import run_scenario
+from finhil.tools.session.scenario import Scenario
+from finhil.tools.session.scenario import load as load_scenario
+from finhil.tools.session.session import Options
+
+IMAGES = "images"  # DIR/images/<arm>/fw-image.json: the nominal image of each arm
+
+
+def arm_folder(arm: Arm) -> str:
+    """The folder name of an arm's image under DIR/images."""
+    return arm.name.replace("/", "--")
+
+
+def image_path(spec: CampaignSpec, arm: Arm, campaign_dir: Path) -> Path:
+    """The image an arm runs: the one it names, else its nominal build in the campaign folder."""
+    if arm.image is not None:
+        return Path(arm.image)
+    return Path(campaign_dir) / IMAGES / arm_folder(arm) / "fw-image.json"
+
+
+@dataclass(frozen=True)
+class Setup:
+    """Everything one case runs with."""
+
+    index: int
+    arm: Arm
+    sample: int
+    seed: int
+    params: dict[str, float]
+    config: RunConfig
+    scenario: Scenario
+    options: Options
+
+
+def setup(spec: CampaignSpec, index: int, campaign_dir: Path) -> Setup:
+    """Case `index`'s run configuration (the nominal image, the sampled plant), scenario and
+    session options."""
+    arm, k = spec.case(index)
+    seed, params, sensor_seed = sample(spec, k)
+    base = load_config(image_path(spec, arm, campaign_dir), controller=arm.controller)
+    plant = perturbed(base.vehicle, spec, params)
+    cfg = dataclasses.replace(base, vehicle=plant.vehicle, start_speed_mps=plant.speed_mps,
+                              start_offsets=tuple(sorted(plant.offsets.items())))
+    scen = load_scenario(arm.scenario).for_controller(cfg.controller)
+    # its own bus channel: cases in one worker process (threads) never share frames
+    bus = f"virtual:finhil-campaign-case-{index}-{uuid.uuid4().hex[:12]}"
+    opts = Options(bus=bus, operator="direct", firmware="inline", sensors=plant.sensors,
+                   seed=sensor_seed)
+    return Setup(index, arm, k, seed, params, cfg, scen, opts)
+
+
+def row(s: Setup, summary: dict | None, error: str = "", wall_s: float = 0.0) -> dict:
+    """The table row of a case: identity, parameters, metrics, criteria, verdict, times."""
+    if summary is None:
+        m = {k: math.nan for k in _metric_names(s)}
+        m["diverged"] = 1.0
+    else:
+        m = crit.metrics(summary)
+    return {"case": s.index, "arm": s.arm.name, "controller": s.config.controller,
+            "scenario": s.scenario.name, "sample": s.sample, "seed": s.seed, **s.params, **m,
+            "error": error, "wall_s": wall_s,
+            "run_wall_s": summary["wall_s"] if summary is not None else math.nan}
+
+
+def _metric_names(s: Setup) -> list[str]:
+    names = ["settling_time_s", "depth_excursion_m", "rate_limited_s", "position_limited_s",
+             "firmware_saturation", "failsafe_events"]
+    for o in s.scenario.outputs:
+        names += [f"settling_time_s.{o}", f"steady_error.{o}", f"integral_error.{o}"]
+    for f in crit.FINS_JUDGED:
+        names += [f"max_fin_rate_deg_s.{f}", f"max_fin_deg.{f}"]
+    return names
+
+
+def judged(spec: CampaignSpec, r: dict) -> dict:
+    """A row with its criteria (`ok.<name>`), `verdict` (pass/fail) and `failed` added."""
+    ok = crit.judge(r, spec.arm(r["arm"]).criteria)
+    bad = crit.failed(ok)
+    return {**r, **ok, "verdict": "fail" if bad else "pass", "failed": ",".join(bad)}
+
+
+def run_case(spec: CampaignSpec, index: int, campaign_dir: str | Path) -> dict:
+    """Run case `index` and return its judged row (a plant that leaves the model's envelope or
+    has no trim is a diverged case, not an error of the campaign)."""
+    t0 = time.perf_counter()
+    s = setup(spec, index, Path(campaign_dir))
+    with tempfile.TemporaryDirectory(prefix=f"finhil-case-{index}-") as tmp:
+        try:
+            summary, error = run_scenario(s.config, s.scenario, Path(tmp), s.options).summary, ""
+        except (FloatingPointError, TrimError) as exc:
+            summary, error = None, f"{type(exc).__name__}: {exc}"
+    return judged(spec, row(s, summary, error, time.perf_counter() - t0))

@@ -1,0 +1,226 @@
+"""The campaign driver: the campaign folder, the nominal images, the cases on Dask, resume.
+
+DIR holds `campaign.toml` (the campaign file as given), `campaign.json` (its hash and the number
+of plant samples in force), `images/<arm>/` (each arm's nominal design and image, built once and
+reused on resume), `cases/` (one file per finished case), `results.parquet` and the report.
+
+The cases go to a Dask cluster: by default a local one of `workers` processes (one thread each:
+a case is CPU-bound Python) bound to 127.0.0.1, dashboard included; or an existing cluster at
+`scheduler` (its workers need finhil installed and this folder at the same path). Each finished
+case is kept at once, so an interrupted campaign resumes where it stopped and recomputes nothing
+that was finished.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import json
+import logging
+import os
+import shutil
+import time
+import tomllib
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+from finhil.tools.campaign import table
+from finhil.tools.campaign.case import IMAGES, arm_folder, image_path, run_case
+from finhil.tools.campaign.spec import CampaignError, CampaignSpec, from_dict
+from finhil.tools.output import write_atomic
+
+SPEC_COPY = "campaign.toml"
+STATE = "campaign.json"
+
+
+@dataclass
+class Outcome:
+    """What a campaign call did: cases in the campaign, already kept, computed now; the rows."""
+
+    total: int
+    kept_before: int
+    computed: int
+    rows: list[dict]
+    wall_s: float
+    dashboard: str | None = None
+
+
+def recorded_spec(out: Path) -> CampaignSpec:
+    """The campaign a folder holds: its exact copy of the campaign file (paths in it resolved
+    against the original's folder, as when it ran) with the number of samples in force."""
+    out = Path(out)
+    state_path = out / STATE
+    if not state_path.is_file():
+        raise CampaignError(f"{out} holds no campaign ({STATE} is missing)")
+    try:
+        state = json.loads(state_path.read_text())
+        raw = (out / SPEC_COPY).read_bytes()
+        cases = int(state["cases"])
+        source = str(state["source"])
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise CampaignError(f"{state_path}: unreadable campaign state ({exc})") from None
+    sha = hashlib.sha256(raw).hexdigest()
+    if sha != state.get("sha256"):
+        raise CampaignError(f"{out / SPEC_COPY}: changed since the campaign ran (sha256 "
+                            f"{sha[:12]}…, recorded {str(state.get('sha256'))[:12]}…)")
+    try:
+        data = tomllib.loads(raw.decode("utf-8"))
+    except (UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
+        raise CampaignError(f"{out / SPEC_COPY}: not valid TOML: {exc}") from None
+    return from_dict(data, source, sha).with_cases(cases)
+
+
+def prepare_folder(spec: CampaignSpec, out: Path, resume: bool) -> CampaignSpec:
+    """Make or check DIR: a new campaign in an empty folder, or the same campaign to resume.
+    Returns the spec to run (the recorded one on resume, with the count asked for)."""
+    out = Path(out)
+    state_path = out / STATE
+    if state_path.is_file():
+        if not resume:
+            raise CampaignError(f"{out} holds a campaign already: add --resume to continue it, "
+                                "or choose another --out")
+        old = json.loads(state_path.read_text())
+        if old.get("sha256") != spec.sha256:
+            raise CampaignError(f"{out} holds another campaign ({old.get('source')}, sha256 "
+                                f"{str(old.get('sha256'))[:12]}…), not {spec.path}")
+    elif resume and any(out.iterdir()):
+        raise CampaignError(f"{out} holds no campaign to resume ({STATE} is missing)")
+    spec_bytes = Path(spec.path).read_bytes()
+    if not (out / SPEC_COPY).is_file():
+        (out / SPEC_COPY).write_bytes(spec_bytes)
+    write_atomic(state_path, json.dumps({"source": spec.path, "sha256": spec.sha256,
+                                         "name": spec.name, "seed": spec.seed,
+                                         "cases": spec.cases,
+                                         "total_cases": spec.total_cases}, indent=1) + "\n")
+    return spec
+
+
+def build_images(spec: CampaignSpec, out: Path, say: Callable[[str], None]) -> None:
+    """Design and build the nominal image of every arm that names a controller, once: an image
+    already in DIR (a resumed campaign) is reused."""
+    from finhil.firmware_sim.image import ImageError
+    from finhil.firmware_sim.image import load as load_image
+    from finhil.tools.session.run import prepare
+
+    for arm in spec.arms:
+        if arm.image is not None:
+            continue
+        path = image_path(spec, arm, out)
+        if path.is_file():
+            try:
+                load_image(path)
+                continue
+            except (ImageError, ValueError, OSError):
+                pass
+        folder = Path(out) / IMAGES / arm_folder(arm)
+        if folder.exists():
+            shutil.rmtree(folder)
+        folder.mkdir(parents=True)
+        say(f"designing and building the nominal {arm.controller} image at {spec.rate_hz} Hz "
+            f"into {folder}")
+        prepare(folder, arm.controller, None, None, None, spec.rate_hz)
+
+
+@contextlib.contextmanager
+def client_for(workers: int | None, scheduler: str | None) -> Iterator[object]:
+    """A Dask client: on the cluster at `scheduler`, or on a new local cluster of `workers`
+    single-threaded processes (default: this machine's cores) on 127.0.0.1."""
+    from distributed import Client, LocalCluster
+
+    if scheduler is not None:
+        try:
+            client = Client(scheduler, timeout="20s")
+        except (OSError, TimeoutError) as exc:
+            raise CampaignError(f"cannot reach the Dask scheduler at {scheduler}: {exc}") from None
+        with client:
+            yield client
+        return
+    n = workers or os.cpu_count() or 1
+    if n < 1:
+        raise CampaignError(f"--workers must be at least 1, got {n}")
+    with LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
+                      dashboard_address="127.0.0.1:0", silence_logs=logging.ERROR,
+                      memory_limit=0) as cluster, Client(cluster) as client:
+        yield client
+
+
+def dashboard_of(client) -> str | None:
+    """The cluster's dashboard address, when it has one."""
+    try:
+        return client.dashboard_link
+    except (AttributeError, KeyError):
+        return None
+
+
+class _Progress:
+    """Cases done, the pass rate so far and the time left (tqdm on a terminal; silent else)."""
+
+    def __init__(self, total: int, initial: int, rows: list[dict], enabled: bool) -> None:
+        self.passed = sum(r["verdict"] == "pass" for r in rows)
+        self.done = len(rows)
+        self.bar = None
+        if enabled:
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=total, initial=initial, unit="case", dynamic_ncols=True)
+            self._postfix()
+
+    def _postfix(self) -> None:
+        if self.bar is not None and self.done:
+            self.bar.set_postfix_str(f"pass {100 * self.passed / self.done:.1f} %")
+
+    def add(self, row: dict) -> None:
+        self.done += 1
+        self.passed += row["verdict"] == "pass"
+        if self.bar is not None:
+            self.bar.update(1)
+            self._postfix()
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+
+
+def run_cases(spec: CampaignSpec, out: Path, *, workers: int | None = None,
+              scheduler: str | None = None, progress: bool = False,
+              order: Sequence[int] | None = None, on_row: Callable[[dict], None] | None = None,
+              say: Callable[[str], None] = lambda s: None) -> Outcome:
+    """Run every case of the campaign not yet kept in `out` on Dask and keep each as it
+    finishes. `order`: the order cases are submitted in (default: by index). `on_row` sees each
+    finished row after it is kept."""
+    from distributed import as_completed
+
+    out = Path(out)
+    t0 = time.perf_counter()
+    total = spec.total_cases
+    done = table.finished(out, total)
+    pending = [i for i in (order if order is not None else range(total)) if i not in done]
+    kept = table.read_rows(out, total)
+    bar = _Progress(total, len(done), kept, progress)
+    computed = 0
+    link = None
+    try:
+        if pending:
+            with client_for(workers, scheduler) as client:
+                link = dashboard_of(client)
+                if link:
+                    say(f"dask dashboard: {link}")
+                futures = [client.submit(run_case, spec, i, str(out), pure=False,
+                                         key=f"finhil-case-{spec.sha256[:12]}-{i}")
+                           for i in pending]
+                try:
+                    for fut in as_completed(futures):
+                        row = fut.result()
+                        table.save_case(out, row)
+                        computed += 1
+                        bar.add(row)
+                        if on_row is not None:
+                            on_row(row)
+                finally:
+                    for f in futures:
+                        f.cancel()
+    finally:
+        bar.close()
+    rows = table.read_rows(out, total)
+    return Outcome(total, len(done), computed, rows, time.perf_counter() - t0, link)

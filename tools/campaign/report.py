@@ -1,0 +1,254 @@
+"""The campaign report (DIR/report.md, DIR/report.json, plots in DIR/plots/): per arm the pass
+rate with its Wilson 95 % interval, the failures by criterion, the metrics' distributions, the
+worst cases (with the command that reruns each) and the parameters that drive the failures
+(Spearman rank correlation of each sampled parameter with failing and with the severity)."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from finhil.tools.campaign.criteria import CRITERIA, OUTPUT_OF
+from finhil.tools.campaign.spec import CampaignSpec
+from finhil.tools.output import json_safe, write_atomic
+
+Z95 = 1.959963984540054  # the normal quantile of a two-sided 95 % interval
+WORST = 10
+PLOTTED = ("settling_time_s", "depth_excursion_m", "steady_error.psidot", "steady_error.zdot",
+           "steady_error.r", "steady_error.theta", "max_fin_rate_deg_s.stern",
+           "max_fin_rate_deg_s.rudder")
+_PREFIXES = ("group.", "coef.", "init.", "sensor.", "servo.")
+
+
+def wilson(passed: int, n: int, z: float = Z95) -> tuple[float, float]:
+    """The Wilson score interval of a binomial proportion (exact at 0 and n, unlike the normal
+    approximation)."""
+    if n == 0:
+        return (0.0, 1.0)
+    p = passed / n
+    d = 1 + z * z / n
+    centre = (p + z * z / (2 * n)) / d
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / d
+    return (max(0.0, centre - half), min(1.0, centre + half))
+
+
+def parameter_names(spec: CampaignSpec) -> list[str]:
+    """The sampled parameters, in the spec's order."""
+    return list(spec.parameters)
+
+
+def severity(row: dict, spec: CampaignSpec) -> float:
+    """How far a case is from passing: the largest metric/limit ratio over the criteria (a
+    zero limit: 1 + the value when it is above zero); above 1 fails; a diverged case is inf."""
+    if row.get("diverged"):
+        return math.inf
+    worst = 0.0
+    for name, lim in spec.arm(row["arm"]).criteria.limits_si.items():
+        key = f"steady_error.{OUTPUT_OF[name]}" if name in OUTPUT_OF else name
+        v = row.get(key)
+        if v is None or (isinstance(v, float) and math.isnan(v)):
+            continue
+        worst = max(worst, v / lim if lim > 0 else (1.0 + v if v > 0 else 0.0))
+    return worst
+
+
+def spearman(x: np.ndarray, y: np.ndarray) -> tuple[float, float]:
+    """Spearman's rank correlation and its p-value (NaN when either side is constant)."""
+    from scipy.stats import spearmanr
+
+    ok = np.isfinite(x) & ~np.isnan(y)
+    if ok.sum() < 3 or np.ptp(x[ok]) == 0 or np.ptp(np.where(np.isinf(y[ok]), 1e300,
+                                                             y[ok])) == 0:
+        return (math.nan, math.nan)
+    res = spearmanr(x[ok], y[ok])
+    return (float(res.statistic), float(res.pvalue))
+
+
+def analyse(spec: CampaignSpec, rows: list[dict]) -> dict:
+    """Every figure of the report, per arm."""
+    params = parameter_names(spec)
+    out: dict = {"campaign": spec.name, "seed": spec.seed, "cases_per_arm": spec.cases,
+                 "arms": {}}
+    for arm in spec.arms:
+        rs = [r for r in rows if r["arm"] == arm.name]
+        n = len(rs)
+        passed = sum(r["verdict"] == "pass" for r in rs)
+        lo, hi = wilson(passed, n)
+        sev = np.array([severity(r, spec) for r in rs])
+        fail = np.array([r["verdict"] != "pass" for r in rs], dtype=float)
+        sens = []
+        for p in params:
+            x = np.array([r.get(p, math.nan) for r in rs], dtype=float)
+            rho_f, p_f = spearman(x, fail)
+            rho_s, p_s = spearman(x, np.minimum(sev, 1e6))
+            sens.append({"parameter": p, "rho_fail": rho_f, "p_fail": p_f,
+                         "rho_severity": rho_s, "p_severity": p_s})
+        sens.sort(key=lambda s: -abs(s["rho_fail"]) if not math.isnan(s["rho_fail"]) else (
+            -abs(s["rho_severity"]) if not math.isnan(s["rho_severity"]) else 0.0))
+        order = np.argsort(-sev, kind="stable")[:WORST]
+        worst = [{"case": rs[i]["case"], "verdict": rs[i]["verdict"],
+                  "failed": rs[i]["failed"], "severity": float(sev[i]),
+                  "params": {p: rs[i].get(p) for p in params}} for i in order]
+        by_criterion = {c: sum(not r.get(f"ok.{c}", True) for r in rs) for c in CRITERIA}
+        metric_stats = {}
+        for m in PLOTTED:
+            v = np.array([r.get(m, math.nan) for r in rs], dtype=float)
+            v = v[~np.isnan(v)]
+            if len(v):
+                fin = v[np.isfinite(v)]
+                metric_stats[m] = {"n": len(v), "infinite": int((~np.isfinite(v)).sum()),
+                                   "p5": float(np.percentile(fin, 5)) if len(fin) else None,
+                                   "median": float(np.median(fin)) if len(fin) else None,
+                                   "p95": float(np.percentile(fin, 95)) if len(fin) else None,
+                                   "max": float(fin.max()) if len(fin) else None}
+        out["arms"][arm.name] = {
+            "controller": rs[0]["controller"] if rs else arm.controller,
+            "scenario": rs[0]["scenario"] if rs else arm.scenario,
+            "cases": n, "passed": passed, "pass_rate": passed / n if n else None,
+            "pass_rate_ci95": [lo, hi], "failures_by_criterion": by_criterion,
+            "diverged": int(sum(bool(r.get("diverged")) for r in rs)),
+            "criteria": arm.criteria.given, "sensitivity": sens, "worst": worst,
+            "metrics": metric_stats,
+            "wall_s_per_case": float(np.mean([r["wall_s"] for r in rs])) if rs else None}
+    return json_safe(out)
+
+
+def plots(spec: CampaignSpec, rows: list[dict], res: dict, folder: Path) -> list[Path]:
+    """One histogram per metric (the arms overlaid, the limit drawn) and one bar chart of the
+    failure correlations per arm; PNG files in `folder`."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    folder.mkdir(parents=True, exist_ok=True)
+    written = []
+    for m in PLOTTED:
+        series = {a.name: np.array([r.get(m, math.nan) for r in rows if r["arm"] == a.name],
+                                   dtype=float) for a in spec.arms}
+        series = {k: v[np.isfinite(v)] for k, v in series.items()}
+        if not any(len(v) for v in series.values()):
+            continue
+        fig, ax = plt.subplots(figsize=(6, 3.5))
+        for name, v in series.items():
+            if len(v):
+                ax.hist(v, bins=30, alpha=0.6, label=name)
+        crit = next((c for c, o in OUTPUT_OF.items() if m == f"steady_error.{o}"), m)
+        if crit in CRITERIA:
+            for a in spec.arms:
+                ax.axvline(a.criteria.limits_si[crit], color="k", ls="--", lw=0.8)
+        ax.set_xlabel(m)
+        ax.set_ylabel("cases")
+        ax.legend(fontsize=7)
+        fig.tight_layout()
+        p = folder / f"metric-{m.replace('.', '-')}.png"
+        fig.savefig(p, dpi=90)
+        plt.close(fig)
+        written.append(p)
+    for name, a in res["arms"].items():
+        sens = [s for s in a["sensitivity"] if s["rho_severity"] is not None]
+        if not sens:
+            continue
+        fig, ax = plt.subplots(figsize=(6, 0.3 * len(sens) + 1.2))
+        labels = [s["parameter"] for s in sens][::-1]
+        ax.barh(labels, [s["rho_severity"] for s in sens][::-1])
+        ax.set_xlabel("Spearman ρ with severity (metric / limit)")
+        ax.set_xlim(-1, 1)
+        ax.set_title(name, fontsize=9)
+        fig.tight_layout()
+        p = folder / f"sensitivity-{name.replace('/', '--')}.png"
+        fig.savefig(p, dpi=90)
+        plt.close(fig)
+        written.append(p)
+    return written
+
+
+def _fmt(v) -> str:
+    if v is None:
+        return "–"
+    if isinstance(v, float):
+        return f"{v:.4g}"
+    return str(v)
+
+
+def markdown(spec: CampaignSpec, res: dict, images: list[Path], out: Path) -> str:
+    """The report's text."""
+    lines = [f"# Campaign `{spec.name}`", "", spec.description.strip(), "",
+             f"Seed {spec.seed}; {spec.cases} plant samples per arm; every arm flies every "
+             "sample (paired). Pass: every criterion holds (see "
+             "`finhil.tools.campaign.criteria`).", "",
+             "## Pass rates", "",
+             "| arm | controller | scenario | cases | passed | pass rate | 95 % interval "
+             "(Wilson) | diverged |", "|---|---|---|---|---|---|---|---|"]
+    for name, a in res["arms"].items():
+        rate = a["pass_rate"]
+        lo, hi = a["pass_rate_ci95"]
+        lines.append(f"| {name} | {a['controller']} | {a['scenario']} | {a['cases']} | "
+                     f"{a['passed']} | {100 * rate:.1f} % | {100 * lo:.1f} – {100 * hi:.1f} % |"
+                     f" {a['diverged']} |" if rate is not None else f"| {name} | – |")
+    lines += ["", "## Answer", ""]
+    for name, a in res["arms"].items():
+        if a["pass_rate"] is None:
+            continue
+        top = [s for s in a["sensitivity"] if s["p_severity"] is not None
+               and s["p_severity"] < 0.05][:3]
+        drivers = ", ".join(f"`{s['parameter']}` (ρ = {s['rho_severity']:+.2f})"
+                            for s in top) or "no parameter significantly (p < 0.05)"
+        fails = ", ".join(f"{c} {k}" for c, k in a["failures_by_criterion"].items() if k)
+        lines.append(f"- **{name}**: {100 * a['pass_rate']:.1f} % of {a['cases']} cases pass "
+                     f"(95 % interval {100 * a['pass_rate_ci95'][0]:.1f} – "
+                     f"{100 * a['pass_rate_ci95'][1]:.1f} %); failures by criterion: "
+                     f"{fails or 'none'}; what drives the severity: {drivers}.")
+    lines += ["", "## Criteria", "", "| criterion | " + " | ".join(res["arms"]) + " |",
+              "|---|" + "---|" * len(res["arms"])]
+    for c, (_d, _f, doc) in CRITERIA.items():
+        lines.append(f"| {c}: {doc} | " + " | ".join(
+            f"{a['criteria'][c]:g} (failed {a['failures_by_criterion'][c]})"
+            for a in res["arms"].values()) + " |")
+    lines += ["", "## Metrics (5th percentile / median / 95th percentile / max)", "",
+              "| metric | " + " | ".join(res["arms"]) + " |",
+              "|---|" + "---|" * len(res["arms"])]
+    for m in PLOTTED:
+        cells = []
+        for a in res["arms"].values():
+            s = a["metrics"].get(m)
+            cells.append("–" if s is None else
+                         f"{_fmt(s['p5'])} / {_fmt(s['median'])} / {_fmt(s['p95'])} / "
+                         f"{_fmt(s['max'])}" + (f" ({s['infinite']} never settled)"
+                                                 if s["infinite"] else ""))
+        if any(c != "–" for c in cells):
+            lines.append(f"| {m} | " + " | ".join(cells) + " |")
+    lines += ["", "## Sensitivity: Spearman rank correlation with failing and with severity",
+              "", "Severity: the largest metric / limit over the criteria (above 1 fails).", ""]
+    for name, a in res["arms"].items():
+        lines += [f"### {name}", "", "| parameter | ρ fail | p | ρ severity | p |",
+                  "|---|---|---|---|---|"]
+        for s in a["sensitivity"]:
+            lines.append(f"| {s['parameter']} | {_fmt(s['rho_fail'])} | {_fmt(s['p_fail'])} | "
+                         f"{_fmt(s['rho_severity'])} | {_fmt(s['p_severity'])} |")
+        lines.append("")
+    lines += ["## Worst cases", ""]
+    for name, a in res["arms"].items():
+        lines += [f"### {name}", "", "| case | verdict | failed | severity | rerun |",
+                  "|---|---|---|---|---|"]
+        for w in a["worst"]:
+            lines.append(f"| {w['case']} | {w['verdict']} | {w['failed'] or '–'} | "
+                         f"{_fmt(w['severity'])} | `finhil run --campaign {out} --case "
+                         f"{w['case']} --out case-{w['case']}` |")
+        lines.append("")
+    if images:
+        lines += ["## Plots", ""] + [f"![{p.stem}]({p.relative_to(out)})" for p in images]
+    return "\n".join(lines) + "\n"
+
+
+def write_report(spec: CampaignSpec, rows: list[dict], out: Path) -> list[Path]:
+    """DIR/report.json, DIR/report.md and DIR/plots/*.png."""
+    out = Path(out)
+    res = analyse(spec, rows)
+    images = plots(spec, rows, res, out / "plots")
+    write_atomic(out / "report.json", json.dumps(res, indent=1, allow_nan=False) + "\n")
+    write_atomic(out / "report.md", markdown(spec, res, images, out))
+    return [out / "report.md", out / "report.json", *images]

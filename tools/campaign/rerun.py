@@ -1,0 +1,44 @@
+"""`finhil run --campaign DIR --case N`: one case of a campaign again, exactly as it ran (the
+recorded campaign file, the arm's image in DIR, the sampled plant, the same session options)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from finhil.tools.campaign.case import Setup, judged, row, setup
+from finhil.tools.campaign.driver import recorded_spec
+from finhil.tools.campaign.table import load_case
+from finhil.tools.output import json_safe
+
+
+def setup_case(campaign_dir: str | Path, index: int) -> Setup:
+    """The setup of case `index` of the campaign kept in `campaign_dir`."""
+    spec = recorded_spec(Path(campaign_dir))
+    return setup(spec, index, Path(campaign_dir))
+
+
+def case_summary(campaign_dir: str | Path, s: Setup, summary: dict) -> dict:
+    """What summary.json says of the case: its parameters, metrics and verdict from this run,
+    and whether they equal the campaign's row (when the case had finished there)."""
+    spec = recorded_spec(Path(campaign_dir))
+    again = judged(spec, row(s, summary))
+    kept = load_case(Path(campaign_dir), s.index)
+    skip = {"wall_s", "run_wall_s"}
+    same = None
+    if kept is not None:
+        same = all(_same(kept.get(k), v) for k, v in again.items() if k not in skip)
+    return json_safe({"campaign": str(campaign_dir), "case": s.index, "arm": s.arm.name,
+                      "sample": s.sample, "seed": s.seed, "parameters": s.params,
+                      "verdict": again["verdict"], "failed": again["failed"],
+                      "metrics": {k: v for k, v in again.items()
+                                  if k not in skip and k not in s.params and not
+                                  k.startswith("ok.")},
+                      "matches_campaign_row": same})
+
+
+def _same(a, b) -> bool:
+    """Equal, NaN equal to NaN."""
+    if isinstance(a, float) and isinstance(b, float) and a != a and b != b:
+        return True
+    return json.dumps(a) == json.dumps(b) if not isinstance(a, float) else a == b

@@ -1,0 +1,70 @@
+"""`finhil campaign`: a Monte Carlo campaign of HIL runs on Dask, with its table and report."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+
+from finhil.tools.output import emit_json, output_folder
+
+
+def cmd_campaign(args: argparse.Namespace) -> int:
+    from finhil.tools.campaign import driver
+    from finhil.tools.campaign.report import write_report
+    from finhil.tools.campaign.spec import load
+    from finhil.tools.campaign.table import write_table
+
+    spec = load(args.spec)
+    if args.cases is not None:
+        spec = spec.with_cases(args.cases)
+    if args.workers is not None and args.workers < 1:
+        raise driver.CampaignError(f"--workers must be at least 1, got {args.workers}")
+    def say(line: str) -> None:
+        if not args.json:
+            sys.stdout.write(line + "\n")
+            sys.stdout.flush()
+
+    t0 = time.perf_counter()
+    with output_folder(args.out) as out:
+        spec = driver.prepare_folder(spec, out, args.resume)
+        driver.build_images(spec, out, say)
+        done = driver.run_cases(spec, out, workers=args.workers, scheduler=args.scheduler,
+                                progress=not args.json and sys.stderr.isatty(), say=say)
+        table = write_table(out, done.rows)
+        files = write_report(spec, done.rows, out)
+    wall = time.perf_counter() - t0
+    passed = {a.name: sum(r["verdict"] == "pass" for r in done.rows if r["arm"] == a.name)
+              for a in spec.arms}
+    result = {"campaign": spec.name, "out": str(out), "cases": done.total,
+              "kept_before": done.kept_before, "computed": done.computed,
+              "passed": passed, "wall_s": wall, "table": str(table),
+              "report": str(files[0]), "dashboard": done.dashboard}
+    if args.json:
+        emit_json(result)
+        return 0
+    say(f"{spec.name}: {done.total} cases ({done.computed} run now, {done.kept_before} kept "
+        f"from before) in {wall:.1f} s; passed " + ", ".join(
+            f"{k} {v}/{spec.cases}" for k, v in passed.items()))
+    say(f"wrote {table}, {files[0]}, {files[1]} and {len(files) - 2} plots in {out / 'plots'}")
+    say(f"rerun a case: finhil run --campaign {out} --case N --out DIR")
+    return 0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add `finhil campaign` to the parser."""
+    p = sub.add_parser("campaign", help="Monte Carlo robustness: many HIL runs of sampled plants "
+                                        "on Dask, a table and a report")
+    p.add_argument("spec", metavar="SPEC", help="a campaign file, or the name of a shipped one "
+                                                "(coefficient-tolerance)")
+    p.add_argument("--out", required=True, metavar="DIR")
+    p.add_argument("--cases", type=int, default=None,
+                   help="plant samples per arm (default: the campaign file's)")
+    p.add_argument("--workers", type=int, default=None,
+                   help="processes of the local Dask cluster (default: this machine's cores)")
+    p.add_argument("--scheduler", metavar="ADDRESS", default=None,
+                   help="run on an existing Dask cluster (e.g. tcp://127.0.0.1:8786) instead")
+    p.add_argument("--resume", action="store_true",
+                   help="continue the campaign in DIR: finished cases are kept, not rerun")
+    p.add_argument("--json", action="store_true", help="print the outcome as JSON, no progress")
+    p.set_defaults(func=cmd_campaign)
