@@ -157,6 +157,7 @@ def test_wheel_holds_one_namespace_and_the_data(wheel: Path) -> None:
                  "finhil/plant/vehicles/npsauv2.toml", "finhil/scenarios/appendix-c.toml",
                  "finhil/scenarios/nominal-small.toml",
                  "finhil/tools/design/calibration/thesis-30kt.toml",
+                 "finhil/tools/campaign/campaigns/coefficient-tolerance.toml",
                  "finhil/tools/commands/run.py", "finhil/tools/commands/view.py"):
         assert data in names, data
     shipped = {p.name for p in (REPO / "scenarios").glob("*.toml")}

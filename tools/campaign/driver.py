@@ -130,7 +130,7 @@ def client_for(workers: int | None, scheduler: str | None) -> Iterator[object]:
 
     if scheduler is not None:
         try:
-            client = Client(scheduler, timeout="20s")
+            client = Client(scheduler, timeout="10s")
         except (OSError, TimeoutError) as exc:
             raise CampaignError(f"cannot reach the Dask scheduler at {scheduler}: {exc}") from None
         with client:

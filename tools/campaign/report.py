@@ -20,7 +20,9 @@ WORST = 10
 PLOTTED = ("settling_time_s", "depth_excursion_m", "steady_error.psidot", "steady_error.zdot",
            "steady_error.r", "steady_error.theta", "max_fin_rate_deg_s.stern",
            "max_fin_rate_deg_s.rudder")
-_PREFIXES = ("group.", "coef.", "init.", "sensor.", "servo.")
+# the metrics each parameter is rank-correlated with (those a row has)
+CORRELATED = ("settling_time_s", "depth_excursion_m", "steady_error.psidot", "steady_error.zdot",
+              "steady_error.r", "steady_error.theta")
 
 
 def wilson(passed: int, n: int, z: float = Z95) -> tuple[float, float]:
@@ -82,12 +84,18 @@ def analyse(spec: CampaignSpec, rows: list[dict]) -> dict:
         sev = np.array([severity(r, spec) for r in rs])
         fail = np.array([r["verdict"] != "pass" for r in rs], dtype=float)
         sens = []
+        correlated = [m for m in CORRELATED if rs and m in rs[0]]
         for p in params:
             x = np.array([r.get(p, math.nan) for r in rs], dtype=float)
             rho_f, p_f = spearman(x, fail)
             rho_s, p_s = spearman(x, np.minimum(sev, 1e6))
+            per_metric = {}
+            for m in correlated:
+                y = np.array([r.get(m, math.nan) for r in rs], dtype=float)
+                per_metric[m] = dict(zip(("rho", "p"), spearman(x, np.minimum(y, 1e6)),
+                                         strict=True))
             sens.append({"parameter": p, "rho_fail": rho_f, "p_fail": p_f,
-                         "rho_severity": rho_s, "p_severity": p_s})
+                         "rho_severity": rho_s, "p_severity": p_s, "metrics": per_metric})
         sens.sort(key=lambda s: -abs(s["rho_fail"]) if not math.isnan(s["rho_fail"]) else (
             -abs(s["rho_severity"]) if not math.isnan(s["rho_severity"]) else 0.0))
         order = np.argsort(-sev, kind="stable")[:WORST]
@@ -176,6 +184,12 @@ def _fmt(v) -> str:
     return str(v)
 
 
+def _rho(rho, p) -> str:
+    if rho is None:
+        return "–"
+    return f"{rho:+.2f}" + ("*" if p is not None and p < 0.05 else "")
+
+
 def markdown(spec: CampaignSpec, res: dict, images: list[Path], out: Path) -> str:
     """The report's text."""
     lines = [f"# Campaign `{spec.name}`", "", spec.description.strip(), "",
@@ -200,10 +214,21 @@ def markdown(spec: CampaignSpec, res: dict, images: list[Path], out: Path) -> st
         drivers = ", ".join(f"`{s['parameter']}` (ρ = {s['rho_severity']:+.2f})"
                             for s in top) or "no parameter significantly (p < 0.05)"
         fails = ", ".join(f"{c} {k}" for c, k in a["failures_by_criterion"].items() if k)
+        per = []
+        for m in CORRELATED:
+            ranked = sorted((s for s in a["sensitivity"] if m in s["metrics"]
+                             and s["metrics"][m]["p"] is not None
+                             and s["metrics"][m]["p"] < 0.05),
+                            key=lambda s, m=m: -abs(s["metrics"][m]["rho"]))[:2]
+            if any(m in s["metrics"] for s in a["sensitivity"]):
+                per.append(f"{m}: " + (", ".join(
+                    f"`{s['parameter']}` ({s['metrics'][m]['rho']:+.2f})" for s in ranked)
+                    or "none significant"))
         lines.append(f"- **{name}**: {100 * a['pass_rate']:.1f} % of {a['cases']} cases pass "
                      f"(95 % interval {100 * a['pass_rate_ci95'][0]:.1f} – "
                      f"{100 * a['pass_rate_ci95'][1]:.1f} %); failures by criterion: "
-                     f"{fails or 'none'}; what drives the severity: {drivers}.")
+                     f"{fails or 'none'}; what drives the severity: {drivers}; per metric "
+                     f"(Spearman ρ, p < 0.05): {'; '.join(per)}.")
     lines += ["", "## Criteria", "", "| criterion | " + " | ".join(res["arms"]) + " |",
               "|---|" + "---|" * len(res["arms"])]
     for c, (_d, _f, doc) in CRITERIA.items():
@@ -223,14 +248,19 @@ def markdown(spec: CampaignSpec, res: dict, images: list[Path], out: Path) -> st
                                                  if s["infinite"] else ""))
         if any(c != "–" for c in cells):
             lines.append(f"| {m} | " + " | ".join(cells) + " |")
-    lines += ["", "## Sensitivity: Spearman rank correlation with failing and with severity",
-              "", "Severity: the largest metric / limit over the criteria (above 1 fails).", ""]
+    lines += ["", "## Sensitivity: Spearman rank correlation", "",
+              "Of each sampled parameter with failing, with the severity (the largest metric / "
+              "limit over the criteria; above 1 fails) and with each metric; * marks p < 0.05. "
+              "A metric no single parameter explains depends on several together or "
+              "non-monotonically.", ""]
     for name, a in res["arms"].items():
-        lines += [f"### {name}", "", "| parameter | ρ fail | p | ρ severity | p |",
-                  "|---|---|---|---|---|"]
+        ms = list(a["sensitivity"][0]["metrics"]) if a["sensitivity"] else []
+        lines += [f"### {name}", "", "| parameter | ρ fail | ρ severity | " + " | ".join(
+            f"ρ {m}" for m in ms) + " |", "|---|---|---|" + "---|" * len(ms)]
         for s in a["sensitivity"]:
-            lines.append(f"| {s['parameter']} | {_fmt(s['rho_fail'])} | {_fmt(s['p_fail'])} | "
-                         f"{_fmt(s['rho_severity'])} | {_fmt(s['p_severity'])} |")
+            cells = [_rho(s["rho_fail"], s["p_fail"]), _rho(s["rho_severity"], s["p_severity"])]
+            cells += [_rho(s["metrics"][m]["rho"], s["metrics"][m]["p"]) for m in ms]
+            lines.append(f"| {s['parameter']} | " + " | ".join(cells) + " |")
         lines.append("")
     lines += ["## Worst cases", ""]
     for name, a in res["arms"].items():
