@@ -71,9 +71,11 @@ def recorded_spec(out: Path) -> CampaignSpec:
     return from_dict(data, source, sha).with_cases(cases)
 
 
-def prepare_folder(spec: CampaignSpec, out: Path, resume: bool) -> CampaignSpec:
+def prepare_folder(spec: CampaignSpec, out: Path, resume: bool,
+                   keep_count: bool = False) -> CampaignSpec:
     """Make or check DIR: a new campaign in an empty folder, or the same campaign to resume.
-    Returns the spec to run (the recorded one on resume, with the count asked for)."""
+    Returns the spec to run; `keep_count`: on resume, the number of samples the folder's
+    campaign ran with (not the file's: `--resume` without `--cases` continues what it was)."""
     out = Path(out)
     state_path = out / STATE
     if state_path.is_file():
@@ -84,6 +86,8 @@ def prepare_folder(spec: CampaignSpec, out: Path, resume: bool) -> CampaignSpec:
         if old.get("sha256") != spec.sha256:
             raise CampaignError(f"{out} holds another campaign ({old.get('source')}, sha256 "
                                 f"{str(old.get('sha256'))[:12]}…), not {spec.path}")
+        if keep_count and isinstance(old.get("cases"), int):
+            spec = spec.with_cases(old["cases"])
     elif resume and any(out.iterdir()):
         raise CampaignError(f"{out} holds no campaign to resume ({STATE} is missing)")
     spec_bytes = Path(spec.path).read_bytes()

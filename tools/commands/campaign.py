@@ -27,7 +27,7 @@ def cmd_campaign(args: argparse.Namespace) -> int:
 
     t0 = time.perf_counter()
     with output_folder(args.out) as out:
-        spec = driver.prepare_folder(spec, out, args.resume)
+        spec = driver.prepare_folder(spec, out, args.resume, keep_count=args.cases is None)
         driver.build_images(spec, out, say)
         done = driver.run_cases(spec, out, workers=args.workers, scheduler=args.scheduler,
                                 progress=not args.json and sys.stderr.isatty(), say=say)

@@ -134,6 +134,15 @@ def test_the_command_the_table_the_report_and_a_rerun(spec_path: Path, serial: d
                                 "--json"])
     assert code == 0, err
     assert json.loads(text)["computed"] == 0 and json.loads(text)["kept_before"] == 6
+    # --cases grows it (the numbers of the kept cases stay); --resume alone keeps that count
+    code, text, err = run_main(["campaign", str(spec_path), "--out", str(out), "--resume",
+                                "--cases", "4", "--workers", "1", "--json"])
+    assert code == 0, err
+    assert (json.loads(text)["computed"], json.loads(text)["cases"]) == (2, 8)
+    code, text, err = run_main(["campaign", str(spec_path), "--out", str(out), "--resume",
+                                "--json"])
+    assert (json.loads(text)["computed"], json.loads(text)["cases"]) == (0, 8)
+    assert len(pd.read_parquet(out / "results.parquet")) == 8
     other = small_campaign(tmp_path / "other", Path(setup(load(str(spec_path)), 0, out)
                                                     .config.image_path), cases=2)
     other.write_text(other.read_text().replace("seed = 42", "seed = 43"))
@@ -152,7 +161,7 @@ def test_the_command_the_table_the_report_and_a_rerun(spec_path: Path, serial: d
     assert (run_dir / "can.log").stat().st_size > 0 and (run_dir / "telemetry.rrd").is_file()
     code, _t, err = run_main(["run", "--campaign", str(out), "--case", "99", "--out",
                               str(tmp_path / "x")])
-    assert code == 2 and "case 99 does not exist (0 … 5)" in err
+    assert code == 2 and "case 99 does not exist (0 … 7)" in err
     code, _t, err = run_main(["run", "--case", "1", "--out", str(tmp_path / "x")])
     assert code == 2 and "--campaign DIR and --case N go together" in err
 
