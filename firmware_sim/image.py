@@ -209,6 +209,7 @@ def _typed_blocks(raw: dict, path: str) -> dict:
             shift=_int_vector([o.get("shift") if isinstance(o, dict) else None], 1,
                               f"{w}.shift", path, 1, 62)[0],
             lsb=_number(o, "lsb", w, path, positive=True)))
+    _check_signals(outputs, path)
     trim_outputs = {o.name: _number(dp["trim_outputs"], o.name, "design_point.trim_outputs",
                                     path) for o in outputs}
     st = io.get("fin_status")
@@ -235,6 +236,22 @@ def _typed_blocks(raw: dict, path: str) -> dict:
         fin_status_shift=shift, fin_limits=limits,
         sail_counts=_int_vector([fins.get("sail_counts", 0)], 1, "fins.sail_counts", path,
                                 -(2**31 - 1), 2**31 - 1)[0])
+
+
+def _check_signals(outputs: list, path: str) -> None:
+    """Every measured output a signal of the DBC (the one contract), with the DBC's LSB."""
+    from finhil.bus.codec import layouts
+
+    lays = layouts()
+    for k, o in enumerate(outputs):
+        lay = lays.get(o.message)
+        sig = next((g for g in lay.signals if g.name == o.signal), None) if lay else None
+        if sig is None:
+            raise ImageError(f"{path}: io.outputs[{k}] names {o.message}.{o.signal}, not a "
+                             "signal of the CAN database")
+        if abs(sig.scale - o.lsb) > 1e-12 * sig.scale:
+            raise ImageError(f"{path}: io.outputs[{k}].lsb is {o.lsb:g}, the CAN database's "
+                             f"{o.message}.{o.signal} has {sig.scale:g}")
 
 
 def from_dict(raw: dict, path: str = "<image>") -> Image:

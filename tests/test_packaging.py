@@ -208,3 +208,11 @@ def test_wheel_runs_outside_the_clone(wheel_venv: Path, tmp_path: Path) -> None:
     view = subprocess.run([str(exe), "view", "--help"], cwd=tmp_path, capture_output=True,
                           text=True, timeout=120)
     assert view.returncode == 0 and view.stdout.startswith("usage: finhil view")
+    # an installed finhil's shipped files are not rewritten by calibrate --write
+    vehicle = next((wheel_venv / "lib").glob("python*/site-packages/finhil/plant/vehicles/"
+                                             "thesis-30kt.toml"))
+    before = vehicle.read_bytes()
+    cal = subprocess.run([str(exe), "calibrate", "--write"], cwd=tmp_path, capture_output=True,
+                         text=True, timeout=120)
+    assert cal.returncode == 2 and "a file of the installed finhil" in cal.stderr, cal.stderr
+    assert vehicle.read_bytes() == before

@@ -222,8 +222,20 @@ def _neg_shift(r: dict) -> None:
     (_bad_update, r"compensator\.update must be 'delta' or 'shift'"),
     (_trim_beyond, r"trim fin angle is beyond its limit"),
     (_neg_shift, r"inconsistent Q formats"),
+    (lambda r: r["design_point"].__setitem__("speed_mps", "fast"),
+     r"design_point\.speed_mps must be a finite number"),
+    (lambda r: r.__setitem__("io", "x"), r"io must be an object"),
+    (lambda r: r["io"]["outputs"][0].__setitem__("lsb", 0), r"io\.outputs\[0\]\.lsb must be "
+     "positive"),
+    (lambda r: r["io"]["outputs"][0].__setitem__("lsb", 2.0 ** -16),
+     r"io\.outputs\[0\]\.lsb is .*, the CAN database's"),
+    (lambda r: r["io"]["outputs"][0].__setitem__("signal", "Nope"),
+     r"not a signal of the CAN database"),
+    (lambda r: r["io"]["outputs"][0].__setitem__("message", 5), r"must be a name"),
 ], ids=["A-11x12", "A-12x11", "qA-len11", "B-12x3", "C-1x12", "emax-len3", "float-coef",
-        "coef-2^31", "bool-coef", "missing-fin", "update", "trim-beyond-limit", "neg-shift"])
+        "coef-2^31", "bool-coef", "missing-fin", "update", "trim-beyond-limit", "neg-shift",
+        "design-point-type", "io-type", "lsb-zero", "lsb-not-the-dbcs", "signal-unknown",
+        "message-type"])
 def test_inconsistent_content_is_refused_even_when_resealed(raw: dict, edit: Edit,
                                                            message: str) -> None:
     """Shapes, element types and ranges are checked after the CRC: a correctly sealed image with

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
 import numpy as np
 
@@ -19,11 +20,23 @@ from finhil.tools.design.calibrate import (
     write_vehicle,
 )
 from finhil.tools.errors import UsageError
+from finhil.tools.output import write_atomic
+
+
+def _installed(path: Path) -> bool:
+    """Whether a file belongs to an installed finhil (a wheel in site-packages), not to a
+    source checkout."""
+    return any(part in ("site-packages", "dist-packages") for part in path.resolve().parts)
 
 
 def cmd_calibrate(args: argparse.Namespace) -> int:
     spec = load_spec(args.spec)
     cal = Calibration(spec)
+    if args.write:
+        for target in (cal.vehicle_path, DOCS):
+            if _installed(Path(target)):
+                raise UsageError(f"calibrate --write rewrites {target}, a file of the installed "
+                                 "finhil: run it from a source checkout (pip install -e .)")
     if args.check:
         values = cal.current()
     else:
@@ -53,9 +66,9 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     for path, v in cal.derived_values(values):
         sys.stdout.write(f"  {path:<44} derived → {v:+.5g}\n")
     if args.write and not args.check:
-        cal.vehicle_path.write_text(write_vehicle(cal, values))
+        write_atomic(cal.vehicle_path, write_vehicle(cal, values))
         DOCS.parent.mkdir(exist_ok=True)
-        DOCS.write_text(_docs(spec, rows))
+        write_atomic(DOCS, _docs(spec, rows))
         sys.stdout.write(f"wrote {cal.vehicle_path} and {DOCS}\n")
     return 0 if not failed else 1
 

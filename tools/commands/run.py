@@ -17,7 +17,7 @@ from finhil.tools.firmware.build import DEFAULT_RATE_HZ
 from finhil.tools.output import emit_json, files_written, output_folder, write_atomic
 from finhil.tools.session.config import load_config
 from finhil.tools.session.run import float_comparison, prepare, run_scenario
-from finhil.tools.session.scenario import DEFAULT_SCENARIO, ScenarioError
+from finhil.tools.session.scenario import DEFAULT_SCENARIO, ScenarioError, within_envelope
 from finhil.tools.session.scenario import load as load_scenario
 from finhil.tools.session.session import FIRMWARE_MODES, OPERATOR_MODES, Options
 from finhil.tools.telemetry.args import add_rerun_argument
@@ -42,7 +42,10 @@ def _scenario(args: argparse.Namespace):
                                _image_controller(args.image) if args.image else "psi-zdot")
         if scen is None:
             scen = load_scenario(DEFAULT_SCENARIO[args.controller])
-        return scen.for_controller(args.controller)
+        scen, warnings = within_envelope(scen.for_controller(args.controller))
+        for w in warnings:  # up front, before any work
+            sys.stderr.write(f"finhil run: warning: {w}\n")
+        return scen
     except ScenarioError as exc:
         raise UsageError(str(exc)) from None
 

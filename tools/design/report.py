@@ -290,6 +290,8 @@ def write_design(out: Path, req: DesignRequest, vehicle_name: str | None) -> dic
     d = run_design(vehicle, req)
     a = analyse(d)
     images = write(d, a, out)
-    (out / "design.json").write_text(json.dumps(d.artifact(), indent=1, allow_nan=False) + "\n")
-    (out / "report.md").write_text(markdown(d, a, images))
+    from finhil.tools.output import write_atomic
+
+    write_atomic(out / "design.json", json.dumps(d.artifact(), indent=1, allow_nan=False) + "\n")
+    write_atomic(out / "report.md", markdown(d, a, images))
     return summary(d, a)

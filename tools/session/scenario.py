@@ -175,6 +175,49 @@ def load(name_or_path: str) -> Scenario:
                     arr[:, 1:] * scale, tuple(faults), tuple(sorted(float(v) for v in rearm)))
 
 
+def envelope(controller: str) -> tuple[float, float]:
+    """The command envelope the firmware's operator link holds (SI): |bearing rate|, and
+    |depth rate| (ψ̇–ż) or |pitch| (r–θ) — one definition, the link's defaults."""
+    from finhil.firmware_sim.mavlink_link import LIM_DEPTH_DEFAULT, LIM_RATE_MAX
+
+    depth = LIM_DEPTH_DEFAULT[controller]
+    return (math.radians(LIM_RATE_MAX),
+            depth if controller == "psi-zdot" else math.radians(depth))
+
+
+def within_envelope(scen: Scenario) -> tuple[Scenario, list[str]]:
+    """The scenario as the firmware takes it — each command clamped to the envelope, with the
+    points where a ramp crosses a limit added so the ramps stay exact — and one warning per
+    channel it changed (empty: the scenario was inside)."""
+    lims = envelope(scen.controller)
+    t = list(map(float, scen.t))
+    v = scen.values
+    cuts = set()
+    for ch, lim in enumerate(lims):
+        for k in range(len(t) - 1):
+            a, b = v[k, ch], v[k + 1, ch]
+            for edge in (lim, -lim):
+                if (a - edge) * (b - edge) < 0:
+                    cuts.add(t[k] + (edge - a) / (b - a) * (t[k + 1] - t[k]))
+    if not cuts and np.all(np.abs(v) <= np.array(lims)):
+        return scen, []
+    tt = np.array(sorted(set(t) | cuts))
+    vals = np.column_stack([np.clip(np.interp(tt, scen.t, v[:, ch]), -lim, lim)
+                            for ch, lim in enumerate(lims)])
+    warnings = []
+    for ch, lim in enumerate(lims):
+        peak = float(np.abs(v[:, ch]).max())
+        if peak > lim:
+            name = scen.outputs[ch]
+            unit, k = ("m/s", 1.0) if name == "zdot" else (
+                ("deg", 180 / math.pi) if name == "theta" else ("deg/s", 180 / math.pi))
+            warnings.append(f"{scen.path}: commands {name} up to {peak * k:.3g} {unit}, beyond "
+                            f"the firmware's envelope ±{lim * k:.3g} {unit}: it takes the "
+                            "command clamped, and the summary scores against what it took")
+    return (Scenario(scen.name, scen.path, scen.controller, scen.outputs, tt, vals,
+                     scen.fault_entries, scen.rearm_s), warnings)
+
+
 def _frame_names() -> tuple[str, ...]:
     from finhil.bus.codec import layouts
 

@@ -282,8 +282,8 @@ class Session:
             raise ValueError("a session runs for a number of periods or until stopped")
         log_listener = can.Logger(str(self.out / self.opt.log_name))  # candump format
         log = FanOut(log_listener, self.tap) if self.tap is not None else log_listener
-        if self.tlog.exists() and self.opt.operator == "mavlink" and self.opt.link is None:
-            self.tlog.unlink()
+        if self.tlog.exists() and self.opt.operator == "mavlink":
+            self.tlog.unlink()  # a folder is reused from scratch: the new run's log, not both
         switch = sys.getswitchinterval()
         if self.opt.realtime:
             sys.setswitchinterval(1e-4)  # threads hand the GIL over every 0.1 ms, not 5 ms

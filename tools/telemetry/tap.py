@@ -88,7 +88,7 @@ class TelemetryTap(can.Listener):
     def __init__(self, path: str | Path, *, sink: str = "save", url: str | None = None,
                  scenario=None, commanded: tuple[str, ...] = (), period_s: float | None = None,
                  length_m: float = lay.DRAWING_LENGTH_M, process: bool = True,
-                 chunk_steps: int = 600, flush_interval_s: float = 0.5,
+                 chunk_steps: int = 600, flush_interval_s: float = 0.25,
                  recording_name: str | None = None, keep_serving: bool = False,
                  warn: Callable[[str], None] = _warn) -> None:
         if sink not in SINKS:

@@ -40,7 +40,7 @@ class TelemetryConfig:
     period_s: float | None = None
     length_m: float = lay.DRAWING_LENGTH_M
     chunk_steps: int = 600
-    flush_interval_s: float = 0.5
+    flush_interval_s: float = 0.25
     recording_id: str = field(default_factory=lambda: str(uuid.uuid4()))
     recording_name: str | None = None
     commanded: tuple[str, ...] = ()  # outputs that set_commands will give (no scenario)
@@ -132,7 +132,7 @@ class Backend:
                   or time.monotonic() - self._last_write >= self.cfg.flush_interval_s):
             self.writer.write(*self.model.drain(), self.model.drain_link())
             # on disk, not in rerun's buffers: a run killed with -9 loses at most the last
-            # flush interval (0.5 s) of rows
+            # flush interval (0.25 s) of rows
             self.writer.flush()
             self._last_write = time.monotonic()
 

@@ -56,6 +56,11 @@ def _cases(tmp_path: Path) -> dict[str, tuple[list[str], str]]:
         "crossover beyond any design": (["design", "--crossover", "1e6", "--out", out],
                                         "--crossover"),
         "simulate for 1e12 s": (["simulate", "--duration", "1e12"], "--duration"),
+        "console with no vehicle": (["console", "--scenario", "nominal-small", "--wait", "0.5",
+                                     "--mavlink", "udpin:127.0.0.1:9"], "no vehicle heard"),
+        "interactive console without a terminal": (["console"], "needs a terminal"),
+        "console endpoint nonsense": (["console", "--scenario", "nominal-small", "--mavlink",
+                                       "bogus:xyz"], "not a MAVLink endpoint"),
     }
 
 
@@ -63,7 +68,8 @@ NAMES = [
     "vehicle value too large", "vehicle 5000-digit integer", "scenario shorter than a period",
     "scenario of 1e9 s", "scenario not UTF-8", "CAN interface without its driver",
     "MAVLink endpoint nonsense", "MAVLink port out of range", "crossover beyond any design",
-    "simulate for 1e12 s"]
+    "simulate for 1e12 s", "console with no vehicle", "interactive console without a terminal",
+    "console endpoint nonsense"]
 
 
 @pytest.mark.parametrize("case", NAMES)
@@ -87,3 +93,14 @@ def test_any_scenario_file_loads_or_is_refused_in_one_line(tmp_path: Path, data:
         load(str(p))
     except ScenarioError as exc:
         assert "\n" not in str(exc).strip() and str(p) in str(exc)
+
+
+def test_a_scenario_beyond_the_envelope_is_warned_about_up_front(tmp_path: Path) -> None:
+    """It runs, clamped as the firmware takes it, with one warning per channel before the run."""
+    p = tmp_path / "big.toml"
+    p.write_text(SCEN.format(end=20).replace("[20, 0, 0]", "[5, -5, 0], [20, -5, 0]"))
+    code, _out, err = run_main(["run", "--scenario", str(p), "--out", str(tmp_path / "o"),
+                                "--rerun", "off", "--operator", "direct"])
+    assert code == 0, err
+    warn = [ln for ln in err.splitlines() if "warning" in ln]
+    assert len(warn) == 1 and "psidot up to 5 deg/s" in warn[0] and "±3 deg/s" in warn[0]

@@ -230,7 +230,7 @@ def test_kill_9_loses_at_most_the_last_second_of_the_recording(image: Path,
     """kill -9 of the whole run (the command and its telemetry worker) at a random point: the
     recording verifies with rerun's own reader, every per-period entity has the same rows, and
     the last period it holds was seen less than a second of wall time before the kill (the
-    worker writes and flushes every 0.5 s)."""
+    worker writes and flushes every 0.25 s)."""
     import os
     import random
     import signal

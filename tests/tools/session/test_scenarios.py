@@ -13,6 +13,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from finhil.tools.session.scenario import SCENARIO_DIR, Scenario, ScenarioError, load
 
@@ -33,7 +35,7 @@ TABLE_5_1 = [
     (305.0, 0.0, 5.0), (375.0, 0.0, 5.0), (380.0, 0.0, 5.0), (440.0, 0.0, 5.0),
     (445.0, -15.0, 2.0), (500.0, -15.0, 2.0),
 ]
-SHIPPED = ("appendix-c", "fault-tour", "nominal-small", "table-5-1", "turn-2dps")
+SHIPPED = ("appendix-c", "fault-tour", "nominal-small", "step-small", "table-5-1", "turn-2dps")
 
 
 def write(tmp_path: Path, body: str, name: str = "s.toml") -> Path:
@@ -55,7 +57,7 @@ def test_shipped_scenarios_load() -> None:
     assert {p.stem for p in SCENARIO_DIR.glob("*.toml")} == set(SHIPPED)
     expect = {"appendix-c": ("psi-zdot", 600.0), "nominal-small": ("psi-zdot", 200.0),
               "table-5-1": ("r-theta", 500.0), "turn-2dps": ("psi-zdot", 400.0),
-              "fault-tour": ("psi-zdot", 520.0)}
+              "fault-tour": ("psi-zdot", 520.0), "step-small": ("psi-zdot", 300.0)}
     for name in SHIPPED:
         s = load(name)
         ctl, dur = expect[name]
@@ -212,3 +214,25 @@ def test_shipped_scenarios_fit_the_operator_links_default_envelope() -> None:
                                               else 180.0 / math.pi)
             assert np.all(np.abs(p.values[:, 0]) <= lim_rate), (name, p.controller)
             assert np.all(depth <= lim), (name, p.controller, depth.max(), lim)
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.lists(st.tuples(st.floats(0.1, 50), st.floats(-10, 10), st.floats(-10, 10)),
+                min_size=1, max_size=12))
+def test_within_envelope_is_the_command_clamped_at_every_instant(rows) -> None:
+    """The scenario the firmware takes: at every time, the original command clamped to the
+    envelope (the crossings are points of its own), and a warning exactly when it changed."""
+    from finhil.tools.session.scenario import envelope, within_envelope
+
+    t = np.concatenate([[0.0], np.cumsum([r[0] for r in rows])])
+    vals = np.array([[math.radians(1.0), 0.0]] + [[math.radians(r[1]), r[2]] for r in rows])
+    scen = Scenario("p", "p.toml", "psi-zdot", ("psidot", "zdot"), t, vals)
+    got, warnings = within_envelope(scen)
+    lims = envelope("psi-zdot")
+    ts = np.linspace(0.0, t[-1], 4001)
+    for ch in range(2):
+        want = np.clip(np.interp(ts, t, vals[:, ch]), -lims[ch], lims[ch])
+        np.testing.assert_allclose(np.interp(ts, got.t, got.values[:, ch]), want, atol=1e-12)
+    outside = [ch for ch in range(2) if np.abs(vals[:, ch]).max() > lims[ch]]
+    assert len(warnings) == len(outside)
+    assert got.duration_s == scen.duration_s
