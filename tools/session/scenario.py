@@ -27,7 +27,9 @@ SCENARIO_DIR = Path(__file__).resolve().parents[2] / "scenarios"  # finhil/scena
 UNITS = {"psidot_deg_s": ("psidot", math.pi / 180), "zdot_m_s": ("zdot", 1.0),
          "r_deg_s": ("r", math.pi / 180), "theta_deg": ("theta", math.pi / 180)}
 DEFAULT_SCENARIO = {"psi-zdot": "appendix-c", "r-theta": "table-5-1"}
-MAX_DURATION_S = 86_400.0  # one simulated day: the longest scenario a run takes
+# the longest scenario a run takes: six simulated hours (the run's records grow ~160 MB and its
+# folder ~50 MB per simulated hour at 10 Hz, measured: a run of 6 h peaks near 1.2 GB)
+MAX_DURATION_S = 21_600.0
 MIN_DURATION_S = 1.0  # a period at the slowest control rate (1 Hz)
 MAX_POINTS = 100_000
 _CHECK_PERIOD_S = 0.1  # faults are checked at load on the default period, placed on the image's
@@ -156,7 +158,7 @@ def load(name_or_path: str) -> Scenario:
                             "(a control period at the slowest rate)")
     if arr[-1, 0] > MAX_DURATION_S:
         raise ScenarioError(f"{path}: lasts {arr[-1, 0]:g} s, at most {MAX_DURATION_S:g} s "
-                            "(one simulated day) in one run")
+                            "(six simulated hours) in one run")
     scale = np.array([UNITS[c][1] for c in cols[1:]])
     duration = float(arr[-1, 0])
     faults = data.get("faults", [])

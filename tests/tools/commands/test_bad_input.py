@@ -44,7 +44,7 @@ def _cases(tmp_path: Path) -> dict[str, tuple[list[str], str]]:
         "scenario shorter than a period": (["run", "--scenario", str(short), "--out", out,
                                             "--rerun", "off"], "at least 1 s"),
         "scenario of 1e9 s": (["run", "--scenario", str(long), "--out", out, "--rerun", "off"],
-                              "at most 86400 s"),
+                              "at most 21600 s"),
         "scenario not UTF-8": (["run", "--scenario", str(latin), "--out", out, "--rerun",
                                 "off"], "not UTF-8"),
         "CAN interface without its driver": (["run", "--can", "kvaser:0", "--out", out,
