@@ -83,7 +83,8 @@ class Fault:
                  else f" σ {self.value / k:g} {unit}")
         elif self.type == "delay":
             v = f" by {int(self.value)} periods"
-        until = "" if self.end is None else f" until t = {self.end * period_s:g} s"
+        until = ("" if self.end is None or self.type == "reset"
+                 else f" until t = {self.end * period_s:g} s")
         return f"{self.target} {self.type}{v}{until}"
 
 

@@ -108,10 +108,11 @@ class TelemetryModel:
             if name not in self.commanded and name in lay.OUTPUTS:
                 self.commanded = (*self.commanded, name)
 
-    def add_event(self, t: float, level: str, text: str) -> None:
-        """An event the bus does not carry (a fault injected on purpose, by the bench)."""
+    def add_event(self, t: float, level: str, text: str, wall_s: float = 0.0) -> None:
+        """An event the bus does not carry (a fault injected on purpose, by the bench) at sim
+        time t; `wall_s`: when the bench said so."""
         self._events.append(Event(round(t / self.period_s) if self.period_s else 0, float(t),
-                                  0.0, level, text))
+                                  float(wall_s), level, text))
 
     def commands_at(self, t: float) -> dict[str, float]:
         """The commanded outputs at sim time t (SI): as the operator link reported them when it

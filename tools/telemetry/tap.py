@@ -280,11 +280,11 @@ class TelemetryTap(can.Listener):
             if self._stopped:
                 return
             if self._backend is not None:
-                self._backend.add_event(t, level, text)
+                self._backend.add_event(t, level, text, time.time())
                 return
             self._ship(time.monotonic())
             if not self._dead:
-                self._queue.put(("event", float(t), str(level), str(text)))
+                self._queue.put(("event", float(t), str(level), str(text), time.time()))
 
     def on_error(self, exc: Exception) -> None:
         """python-can Listener API: a bus error is a warning here."""

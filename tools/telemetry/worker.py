@@ -123,8 +123,8 @@ class Backend:
     def set_commands(self, t: float, values: Mapping[str, float]) -> None:
         self.model.set_commands(t, values)
 
-    def add_event(self, t: float, level: str, text: str) -> None:
-        self.model.add_event(t, level, text)
+    def add_event(self, t: float, level: str, text: str, wall_s: float = 0.0) -> None:
+        self.model.add_event(t, level, text, wall_s)
 
     def _maybe_write(self) -> None:
         n = self.model.finished
@@ -198,7 +198,7 @@ def worker_main(inp: BinaryIO | None = None, out: BinaryIO | None = None) -> int
             elif msg[0] == "commands":
                 be.set_commands(msg[1], msg[2])
             elif msg[0] == "event":
-                be.add_event(msg[1], msg[2], msg[3])
+                be.add_event(*msg[1:5])
         except Exception as exc:  # keep draining: the run must not notice
             if error is None:
                 error = f"telemetry failed: {type(exc).__name__}: {exc}"

@@ -104,3 +104,20 @@ def test_a_scenario_beyond_the_envelope_is_warned_about_up_front(tmp_path: Path)
     assert code == 0, err
     warn = [ln for ln in err.splitlines() if "warning" in ln]
     assert len(warn) == 1 and "psidot up to 5 deg/s" in warn[0] and "±3 deg/s" in warn[0]
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.text(max_size=30) | st.floats(allow_nan=True).map(repr) | st.integers().map(str))
+def test_a_bounded_argument_is_a_number_in_range_or_one_argparse_error(text: str) -> None:
+    import argparse
+    import math
+
+    from finhil.tools.commands._args import bounded
+
+    parse = bounded(0.0, 10.0, "rad/s")
+    try:
+        v = parse(text)
+    except argparse.ArgumentTypeError as exc:
+        assert "\n" not in str(exc) and "rad/s" in str(exc) or "number" in str(exc)
+        return
+    assert math.isfinite(v) and 0.0 < v <= 10.0
