@@ -118,6 +118,6 @@ def test_a_bounded_argument_is_a_number_in_range_or_one_argparse_error(text: str
     try:
         v = parse(text)
     except argparse.ArgumentTypeError as exc:
-        assert ("\n" not in str(exc) and "rad/s" in str(exc)) or "number" in str(exc)
+        assert "\n" not in str(exc) and ("rad/s" in str(exc) or "number" in str(exc))
         return
     assert math.isfinite(v) and 0.0 < v <= 10.0
