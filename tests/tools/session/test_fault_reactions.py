@@ -114,3 +114,47 @@ def test_a_firmware_thread_reacts_as_the_inline_one(img_path, tmp_path, tour) ->
     other, _s, _c = _run(img_path, tmp_path, firmware="thread")
     assert [f["reaction"] for f in other.summary["faults"]] == [
         f["reaction"] for f in res.summary["faults"]]
+
+
+@pytest.mark.parametrize("enabled", [True, False])
+def test_a_ground_station_injects_a_failure_live_in_a_run(img_path, tmp_path, enabled) -> None:
+    """The whole chain in one run: the ground station sends MAV_CMD_INJECT_FAILURE (servo 3,
+    STUCK) at 5 s; with --failure-injection the rudder sticks from that period and the summary
+    lists the fault as from the link; without it the command is denied and nothing happens."""
+    from pymavlink.dialects.v20 import ardupilotmega as mav
+
+    from finhil.tools.session.scenario import Scenario
+
+    cfg = load_config(img_path)
+    scen = Scenario("live", "live.toml", "psi-zdot", ("psidot", "zdot"), np.array([0.0, 20.0]),
+                    np.array([[math.radians(-1.05), 0.0], [math.radians(-1.05), 0.0]]))
+    s = Session(cfg, tmp_path, Options(failure_injection=enabled), scen)
+    start = s._ground_station
+    sent = []
+
+    def with_injection() -> None:
+        start()
+        pump = s.player.pump
+
+        def pump_and_inject() -> None:
+            pump()
+            if not sent and s.clock.tick >= 50:
+                s.gcs.conn.mav.command_long_send(1, 1, mav.MAV_CMD_INJECT_FAILURE, 0,
+                                                 mav.FAILURE_UNIT_SYSTEM_SERVO,
+                                                 mav.FAILURE_TYPE_STUCK, 3, 0, 0, 0, 0)
+                sent.append(s.clock.tick)
+        s.player.pump = pump_and_inject
+    s._ground_station = with_injection
+    res = s.run(201)
+    assert sent
+    faults = res.summary.get("faults", [])
+    if enabled:
+        (f,) = faults
+        assert (f["target"], f["type"], f["source"]) == ("fin.rudder", "stuck", "mavlink")
+        assert 5.0 <= f["start_s"] <= 5.2
+        rudder = [row[2] for row in res.plant.rec.fins]
+        k = round(f["start_s"] / cfg.period_s)
+        assert len(set(rudder[k:])) == 1  # stuck where it was
+        assert res.link_counts["inject_accepted"] == 1
+    else:
+        assert faults == [] and res.link_counts["inject_denied"] == 1
