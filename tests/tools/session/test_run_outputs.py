@@ -279,3 +279,19 @@ def test_kill_9_loses_at_most_the_last_second_of_the_recording(image: Path,
     check = subprocess.run([str(rerun), "rrd", "verify", "--check-footers", "false", str(rrd)],
                            capture_output=True, text=True, timeout=120)
     assert check.returncode == 0, check.stderr
+
+
+def test_a_folder_is_reused_from_scratch_not_half_appended(image: Path, tmp_path: Path) -> None:
+    """Two sessions with an outside ground station's endpoint (as `finhil sim`) into one folder:
+    the second's mavlink.tlog holds only its own run, as its can.log does."""
+    from finhil.tools.session.config import load_config
+    from finhil.tools.session.session import Options, Session, free_udp_port
+
+    cfg = load_config(image)
+    sizes = []
+    for _ in range(2):
+        opts = Options(link=f"udpout:127.0.0.1:{free_udp_port()}", record=False)
+        Session(cfg, tmp_path, opts).run(30)
+        sizes.append(((tmp_path / "mavlink.tlog").stat().st_size,
+                      (tmp_path / "can.log").stat().st_size))
+    assert sizes[0] == sizes[1]
