@@ -261,8 +261,9 @@ def test_kill_9_loses_at_most_the_last_second_of_the_recording(image: Path,
             os.killpg(proc.pid, signal.SIGKILL)
             proc.wait()
     rec = read_recording(rrd)  # raises on a file rerun cannot read
-    rows = {k: len(v["values"]) for k, v in rec.items()
-            if k.startswith(("/heading/", "/depth/"))}
+    per_period = ("/heading/psidot_deg_s#Scalars:scalars", "/depth/zdot_m_s#Scalars:scalars",
+                  "/heading/r_deg_s#Scalars:scalars", "/depth/theta_deg#Scalars:scalars")
+    rows = {k: len(rec[k]["values"]) for k in per_period}
     assert rows and len(set(rows.values())) == 1, rows
     assert next(iter(rows.values())) > 100
 
