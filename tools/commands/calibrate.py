@@ -30,7 +30,13 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
         sys.stderr.write(f"fitting {len(spec.parameters)} parameters to "
                          f"{cal._n_targets()} published numbers ...\n")
         start = cal.current() if args.start == "current" else None
-        values = cal.fit(max_nfev=args.max_nfev, verbose=1 if args.verbose else 0, start=start)
+        progress = None
+        if sys.stderr.isatty():  # one line per optimizer step on a terminal, quiet otherwise
+            def progress(line: str) -> None:
+                sys.stderr.write(line + "\n")
+                sys.stderr.flush()
+        values = cal.fit(max_nfev=args.max_nfev, verbose=1 if args.verbose else 0, start=start,
+                         progress=progress)
     cal._guess = None
     try:
         out = cal.outputs(values)
@@ -67,7 +73,33 @@ def _docs(spec: Spec, rows: list[dict]) -> str:
             "`finhil calibrate --check` prints the same table for the shipped file.\n"
             "Design point: 30 kn straight ahead sets the propeller; steady turn at +2° rudder, "
             "sail planes 0, stern planes trimmed for θ = 0. Values in the thesis's units.\n\n"
-            + format_table(rows, markdown=True) + "\n")
+            + format_table(rows, markdown=True) + "\n" + _ZEROS_NOTE)
+
+
+_ZEROS_NOTE = """
+## Transmission zeros (issue 17)
+
+The thesis publishes the eigenvalues of A but not A; the design also depends on the finite
+transmission zeros of Table 4-1, so they are targets too (2 % of |zero|; the fin lags and
+command integrators of the augmented plant add no finite zeros, so they are the zeros of the
+8-state model with the sail planes locked and the thesis's C). Which coefficients move which
+zero (at the fitted vehicle, change of the zero per 10 % change of the coefficient, in % of
+|zero|):
+
+| zero (Table 4-1) | moved most by |
+|---|---|
+| −0.038, both systems (surge) | propulsion b (7.5 %), a (2.6 %), X'u̇ |
+| −0.158, r–θ (heave–pitch) | M'w, Z'w (4.4 % each), M'δs, Z'δs (3.8 %) |
+| −0.239, ψ̇–ż (heave–pitch) | Z'q (3.8 %), Z'δs, M'δs (3.6 %), M'w (3.3 %) |
+| −0.291 r–θ, −0.312 ψ̇–ż (sway–yaw) | Y'v (4.9 / 3.2 %), Y'v̇ (3.8 / 3.3 %), N'δr, Y'δr |
+| −0.188 ± 0.306j r–θ, −0.181 ± 0.309j ψ̇–ż (roll) | BG (6.4 / 6.1 %), K'p (5.9 %), I_x (4.3 %) |
+| +0.721, ψ̇–ż (non-minimum phase) | Z'δs (11.9 %), M'δs (11.7 %), Z'q (5.8 %), I_y (5.6 %) |
+
+The NMP zero is the stern planes' heave force against their pitch moment (ż first goes the
+wrong way), so it is set by Z'δs/M'δs with Z'q and I_y, while Table 2-2 pins the B entries those
+enter; the roll-mode zero pair by the metacentric height and roll damping. The fit reaches every
+target; coefficients that end on a bound are listed by `finhil calibrate` ("at bound").
+"""
 
 
 def register(sub: argparse._SubParsersAction) -> None:

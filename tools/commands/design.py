@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 
 from finhil.tools.design.lqg_ltr import CONTROLLERS
-from finhil.tools.design.point import THESIS_Q, DesignRequest
+from finhil.tools.design.point import SHAPINGS, THESIS_Q, DesignRequest
 from finhil.tools.design.report import write_design
 from finhil.tools.output import emit_json
 
@@ -40,7 +40,8 @@ def cmd_design(args: argparse.Namespace) -> int:
     req = DesignRequest(controller=args.controller, speed_kn=args.speed_kn,
                         rudder_deg=args.rudder_deg, crossover_rad_s=args.crossover, q=args.q,
                         t_crossover_rad_s=args.t_crossover, scaling=args.scaling,
-                        off_nominal_rudder_deg=args.off_nominal_rudder_deg)
+                        off_nominal_rudder_deg=args.off_nominal_rudder_deg,
+                        shaping=args.shaping)
     summary = write_design(Path(args.out), req, args.vehicle)
     if args.json:
         emit_json(summary)
@@ -75,6 +76,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--scaling", default="auto", metavar="auto|auto-pow10|S1,S2",
                    help="output scaling: automatic, automatic rounded to powers of ten, or the "
                         "diagonal of Sy⁻¹ (default auto)")
+    p.add_argument("--shaping", choices=SHAPINGS, default="thesis",
+                   help="units and order of loop shaping and scaling: 'thesis' (default; L and "
+                        "the separation in the thesis's ft/s units, re-shaped after scaling), "
+                        "'si' (the same in SI), 'keep-L' (the unscaled L kept, 3-14 literally)")
     p.add_argument("--off-nominal-rudder-deg", type=float, default=8.0,
                    help="rudder of the off-nominal linearization for the E_pre test (default 8)")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder")

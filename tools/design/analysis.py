@@ -42,7 +42,8 @@ class Analysis:
     epre_sigma_max: np.ndarray
     inv_return_diff_min: np.ndarray
     robust_up_to_rad_s: float
-    robust_bands: list[dict]  # where 3-2 holds and fails, contiguous bands covering the grid
+    robust_bands: list[dict]  # 3-2 holds / fails, as contiguous bands of the grid
+    separation: dict[str, dict]  # σmax/σmin of the shaped G_FOL: ratio and frequency
     off_nominal_rudder_deg: float
     steps: dict[str, dict]
     step_traces: dict[str, dict]
@@ -56,12 +57,15 @@ def analyse(d: Design) -> Analysis:
     """Compute every figure of the design's report."""
     w = d.w
     p = d.plant
+    L0 = lt.shaping_matrix(d.aug) if d.L0 is None else d.L0
+    Dy = np.eye(2) if d.units is None else d.units[1]
     sv = {
         "open_loop": lt.sigma(lt.freqresp(d.lin.A, d.lin.design_B(),
                                           d.lin.C[lt.CONTROLLERS[d.request.controller]], w)),
         "augmented": lt.sigma(lt.freqresp(d.aug.A, d.aug.B, d.aug.C, w)),
-        "fol_unshaped": lt.sigma(lt.freqresp(d.aug.A, lt.unshaped_matrix(), d.aug.C, w)),
-        "fol_shaped": lt.sigma(lt.freqresp(d.aug.A, lt.shaping_matrix(d.aug), d.aug.C, w)),
+        # unscaled G_FOL in the units the procedure shaped it in (Dy: ż in ft/s for "thesis")
+        "fol_unshaped": lt.sigma(lt.freqresp(d.aug.A, lt.unshaped_matrix(), Dy @ d.aug.C, w)),
+        "fol_shaped": lt.sigma(lt.freqresp(d.aug.A, L0, Dy @ d.aug.C, w)),
         "scaled_plant": lt.sigma(lt.freqresp(p.A, p.B, p.C, w)),
         "fol_scaled": lt.sigma(lt.freqresp(p.A, d.L, p.C, w)),
     }
@@ -102,7 +106,7 @@ def analyse(d: Design) -> Analysis:
         filter_poles=_sorted(np.linalg.eigvals(p.A - d.H @ p.C)),
         compensator_poles=_sorted(np.linalg.eigvals(d.K.A)),
         epre_sigma_max=epre, inv_return_diff_min=inv_rd, robust_up_to_rad_s=up_to,
-        robust_bands=bands,
+        robust_bands=bands, separation=separations(d),
         off_nominal_rudder_deg=d.request.off_nominal_rudder_deg,
         steps=steps, step_traces=traces,
     )
@@ -158,6 +162,18 @@ def bands_text(bands: list[dict]) -> str:
     """The bands as a person reads them off the plot: 'fails 0.0001–0.05; holds 0.05–100'."""
     return "; ".join(f"{'holds' if b['holds'] else 'fails'} {b['from_rad_s']:.3g}–"
                      f"{b['to_rad_s']:.3g}" for b in bands) + " rad/s"
+def separations(d: Design) -> dict[str, dict]:
+    """σmax/σmin of the shaped, unscaled G_FOL at its greatest separation, in the thesis's units
+    (L of 4-7/4-8 over u, v, w and ż in ft/s) and in SI, and of the design's scaled G_FOL."""
+    Sx, Dy = lt.thesis_units(d.request.controller)
+    th = lt.in_units(d.aug, Sx, Dy)
+    out = {}
+    for key, (aug, L) in {"thesis_units": (th, lt.shaping_matrix(th)),
+                          "si": (d.aug, lt.shaping_matrix(d.aug)),
+                          "scaled_design": (d.plant, d.L)}.items():
+        ratio, wk = lt.separation(aug, d.w, L=L)
+        out[key] = {"ratio": ratio, "db": 20 * math.log10(ratio), "at_rad_s": wk}
+    return out
 
 
 def closed_loop(d: Design) -> tuple[np.ndarray, np.ndarray]:

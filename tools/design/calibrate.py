@@ -11,6 +11,11 @@ so each target residual is 1 at the edge of its acceptance band, and a small pul
 priors makes the under-determined problem (more coefficients than published numbers) well posed
 and reproducible. `--write` puts the fitted values into the vehicle file (only the free
 parameters' lines change) and the side-by-side table into docs/calibration.md.
+
+Targets may include the finite transmission zeros of the design model per output set
+(`[targets.zeros]`, thesis Table 4-1; tolerance `zero_relative` of |zero|). Every eigenvalue and
+zero gives a real and an imaginary residual, a real one too (its imaginary part should be 0), so
+two real modes that merge into a complex pair are penalised rather than left on a flat spot.
 """
 
 from __future__ import annotations
@@ -19,7 +24,8 @@ import copy
 import math
 import re
 import tomllib
-from dataclasses import dataclass
+from collections.abc import Callable
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -27,8 +33,9 @@ from scipy.optimize import least_squares, linear_sum_assignment
 
 from finhil.plant import trim as trim_mod
 from finhil.plant.dynamics import DESIGN_STATES, Plant
-from finhil.plant.linearize import INPUTS, complex_step_jacobian, linearize
+from finhil.plant.linearize import INPUTS, OUTPUTS, Linearization, complex_step_jacobian, linearize
 from finhil.plant.vehicle import KNOT, VehicleError, from_dict, resolve
+from finhil.tools.design import lqg_ltr as lt
 from finhil.tools.errors import UsageError
 
 FT = 0.3048
@@ -64,6 +71,9 @@ class Spec:
     eig_relative: float
     parameters: list[dict]
     derived: list[dict]
+    #: output set (plant.linearize.OUTPUTS key) → published finite transmission zeros (complex)
+    zero_targets: dict[str, np.ndarray] = field(default_factory=dict)
+    zero_relative: float = 0.02  # |zero − published| ≤ zero_relative·|published|
 
 
 def load_spec(name_or_path: str | None) -> Spec:
@@ -103,10 +113,16 @@ def load_spec(name_or_path: str | None) -> Spec:
                     B_targets.append((i, j, Target(f"B[{DESIGN_STATES[i]},{inp}]", pub, unit, si,
                                                    tol["B_relative"] * abs(si), True)))
         eig = np.array([complex(re, im) for re, im in data["targets"]["eigenvalues"]["values"]])
+        zeros = {}
+        for key, values in data["targets"].get("zeros", {}).items():
+            if key not in OUTPUTS:
+                raise ValueError(f"zeros of unknown output set {key!r} (known: "
+                                 f"{', '.join(OUTPUTS)})")
+            zeros[key] = np.array([complex(re, im) for re, im in values])
         return Spec(path, data["vehicle"], data["speed_kn"] * KNOT,
                     math.radians(data["rudder_deg"]), float(data["regularization"]),
                     trim_targets, B_targets, eig, tol["eigen_relative"], data["parameters"],
-                    data.get("derived", []))
+                    data.get("derived", []), zeros, float(tol.get("zero_relative", 0.02)))
     except (KeyError, TypeError, ValueError, StopIteration) as exc:
         raise UsageError(f"{path}: malformed calibration spec ({exc!r})") from None
 
@@ -147,6 +163,7 @@ class Outputs:
     straight_rps: float
     B: np.ndarray
     eig: np.ndarray
+    zeros: dict[str, np.ndarray] = field(default_factory=dict)  # per output set, 1/s
 
     def trim_value(self, key: str) -> float:
         s, c = self.trim.state, self.trim.controls
@@ -208,7 +225,7 @@ class Calibration:
         t = trim_mod.Trim(self.spec.speed_mps, state, np.array([z[7], 0.0, dr, rps]),
                           float(np.abs(f0).max()), "turn")
         lin = linearize(plant, t)
-        return Outputs(t, rps, lin.B, lin.eigenvalues)
+        return Outputs(t, rps, lin.B, lin.eigenvalues, design_zeros(lin))
 
     def outputs(self, values: np.ndarray) -> Outputs:
         vehicle = from_dict(self.vehicle_data(values), path=str(self.vehicle_path))
@@ -217,7 +234,7 @@ class Calibration:
         t = trim_mod.turn(plant, self.spec.speed_mps, self.spec.rudder_rad, guess=self._guess)
         self._guess = np.array([*t.state[:7], t.controls[0]])
         lin = linearize(plant, t)
-        return Outputs(t, float(straight.controls[3]), lin.B, lin.eigenvalues)
+        return Outputs(t, float(straight.controls[3]), lin.B, lin.eigenvalues, design_zeros(lin))
 
     def target_residuals(self, out: Outputs) -> np.ndarray:
         s = self.spec
@@ -227,8 +244,17 @@ class Calibration:
         ours, pub = matched_eigenvalues(out.eig, s.eig_targets)
         for a, b in zip(ours, pub, strict=True):
             res.append((a.real - b.real) / (s.eig_relative * abs(b.real)))
-            if b.imag != 0:
-                res.append((a.imag - b.imag) / (s.eig_relative * abs(b.imag)))
+            # a published real eigenvalue still gets an imaginary residual: two real modes that
+            # merge into a complex pair must cost something, or the fit rests there (flat)
+            # (|imag|: which of a merged pair's conjugates is matched to it is arbitrary)
+            res.append((a.imag - b.imag if b.imag else abs(a.imag))
+                       / (s.eig_relative * abs(b.imag or b.real)))
+        for key, pub in s.zero_targets.items():
+            ours, pubm = matched_zeros(out.zeros[key], pub)
+            for a, b in zip(ours, pubm, strict=True):
+                scale = s.zero_relative * abs(b)
+                res.append((a.real - b.real) / scale)
+                res.append((a.imag - b.imag if b.imag else abs(a.imag)) / scale)  # as eig.
         return np.array(res)
 
     def residuals(self, theta: np.ndarray, linearized: bool = False) -> np.ndarray:
@@ -245,26 +271,64 @@ class Calibration:
     def _n_targets(self) -> int:
         s = self.spec
         n_trim = sum(t.name not in ("theta_deg", "p_rad_s") for t in s.trim_targets)
-        return n_trim + len(s.B_targets) + len(s.eig_targets) + int(
-            np.sum(s.eig_targets.imag != 0))
+        n_zero = sum(2 * len(z) for z in s.zero_targets.values())
+        return n_trim + len(s.B_targets) + 2 * len(s.eig_targets) + n_zero
 
-    def fit(self, max_nfev: int = 200, verbose: int = 0,
-            start: np.ndarray | None = None) -> np.ndarray:
-        """Bounded least squares from `start` (default: the priors); returns the values."""
+    def fit(self, max_nfev: int = 200, verbose: int = 0, start: np.ndarray | None = None,
+            progress: Callable[[str], None] | None = None) -> np.ndarray:
+        """Bounded least squares from `start` (default: the priors); returns the values.
+
+        `progress`, if given, receives one line per optimizer step (a Jacobian's worth of
+        evaluations): the stage, the step and the worst target residual so far (1 = the edge
+        of its tolerance band).
+        """
         x0 = self.prior if start is None else start
         theta0 = (np.clip(x0, self.lower, self.upper) - self.lower) / (self.upper - self.lower)
-        # Stage 1: equation error at the published trim state (smooth, no trim solves).
-        sol = least_squares(self.residuals, theta0, bounds=(0.0, 1.0), method="trf",
-                            diff_step=1e-6, max_nfev=max_nfev, verbose=verbose,
-                            kwargs={"linearized": True})
-        # Stage 2: output error with true trims, from there.
-        sol = least_squares(self.residuals, sol.x, bounds=(0.0, 1.0), method="trf",
-                            diff_step=1e-6, max_nfev=max(20, max_nfev // 5), verbose=verbose)
-        return self.lower + sol.x * (self.upper - self.lower)
+        n = len(theta0)
+        stages = (("stage 1 (equation error at the published trim)", True, max_nfev),
+                  ("stage 2 (output error with true trims)", False, max(20, max_nfev // 5)))
+        x = theta0
+        for label, linearized, nfev in stages:
+            count = [0, math.inf]
+
+            def fun(theta, linearized=linearized, label=label, count=count):
+                r = self.residuals(theta, linearized=linearized)
+                count[0] += 1
+                count[1] = min(count[1], float(np.abs(r[:-n]).max()))
+                if progress is not None and count[0] % (n + 1) == 1:
+                    progress(f"{label}: step {count[0] // (n + 1) + 1}, worst target "
+                             f"{count[1]:.3g} × tolerance")
+                return r
+
+            sol = least_squares(fun, x, bounds=(0.0, 1.0), method="trf", diff_step=1e-6,
+                                max_nfev=nfev, verbose=verbose)
+            x = sol.x
+        return self.lower + x * (self.upper - self.lower)
 
     def current(self) -> np.ndarray:
         """The free parameters' values as the vehicle file holds them now."""
         return np.array([_get_path(self.base, _paths(p)[0]) for p in self.spec.parameters])
+
+
+def design_zeros(lin: Linearization) -> dict[str, np.ndarray]:
+    """Finite transmission zeros of the 8-state design model (sail planes locked) per output set.
+
+    The fin lags and command integrators of the augmented plant (eq. 4-2) add no finite zeros,
+    so these are the zeros of Table 4-1 (tested against the augmented plant).
+    """
+    B = lin.design_B()
+    return {key: lt.transmission_zeros(lin.A, B, C) for key, C in lin.C.items()}
+
+
+def matched_zeros(ours: np.ndarray, published: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Pair each published zero with one of ours (least total relative distance).
+
+    A model with fewer finite zeros than published pairs the missing ones with a zero at
+    infinity, represented by 1e3 (a residual far outside any tolerance).
+    """
+    if len(ours) < len(published):
+        ours = np.concatenate([ours, np.full(len(published) - len(ours), 1e3 + 0j)])
+    return matched_eigenvalues(ours, published)
 
 
 def matched_eigenvalues(ours: np.ndarray, published: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -301,11 +365,22 @@ def comparison_rows(cal: Calibration, out: Outputs) -> list[dict]:
     ours_e, pub_e = matched_eigenvalues(out.eig, s.eig_targets)
     for k, (a, b) in enumerate(zip(ours_e, pub_e, strict=True)):
         ok = abs(a.real - b.real) <= s.eig_relative * abs(b.real) and (
-            b.imag == 0 or abs(a.imag - b.imag) <= s.eig_relative * abs(b.imag))
+            abs(a.imag - b.imag) <= s.eig_relative * abs(b.imag or b.real))
         rows.append({"name": f"eigenvalue {k + 1}", "published": _cstr(b), "ours": _cstr(a),
                      "unit": "1/s", "error": f"{abs(a - b) / abs(b) * 100:.2f} %",
                      "ok": ok, "accepted": True, "note": ""})
+    for key, pub in s.zero_targets.items():
+        ours_z, pub_z = matched_zeros(out.zeros[key], pub)
+        for k, (a, b) in enumerate(zip(ours_z, pub_z, strict=True)):
+            err = abs(a - b) / abs(b)
+            rows.append({"name": f"zero {ZERO_LABELS.get(key, key)} {k + 1}",
+                         "published": _cstr(b), "ours": _cstr(a), "unit": "1/s",
+                         "error": f"{err * 100:.2f} %", "ok": bool(err <= s.zero_relative),
+                         "accepted": True, "note": "non-minimum phase" if b.real > 0 else ""})
     return rows
+
+
+ZERO_LABELS = {"r_theta": "r–θ", "psidot_zdot": "ψ̇–ż"}
 
 
 def _cstr(z: complex) -> str:

@@ -121,15 +121,45 @@ def crossover(w: np.ndarray, s: np.ndarray) -> float:
     return float(np.exp(lw[0] + (0.0 - ls[0]) * (lw[1] - lw[0]) / (ls[1] - ls[0])))
 
 
-def auto_scaling(aug: Augmented, w: np.ndarray, pow10: bool = False) -> np.ndarray:
+FT = 0.3048  # m per ft: the thesis's velocities are in ft/s
+
+
+def thesis_units(controller: str) -> tuple[np.ndarray, np.ndarray]:
+    """(Sx, Dy) of the thesis's units: x_SI = Sx·x_thesis (u, v, w in ft/s) over the 12 augmented
+    states, and y_thesis = Dy·y_SI (ż in ft/s; r, ψ̇, θ in rad/s and rad either way)."""
+    if controller not in CONTROLLERS:
+        raise DesignError(f"unknown controller {controller!r} (known: {', '.join(CONTROLLERS)})")
+    sx = np.ones(12)
+    sx[:3] = FT
+    dy = np.ones(2)
+    if CONTROLLERS[controller] == "psidot_zdot":
+        dy[1] = 1.0 / FT
+    return np.diag(sx), np.diag(dy)
+
+
+def in_units(aug: Augmented, Sx: np.ndarray, Dy: np.ndarray) -> Augmented:
+    """The same plant with states x' = Sx⁻¹x and outputs y' = Dy·y (a change of units)."""
+    Sxi = np.diag(1.0 / np.diag(Sx))
+    return Augmented(Sxi @ aug.A @ Sx, Sxi @ aug.B, Dy @ aug.C @ Sx)
+
+
+def shaping_matrix_in(aug: Augmented, Sx: np.ndarray, Dy: np.ndarray) -> np.ndarray:
+    """L of eqs. 4-7/4-8 computed in other units (x' = Sx⁻¹x, y' = Dy y), returned for the SI
+    states: L_SI = Sx L'. L1 = C'ᵀ(C'C'ᵀ)⁻¹ depends on the units of the states, L2 does not."""
+    return Sx @ shaping_matrix(in_units(aug, Sx, Dy))
+
+
+def auto_scaling(aug: Augmented, w: np.ndarray, pow10: bool = False,
+                 L: np.ndarray | None = None) -> np.ndarray:
     """S_y from the separation of σ(G_FOL): the thesis's rule (4.3).
 
     At the frequency of greatest separation of the shaped, unscaled G_FOL, the output that the
     smaller singular value belongs to (largest entry of its left singular vector) is scaled up by
     the separation ratio σmax/σmin, so its σ meets the other's (eq. 3-14); y' = Sy⁻¹ y. With
     `pow10`, the factor is rounded to a power of ten ("for numerical convenience", as the thesis).
+    `L` defaults to the shaping of `aug` itself.
     """
-    L = shaping_matrix(aug)
+    L = shaping_matrix(aug) if L is None else L
     G = freqresp(aug.A, L, aug.C, w)
     U, S, _ = np.linalg.svd(G)
     ratio = S[:, 0] / S[:, -1]
@@ -143,9 +173,11 @@ def auto_scaling(aug: Augmented, w: np.ndarray, pow10: bool = False) -> np.ndarr
     return np.diag(1.0 / inv)
 
 
-def separation(aug: Augmented, w: np.ndarray) -> tuple[float, float]:
-    """(greatest σmax/σmin of the shaped G_FOL, the frequency where it occurs)."""
-    G = freqresp(aug.A, shaping_matrix(aug), aug.C, w)
+def separation(aug: Augmented, w: np.ndarray,
+               L: np.ndarray | None = None) -> tuple[float, float]:
+    """(greatest σmax/σmin of G_FOL = C(sI − A)⁻¹L, the frequency where it occurs); L defaults
+    to the shaping of `aug` (eqs. 4-7, 4-8)."""
+    G = freqresp(aug.A, shaping_matrix(aug) if L is None else L, aug.C, w)
     S = sigma(G)
     ratio = S[:, 0] / S[:, -1]
     k = int(np.argmax(ratio))

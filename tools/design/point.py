@@ -37,8 +37,17 @@ class DesignRequest:
     crossover_rad_s: float = 0.09  # ω0 of the Kalman filter loop (thesis 4.3: max 0.09)
     q: float | None = THESIS_Q  # None: choose q for t_crossover_rad_s
     t_crossover_rad_s: float = 0.075  # target crossover of T when q is chosen (thesis: 0.075)
-    scaling: str = "auto"  # "auto", "auto-pow10", or "S1,S2" (the diagonal of Sy⁻¹)
+    scaling: str = "auto"  # "auto", "auto-pow10", or "S1,S2" (the diagonal of Sy⁻¹, SI)
     off_nominal_rudder_deg: float = 8.0
+    #: "thesis": L (4-7, 4-8) and the separation that sets S_y computed in the thesis's units
+    #: (u, v, w and ż in ft/s), L re-shaped over the scaled plant (Figs 4-12/4-13: "scaled,
+    #: shaped"), so G_FOL' = Sy⁻¹ G_FOL Sy. "si": the same in SI (finhil's former default).
+    #: "keep-L": thesis units, L of the unscaled plant kept, G_FOL' = Sy⁻¹ G_FOL (3-14 read
+    #: literally; it unties the low-frequency σ by the scaling ratio — for comparison only).
+    shaping: str = "thesis"
+
+
+SHAPINGS = ("thesis", "si", "keep-L")
 
 
 @dataclass
@@ -61,6 +70,10 @@ class Design:
     K: control.StateSpace
     T: control.StateSpace
     w: np.ndarray = field(default_factory=lambda: FREQ.copy())
+    #: the unscaled shaping the scaling was chosen on, for the SI states (G_FOL = C(sI − A)⁻¹L0)
+    L0: np.ndarray | None = None
+    #: (Sx, Dy) of the units the shaping and the separation were computed in (identity: SI)
+    units: tuple[np.ndarray, np.ndarray] | None = None
 
     @property
     def outputs(self) -> tuple[str, str]:
@@ -170,19 +183,33 @@ def run_design(vehicle: Vehicle, req: DesignRequest, lin: Linearization | None =
     aug = lt.augment(lin, req.controller, vehicle.fins["stern"].time_constant_s,
                      vehicle.fins["rudder"].time_constant_s)
     _check_square_and_minimal(aug)
+    if req.shaping not in SHAPINGS:
+        raise lt.DesignError(f"unknown shaping {req.shaping!r} (known: {', '.join(SHAPINGS)})")
     w = FREQ.copy()
     mode, Sy = parse_scaling(req.scaling)
+    if req.shaping in ("thesis", "keep-L"):
+        Sx, Dy = lt.thesis_units(req.controller)
+    else:
+        Sx, Dy = np.eye(12), np.eye(2)
+    L0 = lt.shaping_matrix_in(aug, Sx, Dy)  # SI states; = shaping_matrix(aug) when Sx = I
     if Sy is None:
-        Sy = lt.auto_scaling(aug, w, pow10=(mode == "auto-pow10"))
+        # the rule of 4.3 in the procedure's units: y'' = Sy_u⁻¹ Dy y, so Sy = Dy⁻¹ Sy_u
+        aug_u = lt.in_units(aug, Sx, Dy)
+        Sy_u = lt.auto_scaling(aug_u, w, pow10=(mode == "auto-pow10"),
+                               L=np.linalg.solve(Sx, L0))
+        Sy = np.linalg.solve(Dy, Sy_u)
     plant = aug.scaled(Sy)
-    L = lt.shaping_matrix(plant)
+    # re-shaped over the scaled plant with the states in the same units (its outputs are the
+    # scaled ones, the same numbers in either unit system): L = Sx·L'(Sx⁻¹ A Sx, Sy⁻¹ C Sx)
+    L = L0 if req.shaping == "keep-L" else lt.shaping_matrix_in(plant, Sx, np.eye(2))
     mu = lt.mu_for_crossover(plant, L, req.crossover_rad_s)
     Sigma, H = lt.kalman_gain(plant, L, mu)
     q = choose_q(plant, H, w, req.t_crossover_rad_s) if req.q is None else req.q
     Kcare, G = lt.regulator_gain(plant, q)
     K = lt.compensator(plant, G, H)
     T = lt.loop_transfer(plant, K)
-    return Design(req, vehicle, lin, aug, Sy, plant, L, mu, Sigma, H, q, Kcare, G, K, T, w)
+    return Design(req, vehicle, lin, aug, Sy, plant, L, mu, Sigma, H, q, Kcare, G, K, T, w, L0,
+                  (Sx, Dy))
 
 
 def loop_crossover(A: np.ndarray, B: np.ndarray, C: np.ndarray, w: np.ndarray) -> dict:

@@ -26,6 +26,13 @@ from finhil.tools.design.point import Design, DesignRequest, run_design
 from finhil.tools.output import ensure_dir, json_safe
 
 _LABELS = {"psi-zdot": ("ψ̇–ż", "ψ̇", "ż"), "r-theta": ("r–θ", "r", "θ")}
+#: the thesis's Table 4-1 (1/s), shown beside the design's zeros
+TABLE_4_1 = {
+    "r-theta": [-0.2907426, complex(-0.1882, -0.3060423), complex(-0.1882, 0.3060423),
+                -0.1578456, -0.0379625],
+    "psi-zdot": [-0.3115217, -0.2387799, complex(-0.181341, -0.3088241),
+                 complex(-0.181341, 0.3088241), -0.0379648, 0.7209455],
+}
 
 
 def _sv_axes(ax, w, curves: dict[str, np.ndarray], title: str,
@@ -69,7 +76,9 @@ def figures(d: Design, a: Analysis) -> dict[str, Figure]:
 
     fig, ax = plt.subplots(1, 2, figsize=(11, 4))
     _sv_axes(ax[0], w, {"unshaped": sv["fol_unshaped"], "shaped": sv["fol_shaped"]},
-             f"Filter open loop G_FOL, shaped and unshaped, {name}, unscaled (Figs 4-8/4-9)")
+             f"Filter open loop G_FOL, shaped and unshaped, {name}, unscaled"
+             + (", SI" if d.request.shaping == "si" else ", thesis's units (ż in ft/s)")
+             + " (Figs 4-8/4-9)")
     _sv_axes(ax[1], w, {"Sy⁻¹G_p": sv["scaled_plant"]},
              f"Scaled open-loop plant, {name} (Figs 4-10/4-11)")
     figs["fig_shaping_scaling"] = fig
@@ -173,6 +182,8 @@ def summary(d: Design, a: Analysis) -> dict:
         "robustness_3_2_holds_up_to_rad_s": holds if math.isfinite(holds) else float(d.w[-1]),
         "robustness_3_2_bands": a.robust_bands,
         "robustness_3_2_holds_everywhere": not math.isfinite(holds),
+        "shaping": d.request.shaping,
+        "fol_separation": a.separation,
         "off_nominal_rudder_deg": a.off_nominal_rudder_deg,
         "step": a.steps,
     })
@@ -189,6 +200,7 @@ def markdown(d: Design, a: Analysis, images: list[str]) -> str:
     t = d.lin.trim
     s = summary(d, a)
     cross = a.crossover
+    sep = a.separation
     lines = [
         f"# {name} LQG/LTR design — {d.vehicle.name}",
         "",
@@ -208,6 +220,23 @@ def markdown(d: Design, a: Analysis, images: list[str]) -> str:
         f"{d.vehicle.fins['rudder'].time_constant_s:g} s (rudder), integrators on the commands |",
         f"| scaling S_y (3-3), mode `{d.request.scaling}` | Sy⁻¹ = diag("
         + ", ".join(f"{1 / v:.4g}" for v in np.diag(d.Sy)) + ") |",
+        f"| shaping `{d.request.shaping}` (L: 4-7, 4-8) | "
+        + {"thesis": "L and the separation in the thesis's units (u, v, w, ż in ft/s), L "
+                     "re-shaped over the scaled plant: G_FOL' = Sy⁻¹ G_FOL Sy",
+           "si": "L and the separation in SI, L re-shaped over the scaled plant: "
+                 "G_FOL' = Sy⁻¹ G_FOL Sy",
+           "keep-L": "L and the separation in the thesis's units, the unscaled L kept: "
+                     "G_FOL' = Sy⁻¹ G_FOL (3-14 literally)"}[d.request.shaping] + " |",
+        f"| greatest separation of the shaped, unscaled σ(G_FOL), thesis's units | "
+        f"{sep['thesis_units']['ratio']:.4g} ({sep['thesis_units']['db']:.1f} dB) at "
+        f"{sep['thesis_units']['at_rad_s']:.3g} rad/s (thesis 4.3: "
+        + ("16, 24 dB, at 0.02 rad/s" if d.request.controller == "r-theta" else
+           "nearly four orders of magnitude") + ") |",
+        f"| the same in SI | {sep['si']['ratio']:.4g} ({sep['si']['db']:.1f} dB) at "
+        f"{sep['si']['at_rad_s']:.3g} rad/s |",
+        f"| after scaling, the design's G_FOL | {sep['scaled_design']['ratio']:.4g} "
+        f"({sep['scaled_design']['db']:.1f} dB) at {sep['scaled_design']['at_rad_s']:.3g} "
+        "rad/s |",
         f"| μ for ω0 = {d.request.crossover_rad_s:g} rad/s | {d.mu:.5g} |",
         f"| q (CARE weight, Q = q CᵀC) | {d.q:.5g} |",
         f"| crossover of G_KF: σmax / σmin / mean | {cross['G_KF']['max']:.4g} / "
@@ -217,12 +246,13 @@ def markdown(d: Design, a: Analysis, images: list[str]) -> str:
         "",
         "## Transmission zeros of the augmented plant (analog of Table 4-1)",
         "",
-        "| output set | finite zeros | non-minimum phase |",
-        "|---|---|---|",
+        "| output set | finite zeros | non-minimum phase | thesis Table 4-1 |",
+        "|---|---|---|---|",
     ]
     for k, z in a.zeros.items():
         nmp = z[z.real > 0]
-        lines.append(f"| {_LABELS[k][0]} | {_fmt_z(z)} | {_fmt_z(nmp) if len(nmp) else 'none'} |")
+        lines.append(f"| {_LABELS[k][0]} | {_fmt_z(z)} | {_fmt_z(nmp) if len(nmp) else 'none'} "
+                     f"| {_fmt_z(np.array(TABLE_4_1[k]))} |")
     ok1 = a.min_sigma_I_plus_GKF >= 1 - 1e-9
     ok2 = a.min_sigma_I_plus_GKF_inv >= 0.5
     lines += [

@@ -101,3 +101,51 @@ def test_spec_errors_are_clear(tmp_path):
     code, _out, err = run_main(["calibrate", "--check", "--spec", str(bad)])
     assert code == 2
     assert "malformed calibration spec" in err and "Traceback" not in err
+
+
+def test_check_fails_when_a_zero_is_wrong(tmp_path):
+    """Failure injection for the zero targets (issue 17): moving the boat's centre of gravity
+    to a third of its fitted height shifts the zeros (and more) outside their 2 % bands."""
+    def lower_bg(text: str) -> str:
+        line = next(s for s in text.splitlines() if s.startswith("cg_m = "))
+        z = float(line.split("[")[1].split("]")[0].split(",")[2])
+        return text.replace(line, f"cg_m = [0, 0, {z / 3}]")
+
+    spec = _copy_spec_and_vehicle(tmp_path, lower_bg)
+    code, out, _err = run_main(["calibrate", "--check", "--spec", str(spec)])
+    assert code == 1
+    failed = out.split("outside tolerance:")[1]
+    assert "zero r–θ" in failed or "zero ψ̇–ż" in failed
+
+
+def test_zero_targets_are_parsed_and_counted():
+    """The spec's Table 4-1: 5 + 6 zeros, 2 + 2 of them complex, tolerance 2 %; each complex
+    zero contributes a real and an imaginary residual."""
+    spec = load_spec("thesis-30kt")
+    assert {k: len(v) for k, v in spec.zero_targets.items()} == {"r_theta": 5, "psidot_zdot": 6}
+    assert spec.zero_relative == 0.02
+    assert spec.zero_targets["psidot_zdot"].real.max() == pytest.approx(0.7209455)
+    cal = Calibration(spec)
+    n = len(cal.target_residuals(cal.outputs(cal.current())))
+    assert n == cal._n_targets() == 26 + 11 + 4
+
+
+def test_unknown_zero_output_set_is_a_clear_error(tmp_path):
+    text = (SPEC_DIR / "thesis-30kt.toml").read_text().replace(
+        "r_theta = [[", "q_phi = [[")
+    bad = tmp_path / "spec.toml"
+    bad.write_text(text)
+    with pytest.raises(UsageError, match="unknown output set 'q_phi'"):
+        load_spec(str(bad))
+
+
+def test_fit_reports_progress_one_line_per_step():
+    """`progress` gets one line per optimizer step, naming the stage (two parameters, cheap)."""
+    spec = load_spec("thesis-30kt")
+    spec.parameters = spec.parameters[:2]  # two free parameters: a step is three evaluations
+    cal = Calibration(spec)
+    lines: list[str] = []
+    cal.fit(max_nfev=2, start=cal.current(), progress=lines.append)
+    assert lines and all("stage" in s and "worst target" in s for s in lines)
+    assert any(s.startswith("stage 1") for s in lines) and any(
+        s.startswith("stage 2") for s in lines)

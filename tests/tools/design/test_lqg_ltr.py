@@ -149,9 +149,10 @@ def test_shaped_fol_singular_values_are_tied_low_and_high(
     high frequency; the unshaped L = [0; I] leaves them far apart, so the check discriminates."""
     d = designs[controller]
     p = d.plant
-    low, high = W[W <= 1e-3], W[W >= 30.0]
+    low, high = W[W <= 2e-4], W[W >= 30.0]
     # The tie is asymptotic: G_FOL = I/s + O(1), so at ω = 1e-3 the O(1) term (slow vehicle
-    # poles, ~1/0.013 s) still shows at the 1e-2 level; measured 1.003 and 1.0095.
+    # poles, ~1/0.013 s) still shows at the 2e-2 level (measured 1.024 for r–θ); at 2e-4 it is
+    # five times smaller.
     assert _tie_ratio(p.A, d.L, p.C, low).max() < 1.01
     assert _tie_ratio(p.A, d.L, p.C, high).max() < 1.01
     for band in (low, high):
@@ -161,9 +162,9 @@ def test_shaped_fol_singular_values_are_tied_low_and_high(
     for wk in (1e-7, 1e5):
         G = ctrl_fresp(p.A, d.L, p.C, np.array([wk, 2 * wk]))[0]
         assert np.abs(1j * wk * G - np.eye(2)).max() < 1e-4
-    # discrimination: L = [0; I] does not tie them (measured ratios 75 … 1024)
+    # discrimination: L = [0; I] does not tie them (measured ratios 1.7 … 1e4)
     Lu = lt.unshaped_matrix()
-    assert _tie_ratio(p.A, Lu, p.C, low).min() > 2.0
+    assert _tie_ratio(p.A, Lu, p.C, low).min() > 1.5
     assert _tie_ratio(d.aug.A, Lu, d.aug.C, low).min() > 10.0
     assert _tie_ratio(d.aug.A, Lu, d.aug.C, high).min() > 10.0
 
@@ -187,23 +188,32 @@ def test_shaping_matrix_formulas(designs: dict[str, ds.Design], controller: str)
 
 def test_auto_scaling_reduces_separation_psi_zdot(designs: dict[str, ds.Design]) -> None:
     """The thesis's rule (4.3): scaling the weak output up by the separation ratio brings the
-    singular values of the (re-)shaped G_FOL together (ψ̇ in rad/s is ~100× smaller than ż)."""
+    singular values of the (re-)shaped G_FOL together. The default shaping works in the
+    thesis's units (ż in ft/s, u v w in ft/s for L1): ψ̇ in rad/s against ż in ft/s is
+    "nearly four orders of magnitude" apart there, and Sy⁻¹ in SI carries the ft/m factor."""
     d = designs["psi-zdot"]
-    sep_unscaled, _ = lt.separation(d.aug, W)
-    sep_scaled, _ = lt.separation(d.plant, W)
-    assert sep_unscaled > 10.0  # ψ̇ (rad/s) against ż (m/s): measured 100.7
-    assert sep_scaled < sep_unscaled / 10.0  # measured 1.54
-    # the rule itself: Sy⁻¹ = diag(ratio, 1) on the output the small σ belongs to (ψ̇ here)
+    assert d.request.shaping == "thesis"
+    Sx, Dy = lt.thesis_units("psi-zdot")
+    sep_unscaled, w_sep = lt.separation(lt.in_units(d.aug, Sx, Dy), W)
+    sep_si, _ = lt.separation(d.aug, W)
+    sep_scaled, _ = lt.separation(d.plant, W, L=d.L)
+    assert 1e3 < sep_unscaled < 1e4  # measured 5732 (75 dB) at 0.040 rad/s
+    assert 0.01 < w_sep < 0.1
+    assert sep_si < sep_unscaled / 3  # the units matter: measured 541 in SI
+    assert sep_scaled < sep_unscaled / 100.0  # measured 1.51
+    # the rule itself: Sy⁻¹ = diag(ratio, 1) in the thesis's units on the output the small σ
+    # belongs to (ψ̇ here), i.e. diag(ratio, 1)·Dy for the SI outputs
     inv = 1.0 / np.diag(d.Sy)
-    assert inv == pytest.approx([sep_unscaled, 1.0], rel=1e-12)
+    assert inv == pytest.approx([sep_unscaled, 1.0 / lt.FT], rel=1e-12)
 
 
 @pytest.mark.parametrize(("controller", "pre"), [("psi-zdot", 1.0), ("r-theta", 1.0),
-                                                  ("psi-zdot", 1.7)])
+                                                  ("psi-zdot", 0.1)])
 def test_auto_scaling_pow10(designs: dict[str, ds.Design], controller: str, pre: float) -> None:
     """auto-pow10 rounds the factor to the nearest power of ten ('for numerical convenience',
-    4.3). `pre` rescales the first output beforehand; 1.7 makes the separation 36, whose
-    nearest power of ten (100) differs from its floor (10), so rounding is really tested."""
+    4.3). `pre` rescales the first output beforehand; 0.1 makes the (SI) separation 5410,
+    whose nearest power of ten (1e4) differs from its floor (1e3), so rounding is really
+    tested (so does 541 itself, pre = 1)."""
     a0 = designs[controller].aug
     aug = lt.Augmented(a0.A, a0.B, np.diag([pre, 1.0]) @ a0.C)
     inv = 1.0 / np.diag(lt.auto_scaling(aug, W, pow10=True))
@@ -214,7 +224,7 @@ def test_auto_scaling_pow10(designs: dict[str, ds.Design], controller: str, pre:
     if pre != 1.0:
         assert math.log10(sep) % 1.0 > 0.5  # the case that tells round from floor
     if (controller, pre) == ("psi-zdot", 1.0):
-        assert inv == pytest.approx([100.0, 1.0])
+        assert inv == pytest.approx([1000.0, 1.0])  # SI separation 541
 
 
 def test_parse_scaling_accepts_two_positive_numbers() -> None:
@@ -243,18 +253,22 @@ def test_given_scaling_reaches_the_design(thesis_vehicle: Vehicle, lin: Lineariz
 
 @pytest.mark.parametrize("controller", CONTROLLERS)
 def test_scaled_plant_and_similarity(designs: dict[str, ds.Design], controller: str) -> None:
-    """3-5: the scaled plant is Sy⁻¹C (A, B unchanged); re-shaping over it gives L' = L·Sy, so
-    G_FOL' = Sy⁻¹ G_FOL Sy — a similarity, which the design relies on (eigen-structure kept)."""
+    """3-5: the scaled plant is Sy⁻¹C (A, B unchanged); re-shaping over it gives L' = L·Dy·Sy
+    (L = L0 shaped in the units y' = Dy y, Dy = I in SI), so G_FOL' = (Dy Sy)⁻¹ (Dy G_FOL)
+    (Dy Sy) — a similarity, which the design relies on (eigen-structure kept)."""
     d = designs[controller]
     Syinv = np.linalg.inv(d.Sy)
     assert np.array_equal(d.plant.A, d.aug.A) and np.array_equal(d.plant.B, d.aug.B)
     assert np.allclose(d.plant.C, Syinv @ d.aug.C, rtol=1e-14, atol=0)
-    L0 = lt.shaping_matrix(d.aug)
-    assert np.allclose(d.L, L0 @ d.Sy, rtol=1e-10, atol=0)
+    Sx, Dy = d.units
+    L0 = d.L0
+    assert np.allclose(L0, lt.shaping_matrix_in(d.aug, Sx, Dy), rtol=1e-12, atol=0)
+    Tsim = Dy @ d.Sy
+    assert np.allclose(d.L, L0 @ Tsim, rtol=1e-8, atol=1e-12 * np.abs(d.L).max())
     w = np.logspace(-4, 2, 25)
     G0 = ctrl_fresp(d.aug.A, L0, d.aug.C, w)
     G1 = ctrl_fresp(d.plant.A, d.L, d.plant.C, w)
-    assert rel(G1, Syinv[None] @ G0 @ d.Sy[None]) < EXACT
+    assert rel(G1, np.linalg.inv(Tsim)[None] @ (Dy[None] @ G0) @ Tsim[None]) < 1e-7
     # the artifact carries the same contract (scaled output = Sy⁻¹·y)
     art = d.artifact()
     assert np.allclose(np.array(art["C"]), Syinv @ d.aug.C, rtol=1e-14, atol=0)
@@ -357,7 +371,10 @@ def test_riccati_solutions_agree_and_solve(designs: dict[str, ds.Design],
     X_ctrl, _, G_ctrl = control.care(A, B, Q, np.eye(2))
     X_schur = care_by_schur(A, B, Q, np.eye(2))
     assert rel(d.Kcare, X_ctrl) < 1e-8
-    assert rel(d.Kcare, X_schur) < 1e-8  # Schur's method loses ~cond digits: measured 1e-12
+    # Schur's method loses ~cond digits: measured 1e-12 (r–θ) and 2.9e-5 for ψ̇–ż, whose Q
+    # weights ψ̇ scaled up 5732-fold (cond ~1e16); scipy and python-control agree to 1e-8 and
+    # the residual below is checked to 1e-9
+    assert rel(d.Kcare, X_schur) < (1e-8 if controller == "r-theta" else 1e-4)
     assert rel(d.G, np.asarray(G_ctrl)) < 1e-8
     assert np.allclose(d.G, B.T @ d.Kcare, rtol=1e-14, atol=0)
     res = A.T @ d.Kcare + d.Kcare @ A + Q - d.Kcare @ B @ B.T @ d.Kcare
@@ -437,13 +454,14 @@ def test_ltr_recovers_kalman_loop_minimum_phase(ltr: dict) -> None:
 
 def test_ltr_psi_zdot_limited_by_nonminimum_phase_zero(ltr: dict) -> None:
     """ψ̇–ż: σmax of T recovers σmax of G_KF (to 1 % at q = 1e12), but the non-minimum-phase
-    zero (+0.54) bounds the recovery of σmin (3-28 needs a minimum-phase plant): its error
-    still falls with q but levels off near 25 %."""
+    zero (+0.72, Table 4-1) bounds the recovery of σmin (3-28 needs a minimum-phase plant): its
+    error still falls with q but levels off near 20 % (r–θ, minimum phase: below 2 %)."""
     r = ltr["psi-zdot"]
     err = r["err"]
     assert np.all(np.diff(err, axis=0) < 0)
     assert err[-1, 0] < 0.01  # measured 0.4 %
-    assert 0.2 < err[-1, 1] < err[0, 1]  # measured 0.25 (q = 1e12) against 0.34 (q = 1)
+    assert 0.1 < err[-1, 1] < err[0, 1]  # measured 0.199 (q = 1e12); 0.25 with the NMP zero
+    # at +0.54 of the vehicle before issue 17
     assert np.all(np.diff(r["cmean"]) > 0)
     assert np.all(r["cmax"] < r["kf_max"] * (1 + 1e-3))
     gap = r["kf_max"] - r["cmax"]
@@ -697,3 +715,42 @@ def test_crossover_picks_highest_falling_crossing() -> None:
     assert math.isnan(lt.crossover(W, np.full_like(W, 2.0)))
     assert math.isnan(lt.crossover(W, np.full_like(W, 0.5)))
     assert math.isnan(lt.crossover(W, W))  # rising through 1 is not a crossover
+
+
+# ------------------------------------------------------------- the shaping modes (issue 17)
+
+
+def test_thesis_units_matter_only_through_u_v_w_and_zdot(designs: dict[str, ds.Design]) -> None:
+    """L1 = Cᵀ(CCᵀ)⁻¹ depends on the units of the states C touches: r–θ touches none of u, v, w
+    (same L in ft and SI), ψ̇–ż does (different L, and ż's unit changes the separation)."""
+    for c, same in (("r-theta", True), ("psi-zdot", False)):
+        aug = designs[c].aug
+        Sx, Dy = lt.thesis_units(c)
+        L_th = lt.shaping_matrix_in(aug, Sx, np.eye(2))
+        assert np.allclose(L_th, lt.shaping_matrix(aug), rtol=1e-9, atol=0) == same
+        # whatever the units, the shaping identities hold in them: C'L1' = I, s·G_FOL → I
+        th = lt.in_units(aug, Sx, Dy)
+        Lp = lt.shaping_matrix(th)
+        assert np.allclose(th.C[:, :10] @ Lp[:10], np.eye(2), atol=1e-12)
+    with pytest.raises(lt.DesignError, match="unknown controller"):
+        lt.thesis_units("x-y")
+
+
+def test_keep_l_unties_the_low_frequency_singular_values(
+        thesis_vehicle: Vehicle, lin: Linearization, designs: dict[str, ds.Design]) -> None:
+    """Why the default re-shapes after scaling: keeping the unscaled L (3-14 read literally)
+    gives G_FOL' = Sy⁻¹ G_FOL, so at low frequency σmax/σmin = the scaling ratio (5732 for
+    ψ̇–ż) instead of 1, and σmin of G_KF no longer crosses 1 near ω0 — unlike the thesis's
+    designs (G_KF crossovers 0.07–0.09 rad/s for both)."""
+    d = ds.run_design(thesis_vehicle, ds.DesignRequest(controller="psi-zdot", shaping="keep-L"),
+                      lin=lin)
+    ratio = 1.0 / np.diag(d.Sy) / np.diag(d.units[1])  # Sy⁻¹ in the thesis's units
+    low = W[W <= 2e-4]
+    tie = _tie_ratio(d.plant.A, d.L, d.plant.C, low)
+    assert tie.min() == pytest.approx(ratio.max() / ratio.min(), rel=0.02)
+    assert not ds.loop_crossover(d.plant.A, d.H, d.plant.C, W)["min"] > 0.05  # nan or far off
+    kf = ds.loop_crossover(designs["psi-zdot"].plant.A, designs["psi-zdot"].H,
+                           designs["psi-zdot"].plant.C, W)
+    assert 0.07 < kf["min"] <= kf["max"] < 0.1  # the default design crosses as the thesis's
+    with pytest.raises(lt.DesignError, match="unknown shaping"):
+        ds.run_design(thesis_vehicle, ds.DesignRequest(shaping="bogus"), lin=lin)

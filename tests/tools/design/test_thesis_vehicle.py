@@ -115,3 +115,62 @@ def test_calibrate_check_reports_every_target():
     assert "all accepted targets within tolerance" in out
     for name in ("trim v", "trim phi", "trim stern", "B[v,rudder]", "eigenvalue 8"):
         assert name in out
+
+
+# Table 4-1 as printed (1/s), written out here rather than read from the spec, so an edit of
+# the spec cannot move the goal posts.
+TABLE_4_1 = {
+    "r_theta": [-0.0379625, -0.1578456, -0.2907426, complex(-0.1882000, 0.3060423),
+                complex(-0.1882000, -0.3060423)],
+    "psidot_zdot": [-0.0379648, -0.2387799, -0.3115217, complex(-0.1813410, 0.3088241),
+                    complex(-0.1813410, -0.3088241), 0.7209455],
+}
+
+
+@pytest.mark.parametrize("outputs", ["r_theta", "psidot_zdot"])
+def test_zeros_reproduce_table_4_1(model, outputs):
+    """Every finite transmission zero of the design model within 2 % of Table 4-1 (issue 17),
+    the ψ̇–ż non-minimum-phase zero included; as many zeros as published, no extra ones."""
+    from finhil.tools.design.lqg_ltr import transmission_zeros
+
+    _, _, _, lin = model
+    ours = transmission_zeros(lin.A, lin.B[:, [0, 2]], lin.C[outputs])
+    pub = np.array(TABLE_4_1[outputs], dtype=complex)
+    assert len(ours) == len(pub)
+    a, b = matched_eigenvalues(ours, pub)
+    err = np.abs(a - b) / np.abs(b)
+    assert err.max() <= 0.02, dict(zip(np.round(b, 4), np.round(err, 4), strict=True))
+    nmp = ours[ours.real > 0]
+    assert len(nmp) == (1 if outputs == "psidot_zdot" else 0)
+    if len(nmp):
+        assert nmp[0].real == pytest.approx(0.7209455, rel=0.02) and abs(nmp[0].imag) < 1e-9
+
+
+@pytest.mark.parametrize("controller", ["r-theta", "psi-zdot"])
+def test_lags_and_integrators_add_no_finite_zeros(model, controller):
+    """Invariant behind the calibration target: the augmented 12-state plant (4-2) has exactly
+    the finite zeros of the 8-state model with the same C (what `calibrate` fits)."""
+    from finhil.tools.design import lqg_ltr as lt
+    from finhil.tools.design.calibrate import design_zeros
+
+    vehicle, _, _, lin = model
+    aug = lt.augment(lin, controller, vehicle.fins["stern"].time_constant_s,
+                     vehicle.fins["rudder"].time_constant_s)
+    z12 = lt.transmission_zeros(aug.A, aug.B, aug.C)
+    z8 = design_zeros(lin)[lt.CONTROLLERS[controller]]
+    assert len(z12) == len(z8)
+    a, b = matched_eigenvalues(z12, z8)
+    assert np.abs(a - b).max() < 1e-6
+
+
+def test_calibrate_check_lists_the_zeros():
+    """`finhil calibrate --check` prints every zero of both systems with its error."""
+    code, out, _err = run_main(["calibrate", "--check"])
+    assert code == 0
+    rows = [line for line in out.splitlines() if line.startswith("zero ")]
+    assert len(rows) == 11
+    assert sum("r–θ" in r for r in rows) == 5 and sum("ψ̇–ż" in r for r in rows) == 6
+    for r in rows:
+        assert r.rstrip().split()[-1] in ("yes", "phase")  # "yes — non-minimum phase"
+        pct = float(r.split("1/s")[1].split("%")[0])
+        assert 0.0 <= pct <= 2.0
