@@ -20,16 +20,20 @@ def tie_cases(img: Image) -> list[dict]:
     """Set-ups whose rounding is an exact tie (the fraction dropped is exactly ½), for each of
     the three roundings of the step: the integrator increment, a state update and the output.
 
-    Integrator i: from z = 0, errors e with (D_i0 e0 + D_i1 e1)·2^sD_i = ±2^(shift_C_i − 1),
-    i.e. Δ_i = ±½ exactly (a solution of the linear Diophantine equation moved along its kernel
-    until it is inside ±emax). State row i: one state z_j = 2^p with A_ij·z_j an odd multiple of
+    Integrator i: from z = 0, errors e with (D_i0 e0 + D_i1 e1)·2^sD_i = ±k·2^(shift_C_i − 1),
+    i.e. Δ_i = ±k/2 exactly, k the odd part of gcd(D_i0, D_i1) (1 when it is a power of two; an
+    image whose D row shares an odd factor, e.g. 5, has no ±½ tie, but ±5/2 is one as well), a
+    solution of the linear Diophantine equation moved along its kernel until it is inside ±emax. State row i: one state z_j = 2^p with A_ij·z_j an odd multiple of
     2^(qA_i − 1), e = 0. Output: cmd = ±(2m + 1)·2^(qcmd − qout − 1)."""
     cases = []
     for i in range(2):
         d0, d1 = img.D[i]
         g, a, b = _ext_gcd(d0, d1)
+        k = abs(g)
+        while k % 2 == 0:
+            k //= 2
         for sign in (1, -1):
-            t, r = divmod(sign * 2 ** (img.shift_C[i] - 1), 2 ** img.sD[i])
+            t, r = divmod(sign * k * 2 ** (img.shift_C[i] - 1), 2 ** img.sD[i])
             if r or t % g:
                 continue
             e0, e1 = a * (t // g), b * (t // g)
@@ -37,8 +41,9 @@ def tie_cases(img: Image) -> list[dict]:
             n = -round(Fraction(e0, k0)) if k0 else 0
             e0, e1 = e0 + n * k0, e1 + n * k1
             if abs(e0) <= img.emax[0] and abs(e1) <= img.emax[1]:
-                cases.append({"what": f"integrator {i} {sign:+d}/2", "z": [0] * 12,
-                              "cmd": [0, 0], "e": (e0, e1), "fin": i, "sign": sign})
+                cases.append({"what": f"integrator {i} {sign * k:+d}/2", "z": [0] * 12,
+                              "cmd": [0, 0], "e": (e0, e1), "fin": i, "sign": sign,
+                              "half": k})
     for i, (row, qa) in enumerate(zip(img.A, img.qA, strict=True)):
         for j, c in enumerate(row):
             p = qa - 1 - ((c & -c).bit_length() - 1) if c else -1

@@ -350,8 +350,9 @@ def test_ties_round_toward_plus_infinity_in_every_rounding(img: Image) -> None:
         before = list(fw.z)
         out = fw.step(*case["e"])
         assert out == ref.step(*case["e"]) and snapshot(fw) == snapshot(ref), case["what"]
-        if "fin" in case:  # Δ = ±½ exactly → +1 or 0
-            assert fw.cmd[case["fin"]] == (1 if case["sign"] > 0 else 0), case["what"]
+        if "fin" in case:  # Δ = ±k/2 exactly (k odd; ±½ → +1 or 0) → (±k + 1)/2
+            k = case["half"]
+            assert fw.cmd[case["fin"]] == (case["sign"] * k + 1) // 2, case["what"]
         elif "row" in case:
             i = case["row"]
             x = Fraction(sum(a * z for a, z in zip(img.A[i], before, strict=True)),

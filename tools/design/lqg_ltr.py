@@ -198,6 +198,12 @@ def mu_for_crossover(aug: Augmented, L: np.ndarray, w0: float) -> float:
     return float(smax**2)
 
 
+def _stable(M: np.ndarray) -> bool:
+    """Every eigenvalue clearly in the left half plane: an integrator left at 0 comes back from
+    eigvals as ±1e-16, which must not pass for stable (scale: the largest entry of M)."""
+    return bool(np.linalg.eigvals(M).real.max() < -1e-12 * max(1.0, float(np.abs(M).max())))
+
+
 def kalman_gain(aug: Augmented, L: np.ndarray, mu: float) -> tuple[np.ndarray, np.ndarray]:
     """FARE (3-22) with Θ = μI: AΣ + ΣAᵀ + LLᵀ − ΣCᵀCΣ/μ = 0; H = ΣCᵀ/μ (3-21)."""
     try:
@@ -207,7 +213,7 @@ def kalman_gain(aug: Augmented, L: np.ndarray, mu: float) -> tuple[np.ndarray, n
                           f"{exc} — is (A, C) detectable and (A, L) stabilizable?") from None
     H = Sigma @ aug.C.T / mu
     # scipy may return a non-stabilizing "solution" instead of raising (e.g. for C = 0)
-    if not np.all(np.isfinite(Sigma)) or np.linalg.eigvals(aug.A - H @ aug.C).real.max() >= 0:
+    if not np.all(np.isfinite(Sigma)) or not _stable(aug.A - H @ aug.C):
         raise DesignError("the filter Riccati equation (FARE) has no stabilizing solution: "
                           "A − HC is not stable — is (A, C) detectable and (A, L) stabilizable?")
     return Sigma, H
@@ -221,7 +227,7 @@ def regulator_gain(aug: Augmented, q: float) -> tuple[np.ndarray, np.ndarray]:
         raise DesignError(f"the control Riccati equation (CARE) has no stabilizing solution: "
                           f"{exc} — is (A, B) stabilizable and (A, C) detectable?") from None
     G = aug.B.T @ K
-    if not np.all(np.isfinite(K)) or np.linalg.eigvals(aug.A - aug.B @ G).real.max() >= 0:
+    if not np.all(np.isfinite(K)) or not _stable(aug.A - aug.B @ G):
         raise DesignError("the control Riccati equation (CARE) has no stabilizing solution: "
                           "A − BG is not stable — is (A, B) stabilizable and (A, C) detectable?")
     return K, G

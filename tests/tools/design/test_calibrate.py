@@ -119,15 +119,34 @@ def test_check_fails_when_a_zero_is_wrong(tmp_path):
 
 
 def test_zero_targets_are_parsed_and_counted():
-    """The spec's Table 4-1: 5 + 6 zeros, 2 + 2 of them complex, tolerance 2 %; each complex
-    zero contributes a real and an imaginary residual."""
+    """The spec's Table 4-1: 5 + 6 zeros, 2 + 2 of them complex, tolerance 2 %; every zero and
+    eigenvalue contributes a real and an imaginary residual (a real one's must stay 0)."""
     spec = load_spec("thesis-30kt")
     assert {k: len(v) for k, v in spec.zero_targets.items()} == {"r_theta": 5, "psidot_zdot": 6}
     assert spec.zero_relative == 0.02
     assert spec.zero_targets["psidot_zdot"].real.max() == pytest.approx(0.7209455)
     cal = Calibration(spec)
     n = len(cal.target_residuals(cal.outputs(cal.current())))
-    assert n == cal._n_targets() == 26 + 11 + 4
+    assert n == cal._n_targets() == 8 + 8 + 2 * 8 + 2 * (5 + 6)  # trim, B, eig A, zeros
+
+
+def test_real_modes_merged_into_a_pair_are_out_of_tolerance():
+    """Two published real eigenvalues (−0.0433, −0.0592) met by a complex pair at their mean
+    ±0.005j: the real parts alone are within 10 % (the flat spot the first zero fit rested on),
+    the imaginary residual is not, so the fit is pushed off it and the check says NO."""
+    cal = Calibration(load_spec("thesis-30kt"))
+    out = cal.outputs(cal.current())
+    eig = out.eig.copy()
+    i = int(np.argmin(np.abs(eig + 0.0433)))
+    j = int(np.argmin(np.abs(eig + 0.0592)))
+    mean = (eig[i].real + eig[j].real) / 2
+    eig[i], eig[j] = complex(mean, 0.005), complex(mean, -0.005)
+    out.eig = eig
+    res = cal.target_residuals(out)
+    assert np.abs(res).max() > 1.0
+    from finhil.tools.design.calibrate import comparison_rows
+    bad = {r["name"] for r in comparison_rows(cal, out) if r["accepted"] and not r["ok"]}
+    assert bad == {"eigenvalue 6", "eigenvalue 7"}
 
 
 def test_unknown_zero_output_set_is_a_clear_error(tmp_path):

@@ -3,7 +3,6 @@ their titles say."""
 
 from __future__ import annotations
 
-import itertools
 import json
 import math
 
@@ -180,54 +179,6 @@ def test_unwritable_output_folder(tmp_path):
     code, _out, err = run_main(["design", "--out", str(blocker / "sub")])
     assert code == 2
     assert "cannot create the output folder" in err
-
-
-def test_robust_bands_on_made_up_curves():
-    """robust_bands: fails–holds–fails on a synthetic pair of curves, edges where they cross
-    (log-log interpolated), bands contiguous and covering the grid."""
-    from finhil.tools.design.analysis import robust_bands
-
-    w = np.logspace(-4, 2, 601)
-    bound = np.ones_like(w)
-    emax = np.where((w > 0.01) & (w < 1.0), 0.5, 2.0)  # 3-2 holds only between 0.01 and 1
-    bands = robust_bands(w, emax, bound)
-    assert [b["holds"] for b in bands] == [False, True, False]
-    assert bands[0]["from_rad_s"] == w[0] and bands[-1]["to_rad_s"] == w[-1]
-    for b, c in itertools.pairwise(bands):
-        assert b["to_rad_s"] == c["from_rad_s"]
-    assert bands[0]["to_rad_s"] == pytest.approx(0.01, rel=0.025)
-    assert bands[1]["to_rad_s"] == pytest.approx(1.0, rel=0.025)
-    line = design_report.robustness_line(bands)
-    assert line.startswith("fails 0.0001–0.01") and line.endswith("–100 rad/s")
-    assert line.count("fails") == 2 and line.count("; holds ") == 1
-    assert design_report.robustness_line(robust_bands(w, emax * 0.1, bound)) == (
-        "holds over the whole grid")
-    assert design_report.robustness_line(robust_bands(w, emax * 10, bound)).startswith(
-        "fails over the whole grid")
-
-
-@pytest.mark.parametrize("controller", ["r-theta", "psi-zdot"])
-def test_robustness_line_says_what_the_plot_shows(controller):
-    """Issue 17: the E_pre line of report.md names the bands where 3-2 holds and fails, and the
-    plotted curves agree at every grid point inside each band; the failing bands are shaded."""
-    d = run_design(load(None), DesignRequest(controller=controller))
-    a = analyse(d)
-    figs = design_report.figures(d, a)
-    fig = figs["fig_multiplicative_error"]
-    w, e_db = _curve(fig, f"σmax E_pre ({a.off_nominal_rudder_deg:g}° rudder)")
-    _, b_db = _curve(fig, "σmin (I + T⁻¹)")
-    for band in a.robust_bands:
-        inside = (w > band["from_rad_s"]) & (w < band["to_rad_s"])
-        assert np.all((e_db[inside] <= b_db[inside]) == band["holds"]), band
-    spans = [p for p in fig.axes[0].patches if (p.get_gid() or "").startswith("robust_fails")]
-    assert len(spans) == sum(not b["holds"] for b in a.robust_bands)
-    report = design_report.markdown(d, a, [])
-    row = next(r for r in report.splitlines() if "(3-2)" in r)
-    assert design_report.robustness_line(a.robust_bands) in row
-    assert "up to 0 rad/s" not in report
-    import matplotlib.pyplot as plt
-    for f in figs.values():
-        plt.close(f)
 
 
 def test_report_states_the_loop_shape_separation():

@@ -197,10 +197,12 @@ def test_auto_scaling_reduces_separation_psi_zdot(designs: dict[str, ds.Design])
     sep_unscaled, w_sep = lt.separation(lt.in_units(d.aug, Sx, Dy), W)
     sep_si, _ = lt.separation(d.aug, W)
     sep_scaled, _ = lt.separation(d.plant, W, L=d.L)
-    assert 1e3 < sep_unscaled < 1e4  # measured 5732 (75 dB) at 0.040 rad/s
+    # measured 999 (60 dB) at 0.051 rad/s: the thesis's own ratio (ψ̇ ×10, ż ×0.01, 4.3); the
+    # first zero fit gave 5732, the vehicle before issue 17 1060
+    assert 500 < sep_unscaled < 1e4
     assert 0.01 < w_sep < 0.1
-    assert sep_si < sep_unscaled / 3  # the units matter: measured 541 in SI
-    assert sep_scaled < sep_unscaled / 100.0  # measured 1.51
+    assert sep_si < sep_unscaled / 3  # the units matter: measured 95.4 in SI
+    assert sep_scaled < sep_unscaled / 100.0  # measured 1.61
     # the rule itself: Sy⁻¹ = diag(ratio, 1) in the thesis's units on the output the small σ
     # belongs to (ψ̇ here), i.e. diag(ratio, 1)·Dy for the SI outputs
     inv = 1.0 / np.diag(d.Sy)
@@ -211,9 +213,9 @@ def test_auto_scaling_reduces_separation_psi_zdot(designs: dict[str, ds.Design])
                                                   ("psi-zdot", 0.1)])
 def test_auto_scaling_pow10(designs: dict[str, ds.Design], controller: str, pre: float) -> None:
     """auto-pow10 rounds the factor to the nearest power of ten ('for numerical convenience',
-    4.3). `pre` rescales the first output beforehand; 0.1 makes the (SI) separation 5410,
-    whose nearest power of ten (1e4) differs from its floor (1e3), so rounding is really
-    tested (so does 541 itself, pre = 1)."""
+    4.3). `pre` rescales the first output beforehand; 0.1 makes the (SI) separation 954,
+    whose nearest power of ten (1e3) differs from its floor (1e2), so rounding is really
+    tested."""
     a0 = designs[controller].aug
     aug = lt.Augmented(a0.A, a0.B, np.diag([pre, 1.0]) @ a0.C)
     inv = 1.0 / np.diag(lt.auto_scaling(aug, W, pow10=True))
@@ -224,7 +226,7 @@ def test_auto_scaling_pow10(designs: dict[str, ds.Design], controller: str, pre:
     if pre != 1.0:
         assert math.log10(sep) % 1.0 > 0.5  # the case that tells round from floor
     if (controller, pre) == ("psi-zdot", 1.0):
-        assert inv == pytest.approx([1000.0, 1.0])  # SI separation 541
+        assert inv == pytest.approx([100.0, 1.0])  # SI separation 95.4
 
 
 def test_parse_scaling_accepts_two_positive_numbers() -> None:
@@ -465,7 +467,9 @@ def test_ltr_psi_zdot_limited_by_nonminimum_phase_zero(ltr: dict) -> None:
     assert np.all(np.diff(r["cmean"]) > 0)
     assert np.all(r["cmax"] < r["kf_max"] * (1 + 1e-3))
     gap = r["kf_max"] - r["cmax"]
-    assert gap[-1] < gap[0] / 4  # the σmax crossover closes in on G_KF's
+    # the σmax crossover closes in on G_KF's: measured 3.8× (0.0034 → 0.0009 rad/s, 1 % of
+    # G_KF's crossover at q = 1e12) with the Table 4-1 zeros; 4× was the bound before them
+    assert gap[-1] < gap[0] / 3
 
 
 @pytest.mark.parametrize("controller", CONTROLLERS)

@@ -171,14 +171,22 @@ def test_firmware_restart_rearms_bumplessly(img: Image, vehicle: Vehicle,
         assert plant.master.stats.missing == 3
         # the new firmware's operator holds what the boat does now, so its first error is 0
         # and its first command shows the bumpless start alone
-        y = truth(plant.x)
-        hold = output_counts(img, (y["psidot"], y["depth_rate"]))
-        fw2 = FirmwareThread(img, spec, arm_after=arm_after, command=lambda _t: hold).start()
+        # (as the boat is when the firmware arms: with arm_after = 1 one period later, so the
+        # hold is taken again then — else that period's drift of ψ̇, ż is a real error whose
+        # control action, 2 counts with the issue-17 design, would be counted as a bump)
+        def hold_now() -> tuple[int, int]:
+            y = truth(plant.x)
+            return output_counts(img, (y["psidot"], y["depth_rate"]))
+
+        hold = [hold_now()]
+        fw2 = FirmwareThread(img, spec, arm_after=arm_after,
+                             command=lambda _t: hold[0]).start()
         try:
             plant.master.timeout_s = LOCKSTEP_TIMEOUT_S
             arm_tick = plant.tick + arm_after
             for _ in range(arm_after):
                 plant.step()
+            hold[0] = hold_now()
             mark = len(log.messages)
             for _ in range(30):
                 plant.step()

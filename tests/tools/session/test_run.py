@@ -32,10 +32,15 @@ from finhil.plant.node import Record
 from finhil.tools.session.scenario import load as load_scenario
 from finhil.tools.session.summary import summarize
 
-# the short scenario: a bearing-rate step at 5-7 s, a depth-rate step at 10-12 s, then 68 s to
-# settle (the summary's "after settling" starts 60 s after the last change)
-POINTS = [[0.0, -1.0, 0.0], [5.0, -1.0, 0.0], [7.0, -1.3, 0.0], [10.0, -1.3, 0.0],
-          [12.0, -1.3, 0.1], [80.0, -1.3, 0.1]]
+# the short scenario: a bearing-rate step at 5-7 s, a depth-rate step at 150-152 s, then 78 s to
+# settle (the summary's "after settling" starts 60 s after the last change). Issue 17: the
+# depth-rate step was at 10-12 s, inside the ż disturbance the turn-rate change causes; with the
+# Table 4-1 zeros that disturbance (~0.02 m/s, twice the ż band, for −0.3 °/s) decays at
+# ~0.02 1/s in the nonlinear plant (measured on this fit and on the first zero fit alike; the
+# thesis's own ż takes > 400 s after a 2 °/s turn, Fig 5-4), so ż could not settle within
+# 50-60 s of its own step there. Apart, each step is held to the thesis's 50-60 s (2.5).
+POINTS = [[0.0, -1.0, 0.0], [5.0, -1.0, 0.0], [7.0, -1.3, 0.0], [150.0, -1.3, 0.0],
+          [152.0, -1.3, 0.1], [230.0, -1.3, 0.1]]
 DURATION_S = POINTS[-1][0]
 PERIOD_S = 0.1
 SHORT = f'''# a short test schedule: psidot in deg/s, zdot in m/s
@@ -171,7 +176,9 @@ def test_summary_values_are_sane(runs: list) -> None:
     assert s["fins"]["sail"]["max_angle_deg"] == 0.0
     bands = {"psidot": max(0.05 * math.radians(0.3), math.radians(0.01)), "zdot": 0.01}
     for name, o in s["outputs"].items():
-        assert [st["t_s"] for st in o["settling"]] == ([5.0] if name == "psidot" else [10.0])
+        assert [st["t_s"] for st in o["settling"]] == ([5.0] if name == "psidot" else [150.0])
+        assert all(st["settling_time_s"] is None or st["settling_time_s"] <= 60.0
+                   for st in o["settling"]), name  # thesis 2.5: within 50-60 s
         assert all(st["settling_time_s"] is not None for st in o["settling"])
         assert o["max_abs_error_after_settling"] < bands[name], name
 
@@ -179,7 +186,7 @@ def test_summary_values_are_sane(runs: list) -> None:
 def test_integral_error_is_eq_5_1(runs: list, short: Path) -> None:
     """P.I. = ∫ e dt with e = command − output (eq. 5-1) as a sum over the periods, recomputed
     from the CAN log's truth frames (cantools) and the scenario's points (np.interp) — over the
-    run and over 0-100 s (here the same: the run is 80 s). Tolerance: the diagnostic frames'
+    run and over 0-100 s. Tolerance: the diagnostic frames'
     quantization, bounded per sample (LSBs: rates 2^-20 rad/s, angles 2^-18 rad, speeds
     2^-14 m/s) and summed over the samples; the depth excursion from DIAG_POS_Z within 1 mm."""
     s, d = runs[0]
@@ -198,14 +205,20 @@ def test_integral_error_is_eq_5_1(runs: list, short: Path) -> None:
                   "zdot": 1.1 * (1.5 * vel_lsb + u * ang_lsb)}
     for ch, name in enumerate(("psidot", "zdot")):
         pi = float(np.sum(e[:, ch]) * PERIOD_S)
+        first = t <= 100.0
+        pi100 = float(np.sum(e[first, ch]) * PERIOD_S)
         tol = n * PERIOD_S * per_sample[name]
         assert s["outputs"][name]["integral_error"] == pytest.approx(pi, abs=tol), name
-        assert s["outputs"][name]["integral_error_0_100s"] == pytest.approx(pi, abs=tol)
-        assert abs(pi) > 20 * tol  # the check has teeth: the step responses leave an error
+        tol100 = np.sum(first) * PERIOD_S * per_sample[name]
+        assert s["outputs"][name]["integral_error_0_100s"] == pytest.approx(pi100, abs=tol100)
+        # the check has teeth: in 0-100 s the ψ̇ step and its ż disturbance leave errors far
+        # above the tolerance (measured 400× and 100×; over the whole run ż's cancel to 10×)
+        assert abs(pi100) > 20 * tol100, name
     z = np.array([diag[k]["DIAG_POS_Z.Z"] for k in range(n)])
     assert s["depth_excursion_m"]["max_abs"] == pytest.approx(np.abs(z - z[0]).max(), abs=1e-3)
-    # ż = 0.1 m/s for 68 s: about 6.8 m deeper, less the rise
-    assert 5.0 < s["depth_excursion_m"]["max_abs"] < 7.0
+    # ż = 0.1 m/s for 78 s: about 7.8 m deeper, less the rise, plus the turn-rate change's ż
+    # disturbance before the step (~0.01-0.02 m/s for ~100 s): measured 8.3 m
+    assert 6.5 < s["depth_excursion_m"]["max_abs"] < 10.0
 
 
 def test_fin_metrics_match_fin_status(runs: list) -> None:
