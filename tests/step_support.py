@@ -23,7 +23,8 @@ def tie_cases(img: Image) -> list[dict]:
     Integrator i: from z = 0, errors e with (D_i0 e0 + D_i1 e1)·2^sD_i = ±k·2^(shift_C_i − 1),
     i.e. Δ_i = ±k/2 exactly, k the odd part of gcd(D_i0, D_i1) (1 when it is a power of two; an
     image whose D row shares an odd factor, e.g. 5, has no ±½ tie, but ±5/2 is one as well), a
-    solution of the linear Diophantine equation moved along its kernel until it is inside ±emax. State row i: one state z_j = 2^p with A_ij·z_j an odd multiple of
+    solution of the linear Diophantine equation moved along its kernel until it is inside ±emax.
+    State row i: one state z_j = 2^p with A_ij·z_j an odd multiple of
     2^(qA_i − 1), e = 0. Output: cmd = ±(2m + 1)·2^(qcmd − qout − 1)."""
     cases = []
     for i in range(2):

@@ -37,7 +37,7 @@ class DesignRequest:
     crossover_rad_s: float = 0.09  # ω0 of the Kalman filter loop (thesis 4.3: max 0.09)
     q: float | None = THESIS_Q  # None: choose q for t_crossover_rad_s
     t_crossover_rad_s: float = 0.075  # target crossover of T when q is chosen (thesis: 0.075)
-    scaling: str = "auto"  # "auto", "auto-pow10", or "S1,S2" (the diagonal of Sy⁻¹, SI)
+    scaling: str = "auto"  # "auto", "auto-pow10", "thesis" or "S1,S2" (diagonal of Sy⁻¹, SI)
     off_nominal_rudder_deg: float = 8.0
     #: "thesis": L (4-7, 4-8) and the separation that sets S_y computed in the thesis's units
     #: (u, v, w and ż in ft/s), L re-shaped over the scaled plant (Figs 4-12/4-13: "scaled,
@@ -154,17 +154,23 @@ def design_point(vehicle: Vehicle, speed_kn: float | None, rudder_deg: float | N
     return _LINEARIZATIONS[key]
 
 
+#: The thesis's own S_y⁻¹ (4.3), for the SI outputs: r–θ "r scaled by a factor of 10 (versus
+#: 16)"; ψ̇–ż "ψ̇ scaled up by 10, ż scaled down by 0.01" with ż in ft/s, i.e. 0.01/0.3048 per m/s.
+THESIS_SY_INV = {"r-theta": (10.0, 1.0), "psi-zdot": (10.0, 0.01 / lt.FT)}
+
+
 def parse_scaling(text: str) -> tuple[str, np.ndarray | None]:
-    """'auto' | 'auto-pow10' | 'S1,S2' (positive diagonal of Sy⁻¹) → mode and optional Sy."""
-    if text in ("auto", "auto-pow10"):
+    """'auto' | 'auto-pow10' | 'thesis' | 'S1,S2' (positive diagonal of Sy⁻¹) → mode and
+    optional Sy ('thesis': the controller's THESIS_SY_INV, set by run_design)."""
+    if text in ("auto", "auto-pow10", "thesis"):
         return text, None
     try:
         inv = np.array([float(v) for v in text.split(",")])
     except ValueError:
         inv = np.array([])
     if inv.shape != (2,) or not np.all(np.isfinite(inv)) or np.any(inv <= 0):
-        raise lt.DesignError(f"--scaling must be auto, auto-pow10 or two positive numbers "
-                             f"'S1,S2' (the diagonal of Sy⁻¹), got {text!r}")
+        raise lt.DesignError(f"--scaling must be auto, auto-pow10, thesis or two positive "
+                             f"numbers 'S1,S2' (the diagonal of Sy⁻¹), got {text!r}")
     return "given", np.diag(1.0 / inv)
 
 
@@ -187,6 +193,8 @@ def run_design(vehicle: Vehicle, req: DesignRequest, lin: Linearization | None =
         raise lt.DesignError(f"unknown shaping {req.shaping!r} (known: {', '.join(SHAPINGS)})")
     w = FREQ.copy()
     mode, Sy = parse_scaling(req.scaling)
+    if mode == "thesis":
+        Sy = np.diag(1.0 / np.array(THESIS_SY_INV[req.controller]))
     if req.shaping in ("thesis", "keep-L"):
         Sx, Dy = lt.thesis_units(req.controller)
     else:

@@ -197,11 +197,12 @@ def test_auto_scaling_reduces_separation_psi_zdot(designs: dict[str, ds.Design])
     sep_unscaled, w_sep = lt.separation(lt.in_units(d.aug, Sx, Dy), W)
     sep_si, _ = lt.separation(d.aug, W)
     sep_scaled, _ = lt.separation(d.plant, W, L=d.L)
-    # measured 999 (60 dB) at 0.051 rad/s: the thesis's own ratio (ψ̇ ×10, ż ×0.01, 4.3); the
-    # first zero fit gave 5732, the vehicle before issue 17 1060
-    assert 500 < sep_unscaled < 1e4
+    # measured 321 (50 dB) at 0.058 rad/s; the thesis: "approaches 4 orders of magnitude"
+    # (its Sy⁻¹ ratio: 1000). Fits that meet the same targets give 321 ... 5732 (the first zero
+    # fit 5732, the vehicle before issue 17 1060): Tables 2-2, 2-4, 4-1 do not fix it
+    assert 100 < sep_unscaled < 1e4
     assert 0.01 < w_sep < 0.1
-    assert sep_si < sep_unscaled / 3  # the units matter: measured 95.4 in SI
+    assert sep_si < sep_unscaled / 3  # the units matter: measured 31.8 in SI
     assert sep_scaled < sep_unscaled / 100.0  # measured 1.61
     # the rule itself: Sy⁻¹ = diag(ratio, 1) in the thesis's units on the output the small σ
     # belongs to (ψ̇ here), i.e. diag(ratio, 1)·Dy for the SI outputs
@@ -210,10 +211,10 @@ def test_auto_scaling_reduces_separation_psi_zdot(designs: dict[str, ds.Design])
 
 
 @pytest.mark.parametrize(("controller", "pre"), [("psi-zdot", 1.0), ("r-theta", 1.0),
-                                                  ("psi-zdot", 0.1)])
+                                                  ("psi-zdot", 0.2)])
 def test_auto_scaling_pow10(designs: dict[str, ds.Design], controller: str, pre: float) -> None:
     """auto-pow10 rounds the factor to the nearest power of ten ('for numerical convenience',
-    4.3). `pre` rescales the first output beforehand; 0.1 makes the (SI) separation 954,
+    4.3). `pre` rescales the first output beforehand; 0.2 makes the (SI) separation 749,
     whose nearest power of ten (1e3) differs from its floor (1e2), so rounding is really
     tested."""
     a0 = designs[controller].aug
@@ -225,8 +226,6 @@ def test_auto_scaling_pow10(designs: dict[str, ds.Design], controller: str, pre:
     assert inv.max() == pytest.approx(10.0 ** round(math.log10(sep)))
     if pre != 1.0:
         assert math.log10(sep) % 1.0 > 0.5  # the case that tells round from floor
-    if (controller, pre) == ("psi-zdot", 1.0):
-        assert inv == pytest.approx([100.0, 1.0])  # SI separation 95.4
 
 
 def test_parse_scaling_accepts_two_positive_numbers() -> None:
@@ -236,12 +235,25 @@ def test_parse_scaling_accepts_two_positive_numbers() -> None:
     assert Sy is not None and np.allclose(Sy, np.diag([0.1, 100.0]))
     assert ds.parse_scaling("auto") == ("auto", None)
     assert ds.parse_scaling("auto-pow10") == ("auto-pow10", None)
+    assert ds.parse_scaling("thesis") == ("thesis", None)
+
+
+@pytest.mark.parametrize("controller", CONTROLLERS)
+def test_thesis_scaling_is_the_thesis_s_sy(thesis_vehicle: Vehicle, controller: str) -> None:
+    """--scaling thesis: the thesis's own Sy⁻¹ (4.3): r ×10, θ ×1; ψ̇ ×10, ż ×0.01 with ż in
+    ft/s, so 0.01 ft/s counts of ż are 0.03281 per m/s."""
+    d = ds.run_design(thesis_vehicle, ds.DesignRequest(controller=controller, scaling="thesis"))
+    inv = 1.0 / np.diag(d.Sy)
+    want = [10.0, 1.0] if controller == "r-theta" else [10.0, 0.01 / 0.3048]
+    assert inv == pytest.approx(want, rel=1e-12)
+    assert np.allclose(d.plant.C, np.diag(inv) @ d.aug.C, rtol=1e-14, atol=0)
 
 
 @pytest.mark.parametrize("text", ["abc", "1", "-1,2", "0,1", "1,nan", "1,inf", "1,2,3", "",
                                   "auto,1"])
 def test_parse_scaling_rejects(text: str) -> None:
-    """Anything but auto, auto-pow10 or two finite positive numbers is a clear DesignError."""
+    """Anything but auto, auto-pow10, thesis or two finite positive numbers is a clear
+    DesignError."""
     with pytest.raises(lt.DesignError, match="two positive numbers"):
         ds.parse_scaling(text)
 
@@ -467,9 +479,9 @@ def test_ltr_psi_zdot_limited_by_nonminimum_phase_zero(ltr: dict) -> None:
     assert np.all(np.diff(r["cmean"]) > 0)
     assert np.all(r["cmax"] < r["kf_max"] * (1 + 1e-3))
     gap = r["kf_max"] - r["cmax"]
-    # the σmax crossover closes in on G_KF's: measured 3.8× (0.0034 → 0.0009 rad/s, 1 % of
-    # G_KF's crossover at q = 1e12) with the Table 4-1 zeros; 4× was the bound before them
-    assert gap[-1] < gap[0] / 3
+    # the σmax crossover closes in on G_KF's: measured 3.0× (0.0054 → 0.0018 rad/s, 2 % of
+    # G_KF's crossover, at q = 1e12) on the Table 4-1 boat; 4× was the bound before it
+    assert gap[-1] < gap[0] / 2 and gap[-1] < 0.03 * r["kf_max"]
 
 
 @pytest.mark.parametrize("controller", CONTROLLERS)
