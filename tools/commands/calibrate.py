@@ -82,23 +82,30 @@ _ZEROS_NOTE = """
 The thesis publishes the eigenvalues of A but not A; the design also depends on the finite
 transmission zeros of Table 4-1, so they are targets too (2 % of |zero|; the fin lags and
 command integrators of the augmented plant add no finite zeros, so they are the zeros of the
-8-state model with the sail planes locked and the thesis's C). Which coefficients move which
-zero (at the fitted vehicle, change of the zero per 10 % change of the coefficient, in % of
-|zero|):
+8-state model with the sail planes locked and the thesis's C). Every eigenvalue and zero has a
+real and an imaginary residual, a real one too, so two real modes merged into a complex pair
+(a fit that once rested at −0.0488 ± 0.0047j for −0.0433 and −0.0592) are out of tolerance.
+Which coefficients move which zero (change of the zero for +10 % of the coefficient at the
+shipped vehicle, in % of |zero|):
 
 | zero (Table 4-1) | moved most by |
 |---|---|
-| −0.038, both systems (surge) | propulsion b (7.5 %), a (2.6 %), X'u̇ |
-| −0.158, r–θ (heave–pitch) | M'w, Z'w (4.4 % each), M'δs, Z'δs (3.8 %) |
-| −0.239, ψ̇–ż (heave–pitch) | Z'q (3.8 %), Z'δs, M'δs (3.6 %), M'w (3.3 %) |
-| −0.291 r–θ, −0.312 ψ̇–ż (sway–yaw) | Y'v (4.9 / 3.2 %), Y'v̇ (3.8 / 3.3 %), N'δr, Y'δr |
-| −0.188 ± 0.306j r–θ, −0.181 ± 0.309j ψ̇–ż (roll) | BG (6.4 / 6.1 %), K'p (5.9 %), I_x (4.3 %) |
-| +0.721, ψ̇–ż (non-minimum phase) | Z'δs (11.9 %), M'δs (11.7 %), Z'q (5.8 %), I_y (5.6 %) |
+| −0.038, both systems (surge) | propulsion b (5.6 %), a (4.6 %) |
+| −0.158, r–θ (heave–pitch) | Z'w (5.5 %), Z'ẇ (4.2 %), M'w (3.4 %), Z'δs (3.3 %), M'δs (3.0 %) |
+| −0.239, ψ̇–ż (heave–pitch) | Z'ẇ (4.6 %), Z'w (3.8 %), Z'δs (3.4 %), M'δs (3.3 %), Z'q (3.0 %) |
+| −0.291 r–θ, −0.312 ψ̇–ż (sway–yaw) | Y'v (5.9 / 3.9 %), Y'v̇ (4.2 / 3.5 %), N'δr, Y'δr, N'v |
+| −0.188 ± 0.306j r–θ, −0.181 ± 0.309j ψ̇–ż (roll) | K'p (6.3 / 6.1 %), BG (6.1 / 5.9 %), I_x |
+| +0.721, ψ̇–ż (non-minimum phase) | M'δs (11.5 %), Z'δs (10.2 %), Z'ẇ (5.2 %), I_y (4.9 %), M'q |
 
 The NMP zero is the stern planes' heave force against their pitch moment (ż first goes the
-wrong way), so it is set by Z'δs/M'δs with Z'q and I_y, while Table 2-2 pins the B entries those
-enter; the roll-mode zero pair by the metacentric height and roll damping. The fit reaches every
-target; coefficients that end on a bound are listed by `finhil calibrate` ("at bound").
+wrong way), so it is set by Z'δs/M'δs with Z'ẇ and I_y, while Table 2-2 pins the B entries
+those enter; the roll-mode pair by the metacentric height and roll damping; the surge zero by
+the propeller and resistance terms. The regularization (1.0) keeps every coefficient inside its
+bounds near its prior: smaller weights meet the targets more closely (0.2 %, against 0.6 % of
+a tolerance now) only by running 5-12 coefficients onto their bounds. What that costs: the
+speed in the turn (trim u, reported, not fitted to its 5 %) is 2.8 % high — the surge targets
+(zero −0.038, eigenvalue −0.0433) want less surge damping than a turn that slows the boat as
+much as the thesis's does; fitted to 0.5 %, a, X'u̇, X'vv, X'rr, X'δsδs and Z'δs go to bounds.
 """
 
 
