@@ -38,8 +38,9 @@ def test_fit_from_priors_reproduces_the_shipped_vehicle():
     """The shipped numbers come from the spec alone: refitting from the priors gives them back.
 
     Tolerance: 2 % of each parameter's bound range. The fit is deterministic, but the optimum is
-    flat in directions the 26 targets barely see, so bitwise equality across BLAS builds is not
-    promised; 2 % of the range is far below any difference between physically distinct fits.
+    flat in directions the 54 target residuals barely see, so bitwise equality across BLAS
+    builds is not promised; 2 % of the range is far below any difference between physically
+    distinct fits. (About 10 s: with regularization 1.0 the fit stays near the priors.)
     """
     cal = Calibration(load_spec("thesis-30kt"))
     fitted = cal.fit(max_nfev=150)

@@ -573,7 +573,8 @@ def test_transmission_zeros_property_siso(zeros: list[float], extra: int,
 @pytest.mark.parametrize("controller", CONTROLLERS)
 def test_vehicle_transmission_zeros(designs: dict[str, ds.Design], controller: str) -> None:
     """Table 4-1's analogue: ψ̇–ż has exactly one right-half-plane zero (thesis: near +0.7;
-    ours +0.54), real; r–θ has none. Every zero makes the Rosenbrock matrix rank-deficient."""
+    ours +0.721 with Table 4-1 a target, +0.54 before), real; r–θ has none. Every zero makes
+    the Rosenbrock matrix rank-deficient."""
     a = designs[controller].aug
     z = lt.transmission_zeros(a.A, a.B, a.C)
     rhp = z[z.real > 0]
