@@ -4,12 +4,14 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
 import numpy as np
 
 from finhil.plant import trim as trim_mod
 from finhil.tools.design.calibrate import (
     DOCS,
+    SPEC_DIR,
     Calibration,
     Spec,
     _paths,
@@ -66,10 +68,17 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     return 0 if not failed else 1
 
 
+def _shown(path: Path) -> str:
+    """A spec's path as the docs name it: from the repository root when it is inside it."""
+    root = SPEC_DIR.parents[2]
+    return str(path.resolve().relative_to(root)) if path.resolve().is_relative_to(root) else (
+        str(path))
+
+
 def _docs(spec: Spec, rows: list[dict]) -> str:
     return (f"# Calibration of `{spec.vehicle}` to the thesis's published linear model\n\n"
             "Produced by `finhil calibrate --write` from "
-            f"`{spec.path.relative_to(spec.path.parent.parent.parent)}`; "
+            f"`{_shown(spec.path)}`; "
             "`finhil calibrate --check` prints the same table for the shipped file.\n"
             "Design point: 30 kn straight ahead sets the propeller; steady turn at +2° rudder, "
             "sail planes 0, stern planes trimmed for θ = 0. Values in the thesis's units.\n\n"
