@@ -169,3 +169,16 @@ def test_fit_reports_progress_one_line_per_step():
     assert lines and all("stage" in s and "worst target" in s for s in lines)
     assert any(s.startswith("stage 1") for s in lines) and any(
         s.startswith("stage 2") for s in lines)
+
+
+def test_shipped_coefficients_are_off_their_bounds():
+    """Issue 17: the zeros are met with physically sensible coefficients, not edge values:
+    every free parameter of the shipped vehicle lies at least 5 % of its bound range inside its
+    bounds (measured: 7 %, K'p), and the cross-flow Cd is one value for both planes."""
+    cal = Calibration(load_spec("thesis-30kt"))
+    f = (cal.current() - cal.lower) / (cal.upper - cal.lower)
+    inside = np.minimum(f, 1.0 - f)
+    names = [p["path"] for p in cal.spec.parameters]
+    assert inside.min() > 0.05, names[int(np.argmin(inside))]
+    data = tomllib.loads(cal.text)
+    assert data["crossflow"]["cdy"] == data["crossflow"]["cdz"]
