@@ -179,3 +179,14 @@ def test_unwritable_output_folder(tmp_path):
     code, _out, err = run_main(["design", "--out", str(blocker / "sub")])
     assert code == 2
     assert "cannot create the output folder" in err
+
+
+def test_report_states_the_loop_shape_separation():
+    """The procedure table gives the separation of σ(G_FOL) in the thesis's units and in SI,
+    beside the thesis's figure, and the shaping mode."""
+    d = run_design(load(None), DesignRequest(controller="r-theta"))
+    a = analyse(d)
+    report = design_report.markdown(d, a, [])
+    assert "shaping `thesis`" in report and "thesis 4.3: 16, 24 dB, at 0.02 rad/s" in report
+    sep = a.separation
+    assert f"{sep['thesis_units']['ratio']:.4g}" in report and f"{sep['si']['ratio']:.4g}" in report
