@@ -86,11 +86,11 @@ def test_failsafes_come_within_their_timeouts(tour) -> None:
 
 def test_a_biased_rate_gyro_moves_the_true_rate_by_the_bias(tour) -> None:
     """Not detected (no second gyro to compare with): the loop holds the measured ψ̇ on the
-    command, so the true ψ̇ settles at command − bias (+0.2 °/s from 310 s to 340 s)."""
+    command, so the true ψ̇ settles at command − bias (+0.2 °/s from 310 s to 350 s)."""
     res, scen, _cfg = tour
     rec = res.plant.rec
     t = np.array(rec.t)
-    k = int(np.searchsorted(t, 338.0))
+    k = int(np.searchsorted(t, 348.0))
     true = math.degrees(heading_rate(rec.state[k]))
     cmd = math.degrees(scen.commands(t[k])[0])
     assert true == pytest.approx(cmd - 0.2, abs=0.02)

@@ -57,7 +57,7 @@ def test_shipped_scenarios_load() -> None:
     assert {p.stem for p in SCENARIO_DIR.glob("*.toml")} == set(SHIPPED)
     expect = {"appendix-c": ("psi-zdot", 600.0), "nominal-small": ("psi-zdot", 200.0),
               "table-5-1": ("r-theta", 500.0), "turn-2dps": ("psi-zdot", 400.0),
-              "fault-tour": ("psi-zdot", 520.0), "step-small": ("psi-zdot", 300.0)}
+              "fault-tour": ("psi-zdot", 530.0), "step-small": ("psi-zdot", 300.0)}
     for name in SHIPPED:
         s = load(name)
         ctl, dur = expect[name]
