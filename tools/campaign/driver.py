@@ -19,6 +19,8 @@ import json
 import logging
 import os
 import shutil
+import signal
+import threading
 import time
 import tomllib
 from collections.abc import Callable, Iterator, Sequence
@@ -143,10 +145,27 @@ def client_for(workers: int | None, scheduler: str | None) -> Iterator[object]:
     n = workers or os.cpu_count() or 1
     if n < 1:
         raise CampaignError(f"--workers must be at least 1, got {n}")
-    with LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
-                      dashboard_address="127.0.0.1:0", silence_logs=logging.ERROR,
-                      memory_limit=0) as cluster, Client(cluster) as client:
+    with _workers_ignore_sigint():
+        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
+                               host="127.0.0.1", dashboard_address="127.0.0.1:0",
+                               silence_logs=logging.ERROR, memory_limit=0)
+    with cluster, Client(cluster) as client:
         yield client
+
+
+@contextlib.contextmanager
+def _workers_ignore_sigint() -> Iterator[None]:
+    """Start worker processes with SIGINT ignored (inherited through exec, and Python then keeps
+    it so): Ctrl-C reaches the whole process group, but only the driver should answer it — it
+    keeps what finished and closes the cluster, with no traceback from every worker."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 def dashboard_of(client) -> str | None:
@@ -200,31 +219,28 @@ def run_cases(spec: CampaignSpec, out: Path, *, workers: int | None = None,
     total = spec.total_cases
     done = table.finished(out, total)
     pending = [i for i in (order if order is not None else range(total)) if i not in done]
-    kept = table.read_rows(out, total)
-    bar = _Progress(total, len(done), kept, progress)
     computed = 0
     link = None
-    try:
-        if pending:
-            with client_for(workers, scheduler) as client:
-                link = dashboard_of(client)
-                if link:
-                    say(f"dask dashboard: {link}")
-                futures = [client.submit(run_case, spec, i, str(out), pure=False,
-                                         key=f"finhil-case-{spec.sha256[:12]}-{i}")
-                           for i in pending]
-                try:
-                    for fut in as_completed(futures):
-                        row = fut.result()
-                        table.save_case(out, row)
-                        computed += 1
-                        bar.add(row)
-                        if on_row is not None:
-                            on_row(row)
-                finally:
-                    for f in futures:
-                        f.cancel()
-    finally:
-        bar.close()
+    if pending:
+        with client_for(workers, scheduler) as client:
+            link = dashboard_of(client)
+            if link:
+                say(f"dask dashboard: {link}")
+            bar = _Progress(total, len(done), table.read_rows(out, total), progress)
+            futures = [client.submit(run_case, spec, i, str(out), pure=False,
+                                     key=f"finhil-case-{spec.sha256[:12]}-{i}")
+                       for i in pending]
+            try:
+                for fut in as_completed(futures):
+                    row = fut.result()
+                    table.save_case(out, row)
+                    computed += 1
+                    bar.add(row)
+                    if on_row is not None:
+                        on_row(row)
+            finally:
+                bar.close()
+                for f in futures:
+                    f.cancel()
     rows = table.read_rows(out, total)
     return Outcome(total, len(done), computed, rows, time.perf_counter() - t0, link)

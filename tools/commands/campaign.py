@@ -11,6 +11,7 @@ from finhil.tools.output import emit_json, output_folder
 
 def cmd_campaign(args: argparse.Namespace) -> int:
     from finhil.tools.campaign import driver
+    from finhil.tools.campaign import table as table_mod
     from finhil.tools.campaign.report import write_report
     from finhil.tools.campaign.spec import load
     from finhil.tools.campaign.table import write_table
@@ -29,8 +30,14 @@ def cmd_campaign(args: argparse.Namespace) -> int:
     with output_folder(args.out) as out:
         spec = driver.prepare_folder(spec, out, args.resume, keep_count=args.cases is None)
         driver.build_images(spec, out, say)
-        done = driver.run_cases(spec, out, workers=args.workers, scheduler=args.scheduler,
-                                progress=not args.json and sys.stderr.isatty(), say=say)
+        try:
+            done = driver.run_cases(spec, out, workers=args.workers, scheduler=args.scheduler,
+                                    progress=not args.json and sys.stderr.isatty(), say=say)
+        except KeyboardInterrupt:
+            kept = len(table_mod.finished(out, spec.total_cases))
+            sys.stderr.write(f"finhil campaign: {kept} of {spec.total_cases} cases kept in "
+                             f"{out}; add --resume to continue\n")
+            raise
         table = write_table(out, done.rows)
         files = write_report(spec, done.rows, out)
     wall = time.perf_counter() - t0
