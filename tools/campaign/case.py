@@ -16,6 +16,8 @@ import uuid
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+
 from finhil.plant.trim import TrimError
 from finhil.tools.campaign import criteria as crit
 from finhil.tools.campaign.perturb import perturbed
@@ -25,7 +27,7 @@ from finhil.tools.session.config import RunConfig, load_config
 from finhil.tools.session.run import run_scenario
 from finhil.tools.session.scenario import Scenario
 from finhil.tools.session.scenario import load as load_scenario
-from finhil.tools.session.session import Options
+from finhil.tools.session.session import Options, Result
 
 IMAGES = "images"  # DIR/images/<arm>/fw-image.json: the nominal image of each arm
 
@@ -73,13 +75,17 @@ def setup(spec: CampaignSpec, index: int, campaign_dir: Path) -> Setup:
     return Setup(index, arm, k, seed, params, cfg, scen, opts)
 
 
-def row(s: Setup, summary: dict | None, error: str = "", wall_s: float = 0.0) -> dict:
-    """The table row of a case: identity, parameters, metrics, criteria, verdict, times."""
-    if summary is None:
+def row(s: Setup, result: Result | None, error: str = "", wall_s: float = 0.0) -> dict:
+    """The table row of a case (from its session's Result; None: diverged): identity,
+    parameters, metrics, times."""
+    summary = result.summary if result is not None else None
+    if result is None:
         m = {k: math.nan for k in _metric_names(s)}
         m["diverged"] = 1.0
     else:
-        m = crit.metrics(summary)
+        rec = result.plant
+        m = crit.metrics(summary, crit.steady_errors(np.array(rec.rec.t), rec.outputs(),
+                                                     s.scenario))
     return {"case": s.index, "arm": s.arm.name, "controller": s.config.controller,
             "scenario": s.scenario.name, "sample": s.sample, "seed": s.seed, **s.params, **m,
             "error": error, "wall_s": wall_s,
@@ -110,7 +116,8 @@ def run_case(spec: CampaignSpec, index: int, campaign_dir: str | Path) -> dict:
     s = setup(spec, index, Path(campaign_dir))
     with tempfile.TemporaryDirectory(prefix=f"finhil-case-{index}-") as tmp:
         try:
-            summary, error = run_scenario(s.config, s.scenario, Path(tmp), s.options).summary, ""
+            result, error = run_scenario(s.config, s.scenario, Path(tmp), s.options), ""
         except (FloatingPointError, TrimError) as exc:
-            summary, error = None, f"{type(exc).__name__}: {exc}"
-    return judged(spec, row(s, summary, error, time.perf_counter() - t0))
+            result, error = None, f"{type(exc).__name__}: {exc}"
+        r = row(s, result, error, time.perf_counter() - t0)
+    return judged(spec, r)

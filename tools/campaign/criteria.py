@@ -8,7 +8,9 @@ Metrics (SI unless the name says otherwise):
   before the next one counts as infinite. Thesis 2.5: 50-60 s at 30 kn.
 - `settling_time_s.<output>`: the same per output (0 when the output has no step).
 - `steady_error.<output>`: the largest |commanded - measured| once 60 s have passed since the
-  last command change (the summary's `max_abs_error_after_settling`).
+  last change of either command (`steady_errors`: a step of one output disturbs the other, so
+  the summary's per-output `max_abs_error_after_settling` would count that transient); NaN
+  when the run ends sooner.
 - `integral_error.<output>`: eq. 5-1 over the run.
 - `depth_excursion_m`: the largest |z - z0| over the run (for a zero depth-rate command, the
   depth-rate integral error of eq. 5-1).
@@ -28,7 +30,11 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
+
 from finhil.tools.session.compare import DEGRADED_M
+from finhil.tools.session.scenario import Scenario
+from finhil.tools.session.summary import SETTLED_AFTER_S
 
 _DEG = math.pi / 180
 # name: (default, unit factor to SI, what it bounds)
@@ -69,8 +75,22 @@ def criteria_from(table: dict) -> Criteria:
     return Criteria({n: given[n] * CRITERIA[n][1] for n in CRITERIA}, given)
 
 
-def metrics(summary: dict) -> dict[str, float]:
-    """The named metrics of one run's summary (NaN where the run gives none)."""
+def steady_errors(t: np.ndarray, outputs: dict[str, np.ndarray],
+                  scen: Scenario) -> dict[str, float]:
+    """Per output, the largest |commanded - measured| from 60 s after the last change of either
+    command to the end (NaN when the run ends before)."""
+    last = max((b for _a, b, _c in scen.changes()), default=0.0)
+    window = t >= last + SETTLED_AFTER_S
+    out = {}
+    for ch, name in enumerate(scen.outputs):
+        cmd = np.interp(t, scen.t, scen.values[:, ch])
+        e = np.abs(cmd - outputs[name])[window]
+        out[name] = float(e.max()) if len(e) else math.nan
+    return out
+
+
+def metrics(summary: dict, steady: dict[str, float]) -> dict[str, float]:
+    """The named metrics of one run: its summary and `steady_errors` of its records."""
     m: dict[str, float] = {}
     worst = 0.0
     for name, o in summary["outputs"].items():
@@ -78,8 +98,7 @@ def metrics(summary: dict) -> dict[str, float]:
         st = max((math.inf if s is None else s for s in steps), default=0.0)
         m[f"settling_time_s.{name}"] = st
         worst = max(worst, st)
-        se = o["max_abs_error_after_settling"]
-        m[f"steady_error.{name}"] = math.nan if se is None else se
+        m[f"steady_error.{name}"] = steady[name]
         m[f"integral_error.{name}"] = o["integral_error"]
     m["settling_time_s"] = worst
     m["depth_excursion_m"] = summary["depth_excursion_m"]["max_abs"]

@@ -10,6 +10,7 @@ from finhil.tools.campaign.case import Setup, judged, row, setup
 from finhil.tools.campaign.driver import recorded_spec
 from finhil.tools.campaign.table import load_case
 from finhil.tools.output import json_safe
+from finhil.tools.session.session import Result
 
 
 def setup_case(campaign_dir: str | Path, index: int) -> Setup:
@@ -18,11 +19,11 @@ def setup_case(campaign_dir: str | Path, index: int) -> Setup:
     return setup(spec, index, Path(campaign_dir))
 
 
-def case_summary(campaign_dir: str | Path, s: Setup, summary: dict) -> dict:
+def case_summary(campaign_dir: str | Path, s: Setup, result: Result) -> dict:
     """What summary.json says of the case: its parameters, metrics and verdict from this run,
     and whether they equal the campaign's row (when the case had finished there)."""
     spec = recorded_spec(Path(campaign_dir))
-    again = judged(spec, row(s, summary))
+    again = judged(spec, row(s, result))
     kept = load_case(Path(campaign_dir), s.index)
     skip = {"wall_s", "run_wall_s"}
     same = None

@@ -126,7 +126,7 @@ def _campaign_case(args: argparse.Namespace) -> int:
                        length_m=s.config.vehicle.length,
                        keep_serving=args.rerun.mode == "serve" and sys.stdin.isatty())
         res = run_scenario(s.config, s.scenario, out, s.options, telemetry=tap)
-        res.summary["campaign_case"] = case_summary(args.campaign, s, res.summary)
+        res.summary["campaign_case"] = case_summary(args.campaign, s, res)
         return _finish(args, s.config, s.scenario, s.options, res, tap, out)
 
 

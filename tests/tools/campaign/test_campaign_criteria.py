@@ -12,6 +12,7 @@ import pytest
 from finhil.tools.campaign import criteria as crit
 from finhil.tools.campaign.report import severity, spearman, wilson
 from finhil.tools.campaign.spec import from_dict
+from finhil.tools.session.scenario import Scenario
 
 
 def summary(settling=(30.0, 40.0), steady=0.0005, depth=3.0, rate_limited=0.0,
@@ -20,23 +21,47 @@ def summary(settling=(30.0, 40.0), steady=0.0005, depth=3.0, rate_limited=0.0,
            "time_position_limited_s": 0.0}
     return {"outputs": {
         "psidot": {"settling": [{"settling_time_s": s} for s in settling],
-                   "max_abs_error_after_settling": steady, "integral_error": 0.1},
-        "zdot": {"settling": [], "max_abs_error_after_settling": 0.01, "integral_error": -1.0}},
+                   "integral_error": 0.1},
+        "zdot": {"settling": [], "integral_error": -1.0}},
         "depth_excursion_m": {"max_abs": depth, "final": depth},
         "fins": {"stern": fin, "sail": fin, "rudder": fin},
         "firmware": {"saturation": {"error_clamped": [sat, 0], "state_saturated": 0,
                                     "rate_limited": [0, 0], "position_limited": [0, 0],
                                     "windup_held": [0, 0]},
-                     "failsafe_events": [{}] * failsafes}}
+                     "failsafe_events": [{}] * failsafes}}, {"psidot": steady, "zdot": 0.01}
+
+
+def metrics_of(**kw) -> dict:
+    return crit.metrics(*summary(**kw))
+
+
+def test_steady_errors_start_60_s_after_the_last_change_of_either_command() -> None:
+    """A step of ψ̇ at 10-12 s and of ż at 40-41 s: the window opens at 101 s for both outputs,
+    so ż's transient after ψ̇'s step (here 1.0 before 101 s) is not a steady error."""
+    scen = Scenario("s", "<test>", "psi-zdot", ("psidot", "zdot"), np.array([0, 10, 12, 40, 41,
+                                                                             200.0]),
+                    np.array([[0, 0], [0, 0], [1, 0], [1, 0], [1, 0.5], [1, 0.5]]))
+    t = np.arange(0, 200, 0.1)
+    cmd0 = np.interp(t, scen.t, scen.values[:, 0])
+    cmd1 = np.interp(t, scen.t, scen.values[:, 1])
+    late = t >= 101.0
+    y0 = cmd0 + np.where(late, 0.02 * np.cos(t), 0.7)
+    y1 = cmd1 - np.where(late, 0.003, 1.0)
+    e = crit.steady_errors(t, {"psidot": y0, "zdot": y1}, scen)
+    assert e["psidot"] == pytest.approx(np.abs(0.02 * np.cos(t[late])).max())
+    assert e["zdot"] == pytest.approx(0.003)
+    short = t < 100.0
+    assert math.isnan(crit.steady_errors(t[short], {"psidot": y0[short], "zdot": y1[short]},
+                                         scen)["zdot"])
 
 
 def test_metrics_of_a_summary() -> None:
-    m = crit.metrics(summary())
+    m = metrics_of()
     assert m["settling_time_s"] == 40.0 and m["settling_time_s.psidot"] == 40.0
     assert m["settling_time_s.zdot"] == 0.0  # no step: nothing to settle
     assert m["steady_error.psidot"] == 0.0005 and m["depth_excursion_m"] == 3.0
     assert m["rate_limited_s"] == 0.0 and m["firmware_saturation"] == 0.0
-    assert crit.metrics(summary(settling=(30.0, None)))["settling_time_s"] == math.inf
+    assert metrics_of(settling=(30.0, None))["settling_time_s"] == math.inf
 
 
 @pytest.mark.parametrize(("kw", "failed"), [
@@ -52,7 +77,7 @@ def test_metrics_of_a_summary() -> None:
 ])
 def test_each_criterion_at_its_limit(kw: dict, failed: list[str]) -> None:
     c = crit.criteria_from({})
-    assert crit.failed(crit.judge(crit.metrics(summary(**kw)), c)) == failed
+    assert crit.failed(crit.judge(metrics_of(**kw), c)) == failed
 
 
 def test_a_diverged_case_fails_everything() -> None:
@@ -79,7 +104,7 @@ def test_spearman_of_monotone_data() -> None:
 
 def test_severity_orders_by_the_worst_ratio() -> None:
     spec = from_dict({"arm": [{"name": "a", "controller": "psi-zdot", "scenario": "x"}]})
-    base = crit.metrics(summary())
+    base = metrics_of()
     ok = {**base, "arm": "a"}
     assert severity(ok, spec) == pytest.approx(40.0 / 60.0)
     assert severity({**ok, "depth_excursion_m": 15.0}, spec) == pytest.approx(1.5)
