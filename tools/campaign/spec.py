@@ -77,9 +77,6 @@ class Distribution:
     a: float
     b: float
 
-    def to_json(self) -> dict:
-        return {self.kind: [self.a, self.b]}
-
 
 @dataclass(frozen=True)
 class Arm:
@@ -252,6 +249,10 @@ def _coefficients(path: str, data) -> tuple[tuple[Group, ...], dict[str, Distrib
     for gname, g in _table(path, data.get("group", {}), "coefficients.group").items():
         key = f"coefficients.group.{gname}"
         g = _table(path, g, key, {"names", "equations", "error", "independent"})
+        for k in ("names", "equations"):
+            if not isinstance(g.get(k, []), list) or not all(isinstance(x, str)
+                                                             for x in g.get(k, [])):
+                raise _fail(path, f"{key}.{k}", f"must be a list of names, got {g[k]!r}")
         names: list[str] = []
         for n in g.get("names", []):
             if n not in COEFFICIENT_NAMES:

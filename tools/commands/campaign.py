@@ -10,6 +10,7 @@ from finhil.tools.output import emit_json, output_folder
 
 
 def cmd_campaign(args: argparse.Namespace) -> int:
+    """Run (or resume) the campaign into --out: images, cases on Dask, table, report."""
     from finhil.tools.campaign import driver
     from finhil.tools.campaign import table as table_mod
     from finhil.tools.campaign.report import write_report

@@ -7,6 +7,8 @@ from pathlib import Path
 
 import pytest
 from cli_support import run_main
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from finhil.tools.campaign.spec import CampaignError, from_dict, load
 
@@ -53,6 +55,10 @@ def test_cases_interleave_the_arms_so_more_cases_keep_every_number() -> None:
      "[coefficients.group.g.equations]", "X Y Z K M N"),
     ({"coefficients": {"group": {"g": {"names": ["Zw"]}}}}, "[coefficients.group.g]",
      "missing key 'error'"),
+    ({"coefficients": {"group": {"g": {"names": 3}}}}, "[coefficients.group.g.names]",
+     "list of names"),
+    ({"coefficients": {"group": {"g": {"equations": [1]}}}},
+     "[coefficients.group.g.equations]", "list of names"),
     ({"initial": {"theta_rad": {"normal": [0, 1]}}}, "[initial]", "unknown key(s): theta_rad"),
     ({"sensors": {"depth": {"noise_std": {"normal": [0, 1]}}}}, "[sensors.depth.noise_std]",
      "uniform"),
@@ -83,3 +89,49 @@ def test_the_command_refuses_a_bad_file_in_one_line(tmp_path: Path) -> None:
     bad.write_text("seed = [")
     code, _out, err = run_main(["campaign", str(bad), "--out", str(tmp_path / "o")])
     assert code == 2 and err.startswith(f"finhil campaign: error: {bad}: not valid TOML")
+
+
+json_values = st.recursive(
+    st.one_of(st.none(), st.booleans(), st.integers(-10, 10), st.floats(allow_nan=True),
+              st.text(max_size=8)),
+    lambda inner: st.one_of(st.lists(inner, max_size=3),
+                            st.dictionaries(st.sampled_from(["uniform", "normal", "x", "names",
+                                                             "error", "equations"]), inner,
+                                            max_size=3)),
+    max_leaves=8)
+
+
+@settings(max_examples=150, deadline=None)
+@given(key=st.sampled_from(["speed_kn", "initial", "sensors", "servo", "coefficients",
+                            "coefficients.group.g", "coefficients.each", "criteria", "cases",
+                            "seed", "rate_hz", "arm"]), value=json_values)
+def test_any_value_is_accepted_or_refused_in_one_line(key: str, value) -> None:
+    """The parser never fails with anything but a one-line CampaignError naming the file."""
+    data = {**GOOD}
+    if key.startswith("coefficients."):
+        _top, sub, *rest = key.split(".")
+        data["coefficients"] = {sub: {rest[0]: value} if rest else value}
+    else:
+        data[key] = value
+    try:
+        from_dict(data, path="c.toml")
+    except CampaignError as exc:
+        assert str(exc).startswith("c.toml: [") and "\n" not in str(exc)
+
+
+def test_a_resumed_campaign_reuses_its_nominal_images(tmp_path: Path,
+                                                      tmp_path_factory) -> None:
+    """An arm's image already in DIR is used as it is, not designed again."""
+    from builds import shared_image
+
+    from finhil.tools.campaign.case import image_path
+    from finhil.tools.campaign.driver import build_images
+
+    spec = from_dict(GOOD, path=str(tmp_path / "c.toml"))
+    target = image_path(spec, spec.arms[0], tmp_path)
+    target.parent.mkdir(parents=True)
+    target.write_bytes(shared_image(tmp_path_factory).read_bytes())
+    stamp = target.stat().st_mtime_ns
+    said: list[str] = []
+    build_images(spec, tmp_path, said.append)
+    assert said == [] and target.stat().st_mtime_ns == stamp
