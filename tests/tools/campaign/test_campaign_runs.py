@@ -201,3 +201,25 @@ def test_an_existing_cluster_and_loopback_only(spec_path: Path, serial: dict,
     code, _t, err = run_main(["campaign", str(spec_path), "--out", str(tmp_path / "x"),
                               "--scheduler", "tcp://127.0.0.1:9"])
     assert code == 2 and "cannot reach the Dask scheduler at tcp://127.0.0.1:9" in err
+
+
+def test_the_sensor_seed_is_the_only_randomness_of_a_run(spec_path: Path, tmp_path: Path) -> None:
+    """A case's noisy sensors draw from its own seed: the same seed gives the same run, another
+    seed another (so the noise is really there, and nothing else is random)."""
+    import dataclasses
+
+    from finhil.tools.session.run import run_scenario
+
+    s = setup(load(str(spec_path)), 0, spec_path.parent)
+    assert s.options.sensors and s.options.seed is not None
+
+    def integral(seed: int) -> float:
+        opts = dataclasses.replace(s.options, seed=seed, bus=s.options.bus + f"-{seed}")
+        out = tmp_path / str(seed)
+        out.mkdir(exist_ok=True)
+        res = run_scenario(s.config, s.scenario, out, opts)
+        return res.summary["outputs"]["zdot"]["integral_error"]
+
+    a = integral(s.options.seed)
+    assert integral(s.options.seed) == a
+    assert integral(s.options.seed + 1) != a

@@ -135,3 +135,18 @@ def test_a_resumed_campaign_reuses_its_nominal_images(tmp_path: Path,
     said: list[str] = []
     build_images(spec, tmp_path, said.append)
     assert said == [] and target.stat().st_mtime_ns == stamp
+
+
+def test_the_documented_example_is_a_valid_campaign() -> None:
+    """The campaign file in finhil.tools.campaign.spec's docstring parses as written."""
+    import tomllib
+
+    from finhil.tools.campaign import spec as spec_mod
+
+    doc = spec_mod.__doc__
+    body = doc[doc.index('    name = "coefficient-tolerance"'):doc.index("A distribution is")]
+    data = tomllib.loads("\n".join(line[4:] for line in body.splitlines()))
+    got = from_dict(data, path="example.toml")
+    assert {"speed_kn", "group.heave", "coef.Zds", "init.theta_deg", "sensor.depth.noise_std",
+            "sensor.depth.bias", "servo.rudder.rate_limit",
+            "servo.rudder.natural_frequency"} == set(got.parameters)
