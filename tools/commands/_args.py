@@ -22,3 +22,16 @@ def bounded(lo: float, hi: float, unit: str, *, lo_open: bool = True) -> Callabl
                 f"must lie in {left}{lo:g}, {hi:g}] {unit}, got {text!r}")
         return value
     return parse
+
+
+def whole(lo: int, hi: int, unit: str) -> Callable[[str], int]:
+    """An int type for argparse within [lo, hi]."""
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be a whole number, got {text!r}") from None
+        if not lo <= value <= hi:
+            raise argparse.ArgumentTypeError(f"must lie in {lo}…{hi} {unit}, got {text!r}")
+        return value
+    return parse

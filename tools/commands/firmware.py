@@ -14,7 +14,7 @@ from finhil.firmware_sim.compensator import Compensator
 from finhil.firmware_sim.image import FIN_ORDER, Image, ImageError, load
 from finhil.tools.errors import UsageError
 from finhil.tools.firmware import codegen
-from finhil.tools.firmware.build import DEFAULT_RATE_HZ
+from finhil.tools.firmware.build import DEFAULT_RATE_HZ, MAX_RATE_HZ
 from finhil.tools.firmware.toolchain import build
 from finhil.tools.output import write_atomic
 
@@ -74,8 +74,8 @@ def _report_text(report: dict, fidelity: dict) -> str:
 
 
 def cmd_build(args: argparse.Namespace) -> int:
-    if args.rate_hz < 1 or args.rate_hz > 1000:
-        raise UsageError(f"--rate-hz must be an integer in 1..1000, got {args.rate_hz}")
+    if args.rate_hz < 1 or args.rate_hz > MAX_RATE_HZ:
+        raise UsageError(f"--rate-hz must be an integer in 1..{MAX_RATE_HZ}, got {args.rate_hz}")
     image, report, fidelity = build(args.design, args.rate_hz, args.vehicle)
     out = Path(args.out)
     try:

@@ -64,6 +64,9 @@ def discretize(art: dict, T: float) -> Discrete:
 
 
 DEFAULT_RATE_HZ = 10  # the firmware's control rate unless a build asks for another
+# the fastest build: the l1 bounds' impulse responses (slowest pole ~0.01 rad/s) must decay
+# within their 200,000 periods, and a lockstep run at 200 Hz still takes minutes per hour
+MAX_RATE_HZ = 200
 
 
 def default_rate_hz(art: dict) -> tuple[float, str]:

@@ -56,6 +56,9 @@ def _cases(tmp_path: Path) -> dict[str, tuple[list[str], str]]:
         "crossover beyond any design": (["design", "--crossover", "1e6", "--out", out],
                                         "--crossover"),
         "simulate for 1e12 s": (["simulate", "--duration", "1e12"], "--duration"),
+        "control rate 0": (["run", "--rate-hz", "0", "--out", out], "--rate-hz"),
+        "control rate beyond a build": (["run", "--rate-hz", "99999", "--out", out],
+                                        "--rate-hz"),
         "console with no vehicle": (["console", "--scenario", "nominal-small", "--wait", "0.5",
                                      "--mavlink", "udpin:127.0.0.1:9"], "no vehicle heard"),
         "interactive console without a terminal": (["console"], "needs a terminal"),
@@ -68,7 +71,8 @@ NAMES = [
     "vehicle value too large", "vehicle 5000-digit integer", "scenario shorter than a period",
     "scenario of 1e9 s", "scenario not UTF-8", "CAN interface without its driver",
     "MAVLink endpoint nonsense", "MAVLink port out of range", "crossover beyond any design",
-    "simulate for 1e12 s", "console with no vehicle", "interactive console without a terminal",
+    "simulate for 1e12 s", "control rate 0", "control rate beyond a build",
+    "console with no vehicle", "interactive console without a terminal",
     "console endpoint nonsense"]
 
 

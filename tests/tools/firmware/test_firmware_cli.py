@@ -138,13 +138,13 @@ def test_build_design_is_a_directory(tmp_path: Path, capsys: pytest.CaptureFixtu
     assert_one_line_error(*r, "cannot read")
 
 
-@pytest.mark.parametrize("rate", ["0", "-10", "1001"])
+@pytest.mark.parametrize("rate", ["0", "-10", "201"])
 def test_build_bad_rate(built: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str],
                         rate: str) -> None:
-    """--rate-hz 0 (and negative, and above 1000) is refused before any work."""
+    """--rate-hz 0 (and negative, and above 200: MAX_RATE_HZ) is refused before any work."""
     r = run(["firmware", "build", "--design", str(built / "design.json"), "--rate-hz", rate,
              "--out", str(tmp_path / "i.json")], capsys)
-    assert_one_line_error(*r, "--rate-hz must be an integer in 1..1000", rate)
+    assert_one_line_error(*r, "--rate-hz must be an integer in 1..200", rate)
 
 
 def test_build_non_integer_rate_is_an_argparse_error(built: Path, tmp_path: Path,
