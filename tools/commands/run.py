@@ -19,7 +19,7 @@ from finhil.tools.session.config import load_config
 from finhil.tools.session.run import float_comparison, prepare, run_scenario
 from finhil.tools.session.scenario import DEFAULT_SCENARIO, ScenarioError, within_envelope
 from finhil.tools.session.scenario import load as load_scenario
-from finhil.tools.session.session import FIRMWARE_MODES, OPERATOR_MODES, Options
+from finhil.tools.session.session import DEVICES, FIRMWARE_MODES, OPERATOR_MODES, Options
 from finhil.tools.telemetry.args import add_rerun_argument
 from finhil.tools.telemetry.tap import DEFAULT_FILE, check_recording, open_tap
 
@@ -91,10 +91,16 @@ def options(args: argparse.Namespace) -> Options:
     """The session's options from `finhil run`'s flags (`--processes` = `--firmware process`;
     `--realtime` runs an inline firmware in its own thread)."""
     firmware = "process" if args.processes else args.firmware
+    device = "python"
+    if firmware == "python":  # the Python firmware, inline (the default)
+        firmware = "inline"
+    elif firmware in DEVICES:  # the C firmware: its own process
+        firmware, device = "process", firmware
     if args.realtime and firmware == "inline":
         firmware = "thread"
     return Options(bus=args.can, realtime=args.realtime, firmware=firmware,
-                   operator=args.operator, failure_injection=args.failure_injection)
+                   operator=args.operator, failure_injection=args.failure_injection,
+                   device=device)
 
 
 def check_bus(spec: str) -> None:
@@ -195,10 +201,14 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--can", metavar="SPEC", default=None,
                    help=f"bus spec (default: a fresh in-process {DEFAULT_SPEC.split(':')[0]} "
                         "bus)")
-    p.add_argument("--firmware", choices=FIRMWARE_MODES, default="inline",
+    p.add_argument("--firmware", choices=(*FIRMWARE_MODES, *DEVICES), default="inline",
                    help="how the fin controller runs: inline (in the time master's period: "
-                        "cooperative lockstep, the default), thread (its own thread), process "
-                        "(its own OS process; needs --can socketcan:...)")
+                        "cooperative lockstep, the default; also: python), thread (its own "
+                        "thread), process (its own OS process; needs --can socketcan:...); or "
+                        "the C firmware: native (a Linux process, on --can socketcan:IFACE or "
+                        "an SLCAN line on loopback), m4 (cross-compiled, in qemu-system-arm, "
+                        "SLCAN on its UART); both need --operator direct until the command "
+                        "computer exists")
     p.add_argument("--processes", action="store_true", help="the same as --firmware process")
     p.add_argument("--operator", choices=OPERATOR_MODES, default="mavlink",
                    help="mavlink: a ground station plays the scenario over the operator link "

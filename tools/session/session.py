@@ -51,6 +51,9 @@ from finhil.tools.session.summary import summarize
 from finhil.tools.telemetry.tap import FanOut
 
 FIRMWARE_MODES = ("inline", "thread", "process")
+# which fin controller runs as the process: the Python firmware, or the C firmware
+# (tools/firmware/cfirmware) as a Linux process or on an emulated Cortex-M4
+DEVICES = ("python", "native", "m4")
 OPERATOR_MODES = ("mavlink", "direct")
 # In lockstep nobody watches the operator link at 100× real time: its ATTITUDE/VFR_HUD/servo/
 # named-value telemetry and SYSTEM_TIME go at 1 Hz of simulated time (the player, pumped once
@@ -97,6 +100,24 @@ class Options:
     answer_timeout_s: float | None = None
     record: bool = True
     failure_injection: bool = False  # MAV_CMD_INJECT_FAILURE takes effect (SYS_FAILURE_EN 1)
+    device: str = "python"  # the process's firmware (DEVICES); not python: firmware="process"
+
+    def _check_device(self) -> None:
+        """The C firmware: its own process, no operator link yet (issue 19 part 1), its bus
+        SocketCAN (native) or the SLCAN line the bench opens itself."""
+        if self.firmware != "process":
+            raise UsageError(f"the {self.device} firmware runs as its own process")
+        if self.operator != "direct":
+            raise UsageError(f"the {self.device} firmware has no MAVLink operator link until "
+                             "the command computer exists: add --operator direct")
+        if self.bus is not None and not (self.device == "native"
+                                         and self.bus.startswith("socketcan:")):
+            raise UsageError(f"the {self.device} firmware's bus is "
+                             + ("socketcan:IFACE or, without --can, an SLCAN line on loopback"
+                                if self.device == "native" else
+                                "its UART as SLCAN, opened by the bench: no --can"))
+        if self.engine != "fixed":
+            raise UsageError("the float reference runs in-process only")
 
     def check(self) -> None:
         """One-line refusals for combinations that cannot run."""
@@ -104,7 +125,12 @@ class Options:
             raise UsageError(f"firmware mode must be one of {', '.join(FIRMWARE_MODES)}")
         if self.operator not in OPERATOR_MODES:
             raise UsageError(f"operator must be one of {', '.join(OPERATOR_MODES)}")
-        if self.firmware == "process" and (self.bus is None or self.bus.startswith("virtual")):
+        if self.device not in DEVICES:
+            raise UsageError(f"the firmware must be one of {', '.join(DEVICES)}")
+        if self.device != "python":
+            self._check_device()
+        elif self.firmware == "process" and (self.bus is None
+                                             or self.bus.startswith("virtual")):
             raise UsageError("the firmware as its own process needs a bus between processes "
                              "(the virtual bus lives in one process): add --can socketcan:vcan0")
         if self.firmware == "inline" and self.realtime:
@@ -266,6 +292,25 @@ class Session:
         self._stack.callback(stop_process, self.proc, 10.0)
         _wait_boot_up(plant_bus, self.proc, BOOT_UP_TIMEOUT_S)
 
+    def _device(self) -> can.BusABC:
+        """The C firmware as the device under test (tools/firmware/cfirmware): built, started,
+        its boot-up heartbeat awaited; returns the plant's bus to it."""
+        from finhil.tools.firmware import cfirmware
+
+        tmp = Path(self._stack.enter_context(tempfile.TemporaryDirectory()))
+        try:
+            dev = cfirmware.start(self.cfg.image, self.opt.device, bus=self.opt.bus,
+                                  schedule=command_schedule(self.cfg, self.scen), workdir=tmp,
+                                  lockstep=not self.opt.realtime, progress=_progress)
+        except cfirmware.FirmwareBuildError as exc:
+            raise UsageError(str(exc)) from None
+        self.proc = dev.proc
+        self._stack.callback(stop_process, dev.proc, 10.0)
+        self.spec = dev.spec
+        bus = self._stack.enter_context(_closing_bus(cfirmware.open_device_bus(dev.spec)))
+        _wait_boot_up(bus, dev.proc, BOOT_UP_TIMEOUT_S)
+        return bus
+
     def _ground_station(self) -> None:
         """The operator: the scenario played over MAVLink by the console's player."""
         if self.gcs is None or self.scen is None:
@@ -310,12 +355,15 @@ class Session:
     def _start(self, log) -> PlantNode:
         """Open the bus, start every participant, and build the time master."""
         endpoint = self._link_endpoint()
-        plant_bus = self._stack.enter_context(_closing_bus(open_bus(self.spec)))
         pump = None
-        if self.opt.firmware == "process":
-            self._firmware_process(endpoint, plant_bus)
+        if self.opt.device != "python":  # the C firmware: started before its bus opens
+            plant_bus = self._device()
         else:
-            self.fw_node = self._firmware_in_process(endpoint)
+            plant_bus = self._stack.enter_context(_closing_bus(open_bus(self.spec)))
+            if self.opt.firmware == "process":
+                self._firmware_process(endpoint, plant_bus)
+            else:
+                self.fw_node = self._firmware_in_process(endpoint)
         self._ground_station()
         node = self.fw_node
         if self.opt.firmware == "inline":
@@ -333,6 +381,8 @@ class Session:
         timeout = self.opt.answer_timeout_s or (5.0 if self.opt.firmware != "inline" else 1.0)
         spec_channel = self.spec.split(":", 1)[1] if not self.spec.startswith("virtual") \
             else "vcan0"
+        if self.spec.startswith("slcan:"):
+            spec_channel = "slcan0"
         plant = PlantNode(self.cfg.vehicle, plant_bus, self.cfg.start_trim(),
                           period_s=self.cfg.period_s, realtime=self.opt.realtime, pump=pump,
                           timeout_s=timeout, sensors_enabled=self.opt.sensors,
@@ -373,6 +423,12 @@ def _closing_bus(bus: can.BusABC):
         yield bus
     finally:
         bus.shutdown()
+
+
+def _progress(text: str) -> None:
+    """A long step (a firmware build) said on the terminal."""
+    if sys.stderr.isatty():
+        sys.stderr.write(f"finhil: {text}\n")
 
 
 def _play(player, stop: threading.Event) -> None:
@@ -427,5 +483,5 @@ def app_from_bus(plant: PlantNode) -> BusView:
                    state=State(plant.fw_state) if plant.fw_state in names else State.BOOT)
 
 
-__all__ = ["FIRMWARE_MODES", "OPERATOR_MODES", "BusView", "CommandSchedule", "Options", "Result",
+__all__ = ["DEVICES", "FIRMWARE_MODES", "OPERATOR_MODES", "BusView", "CommandSchedule", "Options", "Result",
            "Session", "SimClock", "app_from_bus", "free_udp_port"]

@@ -1,0 +1,502 @@
+/* fw_app.c: the fin-controller application and node (see fw_app.h); every rule is the Python
+ * firmware's, in the same order, so that the back-to-back tests find the same frames. */
+#include "fw_app.h"
+
+typedef char fw_check_arithmetic_shift[((-(int64_t)3) >> 1) == -2 ? 1 : -1];
+
+#define INT32_SAT ((int64_t)2147483647)
+#define BIT(b) (1u << (b))
+
+/* ------------------------------------------------------------------ CRC-32 */
+uint32_t fw_crc32(const uint8_t *p, uint32_t n)
+{
+    uint32_t crc = 0xFFFFFFFFu;
+    uint32_t i;
+    int k;
+    for (i = 0; i < n; ++i) {
+        crc ^= p[i];
+        for (k = 0; k < 8; ++k) crc = (crc >> 1) ^ (0xEDB88320u & (0u - (crc & 1u)));
+    }
+    return crc ^ 0xFFFFFFFFu;
+}
+
+int fw_image_valid(const fw_image_t *img)
+{
+    if (img->magic != FW_IMAGE_MAGIC || img->version != FW_IMAGE_VERSION) return 0;
+    return fw_crc32((const uint8_t *)img, (uint32_t)(sizeof(*img) - 4u)) == img->crc32;
+}
+
+int fw_schedule_parse(fw_schedule_t *s, const int32_t *w, uint32_t nwords)
+{
+    uint32_t n, nr;
+    if (nwords < 4u || (uint32_t)w[0] != FW_SCHED_MAGIC) return 0;
+    n = (uint32_t)w[1];
+    nr = (uint32_t)w[2];
+    if (n < 1u || n > 10000000u || nr > 100000u || 4u + 2u * n + nr != nwords) return 0;
+    if (fw_crc32((const uint8_t *)(w + 4), (2u * n + nr) * 4u) != (uint32_t)w[3]) return 0;
+    s->counts = w + 4;
+    s->n = n;
+    s->rearm = w + 4 + 2u * n;
+    s->n_rearm = nr;
+    return 1;
+}
+
+/* ------------------------------------------------------------------ arithmetic */
+static int64_t round_shift(int64_t acc, int32_t s)
+{
+    if (s <= 0) return acc * ((int64_t)1 << -s);
+    return (acc + ((int64_t)1 << (s - 1))) >> s;
+}
+
+static int64_t iabs64(int64_t v) { return v < 0 ? -v : v; }
+
+/* ------------------------------------------------------------------ the compensator */
+static void comp_reset(fw_comp_t *c, const fw_image_t *img, const int32_t *cmd)
+{
+    int i;
+    for (i = 0; i < FW_N_STATES; ++i) c->z[i] = 0;
+    for (i = 0; i < 2; ++i) {
+        int32_t v = cmd ? cmd[i] : img->trim[i];
+        if (v > img->limit[i]) v = img->limit[i];
+        if (v < -img->limit[i]) v = -img->limit[i];
+        c->cmd[i] = v;
+    }
+}
+
+static void comp_clear(fw_comp_t *c, const fw_image_t *img)
+{
+    int i;
+    c->state_saturated = 0;
+    for (i = 0; i < 2; ++i) {
+        c->rate_limited[i] = c->position_limited[i] = c->windup_held[i] = 0;
+        c->error_clamped[i] = 0;
+    }
+    comp_reset(c, img, 0);
+}
+
+static void comp_step(fw_comp_t *c, const fw_image_t *img, int32_t e0, int32_t e1,
+                      int32_t out[2])
+{
+    int32_t e[2];
+    int32_t znew[FW_N_STATES];
+    int i, j;
+    e[0] = e0;
+    e[1] = e1;
+    for (i = 0; i < 2; ++i) {
+        if (e[i] > img->emax[i]) { e[i] = img->emax[i]; c->error_clamped[i]++; }
+        else if (e[i] < -img->emax[i]) { e[i] = -img->emax[i]; c->error_clamped[i]++; }
+    }
+    for (i = 0; i < 2; ++i) { /* integrator increments, anti-windup, limits */
+        int64_t acc = 0, de = 0, delta, v;
+        for (j = 0; j < FW_N_STATES; ++j)
+            if (img->C[i][j]) acc += (int64_t)img->C[i][j] * c->z[j];
+        for (j = 0; j < 2; ++j)
+            if (img->D[i][j]) de += (int64_t)img->D[i][j] * e[j];
+        acc += de * ((int64_t)1 << img->sD[i]);
+        delta = round_shift(acc, img->shift_C[i]);
+        if (delta > img->slew[i]) { delta = img->slew[i]; c->rate_limited[i]++; }
+        else if (delta < -img->slew[i]) { delta = -img->slew[i]; c->rate_limited[i]++; }
+        if ((delta > 0 && c->cmd[i] >= img->limit[i]) ||
+            (delta < 0 && c->cmd[i] <= -img->limit[i])) {
+            delta = 0;
+            c->windup_held[i]++;
+        }
+        v = (int64_t)c->cmd[i] + delta;
+        if (v > img->limit[i]) { v = img->limit[i]; c->position_limited[i]++; }
+        else if (v < -img->limit[i]) { v = -img->limit[i]; c->position_limited[i]++; }
+        c->cmd[i] = (int32_t)v;
+    }
+    for (i = 0; i < FW_N_STATES; ++i) { /* state update */
+        int64_t acc = 0, be = 0, v;
+        for (j = 0; j < FW_N_STATES; ++j)
+            if (img->A[i][j]) acc += (int64_t)img->A[i][j] * c->z[j];
+        for (j = 0; j < 2; ++j)
+            if (img->B[i][j]) be += (int64_t)img->B[i][j] * e[j];
+        acc += be * ((int64_t)1 << img->sB[i]);
+        v = round_shift(acc, img->qA[i]);
+        if (img->update_delta) v += c->z[i];
+        if (v > INT32_SAT) { v = INT32_SAT; c->state_saturated++; }
+        else if (v < -INT32_SAT) { v = -INT32_SAT; c->state_saturated++; }
+        znew[i] = (int32_t)v;
+    }
+    for (i = 0; i < FW_N_STATES; ++i) c->z[i] = znew[i];
+    for (i = 0; i < 2; ++i) out[i] = (int32_t)round_shift(c->cmd[i], img->out_shift);
+}
+
+/* ------------------------------------------------------------------ frames out */
+static void send_msg(fw_node_t *n, int m, int64_t *raw)
+{
+    const fw_msg_t *msg = &fw_msgs[m];
+    fw_frame_t f;
+    if (msg->counter >= 0 && raw[msg->counter] < 0) { /* the alive counter: next value */
+        n->tx_counter[m] = (n->tx_counter[m] + 1) % ((int64_t)1 << msg->counter_bits);
+        raw[msg->counter] = n->tx_counter[m];
+    } else if (msg->counter >= 0) {
+        n->tx_counter[m] = raw[msg->counter];
+    }
+    if (msg->crc >= 0) raw[msg->crc] = 0;
+    f.id = msg->id;
+    f.dlc = msg->dlc;
+    f.ext = 0;
+    f.rtr = 0;
+    fw_pack(msg, raw, f.data);
+    if (msg->crc >= 0) f.data[0] = fw_e2e_crc(msg->id, f.data, msg->dlc);
+    n->send(n->ctx, &f);
+}
+
+static void send_heartbeat(fw_node_t *n, int64_t nmt)
+{
+    int64_t raw[1];
+    raw[FW_SIG_HB_FIRMWARE_NMTSTATE] = nmt;
+    send_msg(n, FW_MSG_HB_FIRMWARE, raw);
+}
+
+static int64_t nmt_of(int state)
+{
+    switch (state) {
+    case FW_STANDBY: return 127;
+    case FW_ACTIVE: return 5;
+    case FW_FAILSAFE: return 4;
+    default: return 0;
+    }
+}
+
+static void send_status(fw_node_t *n)
+{
+    int64_t raw[FW_FW_STATUS_NSIG];
+    const fw_comp_t *c = &n->comp;
+    int ok = n->img != 0;
+    raw[FW_SIG_FW_STATUS_CRC] = 0;
+    raw[FW_SIG_FW_STATUS_COUNTER] = -1;
+    raw[FW_SIG_FW_STATUS_STATE] = n->state;
+    raw[FW_SIG_FW_STATUS_FAULTS] = n->faults & 0xFFu;
+    raw[FW_SIG_FW_STATUS_SATSTATE] = ok ? c->state_saturated % 256u : 0;
+    raw[FW_SIG_FW_STATUS_SATRATE] = ok ? (c->rate_limited[0] + c->rate_limited[1]) % 256u : 0;
+    raw[FW_SIG_FW_STATUS_SATPOS] =
+        ok ? (c->position_limited[0] + c->position_limited[1]) % 256u : 0;
+    raw[FW_SIG_FW_STATUS_STEPTIMEUS] = n->last_step_us > 65535u ? 65535u : n->last_step_us;
+    send_msg(n, FW_MSG_FW_STATUS, raw);
+}
+
+/* ------------------------------------------------------------------ the application */
+static void app_boot(fw_node_t *n, int64_t tick)
+{
+    int i;
+    for (i = 0; i < 2; ++i) {
+        n->have_meas[i] = n->have_cand[i] = 0;
+        n->follow_bad[i] = 0;
+        n->command[i] = 0;
+    }
+    n->implausible_now = 0;
+    n->follow_good = 0;
+    n->have_status = 0;
+    n->command_tick = tick;
+    n->pilot_lost = 0;
+    n->have_last_good = 0;
+    n->hold_left = 0;
+    n->tick = tick;
+    if (n->img == 0) {
+        n->faults |= BIT(FW_F_IMAGE_INVALID);
+        return;
+    }
+    comp_clear(&n->comp, n->img);
+    n->state = FW_STANDBY;
+}
+
+static void app_on_frame(fw_node_t *n, int m, const int64_t *raw, int64_t tick)
+{
+    const fw_image_t *img = n->img;
+    int k;
+    if (m == FW_MSG_FIN_STATUS) {
+        for (k = 0; k < FW_FIN_STATUS_NSIG; ++k) n->status[k] = raw[k];
+        n->have_status = 1;
+        return;
+    }
+    if (img == 0) return;
+    for (k = 0; k < 2; ++k) {
+        int32_t v;
+        if (img->out_msg[k] != m) continue;
+        v = (int32_t)raw[img->out_sig[k]];
+        {
+            int had_cand = n->have_cand[k];
+            int32_t cv = n->cand[k];
+            int64_t ct = n->cand_tick[k];
+            int stale = (n->faults & BIT(FW_F_SENSOR_STALE)) != 0;
+            n->have_cand[k] = 0;
+            if (n->have_meas[k] && !stale && iabs64((int64_t)v - n->meas[k]) > img->out_jump[k] &&
+                !(had_cand && ct == tick - 1 && iabs64((int64_t)v - cv) <= img->out_jump[k])) {
+                n->implausible++;
+                n->implausible_now = 1;
+                n->cand[k] = v;
+                n->cand_tick[k] = tick;
+                n->have_cand[k] = 1;
+                continue;
+            }
+        }
+        n->meas[k] = v;
+        n->meas_tick[k] = tick;
+        n->have_meas[k] = 1;
+    }
+}
+
+static void app_set_command(fw_node_t *n, const int32_t *counts, int64_t tick)
+{
+    n->command[0] = counts[0];
+    n->command[1] = counts[1];
+    n->command_tick = tick;
+    if (n->pilot_lost) {
+        n->pilot_lost = 0;
+        n->faults &= ~BIT(FW_F_OPERATOR_LOST);
+    }
+}
+
+static void app_arm(fw_node_t *n)
+{
+    int32_t act[2];
+    const fw_image_t *img = n->img;
+    if (n->state == FW_BOOT || img == 0 || n->state == FW_ACTIVE) return;
+    if (n->have_status) {
+        act[0] = (int32_t)(n->status[img->fs_angle[0]] * ((int64_t)1 << img->fs_shift));
+        act[1] = (int32_t)(n->status[img->fs_angle[1]] * ((int64_t)1 << img->fs_shift));
+        comp_reset(&n->comp, img, act);
+    } else {
+        comp_reset(&n->comp, img, 0);
+    }
+    n->state = FW_ACTIVE;
+}
+
+static void app_check_following(fw_node_t *n)
+{
+    const fw_image_t *img = n->img;
+    int i;
+    if (!n->have_status || n->state != FW_ACTIVE) {
+        n->follow_bad[0] = n->follow_bad[1] = 0;
+        return;
+    }
+    for (i = 0; i < 2; ++i) {
+        int64_t gap;
+        if (n->status[img->fs_rate[i]] || n->status[img->fs_pos[i]]) {
+            n->follow_bad[i] = 0;
+            continue;
+        }
+        gap = iabs64((int64_t)(n->comp.cmd[i] >> img->fs_shift) - n->status[img->fs_angle[i]]);
+        n->follow_bad[i] = gap > img->follow_tolerance ? n->follow_bad[i] + 1 : 0;
+        if (n->follow_bad[i] == img->follow_periods) n->faults |= BIT(FW_F_FIN_NOT_FOLLOWING);
+    }
+    if (n->faults & BIT(FW_F_FIN_NOT_FOLLOWING)) {
+        n->follow_good = (n->follow_bad[0] == 0 && n->follow_bad[1] == 0) ? n->follow_good + 1 : 0;
+        if (n->follow_good >= img->follow_periods) {
+            n->faults &= ~BIT(FW_F_FIN_NOT_FOLLOWING);
+            n->follow_good = 0;
+        }
+    }
+}
+
+/* One period: 1 and out[] when FIN_CMD is to be sent. */
+static int app_on_sync(fw_node_t *n, int64_t tick, int32_t out[2])
+{
+    const fw_image_t *img = n->img;
+    int64_t t0 = n->now_ns ? n->now_ns() : 0;
+    uint32_t c0 = n->cycles ? n->cycles() : 0;
+    int stale;
+    int k;
+    const int32_t *command;
+    static const int32_t zero[2] = {0, 0};
+    n->tick = tick;
+    if (img == 0) return 0;
+    stale = !n->have_meas[0] || !n->have_meas[1];
+    if (!stale) {
+        int64_t oldest = n->meas_tick[0] < n->meas_tick[1] ? n->meas_tick[0] : n->meas_tick[1];
+        stale = tick - oldest > img->sensor_timeout;
+    }
+    if (stale) n->faults |= BIT(FW_F_SENSOR_STALE);
+    else n->faults &= ~BIT(FW_F_SENSOR_STALE);
+    if (n->implausible_now) {
+        n->faults |= BIT(FW_F_SENSOR_IMPLAUSIBLE);
+        n->implausible_now = 0;
+    } else {
+        n->faults &= ~BIT(FW_F_SENSOR_IMPLAUSIBLE);
+    }
+    if (n->state == FW_ACTIVE && stale) {
+        n->state = FW_FAILSAFE;
+        n->hold_left = img->failsafe_hold;
+    }
+    if (!n->pilot_lost && tick - n->command_tick > img->operator_timeout) {
+        n->pilot_lost = 1;
+        n->command[0] = n->command[1] = 0;
+    }
+    if (n->pilot_lost) n->faults |= BIT(FW_F_OPERATOR_LOST);
+    else n->faults &= ~BIT(FW_F_OPERATOR_LOST);
+    command = n->pilot_lost ? zero : n->command;
+    app_check_following(n);
+    if (n->state == FW_ACTIVE) {
+        int32_t e[2];
+        for (k = 0; k < 2; ++k)
+            e[k] = (int32_t)round_shift(((int64_t)command[k] - n->meas[k]) * img->out_mult[k],
+                                        img->out_eshift[k]);
+        comp_step(&n->comp, img, e[0], e[1], out);
+        n->last_good[0] = out[0];
+        n->last_good[1] = out[1];
+        n->have_last_good = 1;
+    } else if (n->state == FW_FAILSAFE) {
+        if (n->hold_left > 0 && n->have_last_good) {
+            n->hold_left--;
+            out[0] = n->last_good[0];
+            out[1] = n->last_good[1];
+        } else {
+            out[0] = img->trim_out[0];
+            out[1] = img->trim_out[1];
+        }
+    } else { /* STANDBY: fins at trim, compensator held */
+        comp_reset(&n->comp, img, 0);
+        out[0] = img->trim_out[0];
+        out[1] = img->trim_out[1];
+    }
+    n->steps++;
+    n->last_step_cycles = n->cycles ? (n->cycles() - c0) & 0xFFFFFFu : 0;
+    n->last_step_us = n->now_ns ? (uint32_t)((n->now_ns() - t0) / 1000) : 0;
+    if (n->last_step_us > (uint32_t)img->step_budget_us) {
+        n->deadline_misses++;
+        n->faults |= BIT(FW_F_DEADLINE_MISS);
+    }
+    return 1;
+}
+
+/* ------------------------------------------------------------------ the node */
+void fw_node_init(fw_node_t *n, const fw_image_t *img, fw_send_fn send, void *ctx)
+{
+    int m;
+    uint8_t *p = (uint8_t *)n;
+    uint32_t i;
+    for (i = 0; i < sizeof(*n); ++i) p[i] = 0;
+    n->img = (img != 0 && fw_image_valid(img)) ? img : 0;
+    n->send = send;
+    n->ctx = ctx;
+    for (m = 0; m < FW_N_MSGS; ++m) {
+        n->last_counter[m] = -1;
+        n->tx_counter[m] = -1;
+    }
+    n->state = FW_BOOT;
+    app_boot(n, 0);
+}
+
+void fw_node_boot_up(fw_node_t *n) { send_heartbeat(n, 0); }
+
+/* The decoder (bus/codec.Decoder with the firmware's accept list): the message index, or -1
+ * when the frame is rejected or not for this node. */
+static int decode(fw_node_t *n, const fw_frame_t *f, int64_t *raw)
+{
+    int m = fw_msg_index(f->id);
+    const fw_msg_t *msg;
+    int k;
+    if (f->rtr || m < 0 || f->ext) { n->rejected++; return -1; }
+    msg = &fw_msgs[m];
+    if (!msg->firmware_reads) return -1;
+    if (f->dlc != msg->dlc) { n->rejected++; return -1; }
+    if (msg->crc >= 0 && f->data[0] != fw_e2e_crc(msg->id, f->data, msg->dlc)) {
+        n->rejected++;
+        return -1;
+    }
+    fw_unpack(msg, f->data, raw);
+    if (msg->counter >= 0) {
+        int64_t c = raw[msg->counter];
+        int64_t last = n->last_counter[m];
+        n->last_counter[m] = c;
+        if (last >= 0) {
+            int64_t mod = (int64_t)1 << msg->counter_bits;
+            int64_t delta = ((c - last) % mod + mod) % mod;
+            if (delta == 0 || delta > msg->max_delta) { n->rejected++; return -1; }
+        }
+    }
+    for (k = 0; k < msg->nsig; ++k) {
+        const fw_sig_t *s = &msg->sig[k];
+        if (s->checked && (raw[k] < s->lo || raw[k] > s->hi)) { n->rejected++; return -1; }
+    }
+    return m;
+}
+
+static void schedule_command(fw_node_t *n, int64_t tick)
+{
+    uint32_t i, at;
+    int rearm = !n->armed_once;
+    for (i = 0; i < n->sched.n_rearm && !rearm; ++i) rearm = n->sched.rearm[i] == tick;
+    if (rearm) {
+        app_arm(n);
+        n->armed_once = 1;
+    }
+    at = tick < (int64_t)n->sched.n ? (uint32_t)tick : n->sched.n - 1u;
+    app_set_command(n, &n->sched.counts[2u * at], tick);
+}
+
+int fw_node_handle(fw_node_t *n, const fw_frame_t *f)
+{
+    int64_t raw[FW_MAX_SIGS];
+    int32_t out[2];
+    uint32_t i;
+    int m = decode(n, f, raw);
+    if (m < 0) return 0;
+    if (m == FW_MSG_NMT) {
+        if (raw[FW_SIG_NMT_COMMAND] == 129 && (raw[FW_SIG_NMT_NODEID] == 0 ||
+                                               raw[FW_SIG_NMT_NODEID] == 2)) {
+            n->reset_pending = 1; /* at the next SYNC's tick */
+            n->n_pending = 0;     /* what arrived before it is gone with the RAM */
+        }
+        return 0;
+    }
+    if (m != FW_MSG_SYNC) {
+        if (n->n_pending < sizeof(n->pending) / sizeof(n->pending[0])) n->pending[n->n_pending++] = *f;
+        return 0;
+    }
+    n->tick = raw[FW_SIG_SYNC_TICK];
+    if (n->reset_pending) {
+        n->reset_pending = 0;
+        n->resets++;
+        n->state = FW_BOOT;
+        n->faults = 0;
+        app_boot(n, n->tick);
+        send_heartbeat(n, 0);
+    }
+    for (i = 0; i < n->n_pending; ++i) { /* decoded again: the counters were checked on arrival */
+        const fw_frame_t *p = &n->pending[i];
+        int pm = fw_msg_index(p->id);
+        int64_t praw[FW_MAX_SIGS];
+        fw_unpack(&fw_msgs[pm], p->data, praw);
+        app_on_frame(n, pm, praw, n->tick);
+    }
+    n->n_pending = 0;
+    n->syncs++;
+    if (n->have_sched && n->img != 0) schedule_command(n, n->tick);
+    {
+        int send_cmd = app_on_sync(n, n->tick, out);
+        send_status(n);
+        if (n->cycles) {
+            int64_t praw[FW_FW_PERF_NSIG];
+            praw[FW_SIG_FW_PERF_CRC] = 0;
+            praw[FW_SIG_FW_PERF_COUNTER] = -1;
+            praw[FW_SIG_FW_PERF_STEPCYCLES] = n->last_step_cycles;
+            send_msg(n, FW_MSG_FW_PERF, praw);
+        }
+        if (n->tick % (n->img ? n->img->rate_hz : 1) == 0) send_heartbeat(n, nmt_of(n->state));
+        if (send_cmd) {
+            int64_t craw[FW_FIN_CMD_NSIG];
+            craw[FW_SIG_FIN_CMD_CRC] = 0;
+            craw[FW_SIG_FIN_CMD_TICK] = n->tick % 256;
+            craw[FW_SIG_FIN_CMD_STERN] = out[0];
+            craw[FW_SIG_FIN_CMD_RUDDER] = out[1];
+            craw[FW_SIG_FIN_CMD_SAIL] = n->img->sail_counts;
+            send_msg(n, FW_MSG_FIN_CMD, craw);
+        }
+    }
+    return 1;
+}
+
+void fw_node_sync_lost(fw_node_t *n)
+{
+    n->faults |= BIT(FW_F_SENSOR_STALE);
+    if (n->state == FW_ACTIVE && n->img != 0) {
+        n->state = FW_FAILSAFE;
+        n->hold_left = n->img->failsafe_hold;
+    }
+    send_status(n);
+    send_heartbeat(n, nmt_of(n->state));
+}

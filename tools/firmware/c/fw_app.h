@@ -1,0 +1,103 @@
+/* fw_app.h: the fin-controller firmware in C, a port of finhil.firmware_sim (app.py, node.py,
+ * compensator.py): one step per SYNC, the same states, failsafes and bumpless arming, frames
+ * checked and built from tables generated from the DBC (fw_dbc.h), the compensator's
+ * coefficients and the parameters from a CRC-sealed image section (fw_image.h).
+ * Integer-only, no dynamic allocation, nothing from the C library but <stdint.h>. */
+#ifndef FW_APP_H
+#define FW_APP_H
+
+#include <stdint.h>
+
+#include "fw_dbc.h"
+#include "fw_image.h"
+
+enum { FW_BOOT = 0, FW_STANDBY = 1, FW_ACTIVE = 2, FW_FAILSAFE = 3 };
+enum {
+    FW_F_SENSOR_STALE = 0, FW_F_FIN_NOT_FOLLOWING = 1, FW_F_OPERATOR_LOST = 2,
+    FW_F_DEADLINE_MISS = 3, FW_F_IMAGE_INVALID = 4, FW_F_SENSOR_IMPLAUSIBLE = 5
+};
+
+typedef struct {
+    uint32_t id;
+    uint8_t dlc;
+    uint8_t ext;
+    uint8_t rtr;
+    uint8_t data[8];
+} fw_frame_t;
+
+/* The command schedule (no operator link yet): words, little-endian int32:
+ * [FW_SCHED_MAGIC, n_counts, n_rearm, crc32 of what follows], n_counts pairs, n_rearm ticks. */
+#define FW_SCHED_MAGIC 0x53434846u /* "FHCS" */
+typedef struct {
+    const int32_t *counts; /* 2 * n */
+    uint32_t n;
+    const int32_t *rearm;
+    uint32_t n_rearm;
+} fw_schedule_t;
+
+typedef struct {
+    int32_t z[FW_N_STATES];
+    int32_t cmd[2];
+    uint32_t state_saturated, rate_limited[2], position_limited[2], windup_held[2];
+    uint32_t error_clamped[2];
+} fw_comp_t;
+
+typedef void (*fw_send_fn)(void *ctx, const fw_frame_t *f);
+
+typedef struct {
+    const fw_image_t *img; /* NULL: the image failed its CRC (BOOT, IMAGE_INVALID) */
+    fw_send_fn send;
+    void *ctx;
+    int64_t (*now_ns)(void);   /* step timer for StepTimeUs; NULL: 0 (lockstep) */
+    uint32_t (*cycles)(void);  /* a 24-bit up-counting cycle counter for FW_PERF; NULL: none */
+    fw_schedule_t sched;
+    int have_sched, armed_once;
+    /* node */
+    int64_t tick;
+    uint32_t syncs, resets;
+    int reset_pending;
+    fw_frame_t pending[32];
+    uint32_t n_pending;
+    int64_t last_counter[FW_N_MSGS]; /* the decoder's E2E counters (-1: none yet) */
+    int64_t tx_counter[FW_N_MSGS];
+    uint32_t rejected;
+    /* application */
+    int state;
+    uint32_t faults;
+    int32_t meas[2];
+    int64_t meas_tick[2];
+    int have_meas[2];
+    int32_t cand[2];
+    int64_t cand_tick[2];
+    int have_cand[2];
+    int implausible_now;
+    uint32_t implausible;
+    int32_t follow_good, follow_bad[2];
+    int have_status;
+    int64_t status[FW_FIN_STATUS_NSIG];
+    int32_t command[2];
+    int64_t command_tick;
+    int pilot_lost;
+    int have_last_good;
+    int32_t last_good[2];
+    int32_t hold_left;
+    fw_comp_t comp;
+    uint32_t steps, deadline_misses, last_step_us, last_step_cycles;
+} fw_node_t;
+
+/* CRC-32 (IEEE, zlib's) of n bytes. */
+uint32_t fw_crc32(const uint8_t *p, uint32_t n);
+/* 1 when the image section's magic, version and CRC hold. */
+int fw_image_valid(const fw_image_t *img);
+/* 1 when the schedule blob (nwords int32) is well formed and its CRC holds; fills s. */
+int fw_schedule_parse(fw_schedule_t *s, const int32_t *words, uint32_t nwords);
+
+void fw_node_init(fw_node_t *n, const fw_image_t *img, fw_send_fn send, void *ctx);
+/* CANopen boot-up: the heartbeat with NMT state 0. */
+void fw_node_boot_up(fw_node_t *n);
+/* One received frame; 1 when it was SYNC and the step ran. */
+int fw_node_handle(fw_node_t *n, const fw_frame_t *f);
+/* No SYNC for the watchdog time: FAILSAFE, FW_STATUS and heartbeat (real time only). */
+void fw_node_sync_lost(fw_node_t *n);
+
+#endif
