@@ -375,7 +375,8 @@ def start(img: Image, target: str, *, bus: str | None, schedule: CommandSchedule
             "-serial", f"tcp:127.0.0.1:{port},server=on,wait=off,nodelay=on"]
     if sched_path is not None:
         argv += ["-device", f"loader,file={sched_path},addr=0x{M4_SCHED_ADDR:08x}"]
-    proc = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stdin=subprocess.DEVNULL)
+    with open(workdir / "qemu.log", "wb") as log:  # QEMU's own messages, kept out of the run's
+        proc = subprocess.Popen(argv, stdout=log, stderr=log, stdin=subprocess.DEVNULL)
     wait_listening(port, proc)
     return Device(proc, f"slcan:socket://127.0.0.1:{port}", target)
 

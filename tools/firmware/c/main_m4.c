@@ -11,6 +11,10 @@
 #define UART0_STATE (*(volatile uint32_t *)0x40004004u)
 #define UART0_CTRL (*(volatile uint32_t *)0x40004008u)
 #define UART0_BAUDDIV (*(volatile uint32_t *)0x40004010u)
+#define UART0_INTCLEAR (*(volatile uint32_t *)0x4000400Cu)
+#define NVIC_ISER0 (*(volatile uint32_t *)0xE000E100u)
+#define NVIC_ICPR0 (*(volatile uint32_t *)0xE000E280u)
+#define UART0_RX_IRQ 0u /* the MPS2's UART0 receive interrupt */
 #define SYST_CSR (*(volatile uint32_t *)0xE000E010u)
 #define SYST_RVR (*(volatile uint32_t *)0xE000E014u)
 #define SYST_CVR (*(volatile uint32_t *)0xE000E018u)
@@ -90,7 +94,9 @@ static uint32_t systick_up(void) { return 0xFFFFFFu - (SYST_CVR & 0xFFFFFFu); }
 int main(void)
 {
     UART0_BAUDDIV = 16u;
-    UART0_CTRL = 3u; /* TX and RX enabled */
+    UART0_CTRL = 3u | 8u; /* TX and RX enabled, the receive interrupt (it only wakes WFI) */
+    __asm__ volatile("cpsid i"); /* no handler runs: a pending interrupt just ends WFI */
+    NVIC_ISER0 = 1u << UART0_RX_IRQ;
     SYST_RVR = 0xFFFFFFu;
     SYST_CVR = 0u;
     SYST_CSR = 5u; /* enabled, processor clock, no interrupt */
@@ -105,6 +111,11 @@ int main(void)
         fw_frame_t f;
         int got;
         while (!(UART0_STATE & 2u)) {
+            /* idle until a byte comes: the emulator serves the line at once instead of
+             * between long runs of a busy loop (no step is ever timed across it) */
+            __asm__ volatile("wfi");
+            UART0_INTCLEAR = 2u;
+            NVIC_ICPR0 = 1u << UART0_RX_IRQ;
         }
         got = fw_slcan_feed(&sl, (uint8_t)UART0_DATA, &f);
         if (got == 1) fw_node_handle(&node, &f);

@@ -1,0 +1,61 @@
+"""Back-to-back helpers for the C firmware: run a scenario with a firmware, compare streams."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from cli_support import run_main
+
+FIN_CMD, FW_STATUS = "182#", "282#"
+
+
+def run_with(firmware: str, image: Path, scenario: str, out: Path,
+             extra: tuple[str, ...] = ()) -> dict:
+    """`finhil run --operator direct` with a firmware; returns the summary."""
+    import json
+
+    code, _out, err = run_main(["run", "--image", str(image), "--scenario", scenario,
+                                "--operator", "direct", "--rerun", "off", "--firmware",
+                                firmware, *extra, "--out", str(out)])
+    assert code == 0, err
+    return json.loads((out / "summary.json").read_text())
+
+
+def frames(log: Path, prefix: str) -> list[str]:
+    """Every frame of one ID in a can.log as "(timestamp) id#data"."""
+    out = []
+    for ln in log.read_text().splitlines():
+        cols = ln.split()
+        if cols[2].startswith(prefix):
+            out.append(f"{cols[0]} {cols[2]}")
+    return out
+
+
+def status_by_time(log: Path) -> list[tuple[str, dict]]:
+    """FW_STATUS per period as decoded signals without CRC and alive counter, the last one of
+    each timestamp (see `assert_back_to_back`)."""
+    from finhil.bus.codec import layouts, unpack
+
+    lay = layouts()["FW_STATUS"]
+    last: dict[str, dict] = {}
+    for f in frames(log, FW_STATUS):
+        ts, data = f.split(" ")[0], bytes.fromhex(f.split("#")[1])
+        raw = unpack(lay, data)
+        last[ts] = {k: v for k, v in raw.items() if k not in ("CRC", "Counter")}
+    return list(last.items())
+
+
+def assert_back_to_back(ref: Path, dut: Path, watchdog_frames: bool = False) -> None:
+    """FIN_CMD and FW_STATUS of two runs bit for bit. `watchdog_frames`: the reference is the
+    inline Python firmware, whose SYNC watchdog reads the session's clock and reports while the
+    bus is off; a firmware in its own process sees no time pass without SYNC in lockstep and
+    reports nothing then (docs/faults.md): FW_STATUS is then compared per period by its
+    signals (the alive counter runs on by the frames it sent), FIN_CMD still bit for bit."""
+    a, b = frames(ref, FIN_CMD), frames(dut, FIN_CMD)
+    assert len(a) > 100 and len(set(a)) > 50  # the commands move: not a constant stream
+    assert b == a
+    if not watchdog_frames:
+        assert frames(dut, FW_STATUS) == frames(ref, FW_STATUS)
+    else:
+        assert status_by_time(dut) == status_by_time(ref)
+        assert len(frames(ref, FW_STATUS)) > len(frames(dut, FW_STATUS))

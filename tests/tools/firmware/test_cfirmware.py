@@ -1,0 +1,252 @@
+"""The C firmware (issue 19 §3-5): its codec generated from the DBC packs as cantools does, its
+image section is sealed and checked at boot, and back to back with the Python firmware it sends
+the same FIN_CMD and FW_STATUS streams bit for bit — as a native process on an SLCAN line over
+loopback (here; on SocketCAN vcan0 in tests/vm) and cross-compiled for a Cortex-M4 in
+qemu-system-arm."""
+
+from __future__ import annotations
+
+import random
+import subprocess
+import time
+import zlib
+from pathlib import Path
+
+import cantools
+import pytest
+from cfirmware_support import assert_back_to_back, frames, run_with
+from cli_support import run_main
+from provisioned import require_tool
+
+from finhil.bus.codec import DBC_PATH, e2e_crc, layouts
+from finhil.firmware_sim.commands import CommandSchedule
+from finhil.firmware_sim.image import load
+from finhil.tools.firmware import cfirmware
+
+REPO = Path(__file__).resolve().parents[3]
+SCENARIOS = sorted(p.stem for p in (REPO / "scenarios").glob("*.toml"))
+
+HARNESS = r"""
+#include <stdio.h>
+#include <stdlib.h>
+#include "fw_dbc.h"
+/* stdin: "pack M v0 v1 ..." or "unpack M hex"; stdout: the bytes, or the raw values, and the
+ * E2E CRC byte of the frame */
+int main(void)
+{
+    char op[8];
+    int m;
+    while (scanf("%7s %d", op, &m) == 2) {
+        const fw_msg_t *msg = &fw_msgs[m];
+        int64_t raw[FW_MAX_SIGS];
+        uint8_t data[8] = {0};
+        int i;
+        if (op[0] == 'p') {
+            for (i = 0; i < msg->nsig; ++i) if (scanf("%lld", (long long *)&raw[i]) != 1) return 1;
+            fw_pack(msg, raw, data);
+            for (i = 0; i < msg->dlc; ++i) printf("%02X", data[i]);
+        } else {
+            for (i = 0; i < msg->dlc; ++i) { unsigned v; if (scanf("%2x", &v) != 1) return 1; data[i] = (uint8_t)v; }
+            fw_unpack(msg, data, raw);
+            for (i = 0; i < msg->nsig; ++i) printf("%lld ", (long long)raw[i]);
+        }
+        printf(" %u\n", fw_e2e_crc(msg->id, data, msg->dlc));
+    }
+    return 0;
+}
+"""
+
+
+@pytest.fixture(scope="module")
+def image(tmp_path_factory) -> Path:
+    from builds import shared_image
+
+    return shared_image(tmp_path_factory)
+
+
+@pytest.fixture(scope="module")
+def harness(tmp_path_factory) -> Path:
+    """The generated codec with a small driver, compiled with the firmware's flags."""
+    gcc = require_tool("gcc")
+    d = tmp_path_factory.mktemp("codec")
+    for name, text in cfirmware.generate_dbc().items():
+        (d / name).write_text(text)
+    (d / "fw_can.c").write_text((cfirmware.C_DIR / "fw_can.c").read_text())
+    (d / "main.c").write_text(HARNESS)
+    subprocess.run([gcc, "-std=c99", "-O2", "-Wall", "-Wextra", "-Werror", "-Wno-format",
+                    "-I", str(d), "-o", str(d / "codec"), str(d / "main.c"), str(d / "fw_can.c"),
+                    str(d / "fw_dbc.c")], check=True, capture_output=True, text=True)
+    return d / "codec"
+
+
+def test_the_generated_codec_packs_and_unpacks_as_cantools(harness: Path) -> None:
+    """Random raw values for every signal of every message of the DBC: the generated tables
+    pack the bytes cantools encodes, unpack what cantools decodes, and compute the E2E CRC
+    of bus/codec.py."""
+    db = cantools.database.load_file(str(DBC_PATH))
+    lays = list(layouts().values())
+    rng = random.Random(19)
+    cases = []
+    for _ in range(40):
+        for m, lay in enumerate(lays):
+            raw = {}
+            for s in lay.signals:
+                raw[s.name] = rng.choice([s.raw_min, s.raw_max, 0,
+                                          rng.randint(s.raw_min, s.raw_max)])
+            cases.append((m, lay, raw))
+    text = "".join(f"pack {m} " + " ".join(str(raw[s.name]) for s in lay.signals) + "\n"
+                   for m, lay, raw in cases)
+    text += "".join(f"unpack {m} "
+                    + db.get_message_by_name(lay.name).encode(raw, scaling=False,
+                                                               strict=False).hex() + "\n"
+                    for m, lay, raw in cases)
+    out = subprocess.run([str(harness)], input=text, capture_output=True, text=True,
+                         check=True).stdout.splitlines()
+    assert len(out) == 2 * len(cases)
+    for (m, lay, raw), packed, unpacked in zip(cases, out[:len(cases)], out[len(cases):],
+                                              strict=True):
+        msg = db.get_message_by_name(lay.name)
+        want = msg.encode(raw, scaling=False, strict=False)
+        data, crc = packed.split()
+        assert bytes.fromhex(data) == want, lay.name
+        assert int(crc) == e2e_crc(lay.frame_id, want)
+        got = [int(v) for v in unpacked.split()[:-1]]
+        decoded = msg.decode(want, scaling=False, decode_choices=False)
+        assert got == [decoded[s.name] for s in lay.signals], lay.name
+
+
+def test_the_image_section_is_sealed_with_its_crc(image: Path) -> None:
+    """The words the firmware checks at boot: the CRC-32 of every word before it, and a
+    changed coefficient is a different word with the same seal."""
+    img = load(image)
+    w = cfirmware.image_words(img)
+    assert w[-1] == zlib.crc32(cfirmware.words_bytes(w[:-1]))
+    assert "(int32_t)" not in cfirmware.generate_image(img)
+    assert cfirmware.generate_image(img) != cfirmware.generate_image(img, corrupt=True)
+    assert f"0x{w[-1]:08x}u" in cfirmware.generate_image(img, corrupt=True)
+
+
+def _exchange(spec: str, syncs: int) -> list:
+    """Open the device's bus, send SYNC 0..syncs-1, return every frame it answered."""
+    from finhil.bus.codec import Encoder
+
+    bus = cfirmware.open_device_bus(spec)
+    enc = Encoder()
+    got = []
+    try:
+        end = time.monotonic() + 10
+        while time.monotonic() < end:  # the boot-up heartbeat
+            msg = bus.recv(0.2)
+            if msg is not None:
+                got.append(msg)
+                break
+        for k in range(syncs):
+            bus.send(enc.encode("SYNC", {"Tick": k}))
+            end = time.monotonic() + 2
+            while time.monotonic() < end:
+                msg = bus.recv(0.2)
+                if msg is None:
+                    break
+                got.append(msg)
+    finally:
+        bus.shutdown()
+    return got
+
+
+@pytest.mark.parametrize("target", cfirmware.TARGETS)
+def test_a_corrupt_image_section_keeps_the_firmware_in_boot(target: str, image: Path,
+                                                           tmp_path: Path) -> None:
+    """Failure injection: one coefficient changed after sealing. The firmware's boot check
+    refuses it: BOOT with IMAGE_INVALID in FW_STATUS, heartbeats, and never a FIN_CMD (the
+    servos time out to trim), as the Python firmware without an image."""
+    require_tool("gcc" if target == "native" else "arm-none-eabi-gcc")
+    if target == "m4":
+        require_tool("qemu-system-arm")
+    img = load(image)
+    sched = CommandSchedule(((0, 0),))
+    dev = cfirmware.start(img, target, bus=None, schedule=sched, workdir=tmp_path,
+                          corrupt=True)
+    try:
+        got = _exchange(dev.spec, 3)
+    finally:
+        dev.proc.terminate()
+        dev.proc.wait(10)
+    ids = [m.arbitration_id for m in got]
+    assert ids[0] == 0x702 and got[0].data[0] == 0  # boot-up
+    assert 0x182 not in ids
+    status = [m for m in got if m.arbitration_id == 0x282]
+    assert len(status) == 3
+    lay = layouts()["FW_STATUS"]
+    from finhil.bus.codec import unpack
+
+    for m in status:
+        raw = unpack(lay, bytes(m.data))
+        assert raw["State"] == 0 and raw["Faults"] == 1 << 4
+
+
+def test_the_c_firmware_refuses_what_it_cannot_run(image: Path, tmp_path: Path) -> None:
+    """One line and exit 2: the MAVLink operator (part 1 is not there yet), a bus the M4
+    cannot have, an unknown firmware."""
+    common = ["run", "--image", str(image), "--scenario", "nominal-small", "--rerun", "off"]
+    code, _out, err = run_main([*common, "--firmware", "native", "--out", str(tmp_path / "a")])
+    assert code == 2 and "--operator direct" in err and len(err.strip().splitlines()) == 1
+    code, _out, err = run_main([*common, "--firmware", "m4", "--operator", "direct", "--can",
+                                "virtual:x", "--out", str(tmp_path / "b")])
+    assert code == 2 and "no --can" in err
+    assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()
+
+
+def test_a_bad_command_schedule_is_refused_by_the_native_firmware(image: Path,
+                                                                 tmp_path: Path) -> None:
+    """The native process reads its schedule file with its CRC: a flipped byte is one line
+    and exit 2."""
+    require_tool("gcc")
+    binary = cfirmware.build(load(image), "native")
+    blob = bytearray(cfirmware.schedule_blob(CommandSchedule(((1, 2), (3, 4)), (7,))))
+    blob[-1] ^= 1
+    (tmp_path / "c.bin").write_bytes(bytes(blob))
+    r = subprocess.run([str(binary), "--slcan-listen", "1", "--commands",
+                        str(tmp_path / "c.bin")], capture_output=True, text=True, timeout=10)
+    assert r.returncode == 2 and "not a command schedule" in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1
+
+
+@pytest.fixture(scope="module")
+def python_runs(image: Path, tmp_path_factory) -> dict[str, Path]:
+    """The Python firmware's runs of the scenarios (inline, the default), the reference."""
+    root = tmp_path_factory.mktemp("python-runs")
+    runs = {}
+    for name in SCENARIOS:
+        run_with("python", image, name, root / name)
+        runs[name] = root / name / "can.log"
+    return runs
+
+
+@pytest.mark.parametrize("scenario", SCENARIOS)
+def test_the_native_firmware_matches_the_python_one_bit_for_bit(scenario: str, image: Path,
+                                                                python_runs, tmp_path: Path
+                                                                ) -> None:
+    """Every shipped scenario, lockstep, the native C firmware on an SLCAN line: FIN_CMD and
+    FW_STATUS as the Python firmware sends them (fault-tour: see assert_back_to_back)."""
+    require_tool("gcc")
+    s = run_with("native", image, scenario, tmp_path / "run")
+    assert s["firmware"]["answers_missing"] == s.get("answers_faulted", 0)
+    assert_back_to_back(python_runs[scenario], tmp_path / "run" / "can.log",
+                        watchdog_frames=scenario == "fault-tour")
+
+
+@pytest.mark.parametrize("scenario", ["nominal-small", "fault-tour"])
+def test_the_m4_firmware_matches_the_python_one_bit_for_bit(scenario: str, image: Path,
+                                                            python_runs, tmp_path: Path) -> None:
+    """The same C cross-compiled for a Cortex-M4 in qemu-system-arm (-icount), SLCAN on its
+    UART: the same streams; FW_PERF carries each step's cycles."""
+    require_tool("arm-none-eabi-gcc")
+    require_tool("qemu-system-arm")
+    s = run_with("m4", image, scenario, tmp_path / "run")
+    assert s["firmware"]["answers_missing"] == s.get("answers_faulted", 0)
+    log = tmp_path / "run" / "can.log"
+    assert_back_to_back(python_runs[scenario], log, watchdog_frames=scenario == "fault-tour")
+    perf = frames(log, "482#")
+    assert len(perf) == len(frames(log, "282#"))
+    cycles = [int.from_bytes(bytes.fromhex(f.split("#")[1])[2:6], "little") for f in perf]
+    assert 0 < min(cycles) and max(cycles) < 1 << 24
