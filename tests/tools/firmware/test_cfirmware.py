@@ -212,13 +212,23 @@ def test_a_bad_command_schedule_is_refused_by_the_native_firmware(image: Path,
 
 
 @pytest.fixture(scope="module")
-def python_runs(image: Path, tmp_path_factory) -> dict[str, Path]:
-    """The Python firmware's runs of the scenarios (inline, the default), the reference."""
+def python_runs(image: Path, tmp_path_factory) -> dict[str, tuple[Path, Path]]:
+    """The Python firmware's runs of the scenarios (inline, the default), the reference: per
+    scenario its can.log and the image it ran (the shared psi-zdot one, or an r-theta image
+    built here by the run itself)."""
+    from finhil.tools.session.scenario import load as load_scenario
+
     root = tmp_path_factory.mktemp("python-runs")
     runs = {}
     for name in SCENARIOS:
-        run_with("python", image, name, root / name)
-        runs[name] = root / name / "can.log"
+        if load_scenario(name).controller == "psi-zdot":
+            run_with("python", image, name, root / name)
+            runs[name] = (root / name / "can.log", image)
+        else:
+            code, _out, err = run_main(["run", "--scenario", name, "--operator", "direct",
+                                        "--rerun", "off", "--out", str(root / name)])
+            assert code == 0, err
+            runs[name] = (root / name / "can.log", root / name / "fw-image.json")
     return runs
 
 
@@ -229,9 +239,10 @@ def test_the_native_firmware_matches_the_python_one_bit_for_bit(scenario: str, i
     """Every shipped scenario, lockstep, the native C firmware on an SLCAN line: FIN_CMD and
     FW_STATUS as the Python firmware sends them (fault-tour: see assert_back_to_back)."""
     require_tool("gcc")
-    s = run_with("native", image, scenario, tmp_path / "run")
+    ref, img = python_runs[scenario]
+    s = run_with("native", img, scenario, tmp_path / "run")
     assert s["firmware"]["answers_missing"] == s.get("answers_faulted", 0)
-    assert_back_to_back(python_runs[scenario], tmp_path / "run" / "can.log",
+    assert_back_to_back(ref, tmp_path / "run" / "can.log",
                         watchdog_frames=scenario == "fault-tour")
 
 
@@ -242,10 +253,11 @@ def test_the_m4_firmware_matches_the_python_one_bit_for_bit(scenario: str, image
     UART: the same streams; FW_PERF carries each step's cycles."""
     require_tool("arm-none-eabi-gcc")
     require_tool("qemu-system-arm")
-    s = run_with("m4", image, scenario, tmp_path / "run")
+    ref, img = python_runs[scenario]
+    s = run_with("m4", img, scenario, tmp_path / "run")
     assert s["firmware"]["answers_missing"] == s.get("answers_faulted", 0)
     log = tmp_path / "run" / "can.log"
-    assert_back_to_back(python_runs[scenario], log, watchdog_frames=scenario == "fault-tour")
+    assert_back_to_back(ref, log, watchdog_frames=scenario == "fault-tour")
     perf = frames(log, "482#")
     assert len(perf) == len(frames(log, "282#"))
     cycles = [int.from_bytes(bytes.fromhex(f.split("#")[1])[2:6], "little") for f in perf]
