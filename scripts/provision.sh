@@ -8,7 +8,9 @@
 #
 # 1. Debian packages: qemu-system-x86 (the small VM with a vcan-capable kernel, tests/vm),
 #    can-utils (candump/cansend, run inside that VM), gcc (the generated C is compiled and run
-#    against the Python step) and tmux (the interactive console is driven in a terminal).
+#    against the Python step; the C firmware as a native process), tmux (the interactive
+#    console is driven in a terminal), and the Cortex-M4 firmware's toolchain and emulator:
+#    gcc-arm-none-eabi, libnewlib-arm-none-eabi (libgcc's 64-bit helpers) and qemu-system-arm.
 # 2. The VM's Debian kernel, its CAN/9p modules and a busybox initramfs, cached under
 #    $FINHIL_VM_CACHE (default ~/.cache/finhil-vm) by `python tests/vm/harness.py provision`.
 # 3. MAVProxy and pyserial into the active Python environment, at the versions in
@@ -24,6 +26,8 @@ command -v qemu-system-x86_64 >/dev/null || need_apt+=(qemu-system-x86)
 command -v candump >/dev/null || need_apt+=(can-utils)
 command -v gcc >/dev/null || need_apt+=(gcc)
 command -v tmux >/dev/null || need_apt+=(tmux)
+command -v arm-none-eabi-gcc >/dev/null || need_apt+=(gcc-arm-none-eabi libnewlib-arm-none-eabi)
+command -v qemu-system-arm >/dev/null || need_apt+=(qemu-system-arm)
 if ((${#need_apt[@]})); then
     if [[ $(id -u) -ne 0 ]]; then
         say "missing ${need_apt[*]}: run this script as root (it calls apt-get install)" >&2
