@@ -188,6 +188,34 @@ def cmd_codegen(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_c(args: argparse.Namespace) -> int:
+    """Build the C firmware for a target (cached), or write its sources."""
+    from finhil.tools.firmware import cfirmware
+
+    img = load(args.image)
+    if args.sources:
+        out = Path(args.sources)
+        try:
+            out.mkdir(parents=True, exist_ok=True)
+            for name, text in cfirmware.sources(img, args.target).items():
+                (out / name).write_text(text)
+        except OSError as exc:
+            raise UsageError(f"cannot write into {out}: {exc.strerror}") from None
+        sys.stdout.write(f"wrote the {args.target} firmware's sources into {out}\n")
+        return 0
+    say = (lambda t: sys.stderr.write(t + "\n")) if sys.stderr.isatty() else None
+    try:
+        binary = cfirmware.build(img, args.target, progress=say)
+        line = f"the {args.target} firmware: {binary}"
+        if args.target == "m4":
+            sz = cfirmware.size(binary)
+            line += f" (flash {sz['flash']} B, RAM {sz['ram']} B)"
+    except cfirmware.FirmwareBuildError as exc:
+        raise UsageError(str(exc)) from None
+    sys.stdout.write(line + "\n")
+    return 0
+
+
 def register(sub: argparse._SubParsersAction) -> None:
     """Add `finhil firmware …` to the parser."""
     p = sub.add_parser("firmware", help="build, inspect, replay and generate the firmware")
@@ -214,6 +242,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     c.add_argument("image")
     c.add_argument("--out", required=True, metavar="DIR")
     c.set_defaults(func=cmd_codegen)
+    k = fsub.add_parser("c", help="build the C firmware (native process or Cortex-M4 ELF)")
+    k.add_argument("image")
+    k.add_argument("--target", choices=("native", "m4"), default="native")
+    k.add_argument("--sources", metavar="DIR", default=None,
+                   help="write the sources (generated and shipped) here instead of building")
+    k.set_defaults(func=cmd_c)
 
 
 __all__ = ["ImageError", "register"]

@@ -36,7 +36,7 @@ from finhil.bus.codec import DBC_PATH, Layout, layouts
 from finhil.firmware_sim.app import FOLLOW_TOLERANCE_RAD, Params, _jump_limits, resolve_timeouts
 from finhil.firmware_sim.commands import CommandSchedule
 from finhil.firmware_sim.fixed_point import round_shift
-from finhil.firmware_sim.image import FIN_ORDER, N_STATES, Image
+from finhil.firmware_sim.image import FIN_ORDER, Image
 from finhil.firmware_sim.node import READS
 
 C_DIR = Path(__file__).with_name("c")
@@ -75,7 +75,8 @@ def generate_dbc(lays: dict[str, Layout] | None = None) -> dict[str, str]:
         defs.append(f"#define FW_{_c_name(m.name)}_NSIG {len(m.signals)}")
         for j, s in enumerate(m.signals):
             defs.append(f"#define FW_SIG_{_c_name(m.name)}_{_c_name(s.name)} {j}")
-    head = f"""/* fw_dbc.h: generated from {DBC_PATH.name} by finhil.tools.firmware.cfirmware. Do not edit. */
+    head = f"""/* fw_dbc.h: generated from {DBC_PATH.name} by finhil.tools.firmware.cfirmware.
+ * Do not edit. */
 #ifndef FW_DBC_H
 #define FW_DBC_H
 
@@ -125,7 +126,8 @@ uint8_t fw_e2e_crc(uint32_t id, const uint8_t *data, uint8_t dlc);
         table.append(f"    {{0x{m.frame_id:03X}u, {m.dlc}, {len(m.signals)}, {crc}, {ctr}, "
                      f"{m.counter_bits}, {int(m.name in READS)}, {m.max_delta}LL, "
                      f"sig_{m.name.lower()}}}, /* {m.name} */")
-    src = (f"/* fw_dbc.c: generated from {DBC_PATH.name}. Do not edit. */\n#include \"fw_dbc.h\"\n\n"
+    src = (f"/* fw_dbc.c: generated from {DBC_PATH.name}. Do not edit. */\n"
+           '#include "fw_dbc.h"\n\n'
            + "\n\n".join(body) + "\n\nconst fw_msg_t fw_msgs[FW_N_MSGS] = {\n"
            + "\n".join(table) + "\n};\n")
     return {"fw_dbc.h": head, "fw_dbc.c": src}

@@ -483,5 +483,5 @@ def app_from_bus(plant: PlantNode) -> BusView:
                    state=State(plant.fw_state) if plant.fw_state in names else State.BOOT)
 
 
-__all__ = ["DEVICES", "FIRMWARE_MODES", "OPERATOR_MODES", "BusView", "CommandSchedule", "Options", "Result",
-           "Session", "SimClock", "app_from_bus", "free_udp_port"]
+__all__ = ["DEVICES", "FIRMWARE_MODES", "OPERATOR_MODES", "BusView", "CommandSchedule",
+           "Options", "Result", "Session", "SimClock", "app_from_bus", "free_udp_port"]

@@ -46,7 +46,11 @@ int main(void)
             fw_pack(msg, raw, data);
             for (i = 0; i < msg->dlc; ++i) printf("%02X", data[i]);
         } else {
-            for (i = 0; i < msg->dlc; ++i) { unsigned v; if (scanf("%2x", &v) != 1) return 1; data[i] = (uint8_t)v; }
+            for (i = 0; i < msg->dlc; ++i) {
+                unsigned v;
+                if (scanf("%2x", &v) != 1) return 1;
+                data[i] = (uint8_t)v;
+            }
             fw_unpack(msg, data, raw);
             for (i = 0; i < msg->nsig; ++i) printf("%lld ", (long long)raw[i]);
         }
@@ -103,7 +107,7 @@ def test_the_generated_codec_packs_and_unpacks_as_cantools(harness: Path) -> Non
     out = subprocess.run([str(harness)], input=text, capture_output=True, text=True,
                          check=True).stdout.splitlines()
     assert len(out) == 2 * len(cases)
-    for (m, lay, raw), packed, unpacked in zip(cases, out[:len(cases)], out[len(cases):],
+    for (_m, lay, raw), packed, unpacked in zip(cases, out[:len(cases)], out[len(cases):],
                                               strict=True):
         msg = db.get_message_by_name(lay.name)
         want = msg.encode(raw, scaling=False, strict=False)
@@ -261,4 +265,4 @@ def test_the_m4_firmware_matches_the_python_one_bit_for_bit(scenario: str, image
     perf = frames(log, "482#")
     assert len(perf) == len(frames(log, "282#"))
     cycles = [int.from_bytes(bytes.fromhex(f.split("#")[1])[2:6], "little") for f in perf]
-    assert 0 < min(cycles) and max(cycles) < 1 << 24
+    assert min(cycles) > 0 and max(cycles) < 1 << 24

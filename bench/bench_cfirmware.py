@@ -1,0 +1,89 @@
+"""Benchmark of the C firmware (issue 19 §5): the M4 image's flash and RAM (arm-none-eabi-size),
+instructions and cycles per step on the emulated Cortex-M4, and the lockstep real-time factor
+of one scenario with each firmware (python inline, native on an SLCAN line, m4 in qemu).
+
+    python bench/bench_cfirmware.py [--scenario appendix-c] [--image FILE]
+
+Cycles: the M4 firmware reads SysTick (the MPS2's 25 MHz system clock) around each step and
+reports the count in FW_PERF.StepCycles. QEMU models no pipeline: under `-icount shift=0`
+every instruction takes 1 ns of virtual time, so one SysTick cycle is 40 instructions, and
+instructions per step = StepCycles × 40 (each step's count ±40; the mean over thousands of
+steps is exact to well under one instruction). A real Cortex-M4 retires about one
+instruction per cycle on this integer code (more for the 64-bit multiply-accumulates and
+loads); the cycles a real 25 MHz board would take are about the instruction count.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+from finhil.firmware_sim.image import load
+from finhil.tools.firmware import cfirmware
+
+INSTRUCTIONS_PER_SYSTICK = 1e9 / 2**cfirmware.M4_ICOUNT_SHIFT / cfirmware.M4_SYSCLK_HZ
+
+
+def _run(firmware: str, image: Path, scenario: str, out: Path) -> dict:
+    finhil = Path(sys.executable).with_name("finhil")
+    r = subprocess.run([str(finhil), "run", "--firmware", firmware, "--image", str(image),
+                        "--scenario", scenario, "--operator", "direct", "--rerun", "off",
+                        "--out", str(out)], capture_output=True, text=True)
+    if r.returncode != 0:
+        raise SystemExit(f"finhil run --firmware {firmware} failed: {r.stderr.strip()}")
+    return json.loads((out / "summary.json").read_text())
+
+
+def _cycles(log: Path) -> list[int]:
+    out = []
+    for ln in log.read_text().splitlines():
+        cols = ln.split()
+        if cols[2].startswith("482#"):
+            out.append(int.from_bytes(bytes.fromhex(cols[2][4:])[2:6], "little"))
+    return out
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scenario", default="appendix-c")
+    ap.add_argument("--image", default=None, help="default: designed and built by the first run")
+    args = ap.parse_args()
+    with tempfile.TemporaryDirectory() as tmp:
+        root = Path(tmp)
+        image = Path(args.image) if args.image else None
+        rtf = {}
+        for i, fw in enumerate(("python", "native", "m4"), 1):
+            print(f"[{i}/3] finhil run --firmware {fw} --scenario {args.scenario}", flush=True)
+            if image is None:  # the first run designs and builds the image the others take
+                finhil = Path(sys.executable).with_name("finhil")
+                subprocess.run([str(finhil), "run", "--scenario", args.scenario, "--operator",
+                                "direct", "--rerun", "off", "--out", str(root / "design")],
+                               check=True, capture_output=True)
+                image = root / "design" / "fw-image.json"
+            s = _run(fw, image, args.scenario, root / fw)
+            rtf[fw] = (s["sim_s"], s["wall_s"], s["realtime_factor"])
+        elf = cfirmware.build(load(image), "m4")
+        size = cfirmware.size(elf)
+        cyc = _cycles(root / "m4" / "can.log")
+    print(f"M4 image ({elf.name}, arm-none-eabi-size): text {size['text']} B, data "
+          f"{size['data']} B, bss {size['bss']} B -> flash {size['flash']} B, RAM {size['ram']} B"
+          " (the static stack not counted: it is the rest of the RAM)")
+    print(f"M4 step ({len(cyc)} steps of {args.scenario}): SysTick cycles mean "
+          f"{statistics.mean(cyc):.2f}, min {min(cyc)}, max {max(cyc)}; instructions mean "
+          f"{statistics.mean(cyc) * INSTRUCTIONS_PER_SYSTICK:.0f} "
+          f"(x{INSTRUCTIONS_PER_SYSTICK:g} at -icount shift={cfirmware.M4_ICOUNT_SHIFT}), min "
+          f"{min(cyc) * INSTRUCTIONS_PER_SYSTICK:.0f}, "
+          f"max {max(cyc) * INSTRUCTIONS_PER_SYSTICK:.0f}")
+    for fw, (sim, wall, f) in rtf.items():
+        print(f"lockstep with the {fw} firmware: {sim:g} s simulated in {wall:.2f} s ({f:.0f}x "
+              "real time)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
