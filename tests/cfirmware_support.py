@@ -59,3 +59,39 @@ def assert_back_to_back(ref: Path, dut: Path, watchdog_frames: bool = False) -> 
     else:
         assert status_by_time(dut) == status_by_time(ref)
         assert len(frames(ref, FW_STATUS)) > len(frames(dut, FW_STATUS))
+
+
+def python_reference_runs(image: Path, root: Path, scenarios) -> dict[str, tuple[Path, Path]]:
+    """The Python firmware's runs (inline, the default), the reference: per scenario its
+    can.log and the image it ran (`image` for psi-zdot scenarios, else an image the run
+    designed and built itself)."""
+    from finhil.tools.session.scenario import load as load_scenario
+
+    runs = {}
+    for name in scenarios:
+        if load_scenario(name).controller == "psi-zdot":
+            run_with("python", image, name, root / name)
+            runs[name] = (root / name / "can.log", image)
+        else:
+            code, _out, err = run_main(["run", "--scenario", name, "--operator", "direct",
+                                        "--rerun", "off", "--out", str(root / name)])
+            assert code == 0, err
+            runs[name] = (root / name / "can.log", root / name / "fw-image.json")
+    return runs
+
+
+def m4_back_to_back(refs: dict[str, tuple[Path, Path]], scenario: str, tmp: Path) -> None:
+    """The M4 firmware in qemu-system-arm against the reference; FW_PERF once per step."""
+    from provisioned import require_tool
+
+    require_tool("arm-none-eabi-gcc")
+    require_tool("qemu-system-arm")
+    ref, img = refs[scenario]
+    s = run_with("m4", img, scenario, tmp / "run")
+    assert s["firmware"]["answers_missing"] == s.get("answers_faulted", 0)
+    log = tmp / "run" / "can.log"
+    assert_back_to_back(ref, log, watchdog_frames=scenario == "fault-tour")
+    perf = frames(log, "482#")
+    assert len(perf) == len(frames(log, FW_STATUS))
+    cycles = [int.from_bytes(bytes.fromhex(f.split("#")[1])[2:6], "little") for f in perf]
+    assert min(cycles) > 0 and max(cycles) < 1 << 24

@@ -14,7 +14,12 @@ from pathlib import Path
 
 import cantools
 import pytest
-from cfirmware_support import assert_back_to_back, frames, run_with
+from cfirmware_support import (
+    assert_back_to_back,
+    m4_back_to_back,
+    python_reference_runs,
+    run_with,
+)
 from cli_support import run_main
 from provisioned import require_tool
 
@@ -217,23 +222,8 @@ def test_a_bad_command_schedule_is_refused_by_the_native_firmware(image: Path,
 
 @pytest.fixture(scope="module")
 def python_runs(image: Path, tmp_path_factory) -> dict[str, tuple[Path, Path]]:
-    """The Python firmware's runs of the scenarios (inline, the default), the reference: per
-    scenario its can.log and the image it ran (the shared psi-zdot one, or an r-theta image
-    built here by the run itself)."""
-    from finhil.tools.session.scenario import load as load_scenario
-
-    root = tmp_path_factory.mktemp("python-runs")
-    runs = {}
-    for name in SCENARIOS:
-        if load_scenario(name).controller == "psi-zdot":
-            run_with("python", image, name, root / name)
-            runs[name] = (root / name / "can.log", image)
-        else:
-            code, _out, err = run_main(["run", "--scenario", name, "--operator", "direct",
-                                        "--rerun", "off", "--out", str(root / name)])
-            assert code == 0, err
-            runs[name] = (root / name / "can.log", root / name / "fw-image.json")
-    return runs
+    """The Python firmware's runs of the shipped scenarios: the reference."""
+    return python_reference_runs(image, tmp_path_factory.mktemp("python-runs"), SCENARIOS)
 
 
 @pytest.mark.parametrize("scenario", SCENARIOS)
@@ -250,19 +240,10 @@ def test_the_native_firmware_matches_the_python_one_bit_for_bit(scenario: str, i
                         watchdog_frames=scenario == "fault-tour")
 
 
-@pytest.mark.parametrize("scenario", ["nominal-small", "fault-tour"])
+@pytest.mark.parametrize("scenario", ["nominal-small"])
 def test_the_m4_firmware_matches_the_python_one_bit_for_bit(scenario: str, image: Path,
                                                             python_runs, tmp_path: Path) -> None:
     """The same C cross-compiled for a Cortex-M4 in qemu-system-arm (-icount), SLCAN on its
-    UART: the same streams; FW_PERF carries each step's cycles."""
-    require_tool("arm-none-eabi-gcc")
-    require_tool("qemu-system-arm")
-    ref, img = python_runs[scenario]
-    s = run_with("m4", img, scenario, tmp_path / "run")
-    assert s["firmware"]["answers_missing"] == s.get("answers_faulted", 0)
-    log = tmp_path / "run" / "can.log"
-    assert_back_to_back(ref, log, watchdog_frames=scenario == "fault-tour")
-    perf = frames(log, "482#")
-    assert len(perf) == len(frames(log, "282#"))
-    cycles = [int.from_bytes(bytes.fromhex(f.split("#")[1])[2:6], "little") for f in perf]
-    assert min(cycles) > 0 and max(cycles) < 1 << 24
+    UART: the same streams; FW_PERF carries each step's cycles. (Here one scenario; every
+    shipped one in tests/vm/test_qemu_m4.py, with the slow tests.)"""
+    m4_back_to_back(python_runs, scenario, tmp_path)
