@@ -195,9 +195,10 @@ def test_a_corrupt_image_section_keeps_the_firmware_in_boot(target: str, image: 
 
 def test_the_c_firmware_refuses_what_it_cannot_run(image: Path, tmp_path: Path) -> None:
     """One line and exit 2: the MAVLink operator (part 1 is not there yet), a bus the M4
-    cannot have, an unknown firmware."""
+    cannot have."""
     common = ["run", "--image", str(image), "--scenario", "nominal-small", "--rerun", "off"]
-    code, _out, err = run_main([*common, "--firmware", "native", "--out", str(tmp_path / "a")])
+    code, _out, err = run_main([*common, "--firmware", "native", "--operator", "mavlink",
+                                "--out", str(tmp_path / "a")])
     assert code == 2 and "--operator direct" in err and len(err.strip().splitlines()) == 1
     code, _out, err = run_main([*common, "--firmware", "m4", "--operator", "direct", "--can",
                                 "virtual:x", "--out", str(tmp_path / "b")])
