@@ -6,7 +6,7 @@ from pathlib import Path
 
 from cli_support import run_main
 
-FIN_CMD, FW_STATUS = "182#", "282#"
+FIN_CMD, FW_STATUS, HEARTBEAT = "182#", "282#", "702#"
 
 
 def run_with(firmware: str, image: Path, scenario: str, out: Path,
@@ -46,17 +46,22 @@ def status_by_time(log: Path) -> list[tuple[str, dict]]:
 
 
 def assert_back_to_back(ref: Path, dut: Path, watchdog_frames: bool = False) -> None:
-    """FIN_CMD and FW_STATUS of two runs bit for bit. `watchdog_frames`: the reference is the
-    inline Python firmware, whose SYNC watchdog reads the session's clock and reports while the
-    bus is off; a firmware in its own process sees no time pass without SYNC in lockstep and
-    reports nothing then (docs/faults.md): FW_STATUS is then compared per period by its
-    signals (the alive counter runs on by the frames it sent), FIN_CMD still bit for bit."""
+    """FIN_CMD, FW_STATUS and the heartbeat of two runs bit for bit.
+
+    `watchdog_frames`: the reference is the inline Python firmware, whose SYNC watchdog reads
+    the session's clock and reports while the bus is off; a firmware in its own process sees
+    no time pass without SYNC in lockstep and reports nothing then (docs/faults.md). FW_STATUS
+    is then compared per period by its signals (the alive counter runs on by the frames it
+    sent) and the heartbeat per period; FIN_CMD still bit for bit."""
     a, b = frames(ref, FIN_CMD), frames(dut, FIN_CMD)
     assert len(a) > 100 and len(set(a)) > 50  # the commands move: not a constant stream
     assert b == a
     if not watchdog_frames:
         assert frames(dut, FW_STATUS) == frames(ref, FW_STATUS)
+        assert frames(dut, HEARTBEAT) == frames(ref, HEARTBEAT)
     else:
+        hb = [dict(f.split(" ") for f in frames(log, HEARTBEAT)) for log in (ref, dut)]
+        assert hb[1] == hb[0]  # the last heartbeat of each timestamp
         assert status_by_time(dut) == status_by_time(ref)
         assert len(frames(ref, FW_STATUS)) > len(frames(dut, FW_STATUS))
 

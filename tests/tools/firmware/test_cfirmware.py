@@ -239,6 +239,15 @@ def test_the_native_firmware_matches_the_python_one_bit_for_bit(scenario: str, i
     assert s["firmware"]["answers_missing"] == s.get("answers_faulted", 0)
     assert_back_to_back(ref, tmp_path / "run" / "can.log",
                         watchdog_frames=scenario == "fault-tour")
+    if scenario == "fault-tour":  # every fault's reaction as the bus showed it (docs/faults.md)
+        import json
+
+        want = json.loads((ref.parent / "summary.json").read_text())["faults"]
+        bus_only = [{k: v for k, v in f["reaction"].items() if k != "firmware_events"}
+                    for f in want]  # events: the Python app's own list, not the bus
+        assert [{k: v for k, v in f["reaction"].items() if k != "firmware_events"}
+                for f in s["faults"]] == bus_only
+        assert len(bus_only) == 14
 
 
 @pytest.mark.parametrize("scenario", ["nominal-small"])
