@@ -1,6 +1,7 @@
 """Benchmark of the C firmware (issue 19 §5): the M4 image's flash and RAM (arm-none-eabi-size),
 instructions and cycles per step on the emulated Cortex-M4, and the lockstep real-time factor
-of one scenario with each firmware (python inline, native on an SLCAN line, m4 in qemu).
+of one scenario with each firmware (python inline, native on an SLCAN line, m4 in qemu), and
+the native step's time in a short real-time run.
 
     python bench/bench_cfirmware.py [--scenario appendix-c] [--image FILE]
 
@@ -29,14 +30,27 @@ from finhil.tools.firmware import cfirmware
 INSTRUCTIONS_PER_SYSTICK = 1e9 / 2**cfirmware.M4_ICOUNT_SHIFT / cfirmware.M4_SYSCLK_HZ
 
 
-def _run(firmware: str, image: Path, scenario: str, out: Path) -> dict:
+SHORT = """name = "bench-short"
+controller = "psi-zdot"
+columns = ["t_s", "psidot_deg_s", "zdot_m_s"]
+points = [[0, -1.0, 0.0], [3, -1.0, 0.0], [5, -1.5, 0.2], [12, -1.5, 0.2]]
+"""
+
+
+def _run(firmware: str, image: Path, scenario: str, out: Path, extra: tuple = ()) -> dict:
     finhil = Path(sys.executable).with_name("finhil")
     r = subprocess.run([str(finhil), "run", "--firmware", firmware, "--image", str(image),
                         "--scenario", scenario, "--operator", "direct", "--rerun", "off",
-                        "--out", str(out)], capture_output=True, text=True)
+                        *extra, "--out", str(out)], capture_output=True, text=True)
     if r.returncode != 0:
         raise SystemExit(f"finhil run --firmware {firmware} failed: {r.stderr.strip()}")
     return json.loads((out / "summary.json").read_text())
+
+
+def _step_us(log: Path) -> list[int]:
+    """FW_STATUS.StepTimeUs of every step (bytes 6-7)."""
+    return [int.from_bytes(bytes.fromhex(ln.split()[2][4:])[6:8], "little")
+            for ln in log.read_text().splitlines() if ln.split()[2].startswith("282#")]
 
 
 def _cycles(log: Path) -> list[int]:
@@ -67,6 +81,12 @@ def main() -> int:
                 image = root / "design" / "fw-image.json"
             s = _run(fw, image, args.scenario, root / fw)
             rtf[fw] = (s["sim_s"], s["wall_s"], s["realtime_factor"])
+        print("[+] finhil run --firmware native --realtime (12 s of a short scenario: the "
+              "native step timed on the monotonic clock, FW_STATUS.StepTimeUs)", flush=True)
+        short = root / "short.toml"
+        short.write_text(SHORT)
+        _run("native", image, str(short), root / "rt", ("--realtime",))
+        step_us = _step_us(root / "rt" / "can.log")
         elf = cfirmware.build(load(image), "m4")
         size = cfirmware.size(elf)
         cyc = _cycles(root / "m4" / "can.log")
@@ -79,6 +99,8 @@ def main() -> int:
           f"(x{INSTRUCTIONS_PER_SYSTICK:g} at -icount shift={cfirmware.M4_ICOUNT_SHIFT}), min "
           f"{min(cyc) * INSTRUCTIONS_PER_SYSTICK:.0f}, "
           f"max {max(cyc) * INSTRUCTIONS_PER_SYSTICK:.0f}")
+    print(f"native step in real time ({len(step_us)} steps, StepTimeUs at 1 us resolution): "
+          f"mean {statistics.mean(step_us):.2f} us, max {max(step_us)} us")
     for fw, (sim, wall, f) in rtf.items():
         print(f"lockstep with the {fw} firmware: {sim:g} s simulated in {wall:.2f} s ({f:.0f}x "
               "real time)")
