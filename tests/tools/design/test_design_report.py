@@ -160,7 +160,7 @@ def test_design_is_deterministic(tmp_path):
 
 @pytest.mark.parametrize(("argv", "message"), [
     (["--controller", "bogus"], "invalid choice"),
-    (["--crossover", "-1"], "positive"),
+    (["--crossover", "-1"], "must lie in (0, 10] rad/s"),
     (["--q", "abc"], "positive number or 'auto'"),
     (["--scaling", "1"], "--scaling must be"),
     (["--q", "auto", "--t-crossover", "5"], "no q in"),
