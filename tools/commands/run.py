@@ -20,7 +20,7 @@ from finhil.tools.session.config import load_config
 from finhil.tools.session.run import float_comparison, prepare, run_scenario
 from finhil.tools.session.scenario import DEFAULT_SCENARIO, ScenarioError, within_envelope
 from finhil.tools.session.scenario import load as load_scenario
-from finhil.tools.session.session import FIRMWARE_MODES, OPERATOR_MODES, Options
+from finhil.tools.session.session import DEVICES, FIRMWARE_MODES, OPERATOR_MODES, Options
 from finhil.tools.telemetry.args import add_rerun_argument
 from finhil.tools.telemetry.tap import DEFAULT_FILE, check_recording, open_tap
 
@@ -92,10 +92,19 @@ def options(args: argparse.Namespace) -> Options:
     """The session's options from `finhil run`'s flags (`--processes` = `--firmware process`;
     `--realtime` runs an inline firmware in its own thread)."""
     firmware = "process" if args.processes else args.firmware
+    device = "python"
+    if firmware == "python":  # the Python firmware, inline (the default)
+        firmware = "inline"
+    elif firmware in DEVICES:  # the C firmware: its own process
+        firmware, device = "process", firmware
     if args.realtime and firmware == "inline":
         firmware = "thread"
+    operator = args.operator
+    if operator is None:  # the C firmware has no operator link until the command computer
+        operator = "mavlink" if device == "python" else "direct"
     return Options(bus=args.can, realtime=args.realtime, firmware=firmware,
-                   operator=args.operator, failure_injection=args.failure_injection)
+                   operator=operator, failure_injection=args.failure_injection,
+                   device=device)
 
 
 def check_bus(spec: str) -> None:
@@ -196,15 +205,20 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--can", metavar="SPEC", default=None,
                    help=f"bus spec (default: a fresh in-process {DEFAULT_SPEC.split(':')[0]} "
                         "bus)")
-    p.add_argument("--firmware", choices=FIRMWARE_MODES, default="inline",
+    p.add_argument("--firmware", choices=(*FIRMWARE_MODES, *DEVICES), default="inline",
                    help="how the fin controller runs: inline (in the time master's period: "
-                        "cooperative lockstep, the default), thread (its own thread), process "
-                        "(its own OS process; needs --can socketcan:...)")
+                        "cooperative lockstep, the default; also: python), thread (its own "
+                        "thread), process (its own OS process; needs --can socketcan:...); or "
+                        "the C firmware: native (a Linux process, on --can socketcan:IFACE or "
+                        "an SLCAN line on loopback), m4 (cross-compiled, in qemu-system-arm, "
+                        "SLCAN on its UART); both take the scenario as a command schedule "
+                        "(--operator direct) until the command computer exists")
     p.add_argument("--processes", action="store_true", help="the same as --firmware process")
-    p.add_argument("--operator", choices=OPERATOR_MODES, default="mavlink",
+    p.add_argument("--operator", choices=OPERATOR_MODES, default=None,
                    help="mavlink: a ground station plays the scenario over the operator link "
                         "(default); direct: the scenario goes to the firmware as a command "
-                        "schedule, no link")
+                        "schedule, no link (the default, and the only way, for the native and "
+                        "m4 firmware until the command computer exists)")
     p.add_argument("--failure-injection", action="store_true",
                    help="let MAV_CMD_INJECT_FAILURE take effect (SYS_FAILURE_EN 1): faults "
                         "injected live by the ground station")
