@@ -9,9 +9,13 @@ the tick). A repeated counter is always rejected; a forward jump larger than the
 `E2EMaxDeltaCounter` (DBC attribute, default 1: no frame may be lost) is rejected as skipped, and
 the decoder resynchronizes on it.
 
-Packing uses layouts compiled from the DBC at load (shift and mask over a little-endian word):
-the same bits cantools produces (a property test checks it), several times faster, which the
-HIL loop needs. `Decoder.decode` never raises into a node's loop: a frame is either returned
+Packing uses layouts compiled from the DBC at load (shift and mask over a little-endian word),
+and each frame's encoder and decoder are compiled once more into a Python function of their own
+(`compile_codec`: the signals' constants, ranges and shifts written into the code, the CRC by
+table lookups over the payload word): the same bits cantools produces and the same values,
+clamps, counts and errors as the generic reference (`Encoder.encode_reference`,
+`Decoder.decode_reference`; property tests check both), several times faster, which the HIL loop
+needs. `Decoder.decode` never raises into a node's loop: a frame is either returned
 decoded or rejected and counted by reason — unknown ID, wrong DLC, CRC mismatch, repeated or
 skipped counter, out-of-range signal, malformed. `Encoder.encode` refuses NaN and infinities
 (never on a wire) and clamps finite out-of-range values to the signal's range only when asked,
@@ -50,6 +54,30 @@ class WireMessage(can.Message):
                            dlc=self.dlc, data=bytes(self.data), is_fd=self.is_fd,
                            is_rx=self.is_rx, bitrate_switch=self.bitrate_switch,
                            error_state_indicator=self.error_state_indicator)
+
+
+_new = object.__new__
+
+
+def wire_message(frame_id: int, data: bytes | bytearray, extended: bool = False,
+                 timestamp: float = 0.0) -> WireMessage:
+    """A WireMessage with the attributes `can.Message(timestamp=..., arbitration_id=...,
+    is_extended_id=..., data=...)` gives it, set directly (a third of the keyword
+    constructor's cost)."""
+    m = _new(WireMessage)
+    m.timestamp = timestamp
+    m.arbitration_id = frame_id
+    m.is_extended_id = extended
+    m.is_remote_frame = False
+    m.is_error_frame = False
+    m.channel = None
+    m.is_fd = False
+    m.is_rx = True
+    m.bitrate_switch = False
+    m.error_state_indicator = False
+    m.data = bytearray(data)
+    m.dlc = len(m.data)
+    return m
 
 
 class CodecError(ValueError):
@@ -195,6 +223,188 @@ def unpack(layout: Layout, data: bytes) -> dict[str, int]:
     return out
 
 
+# ------------------------------------------------------------------ compiled codecs
+def _crc_register(data: bytes, crc: int) -> int:
+    """The CRC8-H2F register after `data` from `crc` (no final XOR)."""
+    for b in data:
+        crc = _CRC8[crc ^ b]
+    return crc
+
+
+@cache
+def _crc_tables(n: int) -> tuple[bytes, ...]:
+    """Lookup tables of the CRC over data bytes 1..n (n = DLC − 1) as 16-bit chunks of the
+    little-endian payload word: chunk j holds bytes 1 + 2j and 2 + 2j. The CRC is affine in the
+    data: the register of (init, bytes) is the register of (init, zeros) XOR that of (0,
+    bytes), and the latter is the XOR of each byte's own contribution at its position."""
+    single = []
+    for k in range(n):  # byte k of data[1:] alone, zeros elsewhere, from register 0
+        single.append(bytes(_crc_register(bytes(k) + bytes((b,)) + bytes(n - 1 - k), 0)
+                            for b in range(256)))
+    tables = []
+    for j in range(0, n, 2):
+        lo = single[j]
+        if j + 1 < n:
+            hi = single[j + 1]
+            tables.append(bytes(lo[i & 0xFF] ^ hi[i >> 8] for i in range(65536)))
+        else:
+            tables.append(lo)
+    return tuple(tables)
+
+
+def _crc_constant(frame_id: int, n: int) -> int:
+    """The CRC of a frame whose data bytes 1..n are zero: the ID's share, final XOR in."""
+    return _crc_register(bytes((frame_id & 0xFF, (frame_id >> 8) & 0xFF)) + bytes(n), 0xFF) ^ 0xFF
+
+
+def _crc_expr(lay: Layout, word: str) -> tuple[str, dict]:
+    """A Python expression of the E2E CRC byte from the payload word (bits 8.. = data[1:])."""
+    n = lay.dlc - 1
+    env = {}
+    terms = [str(_crc_constant(lay.frame_id, n))]
+    for j, table in enumerate(_crc_tables(n)):
+        env[f"_T{j}"] = table
+        shift = 8 + 16 * j
+        mask = 0xFFFF if 2 * j + 1 < n else 0xFF
+        last = 2 * j + 2 >= n
+        chunk = f"({word} >> {shift})" if last else f"(({word} >> {shift}) & {mask})"
+        terms.append(f"_T{j}[{chunk}]")
+    return " ^ ".join(terms), env
+
+
+class Codec(NamedTuple):
+    """One frame compiled: `encode(values, clamp, counters, clamped) → payload bytes` (raw or
+    physical values, as `Encoder.encode`), `unpack(word) → raw dict`, `physical(raw) → dict`,
+    `crc(word) → int` (None for an unprotected frame)."""
+
+    layout: Layout
+    encode_physical: object
+    encode_raw: object
+    unpack: object
+    physical: object
+    crc: object
+
+
+def _signal_code(lay: Layout, sig: SignalLayout, raw: bool, indent: str) -> list[str]:
+    """The statements that turn `v` (a signal's given value) into `iv` (its raw count), with
+    the reference's checks, clamps, counts and messages."""
+    name, sname = lay.name, sig.name
+    lo, hi = sig.raw_min, sig.raw_max
+    key = f"{name}.{sname}"
+    i = indent
+    if raw:
+        return [
+            f"{i}iv = int(v)",
+            f"{i}if not {lo} <= iv <= {hi}:",
+            f"{i}    if not clamp:",
+            f"{i}        raise CodecError(f{f'{name}.{sname} raw {{v}} outside {lo}..{hi}'!r})",
+            f"{i}    iv = {lo} if iv < {lo} else {hi}",
+            f"{i}    clamped[{key!r}] += 1",
+        ]
+    plo, phi, scale, offset = sig.phys_min, sig.phys_max, sig.scale, sig.offset
+    nonfinite = [f"{i}    if v != v or v in (_inf, _ninf):",
+                 f"{i}        raise CodecError(f{f'{name}.{sname} is {{v}}: non-finite values '!r}"
+                 f" {'never go on the wire'!r})"]
+    out = []
+    if plo is not None:
+        cond = (f"{plo!r} <= v <= {phi!r}" if phi is not None else f"{plo!r} <= v")
+        out += [f"{i}if not ({cond}):", *nonfinite,
+                f"{i}    if v < {plo!r} or v > {phi!r}:" if phi is not None else
+                f"{i}    if v < {plo!r}:",
+                f"{i}        if not clamp:",
+                f"{i}            raise CodecError(f{f'{name}.{sname} = {{v}} outside '!r}"
+                f" {f'[{plo}, {phi}]'!r})",
+                f"{i}        v = {plo!r} if v < {plo!r} else {phi!r}",
+                f"{i}        clamped[{key!r}] += 1"]
+    else:
+        out += [f"{i}if v - v != 0:", *nonfinite]
+    div = f"(v - {offset!r})" if offset != 0.0 else "v"
+    if scale != 1.0:
+        div = f"{div} / {scale!r}"
+    out.append(f"{i}iv = round({div})")
+    # the reference clamps the rounded count to the bits; where the range proves it cannot
+    # leave them (the rounding is monotonic), that test is left out
+    safe = (plo is not None and phi is not None and scale > 0
+            and lo <= round((plo - offset) / scale) and round((phi - offset) / scale) <= hi)
+    if not safe:
+        out += [f"{i}if iv < {lo}:", f"{i}    iv = {lo}",
+                f"{i}elif iv > {hi}:", f"{i}    iv = {hi}"]
+    return out
+
+
+def _encoder_source(lay: Layout, raw: bool) -> str:
+    lines = ["def encode(values, clamp, counters, clamped):", "    get = values.get",
+             "    word = 0"]
+    for sig in lay.signals:
+        if sig.name == lay.crc:
+            continue
+        lines.append(f"    v = get({sig.name!r})")
+        if sig.name == lay.counter:
+            wrap = 1 << lay.counter_bits
+            lines += ["    if v is None:",
+                      f"        iv = (counters.get({lay.frame_id}, -1) + 1) % {wrap}",
+                      "    else:", *_signal_code(lay, sig, raw, " " * 8),
+                      f"    counters[{lay.frame_id}] = iv"]
+        else:
+            missing = f"{lay.name}: no value for signal {sig.name}"
+            lines += ["    if v is None:", f"        raise CodecError({missing!r})",
+                      *_signal_code(lay, sig, raw, "    ")]
+        mask = (1 << sig.length) - 1
+        val = f"(iv & {mask})" if sig.signed else "iv"  # an unsigned count is within its bits
+        lines.append(f"    word |= {val} << {sig.start}" if sig.start else f"    word |= {val}")
+    if lay.crc is not None:
+        expr, _ = _crc_expr(lay, "word")
+        lines.append(f"    word |= {expr}")
+    lines.append(f"    return word.to_bytes({lay.dlc}, 'little')")
+    return "\n".join(lines) + "\n"
+
+
+def _unpack_source(lay: Layout) -> str:
+    items = []
+    for sig in lay.signals:
+        mask = (1 << sig.length) - 1
+        field = f"(word >> {sig.start})" if sig.start else "word"
+        if sig.start + sig.length < 8 * lay.dlc:  # the top signal needs no mask
+            field = f"({field} & {mask})"
+        if sig.signed:
+            half = 1 << (sig.length - 1)
+            field = f"(({field} ^ {half}) - {half})"
+        items.append(f"{sig.name!r}: {field}")
+    return "def unpack(word):\n    return {" + ", ".join(items) + "}\n"
+
+
+def _physical_source(lay: Layout) -> str:
+    items = [f"{s.name!r}: raw[{s.name!r}] * {s.scale!r} + {s.offset!r}" for s in lay.signals]
+    return "def physical(raw):\n    return {" + ", ".join(items) + "}\n"
+
+
+@cache
+def _compiled_codecs(path: str) -> dict[str, Codec]:
+    return {name: compile_codec(lay) for name, lay in layouts(path).items()}
+
+
+def compile_codec(lay: Layout) -> Codec:
+    """A frame's encoder and decoder as Python functions of their own (see the module
+    docstring); the generated source is in each function's `__source__`."""
+    env = {"CodecError": CodecError, "_inf": math.inf, "_ninf": -math.inf}
+    fns = {}
+    sources = {"encode_physical": _encoder_source(lay, False),
+               "encode_raw": _encoder_source(lay, True),
+               "unpack": _unpack_source(lay), "physical": _physical_source(lay)}
+    if lay.crc is not None:
+        expr, tables = _crc_expr(lay, "word")
+        env.update(tables)
+        sources["crc"] = f"def crc(word):\n    return {expr}\n"
+    for key, src in sources.items():
+        ns = dict(env)
+        exec(compile(src, f"<finhil codec {lay.name}.{key}>", "exec"), ns)
+        fn = ns[next(k for k in ns if k not in env and not k.startswith("__"))]
+        fn.__source__ = src
+        fns[key] = fn
+    return Codec(lay, fns["encode_physical"], fns["encode_raw"], fns["unpack"],
+                 fns["physical"], fns.get("crc"))
+
+
 @dataclass(frozen=True)
 class Frame:
     """A decoded, accepted frame: physical values (SI as in the DBC) and raw integers."""
@@ -213,6 +423,11 @@ class Encoder:
         self.db = db or database()
         self._layouts = layouts() if db is None else {m.name: compile_layout(m)
                                                       for m in self.db.messages}
+        codecs = (_compiled_codecs(str(DBC_PATH)) if db is None
+                  else {n: compile_codec(lay) for n, lay in self._layouts.items()})
+        # name → (raw encoder, physical encoder, frame id, extended)
+        self._fast = {n: (c.encode_raw, c.encode_physical, c.layout.frame_id, c.layout.extended)
+                      for n, c in codecs.items()}
         self._counters: dict[int, int] = {}
         self.clamped: Counter[str] = Counter()
 
@@ -223,6 +438,16 @@ class Encoder:
         `raw`: values are raw integers (the firmware's path: no float involved). `clamp`:
         finite values beyond a signal's range are clamped and counted in `clamped`.
         """
+        fast = self._fast.get(name)
+        if fast is None:
+            raise CodecError(f"no message {name!r} in the CAN database")
+        data = (fast[0] if raw else fast[1])(values, clamp, self._counters, self.clamped)
+        return wire_message(fast[2], data, fast[3], timestamp)
+
+    def encode_reference(self, name: str, values: dict[str, float], *, raw: bool = False,
+                         clamp: bool = False, timestamp: float = 0.0) -> can.Message:
+        """`encode` by the generic loop over the layout: the reference the compiled encoders
+        are checked against (the same bytes, clamps, counts and errors)."""
         lay = self._layouts.get(name)
         if lay is None:
             raise CodecError(f"no message {name!r} in the CAN database")
@@ -287,6 +512,15 @@ class Decoder:
         self._last: dict[int, int] = {}
         lays = layouts() if db is None else {m.name: compile_layout(m) for m in self.db.messages}
         self._by_id = {lay.frame_id: lay for lay in lays.values()}
+        codecs = (_compiled_codecs(str(DBC_PATH)) if db is None
+                  else {n: compile_codec(lay) for n, lay in lays.items()})
+        # frame id → what the hot path reads, positionally
+        self._fast = {
+            c.layout.frame_id: (c.layout, c.layout.name, c.layout.extended, c.layout.dlc, c.crc,
+                                c.unpack, c.physical, c.layout.counter,
+                                (1 << c.layout.counter_bits) - 1, c.layout.max_delta,
+                                c.layout.allowed)
+            for c in codecs.values()}
 
     @property
     def rejected_total(self) -> int:
@@ -301,6 +535,59 @@ class Decoder:
             return None
 
     def _decode(self, msg: can.Message) -> Frame | None:
+        if msg.is_error_frame or msg.is_remote_frame:
+            self.rejected["malformed"] += 1
+            return None
+        ent = self._fast.get(msg.arbitration_id)
+        if ent is None or ent[2] != msg.is_extended_id:
+            self.rejected["unknown_id"] += 1
+            return None
+        lay, name, _ext, dlc, crc, unpack_fn, physical_fn, counter, cmask, max_delta, allowed = ent
+        if self.accept is not None and name not in self.accept:
+            self.ignored += 1
+            return None
+        data = msg.data
+        if len(data) != dlc or msg.dlc != dlc:
+            self.rejected["wrong_dlc"] += 1
+            return None
+        word = int.from_bytes(data, "little")
+        if crc is not None and word & 0xFF != crc(word):
+            self.rejected["crc_mismatch"] += 1
+            return None
+        raw = unpack_fn(word)
+        if counter is not None:
+            c = raw[counter]
+            last = self._last.get(lay.frame_id)
+            self._last[lay.frame_id] = c  # resynchronize on whatever arrived
+            if last is not None:
+                delta = (c - last) & cmask
+                if delta == 0:
+                    self.rejected["counter_repeated"] += 1
+                    return None
+                if delta > max_delta:
+                    self.rejected["counter_skipped"] += 1
+                    return None
+        for sname, lo, hi in allowed:  # [min, max] of the DBC as raw bounds
+            if not lo <= raw[sname] <= hi:
+                self.rejected["out_of_range"] += 1
+                return None
+        self.accepted[name] += 1
+        fr = _new(Frame)
+        fr.__dict__.update(name=name, frame_id=lay.frame_id,
+                           signals=physical_fn(raw) if self.physical else {}, raw=raw,
+                           timestamp=msg.timestamp)
+        return fr
+
+    def decode_reference(self, msg: can.Message) -> Frame | None:
+        """`decode` by the generic loop over the layout: the reference the compiled decoders
+        are checked against (the same frames, the same rejections)."""
+        try:
+            return self._decode_reference(msg)
+        except Exception:
+            self.rejected["malformed"] += 1
+            return None
+
+    def _decode_reference(self, msg: can.Message) -> Frame | None:
         if msg.is_error_frame or msg.is_remote_frame:
             self.rejected["malformed"] += 1
             return None

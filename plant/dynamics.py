@@ -164,6 +164,7 @@ def _make_rhs(sin: Callable, cos: Callable, sqrt: Callable, absf: Callable):
     return rhs
 
 
+_UNSET = object()
 _rhs_real = _make_rhs(math.sin, math.cos, math.sqrt, abs)
 _rhs_complex = _make_rhs(cmath.sin, cmath.cos, cmath.sqrt, _cabs)
 
@@ -195,6 +196,22 @@ class Plant:
         self.strips = tuple(zip(xs.tolist(), hy.tolist(), bz.tolist(), strict=True))
         self._prop_real = propulsion.make(v, math.sqrt, abs)
         self._prop_complex = propulsion.make(v, cmath.sqrt, _cabs)
+
+    def __getstate__(self) -> dict:
+        state = dict(self.__dict__)
+        state.pop("_compiled", None)  # built again where the copy runs
+        return state
+
+    def compiled(self):
+        """This plant in the compiled kernel (`finhil.plant.kernel.PlantKernel`: `rk4_step`
+        and `f`, the same floats as the reference), or None where the kernel is not in use.
+        Built at the first call."""
+        k = self.__dict__.get("_compiled", _UNSET)
+        if k is _UNSET:
+            from finhil.plant import kernel
+
+            k = self._compiled = kernel.for_plant(self)
+        return k
 
     def f(self, x: Sequence[float], controls: Sequence[float]) -> list[float]:
         """Time derivative of the 12-element state (floats)."""

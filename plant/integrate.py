@@ -27,7 +27,19 @@ def choose_step(fastest_rad_s: float, period_s: float) -> float:
 
 
 def rk4_step(plant: Plant, x: list[float], controls: Sequence[float], dt: float) -> list[float]:
-    """One classical Runge–Kutta step with the controls held over the step."""
+    """One classical Runge–Kutta step with the controls held over the step: the compiled
+    kernel's (`finhil.plant.kernel`, the same floats bit for bit) where it is in use, else the
+    reference."""
+    k = plant.compiled()
+    if k is not None:
+        return k.rk4_step(x, controls, dt)
+    return rk4_step_reference(plant, x, controls, dt)
+
+
+def rk4_step_reference(plant: Plant, x: list[float], controls: Sequence[float],
+                       dt: float) -> list[float]:
+    """The RK4 step in plain Python over `Plant.f` (the reference the kernel is checked
+    against)."""
     f = plant.f
     k1 = f(x, controls)
     h = 0.5 * dt

@@ -60,6 +60,7 @@ class PlantNode:
                  keep_latencies: bool = False, log=None, log_channel: str = "vcan0") -> None:
         self.vehicle = vehicle
         self.plant = Plant(vehicle)
+        self.plant.compiled()  # the compiled kernel loads now, not in the first period
         self.bus = bus
         self.period_s = period_s
         self.enc = Encoder()
@@ -95,6 +96,10 @@ class PlantNode:
         else:
             ts = LOG_EPOCH_S + self.tick * self.period_s
         self._log_last = ts
+        fast = getattr(self.log, "log_frame", None)  # finhil.bus.transport.CandumpLog
+        if fast is not None:
+            fast(ts, msg, not sent, self.log_channel)
+            return
         self.log.on_message_received(can.Message(
             timestamp=ts, arbitration_id=msg.arbitration_id, data=msg.data,
             is_extended_id=msg.is_extended_id, is_rx=not sent, channel=self.log_channel))

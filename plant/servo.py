@@ -63,21 +63,44 @@ class FinServo:
         wn, z = self.fin.natural_frequency_rad_s, self.fin.damping_ratio
         rmax, lim = self.fin.rate_limit_rad_s, self.fin.max_deflection_rad
         h = dt / substeps
-        flags = ServoFlags(timeout=timed_out)
-        total = 0.0
-        a, r = self.angle, self.rate
-        for _ in range(substeps):
-            r += h * (wn * wn * (target - a) - 2.0 * z * wn * r)
-            if r > rmax:
-                r, flags.rate_limited = rmax, True
-            elif r < -rmax:
-                r, flags.rate_limited = -rmax, True
-            a += h * r
-            if a >= lim:
-                a, r, flags.position_limited = lim, min(r, 0.0), True
-            elif a <= -lim:
-                a, r, flags.position_limited = -lim, max(r, 0.0), True
-            total += a
+        a, r, total, rate_limited, pos_limited = _substeps()(self.angle, self.rate, target, wn,
+                                                             z, rmax, lim, h, substeps)
+        flags = ServoFlags(rate_limited, pos_limited, timed_out)
         self.angle, self.rate = a, r
         self.flags = flags
         return total / substeps
+
+
+def substeps_reference(a: float, r: float, target: float, wn: float, z: float, rmax: float,
+                       lim: float, h: float, substeps: int) -> tuple[float, float, float, bool,
+                                                                    bool]:
+    """The servo's sub-steps (the reference; `finhil.plant.kernel` compiles the same): angle,
+    rate, the sum of the angles, and whether the rate and the position limits acted."""
+    total = 0.0
+    rate_limited = pos_limited = False
+    for _ in range(substeps):
+        r += h * (wn * wn * (target - a) - 2.0 * z * wn * r)
+        if r > rmax:
+            r, rate_limited = rmax, True
+        elif r < -rmax:
+            r, rate_limited = -rmax, True
+        a += h * r
+        if a >= lim:
+            a, r, pos_limited = lim, min(r, 0.0), True
+        elif a <= -lim:
+            a, r, pos_limited = -lim, max(r, 0.0), True
+        total += a
+    return a, r, total, rate_limited, pos_limited
+
+
+_SUBSTEPS = []
+
+
+def _substeps():
+    """The sub-step function in use: the compiled kernel's, else the reference."""
+    if not _SUBSTEPS:
+        from finhil.plant import kernel
+
+        nb = kernel.compiled()
+        _SUBSTEPS.append(nb.servo if nb is not None else substeps_reference)
+    return _SUBSTEPS[0]

@@ -35,7 +35,7 @@ from pathlib import Path
 
 import can
 
-from finhil.bus.transport import open_bus
+from finhil.bus.transport import CandumpLog, open_bus
 from finhil.firmware_sim.app import Event, FirmwareApp, Params, State
 from finhil.firmware_sim.commands import CommandSchedule
 from finhil.firmware_sim.compensator import Counters
@@ -46,7 +46,6 @@ from finhil.tools.processes import stop_process
 from finhil.tools.session.config import RunConfig
 from finhil.tools.session.scenario import Scenario, command_schedule
 from finhil.tools.session.summary import summarize
-from finhil.tools.telemetry.tap import FanOut
 
 FIRMWARE_MODES = ("inline", "thread", "process")
 OPERATOR_MODES = ("mavlink", "direct")
@@ -101,7 +100,8 @@ class Options:
             raise UsageError(f"firmware mode must be one of {', '.join(FIRMWARE_MODES)}")
         if self.operator not in OPERATOR_MODES:
             raise UsageError(f"operator must be one of {', '.join(OPERATOR_MODES)}")
-        if self.firmware == "process" and (self.bus is None or self.bus.startswith("virtual")):
+        if self.firmware == "process" and (self.bus is None
+                                           or self.bus.startswith(("virtual", "lockstep"))):
             raise UsageError("the firmware as its own process needs a bus between processes "
                              "(the virtual bus lives in one process): add --can socketcan:vcan0")
         if self.firmware == "inline" and self.realtime:
@@ -143,7 +143,10 @@ class Session:
         self.cfg, self.out, self.opt, self.scen = config, Path(out), options, scenario
         self.tap = telemetry
         self.clock = SimClock(config.period_s)
-        self.spec = options.bus or f"virtual:finhil-session-{next(_CHANNELS)}-{id(self):x}"
+        # default: a fresh in-process channel; the lockstep bus where the firmware runs inline
+        # (one thread: no queue or copy per frame), python-can's virtual bus for a thread
+        kind = "lockstep" if options.firmware == "inline" and not options.realtime else "virtual"
+        self.spec = options.bus or f"{kind}:finhil-session-{next(_CHANNELS)}-{id(self):x}"
         self.tlog = self.out / options.log_name.replace("can", "mavlink").replace(".log",
                                                                                   ".tlog")
         self._stack = contextlib.ExitStack()
@@ -251,8 +254,9 @@ class Session:
         """Run `periods` control periods (or until `stop` is set); returns the Result."""
         if periods is None and stop is None:
             raise ValueError("a session runs for a number of periods or until stopped")
-        log_listener = can.Logger(str(self.out / self.opt.log_name))  # candump format
-        log = FanOut(log_listener, self.tap) if self.tap is not None else log_listener
+        # candump format, in batches (at every SYNC in real time); the tap takes its batches
+        log = CandumpLog(self.out / self.opt.log_name, followers=(self.tap,) if self.tap else (),
+                         max_delay_s=0.0 if self.opt.realtime else 0.25)
         if self.tlog.exists() and self.opt.operator == "mavlink" and self.opt.link is None:
             self.tlog.unlink()
         switch = sys.getswitchinterval()
@@ -301,8 +305,8 @@ class Session:
         if self.player is not None and (self.opt.realtime or self.opt.firmware == "process"):
             self._spawn(lambda: _play(self.player, self._stop), "ground-station")
         timeout = self.opt.answer_timeout_s or (5.0 if self.opt.firmware != "inline" else 1.0)
-        spec_channel = self.spec.split(":", 1)[1] if not self.spec.startswith("virtual") \
-            else "vcan0"
+        spec_channel = self.spec.split(":", 1)[1] if not self.spec.startswith(
+            ("virtual", "lockstep")) else "vcan0"
         plant = PlantNode(self.cfg.vehicle, plant_bus, self.cfg.start_trim(),
                           period_s=self.cfg.period_s, realtime=self.opt.realtime, pump=pump,
                           timeout_s=timeout, sensors_enabled=self.opt.sensors,

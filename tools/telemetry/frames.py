@@ -1,13 +1,16 @@
 """The wire format between the tap's front end and its back end: each bus frame packed into a
-fixed-size record (`pack`, `_REC`), each operator-link packet framed by an `_MREC` header among
-them, and `_Rx`, the light frame the decoder reads back from a record (`unpack_all`). It is a
-module of its own because both ends use it: the front end (`finhil.tools.telemetry.tap`) packs in
-the bus loop, about 1 µs a frame, and the back end (`finhil.tools.telemetry.worker`, in the
-worker process or in the caller's) unpacks.
+fixed-size record (`pack`, `_REC`), or a batch of the run's candump log as its text
+(`parse_candump`), each operator-link packet framed by an `_MREC` header among them, and `_Rx`,
+the light frame the decoder reads back (`unpack_all`, `parse_candump`). It is a module of its own
+because both ends use it: the front end (`finhil.tools.telemetry.tap`) packs in the bus loop,
+about 1 µs a frame, or passes on the log's text, and the back end
+(`finhil.tools.telemetry.worker`, in the worker process or in the caller's) reads them back.
 """
 
 from __future__ import annotations
 
+import io
+import re
 import struct
 from collections.abc import Iterable
 
@@ -53,3 +56,34 @@ def unpack_all(buf: bytes) -> Iterable[tuple[_Rx, float]]:
     """(frame, wall time) for every packed frame in `buf`."""
     for ts, wall, arb, flags, dlc, n, data in _REC.iter_unpack(buf):
         yield _Rx(ts, arb, flags, dlc, data[:n]), wall
+
+
+# a classical data frame with an 11-bit ID as candump -L writes it (CanutilsLogWriter)
+_LINE = re.compile(r"\(([0-9.]+)\) \S+ ([0-9A-F]{3})#([0-9A-F]*) ([RT])\n")
+
+
+def parse_candump(text: str) -> list[_Rx]:
+    """The frames of candump -L lines (as `finhil.bus.transport.CandumpLog` writes them), in
+    order: standard data frames by one regular expression over the batch, any other kind of
+    line (extended, remote, error, FD frames) by python-can's reader."""
+    found = _LINE.findall(text)
+    if len(found) == text.count("\n"):
+        return [_Rx(float(ts), int(ident, 16), _F_RX if d == "R" else 0, len(data) // 2,
+                    bytes.fromhex(data)) for ts, ident, data, d in found]
+    out = []
+    for line in text.splitlines(keepends=True):
+        m = _LINE.fullmatch(line)
+        if m is not None:
+            ts, ident, data, d = m.groups()
+            out.append(_Rx(float(ts), int(ident, 16), _F_RX if d == "R" else 0,
+                           len(data) // 2, bytes.fromhex(data)))
+            continue
+        for msg in can.CanutilsLogReader(io.StringIO(line)):
+            data = bytes(msg.data)
+            flags = ((_F_EXT if msg.is_extended_id else 0) | (_F_RTR if msg.is_remote_frame
+                                                              else 0)
+                     | (_F_ERR if msg.is_error_frame else 0) | (_F_RX if msg.is_rx else 0)
+                     | (_F_FD if msg.is_fd else 0) | (_F_LONG if len(data) > 8 else 0))
+            out.append(_Rx(float(msg.timestamp), msg.arbitration_id, flags, msg.dlc,
+                           data[:8]))
+    return out

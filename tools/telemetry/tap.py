@@ -10,12 +10,15 @@ decodes the frames with its own `finhil.bus.codec.Decoder` (so it counts its own
 them into control periods (`finhil.tools.telemetry.model`) and records every period in a rerun
 recording (`finhil.tools.telemetry.writer` says what it holds).
 
-Cost: decoding every frame in Python costs about a fifth of a lockstep run, more than the 15 %
-the run may lose. So by default (`process=True`) the tap only packs each frame into a buffer
-(~1 µs, `finhil.tools.telemetry.frames`) and a worker process
+Cost: decoding every frame in Python costs about a fifth of a lockstep run, more than the 10 %
+the run may lose. So by default (`process=True`) a worker process
 (`python -m finhil.tools.telemetry.worker --worker`, fed through a pipe) decodes and streams, in
-columns (`rr.send_columns`) of up to `chunk_steps` periods, on another core.
-`process=False` does the same work in the caller's process (deterministic; tests, small runs).
+columns (`rr.send_columns`) of up to `chunk_steps` periods, on another core. In a session the
+tap follows the run's candump log (`finhil.bus.transport.CandumpLog`, `follow_log`): it takes
+each batch of log lines the log writes anyway (`on_candump`) and costs the bus loop nothing per
+frame; as a plain listener (`on_message_received`) it packs each frame into a buffer (~1 µs,
+`finhil.tools.telemetry.frames`). `process=False` does the same work in the caller's process
+(deterministic; tests, small runs).
 
 Sinks: `save` (the default: DIR/telemetry.rrd only), `spawn` (also a local viewer),
 `connect [URL]` (also a running viewer), `serve` (also the web viewer on 127.0.0.1). The file is
@@ -111,6 +114,8 @@ class TelemetryTap(can.Listener):
         self._buf = bytearray()
         self._link = bytearray()  # operator-link records among the frames (`_MREC` + record)
         self._followers: list[TlogFollower] = []
+        self._log = None  # the candump log this tap follows (`follow_log`), if any
+        self._log_base = 0  # frames of that log already taken
         self._syncs = 0
         self._last_ship = time.monotonic()
         self._proc: subprocess.Popen | None = None
@@ -235,6 +240,11 @@ class TelemetryTap(can.Listener):
             with self._lock:
                 if self._stopped:
                     return
+                if self._log is not None:  # its place among the log's frames
+                    self._link += _MREC.pack(self._log.frames - self._log_base, len(record),
+                                             in_order)
+                    self._link += record
+                    return
                 if self._backend is not None:
                     self._backend.feed_mavlink(bytes(record), in_order)
                     return
@@ -242,6 +252,28 @@ class TelemetryTap(can.Listener):
                 self._link += record
         except Exception as exc:  # never into the link's loop
             self._warn(f"telemetry dropped a link packet ({type(exc).__name__}: {exc})")
+
+    def follow_log(self, log) -> None:
+        """Take the frames from a candump log's batches (`finhil.bus.transport.CandumpLog`
+        calls this for its followers) instead of one call per frame."""
+        self._log = log
+        self._log_base = log.frames
+
+    def on_candump(self, text: str, frames: int) -> None:
+        """A batch of the followed log: `frames` candump lines, in bus order, with the
+        operator-link packets that came among them."""
+        try:
+            with self._lock:
+                if self._stopped:
+                    return
+                link, self._link = bytes(self._link), bytearray()
+                self._log_base += frames
+                if self._backend is not None:
+                    self._backend.feed_candump(text, time.time(), link)
+                elif not self._dead:
+                    self._queue.put(("candump", text, time.time(), link))
+        except Exception as exc:  # never into the bus loop
+            self._warn(f"telemetry dropped frames ({type(exc).__name__}: {exc})")
 
     def monitor(self, *, in_order: bool) -> Callable[[bytes], None]:
         """`on_mavlink` for one source of link packets: the vehicle's monitor (in order in
@@ -263,6 +295,8 @@ class TelemetryTap(can.Listener):
     def set_commands(self, t: float, values: Mapping[str, float]) -> None:
         """Operator commands (SI, by output: psidot, zdot, r, theta) in effect from sim time t
         (the bus does not carry them)."""
+        if self._log is not None and not self._stopped:
+            self._log.write_batch()  # the followed log hands its waiting frames over first
         with self._lock:
             if self._stopped:
                 return

@@ -23,7 +23,7 @@ from pathlib import Path
 from typing import BinaryIO
 
 from finhil.tools.telemetry import blueprint as lay
-from finhil.tools.telemetry.frames import _MREC, unpack_all
+from finhil.tools.telemetry.frames import _MREC, parse_candump, unpack_all
 from finhil.tools.telemetry.model import TelemetryModel
 from finhil.tools.telemetry.writer import RerunWriter, _warn
 
@@ -120,6 +120,25 @@ class Backend:
             self.model.feed(rx, wall)
         self._maybe_write()
 
+    def feed_candump(self, text: str, wall_s: float, link: bytes = b"") -> None:
+        """A batch of candump lines (`finhil.bus.transport.CandumpLog`), all seen at `wall_s`,
+        and the link records that came among them (`_MREC` + record each: the number of the
+        batch's frames before it), in their order."""
+        frames = ((rx, wall_s) for rx in parse_candump(text))
+        done = 0
+        i = 0
+        while i < len(link):
+            before, n, in_order = _MREC.unpack_from(link, i)
+            i += _MREC.size
+            for rx, wall in itertools.islice(frames, before - done):
+                self.model.feed(rx, wall)
+            done = max(done, before)
+            self.model.feed_mavlink(bytes(link[i:i + n]), bool(in_order))
+            i += n
+        for rx, wall in frames:
+            self.model.feed(rx, wall)
+        self._maybe_write()
+
     def set_commands(self, t: float, values: Mapping[str, float]) -> None:
         self.model.set_commands(t, values)
 
@@ -163,7 +182,8 @@ def _recv_msg(stream: BinaryIO) -> object:
 
 def worker_main(inp: BinaryIO | None = None, out: BinaryIO | None = None) -> int:
     """The worker process (`python -m finhil.tools.telemetry.worker --worker`): a pickled
-    TelemetryConfig, then ("frames", bytes, link bytes) / ("commands", t, dict) messages on stdin
+    TelemetryConfig, then ("frames", bytes, link bytes) / ("candump", text, wall, link bytes) /
+    ("commands", t, dict) messages on stdin
     until ("stop",) or EOF; the stats, pickled, on stdout. Only this process imports rerun."""
     inp = inp or sys.stdin.buffer
     if out is None:  # the worker process itself (not a test calling it in-process)
@@ -187,7 +207,9 @@ def worker_main(inp: BinaryIO | None = None, out: BinaryIO | None = None) -> int
     error = None
     while (msg := _recv_msg(inp)) is not None and msg[0] != "stop":
         try:
-            if msg[0] == "frames":
+            if msg[0] == "candump":
+                be.feed_candump(*msg[1:])
+            elif msg[0] == "frames":
                 be.feed_packed(*msg[1:])
             elif msg[0] == "commands":
                 be.set_commands(msg[1], msg[2])

@@ -1,0 +1,141 @@
+"""The compiled plant kernel: the right-hand side of `finhil.plant.dynamics`, the RK4 step of
+`finhil.plant.integrate` and the fin servo of `finhil.plant.servo`, compiled with numba.
+
+The kernel is the Python reference written again in the same operations in the same order
+(every sum left to right as Python evaluates it, no fused multiply-add, no reassociation:
+numba compiles without fast-math), with the same libm `sin`, `cos` and the correctly rounded
+`sqrt`: it returns the reference's floats bit for bit, which the tests check on random states
+and along every test trajectory. So a run is the same with or without the kernel; it is only
+faster (an RK4 step ~1.5 µs instead of ~45 µs).
+
+The reference stays the definition and the fallback: with numba missing, or with
+`FINHIL_KERNEL=python` in the environment, `available()` is False and the callers use the Python
+code. Compiled functions are cached on disk by numba (`cache=True`), so a process pays the
+compilation once per install, later ones load it in a fraction of a second.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+
+import numpy as np
+
+ENV = "FINHIL_KERNEL"  # "python": use the reference even where numba is installed
+
+# the layout of a Plant's constant vector `par` (after the 90 dimensional coefficients)
+P_M, P_XG, P_YG, P_ZG = 0, 1, 2, 3
+P_IX, P_IY, P_IZ, P_IXY, P_IYZ, P_IXZ = 4, 5, 6, 7, 8, 9
+P_WB, P_MX, P_MY, P_MZ = 10, 11, 12, 13
+P_PROP = 14  # 0: Gertler–Hagen (a, b, c, speed_per_rps); 1: NPS AUV II (cd, k, ct, denom)
+P_PROP_ARGS = 15  # four propulsion constants
+N_PAR = 19
+N_DIM = 90  # the dimensional coefficients, in finhil.plant.dynamics._ORDER
+
+_compiled = None
+_failed: str | None = None
+
+
+def available() -> bool:
+    """Whether the compiled kernel is in use (numba importable and not switched off)."""
+    return _load() is not None
+
+
+def why_not() -> str | None:
+    """Why the kernel is not in use (None when it is)."""
+    _load()
+    if os.environ.get(ENV, "").lower() == "python":
+        return f"{ENV}=python"
+    return _failed
+
+
+def _load():
+    global _compiled, _failed
+    if os.environ.get(ENV, "").lower() == "python":
+        return None
+    if _compiled is None and _failed is None:
+        try:
+            _compiled = _build()
+        except Exception as exc:  # numba missing or unusable: the reference runs
+            _failed = f"{type(exc).__name__}: {exc}"
+    return _compiled
+
+
+def compiled():
+    """The compiled module (`finhil.plant._kernel_numba`), or None (see `available`)."""
+    return _load()
+
+
+def _build():
+    from finhil.plant import _kernel_numba as nb
+
+    return nb
+
+
+class PlantKernel:
+    """One Plant compiled for the kernel: its constants in one vector, and the step and the
+    derivative with the reference's signatures (lists of floats in and out)."""
+
+    __slots__ = ("_c", "_io", "_rhs", "_rk4")
+
+    def __init__(self, plant, nb) -> None:
+        self._c = constants(plant)
+        self._io = np.zeros(29)
+        self._rk4, self._rhs = nb.rk4_io, nb.rhs_io
+
+    def rk4_step(self, x, controls, dt: float) -> list[float]:
+        io = self._io
+        io[0:12] = x
+        io[12:16] = controls
+        io[16] = dt
+        self._rk4(self._c, io)
+        return io[17:29].tolist()
+
+    def f(self, x, controls) -> list[float]:
+        io = self._io
+        io[0:12] = x
+        io[12:16] = controls
+        self._rhs(self._c, io)
+        return io[17:29].tolist()
+
+
+def for_plant(plant) -> PlantKernel | None:
+    """The kernel of a Plant, or None where the kernel is not in use. Its functions are loaded
+    (or compiled) here, by one call each, not in a time master's first period."""
+    nb = _load()
+    if nb is None:
+        return None
+    k = PlantKernel(plant, nb)
+    k.rk4_step([0.0] * 12, [0.0] * 4, 0.1)
+    k.f([0.0] * 12, [0.0] * 4)
+    nb.servo(0.0, 0.0, 0.0, 1.0, 1.0, 1.0, 1.0, 0.005, 20)
+    return k
+
+
+def constants(plant) -> np.ndarray:
+    """A Plant's constants as the kernel reads them: dim (90) | par (N_PAR) | minv (36, row by
+    row) | strips (x, hy, bz per strip)."""
+    v = plant.vehicle
+    par = np.zeros(N_PAR)
+    par[P_M], (par[P_XG], par[P_YG], par[P_ZG]) = plant.m, (plant.xg, plant.yg, plant.zg)
+    par[P_IX:P_IXZ + 1] = plant.inertia
+    par[P_WB] = plant.w_minus_b
+    par[P_MX:P_MZ + 1] = plant.hs_moment
+    h = 0.5 * v.rho
+    L = v.length
+    prm = v.propulsion.params
+    if v.propulsion.model == "npsauv2":
+        ct_scale = prm["thrust_coeff"] * L * L / 2.0
+        par[P_PROP] = 1.0
+        par[P_PROP_ARGS:P_PROP_ARGS + 4] = (h * L * L * prm["cd0"], prm["eta_per_rad_s"],
+                                            ct_scale, math.sqrt(ct_scale + 1.0) - 1.0)
+    else:
+        par[P_PROP] = 0.0
+        par[P_PROP_ARGS:P_PROP_ARGS + 4] = (*(h * L * L * prm[k] for k in ("a", "b", "c")),
+                                            prm["speed_per_rps"])
+    dim = np.array(plant.dim, dtype=float)
+    if dim.size != N_DIM:
+        raise ValueError(f"the kernel reads {N_DIM} dimensional coefficients, not {dim.size}")
+    strips = np.array(plant.strips, dtype=float).reshape(-1)
+    minv = np.array(plant.minv, dtype=float).reshape(-1)
+    return np.concatenate([dim, par, minv, strips])
