@@ -1,25 +1,45 @@
-"""Benchmark of the HIL loop (issue 7 §10).
+"""Benchmark of the HIL loop (issue 7 §10, issue 21 §4), each figure in one run.
 
-(a) lockstep real-time factor of appendix-c (600 s) in the default mode (plant and firmware on
-    the in-process virtual bus, cooperative lockstep, can.log written), against (b) a bare loop of
-    the same plant, servos and integer compensator with no bus and no codec, in the same run;
-(c) with --realtime-minutes M: real-time mode at 10 Hz for M minutes (firmware node in its own
+(a) `finhil run`'s main job: appendix-c (600 s) in the default mode — plant and firmware on the
+    in-process lockstep bus, cooperative lockstep, the scenario played by the ground station over
+    the MAVLink operator link, the telemetry tap recording (worker process, telemetry.rrd), can.log
+    written — against the same without the tap, without the link (the schedule handed to the
+    firmware), without both, and (b) a bare loop of the same plant, servos and integer
+    compensator with no bus and no codec; interleaved, medians of --repeat runs: real-time
+    factors, the ratio main job / bare loop, the link's and the tap's shares of the main job;
+(c) memory: the resident size of the main job (without the per-period record the summary is
+    made from, which grows with the run by design) after a quarter of a 4× longer run and at its
+    end — flat means the bus stack, the log and the tap hold nothing per period;
+(d) with --profile: where the main job's time goes — the main thread's CPU time by part of the
+    loop, and cProfile's top entries;
+(e) with --realtime-minutes M: real-time mode at 10 Hz for M minutes (firmware node in its own
     thread): SYNC → FIN_CMD latency and SYNC period jitter, p50 / p99 / max.
 
-    python bench/bench_hil.py [--repeat 3] [--realtime-minutes 5]
+    python bench/bench_hil.py [--repeat 3] [--profile] [--realtime-minutes 5]
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import sys
 import tempfile
 import threading
 import time
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
+
+SIM_S = 600.0
+VARIANTS = {  # name: (operator link, telemetry tap)
+    "main job (link, tap, can.log)": (True, True),
+    "without the tap": (True, False),
+    "without the link": (False, True),
+    "without link and tap": (False, False),
+}
+GOAL_RTF, GOAL_RATIO, GOAL_BARE_RTF, GOAL_SHARE = 1000.0, 2.0, 3000.0, 0.10
 
 
 def prepared_image(tmp: Path) -> Path:
@@ -28,14 +48,30 @@ def prepared_image(tmp: Path) -> Path:
     return prepare(tmp, "psi-zdot", None, None, None)
 
 
-def lockstep(img: Path, tmp: Path, k: int) -> float:
+def session_run(img: Path, tmp: Path, link: bool, tap: bool, periods: int | None = None,
+                record: bool = True, on_step=None) -> float:
+    """One appendix-c run as `finhil run` makes it (the tap as `--rerun save` opens it);
+    the loop's wall time (the summary's wall_s)."""
     from finhil.tools.session.config import load_config
-    from finhil.tools.session.run import run_scenario
     from finhil.tools.session.scenario import load
+    from finhil.tools.session.session import Options, Session
+    from finhil.tools.telemetry.tap import open_tap
 
-    out = tmp / f"run{k}"
-    out.mkdir()
-    return run_scenario(load_config(img), load("appendix-c"), out).summary["wall_s"]
+    cfg = load_config(img)
+    scen = load("appendix-c")
+    out = Path(tempfile.mkdtemp(dir=tmp))
+    t = (open_tap(SimpleNamespace(mode="save", url=None), out, scenario=scen,
+                  period_s=cfg.period_s, length_m=cfg.vehicle.length) if tap else None)
+    opts = Options(operator="mavlink" if link else "direct", record=record)
+    s = Session(cfg, out, opts, scenario=scen, telemetry=t)
+    if on_step is not None:
+        on_step(s)
+    return s.run(periods or cfg.periods(scen.duration_s)).wall_s
+
+
+def lockstep(img: Path, tmp: Path, k: int) -> float:
+    """The default mode without the tap (issue 7's figure)."""
+    return session_run(img, tmp, link=True, tap=False)
 
 
 def bare(img: Path) -> float:
@@ -126,32 +162,156 @@ def realtime(img: Path, minutes: float) -> dict:
             "period_jitter_ms": pct(np.abs(jit))}
 
 
+def _rss_mb() -> float:
+    with open("/proc/self/statm", encoding="ascii") as fh:
+        return int(fh.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
+
+
+def memory(img: Path, tmp: Path, factor: int = 4) -> tuple[float, float, int]:
+    """Resident MB of the main job (no record) at a quarter of a run `factor`× appendix-c's
+    length and at its end, and the periods between."""
+    import finhil.plant.node as plant_node
+
+    n = factor * round(SIM_S / 0.1)
+    marks: dict[int, float] = {}
+    orig = plant_node.PlantNode.step
+
+    def step(self):
+        orig(self)
+        if self.tick in (n // 4, n):
+            marks[self.tick] = _rss_mb()
+    plant_node.PlantNode.step = step
+    try:
+        session_run(img, tmp, link=True, tap=True, periods=n, record=False)
+    finally:
+        plant_node.PlantNode.step = orig
+    return marks[n // 4], marks[n], n - n // 4
+
+
+def profile(img: Path, tmp: Path, top: int = 25) -> None:
+    """Where the main job's time goes: thread CPU time by part, then cProfile's top entries."""
+    import cProfile
+    import pstats
+    from collections import defaultdict
+
+    import finhil.firmware_sim.app as app_mod
+    import finhil.firmware_sim.compensator as comp_mod
+    import finhil.firmware_sim.mavlink_link as link_mod
+    import finhil.firmware_sim.node as fw_node
+    import finhil.plant.node as plant_node
+    import finhil.plant.servo as servo_mod
+    import finhil.tools.console.station as station
+
+    parts = {  # (class, method): part; each method's time, its callees included
+        (plant_node.PlantNode, "step"): "the whole period (PlantNode.step)",
+        (plant_node.PlantNode, "frames"): "plant: sensors and frames encoded",
+        (servo_mod.FinServo, "advance"): "plant: servos",
+        (plant_node.PlantNode, "_log_many"): "can.log and tap: frames sent",
+        (plant_node.PlantNode, "_log"): "can.log and tap: frames received",
+        (fw_node.FirmwareNode, "service"): "firmware node (everything it calls)",
+        (app_mod.FirmwareApp, "on_frame"): "firmware app: frames in",
+        (app_mod.FirmwareApp, "on_sync"): "firmware app: the step",
+        (comp_mod.Compensator, "step"): "firmware app: compensator step (in the step)",
+        (station.ScenarioPlayer, "pump"): "link: ground station",
+        (link_mod.MavlinkVehicle, "poll"): "link: vehicle, packets in",
+        (link_mod.MavlinkVehicle, "telemetry"): "link: vehicle, telemetry out",
+    }
+    spent: dict[str, float] = defaultdict(float)
+    saved = []
+    for (cls, name), label in parts.items():
+        orig = getattr(cls, name)
+        saved.append((cls, name, orig))
+
+        def timed(*a, _orig=orig, _label=label, **k):
+            t0 = time.thread_time()
+            try:
+                return _orig(*a, **k)
+            finally:
+                spent[_label] += time.thread_time() - t0
+        setattr(cls, name, timed)
+    try:
+        wall = session_run(img, tmp, link=True, tap=True)
+    finally:
+        for cls, name, orig in saved:
+            setattr(cls, name, orig)
+    total = spent["the whole period (PlantNode.step)"]
+    print(f"\nthe main job's main thread, CPU time by part (wall {wall:.2f} s; each part with "
+          "what it calls, so the link's parts are inside the firmware node's):")
+    for label in parts.values():
+        print(f"  {label:<48} {spent[label]:6.3f} s {spent[label] / 6000 * 1e6:7.1f} µs/period"
+              f" {100 * spent[label] / total:5.1f} %")
+    pr = cProfile.Profile()
+    orig = plant_node.PlantNode.step
+
+    def step(self):
+        pr.enable()
+        try:
+            orig(self)
+        finally:
+            pr.disable()
+    plant_node.PlantNode.step = step
+    try:
+        session_run(img, tmp, link=True, tap=True)
+    finally:
+        plant_node.PlantNode.step = orig
+    print(f"\ncProfile of the main job's periods (top {top} by own time; cProfile's overhead "
+          "inflates small calls):")
+    pstats.Stats(pr, stream=sys.stdout).sort_stats("tottime").print_stats(top)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--profile", action="store_true", help="where the main job's time goes")
     ap.add_argument("--realtime-minutes", type=float, default=0.0)
     args = ap.parse_args()
-    try:
-        import os
-        load = os.getloadavg()
-    except OSError:
-        load = (float("nan"),) * 3
+    from finhil.plant import kernel
+
+    load = os.getloadavg()
     with tempfile.TemporaryDirectory() as d:
         tmp = Path(d)
         img = prepared_image(tmp)
-        ls, bl = [], []
-        for k in range(args.repeat):
-            ls.append(lockstep(img, tmp, k))
-            bl.append(bare(img))
-        print(f"load average at start: {load[0]:.2f} (2 cores)")
-        print(f"appendix-c, 600 s simulated, {args.repeat} runs each, interleaved:")
-        print(f"  lockstep, default mode: median {statistics.median(ls):.2f} s wall, "
-              f"realtime factor {600 / statistics.median(ls):.0f}x (min wall {min(ls):.2f} s)"
-              f"  [target >= 100x]")
-        print(f"  bare loop, no bus:      median {statistics.median(bl):.2f} s wall, "
-              f"{600 / statistics.median(bl):.0f}x")
-        print(f"  ratio lockstep / bare:  {statistics.median(ls) / statistics.median(bl):.2f}"
-              f"  [target <= 2]")
+        walls: dict[str, list[float]] = {k: [] for k in (*VARIANTS, "bare loop")}
+        session_run(img, tmp, link=True, tap=True, periods=50)  # imports, kernel, worker
+        for _ in range(args.repeat):
+            for name, (link, tap) in VARIANTS.items():
+                walls[name].append(session_run(img, tmp, link=link, tap=tap))
+            walls["bare loop"].append(bare(img))
+        med = {k: statistics.median(v) for k, v in walls.items()}
+        why = kernel.why_not()
+        print(f"load average at start: {load[0]:.2f} ({os.cpu_count()} cores); plant kernel: "
+              + ("compiled (numba)" if why is None else f"the Python reference ({why})"))
+        print(f"appendix-c, {SIM_S:g} s simulated, {args.repeat} runs each, interleaved "
+              "(median wall of the loop, real-time factor, best run):")
+        for name, w in med.items():
+            print(f"  {name:<32} {w:6.3f} s  {SIM_S / w:7.0f}x  (best {min(walls[name]):.3f} s)")
+        main_w, bare_w = med["main job (link, tap, can.log)"], med["bare loop"]
+        link_share = (main_w - med["without the link"]) / main_w
+        tap_share = (main_w - med["without the tap"]) / main_w
+        rows = [
+            ("main job real-time factor", f"{SIM_S / main_w:.0f}x", f">= {GOAL_RTF:.0f}x",
+             SIM_S / main_w >= GOAL_RTF),
+            ("main job / bare loop", f"{main_w / bare_w:.2f}", f"<= {GOAL_RATIO:g}",
+             main_w / bare_w <= GOAL_RATIO),
+            ("bare loop real-time factor", f"{SIM_S / bare_w:.0f}x", f">= {GOAL_BARE_RTF:.0f}x",
+             SIM_S / bare_w >= GOAL_BARE_RTF),
+            ("link's share of the main job", f"{100 * link_share:.1f} %",
+             f"<= {100 * GOAL_SHARE:.0f} %", link_share <= GOAL_SHARE),
+            ("tap's share of the main job", f"{100 * tap_share:.1f} %",
+             f"<= {100 * GOAL_SHARE:.0f} %", tap_share <= GOAL_SHARE),
+            ("without link and tap / bare loop",
+             f"{med['without link and tap'] / bare_w:.2f}", "", None),
+        ]
+        print("figures (issue 21's goals):")
+        for label, val, goal, ok in rows:
+            verdict = "" if ok is None else ("met" if ok else "NOT met")
+            print(f"  {label:<34} {val:>9}  {goal:>9}  {verdict}")
+        quarter, end, between = memory(img, tmp)
+        print(f"memory: the main job over {4 * SIM_S:g} s (no record): resident {quarter:.1f} MB "
+              f"after a quarter, {end:.1f} MB at the end: {1000 * (end - quarter) / between:+.3f}"
+              f" MB per 1000 periods")
+        if args.profile:
+            profile(img, tmp)
         if args.realtime_minutes > 0:
             r = realtime(img, args.realtime_minutes)
             print(f"real time, 10 Hz, {args.realtime_minutes:g} min ({r['periods']} periods): "

@@ -529,54 +529,52 @@ class Decoder:
     def decode(self, msg: can.Message) -> Frame | None:
         """The decoded frame, or None (rejected and counted, or not for this node). Never raises."""
         try:
-            return self._decode(msg)
+            if msg.is_error_frame or msg.is_remote_frame:
+                self.rejected["malformed"] += 1
+                return None
+            ent = self._fast.get(msg.arbitration_id)
+            if ent is None or ent[2] != msg.is_extended_id:
+                self.rejected["unknown_id"] += 1
+                return None
+            lay, name, _ext, dlc, crc, unpack_fn, physical_fn, counter, cmask, max_delta, \
+                allowed = ent
+            if self.accept is not None and name not in self.accept:
+                self.ignored += 1
+                return None
+            data = msg.data
+            if len(data) != dlc or msg.dlc != dlc:
+                self.rejected["wrong_dlc"] += 1
+                return None
+            word = int.from_bytes(data, "little")
+            if crc is not None and word & 0xFF != crc(word):
+                self.rejected["crc_mismatch"] += 1
+                return None
+            raw = unpack_fn(word)
+            if counter is not None:
+                c = raw[counter]
+                last = self._last.get(lay.frame_id)
+                self._last[lay.frame_id] = c  # resynchronize on whatever arrived
+                if last is not None:
+                    delta = (c - last) & cmask
+                    if delta == 0:
+                        self.rejected["counter_repeated"] += 1
+                        return None
+                    if delta > max_delta:
+                        self.rejected["counter_skipped"] += 1
+                        return None
+            for sname, lo, hi in allowed:  # [min, max] of the DBC as raw bounds
+                if not lo <= raw[sname] <= hi:
+                    self.rejected["out_of_range"] += 1
+                    return None
+            self.accepted[name] += 1
+            fr = _new(Frame)
+            fr.__dict__.update(name=name, frame_id=lay.frame_id,
+                               signals=physical_fn(raw) if self.physical else {}, raw=raw,
+                               timestamp=msg.timestamp)
+            return fr
         except Exception:
             self.rejected["malformed"] += 1
             return None
-
-    def _decode(self, msg: can.Message) -> Frame | None:
-        if msg.is_error_frame or msg.is_remote_frame:
-            self.rejected["malformed"] += 1
-            return None
-        ent = self._fast.get(msg.arbitration_id)
-        if ent is None or ent[2] != msg.is_extended_id:
-            self.rejected["unknown_id"] += 1
-            return None
-        lay, name, _ext, dlc, crc, unpack_fn, physical_fn, counter, cmask, max_delta, allowed = ent
-        if self.accept is not None and name not in self.accept:
-            self.ignored += 1
-            return None
-        data = msg.data
-        if len(data) != dlc or msg.dlc != dlc:
-            self.rejected["wrong_dlc"] += 1
-            return None
-        word = int.from_bytes(data, "little")
-        if crc is not None and word & 0xFF != crc(word):
-            self.rejected["crc_mismatch"] += 1
-            return None
-        raw = unpack_fn(word)
-        if counter is not None:
-            c = raw[counter]
-            last = self._last.get(lay.frame_id)
-            self._last[lay.frame_id] = c  # resynchronize on whatever arrived
-            if last is not None:
-                delta = (c - last) & cmask
-                if delta == 0:
-                    self.rejected["counter_repeated"] += 1
-                    return None
-                if delta > max_delta:
-                    self.rejected["counter_skipped"] += 1
-                    return None
-        for sname, lo, hi in allowed:  # [min, max] of the DBC as raw bounds
-            if not lo <= raw[sname] <= hi:
-                self.rejected["out_of_range"] += 1
-                return None
-        self.accepted[name] += 1
-        fr = _new(Frame)
-        fr.__dict__.update(name=name, frame_id=lay.frame_id,
-                           signals=physical_fn(raw) if self.physical else {}, raw=raw,
-                           timestamp=msg.timestamp)
-        return fr
 
     def decode_reference(self, msg: can.Message) -> Frame | None:
         """`decode` by the generic loop over the layout: the reference the compiled decoders

@@ -36,7 +36,8 @@ class TimeMaster:
     def __init__(self, bus: can.BusABC, encoder: Encoder, decoder: Decoder, *,
                  period_s: float, answer: str = "FIN_CMD", realtime: bool = False,
                  timeout_s: float = 2.0, deadline_s: float | None = None,
-                 keep_latencies: bool = False, after_sync=None, tap=None) -> None:
+                 keep_latencies: bool = False, after_sync=None, tap=None,
+                 tap_many=None) -> None:
         self.bus, self.encoder, self.decoder = bus, encoder, decoder
         self.answer = answer
         self.realtime = realtime
@@ -49,6 +50,7 @@ class TimeMaster:
         # every frame sent or received goes to tap(msg, sent: bool): the master sees all the
         # traffic of a period, so the run's log is written here, in bus order
         self.tap = tap
+        self.tap_many = tap_many  # optional: tap_many(msgs, sent) for the period's sent frames
         self._t0: float | None = None
         answer_msg = decoder.db.get_message_by_name(answer)
         self._tick_bits = answer_msg.get_signal_by_name("Tick").length
@@ -66,7 +68,9 @@ class TimeMaster:
         for f in frames:
             self.bus.send(f)
         self.bus.send(sync)
-        if self.tap is not None:
+        if self.tap_many is not None:
+            self.tap_many([*frames, sync], True)
+        elif self.tap is not None:
             for f in frames:
                 self.tap(f, True)
             self.tap(sync, True)

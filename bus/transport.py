@@ -166,6 +166,36 @@ class CandumpLog(can.Listener):
         if arb == self._sync_id:
             self._maybe_write()
 
+    def log_frames(self, timestamp: float, msgs: Iterable[can.Message], is_rx: bool,
+                   channel: str | None = None) -> None:
+        """`log_frame` for several frames with one timestamp (what a lockstep master sends in
+        one period)."""
+        first = self._first
+        if first is None:
+            first = self._first = timestamp or 0.0
+        if timestamp < first:
+            timestamp = first
+        key = (timestamp, channel)
+        if key != self._key:
+            self._key = key
+            self._prefix = f"({timestamp:f}) {self._channel_name(channel)} "
+        prefix, ids, append = self._prefix, self._ids, self._lines.append
+        suffix = " R\n" if is_rx else " T\n"
+        sync = False
+        for m in msgs:
+            if m.is_extended_id or m.is_remote_frame or m.is_error_frame or m.is_fd:
+                self.log_frame(timestamp, m, is_rx, channel)
+                continue
+            arb = m.arbitration_id
+            ident = ids.get(arb)
+            if ident is None:
+                ident = self._ident(arb, False)
+            append(prefix + ident + m.data.hex().upper() + suffix)
+            if arb == self._sync_id:
+                sync = True
+        if sync:
+            self._maybe_write()
+
     def on_message_received(self, msg: can.Message) -> None:
         """python-can's Listener API: CanutilsLogWriter's rules for the timestamp (never below
         the first frame's) and the channel (the message's, else the log's)."""

@@ -84,11 +84,9 @@ class FirmwareNode:
 
     def service(self) -> None:
         """Process every frame already received (the cooperative, in-process mode)."""
-        while True:
-            msg = self.bus.recv(timeout=0.0)
-            if msg is None:
-                return
-            self.handle(msg)
+        recv, handle = self.bus.recv, self.handle
+        while (msg := recv(0.0)) is not None:
+            handle(msg)
 
     def run(self, stop: Callable[[], bool] = lambda: False, watchdog_s: float = 1.0,
             clock: Callable[[], float] = time.monotonic) -> None:

@@ -172,7 +172,8 @@ _rhs_complex = _make_rhs(cmath.sin, cmath.cos, cmath.sqrt, _cabs)
 class Plant:
     """A vehicle compiled for fast evaluation: dimensional coefficients, inverse mass matrix."""
 
-    def __init__(self, vehicle: Vehicle) -> None:
+    def __init__(self, vehicle: Vehicle, *, kernel: bool = True) -> None:
+        """`kernel=False`: this plant never uses the compiled kernel (the reference only)."""
         self.vehicle = vehicle
         v = vehicle
         h = 0.5 * v.rho
@@ -196,11 +197,8 @@ class Plant:
         self.strips = tuple(zip(xs.tolist(), hy.tolist(), bz.tolist(), strict=True))
         self._prop_real = propulsion.make(v, math.sqrt, abs)
         self._prop_complex = propulsion.make(v, cmath.sqrt, _cabs)
-
-    def __getstate__(self) -> dict:
-        state = dict(self.__dict__)
-        state.pop("_compiled", None)  # built again where the copy runs
-        return state
+        if not kernel:
+            self._compiled = None
 
     def compiled(self):
         """This plant in the compiled kernel (`finhil.plant.kernel.PlantKernel`: `rk4_step`

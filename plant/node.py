@@ -67,7 +67,8 @@ class PlantNode:
         self.dec = Decoder(accept=READS)
         self.master = TimeMaster(bus, self.enc, self.dec, realtime=realtime, period_s=period_s,
                                  timeout_s=timeout_s, keep_latencies=keep_latencies,
-                                 after_sync=pump, tap=self._log if log is not None else None)
+                                 after_sync=pump, tap=self._log if log is not None else None,
+                                 tap_many=self._log_many if log is not None else None)
         self.log = log  # a python-can writer (candump format); timestamps: simulated time
         self.realtime = realtime
         self.log_channel = log_channel
@@ -103,6 +104,16 @@ class PlantNode:
         self.log.on_message_received(can.Message(
             timestamp=ts, arbitration_id=msg.arbitration_id, data=msg.data,
             is_extended_id=msg.is_extended_id, is_rx=not sent, channel=self.log_channel))
+
+    def _log_many(self, msgs: list[can.Message], sent: bool) -> None:
+        """`_log` for the frames the master sends in one go (one timestamp in lockstep)."""
+        fast = getattr(self.log, "log_frames", None)  # finhil.bus.transport.CandumpLog
+        if fast is None or self.realtime:
+            for m in msgs:
+                self._log(m, sent)
+            return
+        ts = self._log_last = LOG_EPOCH_S + self.tick * self.period_s
+        fast(ts, msgs, not sent, self.log_channel)
 
     def frames(self) -> list[can.Message]:
         """This period's frames, before SYNC."""

@@ -1,13 +1,14 @@
-"""Golden outputs for refactors that must keep behaviour: every shipped scenario's summary.json
-and can.log from `finhil run` in the default mode, taken before and compared after.
+"""Golden outputs for refactors that must keep behaviour: every shipped scenario's summary.json,
+can.log and mavlink.tlog from `finhil run` in the default mode, taken before and compared after.
 
     python scripts/golden.py take DIR            # runs every scenario in scenarios/ into DIR/NAME
     python scripts/golden.py compare BEFORE AFTER
 
 `compare` ignores only what a run measures on the wall clock: the summary's wall_s and
 realtime_factor, and FW_STATUS.StepTimeUs (with the frame's CRC, which covers it) in can.log.
-Everything else — every other frame byte for byte, with its timestamp, and every other summary
-value exactly — must be identical. Exit status 0 when identical, 1 with the differences.
+Everything else — every other frame byte for byte, with its timestamp, every other summary
+value exactly, and the tlog (lockstep: simulated time from a fixed epoch) byte for byte — must be
+identical. Exit status 0 when identical, 1 with the differences.
 """
 
 from __future__ import annotations
@@ -81,15 +82,25 @@ def compare(before: Path, after: Path) -> int:
         a, b = before / name, after / name
         sa = _strip(json.loads((a / "summary.json").read_text()))
         sb = _strip(json.loads((b / "summary.json").read_text()))
-        problems += [f"{name} summary.json{d}" for d in _diff(sa, sb)]
+        diffs = [f"{name} summary.json{d}" for d in _diff(sa, sb)]
+        problems += diffs
         fa, fb = _frames(a / "can.log"), _frames(b / "can.log")
         if fa != fb:
             first = next((i for i, (x, y) in enumerate(zip(fa, fb, strict=False)) if x != y),
                          min(len(fa), len(fb)))
             problems.append(f"{name} can.log: {len(fa)} vs {len(fb)} frames, first difference "
                             f"at line {first + 1}: {fa[first:first + 1]} vs {fb[first:first + 1]}")
-        else:
-            print(f"{name}: summary.json and can.log ({len(fa)} frames) identical")
+            continue
+        ta, tb = (a / "mavlink.tlog").read_bytes(), (b / "mavlink.tlog").read_bytes()
+        if ta != tb:
+            first = next((i for i, (x, y) in enumerate(zip(ta, tb, strict=False)) if x != y),
+                         min(len(ta), len(tb)))
+            problems.append(f"{name} mavlink.tlog: {len(ta)} vs {len(tb)} bytes, first "
+                            f"difference at byte {first}")
+            continue
+        if not diffs:
+                print(f"{name}: summary.json, can.log ({len(fa)} frames) and mavlink.tlog "
+                  f"({len(ta)} bytes) identical")
     for p in problems[:50]:
         print(p)
     return 1 if problems else 0

@@ -26,13 +26,16 @@ from finhil.tools.session.scenario import Scenario
 
 SETPOINT_MASK = 0x007 | 0x008 | 0x010 | 0x1C0 | 0x400  # use only vz and yaw_rate
 INPUT_EVERY_S = 1.0  # the player repeats its command this often (vehicle time)
+# what a scenario player reads of the vehicle: its clock, its state, what it says
+PLAYER_READS = ("SYSTEM_TIME", "HEARTBEAT", "STATUSTEXT", "COMMAND_ACK")
+COMMANDS_AHEAD = 32  # pumps whose commands are looked up at once
 
 
 class GroundStation:
     """A MAVLink connection as a ground station (sysid 255), optionally signing."""
 
     def __init__(self, endpoint: str = "udpin:127.0.0.1:14550", key: bytes | None = None,
-                 target: int = 1) -> None:
+                 target: int = 1, reads: tuple[str, ...] | None = None) -> None:
         self.conn = mavutil.mavlink_connection(endpoint, source_system=GCS_SYSID,
                                                source_component=mav.MAV_COMP_ID_MISSIONPLANNER,
                                                dialect="ardupilotmega")
@@ -43,12 +46,20 @@ class GroundStation:
         self.vehicle_time_ms: int | None = None
         self.status: dict[str, object] = {}
         self.texts: list[str] = []
+        # `reads`: the only messages handed to pymavlink's parser (the others are stepped over
+        # by their header: a player at 1000x real time reads the clock, not the telemetry)
+        self._reads = (None if reads is None else
+                       frozenset(getattr(mav, f"MAVLINK_MSG_ID_{n}") for n in reads))
 
     def drain(self) -> None:
         """Read what the vehicle sent: SYSTEM_TIME, HEARTBEAT, STATUSTEXT, outputs. A datagram
         at a time through pymavlink's parser (`recv_match` costs twice as much per packet: its
         bookkeeping is for features the player does not use)."""
         while data := self.conn.recv():  # one UDP datagram: whole packets
+            if self._reads is not None:
+                data = _packets_of(data, self._reads)
+                if not data:
+                    continue
             for m in parse_datagram(self.conn.mav, data).msgs:
                 self._take(m)
 
@@ -82,6 +93,24 @@ class GroundStation:
         self.conn.close()
 
 
+def _packets_of(data: bytes, ids: frozenset[int]) -> bytes:
+    """The MAVLink 2 packets of a datagram whose message id is in `ids`, found by their
+    headers alone (magic 0xFD, payload length, incompat flags: signed or not; id in bytes 7-9).
+    Anything else (MAVLink 1, a cut or garbled packet) goes to the parser whole."""
+    out = []
+    i, n = 0, len(data)
+    while i < n:
+        if data[i] != 0xFD or i + 12 > n:
+            return data
+        size = 12 + data[i + 1] + (13 if data[i + 2] & 0x01 else 0)
+        if (data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16) in ids:
+            out.append(data[i:i + size])
+        i += size
+    if i != n:
+        return data
+    return out[0] if len(out) == 1 else b"".join(out)
+
+
 class ScenarioPlayer:
     """Plays a scenario against the vehicle's simulated time. `pump()` is called once per
     vehicle period (by the time master in lockstep, or by a wall-clock loop)."""
@@ -96,6 +125,7 @@ class ScenarioPlayer:
         self.last_sent_s = -math.inf
         self._seen_ms: int | None = None  # the vehicle time last heard (SYSTEM_TIME)
         self._pumps_since = 0  # pumps since it: a vehicle that sends SYSTEM_TIME less often
+        self._ahead: dict[float, tuple[float, float]] = {}  # commands at the coming pumps' t
 
     def pump(self) -> None:
         """One vehicle period: the vehicle's time is its last SYSTEM_TIME plus a period for
@@ -116,13 +146,29 @@ class ScenarioPlayer:
         if not self.armed:
             g.arm(True)
             self.armed = True
-        a, b = self.scen.commands(t)
+        a, b = self._commands(t)
         if self.scen.controller == "r-theta":  # θ travels as the depth rate it gives
             b = -self.speed * math.sin(b)
         cmd = (a, b)
         if cmd != self.last_sent or t - self.last_sent_s >= INPUT_EVERY_S - 1e-9:
             g.setpoint(a, b)
             self.last_sent, self.last_sent_s = cmd, t
+
+    def _commands(self, t: float) -> tuple[float, float]:
+        """scen.commands(t), looked up for a run of coming pumps at once: the times the next
+        pumps will compute from the same vehicle clock, interpolated in one call (the same
+        floats; a pump whose time was not foreseen computes its own)."""
+        got = self._ahead.pop(t, None)
+        if got is not None:
+            return got
+        if self._seen_ms is None:
+            return self.scen.commands(t)
+        base, n = self._seen_ms / 1000.0, self._pumps_since
+        ts = [base + (1 + k) * self.period_s for k in range(n, n + COMMANDS_AHEAD)]
+        if ts[0] != t:
+            return self.scen.commands(t)
+        self._ahead = dict(zip(ts, self.scen.commands_many(ts), strict=True))
+        return self._ahead.pop(t)
 
 
 def signing_key(path: str | None) -> bytes | None:

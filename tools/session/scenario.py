@@ -48,6 +48,12 @@ class Scenario:
         return (float(np.interp(t, self.t, self.values[:, 0])),
                 float(np.interp(t, self.t, self.values[:, 1])))
 
+    def commands_many(self, ts) -> list[tuple[float, float]]:
+        """`commands(t)` for each t of `ts` at once (the same floats: np.interp per element)."""
+        a = np.interp(ts, self.t, self.values[:, 0]).tolist()
+        b = np.interp(ts, self.t, self.values[:, 1]).tolist()
+        return list(zip(a, b, strict=True))
+
     def changes(self) -> list[tuple[float, float, int]]:
         """(ramp start, ramp end, channel) for every command change, for settling times."""
         out = []

@@ -168,10 +168,10 @@ class Session:
             return None
         if self.opt.link is not None:
             return self.opt.link
-        from finhil.tools.console.station import GroundStation
+        from finhil.tools.console.station import PLAYER_READS, GroundStation
 
         port = free_udp_port()
-        self.gcs = GroundStation(f"udpin:127.0.0.1:{port}")
+        self.gcs = GroundStation(f"udpin:127.0.0.1:{port}", reads=PLAYER_READS)
         self._stack.callback(self.gcs.close)
         return f"udpout:127.0.0.1:{port}"
 
