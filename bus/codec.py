@@ -33,6 +33,7 @@ from typing import NamedTuple
 
 import can
 import cantools
+import numpy as np
 from cantools.database.can import Database, Message
 
 DBC_PATH = Path(__file__).with_name("finhil.dbc")
@@ -243,12 +244,12 @@ def _crc_tables(n: int) -> tuple[bytes, ...]:
                             for b in range(256)))
     tables = []
     for j in range(0, n, 2):
-        lo = single[j]
-        if j + 1 < n:
-            hi = single[j + 1]
-            tables.append(bytes(lo[i & 0xFF] ^ hi[i >> 8] for i in range(65536)))
+        lo = np.frombuffer(single[j], dtype=np.uint8)
+        if j + 1 < n:  # entry (hi << 8) | lo: the two bytes' contributions XORed
+            hi = np.frombuffer(single[j + 1], dtype=np.uint8)
+            tables.append(np.bitwise_xor.outer(hi, lo).tobytes())
         else:
-            tables.append(lo)
+            tables.append(lo.tobytes())
     return tuple(tables)
 
 

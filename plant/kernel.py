@@ -99,6 +99,28 @@ class PlantKernel:
         return io[17:29].tolist()
 
 
+def warm_up() -> bool:
+    """Load (or compile) the kernel's functions now, once per process: a session does it before
+    its participants start, so that no link or watchdog sees the stall. True when in use."""
+    nb = _load()
+    if nb is None:
+        return False
+    if not _warm:
+        c = np.zeros(N_DIM + N_PAR + 36 + 3)
+        c[N_DIM + N_PAR:N_DIM + N_PAR + 36:7] = 1.0  # an identity inverse mass matrix
+        c[N_DIM + P_IX:N_DIM + P_IXZ + 1] = 1.0
+        io = np.zeros(29)
+        io[0], io[16] = 1.0, 0.1
+        nb.rk4_io(c, io)
+        nb.rhs_io(c, io)
+        nb.servo(0.0, 0.0, 0.0, 1.0, 1.0, 1.0, 1.0, 0.005, 20)
+        _warm.append(True)
+    return True
+
+
+_warm: list[bool] = []
+
+
 def for_plant(plant) -> PlantKernel | None:
     """The kernel of a Plant, or None where the kernel is not in use. Its functions are loaded
     (or compiled) here, by one call each, not in a time master's first period."""

@@ -21,6 +21,7 @@ wall time (`answer_timeout_s`) only to notice a participant that died.
 from __future__ import annotations
 
 import contextlib
+import gc
 import itertools
 import json
 import socket
@@ -266,14 +267,15 @@ class Session:
         try:
             with self._stack:
                 plant = self._start(log)
-                t0 = time.perf_counter()
-                n = 0
-                while (periods is None or n < periods) and not (stop is not None
-                                                                and stop.is_set()):
-                    plant.step()
-                    self.clock.tick = plant.tick
-                    n += 1
-                wall = time.perf_counter() - t0
+                with lean_collector():
+                    t0 = time.perf_counter()
+                    n = 0
+                    while (periods is None or n < periods) and not (stop is not None
+                                                                    and stop.is_set()):
+                        plant.step()
+                        self.clock.tick = plant.tick
+                        n += 1
+                    wall = time.perf_counter() - t0
                 self._stop.set()
                 for th in self._threads:
                     th.join(5)
@@ -284,6 +286,9 @@ class Session:
 
     def _start(self, log) -> PlantNode:
         """Open the bus, start every participant, and build the time master."""
+        from finhil.plant import kernel
+
+        kernel.warm_up()  # the plant's compiled kernel loads before anyone listens or times out
         endpoint = self._link_endpoint()
         plant_bus = self._stack.enter_context(_closing_bus(open_bus(self.spec)))
         pump = None
@@ -335,6 +340,22 @@ class Session:
 
 
 # ---------------------------------------------------------------------------------- helpers
+@contextlib.contextmanager
+def lean_collector():
+    """Python's cyclic garbage collector for a run's loop, which makes many short-lived objects
+    and few cycles: what exists before it (imports, the design, the participants) is frozen out
+    of the collector's scans, and the youngest generation is collected every 50 000 allocations
+    instead of 700 (a quarter of a lockstep run's time, measured). Restored after."""
+    threshold = gc.get_threshold()
+    gc.freeze()
+    gc.set_threshold(50_000, 20, 100)
+    try:
+        yield
+    finally:
+        gc.set_threshold(*threshold)
+        gc.unfreeze()
+
+
 @contextlib.contextmanager
 def _closing_bus(bus: can.BusABC):
     try:

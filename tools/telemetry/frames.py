@@ -42,6 +42,20 @@ class _Rx:
         self.data = data
 
 
+_new = object.__new__
+
+
+def _data_frame(ts: float, arb: int, data: bytes) -> _Rx:
+    """An `_Rx` of a standard data frame (what most candump lines are), set directly."""
+    r = _new(_Rx)
+    r.timestamp = ts
+    r.arbitration_id = arb
+    r.is_extended_id = r.is_remote_frame = r.is_error_frame = r.is_fd = False
+    r.dlc = len(data)
+    r.data = data
+    return r
+
+
 def pack(msg: can.Message, wall_s: float) -> bytes:
     """A frame as the front end buffers it (`unpack_all` reverses it)."""
     data = bytes(msg.data)
@@ -68,8 +82,8 @@ def parse_candump(text: str) -> list[_Rx]:
     line (extended, remote, error, FD frames) by python-can's reader."""
     found = _LINE.findall(text)
     if len(found) == text.count("\n"):
-        return [_Rx(float(ts), int(ident, 16), _F_RX if d == "R" else 0, len(data) // 2,
-                    bytes.fromhex(data)) for ts, ident, data, d in found]
+        return [_data_frame(float(ts), int(ident, 16), bytes.fromhex(data))
+                for ts, ident, data, _d in found]
     out = []
     for line in text.splitlines(keepends=True):
         m = _LINE.fullmatch(line)

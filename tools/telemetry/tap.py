@@ -65,6 +65,9 @@ from finhil.tools.telemetry.writer import _warn
 
 DEFAULT_FILE = "telemetry.rrd"
 WORKER_START_S = 60.0  # the worker imports rerun and opens the file; it says "ready" or why not
+# bus traffic waiting for the worker, at most: past it the run waits for the worker, so that
+# memory stays flat however long the run (a loaded machine's worker can fall behind the loop)
+QUEUE_LIMIT_BYTES = 16 << 20
 
 
 class TelemetryError(UsageError):
@@ -120,6 +123,8 @@ class TelemetryTap(can.Listener):
         self._last_ship = time.monotonic()
         self._proc: subprocess.Popen | None = None
         self._backend: Backend | None = None
+        self._waiting = 0  # bytes of traffic queued for the worker and not yet in its pipe
+        self._room = threading.Condition()
         try:
             if process:
                 self._start_worker()
@@ -197,10 +202,13 @@ class TelemetryTap(can.Listener):
             item = self._queue.get()
             if item is None:
                 break
+            size = _traffic_size(item)
             if self._dead:
+                self._sent(size)
                 continue
             try:
                 _send_msg(stdin, item)
+                self._sent(size)
                 if not isinstance(item, tuple) or item[0] == "stop":
                     stdin.flush()  # the config (the worker answers "ready") and the stop
             except (BrokenPipeError, OSError, ValueError):
@@ -208,6 +216,22 @@ class TelemetryTap(can.Listener):
                 self._warn("the telemetry worker is gone; the run goes on without telemetry")
         with contextlib.suppress(OSError, ValueError):
             stdin.close()
+        self._sent(0)  # a run waiting for room goes on: the feeder is gone
+
+    def _sent(self, size: int) -> None:
+        with self._room:
+            self._waiting -= size
+            self._room.notify_all()
+
+    def _put(self, item: tuple) -> None:
+        """Queue traffic for the worker; past QUEUE_LIMIT_BYTES wait until it has taken some."""
+        size = _traffic_size(item)
+        with self._room:
+            while (self._waiting > QUEUE_LIMIT_BYTES and not self._dead
+                   and self._feeder.is_alive()):
+                self._room.wait(0.1)
+            self._waiting += size
+        self._queue.put(item)
 
     # -------------------------------------------------------------------- listener
     def on_message_received(self, msg: can.Message) -> None:
@@ -270,8 +294,10 @@ class TelemetryTap(can.Listener):
                 self._log_base += frames
                 if self._backend is not None:
                     self._backend.feed_candump(text, time.time(), link)
-                elif not self._dead:
-                    self._queue.put(("candump", text, time.time(), link))
+                    return
+                item = ("candump", text, time.time(), link)
+            if not self._dead:
+                self._put(item)  # outside the lock: it may wait for the worker
         except Exception as exc:  # never into the bus loop
             self._warn(f"telemetry dropped frames ({type(exc).__name__}: {exc})")
 
@@ -286,7 +312,7 @@ class TelemetryTap(can.Listener):
 
     def _ship(self, now: float) -> None:
         if (self._buf or self._link) and not self._dead:
-            self._queue.put(("frames", bytes(self._buf), bytes(self._link)))
+            self._put(("frames", bytes(self._buf), bytes(self._link)))
         self._buf = bytearray()
         self._link = bytearray()
         self._syncs = 0
@@ -371,6 +397,13 @@ class TelemetryTap(can.Listener):
                 self.stop(timeout_s=30.0)
         if self.server is not None:
             self.server.stop()
+
+
+def _traffic_size(item) -> int:
+    """The bytes of bus traffic a queued item holds (0 for anything else)."""
+    if isinstance(item, tuple) and item and item[0] in ("candump", "frames"):
+        return len(item[1]) + len(item[-1])
+    return 0
 
 
 class FanOut(can.Listener):

@@ -9,6 +9,7 @@ its own so that the worker imports only what it runs: not the front end, not the
 from __future__ import annotations
 
 import contextlib
+import gc
 import itertools
 import os
 import pickle
@@ -202,6 +203,10 @@ def worker_main(inp: BinaryIO | None = None, out: BinaryIO | None = None) -> int
         _send_msg(out, {"error": f"{type(exc).__name__}: {exc}"})
         out.flush()
         return 1
+    # the collector as a session's loop has it (finhil.tools.session.session.lean_collector):
+    # what the set-up made frozen out of its scans, the youngest generation collected less often
+    gc.freeze()
+    gc.set_threshold(50_000, 20, 100)
     _send_msg(out, {"ready": True})
     out.flush()
     error = None
