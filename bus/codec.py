@@ -443,7 +443,17 @@ class Encoder:
         if fast is None:
             raise CodecError(f"no message {name!r} in the CAN database")
         data = (fast[0] if raw else fast[1])(values, clamp, self._counters, self.clamped)
-        return wire_message(fast[2], data, fast[3], timestamp)
+        m = _new(WireMessage)  # wire_message, inline: this is the hottest call of a run
+        m.timestamp = timestamp
+        m.arbitration_id = fast[2]
+        m.is_extended_id = fast[3]
+        m.is_remote_frame = m.is_error_frame = m.is_fd = False
+        m.is_rx = True
+        m.channel = None
+        m.bitrate_switch = m.error_state_indicator = False
+        m.data = bytearray(data)
+        m.dlc = len(data)
+        return m
 
     def encode_reference(self, name: str, values: dict[str, float], *, raw: bool = False,
                          clamp: bool = False, timestamp: float = 0.0) -> can.Message:
