@@ -11,13 +11,14 @@ from finhil.bus.transport import DEFAULT_SPEC
 from finhil.firmware_sim.image import load as load_image
 from finhil.plant.vehicle import KNOT
 from finhil.plant.vehicle import load as load_vehicle
+from finhil.tools.commands._args import whole
 from finhil.tools.design.controllers import OUTPUT_UNITS, integral_unit
 from finhil.tools.errors import UsageError
-from finhil.tools.firmware.build import DEFAULT_RATE_HZ
+from finhil.tools.firmware.build import DEFAULT_RATE_HZ, MAX_RATE_HZ
 from finhil.tools.output import emit_json, files_written, output_folder, write_atomic
 from finhil.tools.session.config import load_config
 from finhil.tools.session.run import float_comparison, prepare, run_scenario
-from finhil.tools.session.scenario import DEFAULT_SCENARIO, ScenarioError
+from finhil.tools.session.scenario import DEFAULT_SCENARIO, ScenarioError, within_envelope
 from finhil.tools.session.scenario import load as load_scenario
 from finhil.tools.session.session import FIRMWARE_MODES, OPERATOR_MODES, Options
 from finhil.tools.telemetry.args import add_rerun_argument
@@ -42,7 +43,10 @@ def _scenario(args: argparse.Namespace):
                                _image_controller(args.image) if args.image else "psi-zdot")
         if scen is None:
             scen = load_scenario(DEFAULT_SCENARIO[args.controller])
-        return scen.for_controller(args.controller)
+        scen, warnings = within_envelope(scen.for_controller(args.controller))
+        for w in warnings:  # up front, before any work
+            sys.stderr.write(f"finhil run: warning: {w}\n")
+        return scen
     except ScenarioError as exc:
         raise UsageError(str(exc)) from None
 
@@ -72,6 +76,11 @@ def closing_lines(summary: dict, out: Path) -> list[str]:
                  f"{summary['firmware']['deadline_misses']} deadline misses; bus load "
                  f"{summary['bus']['load_percent']:.1f} %, "
                  f"{sum(summary['bus']['rejected'].values())} frames rejected")
+    for f in summary.get("faults", []):
+        r = f["reaction"]
+        bits = ", ".join(r["fault_bits"]) or "no fault bit"
+        lines.append(f"  fault at {f['start_s']:g} s: {f['what']} → {' → '.join(r['states'])}"
+                     f" ({bits}){'' if r['recovered'] else '; not recovered'}")
     written = files_written(out, RUN_FILES)
     lines.append("wrote " + ", ".join(str(p) for p in written))
     if out / DEFAULT_FILE in written:
@@ -86,15 +95,30 @@ def options(args: argparse.Namespace) -> Options:
     if args.realtime and firmware == "inline":
         firmware = "thread"
     return Options(bus=args.can, realtime=args.realtime, firmware=firmware,
-                   operator=args.operator)
+                   operator=args.operator, failure_injection=args.failure_injection)
+
+
+def check_bus(spec: str) -> None:
+    """Open and close the bus once: a spec, driver or device that cannot be had is a one-line
+    refusal before anything is written."""
+    from finhil.bus.transport import BusError, open_bus
+
+    try:
+        open_bus(spec).shutdown()
+    except BusError as exc:
+        raise UsageError(str(exc)) from None
 
 
 def cmd_run(args: argparse.Namespace) -> int:
+    if args.campaign is not None or args.case is not None:
+        return _campaign_case(args)
     scen = _scenario(args)
     opts = options(args)
     opts.check()
     if args.vehicle is not None:
         load_vehicle(args.vehicle)  # a bad vehicle file is refused before anything is made
+    if opts.bus is not None:
+        check_bus(opts.bus)  # a bus that cannot be opened, too
     with output_folder(args.out) as out:
         if args.rerun.mode != "off":
             check_recording(out / DEFAULT_FILE)  # before the design: fail before the work
@@ -107,6 +131,25 @@ def cmd_run(args: argparse.Namespace) -> int:
                        keep_serving=args.rerun.mode == "serve" and sys.stdin.isatty())
         res = run_scenario(cfg, scen, out, opts, telemetry=tap)
         return _finish(args, cfg, scen, opts, res, tap, out)
+
+
+def _campaign_case(args: argparse.Namespace) -> int:
+    """`--campaign DIR --case N`: that case again, exactly (its image, sampled plant, session
+    options), into a run folder with the usual files; its metrics in summary.json."""
+    if args.campaign is None or args.case is None:
+        raise UsageError("--campaign DIR and --case N go together")
+    from finhil.tools.campaign.rerun import case_summary, setup_case
+
+    s = setup_case(args.campaign, args.case)
+    with output_folder(args.out) as out:
+        if args.rerun.mode != "off":
+            check_recording(out / DEFAULT_FILE)
+        tap = open_tap(args.rerun, out, scenario=s.scenario, period_s=s.config.period_s,
+                       length_m=s.config.vehicle.length,
+                       keep_serving=args.rerun.mode == "serve" and sys.stdin.isatty())
+        res = run_scenario(s.config, s.scenario, out, s.options, telemetry=tap)
+        res.summary["campaign_case"] = case_summary(args.campaign, s, res)
+        return _finish(args, s.config, s.scenario, s.options, res, tap, out)
 
 
 def _finish(args: argparse.Namespace, cfg, scen, opts: Options, res, tap, out: Path) -> int:
@@ -162,7 +205,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="mavlink: a ground station plays the scenario over the operator link "
                         "(default); direct: the scenario goes to the firmware as a command "
                         "schedule, no link")
-    p.add_argument("--rate-hz", type=int, default=DEFAULT_RATE_HZ,
+    p.add_argument("--failure-injection", action="store_true",
+                   help="let MAV_CMD_INJECT_FAILURE take effect (SYS_FAILURE_EN 1): faults "
+                        "injected live by the ground station")
+    p.add_argument("--rate-hz", type=whole(1, MAX_RATE_HZ, "Hz"), default=DEFAULT_RATE_HZ,
                    help=f"control rate of an image built here (default {DEFAULT_RATE_HZ})")
     p.add_argument("--any-vehicle", action="store_true",
                    help="run --vehicle even if the image was designed for another vehicle file")
@@ -170,6 +216,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="also run the float64 compensator and compare")
     p.add_argument("--design", metavar="design.json", default=None)
     p.add_argument("--image", metavar="fw-image.json", default=None)
+    p.add_argument("--campaign", metavar="DIR", default=None,
+                   help="rerun a case of the campaign in DIR exactly (with --case)")
+    p.add_argument("--case", type=int, metavar="N", default=None,
+                   help="the case of --campaign to rerun")
     p.add_argument("--out", required=True, metavar="DIR")
     p.add_argument("--json", action="store_true")
     add_rerun_argument(p)

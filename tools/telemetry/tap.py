@@ -94,7 +94,7 @@ class TelemetryTap(can.Listener):
     def __init__(self, path: str | Path, *, sink: str = "save", url: str | None = None,
                  scenario=None, commanded: tuple[str, ...] = (), period_s: float | None = None,
                  length_m: float = lay.DRAWING_LENGTH_M, process: bool = True,
-                 chunk_steps: int = 600, flush_interval_s: float = 0.5,
+                 chunk_steps: int = 600, flush_interval_s: float = 0.25,
                  recording_name: str | None = None, keep_serving: bool = False,
                  warn: Callable[[str], None] = _warn) -> None:
         if sink not in SINKS:
@@ -245,12 +245,12 @@ class TelemetryTap(can.Listener):
                     return
                 self._buf += pack(msg, time.time())
                 if msg.arbitration_id == self._sync_id:
-                    self._syncs += 1
-                    if self._syncs >= 64 or len(self._buf) > 65536:
-                        now = time.monotonic()
-                        if len(self._buf) > 65536 or now - self._last_ship >= (
-                                self.cfg.flush_interval_s / 2):
-                            self._ship(now)
+                    # to the worker every half flush interval of wall time (a lockstep run's
+                    # thousand periods a second or a real-time run's ten alike), or 64 KiB
+                    now = time.monotonic()
+                    if len(self._buf) > 65536 or now - self._last_ship >= (
+                            self.cfg.flush_interval_s / 2):
+                        self._ship(now)
         except Exception as exc:  # never into the bus loop
             self._warn(f"telemetry dropped a frame ({type(exc).__name__}: {exc})")
 
@@ -332,6 +332,21 @@ class TelemetryTap(can.Listener):
             self._ship(time.monotonic())  # keep the order: the frames so far, then the command
             if not self._dead:
                 self._queue.put(("commands", float(t), dict(values)))
+
+    def note_event(self, t: float, level: str, text: str) -> None:
+        """An event at sim time t that the bus does not carry (a fault on purpose), for the
+        recording's event log (level: INFO, WARN, ERROR)."""
+        if self._log is not None and not self._stopped:
+            self._log.write_batch()  # the followed log hands its waiting frames over first
+        with self._lock:
+            if self._stopped:
+                return
+            if self._backend is not None:
+                self._backend.add_event(t, level, text, time.time())
+                return
+            self._ship(time.monotonic())
+            if not self._dead:
+                self._queue.put(("event", float(t), str(level), str(text), time.time()))
 
     def on_error(self, exc: Exception) -> None:
         """python-can Listener API: a bus error is a warning here."""

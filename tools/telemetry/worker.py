@@ -41,7 +41,7 @@ class TelemetryConfig:
     period_s: float | None = None
     length_m: float = lay.DRAWING_LENGTH_M
     chunk_steps: int = 600
-    flush_interval_s: float = 0.5
+    flush_interval_s: float = 0.25
     recording_id: str = field(default_factory=lambda: str(uuid.uuid4()))
     recording_name: str | None = None
     commanded: tuple[str, ...] = ()  # outputs that set_commands will give (no scenario)
@@ -143,11 +143,17 @@ class Backend:
     def set_commands(self, t: float, values: Mapping[str, float]) -> None:
         self.model.set_commands(t, values)
 
+    def add_event(self, t: float, level: str, text: str, wall_s: float = 0.0) -> None:
+        self.model.add_event(t, level, text, wall_s)
+
     def _maybe_write(self) -> None:
         n = self.model.finished
         if n and (n >= self.cfg.chunk_steps
                   or time.monotonic() - self._last_write >= self.cfg.flush_interval_s):
             self.writer.write(*self.model.drain(), self.model.drain_link())
+            # on disk, not in rerun's buffers: a run killed with -9 loses at most the last
+            # flush interval (0.25 s) of rows
+            self.writer.flush()
             self._last_write = time.monotonic()
 
     def close(self) -> dict:
@@ -218,6 +224,8 @@ def worker_main(inp: BinaryIO | None = None, out: BinaryIO | None = None) -> int
                 be.feed_packed(*msg[1:])
             elif msg[0] == "commands":
                 be.set_commands(msg[1], msg[2])
+            elif msg[0] == "event":
+                be.add_event(*msg[1:5])
         except Exception as exc:  # keep draining: the run must not notice
             if error is None:
                 error = f"telemetry failed: {type(exc).__name__}: {exc}"

@@ -38,8 +38,9 @@ def test_fit_from_priors_reproduces_the_shipped_vehicle():
     """The shipped numbers come from the spec alone: refitting from the priors gives them back.
 
     Tolerance: 2 % of each parameter's bound range. The fit is deterministic, but the optimum is
-    flat in directions the 26 targets barely see, so bitwise equality across BLAS builds is not
-    promised; 2 % of the range is far below any difference between physically distinct fits.
+    flat in directions the 54 target residuals barely see, so bitwise equality across BLAS
+    builds is not promised; 2 % of the range is far below any difference between physically
+    distinct fits. (About 10 s: with regularization 1.0 the fit stays near the priors.)
     """
     cal = Calibration(load_spec("thesis-30kt"))
     fitted = cal.fit(max_nfev=150)
@@ -101,3 +102,83 @@ def test_spec_errors_are_clear(tmp_path):
     code, _out, err = run_main(["calibrate", "--check", "--spec", str(bad)])
     assert code == 2
     assert "malformed calibration spec" in err and "Traceback" not in err
+
+
+def test_check_fails_when_a_zero_is_wrong(tmp_path):
+    """Failure injection for the zero targets (issue 17): moving the boat's centre of gravity
+    to a third of its fitted height shifts the zeros (and more) outside their 2 % bands."""
+    def lower_bg(text: str) -> str:
+        line = next(s for s in text.splitlines() if s.startswith("cg_m = "))
+        z = float(line.split("[")[1].split("]")[0].split(",")[2])
+        return text.replace(line, f"cg_m = [0, 0, {z / 3}]")
+
+    spec = _copy_spec_and_vehicle(tmp_path, lower_bg)
+    code, out, _err = run_main(["calibrate", "--check", "--spec", str(spec)])
+    assert code == 1
+    failed = out.split("outside tolerance:")[1]
+    assert "zero r–θ" in failed or "zero ψ̇–ż" in failed
+
+
+def test_zero_targets_are_parsed_and_counted():
+    """The spec's Table 4-1: 5 + 6 zeros, 2 + 2 of them complex, tolerance 2 %; every zero and
+    eigenvalue contributes a real and an imaginary residual (a real one's must stay 0)."""
+    spec = load_spec("thesis-30kt")
+    assert {k: len(v) for k, v in spec.zero_targets.items()} == {"r_theta": 5, "psidot_zdot": 6}
+    assert spec.zero_relative == 0.02
+    assert spec.zero_targets["psidot_zdot"].real.max() == pytest.approx(0.7209455)
+    cal = Calibration(spec)
+    n = len(cal.target_residuals(cal.outputs(cal.current())))
+    assert n == cal._n_targets() == 8 + 8 + 2 * 8 + 2 * (5 + 6)  # trim, B, eig A, zeros
+
+
+def test_real_modes_merged_into_a_pair_are_out_of_tolerance():
+    """Two published real eigenvalues (−0.0433, −0.0592) met by a complex pair at their mean
+    ±0.005j: the real parts alone are within 10 % (the flat spot the first zero fit rested on),
+    the imaginary residual is not, so the fit is pushed off it and the check says NO."""
+    cal = Calibration(load_spec("thesis-30kt"))
+    out = cal.outputs(cal.current())
+    eig = out.eig.copy()
+    i = int(np.argmin(np.abs(eig + 0.0433)))
+    j = int(np.argmin(np.abs(eig + 0.0592)))
+    mean = (eig[i].real + eig[j].real) / 2
+    eig[i], eig[j] = complex(mean, 0.005), complex(mean, -0.005)
+    out.eig = eig
+    res = cal.target_residuals(out)
+    assert np.abs(res).max() > 1.0
+    from finhil.tools.design.calibrate import comparison_rows
+    bad = {r["name"] for r in comparison_rows(cal, out) if r["accepted"] and not r["ok"]}
+    assert bad == {"eigenvalue 6", "eigenvalue 7"}
+
+
+def test_unknown_zero_output_set_is_a_clear_error(tmp_path):
+    text = (SPEC_DIR / "thesis-30kt.toml").read_text().replace(
+        "r_theta = [[", "q_phi = [[")
+    bad = tmp_path / "spec.toml"
+    bad.write_text(text)
+    with pytest.raises(UsageError, match="unknown output set 'q_phi'"):
+        load_spec(str(bad))
+
+
+def test_fit_reports_progress_one_line_per_step():
+    """`progress` gets one line per optimizer step, naming the stage (two parameters, cheap)."""
+    spec = load_spec("thesis-30kt")
+    spec.parameters = spec.parameters[:2]  # two free parameters: a step is three evaluations
+    cal = Calibration(spec)
+    lines: list[str] = []
+    cal.fit(max_nfev=2, start=cal.current(), progress=lines.append)
+    assert lines and all("stage" in s and "worst target" in s for s in lines)
+    assert any(s.startswith("stage 1") for s in lines) and any(
+        s.startswith("stage 2") for s in lines)
+
+
+def test_shipped_coefficients_are_off_their_bounds():
+    """Issue 17: the zeros are met with physically sensible coefficients, not edge values:
+    every free parameter of the shipped vehicle lies at least 5 % of its bound range inside its
+    bounds (measured: 7 %, K'p), and the cross-flow Cd is one value for both planes."""
+    cal = Calibration(load_spec("thesis-30kt"))
+    f = (cal.current() - cal.lower) / (cal.upper - cal.lower)
+    inside = np.minimum(f, 1.0 - f)
+    names = [p["path"] for p in cal.spec.parameters]
+    assert inside.min() > 0.05, names[int(np.argmin(inside))]
+    data = tomllib.loads(cal.text)
+    assert data["crossflow"]["cdy"] == data["crossflow"]["cdz"]

@@ -160,7 +160,7 @@ def test_design_is_deterministic(tmp_path):
 
 @pytest.mark.parametrize(("argv", "message"), [
     (["--controller", "bogus"], "invalid choice"),
-    (["--crossover", "-1"], "positive"),
+    (["--crossover", "-1"], "must lie in (0, 10] rad/s"),
     (["--q", "abc"], "positive number or 'auto'"),
     (["--scaling", "1"], "--scaling must be"),
     (["--q", "auto", "--t-crossover", "5"], "no q in"),
@@ -179,3 +179,14 @@ def test_unwritable_output_folder(tmp_path):
     code, _out, err = run_main(["design", "--out", str(blocker / "sub")])
     assert code == 2
     assert "cannot create the output folder" in err
+
+
+def test_report_states_the_loop_shape_separation():
+    """The procedure table gives the separation of σ(G_FOL) in the thesis's units and in SI,
+    beside the thesis's figure, and the shaping mode."""
+    d = run_design(load(None), DesignRequest(controller="r-theta"))
+    a = analyse(d)
+    report = design_report.markdown(d, a, [])
+    assert "shaping `thesis`" in report and "thesis 4.3: 16, 24 dB, at 0.02 rad/s" in report
+    sep = a.separation
+    assert f"{sep['thesis_units']['ratio']:.4g}" in report and f"{sep['si']['ratio']:.4g}" in report

@@ -1,0 +1,152 @@
+"""Campaign files: the shipped one loads by name; every bad input is one line naming the file,
+the key and the reason (CampaignError; `finhil campaign` exits 2 without a traceback)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+from cli_support import run_main
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from finhil.tools.campaign.spec import CampaignError, from_dict, load
+
+GOOD = {"seed": 1, "cases": 2, "arm": [{"controller": "psi-zdot", "scenario": "step-small"}]}
+
+
+def test_the_shipped_campaign_loads_by_name() -> None:
+    spec = load("coefficient-tolerance")
+    assert spec.name == "coefficient-tolerance"
+    assert [a.controller for a in spec.arms] == ["psi-zdot", "r-theta"]
+    assert spec.total_cases == 2 * spec.cases
+    assert {"group.Z", "group.M", "coef.Mds", "speed_kn"} <= set(spec.parameters)
+    # the arm's own criteria over the campaign's
+    assert spec.arms[1].criteria.given["depth_excursion_m"] == 20.0
+    assert spec.arms[0].criteria.given["depth_excursion_m"] == 10.0
+    assert spec.arms[0].criteria.given["settling_time_s"] == 66.0
+
+
+def test_cases_interleave_the_arms_so_more_cases_keep_every_number() -> None:
+    spec = from_dict({**GOOD, "arm": GOOD["arm"] * 1 + [{"controller": "r-theta",
+                                                         "scenario": "table-5-1"}]})
+    assert [spec.case(i)[1] for i in range(4)] == [0, 0, 1, 1]
+    assert [spec.case(i)[0].controller for i in range(4)] == ["psi-zdot", "r-theta"] * 2
+    bigger = spec.with_cases(5)
+    assert all(bigger.case(i) == spec.case(i) for i in range(4))
+    with pytest.raises(CampaignError, match="case 4 does not exist"):
+        spec.case(4)
+
+
+@pytest.mark.parametrize(("change", "key", "reason"), [
+    ({"arm": []}, "[arm]", "at least one"),
+    ({"arm": [{"scenario": "step-small"}]}, "[arm[0]]", "exactly one of controller and image"),
+    ({"arm": [{"controller": "pid", "scenario": "x"}]}, "[arm[0].controller]", "must be one of"),
+    ({"cases": 0}, "[cases]", "integer ≥ 1"),
+    ({"seed": "x"}, "[seed]", "integer ≥ 0"),
+    ({"surprise": 1}, "[top level]", "unknown key(s): surprise"),
+    ({"speed_kn": {"uniform": [3, 1]}}, "[speed_kn]", "low ≤ high"),
+    ({"speed_kn": {"normal": [30, -1]}}, "[speed_kn]", "sigma ≥ 0"),
+    ({"speed_kn": {"gauss": [30, 1]}}, "[speed_kn]", "must be { uniform"),
+    ({"speed_kn": {"uniform": [1, float("nan")]}}, "[speed_kn]", "two finite numbers"),
+    ({"coefficients": {"each": {"Zzz": {"normal": [0, 1]}}}}, "[coefficients.each.Zzz]",
+     "unknown coefficient"),
+    ({"coefficients": {"group": {"g": {"equations": ["Q"], "error": {"normal": [0, 1]}}}}},
+     "[coefficients.group.g.equations]", "X Y Z K M N"),
+    ({"coefficients": {"group": {"g": {"names": ["Zw"]}}}}, "[coefficients.group.g]",
+     "missing key 'error'"),
+    ({"coefficients": {"group": {"g": {"names": 3}}}}, "[coefficients.group.g.names]",
+     "list of names"),
+    ({"coefficients": {"group": {"g": {"equations": [1]}}}},
+     "[coefficients.group.g.equations]", "list of names"),
+    ({"initial": {"theta_rad": {"normal": [0, 1]}}}, "[initial]", "unknown key(s): theta_rad"),
+    ({"sensors": {"depth": {"noise_std": {"normal": [0, 1]}}}}, "[sensors.depth.noise_std]",
+     "uniform"),
+    ({"servo": {"rudder": {"rate_limit": {"uniform": [-1.5, 0]}}}},
+     "[servo.rudder.rate_limit]", "positive"),
+    ({"criteria": {"settling_time_s": -1}}, "[criteria]", "≥ 0"),
+    ({"criteria": {"overshoot": 1}}, "[criteria]", "unknown key(s): overshoot"),
+    ({"faults": {}}, "[faults]", "not supported by campaigns yet"),
+])
+def test_bad_campaigns_are_refused_naming_file_key_and_reason(change: dict, key: str,
+                                                             reason: str) -> None:
+    with pytest.raises(CampaignError) as exc:
+        from_dict({**GOOD, **change}, path="c.toml")
+    msg = str(exc.value)
+    assert msg.startswith(f"c.toml: {key} ") and reason in msg and "\n" not in msg
+
+
+def test_the_command_refuses_a_bad_file_in_one_line(tmp_path: Path) -> None:
+    bad = tmp_path / "bad.toml"
+    bad.write_text('seed = 1\n[[arm]]\ncontroller = "psi-zdot"\n')
+    code, out, err = run_main(["campaign", str(bad), "--out", str(tmp_path / "o")])
+    assert code == 2 and out == ""
+    assert err.count("\n") == 1 and f"{bad}: [arm[0].scenario]" in err
+    assert not (tmp_path / "o").exists()  # nothing left behind
+    code, _out, err = run_main(["campaign", "no-such-campaign", "--out", str(tmp_path / "o")])
+    assert code == 2 and "unknown campaign 'no-such-campaign' (shipped: coefficient-tolerance" \
+        in err
+    bad.write_text("seed = [")
+    code, _out, err = run_main(["campaign", str(bad), "--out", str(tmp_path / "o")])
+    assert code == 2 and err.startswith(f"finhil campaign: error: {bad}: not valid TOML")
+
+
+json_values = st.recursive(
+    st.one_of(st.none(), st.booleans(), st.integers(-10, 10), st.floats(allow_nan=True),
+              st.text(max_size=8)),
+    lambda inner: st.one_of(st.lists(inner, max_size=3),
+                            st.dictionaries(st.sampled_from(["uniform", "normal", "x", "names",
+                                                             "error", "equations"]), inner,
+                                            max_size=3)),
+    max_leaves=8)
+
+
+@settings(max_examples=150, deadline=None)
+@given(key=st.sampled_from(["speed_kn", "initial", "sensors", "servo", "coefficients",
+                            "coefficients.group.g", "coefficients.each", "criteria", "cases",
+                            "seed", "rate_hz", "arm"]), value=json_values)
+def test_any_value_is_accepted_or_refused_in_one_line(key: str, value) -> None:
+    """The parser never fails with anything but a one-line CampaignError naming the file."""
+    data = {**GOOD}
+    if key.startswith("coefficients."):
+        _top, sub, *rest = key.split(".")
+        data["coefficients"] = {sub: {rest[0]: value} if rest else value}
+    else:
+        data[key] = value
+    try:
+        from_dict(data, path="c.toml")
+    except CampaignError as exc:
+        assert str(exc).startswith("c.toml: [") and "\n" not in str(exc)
+
+
+def test_a_resumed_campaign_reuses_its_nominal_images(tmp_path: Path,
+                                                      tmp_path_factory) -> None:
+    """An arm's image already in DIR is used as it is, not designed again."""
+    from builds import shared_image
+
+    from finhil.tools.campaign.case import image_path
+    from finhil.tools.campaign.driver import build_images
+
+    spec = from_dict(GOOD, path=str(tmp_path / "c.toml"))
+    target = image_path(spec, spec.arms[0], tmp_path)
+    target.parent.mkdir(parents=True)
+    target.write_bytes(shared_image(tmp_path_factory).read_bytes())
+    stamp = target.stat().st_mtime_ns
+    said: list[str] = []
+    build_images(spec, tmp_path, said.append)
+    assert said == [] and target.stat().st_mtime_ns == stamp
+
+
+def test_the_documented_example_is_a_valid_campaign() -> None:
+    """The campaign file in finhil.tools.campaign.spec's docstring parses as written."""
+    import tomllib
+
+    from finhil.tools.campaign import spec as spec_mod
+
+    doc = spec_mod.__doc__
+    body = doc[doc.index('    name = "coefficient-tolerance"'):doc.index("A distribution is")]
+    data = tomllib.loads("\n".join(line[4:] for line in body.splitlines()))
+    got = from_dict(data, path="example.toml")
+    assert {"speed_kn", "group.heave", "coef.Zds", "init.theta_deg", "sensor.depth.noise_std",
+            "sensor.depth.bias", "servo.rudder.rate_limit",
+            "servo.rudder.natural_frequency"} == set(got.parameters)
