@@ -42,5 +42,9 @@ def test_every_frame_type_in_lockstep_over_vcan0(vcan_runner, tmp_path):
     out = subprocess.run([sys.executable, "-m", "cantools", "decode", str(DBC_PATH)],
                          input="\n".join(lines) + "\n", capture_output=True, text=True,
                          check=True)
-    for m in database().messages:
-        assert f"{m.name}(" in out.stdout, f"{m.name} not decoded from the candump capture"
+    from tests.vm.exchange import NODE_SENDS
+
+    exchanged = {*MASTER_SENDS, "SYNC", *NODE_SENDS}  # NMT goes only with a firmware reset
+    assert exchanged <= {m.name for m in database().messages}
+    for name in sorted(exchanged):
+        assert f"{name}(" in out.stdout, f"{name} not decoded from the candump capture"
