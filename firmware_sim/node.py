@@ -104,11 +104,9 @@ class FirmwareNode:
         """Process every frame already received (the cooperative, in-process mode); with a
         `clock`, watch SYNC as `run` does (a fault on purpose may take it)."""
         handled = False
-        while True:
-            msg = self.bus.recv(timeout=0.0)
-            if msg is None:
-                break
-            handled = self.handle(msg) or handled
+        recv, handle = self.bus.recv, self.handle
+        while (msg := recv(0.0)) is not None:
+            handled = handle(msg) or handled
         if self.clock is not None:
             self._watch(self.clock(), handled)
 

@@ -65,6 +65,7 @@ class PlantNode:
                  faults: FaultSet | None = None, on_fault=None) -> None:
         self.vehicle = vehicle
         self.plant = Plant(vehicle)
+        self.plant.compiled()  # the compiled kernel loads now, not in the first period
         self.bus = bus
         self.period_s = period_s
         self.enc = Encoder()
@@ -79,7 +80,8 @@ class PlantNode:
         self.master = TimeMaster(bus, self.enc, self.dec, realtime=realtime, period_s=period_s,
                                  timeout_s=timeout_s, keep_latencies=keep_latencies,
                                  after_sync=pump, tap=self._log if log is not None else None,
-                                 port=self.port)
+                                 port=self.port,
+                                 tap_many=self._log_many if log is not None else None)
         self.log = log  # a python-can writer (candump format); timestamps: simulated time
         self.realtime = realtime
         self.log_channel = log_channel
@@ -108,9 +110,23 @@ class PlantNode:
         else:
             ts = LOG_EPOCH_S + self.tick * self.period_s
         self._log_last = ts
+        fast = getattr(self.log, "log_frame", None)  # finhil.bus.transport.CandumpLog
+        if fast is not None:
+            fast(ts, msg, not sent, self.log_channel)
+            return
         self.log.on_message_received(can.Message(
             timestamp=ts, arbitration_id=msg.arbitration_id, data=msg.data,
             is_extended_id=msg.is_extended_id, is_rx=not sent, channel=self.log_channel))
+
+    def _log_many(self, msgs: list[can.Message], sent: bool) -> None:
+        """`_log` for the frames the master sends in one go (one timestamp in lockstep)."""
+        fast = getattr(self.log, "log_frames", None)  # finhil.bus.transport.CandumpLog
+        if fast is None or self.realtime:
+            for m in msgs:
+                self._log(m, sent)
+            return
+        ts = self._log_last = LOG_EPOCH_S + self.tick * self.period_s
+        fast(ts, msgs, not sent, self.log_channel)
 
     def _apply_faults(self) -> None:
         """This period's faults: which are active, the fins' servo faults, the events."""

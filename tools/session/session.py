@@ -21,6 +21,7 @@ wall time (`answer_timeout_s`) only to notice a participant that died.
 from __future__ import annotations
 
 import contextlib
+import gc
 import itertools
 import json
 import socket
@@ -35,7 +36,7 @@ from pathlib import Path
 
 import can
 
-from finhil.bus.transport import open_bus
+from finhil.bus.transport import CandumpLog, open_bus
 from finhil.firmware_sim.app import Event, FirmwareApp, Params, State
 from finhil.firmware_sim.commands import CommandSchedule
 from finhil.firmware_sim.compensator import Counters
@@ -48,7 +49,6 @@ from finhil.tools.session.config import RunConfig
 from finhil.tools.session.fault_report import reactions
 from finhil.tools.session.scenario import Scenario, command_schedule
 from finhil.tools.session.summary import summarize
-from finhil.tools.telemetry.tap import FanOut
 
 FIRMWARE_MODES = ("inline", "thread", "process")
 # which fin controller runs as the process: the Python firmware, or the C firmware
@@ -130,7 +130,7 @@ class Options:
         if self.device != "python":
             self._check_device()
         elif self.firmware == "process" and (self.bus is None
-                                             or self.bus.startswith("virtual")):
+                                             or self.bus.startswith(("virtual", "lockstep"))):
             raise UsageError("the firmware as its own process needs a bus between processes "
                              "(the virtual bus lives in one process): add --can socketcan:vcan0")
         if self.firmware == "inline" and self.realtime:
@@ -172,7 +172,10 @@ class Session:
         self.cfg, self.out, self.opt, self.scen = config, Path(out), options, scenario
         self.tap = telemetry
         self.clock = SimClock(config.period_s)
-        self.spec = options.bus or f"virtual:finhil-session-{next(_CHANNELS)}-{id(self):x}"
+        # default: a fresh in-process channel; the lockstep bus where the firmware runs inline
+        # (one thread: no queue or copy per frame), python-can's virtual bus for a thread
+        kind = "lockstep" if options.firmware == "inline" and not options.realtime else "virtual"
+        self.spec = options.bus or f"{kind}:finhil-session-{next(_CHANNELS)}-{id(self):x}"
         self.tlog = self.out / options.log_name.replace("can", "mavlink").replace(".log",
                                                                                   ".tlog")
         self._stack = contextlib.ExitStack()
@@ -199,10 +202,10 @@ class Session:
             return None
         if self.opt.link is not None:
             return self.opt.link
-        from finhil.tools.console.station import GroundStation
+        from finhil.tools.console.station import PLAYER_READS, GroundStation
 
         port = free_udp_port()
-        self.gcs = GroundStation(f"udpin:127.0.0.1:{port}")
+        self.gcs = GroundStation(f"udpin:127.0.0.1:{port}", reads=PLAYER_READS)
         self._stack.callback(self.gcs.close)
         return f"udpout:127.0.0.1:{port}"
 
@@ -325,8 +328,9 @@ class Session:
         """Run `periods` control periods (or until `stop` is set); returns the Result."""
         if periods is None and stop is None:
             raise ValueError("a session runs for a number of periods or until stopped")
-        log_listener = can.Logger(str(self.out / self.opt.log_name))  # candump format
-        log = FanOut(log_listener, self.tap) if self.tap is not None else log_listener
+        # candump format, in batches (at every SYNC in real time); the tap takes its batches
+        log = CandumpLog(self.out / self.opt.log_name, followers=(self.tap,) if self.tap else (),
+                         max_delay_s=0.0 if self.opt.realtime else 0.25)
         if self.tlog.exists() and self.opt.operator == "mavlink":
             self.tlog.unlink()  # a folder is reused from scratch: the new run's log, not both
         switch = sys.getswitchinterval()
@@ -336,14 +340,15 @@ class Session:
         try:
             with self._stack:
                 plant = self._start(log)
-                t0 = time.perf_counter()
-                n = 0
-                while (periods is None or n < periods) and not (stop is not None
-                                                                and stop.is_set()):
-                    plant.step()
-                    self.clock.tick = plant.tick
-                    n += 1
-                wall = time.perf_counter() - t0
+                with lean_collector():
+                    t0 = time.perf_counter()
+                    n = 0
+                    while (periods is None or n < periods) and not (stop is not None
+                                                                    and stop.is_set()):
+                        plant.step()
+                        self.clock.tick = plant.tick
+                        n += 1
+                    wall = time.perf_counter() - t0
                 self._stop.set()
                 for th in self._threads:
                     th.join(5)
@@ -354,6 +359,9 @@ class Session:
 
     def _start(self, log) -> PlantNode:
         """Open the bus, start every participant, and build the time master."""
+        from finhil.plant import kernel
+
+        kernel.warm_up()  # the plant's compiled kernel loads before anyone listens or times out
         endpoint = self._link_endpoint()
         pump = None
         if self.opt.device != "python":  # the C firmware: started before its bus opens
@@ -379,8 +387,8 @@ class Session:
         if self.player is not None and (self.opt.realtime or self.opt.firmware == "process"):
             self._spawn(lambda: _play(self.player, self._stop), "ground-station")
         timeout = self.opt.answer_timeout_s or (5.0 if self.opt.firmware != "inline" else 1.0)
-        spec_channel = self.spec.split(":", 1)[1] if not self.spec.startswith("virtual") \
-            else "vcan0"
+        spec_channel = self.spec.split(":", 1)[1] if not self.spec.startswith(
+            ("virtual", "lockstep")) else "vcan0"
         if self.spec.startswith("slcan:"):
             spec_channel = "slcan0"
         plant = PlantNode(self.cfg.vehicle, plant_bus, self.cfg.start_trim(),
@@ -417,6 +425,22 @@ class Session:
 
 
 # ---------------------------------------------------------------------------------- helpers
+@contextlib.contextmanager
+def lean_collector():
+    """Python's cyclic garbage collector for a run's loop, which makes many short-lived objects
+    and few cycles: what exists before it (imports, the design, the participants) is frozen out
+    of the collector's scans, and the youngest generation is collected every 50 000 allocations
+    instead of 700 (a quarter of a lockstep run's time, measured). Restored after."""
+    threshold = gc.get_threshold()
+    gc.freeze()
+    gc.set_threshold(50_000, 20, 100)
+    try:
+        yield
+    finally:
+        gc.set_threshold(*threshold)
+        gc.unfreeze()
+
+
 @contextlib.contextmanager
 def _closing_bus(bus: can.BusABC):
     try:

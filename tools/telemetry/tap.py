@@ -10,12 +10,15 @@ decodes the frames with its own `finhil.bus.codec.Decoder` (so it counts its own
 them into control periods (`finhil.tools.telemetry.model`) and records every period in a rerun
 recording (`finhil.tools.telemetry.writer` says what it holds).
 
-Cost: decoding every frame in Python costs about a fifth of a lockstep run, more than the 15 %
-the run may lose. So by default (`process=True`) the tap only packs each frame into a buffer
-(~1 µs, `finhil.tools.telemetry.frames`) and a worker process
+Cost: decoding every frame in Python costs about a fifth of a lockstep run, more than the 10 %
+the run may lose. So by default (`process=True`) a worker process
 (`python -m finhil.tools.telemetry.worker --worker`, fed through a pipe) decodes and streams, in
-columns (`rr.send_columns`) of up to `chunk_steps` periods, on another core.
-`process=False` does the same work in the caller's process (deterministic; tests, small runs).
+columns (`rr.send_columns`) of up to `chunk_steps` periods, on another core. In a session the
+tap follows the run's candump log (`finhil.bus.transport.CandumpLog`, `follow_log`): it takes
+each batch of log lines the log writes anyway (`on_candump`) and costs the bus loop nothing per
+frame; as a plain listener (`on_message_received`) it packs each frame into a buffer (~1 µs,
+`finhil.tools.telemetry.frames`). `process=False` does the same work in the caller's process
+(deterministic; tests, small runs).
 
 Sinks: `save` (the default: DIR/telemetry.rrd only), `spawn` (also a local viewer),
 `connect [URL]` (also a running viewer), `serve` (also the web viewer on 127.0.0.1). The file is
@@ -62,6 +65,9 @@ from finhil.tools.telemetry.writer import _warn
 
 DEFAULT_FILE = "telemetry.rrd"
 WORKER_START_S = 60.0  # the worker imports rerun and opens the file; it says "ready" or why not
+# bus traffic waiting for the worker, at most: past it the run waits for the worker, so that
+# memory stays flat however long the run (a loaded machine's worker can fall behind the loop)
+QUEUE_LIMIT_BYTES = 16 << 20
 
 
 class TelemetryError(UsageError):
@@ -111,10 +117,14 @@ class TelemetryTap(can.Listener):
         self._buf = bytearray()
         self._link = bytearray()  # operator-link records among the frames (`_MREC` + record)
         self._followers: list[TlogFollower] = []
+        self._log = None  # the candump log this tap follows (`follow_log`), if any
+        self._log_base = 0  # frames of that log already taken
         self._syncs = 0
         self._last_ship = time.monotonic()
         self._proc: subprocess.Popen | None = None
         self._backend: Backend | None = None
+        self._waiting = 0  # bytes of traffic queued for the worker and not yet in its pipe
+        self._room = threading.Condition()
         try:
             if process:
                 self._start_worker()
@@ -192,10 +202,13 @@ class TelemetryTap(can.Listener):
             item = self._queue.get()
             if item is None:
                 break
+            size = _traffic_size(item)
             if self._dead:
+                self._sent(size)
                 continue
             try:
                 _send_msg(stdin, item)
+                self._sent(size)
                 if not isinstance(item, tuple) or item[0] == "stop":
                     stdin.flush()  # the config (the worker answers "ready") and the stop
             except (BrokenPipeError, OSError, ValueError):
@@ -203,6 +216,22 @@ class TelemetryTap(can.Listener):
                 self._warn("the telemetry worker is gone; the run goes on without telemetry")
         with contextlib.suppress(OSError, ValueError):
             stdin.close()
+        self._sent(0)  # a run waiting for room goes on: the feeder is gone
+
+    def _sent(self, size: int) -> None:
+        with self._room:
+            self._waiting -= size
+            self._room.notify_all()
+
+    def _put(self, item: tuple) -> None:
+        """Queue traffic for the worker; past QUEUE_LIMIT_BYTES wait until it has taken some."""
+        size = _traffic_size(item)
+        with self._room:
+            while (self._waiting > QUEUE_LIMIT_BYTES and not self._dead
+                   and self._feeder.is_alive()):
+                self._room.wait(0.1)
+            self._waiting += size
+        self._queue.put(item)
 
     # -------------------------------------------------------------------- listener
     def on_message_received(self, msg: can.Message) -> None:
@@ -235,6 +264,11 @@ class TelemetryTap(can.Listener):
             with self._lock:
                 if self._stopped:
                     return
+                if self._log is not None:  # its place among the log's frames
+                    self._link += _MREC.pack(self._log.frames - self._log_base, len(record),
+                                             in_order)
+                    self._link += record
+                    return
                 if self._backend is not None:
                     self._backend.feed_mavlink(bytes(record), in_order)
                     return
@@ -242,6 +276,30 @@ class TelemetryTap(can.Listener):
                 self._link += record
         except Exception as exc:  # never into the link's loop
             self._warn(f"telemetry dropped a link packet ({type(exc).__name__}: {exc})")
+
+    def follow_log(self, log) -> None:
+        """Take the frames from a candump log's batches (`finhil.bus.transport.CandumpLog`
+        calls this for its followers) instead of one call per frame."""
+        self._log = log
+        self._log_base = log.frames
+
+    def on_candump(self, text: str, frames: int) -> None:
+        """A batch of the followed log: `frames` candump lines, in bus order, with the
+        operator-link packets that came among them."""
+        try:
+            with self._lock:
+                if self._stopped:
+                    return
+                link, self._link = bytes(self._link), bytearray()
+                self._log_base += frames
+                if self._backend is not None:
+                    self._backend.feed_candump(text, time.time(), link)
+                    return
+                item = ("candump", text, time.time(), link)
+            if not self._dead:
+                self._put(item)  # outside the lock: it may wait for the worker
+        except Exception as exc:  # never into the bus loop
+            self._warn(f"telemetry dropped frames ({type(exc).__name__}: {exc})")
 
     def monitor(self, *, in_order: bool) -> Callable[[bytes], None]:
         """`on_mavlink` for one source of link packets: the vehicle's monitor (in order in
@@ -254,7 +312,7 @@ class TelemetryTap(can.Listener):
 
     def _ship(self, now: float) -> None:
         if (self._buf or self._link) and not self._dead:
-            self._queue.put(("frames", bytes(self._buf), bytes(self._link)))
+            self._put(("frames", bytes(self._buf), bytes(self._link)))
         self._buf = bytearray()
         self._link = bytearray()
         self._syncs = 0
@@ -263,6 +321,8 @@ class TelemetryTap(can.Listener):
     def set_commands(self, t: float, values: Mapping[str, float]) -> None:
         """Operator commands (SI, by output: psidot, zdot, r, theta) in effect from sim time t
         (the bus does not carry them)."""
+        if self._log is not None and not self._stopped:
+            self._log.write_batch()  # the followed log hands its waiting frames over first
         with self._lock:
             if self._stopped:
                 return
@@ -276,6 +336,8 @@ class TelemetryTap(can.Listener):
     def note_event(self, t: float, level: str, text: str) -> None:
         """An event at sim time t that the bus does not carry (a fault on purpose), for the
         recording's event log (level: INFO, WARN, ERROR)."""
+        if self._log is not None and not self._stopped:
+            self._log.write_batch()  # the followed log hands its waiting frames over first
         with self._lock:
             if self._stopped:
                 return
@@ -350,6 +412,13 @@ class TelemetryTap(can.Listener):
                 self.stop(timeout_s=30.0)
         if self.server is not None:
             self.server.stop()
+
+
+def _traffic_size(item) -> int:
+    """The bytes of bus traffic a queued item holds (0 for anything else)."""
+    if isinstance(item, tuple) and item and item[0] in ("candump", "frames"):
+        return len(item[1]) + len(item[-1])
+    return 0
 
 
 class FanOut(can.Listener):
