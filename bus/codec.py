@@ -204,6 +204,12 @@ def layouts(path: str = str(DBC_PATH)) -> dict[str, Layout]:
     return {m.name: compile_layout(m) for m in database(path).messages}
 
 
+def signal_layout(message: str, signal: str) -> SignalLayout | None:
+    """One signal of the shipped database by message and signal name (None: not in the DBC)."""
+    lay = layouts().get(message)
+    return next((g for g in lay.signals if g.name == signal), None) if lay else None
+
+
 def pack(layout: Layout, raw: dict[str, int]) -> bytes:
     """Raw signal values → payload bytes (no range checks: callers check)."""
     word = 0

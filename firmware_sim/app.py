@@ -373,13 +373,11 @@ class FirmwareApp:
 def _jump_limits(image: Image) -> dict[str, int]:
     """Per measured output ("MSG.Signal"), the largest change in counts one period may show:
     1/JUMP_FRACTION of what its DBC signal can hold (configuration time, not the step)."""
-    from finhil.bus.codec import layouts
+    from finhil.bus.codec import signal_layout
 
-    lays = layouts()
     out = {}
     for o in image.outputs:
-        lay = lays.get(o.message)
-        sig = next((g for g in lay.signals if g.name == o.signal), None) if lay else None
+        sig = signal_layout(o.message, o.signal)
         if sig is not None:
             out[f"{o.message}.{o.signal}"] = (sig.raw_max - sig.raw_min + 1) // JUMP_FRACTION
     return out

@@ -240,12 +240,10 @@ def _typed_blocks(raw: dict, path: str) -> dict:
 
 def _check_signals(outputs: list, path: str) -> None:
     """Every measured output a signal of the DBC (the one contract), with the DBC's LSB."""
-    from finhil.bus.codec import layouts
+    from finhil.bus.codec import signal_layout
 
-    lays = layouts()
     for k, o in enumerate(outputs):
-        lay = lays.get(o.message)
-        sig = next((g for g in lay.signals if g.name == o.signal), None) if lay else None
+        sig = signal_layout(o.message, o.signal)
         if sig is None:
             raise ImageError(f"{path}: io.outputs[{k}] names {o.message}.{o.signal}, not a "
                              "signal of the CAN database")

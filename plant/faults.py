@@ -246,13 +246,12 @@ class SensorFaults:
     def __init__(self, seed: int | None = None) -> None:
         import numpy as np
 
-        from finhil.bus.codec import layouts
+        from finhil.bus.codec import signal_layout
 
         self.rng = np.random.default_rng(0 if seed is None else seed)
-        lays = layouts()
         self.ranges = {}
         for ch, sig in CHANNEL_SIGNAL.items():
-            s = next(g for g in lays[CHANNEL_FRAME[ch]].signals if g.name == sig)
+            s = signal_layout(CHANNEL_FRAME[ch], sig)
             self.ranges[ch] = (s.phys_min, s.phys_max)
         self._stuck: dict[tuple[str, int], float] = {}
 

@@ -57,7 +57,7 @@ class Scenario:
         if not self.fault_entries:
             return []
         return parse_faults(list(self.fault_entries), period_s=period_s,
-                            duration_s=self.duration_s, frames=_frame_names(),
+                            duration_s=self.duration_s, frames=frame_names(),
                             path=self.path)
 
     @property
@@ -170,7 +170,7 @@ def load(name_or_path: str) -> Scenario:
     faults = data.get("faults", [])
     try:
         parse_faults(faults, period_s=_CHECK_PERIOD_S, duration_s=duration,
-                     frames=_frame_names(), path=str(path))
+                     frames=frame_names(), path=str(path))
     except FaultError as exc:
         raise ScenarioError(str(exc)) from None
     rearm = data.get("rearm_s", [])
@@ -226,7 +226,7 @@ def within_envelope(scen: Scenario) -> tuple[Scenario, list[str]]:
                      scen.fault_entries, scen.rearm_s), warnings)
 
 
-def _frame_names() -> tuple[str, ...]:
+def frame_names() -> tuple[str, ...]:
     from finhil.bus.codec import layouts
 
     return tuple(layouts())

@@ -256,9 +256,9 @@ class Session:
         if self.faults is None:
             return None
         from finhil.tools.session.live_faults import LiveFaults
-        from finhil.tools.session.scenario import _frame_names
+        from finhil.tools.session.scenario import frame_names
 
-        return LiveFaults(self.faults, lambda: self.clock.tick, _frame_names())
+        return LiveFaults(self.faults, lambda: self.clock.tick, frame_names())
 
     def _on_fault(self, tick: int, fault: Fault, started: bool) -> None:
         """A fault starts or ends: the log for the summary, an event for the recording."""
