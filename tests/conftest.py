@@ -70,13 +70,24 @@ def lin(thesis_vehicle: Vehicle) -> Linearization:
 
 @pytest.fixture(scope="session")
 def designs(thesis_vehicle: Vehicle, lin: Linearization) -> dict:
-    """One default design (ω0 = 0.09 rad/s, q = 10, automatic scaling) per controller, shared
+    """One default design (ω0 = 0.09 rad/s, q = 10, the thesis's Sy) per controller, shared
     by the design tests (read only)."""
     from finhil.tools.design import point as ds
     from finhil.tools.design.lqg_ltr import CONTROLLERS
 
     return {c: ds.run_design(thesis_vehicle, ds.DesignRequest(controller=c), lin=lin)
             for c in CONTROLLERS}
+
+
+@pytest.fixture(scope="session")
+def auto_designs(thesis_vehicle: Vehicle, lin: Linearization) -> dict:
+    """The same designs with `--scaling auto` (the rule of 4.3 on this plant's own separation),
+    for the tests of that rule (read only)."""
+    from finhil.tools.design import point as ds
+    from finhil.tools.design.lqg_ltr import CONTROLLERS
+
+    return {c: ds.run_design(thesis_vehicle, ds.DesignRequest(controller=c, scaling="auto"),
+                             lin=lin) for c in CONTROLLERS}
 
 
 # ------------------------------------------------------------------ the firmware tests' build

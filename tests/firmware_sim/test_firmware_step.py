@@ -511,12 +511,19 @@ def test_counters_count_exactly_the_clamping_events(img: Image) -> None:
         c.step(*e)
         assert c.cmd[i] == lim
         assert c.counters.windup_held[i] == 1 and c.counters.position_limited[i] == 1
-        # rate limit: the largest error gives an increment beyond the slew → exactly slew
+        # rate limit: the largest error, signed as fin i's D row, held until the state's
+        # increment passes the slew (at once when D alone is large enough) → exactly slew
         c = Compensator(img)
         c.reset(cmd=[0, 0])
-        big = tuple(em[k] if v > 0 else -em[k] if v < 0 else 0 for k, v in enumerate(e))
-        c.step(*big)
-        assert c.counters.rate_limited[i] == 1 and c.cmd[i] == sl
+        d = img.D[i]
+        big = tuple(em[k] if d[k] > 0 else -em[k] if d[k] < 0 else 0 for k in range(2))
+        for _ in range(200):
+            before, limited = c.cmd[i], c.counters.rate_limited[i]
+            c.step(*big)
+            if c.counters.rate_limited[i] != limited:
+                break
+        assert c.counters.rate_limited[i] == 1
+        assert c.cmd[i] - before == sl and c.counters.position_limited[i] == 0
         # no event: a small increment from zero state moves freely
         c = Compensator(img)
         c.reset(cmd=[0, 0])
@@ -628,7 +635,8 @@ def _degraded(img: Image, drop_bits: int) -> Image:
 def test_open_loop_fidelity_within_2_lsb(img: Image, report: dict) -> None:
     """Fixed point against the float64 reference on the same quantized inputs: ≤ 2 output LSB
     max (issue target) in the build's own measurement and in a fresh one with another seed;
-    the same measurement on an image with 16-bit A coefficients exceeds it (it can fail)."""
+    the same measurement on an image with 12-bit A coefficients (the low 20 of 32 bits dropped;
+    16 dropped still gave 1.07 LSB on the thesis-scaled design) exceeds it (it can fail)."""
     from finhil.tools.firmware.fidelity import open_loop
 
     for fam, v in report["fidelity"]["open_loop"].items():
@@ -638,7 +646,7 @@ def test_open_loop_fidelity_within_2_lsb(img: Image, report: dict) -> None:
     for fam, v in fresh.items():
         assert v["max_lsb"] <= 2.0, fam
         assert 0 < v["rms_lsb"] <= v["max_lsb"]
-    worse = open_loop(_degraded(img, 16), steps=3000, seed=7)
+    worse = open_loop(_degraded(img, 20), steps=3000, seed=7)
     assert max(v["max_lsb"] for v in worse.values()) > 2.0
 
 

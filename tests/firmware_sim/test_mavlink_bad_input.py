@@ -286,7 +286,7 @@ points = [[0.0, 0.0, 0.0], [5.0, 0.0, 0.0], [6.0, -1.0, 0.2], [240.0, -1.0, 0.2]
 
 def test_manual_control_flood_during_a_lockstep_run(img_path: Path, tmp_path: Path,
                                                     monkeypatch: pytest.MonkeyPatch) -> None:
-    """MANUAL_CONTROL at 1 kHz from another address than the ground station's (every tenth
+    """MANUAL_CONTROL at 5 kHz from another address than the ground station's (every tenth
     also from a foreign system) to the vehicle's socket for the whole of a lockstep
     `tools.session.run.simulate` run (240 s simulated, a few seconds of wall
     time): every period answered, no deadline miss, the run ends ACTIVE, and the link counted
@@ -324,7 +324,8 @@ def test_manual_control_flood_during_a_lockstep_run(img_path: Path, tmp_path: Pa
                 s.sendto(m.pack(enc), addr)
                 sent[who] += 1
                 k += 1
-                t_next += 0.001
+                if k % 5 == 0:  # 5 kHz in bursts of five per ms: the run lasts ~0.5 s now
+                    t_next += 0.001
                 delay = t_next - time.perf_counter()
                 if delay > 0:
                     time.sleep(delay)
@@ -349,9 +350,9 @@ def test_manual_control_flood_during_a_lockstep_run(img_path: Path, tmp_path: Pa
     assert fw["answers_missing"] == 0 and fw["answers_late"] == 0
     assert fw["final_state"] == "ACTIVE"
     c = links[0].counts
-    # the run lasts seconds, so the flood sent thousands; every datagram that arrived while
-    # the run polled was read (5000 per period allowed, the socket buffer holds hundreds):
-    # at least half is a loose bound that still proves the flood went through the parser
+    # the run lasts about half a second, so the flood sent thousands; every datagram that
+    # arrived while the run polled was read (5000 per period allowed, the socket buffer holds
+    # hundreds): at least half is a loose bound that still proves the flood went through the parser
     assert at_end["gcs"] >= 500
     # none of it came from the ground station's address: dropped before parsing, counted
     assert c["wrong_peer"] >= (at_end["gcs"] + at_end["foreign"]) // 2

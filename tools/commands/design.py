@@ -76,10 +76,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--t-crossover", type=bounded(0.0, 10.0, "rad/s"), default=0.075,
                    metavar="RAD_S",
                    help="target crossover of T(s) with --q auto (default 0.075)")
-    p.add_argument("--scaling", default="auto", metavar="auto|auto-pow10|thesis|S1,S2",
-                   help="output scaling: automatic (the rule of 4.3), the same rounded to powers "
-                        "of ten, the thesis's own Sy⁻¹ (r-θ 10,1; ψ̇-ż 10 and 0.01 per ft/s), "
-                        "or the diagonal of Sy⁻¹ in SI (default auto)")
+    p.add_argument("--scaling", default="thesis", metavar="thesis|auto|auto-pow10|S1,S2",
+                   help="output scaling: the thesis's own Sy⁻¹ (default; r-θ 10,1; ψ̇-ż 10 and "
+                        "0.01 per ft/s), automatic (the rule of 4.3 with this plant's exact "
+                        "separation), the same rounded to powers of ten, or the diagonal of Sy⁻¹ "
+                        "in SI")
     p.add_argument("--shaping", choices=SHAPINGS, default="thesis",
                    help="units and order of loop shaping and scaling: 'thesis' (default; L and "
                         "the separation in the thesis's ft/s units, re-shaped after scaling), "

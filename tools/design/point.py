@@ -37,7 +37,10 @@ class DesignRequest:
     crossover_rad_s: float = 0.09  # ω0 of the Kalman filter loop (thesis 4.3: max 0.09)
     q: float | None = THESIS_Q  # None: choose q for t_crossover_rad_s
     t_crossover_rad_s: float = 0.075  # target crossover of T when q is chosen (thesis: 0.075)
-    scaling: str = "auto"  # "auto", "auto-pow10", "thesis" or "S1,S2" (diagonal of Sy⁻¹, SI)
+    #: "thesis" (default): the thesis's own Sy⁻¹ (4.3, its rounded factors for its boat, which
+    #: thesis-30kt is); "auto": the rule of 4.3 with the exact separation ratio of this plant;
+    #: "auto-pow10": the same rounded to a power of ten; "S1,S2": the diagonal of Sy⁻¹ in SI
+    scaling: str = "thesis"
     off_nominal_rudder_deg: float = 8.0
     #: "thesis": L (4-7, 4-8) and the separation that sets S_y computed in the thesis's units
     #: (u, v, w and ż in ft/s), L re-shaped over the scaled plant (Figs 4-12/4-13: "scaled,

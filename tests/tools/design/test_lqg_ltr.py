@@ -186,12 +186,12 @@ def test_shaping_matrix_formulas(designs: dict[str, ds.Design], controller: str)
 # --------------------------------------------------------------------------- scaling 3.1.2
 
 
-def test_auto_scaling_reduces_separation_psi_zdot(designs: dict[str, ds.Design]) -> None:
+def test_auto_scaling_reduces_separation_psi_zdot(auto_designs: dict[str, ds.Design]) -> None:
     """The thesis's rule (4.3): scaling the weak output up by the separation ratio brings the
     singular values of the (re-)shaped G_FOL together. The default shaping works in the
     thesis's units (ż in ft/s, u v w in ft/s for L1): ψ̇ in rad/s against ż in ft/s is
     "nearly four orders of magnitude" apart there, and Sy⁻¹ in SI carries the ft/m factor."""
-    d = designs["psi-zdot"]
+    d = auto_designs["psi-zdot"]
     assert d.request.shaping == "thesis"
     Sx, Dy = lt.thesis_units("psi-zdot")
     sep_unscaled, w_sep = lt.separation(lt.in_units(d.aug, Sx, Dy), W)
