@@ -18,7 +18,7 @@ import struct
 import sys
 import time
 import uuid
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import BinaryIO
@@ -106,26 +106,17 @@ class Backend:
     def feed_packed(self, buf: bytes, link: bytes = b"") -> None:
         """A buffer of packed frames (`pack`) and the link records that came among them
         (`_MREC` + record each: the number of frames before it), in their order."""
-        frames = unpack_all(buf)
-        done = 0
-        i = 0
-        while i < len(link):
-            before, n, in_order = _MREC.unpack_from(link, i)
-            i += _MREC.size
-            for rx, wall in itertools.islice(frames, before - done):
-                self.model.feed(rx, wall)
-            done = max(done, before)
-            self.model.feed_mavlink(bytes(link[i:i + n]), bool(in_order))
-            i += n
-        for rx, wall in frames:
-            self.model.feed(rx, wall)
-        self._maybe_write()
+        self._feed_interleaved(unpack_all(buf), link)
 
     def feed_candump(self, text: str, wall_s: float, link: bytes = b"") -> None:
         """A batch of candump lines (`finhil.bus.transport.CandumpLog`), all seen at `wall_s`,
         and the link records that came among them (`_MREC` + record each: the number of the
         batch's frames before it), in their order."""
-        frames = ((rx, wall_s) for rx in parse_candump(text))
+        self._feed_interleaved(((rx, wall_s) for rx in parse_candump(text)), link)
+
+    def _feed_interleaved(self, frames: Iterable, link: bytes) -> None:
+        """Frames (rx, wall) and link records (`_MREC` + record each) in their order."""
+        frames = iter(frames)
         done = 0
         i = 0
         while i < len(link):
