@@ -804,6 +804,11 @@ def _guest_env(
     env.update(
         HOME=f"{tmpdir}/finhil-home", TMPDIR=tmpdir, PYTHONDONTWRITEBYTECODE="1",
         PYTHONUNBUFFERED="1", FINHIL_VCAN_WHERE="vm",
+        # under TCG numba's compile of the plant kernel takes minutes (its disk cache is for
+        # the host's CPU): the Python reference, bit for bit the same floats (tested on the
+        # host), runs a short scenario in a quarter of the time; and importing rerun takes
+        # about a minute, so the telemetry worker gets longer to say "ready"
+        FINHIL_KERNEL="python", FINHIL_TAP_START_S="900",
     )
     if extra:
         env.update(extra)

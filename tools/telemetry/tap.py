@@ -33,6 +33,8 @@ from __future__ import annotations
 
 import atexit
 import contextlib
+import math
+import os
 import queue
 import subprocess
 import sys
@@ -65,6 +67,21 @@ from finhil.tools.telemetry.writer import _warn
 
 DEFAULT_FILE = "telemetry.rrd"
 WORKER_START_S = 60.0  # the worker imports rerun and opens the file; it says "ready" or why not
+START_ENV = "FINHIL_TAP_START_S"  # a longer wait where imports are slow (the tests' TCG VM)
+
+
+def worker_start_s() -> float:
+    """How long to wait for the worker's answer: WORKER_START_S, or $FINHIL_TAP_START_S."""
+    text = os.environ.get(START_ENV)
+    if text is None:
+        return WORKER_START_S
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and 0 < value <= 86_400):
+        raise TelemetryError(f"{START_ENV}={text!r}: must be a number of seconds in (0, 86400]")
+    return value
 # bus traffic waiting for the worker, at most: past it the run waits for the worker, so that
 # memory stays flat however long the run (a loaded machine's worker can fall behind the loop)
 QUEUE_LIMIT_BYTES = 16 << 20
@@ -173,6 +190,7 @@ class TelemetryTap(can.Listener):
     def _start_worker(self) -> None:
         """The worker: `python -m finhil.tools.telemetry.worker --worker`, fed through a pipe by
         a thread (the bus loop never waits for the pipe)."""
+        wait_s = worker_start_s()
         self._proc = subprocess.Popen([sys.executable, "-m", worker.__name__, "--worker"],
                                       stdin=subprocess.PIPE, stdout=subprocess.PIPE)
         self._queue: queue.SimpleQueue = queue.SimpleQueue()
@@ -184,14 +202,16 @@ class TelemetryTap(can.Listener):
         reader = threading.Thread(target=lambda: answer.append(_recv_msg(self._proc.stdout)),
                                   daemon=True)
         reader.start()
-        reader.join(WORKER_START_S)
+        reader.join(wait_s)
+        waited_out = reader.is_alive()  # before the stop below ends the reader with EOF
         got = answer[0] if answer else None
         if isinstance(got, dict) and got.get("ready"):
             return
         self._queue.put(None)
         stop_process(self._proc)
-        if reader.is_alive():
-            raise TelemetryError(f"the telemetry worker did not start in {WORKER_START_S:g} s")
+        if waited_out:
+            raise TelemetryError(f"the telemetry worker did not start in {wait_s:g} s "
+                                 f"(${START_ENV} waits longer)")
         if isinstance(got, dict) and "error" in got:
             raise TelemetryError(got["error"])
         raise TelemetryError(f"the telemetry worker exited with status {self._proc.returncode}")

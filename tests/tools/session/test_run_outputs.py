@@ -296,3 +296,19 @@ def test_a_folder_is_reused_from_scratch_not_half_appended(image: Path, tmp_path
         sizes.append(((tmp_path / "mavlink.tlog").stat().st_size,
                       (tmp_path / "can.log").stat().st_size))
     assert sizes[0] == sizes[1]
+
+
+@pytest.mark.parametrize(("value", "needle"), [("abc", "FINHIL_TAP_START_S='abc'"),
+                                               ("-1", "FINHIL_TAP_START_S='-1'"),
+                                               ("nan", "FINHIL_TAP_START_S='nan'"),
+                                               ("1e-6", "did not start in 1e-06 s")])
+def test_the_worker_start_wait(image: Path, scenario: Path, tmp_path: Path, capsys,
+                               monkeypatch: pytest.MonkeyPatch, value: str, needle: str) -> None:
+    """$FINHIL_TAP_START_S (the tests' slow VM waits longer for the worker): a bad value, or a
+    wait no worker can meet (1 µs), is one line and exit 2, and the run leaves no folder."""
+    monkeypatch.setenv("FINHIL_TAP_START_S", value)
+    out = tmp_path / "wait"
+    code, stdout, err = run(["run", "--image", str(image), "--scenario", str(scenario),
+                             "--out", str(out)], capsys)
+    one_line_error(code, err, needle)
+    assert stdout == "" and not out.exists()
