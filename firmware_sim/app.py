@@ -154,7 +154,14 @@ class FirmwareApp:
             self.faults |= 1 << Fault.IMAGE_INVALID
             self.comp = None
             return
-        self.comp = Compensator(self.image)
+        if self.image.schedule is not None:
+            from finhil.firmware_sim.schedule import ScheduledCompensator
+
+            self.comp = ScheduledCompensator(self.image)
+            self._sched = (self.image.schedule.speed.key, self.image.schedule.rate.key)
+        else:
+            self.comp = Compensator(self.image)
+            self._sched = None
         self._outs = [(f"{o.message}.{o.signal}", o.mult, o.shift) for o in self.image.outputs]
         self._jump = _jump_limits(self.image)
         resolve_timeouts(self.params, self.image.rate_hz)
@@ -294,6 +301,8 @@ class FirmwareApp:
         if self.state == State.ACTIVE:
             e = [round_shift((command[k] - measured[k]) * mult, shift)
                  for k, (_key, mult, shift) in enumerate(self._outs)]
+            if self._sched is not None:
+                self._schedule()
             out = self.comp.step(e[0], e[1])
             self._last_good = out
         elif self.state == State.FAILSAFE:
@@ -325,6 +334,13 @@ class FirmwareApp:
         }
 
     # ------------------------------------------------------------------ helpers
+    def _schedule(self) -> None:
+        """A scheduled image: the gain set from this period's speed log and bearing rate
+        (raw counts); a scheduling signal never received keeps the set in use."""
+        sp, rt = (self._sensors.get(k) for k in self._sched)
+        if sp is not None and rt is not None and hasattr(self.comp, "schedule"):
+            self.comp.schedule(sp[0], rt[0])
+
     def _set(self, state: State, tick: int, why: str) -> None:
         if state != self.state:
             self.events.append(Event(tick, state.name.lower(),

@@ -10,6 +10,7 @@ an unknown format or version, or inconsistent shapes, with a message that names 
 
 from __future__ import annotations
 
+import itertools
 import json
 import zlib
 from dataclasses import dataclass
@@ -91,6 +92,20 @@ def seal(obj: dict) -> dict:
 
 
 @dataclass(frozen=True)
+class Schedule:
+    """A scheduled image's gain sets (`firmware_sim.schedule`): the mode, the two scheduling
+    axes (speed, bearing rate), the sets in grid order (speed-major), each (A, B, C, D) with the
+    image's Q formats, and the set the firmware starts with (the design point's)."""
+
+    mode: str
+    speed: object  # schedule.Axis
+    rate: object  # schedule.Axis
+    sets: tuple[tuple, ...]
+    default_set: int
+    points: tuple[dict, ...]  # per set, where it was designed (bench information)
+
+
+@dataclass(frozen=True)
 class Image:
     """A verified image, integer fields as Python ints (what the firmware step reads)."""
 
@@ -124,6 +139,7 @@ class Image:
     fin_status_shift: int  # FIN_STATUS counts → Q(qcmd)
     fin_limits: dict[str, FinLimits]  # controlled fin → its limits
     sail_counts: int  # the sail planes' fixed FIN_CMD value
+    schedule: Schedule | None = None  # the gain sets of a scheduled image (None: one design)
 
     @property
     def period_s(self) -> float:
@@ -323,7 +339,85 @@ def from_dict(raw: dict, path: str = "<image>") -> Image:
                              f"(2^{bound.bit_length() - 1} ≥ 2^63)")
     if any(abs(t) > lim for t, lim in zip(img.trim_cmd, img.cmd_limit, strict=True)):
         raise ImageError(f"{path}: a trim fin angle is beyond its limit")
+    if "schedule" in raw:
+        from dataclasses import replace
+
+        img = replace(img, schedule=_schedule(raw["schedule"], img, path))
     return img
+
+
+def _axis(node, name: str, img: Image, path: str):
+    """One scheduling axis, checked: a DBC signal, ascending breakpoints, the reciprocals
+    recomputed and compared (an edited table is refused, not run)."""
+    from finhil.bus.codec import signal_layout
+    from finhil.firmware_sim.schedule import Axis, reciprocal
+
+    w = f"schedule.{name}"
+    if not isinstance(node, dict):
+        raise ImageError(f"{path}: {w} must be an object")
+    msg, sig = _text(node, "message", w, path), _text(node, "signal", w, path)
+    layout = signal_layout(msg, sig)
+    if layout is None:
+        raise ImageError(f"{path}: {w} names {msg}.{sig}, not a signal of the CAN database")
+    raw_b = node.get("breaks")
+    if not isinstance(raw_b, list) or not 1 <= len(raw_b) <= 64:
+        raise ImageError(f"{path}: {w}.breaks must list 1 to 64 breakpoints")
+    breaks = _int_vector(raw_b, len(raw_b), f"{w}.breaks", path, layout.raw_min,
+                         layout.raw_max)
+    if any(b >= c for b, c in itertools.pairwise(breaks)):
+        raise ImageError(f"{path}: {w}.breaks must be strictly ascending")
+    recip = tuple(reciprocal(c - b) for b, c in itertools.pairwise(breaks))
+    if node.get("recip") != list(recip):
+        raise ImageError(f"{path}: {w}.recip does not match its breakpoints")
+    hyst = _int_vector([node.get("hysteresis")], 1, f"{w}.hysteresis", path, 0,
+                       layout.raw_max - layout.raw_min)[0]
+    return Axis(msg, sig, breaks, recip, hyst)
+
+
+def _schedule(node, img: Image, path: str) -> Schedule:
+    """The schedule block: axes, every set's shapes and int32 coefficients, and the proved
+    accumulator bound over the elementwise largest coefficient of all sets (which bounds every
+    blend of them as well, `firmware_sim.schedule`)."""
+    from finhil.firmware_sim.schedule import MODES
+
+    if not isinstance(node, dict):
+        raise ImageError(f"{path}: schedule must be an object")
+    mode = node.get("mode")
+    if mode not in MODES:
+        raise ImageError(f"{path}: schedule.mode must be one of {', '.join(MODES)}")
+    speed = _axis(node.get("speed"), "speed", img, path)
+    rate = _axis(node.get("rate"), "rate", img, path)
+    raw_sets = node.get("sets")
+    n = len(speed.breaks) * len(rate.breaks)
+    if not isinstance(raw_sets, list) or len(raw_sets) != n:
+        raise ImageError(f"{path}: schedule.sets must hold {n} gain sets (one per grid node)")
+    sets = []
+    for k, s in enumerate(raw_sets):
+        if not isinstance(s, dict):
+            raise ImageError(f"{path}: schedule.sets[{k}] must be an object")
+        w = f"schedule.sets[{k}]"
+        sets.append((_int_matrix(s.get("A"), N_STATES, N_STATES, f"{w}.A", path),
+                     _int_matrix(s.get("B"), N_STATES, N_IN, f"{w}.B", path),
+                     _int_matrix(s.get("C"), N_FINS, N_STATES, f"{w}.C", path),
+                     _int_matrix(s.get("D"), N_FINS, N_IN, f"{w}.D", path)))
+    default = _int_vector([node.get("default_set")], 1, "schedule.default_set", path, 0,
+                          n - 1)[0]
+    if sets[default] != (img.A, img.B, img.C, img.D):
+        raise ImageError(f"{path}: schedule.default_set is not the image's compensator")
+    for m, shifts in ((0, img.sB), (2, img.sD)):
+        for i, s in enumerate(shifts):
+            arow = [max(abs(st[m][i][j]) for st in sets) for j in range(len(sets[0][m][i]))]
+            brow = [max(abs(st[m + 1][i][j]) for st in sets) for j in range(N_IN)]
+            bound = 2**31 * sum(arow) + 2**s * sum(b * e for b, e in zip(brow, img.emax,
+                                                                          strict=True))
+            if bound >= 2**63:
+                raise ImageError(f"{path}: the gain sets break the int64 accumulator bound "
+                                 f"(row {i}: 2^{bound.bit_length() - 1} ≥ 2^63)")
+    points = node.get("points", [])
+    if not isinstance(points, list) or len(points) != n or not all(
+            isinstance(p, dict) for p in points):
+        raise ImageError(f"{path}: schedule.points must describe each of the {n} sets")
+    return Schedule(mode, speed, rate, tuple(sets), default, tuple(points))
 
 
 def load(path: str | Path) -> Image:

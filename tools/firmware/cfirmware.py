@@ -255,6 +255,10 @@ def build(img: Image, target: str, *, corrupt: bool = False, cache: Path | None 
     executable or the M4's ELF. `progress(text)` hears what is being done."""
     if target not in TARGETS:
         raise FirmwareBuildError(f"target must be one of {', '.join(TARGETS)}")
+    if img.schedule is not None:
+        raise FirmwareBuildError(f"{img.path} is a scheduled image: the C firmware app takes "
+                                 "single designs only (scheduled images run in the Python "
+                                 "firmware; their generated C: finhil firmware codegen)")
     cc = compiler(target)
     files = sources(img, target, corrupt)
     flags = CFLAGS + (M4_FLAGS if target == "m4" else ())
