@@ -155,6 +155,9 @@ def read_inputs(path: str) -> list[tuple[int, int]]:
 def cmd_replay(args: argparse.Namespace) -> int:
     img = load(args.image)
     inputs = read_inputs(args.inputs)
+    if img.schedule is not None:
+        raise UsageError(f"{args.image} is a scheduled image: replay takes single designs (the "
+                         "scheduled step needs the scheduling inputs too)")
     if args.engine == "c":
         try:
             eng = codegen.CEngine(img)
@@ -180,8 +183,12 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
 def cmd_codegen(args: argparse.Namespace) -> int:
     img = load(args.image)
+    if img.schedule is not None:  # the gain sets as tables, the scheduling kernels with them
+        from finhil.tools.firmware import codegen_schedule as gen
+    else:
+        gen = codegen
     try:
-        paths = codegen.write(img, Path(args.out))
+        paths = gen.write(img, Path(args.out))
     except OSError as exc:
         raise UsageError(f"cannot write into {args.out}: {exc.strerror}") from None
     sys.stdout.write("wrote " + ", ".join(str(p) for p in paths) + "\n")
