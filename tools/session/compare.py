@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from finhil.tools.design.controllers import CONTROLLER_OUTPUTS
+from finhil.tools.errors import UsageError
 from finhil.tools.output import write_atomic
 from finhil.tools.session.config import load_config
 from finhil.tools.session.run import prepare, run_scenario
@@ -29,6 +30,8 @@ MATCHING = {"psi-zdot": ("appendix-c", "nominal-small", "turn-2dps"),
             "r-theta": ("table-5-1", "nominal-small", "turn-2dps")}
 SWEEP_S = 100.0
 DEGRADED_M = 10.0  # |depth excursion| after 100 s an operator would not accept in a turn
+SPEED_SWEEP_KN = (10.0, 15.0, 20.0, 25.0, 30.0)  # the speed sweep's straight-ahead speeds
+GOAL_DEPTH_M = 1.5  # issue 20: 5 ft
 
 
 def sweep_scenario(psidot_deg_s: float, controller: str, start_deg_s: float) -> Scenario:
@@ -40,12 +43,77 @@ def sweep_scenario(psidot_deg_s: float, controller: str, start_deg_s: float) -> 
                     np.column_stack([a, np.zeros(3)]))
 
 
-def run_all(out: Path, vehicle_name: str | None, sweep=SWEEP_DEG_S) -> dict:
+def sweep_row(cfg, scen: Scenario, d: Path, cmd: float) -> dict:
+    """One sweep run: the integral yaw-rate error and the depth excursion after 100 s, the fins'
+    largest angles and rates (the servos' and the commanded ones), the firmware's switches."""
+    d.mkdir(parents=True, exist_ok=True)
+    r = run_scenario(cfg, scen, d)
+    s, plant = r.summary, r.plant
+    y = plant.outputs()
+    t = np.array(plant.rec.t)
+    c = np.interp(t, scen.t, scen.values[:, 0])
+    yaw_int = float(np.degrees(np.sum(c - y["psidot"]) * plant.period_s))
+    depth = float(y["depth"][-1] - y["depth"][0])
+    cmds = np.array(plant.rec.fin_cmd)
+    cmd_rate = np.degrees(np.abs(np.diff(cmds, axis=0)).max(axis=0)) / plant.period_s
+    comp = getattr(r.app, "comp", None)
+    row = {"psidot_cmd_deg_s": cmd, "integral_yaw_error_deg": yaw_int,
+           "depth_excursion_m": depth,
+           "max_stern_deg": s["fins"]["stern"]["max_angle_deg"],
+           "max_rudder_deg": s["fins"]["rudder"]["max_angle_deg"],
+           "max_fin_rate_deg_s": {f: s["fins"][f]["max_rate_deg_s"] for f in ("stern",
+                                                                              "rudder")},
+           "max_commanded_rate_deg_s": {"stern": float(cmd_rate[0]),
+                                        "rudder": float(cmd_rate[2])},
+           "failsafe_events": len(s["firmware"]["failsafe_events"])}
+    if comp is not None and hasattr(comp, "switches"):
+        sch = cfg.image.schedule
+        row["switches"] = comp.switches
+        row["final_set"] = {k: sch.points[comp.active].get(k) for k in ("speed_kn",
+                                                                        "rate_deg_s")}
+        if sch.mode == "interpolate":
+            row.pop("switches")
+    return row
+
+
+def scheduled_configs(out: Path, vehicle_name: str | None, schedule_dir: str | None,
+                      single, progress=None) -> dict:
+    """The scheduled ψ̇–ż controllers (`finhil schedule`'s images: given, or made here), each
+    started in the single design's trim so that all four fly the same sweeps."""
+    import dataclasses
+
+    from finhil.tools.design.scheduling import IMAGES, run_schedule
+
+    folder = Path(schedule_dir) if schedule_dir else out / "schedule-psi-zdot"
+    if not schedule_dir:
+        run_schedule("psi-zdot", folder, vehicle_name=vehicle_name, progress=progress)
+    dp = single.image.design_point
+    cfgs = {}
+    for mode, name in IMAGES.items():
+        path = folder / name
+        if not path.exists():
+            raise UsageError(f"{folder}: no {name} (make it with `finhil schedule "
+                             f"--controller psi-zdot --out {folder}`)")
+        cfg = load_config(path, vehicle_name, controller="psi-zdot")
+        cfgs[f"psi-zdot-scheduled-{mode}"] = dataclasses.replace(
+            cfg, start_speed_mps=dp.speed_mps, start_rudder_rad=dp.trim_fins_rad["rudder"])
+    return cfgs
+
+
+def run_all(out: Path, vehicle_name: str | None, sweep=SWEEP_DEG_S,
+            schedule_dir: str | None = None, speeds=SPEED_SWEEP_KN, progress=None) -> dict:
+    import dataclasses
+
+    say = progress or (lambda _t: None)
     configs = {c: load_config(prepare(out / c, c, vehicle_name, None, None), vehicle_name,
                               controller=c) for c in MATCHING}
-    res: dict = {"scenarios": {}, "sweep": {c: [] for c in MATCHING}}
+    everyone = {**configs, **scheduled_configs(out, vehicle_name, schedule_dir,
+                                               configs["psi-zdot"], say)}
+    res: dict = {"scenarios": {}, "sweep": {c: [] for c in everyone},
+                 "speed_sweep": {c: [] for c in everyone}}
     for ctl, names in MATCHING.items():
         for name in names:
+            say(f"{ctl} {name}")
             scen = load_scenario(name).for_controller(ctl)
             d = out / ctl / name
             d.mkdir(parents=True, exist_ok=True)
@@ -59,29 +127,65 @@ def run_all(out: Path, vehicle_name: str | None, sweep=SWEEP_DEG_S) -> dict:
                 "max_fin_deg": {f: v["max_angle_deg"] for f, v in s["fins"].items()},
                 "max_fin_rate_deg_s": {f: v["max_rate_deg_s"] for f, v in s["fins"].items()},
             }
-    start = None
-    for ctl in MATCHING:
+    # the first controller's design-point bearing rate, for every controller
+    start = math.degrees(configs["psi-zdot"].image.design_point.trim_outputs.get(
+        "psidot", -0.0183))
+    for ctl, cfg in everyone.items():
+        base = "r-theta" if ctl == "r-theta" else "psi-zdot"
         for cmd in sweep:
-            if start is None:  # the first controller's design-point bearing rate, for both
-                start = math.degrees(configs[ctl].image.design_point.trim_outputs.get(
-                    "psidot", -0.0183))
-            scen = sweep_scenario(cmd, ctl, start)
-            d = out / ctl / f"sweep{cmd:+.1f}"
-            d.mkdir(parents=True, exist_ok=True)
-            r = run_scenario(configs[ctl], scen, d)
-            s, plant = r.summary, r.plant
-            y = plant.outputs()
-            t = np.array(plant.rec.t)
-            c = np.interp(t, scen.t, scen.values[:, 0])
-            yaw_int = float(np.degrees(np.sum(c - y["psidot"]) * plant.period_s))
-            depth = float(y["depth"][-1] - y["depth"][0])
-            res["sweep"][ctl].append({"psidot_cmd_deg_s": cmd, "integral_yaw_error_deg": yaw_int,
-                                      "depth_excursion_m": depth,
-                                      "max_stern_deg": s["fins"]["stern"]["max_angle_deg"],
-                                      "max_rudder_deg": s["fins"]["rudder"]["max_angle_deg"],
-                                      "failsafe_events": len(s["firmware"]["failsafe_events"])})
+            say(f"{ctl} sweep {cmd:+.1f} deg/s")
+            res["sweep"][ctl].append(sweep_row(cfg, sweep_scenario(cmd, base, start),
+                                               out / ctl / f"sweep{cmd:+.1f}", cmd))
+    dp = configs["psi-zdot"].image.design_point
+    from finhil.plant.dynamics import heading_rate
+    from finhil.plant.vehicle import KNOT
+
+    for sp in speeds:
+        for ctl, cfg in everyone.items():
+            base = "r-theta" if ctl == "r-theta" else "psi-zdot"
+            c2 = dataclasses.replace(cfg, start_speed_mps=sp * KNOT,
+                                     start_rudder_rad=dp.trim_fins_rad["rudder"])
+            start_sp = math.degrees(heading_rate(c2.start_trim().state))
+            for cmd in sweep:
+                say(f"{ctl} {sp:g} kn {cmd:+.1f} deg/s")
+                row = sweep_row(c2, sweep_scenario(cmd, base, start_sp),
+                                out / ctl / f"speed{sp:g}" / f"sweep{cmd:+.1f}", cmd)
+                res["speed_sweep"][ctl].append({"speed_kn": sp, **row})
     res["verdict"] = verdict(res)
+    res["goal"] = goal(res, everyone["psi-zdot"].vehicle)
     return res
+
+
+def goal(res: dict, vehicle) -> dict:
+    """Issue 20's goal per controller: |depth excursion| ≤ GOAL_DEPTH_M at every commanded rate
+    from −3 to +1 °/s at 30 kn and across the speed sweep, fin rates within the servo limits;
+    the misses listed with where they are and what the fins did there."""
+    lim = {f: math.degrees(vehicle.fins[f].rate_limit_rad_s) for f in ("stern", "rudder")}
+    rud = math.degrees(vehicle.fins["rudder"].max_deflection_rad)
+    out = {}
+    for ctl in res["sweep"]:
+        rows = [{"speed_kn": None, **r} for r in res["sweep"][ctl]] + res["speed_sweep"][ctl]
+        misses = []
+        for r in rows:
+            if not -3.0 <= r["psidot_cmd_deg_s"] <= 1.0:
+                continue
+            why = []
+            if abs(r["depth_excursion_m"]) > GOAL_DEPTH_M:
+                why.append(f"depth {r['depth_excursion_m']:+.2f} m")
+            for f in ("stern", "rudder"):
+                if r["max_fin_rate_deg_s"][f] > lim[f] + 1e-6:
+                    why.append(f"{f} rate {r['max_fin_rate_deg_s'][f]:.2f} deg/s")
+                if r["max_commanded_rate_deg_s"][f] > lim[f] + 0.01:
+                    why.append(f"{f} commanded at {r['max_commanded_rate_deg_s'][f]:.2f} deg/s")
+            if why:
+                if r["max_rudder_deg"] >= rud - 0.05:
+                    why.append("rudder at its limit: the rate is beyond this speed's reach")
+                if "final_set" in r:
+                    why.append(f"last set {r['final_set']}")
+                misses.append({"speed_kn": r["speed_kn"] or 30.0,
+                               "psidot_cmd_deg_s": r["psidot_cmd_deg_s"], "why": why})
+        out[ctl] = {"met": not misses, "runs": len(rows), "misses": misses}
+    return out
 
 
 def verdict(res: dict) -> dict:
@@ -114,7 +218,8 @@ def plot(res: dict, out: Path) -> list[str]:
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(1, 2, figsize=(11, 4.2))
-    for ctl, style in (("psi-zdot", "o-"), ("r-theta", "s--")):
+    styles = ("o-", "s--", "^-", "v-.")
+    for ctl, style in zip(res["sweep"], styles, strict=False):
         rows = res["sweep"][ctl]
         x = [r["psidot_cmd_deg_s"] for r in rows]
         ax[0].plot(x, [r["integral_yaw_error_deg"] for r in rows], style, label=ctl)
@@ -162,7 +267,34 @@ def markdown(res: dict, images: list[str]) -> str:
             ie = ", ".join(f"{k} {o['integral_error']:+.4g}" for k, o in s["outputs"].items())
             lines.append(f"| {name} | {ctl} | {s['depth_excursion_m']['max_abs']:.2f} | {ie} | "
                          f"{s['max_fin_deg']['stern']:.2f} / {s['max_fin_deg']['rudder']:.2f} |")
+    lines += sweep_tables(res)
     lines += ["", *[f"![{i}]({i})" for i in images]]
     return "\n".join(lines) + "\n"
+
+
+def sweep_tables(res: dict) -> list[str]:
+    """The depth excursion of every controller per commanded rate, at 30 kn and per speed of
+    the speed sweep, and issue 20's goal per controller."""
+    ctls = list(res["sweep"])
+    head = "| ψ̇c (°/s) | " + " | ".join(ctls) + " |"
+    sep = "|---|" + "---|" * len(ctls)
+    lines = ["", "## Depth excursion after 100 s (m), every controller, 30 kn", "", head, sep]
+    for k, r in enumerate(res["sweep"][ctls[0]]):
+        lines.append(f"| {r['psidot_cmd_deg_s']:+.1f} | " + " | ".join(
+            f"{res['sweep'][c][k]['depth_excursion_m']:+.2f}" for c in ctls) + " |")
+    speeds = sorted({r["speed_kn"] for r in res.get("speed_sweep", {}).get(ctls[0], [])})
+    for sp in speeds:
+        lines += ["", f"### {sp:g} kn (propeller; start at the design rudder)", "", head, sep]
+        per = {c: [r for r in res["speed_sweep"][c] if r["speed_kn"] == sp] for c in ctls}
+        for k, r in enumerate(per[ctls[0]]):
+            lines.append(f"| {r['psidot_cmd_deg_s']:+.1f} | " + " | ".join(
+                f"{per[c][k]['depth_excursion_m']:+.2f}" for c in ctls) + " |")
+    if "goal" in res:
+        lines += ["", f"## Goal: |depth| ≤ {GOAL_DEPTH_M:g} m for −3…+1 °/s at 30 kn and over "
+                  "the speed sweep, fin rates within limits", ""]
+        for c, g in res["goal"].items():
+            lines.append(f"- {c}: {'met' if g['met'] else 'not met'} ({len(g['misses'])} of "
+                         f"{g['runs']} runs miss)")
+    return lines
 
 

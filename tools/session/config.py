@@ -42,6 +42,9 @@ class RunConfig:
     # and offsets (state name → SI) added to that trim
     start_speed_mps: float | None = None
     start_offsets: tuple[tuple[str, float], ...] = ()
+    # the rudder of the starting turn (None: the image's design point); `finhil compare` starts
+    # every controller, scheduled ones too, in the same trim
+    start_rudder_rad: float | None = None
 
     @property
     def period_s(self) -> float:
@@ -69,7 +72,9 @@ class RunConfig:
         at the starting depth, plus `start_offsets`."""
         dp = self.image.design_point
         speed = dp.speed_mps if self.start_speed_mps is None else self.start_speed_mps
-        t = trim_mod.at(Plant(self.vehicle), speed, dp.trim_fins_rad["rudder"])
+        rudder = dp.trim_fins_rad["rudder"] if self.start_rudder_rad is None else (
+            self.start_rudder_rad)
+        t = trim_mod.at(Plant(self.vehicle), speed, rudder)
         state = t.state.copy()
         state[STATE_INDEX["z"]] = self.start_depth_m
         for name, offset in self.start_offsets:

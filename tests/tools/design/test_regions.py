@@ -5,6 +5,7 @@ node itself, and the cover's choice."""
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -55,7 +56,7 @@ def test_a_region_with_no_error_holds_everywhere(grid_nodes) -> None:
 
 
 def test_the_nominal_point_lies_in_its_own_region(grid_nodes) -> None:
-    grid, nodes = grid_nodes
+    _grid, nodes = grid_nodes
     rob = robust_matrix(nodes)
     assert np.diag(rob).all()
     for k in (1, 4, 7):  # −1 °/s at 20, 25, 30 kn: settles, holds ż, stays near depth
@@ -67,7 +68,7 @@ def test_the_nominal_point_lies_in_its_own_region(grid_nodes) -> None:
 def test_regions_tighten_monotonically(grid_nodes) -> None:
     _grid, nodes = grid_nodes
     mats = [robust_matrix(nodes, margin=m) for m in (0.5, 1.0, 2.0, 8.0)]
-    for looser, tighter in zip(mats, mats[1:], strict=False):
+    for looser, tighter in itertools.pairwise(mats):
         assert np.all(tighter <= looser)
     assert mats[0].sum() > mats[-1].sum()
 
