@@ -1,0 +1,160 @@
+"""Benchmark: image size and step cost with gain scheduling (issue 20), side by side with the
+single design.
+
+(a) the image file's size (JSON bytes) and the generated C object's size (`size`, -O2, x86-64;
+    and Cortex-M4 when arm-none-eabi-gcc is installed): single design, switch, interpolate;
+(b) the Python step per period: single `Compensator.step`; scheduled `schedule` + `step` with
+    the measurement moving every period (switch: inside one region, and crossing edges;
+    interpolate: a new cell position every period, the worst case: 196 blends);
+(c) the generated C's step per period from a timing harness (clock_gettime around --c-steps
+    periods of schedule + step), single design for reference.
+
+    python bench/bench_schedule.py --schedule DIR   # a `finhil schedule` output folder
+
+Ratios are printed against the single design measured in the same process.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import random
+import shutil
+import statistics
+import subprocess
+import tempfile
+import timeit
+from pathlib import Path
+
+HARNESS = r"""
+#define _POSIX_C_SOURCE 199309L
+#include <stdio.h>
+#include <stdlib.h>
+#include <time.h>
+#include "fw_sched_compensator.h"
+
+int main(int argc, char **argv)
+{
+    static fw_state_t s;
+    int32_t out[2];
+    long n = atol(argv[1]);
+    int32_t s0 = atoi(argv[2]), s1 = atoi(argv[3]), r0 = atoi(argv[4]), r1 = atoi(argv[5]);
+    uint32_t x = 12345u;
+    int64_t checksum = 0;
+    long k;
+    struct timespec t0, t1;
+    fw_init(&s);
+    clock_gettime(CLOCK_MONOTONIC, &t0);
+    for (k = 0; k < n; ++k) {
+        x = x * 1103515245u + 12345u;
+        fw_schedule(&s, s0 + (int32_t)((x >> 8) % (uint32_t)(s1 - s0 + 1)),
+                    r0 + (int32_t)((x >> 4) % (uint32_t)(r1 - r0 + 1)));
+        fw_step(&s, (int32_t)(x >> 20) - 2048, (int32_t)(x & 4095u) - 2048, out);
+        checksum += out[0] ^ out[1];
+    }
+    clock_gettime(CLOCK_MONOTONIC, &t1);
+    printf("%.3f %lld\n", ((double)(t1.tv_sec - t0.tv_sec) * 1e9
+                          + (double)(t1.tv_nsec - t0.tv_nsec)) / (double)n, (long long)checksum);
+    return 0;
+}
+"""
+
+
+def python_cost(comp, inputs, scheduled: bool, repeat: int) -> float:
+    """Median µs per period over `inputs` (speed, rate, e0, e1)."""
+    times = []
+    for _ in range(repeat):
+        comp.reset()
+        if scheduled:
+            def run(c=comp, inputs=inputs) -> None:
+                for s, r, a, b in inputs:
+                    c.schedule(s, r)
+                    c.step(a, b)
+        else:
+            def run(c=comp, inputs=inputs) -> None:
+                for _s, _r, a, b in inputs:
+                    c.step(a, b)
+        times.append(timeit.timeit(run, number=1) / len(inputs) * 1e6)
+    return statistics.median(times)
+
+
+def c_size(src: Path, cc: str, flags: list[str]) -> dict:
+    obj = src.with_suffix(".o")
+    subprocess.run([cc, *flags, "-c", str(src), "-o", str(obj)], check=True)
+    tool = "arm-none-eabi-size" if cc.startswith("arm-") else "size"
+    line = subprocess.run([tool, str(obj)], capture_output=True, text=True,
+                          check=True).stdout.splitlines()[1].split()
+    return {"text": int(line[0]), "data": int(line[1]), "bss": int(line[2])}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--schedule", required=True, metavar="DIR")
+    ap.add_argument("--steps", type=int, default=5000)
+    ap.add_argument("--repeat", type=int, default=5)
+    ap.add_argument("--c-steps", type=int, default=200_000)
+    args = ap.parse_args()
+    from finhil.firmware_sim.compensator import Compensator
+    from finhil.firmware_sim.image import load
+    from finhil.firmware_sim.schedule import ScheduledCompensator
+    from finhil.tools.firmware import codegen, codegen_schedule
+
+    folder = Path(args.schedule)
+    imgs = {m: load(folder / f"fw-scheduled-{m}.json") for m in ("switch", "interpolate")}
+    single = imgs["switch"]  # its default set as a single design: the same order, one set
+    rnd = random.Random(0)
+    sch = imgs["interpolate"].schedule
+    sp, rt = sch.speed.breaks, sch.rate.breaks
+    em = single.emax
+    e = [(rnd.randint(-em[0] // 5, em[0] // 5), rnd.randint(-em[1] // 5, em[1] // 5))
+         for _ in range(args.steps)]
+    inside = [(sp[-1] + rnd.randint(-50, 50), rt[len(rt) // 2] + rnd.randint(-50, 50), *x)
+              for x in e]
+    wander = [(rnd.randint(sp[0], sp[-1]), rnd.randint(rt[0], rt[-1]), *x) for x in e]
+    base = python_cost(Compensator(single), inside, False, args.repeat)
+    rows = [("single design", base)]
+    rows.append(("switch, inside one region", python_cost(ScheduledCompensator(imgs["switch"]),
+                                                          inside, True, args.repeat)))
+    rows.append(("switch, anywhere (switching often)",
+                 python_cost(ScheduledCompensator(imgs["switch"]), wander, True, args.repeat)))
+    c = ScheduledCompensator(imgs["interpolate"])
+    c._cache.clear()
+    rows.append(("interpolate, a new cell position each period",
+                 python_cost(c, wander, True, 1)))
+    print("Python step per period (µs, median):")
+    for name, us in rows:
+        print(f"  {name:48s} {us:8.1f}  ({us / base:.1f}× single)")
+    print("image file (JSON bytes):")
+    for m, img in imgs.items():
+        print(f"  {m:12s} {Path(img.path).stat().st_size:>9,d}  {len(img.schedule.sets)} sets")
+    cc = shutil.which("gcc")
+    arm = shutil.which("arm-none-eabi-gcc")
+    with tempfile.TemporaryDirectory() as tmp:
+        t = Path(tmp)
+        codegen.write(single, t / "single")
+        for m, img in imgs.items():
+            codegen_schedule.write(img, t / m)
+        flags = list(codegen.CFLAGS)
+        print("generated C object size (bytes: text / data / bss):")
+        for name, src in [("single", t / "single" / codegen.SOURCE),
+                          *[(m, t / m / codegen_schedule.SOURCE) for m in imgs]]:
+            line = f"  {name:12s} x86-64 {c_size(src, cc, flags)}"
+            if arm:
+                line += f"  cortex-m4 {c_size(src, arm, [*flags, '-mcpu=cortex-m4', '-mthumb'])}"
+            print(line)
+        print("generated C step per period (ns, schedule + step, random inputs):")
+        for m in imgs:
+            exe = t / f"bench_{m}"
+            (t / m / "h.c").write_text(HARNESS)
+            subprocess.run([cc, "-O2", "-I", str(t / m), "-o", str(exe), str(t / m / "h.c"),
+                            str(t / m / codegen_schedule.SOURCE)], check=True)
+            got = [float(subprocess.run([str(exe), str(args.c_steps), str(sp[0]), str(sp[-1]),
+                                         str(rt[0]), str(rt[-1])], capture_output=True,
+                                        text=True, check=True).stdout.split()[0])
+                   for _ in range(args.repeat)]
+            print(f"  {m:12s} {statistics.median(got):8.1f}")
+    print(json.dumps({"note": "measured on a shared 2-core machine: ratios, not absolutes"}))
+
+
+if __name__ == "__main__":
+    main()
