@@ -12,25 +12,22 @@ from finhil.tools.output import ensure_dir, write_atomic
 from finhil.tools.session.compare import SPEED_SWEEP_KN, SWEEP_DEG_S, markdown, plot, run_all
 
 
+def _floats(text: str, name: str, unit: str, lo: float, hi: float) -> tuple[float, ...]:
+    try:
+        vals = tuple(float(x) for x in text.split(","))
+    except ValueError:
+        raise UsageError(f"{name} must be comma-separated {unit} values, got {text!r}") from None
+    if any(not lo <= v <= hi for v in vals):
+        raise UsageError(f"{name} must lie within {lo:g}…{hi:g} {unit}, got {text!r}")
+    return vals
+
+
 def cmd_compare(args: argparse.Namespace) -> int:
     out = Path(args.out)
     ensure_dir(out)
-    sweep = SWEEP_DEG_S
-    if args.sweep:
-        try:
-            sweep = tuple(float(x) for x in args.sweep.split(","))
-        except ValueError:
-            raise UsageError(f"--sweep must be comma-separated deg/s values, got "
-                             f"{args.sweep!r}") from None
-    speeds = SPEED_SWEEP_KN
-    if args.speeds_kn:
-        try:
-            speeds = tuple(float(x) for x in args.speeds_kn.split(","))
-        except ValueError:
-            raise UsageError(f"--speeds-kn must be comma-separated knots, got "
-                             f"{args.speeds_kn!r}") from None
-        if any(not 3.0 <= v <= 35.0 for v in speeds):
-            raise UsageError(f"--speeds-kn must lie within 3…35 kn, got {args.speeds_kn!r}")
+    sweep = _floats(args.sweep, "--sweep", "deg/s", -3.0, 3.0) if args.sweep else SWEEP_DEG_S
+    speeds = (_floats(args.speeds_kn, "--speeds-kn", "kn", 3.0, 35.0) if args.speeds_kn
+              else SPEED_SWEEP_KN)
     progress = None
     if sys.stderr.isatty():
         def progress(text: str) -> None:

@@ -183,12 +183,8 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
 def cmd_codegen(args: argparse.Namespace) -> int:
     img = load(args.image)
-    if img.schedule is not None:  # the gain sets as tables, the scheduling kernels with them
-        from finhil.tools.firmware import codegen_schedule as gen
-    else:
-        gen = codegen
     try:
-        paths = gen.write(img, Path(args.out))
+        paths = codegen.write(img, Path(args.out))
     except OSError as exc:
         raise UsageError(f"cannot write into {args.out}: {exc.strerror}") from None
     sys.stdout.write("wrote " + ", ".join(str(p) for p in paths) + "\n")

@@ -81,6 +81,20 @@ def _state_code(img: Image) -> str:
     return "".join(out)
 
 
+def constants(img: Image) -> str:
+    """The step's constant tables (shifts, limits, trim) as C, shared by both generators."""
+    return f"""static const uint8_t QA[FW_N_STATES] = {_arr(img.qA, 12)};     /* row exponents */
+static const int64_t SB[FW_N_STATES] = {_arr([f"{1 << s}LL" for s in img.sB], 6)};
+static const uint8_t SHC[FW_N_FINS] = {_arr(img.shift_C)};
+static const int64_t SD[FW_N_FINS] = {_arr([f"{1 << s}LL" for s in img.sD])};
+static const int32_t EMAX[2] = {_arr(img.emax)};
+static const int32_t LIMIT[FW_N_FINS] = {_arr(img.cmd_limit)};
+static const int32_t SLEW[FW_N_FINS] = {_arr(img.slew)};
+static const int32_t TRIM[FW_N_FINS] = {_arr(img.trim_cmd)};
+#define OUT_SHIFT {img.qcmd - img.qout}
+"""
+
+
 def generate(img: Image) -> dict[str, str]:
     """The header and source text for an image. The coefficients are written into the code as
     the nonzero terms of each row (the modal realization is sparse)."""
@@ -127,16 +141,7 @@ typedef char fw_check_arithmetic_shift[((-(int64_t)3) >> 1) == -2 ? 1 : -1];
 #define INT32_SAT_MAX ((int64_t)2147483647)
 #define INT32_SAT_MIN (-(int64_t)2147483647)
 
-static const uint8_t QA[FW_N_STATES] = {_arr(img.qA, 12)};     /* row exponents */
-static const int64_t SB[FW_N_STATES] = {_arr([f"{1 << s}LL" for s in img.sB], 6)};
-static const uint8_t SHC[FW_N_FINS] = {_arr(img.shift_C)};
-static const int64_t SD[FW_N_FINS] = {_arr([f"{1 << s}LL" for s in img.sD])};
-static const int32_t EMAX[2] = {_arr(img.emax)};
-static const int32_t LIMIT[FW_N_FINS] = {_arr(img.cmd_limit)};
-static const int32_t SLEW[FW_N_FINS] = {_arr(img.slew)};
-static const int32_t TRIM[FW_N_FINS] = {_arr(img.trim_cmd)};
-#define OUT_SHIFT {img.qcmd - img.qout}
-
+{constants(img)}
 /* The rounding rule: round half up (s >= 1). */
 static int64_t round_shift(int64_t acc, unsigned s)
 {{
@@ -174,10 +179,13 @@ void fw_step(fw_state_t *s, int32_t e0, int32_t e1, int32_t out[FW_N_FINS])
 
 
 def write(img: Image, out: Path) -> list[Path]:
-    """Write the header and source into `out`."""
+    """Write the header and source into `out` (a scheduled image's: `codegen_schedule`)."""
+    gen = generate
+    if img.schedule is not None:
+        from finhil.tools.firmware.codegen_schedule import generate as gen
     out.mkdir(parents=True, exist_ok=True)
     paths = []
-    for name, text in generate(img).items():
+    for name, text in gen(img).items():
         (out / name).write_text(text)
         paths.append(out / name)
     return paths

@@ -18,7 +18,7 @@ from pathlib import Path
 
 from finhil.firmware_sim.image import Image
 from finhil.firmware_sim.schedule import QW, RECIP_SHIFT
-from finhil.tools.firmware.codegen import CFLAGS, _arr
+from finhil.tools.firmware.codegen import CFLAGS, _arr, constants, write
 
 HEADER = "fw_sched_compensator.h"
 SOURCE = "fw_sched_compensator.c"
@@ -101,16 +101,7 @@ static const int32_t RATE_BREAKS[NR] = {_arr(sch.rate.breaks)};
 static const int64_t RATE_RECIP[NR] = {_arr([*sch.rate.recip, 0])};
 static const int32_t RATE_EDGES[NR] = {_arr([*sch.rate.edges, 0])};
 static const int32_t HYST[2] = {{{sch.speed.hysteresis}, {sch.rate.hysteresis}}};
-static const uint8_t QA[FW_N_STATES] = {_arr(img.qA, 12)};
-static const int64_t SB[FW_N_STATES] = {_arr([f"{1 << s}LL" for s in img.sB], 6)};
-static const uint8_t SHC[FW_N_FINS] = {_arr(img.shift_C)};
-static const int64_t SD[FW_N_FINS] = {_arr([f"{1 << s}LL" for s in img.sD])};
-static const int32_t EMAX[2] = {_arr(img.emax)};
-static const int32_t LIMIT[FW_N_FINS] = {_arr(img.cmd_limit)};
-static const int32_t SLEW[FW_N_FINS] = {_arr(img.slew)};
-static const int32_t TRIM[FW_N_FINS] = {_arr(img.trim_cmd)};
-#define OUT_SHIFT {img.qcmd - img.qout}
-
+{constants(img)}
 static int64_t round_shift(int64_t acc, unsigned s)
 {{
     return (acc + ((int64_t)1 << (s - 1u))) >> s;
@@ -280,16 +271,6 @@ void fw_step(fw_state_t *s, int32_t e0, int32_t e1, int32_t out[FW_N_FINS])
 }}
 """
     return {HEADER: head, SOURCE: src}
-
-
-def write(img: Image, out: Path) -> list[Path]:
-    """Write the header and source into `out`."""
-    out.mkdir(parents=True, exist_ok=True)
-    paths = []
-    for name, text in generate(img).items():
-        (out / name).write_text(text)
-        paths.append(out / name)
-    return paths
 
 
 class CSchedState(ctypes.Structure):
