@@ -90,6 +90,9 @@ def c_size(src: Path, cc: str, flags: list[str]) -> dict:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--schedule", required=True, metavar="DIR")
+    ap.add_argument("--single", default=None, metavar="IMG.json",
+                    help="the single-design image to compare with (default: the scheduled "
+                         "image's default set alone, in the same realization)")
     ap.add_argument("--steps", type=int, default=5000)
     ap.add_argument("--repeat", type=int, default=5)
     ap.add_argument("--c-steps", type=int, default=200_000)
@@ -101,7 +104,10 @@ def main() -> None:
 
     folder = Path(args.schedule)
     imgs = {m: load(folder / f"fw-scheduled-{m}.json") for m in ("switch", "interpolate")}
-    single = imgs["switch"]  # its default set as a single design: the same order, one set
+    import dataclasses
+
+    single = (load(args.single) if args.single
+              else dataclasses.replace(imgs["switch"], schedule=None))
     rnd = random.Random(0)
     sch = imgs["interpolate"].schedule
     sp, rt = sch.speed.breaks, sch.rate.breaks
@@ -125,6 +131,8 @@ def main() -> None:
     for name, us in rows:
         print(f"  {name:48s} {us:8.1f}  ({us / base:.1f}× single)")
     print("image file (JSON bytes):")
+    if args.single:
+        print(f"  {'single':12s} {Path(single.path).stat().st_size:>9,d}  1 set")
     for m, img in imgs.items():
         print(f"  {m:12s} {Path(img.path).stat().st_size:>9,d}  {len(img.schedule.sets)} sets")
     cc = shutil.which("gcc")

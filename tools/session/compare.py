@@ -152,14 +152,18 @@ def run_all(out: Path, vehicle_name: str | None, sweep=SWEEP_DEG_S,
                                 out / ctl / f"speed{sp:g}" / f"sweep{cmd:+.1f}", cmd)
                 res["speed_sweep"][ctl].append({"speed_kn": sp, **row})
     res["verdict"] = verdict(res)
-    res["goal"] = goal(res, everyone["psi-zdot"].vehicle)
+    img = configs["psi-zdot"].image
+    res["goal"] = goal(res, everyone["psi-zdot"].vehicle,
+                       math.degrees(2.0 ** -img.qout) / img.period_s * 1.0001)
     return res
 
 
-def goal(res: dict, vehicle) -> dict:
+def goal(res: dict, vehicle, cmd_tolerance_deg_s: float = 0.01) -> dict:
     """Issue 20's goal per controller: |depth excursion| ≤ GOAL_DEPTH_M at every commanded rate
     from −3 to +1 °/s at 30 kn and across the speed sweep, fin rates within the servo limits;
-    the misses listed with where they are and what the fins did there."""
+    the misses listed with where they are and what the fins did there. A commanded rate may
+    exceed the limit by `cmd_tolerance_deg_s`: one FIN_CMD count per period (the slew limit
+    holds on the integrators; rounding them to FIN_CMD's resolution adds up to one count)."""
     lim = {f: math.degrees(vehicle.fins[f].rate_limit_rad_s) for f in ("stern", "rudder")}
     rud = math.degrees(vehicle.fins["rudder"].max_deflection_rad)
     out = {}
@@ -175,7 +179,7 @@ def goal(res: dict, vehicle) -> dict:
             for f in ("stern", "rudder"):
                 if r["max_fin_rate_deg_s"][f] > lim[f] + 1e-6:
                     why.append(f"{f} rate {r['max_fin_rate_deg_s'][f]:.2f} deg/s")
-                if r["max_commanded_rate_deg_s"][f] > lim[f] + 0.01:
+                if r["max_commanded_rate_deg_s"][f] > lim[f] + cmd_tolerance_deg_s:
                     why.append(f"{f} commanded at {r['max_commanded_rate_deg_s'][f]:.2f} deg/s")
             if why:
                 if r["max_rudder_deg"] >= rud - 0.05:
