@@ -141,7 +141,7 @@ def main() -> None:
         t = Path(tmp)
         codegen.write(single, t / "single")
         for m, img in imgs.items():
-            codegen_schedule.write(img, t / m)
+            codegen.write(img, t / m)
         flags = list(codegen.CFLAGS)
         print("generated C object size (bytes: text / data / bss):")
         for name, src in [("single", t / "single" / codegen.SOURCE),

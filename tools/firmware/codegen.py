@@ -194,6 +194,21 @@ def write(img: Image, out: Path) -> list[Path]:
 CFLAGS = ("-std=c99", "-O2", "-Wall", "-Wextra", "-Werror", "-pedantic", "-ffreestanding")
 
 
+def shared_library(img: Image, source: str, workdir: Path | None = None):
+    """The image's generated C compiled with CFLAGS as a shared library and loaded: (the
+    ctypes library, the temporary folder that holds it or None for `workdir`)."""
+    cc = shutil.which("gcc") or shutil.which("cc")
+    if cc is None:
+        raise RuntimeError("no C compiler (gcc or cc) on PATH")
+    tmp = None if workdir else tempfile.TemporaryDirectory(prefix="finhil-c-")
+    d = Path(workdir or tmp.name)
+    write(img, d)
+    lib = d / "libfw.so"
+    subprocess.run([cc, *CFLAGS, "-shared", "-fPIC", "-o", str(lib), str(d / source)],
+                   check=True, capture_output=True, text=True)
+    return ctypes.CDLL(str(lib)), tmp
+
+
 class CStateStruct(ctypes.Structure):
     """ctypes mirror of fw_state_t."""
 
@@ -207,16 +222,7 @@ class CEngine:
     """The generated C compiled as a shared library and driven through ctypes."""
 
     def __init__(self, img: Image, workdir: Path | None = None) -> None:
-        cc = shutil.which("gcc") or shutil.which("cc")
-        if cc is None:
-            raise RuntimeError("no C compiler (gcc or cc) on PATH")
-        self._tmp = None if workdir else tempfile.TemporaryDirectory(prefix="finhil-c-")
-        d = Path(workdir or self._tmp.name)
-        write(img, d)
-        lib = d / "libfw.so"
-        subprocess.run([cc, *CFLAGS, "-shared", "-fPIC", "-o", str(lib), str(d / SOURCE)],
-                       check=True, capture_output=True, text=True)
-        self.lib = ctypes.CDLL(str(lib))
+        self.lib, self._tmp = shared_library(img, SOURCE, workdir)
         self.lib.fw_step.argtypes = [ctypes.POINTER(CStateStruct), ctypes.c_int32,
                                      ctypes.c_int32, ctypes.c_int32 * 2]
         self.lib.fw_reset.argtypes = [ctypes.POINTER(CStateStruct),

@@ -11,14 +11,11 @@ in C), the same arithmetic-right-shift check as the single-design code.
 from __future__ import annotations
 
 import ctypes
-import shutil
-import subprocess
-import tempfile
 from pathlib import Path
 
 from finhil.firmware_sim.image import Image
 from finhil.firmware_sim.schedule import QW, RECIP_SHIFT
-from finhil.tools.firmware.codegen import CFLAGS, _arr, constants, write
+from finhil.tools.firmware.codegen import CEngine, _arr, constants, shared_library
 
 HEADER = "fw_sched_compensator.h"
 SOURCE = "fw_sched_compensator.c"
@@ -285,21 +282,13 @@ class CSchedState(ctypes.Structure):
                 ("C", (ctypes.c_int32 * 12) * 2), ("D", (ctypes.c_int32 * 2) * 2)]
 
 
-class CScheduledEngine:
+class CScheduledEngine(CEngine):
     """The generated scheduled C, compiled as a shared library, driven through ctypes with
-    `ScheduledCompensator`'s interface (schedule, force, step, reset)."""
+    `ScheduledCompensator`'s interface (schedule, force, step, reset; the last two
+    `CEngine`'s)."""
 
     def __init__(self, img: Image, workdir: Path | None = None) -> None:
-        cc = shutil.which("gcc") or shutil.which("cc")
-        if cc is None:
-            raise RuntimeError("no C compiler (gcc or cc) on PATH")
-        self._tmp = None if workdir else tempfile.TemporaryDirectory(prefix="finhil-c-")
-        d = Path(workdir or self._tmp.name)
-        write(img, d)
-        lib = d / "libfwsched.so"
-        subprocess.run([cc, *CFLAGS, "-shared", "-fPIC", "-o", str(lib), str(d / SOURCE)],
-                       check=True, capture_output=True, text=True)
-        self.lib = ctypes.CDLL(str(lib))
+        self.lib, self._tmp = shared_library(img, SOURCE, workdir)
         P = ctypes.POINTER(CSchedState)
         self.lib.fw_step.argtypes = [P, ctypes.c_int32, ctypes.c_int32, ctypes.c_int32 * 2]
         self.lib.fw_reset.argtypes = [P, ctypes.POINTER(ctypes.c_int32)]
@@ -310,27 +299,11 @@ class CScheduledEngine:
         self._out = (ctypes.c_int32 * 2)()
         self.lib.fw_init(ctypes.byref(self.state))
 
-    def reset(self, cmd: list[int] | None = None) -> None:
-        arg = (ctypes.c_int32 * 2)(*cmd) if cmd is not None else None
-        self.lib.fw_reset(ctypes.byref(self.state), arg)
-
     def force(self, index: int) -> None:
         self.lib.fw_force(ctypes.byref(self.state), index)
 
     def schedule(self, speed: int, rate: int) -> None:
         self.lib.fw_schedule(ctypes.byref(self.state), speed, rate)
-
-    def step(self, e0: int, e1: int) -> tuple[int, int]:
-        self.lib.fw_step(ctypes.byref(self.state), e0, e1, self._out)
-        return self._out[0], self._out[1]
-
-    @property
-    def z(self) -> list[int]:
-        return list(self.state.z)
-
-    @property
-    def cmd(self) -> list[int]:
-        return list(self.state.cmd)
 
     @property
     def active(self) -> int:
