@@ -9,20 +9,32 @@ from pathlib import Path
 
 from finhil.tools.errors import UsageError
 from finhil.tools.output import ensure_dir, write_atomic
-from finhil.tools.session.compare import SWEEP_DEG_S, markdown, plot, run_all
+from finhil.tools.session.compare import SPEED_SWEEP_KN, SWEEP_DEG_S, markdown, plot, run_all
+
+
+def _floats(text: str, name: str, unit: str, lo: float, hi: float) -> tuple[float, ...]:
+    try:
+        vals = tuple(float(x) for x in text.split(","))
+    except ValueError:
+        raise UsageError(f"{name} must be comma-separated {unit} values, got {text!r}") from None
+    if any(not lo <= v <= hi for v in vals):
+        raise UsageError(f"{name} must lie within {lo:g}…{hi:g} {unit}, got {text!r}")
+    return vals
 
 
 def cmd_compare(args: argparse.Namespace) -> int:
     out = Path(args.out)
     ensure_dir(out)
-    sweep = SWEEP_DEG_S
-    if args.sweep:
-        try:
-            sweep = tuple(float(x) for x in args.sweep.split(","))
-        except ValueError:
-            raise UsageError(f"--sweep must be comma-separated deg/s values, got "
-                             f"{args.sweep!r}") from None
-    res = run_all(out, args.vehicle, sweep)
+    sweep = _floats(args.sweep, "--sweep", "deg/s", -3.0, 3.0) if args.sweep else SWEEP_DEG_S
+    speeds = (_floats(args.speeds_kn, "--speeds-kn", "kn", 3.0, 35.0) if args.speeds_kn
+              else SPEED_SWEEP_KN)
+    progress = None
+    if sys.stderr.isatty():
+        def progress(text: str) -> None:
+            sys.stderr.write(f"\r\033[K{text[:70]}")
+    res = run_all(out, args.vehicle, sweep, args.schedule, speeds, progress)
+    if progress is not None:
+        sys.stderr.write("\r\033[K")
     imgs = plot(res, out)
     write_atomic(out / "compare.json", json.dumps(res, indent=1, default=str) + "\n")
     write_atomic(out / "compare.md", markdown(res, imgs))
@@ -36,5 +48,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--vehicle", default=None)
     p.add_argument("--sweep", default=None, metavar="DEG_S,...",
                    help="commanded bearing rates (default -3 … +1 deg/s in 0.5 steps)")
+    p.add_argument("--schedule", default=None, metavar="DIR",
+                   help="`finhil schedule --controller psi-zdot` output with the scheduled "
+                        "images (default: made here, in DIR/schedule-psi-zdot)")
+    p.add_argument("--speeds-kn", default=None, metavar="KN,...",
+                   help="the speed sweep's speeds (default 10,15,20,25,30)")
     p.add_argument("--out", required=True, metavar="DIR")
     p.set_defaults(func=cmd_compare)

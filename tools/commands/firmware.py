@@ -155,6 +155,9 @@ def read_inputs(path: str) -> list[tuple[int, int]]:
 def cmd_replay(args: argparse.Namespace) -> int:
     img = load(args.image)
     inputs = read_inputs(args.inputs)
+    if img.schedule is not None:
+        raise UsageError(f"{args.image} is a scheduled image: replay takes single designs (the "
+                         "scheduled step needs the scheduling inputs too)")
     if args.engine == "c":
         try:
             eng = codegen.CEngine(img)
