@@ -32,6 +32,7 @@ BOOT_UP_ID = 0x702  # HB_FIRMWARE: its first heartbeat (NMT state 0) says the no
 READS = {"SYNC", "SENS_RATES", "SENS_ATTITUDE", "SENS_DEPTH", "SENS_SPEED", "FIN_STATUS", "NMT"}
 NODE_ID = 2  # CANopen node ID of the fin controller (heartbeat 0x700 + 2)
 NMT_RESET_NODE = 129
+SYNC_WATCHDOG_S = 1.0  # no SYNC for this long: FAILSAFE (the time master is gone)
 NMT = {State.BOOT: 0, State.STANDBY: 127, State.ACTIVE: 5, State.FAILSAFE: 4}
 
 
@@ -55,7 +56,7 @@ class FirmwareNode:
         self._reset_pending = False
         # the SYNC watchdog when the node is pumped (inline): the session's clock, or None
         self.clock: Callable[[], float] | None = None
-        self.watchdog_s = 1.0
+        self.watchdog_s = SYNC_WATCHDOG_S
         self._last_sync = self._reported = None
 
     def handle(self, msg: can.Message) -> bool:
@@ -122,7 +123,8 @@ class FirmwareNode:
                                           raw=True))
             self._reported = now
 
-    def run(self, stop: Callable[[], bool] = lambda: False, watchdog_s: float = 1.0,
+    def run(self, stop: Callable[[], bool] = lambda: False,
+            watchdog_s: float = SYNC_WATCHDOG_S,
             clock: Callable[[], float] = time.monotonic) -> None:
         """Loop until `stop()` (its own thread or OS process). Without SYNC for `watchdog_s` on
         `clock` (the wall clock in real time, the session's simulated clock in lockstep) the

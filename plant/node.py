@@ -32,6 +32,7 @@ READS = {"FIN_CMD", "FW_STATUS", "HB_FIRMWARE"}
 # where simulated time starts in the logs of a lockstep run (can.log, mavlink.tlog): a real
 # epoch (2026-01-01T00:00:00Z), fixed so that two runs write the same logs
 LOG_EPOCH_S = 1767225600.0
+SERVO_TIMEOUT_S = 0.5  # a servo without FIN_CMD for this long holds, then goes to trim
 _U, _V, _W, _P, _Q, _R, _PHI, _THETA, _X, _Y, _Z, _PSI = (STATE_INDEX[n] for n in (
     "u", "v", "w", "p", "q", "r", "phi", "theta", "x", "y", "z", "psi"))
 
@@ -59,7 +60,7 @@ class PlantNode:
     def __init__(self, vehicle: Vehicle, bus: can.BusABC, trim: Trim, *, period_s: float,
                  realtime: bool = False, timeout_s: float = 2.0, pump=None,
                  sensors_enabled: bool = False, sensor_seed: int | None = None,
-                 servo_timeout_s: float = 0.5, servo_hold_s: float = 2.0,
+                 servo_timeout_s: float = SERVO_TIMEOUT_S, servo_hold_s: float = 2.0,
                  servo_behaviour: str = "hold-then-trim", record: bool = True,
                  keep_latencies: bool = False, log=None, log_channel: str = "vcan0",
                  faults: FaultSet | None = None, on_fault=None) -> None:

@@ -2,7 +2,9 @@
 
 A case runs the arm's nominal image against its own sampled plant in one lockstep session with
 the firmware inline and the scenario handed to the firmware directly (deterministic, no sockets),
-on a bus channel of its own, its CAN log in a temporary folder of its own. `setup` is shared with
+on a bus channel of its own, its CAN log in a temporary folder of its own. Its drawn faults join
+the scenario's own `[[faults]]`, and the operator re-arms at the scenario's times, the
+campaign's, and `rearm_after_s` after each drawn fault's end. `setup` is shared with
 `finhil run --campaign DIR --case N`, which reruns the case into a run folder.
 """
 
@@ -20,8 +22,9 @@ import numpy as np
 
 from finhil.plant.trim import TrimError
 from finhil.tools.campaign import criteria as crit
+from finhil.tools.campaign import reactions
 from finhil.tools.campaign.perturb import perturbed
-from finhil.tools.campaign.sampling import sample
+from finhil.tools.campaign.sampling import sample, sample_faults
 from finhil.tools.campaign.spec import Arm, CampaignSpec
 from finhil.tools.session.config import RunConfig, load_config
 from finhil.tools.session.run import run_scenario
@@ -52,7 +55,7 @@ class Setup:
     arm: Arm
     sample: int
     seed: int
-    params: dict[str, float]
+    params: dict[str, float]  # the sampled parameters and fault columns: the row's
     config: RunConfig
     scenario: Scenario
     options: Options
@@ -67,12 +70,40 @@ def setup(spec: CampaignSpec, index: int, campaign_dir: Path) -> Setup:
     plant = perturbed(base.vehicle, spec, params)
     cfg = dataclasses.replace(base, vehicle=plant.vehicle, start_speed_mps=plant.speed_mps,
                               start_offsets=tuple(sorted(plant.offsets.items())))
-    scen = load_scenario(arm.scenario).for_controller(cfg.controller)
+    scen = with_faults(load_scenario(arm.scenario).for_controller(cfg.controller), spec, k)
+    fault_cols, _entries = sample_faults(spec, k)
     # its own bus channel: cases in one worker process (threads) never share frames
     bus = f"virtual:finhil-campaign-case-{index}-{uuid.uuid4().hex[:12]}"
     opts = Options(bus=bus, operator="direct", firmware="inline", sensors=plant.sensors,
                    seed=sensor_seed)
-    return Setup(index, arm, k, seed, params, cfg, scen, opts)
+    return Setup(index, arm, k, seed, {**params, **fault_cols}, cfg, scen, opts)
+
+
+def with_faults(scen: Scenario, spec: CampaignSpec, sample_index: int) -> Scenario:
+    """The scenario with the sample's drawn faults after its own, and the operator's re-arming
+    (the scenario's times, the campaign's, and `rearm_after_s` after each drawn fault's end, or
+    its start when it has no duration: a reset)."""
+    plan = spec.faults
+    if plan is None:
+        return scen
+    _cols, entries = sample_faults(spec, sample_index)
+    rearm = set(scen.rearm_s) | set(plan.rearm_s)
+    if plan.rearm_after_s is not None:
+        for e in entries:
+            at = e["t_s"] + e.get("duration_s", 0.0) + plan.rearm_after_s
+            if e.get("duration_s") is None and e["type"] != "reset":
+                continue  # a fault to the end of the run: nothing to re-arm for
+            if at <= scen.duration_s:
+                rearm.add(at)
+    return dataclasses.replace(scen, fault_entries=tuple(scen.fault_entries) + tuple(entries),
+                               rearm_s=tuple(sorted(rearm)))
+
+
+def injected(s: Setup) -> str:
+    """The case's faults in words (the scenario's and the drawn ones)."""
+    period = s.config.period_s
+    return "; ".join(f"{f.describe(period)} from t = {f.start * period:g} s"
+                     for f in s.scenario.faults(period))
 
 
 def row(s: Setup, result: Result | None, error: str = "", wall_s: float = 0.0) -> dict:
@@ -86,15 +117,19 @@ def row(s: Setup, result: Result | None, error: str = "", wall_s: float = 0.0) -
         rec = result.plant
         m = crit.metrics(summary, crit.steady_errors(np.array(rec.rec.t), rec.outputs(),
                                                      s.scenario))
+        period = s.config.period_s
+        m.update(reactions.judge(s.scenario.faults(period), summary.get("faults", []), rec.rec,
+                                 reactions.controlled_channels(s.config.image), period,
+                                 summary["firmware"]["failsafe_events"]))
     return {"case": s.index, "arm": s.arm.name, "controller": s.config.controller,
-            "scenario": s.scenario.name, "sample": s.sample, "seed": s.seed, **s.params, **m,
-            "error": error, "wall_s": wall_s,
+            "scenario": s.scenario.name, "sample": s.sample, "seed": s.seed, **s.params,
+            "injected_faults": injected(s), **m, "error": error, "wall_s": wall_s,
             "run_wall_s": summary["wall_s"] if summary is not None else math.nan}
 
 
 def _metric_names(s: Setup) -> list[str]:
     names = ["settling_time_s", "depth_excursion_m", "rate_limited_s", "position_limited_s",
-             "firmware_saturation", "failsafe_events"]
+             "firmware_saturation", "failsafe_events", *reactions.FAULT_METRICS]
     for o in s.scenario.outputs:
         names += [f"settling_time_s.{o}", f"steady_error.{o}", f"integral_error.{o}"]
     for f in crit.FINS_JUDGED:

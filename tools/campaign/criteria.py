@@ -19,10 +19,29 @@ Metrics (SI unless the name says otherwise):
 - `max_fin_rate_deg_s.<fin>`, `max_fin_deg.<fin>`: the fins' largest rate and angle.
 - `firmware_saturation`: the firmware's saturation counters summed (error clamped, state
   saturated, rate and position limited, windup held).
-- `failsafe_events`: the firmware's failsafe, lost-operator and fin-not-following events.
+- `failsafe_events`: the firmware's failsafe, lost-operator, fin-not-following, implausible-
+  sample and reset events and the operator's re-arms (the summary's list).
 - `diverged`: the plant left the model's envelope (a non-finite state or no trim): always a fail.
 
-Criteria (the campaign's `[criteria]` table; defaults below) compare them with limits.
+Faults on purpose (the scenario's `[[faults]]` and the campaign's drawn ones), judged against
+their documented reactions by `finhil.tools.campaign.reactions` (its docstring has the table):
+
+- `faults_injected`: the faults the run had.
+- `fault_reactions_missing`: faults whose documented reaction did not come within its timeout,
+  or that brought a reaction where none is documented (a failsafe for a biased gyro, a
+  FIN_NOT_FOLLOWING for a fin that followed).
+- `faults_unrecovered`: faults with an end after which the firmware was not back in ACTIVE with
+  no fault bit by the end of the fault's window (the next fault's start or the run's end).
+- `faults_unjudged`: faults outside the documented table (or at a timeout's edge): not judged.
+- `fault_reaction_s`: the slowest documented reaction, from its fault's start (NaN: none).
+- `unexplained_failsafes`: failsafe events (failsafe, operator lost, fin not following,
+  implausible sample, reset) outside every fault's span (the period before its start, where a
+  firmware without SYNC stamps its watchdog's event, to its end + 2 s).
+
+Criteria (the campaign's `[criteria]` table; defaults below) compare them with limits. A
+criterion set to `false` is not judged (no `ok.` column): a fault campaign, whose failsafes are
+the point, says `failsafe_events = false` and keeps `unexplained_failsafes`, and an arm may
+switch off what its question does not ask (settling of a step a fault disturbs).
 """
 
 from __future__ import annotations
@@ -50,6 +69,12 @@ CRITERIA: dict[str, tuple[float, float, str]] = {
     "position_limited_s": (0.0, 1.0, "position_limited_s ≤ limit (no fin at its stop)"),
     "firmware_saturation": (0.0, 1.0, "firmware_saturation ≤ limit (no saturation)"),
     "failsafe_events": (0.0, 1.0, "failsafe_events ≤ limit (no failsafe)"),
+    "fault_reactions_missing": (0.0, 1.0, "fault_reactions_missing ≤ limit (every fault got "
+                                          "its documented reaction in time)"),
+    "faults_unrecovered": (0.0, 1.0, "faults_unrecovered ≤ limit (the firmware recovered from "
+                                     "every fault)"),
+    "unexplained_failsafes": (0.0, 1.0, "unexplained_failsafes ≤ limit (no failsafe that no "
+                                        "fault explains)"),
 }
 OUTPUT_OF = {"steady_error_psidot_deg_s": "psidot", "steady_error_zdot_m_s": "zdot",
              "steady_error_r_deg_s": "r", "steady_error_theta_deg": "theta"}
@@ -58,21 +83,26 @@ FINS_JUDGED = ("stern", "rudder")  # the sail planes are locked (thesis 2.3.3 b)
 
 @dataclass(frozen=True)
 class Criteria:
-    """The limits of one campaign, in SI."""
+    """The limits of one campaign, in SI (None: the criterion is not judged)."""
 
-    limits_si: dict[str, float]
-    given: dict[str, float]  # as the campaign file wrote them (its units)
+    limits_si: dict[str, float | None]
+    given: dict[str, float | None]  # as the campaign file wrote them (its units)
 
 
 def criteria_from(table: dict) -> Criteria:
-    """Criteria from a campaign's `[criteria]` table (missing names take the defaults)."""
-    given = {}
+    """Criteria from a campaign's `[criteria]` table (missing names take the defaults; `false`
+    switches one off)."""
+    given: dict[str, float | None] = {}
     for name, (default, _f, _doc) in CRITERIA.items():
         v = table.get(name, default)
+        if v is False:
+            given[name] = None
+            continue
         if isinstance(v, bool) or not isinstance(v, int | float) or not v >= 0:
-            raise ValueError(f"{name} must be a number ≥ 0, got {v!r}")
+            raise ValueError(f"{name} must be a number ≥ 0 or false (not judged), got {v!r}")
         given[name] = float(v)
-    return Criteria({n: given[n] * CRITERIA[n][1] for n in CRITERIA}, given)
+    return Criteria({n: None if given[n] is None else given[n] * CRITERIA[n][1]
+                     for n in CRITERIA}, given)
 
 
 def steady_errors(t: np.ndarray, outputs: dict[str, np.ndarray],
@@ -119,11 +149,13 @@ def metrics(summary: dict, steady: dict[str, float]) -> dict[str, float]:
 def judge(m: dict[str, float], criteria: Criteria) -> dict[str, bool]:
     """Each criterion's verdict on the metrics (`ok.<criterion>`); a criterion on an output the
     run does not control passes (it has nothing to judge), as does a NaN steady error of a run
-    too short to settle. A diverged case fails every criterion."""
+    too short to settle; a criterion switched off has no verdict. A diverged case fails every
+    judged criterion."""
+    judged = {n: lim for n, lim in criteria.limits_si.items() if lim is not None}
     if m.get("diverged"):
-        return {f"ok.{n}": False for n in CRITERIA}
+        return {f"ok.{n}": False for n in judged}
     out = {}
-    for name, lim in criteria.limits_si.items():
+    for name, lim in judged.items():
         key = f"steady_error.{OUTPUT_OF[name]}" if name in OUTPUT_OF else name
         v = m.get(key, math.nan)
         out[f"ok.{name}"] = bool(math.isnan(v) or v <= lim)

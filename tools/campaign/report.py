@@ -19,7 +19,7 @@ Z95 = 1.959963984540054  # the normal quantile of a two-sided 95 % interval
 WORST = 10
 PLOTTED = ("settling_time_s", "depth_excursion_m", "steady_error.psidot", "steady_error.zdot",
            "steady_error.r", "steady_error.theta", "max_fin_rate_deg_s.stern",
-           "max_fin_rate_deg_s.rudder")
+           "max_fin_rate_deg_s.rudder", "fault_reaction_s")
 # the metrics each parameter is rank-correlated with (those a row has)
 CORRELATED = ("settling_time_s", "depth_excursion_m", "steady_error.psidot", "steady_error.zdot",
               "steady_error.r", "steady_error.theta")
@@ -40,8 +40,8 @@ def wilson(passed: int, n: int, z: float = Z95) -> tuple[float, float]:
 
 
 def parameter_names(spec: CampaignSpec) -> list[str]:
-    """The sampled parameters, in the spec's order."""
-    return list(spec.parameters)
+    """The sampled parameters and fault columns, in the spec's order."""
+    return spec.sampled_columns
 
 
 def severity(row: dict, spec: CampaignSpec) -> float:
@@ -51,6 +51,8 @@ def severity(row: dict, spec: CampaignSpec) -> float:
         return math.inf
     worst = 0.0
     for name, lim in spec.arm(row["arm"]).criteria.limits_si.items():
+        if lim is None:
+            continue
         key = f"steady_error.{OUTPUT_OF[name]}" if name in OUTPUT_OF else name
         v = row.get(key)
         if v is None or (isinstance(v, float) and math.isnan(v)):
@@ -101,6 +103,7 @@ def analyse(spec: CampaignSpec, rows: list[dict]) -> dict:
         order = np.argsort(-sev, kind="stable")[:WORST]
         worst = [{"case": rs[i]["case"], "verdict": rs[i]["verdict"],
                   "failed": rs[i]["failed"], "severity": float(sev[i]),
+                  "faults": rs[i].get("injected_faults", ""),
                   "params": {p: rs[i].get(p) for p in params}} for i in order]
         by_criterion = {c: sum(not r.get(f"ok.{c}", True) for r in rs) for c in CRITERIA}
         metric_stats = {}
@@ -149,7 +152,8 @@ def plots(spec: CampaignSpec, rows: list[dict], res: dict, folder: Path) -> list
         crit = next((c for c, o in OUTPUT_OF.items() if m == f"steady_error.{o}"), m)
         if crit in CRITERIA:
             for a in spec.arms:
-                ax.axvline(a.criteria.limits_si[crit], color="k", ls="--", lw=0.8)
+                if a.criteria.limits_si[crit] is not None:
+                    ax.axvline(a.criteria.limits_si[crit], color="k", ls="--", lw=0.8)
         ax.set_xlabel(m)
         ax.set_ylabel("cases")
         ax.legend(fontsize=7)
@@ -233,6 +237,7 @@ def markdown(spec: CampaignSpec, res: dict, images: list[Path], out: Path) -> st
               "|---|" + "---|" * len(res["arms"])]
     for c, (_d, _f, doc) in CRITERIA.items():
         lines.append(f"| {c}: {doc} | " + " | ".join(
+            "not judged" if a["criteria"][c] is None else
             f"{a['criteria'][c]:g} (failed {a['failures_by_criterion'][c]})"
             for a in res["arms"].values()) + " |")
     lines += ["", "## Metrics (5th percentile / median / 95th percentile / max)", "",
@@ -264,12 +269,16 @@ def markdown(spec: CampaignSpec, res: dict, images: list[Path], out: Path) -> st
         lines.append("")
     lines += ["## Worst cases", ""]
     for name, a in res["arms"].items():
-        lines += [f"### {name}", "", "| case | verdict | failed | severity | rerun |",
-                  "|---|---|---|---|---|"]
+        faults = any(w["faults"] for w in a["worst"])
+        lines += [f"### {name}", "", "| case | verdict | failed | severity | "
+                  + ("faults | " if faults else "") + "rerun |",
+                  "|---|---|---|---|" + ("---|" if faults else "") + "---|"]
         for w in a["worst"]:
             lines.append(f"| {w['case']} | {w['verdict']} | {w['failed'] or '–'} | "
-                         f"{_fmt(w['severity'])} | `finhil run --campaign {out} --case "
-                         f"{w['case']} --out case-{w['case']}` |")
+                         f"{_fmt(w['severity'])} | " + (f"{w['faults'] or '–'} | " if faults
+                                                         else "")
+                         + f"`finhil run --campaign {out} --case {w['case']} --out "
+                         f"case-{w['case']}` |")
         lines.append("")
     if images:
         lines += ["## Plots", ""] + [f"![{p.stem}]({p.relative_to(out)})" for p in images]

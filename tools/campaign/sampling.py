@@ -3,9 +3,15 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
-from finhil.tools.campaign.spec import CampaignSpec, Distribution
+from finhil.tools.campaign.spec import FAULT_QUANTITIES, CampaignSpec, Distribution, fault_entry
+
+# the streams a case's seed spawns: 0 parameters, 1 sensor noise, 2 faults (spawning more
+# children leaves the first ones as they were: a campaign without faults samples as before)
+_STREAMS = 3
 
 
 def case_seed(campaign_seed: int, sample: int) -> int:
@@ -26,7 +32,46 @@ def sample(spec: CampaignSpec, sample_index: int) -> tuple[int, dict[str, float]
     """(the case's seed, its parameters in the spec's order, the sensor-noise seed) of plant
     sample `sample_index`: a pure function of the spec's seed and distributions and the index."""
     seed = case_seed(spec.seed, sample_index)
-    params_ss, sensor_ss = np.random.SeedSequence(seed).spawn(2)
+    params_ss, sensor_ss, _faults_ss = np.random.SeedSequence(seed).spawn(_STREAMS)
     rng = np.random.default_rng(params_ss)
     params = {name: draw(rng, d) for name, d in spec.parameters.items()}
     return seed, params, int(sensor_ss.generate_state(1, np.uint32)[0])
+
+
+def sample_faults(spec: CampaignSpec, sample_index: int) -> tuple[dict[str, float], list[dict]]:
+    """(the fault columns, the `[[faults]]` entries) of plant sample `sample_index`, from the
+    case's third stream: every candidate's quantities are drawn whether it is chosen or not, in
+    the file's order, then the `one_of` choice and each `each` candidate's coin, so a case's
+    faults depend on the seed, the plan and the index alone."""
+    plan = spec.faults
+    if plan is None:
+        return {}, []
+    ss = np.random.SeedSequence(case_seed(spec.seed, sample_index)).spawn(_STREAMS)[2]
+    rng = np.random.default_rng(ss)
+    values = []
+    for c in plan.candidates:
+        q = {k: getattr(c, k) for k in FAULT_QUANTITIES}
+        values.append({k: draw(rng, v) if isinstance(v, Distribution) else v
+                       for k, v in q.items()})
+    chosen = set()
+    if plan.one_of:
+        w = np.array([c.weight for c in plan.one_of])
+        k = int(np.searchsorted(np.cumsum(w) / w.sum(), rng.random(), side="right"))
+        chosen.add(min(k, len(plan.one_of) - 1))
+    n = len(plan.one_of)
+    for i, c in enumerate(plan.each):
+        if rng.random() < c.probability:
+            chosen.add(n + i)
+    cols: dict[str, float] = {}
+    entries = []
+    for i, c in enumerate(plan.candidates):
+        on = i in chosen
+        cols[f"fault.{c.name}"] = 1.0 if on else 0.0
+        for q in c.drawn():
+            v = values[i][q]
+            cols[f"fault.{c.name}.{q}"] = (float(round(v)) if q == "value" and c.type == "delay"
+                                           else v) if on else math.nan
+        if on:
+            entries.append(fault_entry(c, values[i]["t_s"], values[i]["duration_s"],
+                                       values[i]["value"]))
+    return cols, sorted(entries, key=lambda e: e["t_s"])

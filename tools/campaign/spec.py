@@ -31,8 +31,35 @@ plant samples, the campaign's seed, the distributions to sample and the pass/fai
     settling_time_s = 60.0                          # an arm may add its own `criteria` table
 
 A distribution is `{ uniform = [low, high] }` or `{ normal = [mean, sigma] }`. Relative errors
-scale a value by (1 + error). `[faults]` is reserved for the fault-injection distributions and
-refused until campaigns support them.
+scale a value by (1 + error).
+
+Faults on purpose (`plant.faults`, docs/faults.md), drawn per case and merged with the
+scenario's own `[[faults]]`:
+
+    [faults]
+    rearm_after_s = 2.0         # the operator re-arms this long after each drawn fault ends
+    rearm_s = [250.0]           # and at these times (added to the scenario's rearm_s)
+    [[faults.one_of]]           # exactly one of these per case, chosen by weight
+    name = "stern-jammed"       # its columns' label (default: target.type)
+    weight = 2.0                # default 1
+    target = "fin.stern"        # targets and types as in a scenario's [[faults]]
+    type = "jammed"
+    t_s = { uniform = [100.0, 160.0] }      # each a number or { uniform = [low, high] }
+    duration_s = { uniform = [5.0, 30.0] }  # optional: without it, to the end of the run
+    value = { uniform = [-6.0, 6.0] }       # as the type needs (a delay: rounded to periods)
+    [[faults.each]]             # each of these on its own, with its probability
+    probability = 0.5
+    target = "sensor.depth_rate"
+    type = "bias"
+    t_s = 120.0
+    duration_s = 20.0
+    value = { uniform = [-0.05, 0.05] }
+
+Every candidate is checked with the scenario parser (`plant.faults.parse_faults`) at the ends
+of its ranges against every arm's scenario, so every draw is a fault the plant can schedule.
+A case's table row has, per candidate, `fault.<name>` (1 injected, 0 not: the one-hot code of
+the choice) and `fault.<name>.<t_s|duration_s|value>` for each drawn quantity (NaN when the
+candidate was not injected), and `injected_faults` (what was injected, in words).
 """
 
 from __future__ import annotations
@@ -63,6 +90,9 @@ SERVO_KEYS = ("rate_limit", "natural_frequency", "damping_ratio")
 SENSOR_KEYS = ("noise_std", "bias")
 _TOP = {"name", "description", "seed", "cases", "rate_hz", "arm", "coefficients", "speed_kn",
         "initial", "sensors", "servo", "criteria", "faults"}
+
+
+FAULT_QUANTITIES = ("t_s", "duration_s", "value")
 
 
 class CampaignError(UsageError):
@@ -100,6 +130,49 @@ class Group:
 
 
 @dataclass(frozen=True)
+class FaultCandidate:
+    """One fault a case may get: target and type, its time, duration and value each fixed (a
+    float), drawn (a Distribution, uniform) or absent (None), and how it is chosen."""
+
+    name: str
+    target: str
+    type: str
+    t_s: float | Distribution
+    duration_s: float | Distribution | None
+    value: float | Distribution | None
+    weight: float = 1.0  # in `one_of`
+    probability: float = 1.0  # in `each`
+
+    def drawn(self) -> list[str]:
+        """The quantities that are distributions, in the order they are drawn."""
+        return [q for q in FAULT_QUANTITIES if isinstance(getattr(self, q), Distribution)]
+
+
+@dataclass(frozen=True)
+class FaultPlan:
+    """The campaign's faults: one of `one_of` per case (by weight), each of `each` with its
+    probability, and when the operator re-arms."""
+
+    one_of: tuple[FaultCandidate, ...] = ()
+    each: tuple[FaultCandidate, ...] = ()
+    rearm_after_s: float | None = None
+    rearm_s: tuple[float, ...] = ()
+
+    @property
+    def candidates(self) -> tuple[FaultCandidate, ...]:
+        return self.one_of + self.each
+
+    def columns(self) -> list[str]:
+        """The sampled fault columns of a row: per candidate its indicator, then each drawn
+        quantity."""
+        out = []
+        for c in self.candidates:
+            out.append(f"fault.{c.name}")
+            out += [f"fault.{c.name}.{q}" for q in c.drawn()]
+        return out
+
+
+@dataclass(frozen=True)
 class CampaignSpec:
     """A validated campaign: arms, samples, seed, distributions (parameter name → law), criteria.
 
@@ -118,6 +191,12 @@ class CampaignSpec:
     parameters: dict[str, Distribution]
     criteria: Criteria
     raw: dict = field(repr=False, default_factory=dict)
+    faults: FaultPlan | None = None
+
+    @property
+    def sampled_columns(self) -> list[str]:
+        """Every sampled parameter's column: the distributions', then the faults'."""
+        return list(self.parameters) + (self.faults.columns() if self.faults else [])
 
     @property
     def total_cases(self) -> int:
@@ -282,11 +361,126 @@ def _coefficients(path: str, data) -> tuple[tuple[Group, ...], dict[str, Distrib
     return tuple(groups), params
 
 
+def _fault_quantity(path: str, key: str, v, required: bool) -> float | Distribution | None:
+    if v is None:
+        if required:
+            raise _fail(path, key, "is missing")
+        return None
+    if isinstance(v, dict):
+        d = distribution(path, key, v)
+        if d.kind != "uniform":
+            raise _fail(path, key, "takes a number or { uniform = [low, high] } (every draw "
+                                   "must be a fault the plant can schedule)")
+        return d
+    if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+        raise _fail(path, key, f"must be a number or {{ uniform = [low, high] }}, got {v!r}")
+    return float(v)
+
+
+def _ends(q: float | Distribution | None) -> list[float | None]:
+    if isinstance(q, Distribution):
+        return [q.a, q.b]
+    return [q]
+
+
+def fault_entry(c: FaultCandidate, t_s: float, duration_s: float | None,
+                value: float | None) -> dict:
+    """A drawn candidate as a scenario's `[[faults]]` entry (a delay's value in whole periods)."""
+    e: dict = {"t_s": t_s, "target": c.target, "type": c.type}
+    if duration_s is not None:
+        e["duration_s"] = duration_s
+    if value is not None:
+        e["value"] = float(round(value)) if c.type == "delay" else value
+    return e
+
+
+def _check_candidate(path: str, key: str, c: FaultCandidate, durations: list[float],
+                     period_s: float) -> None:
+    """The candidate at every end of its ranges is a fault the scenario parser takes, in the
+    shortest of the arms' scenarios."""
+    import itertools
+
+    from finhil.plant.faults import FaultError, parse_faults
+    from finhil.tools.session.scenario import frame_names
+
+    if c.type == "clear":
+        raise _fail(path, f"{key}.type", "'clear' has no place in a campaign: give duration_s")
+    for t, d, v in itertools.product(_ends(c.t_s), _ends(c.duration_s), _ends(c.value)):
+        entry = fault_entry(c, t, d, v)
+        try:
+            parse_faults([entry], period_s=period_s, duration_s=min(durations),
+                         frames=frame_names(), path="@")
+        except FaultError as exc:
+            reason = str(exc).removeprefix("@: faults[0]: ")
+            at = ", ".join(f"{k} = {entry[k]:g}" for k in FAULT_QUANTITIES if k in entry)
+            raise _fail(path, key, f"{reason} (at {at}; the shortest arm's scenario lasts "
+                                   f"{min(durations):g} s)") from None
+
+
+def _faults(path: str, data, arms: tuple[Arm, ...], rate_hz: int) -> FaultPlan:
+    from finhil.tools.session.scenario import ScenarioError
+    from finhil.tools.session.scenario import load as load_scenario
+
+    data = _table(path, data, "faults", {"one_of", "each", "rearm_after_s", "rearm_s"})
+    durations = []
+    for i, a in enumerate(arms):
+        try:
+            durations.append(load_scenario(a.scenario).duration_s)
+        except ScenarioError as exc:
+            raise _fail(path, f"arm[{i}].scenario", str(exc)) from None
+    lists: dict[str, list[FaultCandidate]] = {"one_of": [], "each": []}
+    names: set[str] = set()
+    for group in ("one_of", "each"):
+        entries = data.get(group, [])
+        if not isinstance(entries, list):
+            raise _fail(path, f"faults.{group}", f"must be a list of tables ([[faults.{group}]])")
+        for i, e in enumerate(entries):
+            key = f"faults.{group}[{i}]"
+            own = "weight" if group == "one_of" else "probability"
+            e = _table(path, e, key, {"name", "target", "type", own, *FAULT_QUANTITIES})
+            for k in ("target", "type"):
+                if not isinstance(e.get(k), str):
+                    raise _fail(path, f"{key}.{k}", "must be a string (as in a scenario's "
+                                                    "[[faults]])")
+            name = e.get("name", f"{e['target']}.{e['type']}")
+            if not isinstance(name, str) or not name or any(ch in name for ch in " ,"):
+                raise _fail(path, f"{key}.name", f"must be a non-empty word, got {name!r}")
+            if name in names:
+                raise _fail(path, f"{key}.name", f"{name!r} names another candidate already")
+            names.add(name)
+            w = e.get(own, 1.0)
+            if isinstance(w, bool) or not isinstance(w, int | float) or not (
+                    w > 0 if own == "weight" else 0 <= w <= 1) or not math.isfinite(w):
+                raise _fail(path, f"{key}.{own}", "must be a number > 0" if own == "weight"
+                            else "must be a probability in [0, 1]")
+            c = FaultCandidate(
+                name, e["target"], e["type"],
+                _fault_quantity(path, f"{key}.t_s", e.get("t_s"), True),
+                _fault_quantity(path, f"{key}.duration_s", e.get("duration_s"), False),
+                _fault_quantity(path, f"{key}.value", e.get("value"), False),
+                **{own: float(w)})
+            _check_candidate(path, key, c, durations, 1.0 / rate_hz)
+            lists[group].append(c)
+    if not lists["one_of"] and not lists["each"]:
+        raise _fail(path, "faults", "lists no fault ([[faults.one_of]] or [[faults.each]])")
+    after = data.get("rearm_after_s")
+    if after is not None and (isinstance(after, bool) or not isinstance(after, int | float)
+                              or not 0 <= after < math.inf):
+        raise _fail(path, "faults.rearm_after_s", f"must be a time ≥ 0 s, got {after!r}")
+    rearm = data.get("rearm_s", [])
+    if not isinstance(rearm, list) or any(
+            isinstance(v, bool) or not isinstance(v, int | float) or not 0 <= v <= min(
+                durations) for v in rearm):
+        raise _fail(path, "faults.rearm_s", f"must list times within every arm's scenario "
+                                            f"(0…{min(durations):g} s)")
+    return FaultPlan(tuple(lists["one_of"]), tuple(lists["each"]),
+                     None if after is None else float(after),
+                     tuple(sorted(float(v) for v in rearm)))
+
+
 def from_dict(data: dict, path: str = "<dict>", sha256: str = "") -> CampaignSpec:
     """Validate a parsed campaign file."""
     data = _table(path, data, "top level", _TOP)
-    if "faults" in data:
-        raise _fail(path, "faults", "fault distributions are not supported by campaigns yet")
     name = data.get("name", Path(path).stem)
     if not isinstance(name, str):
         raise _fail(path, "name", "must be a string")
@@ -316,7 +510,8 @@ def from_dict(data: dict, path: str = "<dict>", sha256: str = "") -> CampaignSpe
                 raise _fail(path, f"servo.{fin}.{k}", "a relative error must keep the value "
                                                        "positive (> -1, normal: mean - 4 sigma)")
             params[f"servo.{fin}.{k}"] = dist
+    faults = _faults(path, data["faults"], arms, rate) if "faults" in data else None
     desc = data.get("description", "")
     return CampaignSpec(name=name, description=str(desc), path=path, sha256=sha256, seed=seed,
                         cases=cases, rate_hz=rate, arms=arms, groups=groups, parameters=params,
-                        criteria=criteria, raw=data)
+                        criteria=criteria, raw=data, faults=faults)

@@ -1,4 +1,5 @@
-"""Campaigns end to end on a small campaign (3 plant samples × 2 arms of a 20-30 s scenario):
+"""Campaigns end to end on a small campaign (3 plant samples × 2 arms of a 20-30 s scenario,
+one fault drawn per sample):
 
 - reproducible: 1 worker in order and 2 workers with the cases shuffled give identical rows;
 - isolated: every case has its own bus channel, and cases run at once in threads of one
@@ -7,12 +8,14 @@
   ones untouched; `--resume` of a finished campaign computes nothing;
 - `finhil campaign` writes the Parquet table (pandas and Dask) and the report; `finhil run
   --campaign DIR --case N` reruns a case into a run folder whose metrics equal its row;
-- a plant with no trim is a diverged case, a row like the others.
+- a plant with no trim is a diverged case, a row like the others;
+- a firmware that does not fail safe fails the fault criterion (failure injection).
 """
 
 from __future__ import annotations
 
 import json
+import math
 import random
 import threading
 from pathlib import Path
@@ -27,10 +30,32 @@ from finhil.tools.campaign.case import run_case, setup
 from finhil.tools.campaign.driver import prepare_folder, run_cases
 from finhil.tools.campaign.spec import from_dict, load
 
+FAULTS = """[faults]
+rearm_after_s = 1.0
+[[faults.one_of]]
+name = "stale"
+target = "sensor.depth_rate"
+type = "off"
+t_s = { uniform = [5.0, 8.0] }
+duration_s = { uniform = [1.0, 3.0] }
+[[faults.one_of]]
+name = "stuck"
+target = "fin.rudder"
+type = "stuck"
+t_s = { uniform = [3.0, 8.0] }
+duration_s = { uniform = [5.0, 10.0] }
+[[faults.one_of]]
+name = "reset"
+target = "firmware"
+type = "reset"
+t_s = { uniform = [5.0, 10.0] }
+"""
+
 
 @pytest.fixture(scope="module")
 def spec_path(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    return small_campaign(tmp_path_factory.mktemp("spec"), shared_image(tmp_path_factory))
+    return small_campaign(tmp_path_factory.mktemp("spec"), shared_image(tmp_path_factory),
+                          extra=FAULTS)
 
 
 @pytest.fixture(scope="module")
@@ -57,6 +82,13 @@ def test_one_and_two_workers_shuffled_give_identical_rows(spec_path: Path, seria
     assert serial[0]["speed_kn"] == serial[1]["speed_kn"] and serial[0]["arm"] == "a" != \
         serial[1]["arm"]
     assert serial[0]["sensor.depth_rate.noise_std"] > 0
+    # every case has its drawn fault, the same for both arms of a sample, judged
+    for r in serial.values():
+        assert sum(r[f"fault.{n}"] for n in ("stale", "stuck", "reset")) == 1.0
+        assert r["faults_injected"] == 1.0 and r["injected_faults"]
+        assert "ok.fault_reactions_missing" in r
+    assert serial[0]["injected_faults"] == serial[1]["injected_faults"]
+    assert len({serial[i]["injected_faults"] for i in (0, 2, 4)}) == 3
 
 
 def test_cases_are_isolated(spec_path: Path, serial: dict) -> None:
@@ -156,6 +188,8 @@ def test_the_command_the_table_the_report_and_a_rerun(spec_path: Path, serial: d
     summary = json.loads((run_dir / "summary.json").read_text())
     case = summary["campaign_case"]
     assert case["matches_campaign_row"] is True and case["case"] == 3
+    assert serial[3]["faults_injected"] == 1.0 and summary["faults"]  # a fault case
+    assert case["parameters"]["fault.stale"] == serial[3]["fault.stale"]
     assert case["verdict"] == serial[3]["verdict"]
     assert case["metrics"]["depth_excursion_m"] == serial[3]["depth_excursion_m"]
     assert (run_dir / "can.log").stat().st_size > 0 and (run_dir / "telemetry.rrd").is_file()
@@ -223,3 +257,25 @@ def test_the_sensor_seed_is_the_only_randomness_of_a_run(spec_path: Path, tmp_pa
     a = integral(s.options.seed)
     assert integral(s.options.seed) == a
     assert integral(s.options.seed + 1) != a
+
+
+def test_a_firmware_that_does_not_fail_safe_fails_the_fault_criterion(
+        spec_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Failure injection: the depth-rate sensor off for 3 s gets its documented FAILSAFE after
+    FS_SENS_TMO (0.5 s) and the case passes the fault criteria; the same case on a firmware
+    whose sensor timeout is disabled (its reaction never comes) fails them."""
+    from finhil.firmware_sim import app
+
+    good = load(str(spec_path))
+    spec = from_dict({**good.raw, "faults": {"rearm_after_s": 1.0, "one_of": [
+        {"target": "sensor.depth_rate", "type": "off", "t_s": 5.0, "duration_s": 3.0}]}},
+        good.path)
+    ok = run_case(spec, 0, spec_path.parent)
+    assert ok["fault_reactions_missing"] == 0 and ok["fault_reaction_s"] == pytest.approx(0.5)
+    assert ok["faults_unrecovered"] == 0 and ok["unexplained_failsafes"] == 0
+    assert ok["ok.fault_reactions_missing"] and ok["ok.faults_unrecovered"]
+    monkeypatch.setattr("finhil.tools.session.session.Params",
+                        lambda: app.Params(sensor_timeout=10**6))
+    bad = run_case(spec, 0, spec_path.parent)
+    assert bad["fault_reactions_missing"] == 1 and math.isnan(bad["fault_reaction_s"])
+    assert bad["verdict"] == "fail" and "fault_reactions_missing" in bad["failed"].split(",")

@@ -13,7 +13,7 @@ from hypothesis import strategies as st
 from finhil.plant.vehicle import KNOT
 from finhil.plant.vehicle import load as load_vehicle
 from finhil.tools.campaign.perturb import coefficient_factors, perturbed
-from finhil.tools.campaign.sampling import case_seed, sample
+from finhil.tools.campaign.sampling import case_seed, sample, sample_faults
 from finhil.tools.campaign.spec import from_dict
 
 SPEC = from_dict({
@@ -87,3 +87,86 @@ def test_the_perturbed_plant_is_what_the_file_says() -> None:
     assert plant.sensors
     assert plant.speed_mps == p["speed_kn"] * KNOT
     assert plant.offsets == {"theta": math.radians(p["init.theta_deg"]), "z": p["init.z_m"]}
+
+
+FAULTS = from_dict({
+    **SPEC.raw,
+    "faults": {"rearm_after_s": 2.0, "one_of": [
+        {"name": "jam", "target": "fin.stern", "type": "jammed", "weight": 3.0,
+         "t_s": {"uniform": [100.0, 150.0]}, "duration_s": {"uniform": [5.0, 20.0]},
+         "value": {"uniform": [-6.0, 6.0]}},
+        {"name": "late", "target": "frame.SENS_DEPTH", "type": "delay", "t_s": 120.0,
+         "duration_s": 10.0, "value": {"uniform": [1.0, 4.0]}},
+        {"name": "reset", "target": "firmware", "type": "reset",
+         "t_s": {"uniform": [50.0, 60.0]}}],
+        "each": [{"name": "bias", "target": "sensor.depth_rate", "type": "bias",
+                  "probability": 0.25, "t_s": 200.0, "duration_s": 10.0,
+                  "value": {"uniform": [-0.1, 0.1]}}]}}, "faults.toml")
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 2**63), k=st.integers(0, 10**6))
+def test_a_sample_s_faults_depend_only_on_seed_and_index(seed: int, k: int) -> None:
+    """The same faults for the same (seed, index), whatever was drawn before; within their
+    laws; the choice one-hot; a delay in whole periods; NaN for what was not injected; and the
+    faults take nothing from the parameters' stream (the same parameters as without them)."""
+    spec = FAULTS.__class__(**{**FAULTS.__dict__, "seed": seed})
+    cols, entries = sample_faults(spec, k)
+    sample_faults(spec, k + 1)
+    assert _nan_equal(sample_faults(spec, k), (cols, entries))
+    assert list(cols) == spec.faults.columns()
+    assert sum(cols[f"fault.{n}"] for n in ("jam", "late", "reset")) == 1.0  # exactly one
+    assert len(entries) == 1 + cols["fault.bias"]
+    for e in entries:
+        assert set(e) <= {"t_s", "target", "type", "duration_s", "value"}
+    if cols["fault.jam"]:
+        assert 100 <= cols["fault.jam.t_s"] <= 150 and -6 <= cols["fault.jam.value"] <= 6
+    else:
+        assert math.isnan(cols["fault.jam.t_s"]) and math.isnan(cols["fault.jam.value"])
+    if cols["fault.late"]:
+        assert cols["fault.late.value"] in (1.0, 2.0, 3.0, 4.0)
+        assert next(e for e in entries if e["type"] == "delay")["value"] == cols[
+            "fault.late.value"]
+    plain = SPEC.__class__(**{**SPEC.__dict__, "seed": seed})
+    assert sample(spec, k) == sample(plain, k)
+
+
+def _nan_equal(a, b) -> bool:
+    """Equal, NaN equal to NaN (JSON writes both as NaN)."""
+    import json
+
+    return json.dumps(a, sort_keys=True) == json.dumps(b, sort_keys=True)
+
+
+def test_the_fault_choice_follows_its_weights_and_probabilities() -> None:
+    """Over 3000 samples (seeded: exact): the one_of choice in proportion 3 : 1 : 1, the `each`
+    fault with its probability 0.25, the drawn times uniform over their ranges."""
+    draws = [sample_faults(FAULTS, k)[0] for k in range(3000)]
+    jam = np.array([d["fault.jam"] for d in draws])
+    late = np.array([d["fault.late"] for d in draws])
+    bias = np.array([d["fault.bias"] for d in draws])
+    assert abs(jam.mean() - 0.6) < 0.03 and abs(late.mean() - 0.2) < 0.03
+    assert abs(bias.mean() - 0.25) < 0.03
+    t = np.array([d["fault.jam.t_s"] for d in draws if d["fault.jam"]])
+    assert abs(t.mean() - 125.0) < 1.0 and t.min() >= 100 and t.max() <= 150
+    delays = {d["fault.late.value"] for d in draws if d["fault.late"]}
+    assert delays == {1.0, 2.0, 3.0, 4.0}
+
+
+def test_a_case_s_scenario_gets_its_faults_and_the_operator_s_rearming() -> None:
+    """The drawn faults join the scenario's (none in step-small) as checked Faults, and the
+    operator re-arms `rearm_after_s` after each drawn fault's end (a reset: after its start)."""
+    from finhil.tools.campaign.case import with_faults
+    from finhil.tools.session.scenario import load as load_scenario
+
+    scen = load_scenario("step-small")
+    for k in range(6):
+        _cols, entries = sample_faults(FAULTS, k)
+        got = with_faults(scen, FAULTS, k)
+        assert list(got.fault_entries) == entries
+        faults = got.faults(0.1)
+        assert [(f.target, f.type) for f in faults] == [(e["target"], e["type"])
+                                                        for e in entries]
+        want = sorted(e["t_s"] + e.get("duration_s", 0.0) + 2.0 for e in entries)
+        assert list(got.rearm_s) == want
+    assert with_faults(scen, SPEC, 0) is scen

@@ -22,9 +22,9 @@ def test_the_shipped_campaign_loads_by_name() -> None:
     assert spec.total_cases == 2 * spec.cases
     assert {"group.Z", "group.M", "coef.Mds", "speed_kn"} <= set(spec.parameters)
     # the arm's own criteria over the campaign's
-    assert spec.arms[1].criteria.given["depth_excursion_m"] == 20.0
-    assert spec.arms[0].criteria.given["depth_excursion_m"] == 10.0
-    assert spec.arms[0].criteria.given["settling_time_s"] == 66.0
+    assert spec.arms[1].criteria.given["depth_excursion_m"] == 32.0
+    assert spec.arms[0].criteria.given["depth_excursion_m"] == 12.5
+    assert spec.arms[0].criteria.given["settling_time_s"] == 60.0
 
 
 def test_cases_interleave_the_arms_so_more_cases_keep_every_number() -> None:
@@ -66,7 +66,7 @@ def test_cases_interleave_the_arms_so_more_cases_keep_every_number() -> None:
      "[servo.rudder.rate_limit]", "positive"),
     ({"criteria": {"settling_time_s": -1}}, "[criteria]", "≥ 0"),
     ({"criteria": {"overshoot": 1}}, "[criteria]", "unknown key(s): overshoot"),
-    ({"faults": {}}, "[faults]", "not supported by campaigns yet"),
+    ({"criteria": {"settling_time_s": True}}, "[criteria]", "or false (not judged)"),
 ])
 def test_bad_campaigns_are_refused_naming_file_key_and_reason(change: dict, key: str,
                                                              reason: str) -> None:
@@ -150,3 +150,144 @@ def test_the_documented_example_is_a_valid_campaign() -> None:
     assert {"speed_kn", "group.heave", "coef.Zds", "init.theta_deg", "sensor.depth.noise_std",
             "sensor.depth.bias", "servo.rudder.rate_limit",
             "servo.rudder.natural_frequency"} == set(got.parameters)
+
+
+def fault(**kw) -> dict:
+    """A valid fault candidate with `kw` changed (None: the key left out)."""
+    e = {"target": "fin.rudder", "type": "stuck", "t_s": {"uniform": [100.0, 150.0]},
+         "duration_s": {"uniform": [5.0, 20.0]}, **kw}
+    return {k: v for k, v in e.items() if v is not None}
+
+
+def with_faults(*one_of, each=(), **top) -> dict:
+    return {**GOOD, "faults": {"one_of": list(one_of), "each": list(each), **top}}
+
+
+def test_fault_plans_load_with_their_columns() -> None:
+    spec = from_dict(with_faults(fault(), fault(name="jam", target="fin.stern", type="jammed",
+                                               value={"uniform": [-5.0, 5.0]}, weight=2),
+                                 each=[fault(name="bias", target="sensor.depth_rate",
+                                             type="bias", t_s=120.0, duration_s=10.0,
+                                             value={"uniform": [-0.1, 0.1]},
+                                             probability=0.3)],
+                                 rearm_after_s=2.0, rearm_s=[250]), path="c.toml")
+    plan = spec.faults
+    assert [c.name for c in plan.one_of] == ["fin.rudder.stuck", "jam"]
+    assert plan.one_of[1].weight == 2.0 and plan.each[0].probability == 0.3
+    assert plan.rearm_after_s == 2.0 and plan.rearm_s == (250.0,)
+    assert plan.columns() == [
+        "fault.fin.rudder.stuck", "fault.fin.rudder.stuck.t_s",
+        "fault.fin.rudder.stuck.duration_s", "fault.jam", "fault.jam.t_s",
+        "fault.jam.duration_s", "fault.jam.value", "fault.bias", "fault.bias.value"]
+    assert spec.sampled_columns == list(spec.parameters) + plan.columns()
+
+
+def test_the_shipped_fault_campaign_loads_by_name() -> None:
+    spec = load("fault-tolerance")
+    assert [a.controller for a in spec.arms] == ["psi-zdot", "r-theta"]
+    kinds = {c.target.split(".")[0] for c in spec.faults.one_of}
+    assert kinds == {"fin", "sensor", "frame", "bus", "firmware"}
+    c = spec.arms[0].criteria.given
+    assert c["fault_reactions_missing"] == 0 and c["faults_unrecovered"] == 0
+    assert c["failsafe_events"] is None and c["unexplained_failsafes"] == 0
+
+
+@pytest.mark.parametrize(("entry", "key", "reason"), [
+    (fault(target="fin.keel"), "[faults.one_of[0]]", "unknown fin 'keel'"),
+    (fault(type="melted"), "[faults.one_of[0]]", "a fin fault is one of"),
+    (fault(target="sensor.depth", type="noise", value={"uniform": [0.0, 0.1]}),
+     "[faults.one_of[0]]", "noise on depth needs value in m, 0 < value"),
+    (fault(type="slow", value={"uniform": [0.5, 1.5]}), "[faults.one_of[0]]",
+     "rate-limit factor in (0, 1] (at t_s = 100, duration_s = 5, value = 1.5"),
+    (fault(type="jammed"), "[faults.one_of[0]]", "needs value = its angle"),
+    (fault(target="frame.NOPE", type="drop"), "[faults.one_of[0]]", "unknown frame 'NOPE'"),
+    (fault(target="frame.SENS_DEPTH", type="delay", value={"uniform": [0.0, 3.0]}),
+     "[faults.one_of[0]]", "a delay needs value = whole periods"),
+    (fault(t_s={"uniform": [250.0, 299.0]}), "[faults.one_of[0]]",
+     "duration_s must be > 0 and end within the scenario"),
+    (fault(t_s={"uniform": [-1.0, 5.0]}), "[faults.one_of[0]]", "t_s must lie within"),
+    (fault(t_s={"normal": [100.0, 5.0]}), "[faults.one_of[0].t_s]",
+     "a number or { uniform = [low, high] }"),
+    (fault(t_s=None), "[faults.one_of[0].t_s]", "is missing"),
+    (fault(t_s="soon"), "[faults.one_of[0].t_s]", "must be a number"),
+    (fault(type="clear"), "[faults.one_of[0].type]", "'clear' has no place"),
+    (fault(target=3), "[faults.one_of[0].target]", "must be a string"),
+    (fault(weight=0), "[faults.one_of[0].weight]", "must be a number > 0"),
+    (fault(probability=0.5), "[faults.one_of[0]]", "unknown key(s): probability"),
+    (fault(colour="red"), "[faults.one_of[0]]", "unknown key(s): colour"),
+    (fault(name="a b"), "[faults.one_of[0].name]", "non-empty word"),
+])
+def test_bad_fault_candidates_are_refused_in_one_line(entry: dict, key: str, reason: str) -> None:
+    with pytest.raises(CampaignError) as exc:
+        from_dict(with_faults(entry), path="c.toml")
+    msg = str(exc.value)
+    assert msg.startswith(f"c.toml: {key} ") and reason in msg and "\n" not in msg
+
+
+@pytest.mark.parametrize(("data", "key", "reason"), [
+    ({"faults": {}}, "[faults]", "lists no fault"),
+    ({"faults": {"one_of": {}}}, "[faults.one_of]", "must be a list of tables"),
+    ({"faults": {"one_of": [fault()], "what": 1}}, "[faults]", "unknown key(s): what"),
+    (with_faults(fault(), fault()), "[faults.one_of[1].name]", "names another candidate"),
+    (with_faults(each=[fault(probability=1.5)]), "[faults.each[0].probability]",
+     "probability in [0, 1]"),
+    (with_faults(fault(), rearm_after_s=-1), "[faults.rearm_after_s]", "time ≥ 0 s"),
+    (with_faults(fault(), rearm_s=[400.0]), "[faults.rearm_s]", "within every arm's scenario"),
+    ({**with_faults(fault()), "arm": [{"controller": "psi-zdot", "scenario": "no-such"}]},
+     "[arm[0].scenario]", "unknown scenario 'no-such'"),
+])
+def test_bad_fault_plans_are_refused_in_one_line(data: dict, key: str, reason: str) -> None:
+    with pytest.raises(CampaignError) as exc:
+        from_dict({**GOOD, **data}, path="c.toml")
+    msg = str(exc.value)
+    assert msg.startswith(f"c.toml: {key} ") and reason in msg and "\n" not in msg
+
+
+def test_the_command_refuses_a_bad_fault_in_one_line(tmp_path: Path) -> None:
+    bad = tmp_path / "bad.toml"
+    bad.write_text('seed = 1\n[[arm]]\ncontroller = "psi-zdot"\nscenario = "step-small"\n'
+                   '[[faults.one_of]]\ntarget = "fin.stern"\ntype = "jammed"\nt_s = 100.0\n'
+                   'value = { uniform = [0.0, 120.0] }\n')
+    code, out, err = run_main(["campaign", str(bad), "--out", str(tmp_path / "o")])
+    assert code == 2 and out == "" and err.count("\n") == 1
+    assert f"{bad}: [faults.one_of[0]] " in err and "|value| ≤ 90" in err
+    assert not (tmp_path / "o").exists()
+
+
+fault_values = st.one_of(st.none(), st.booleans(), st.floats(allow_nan=True),
+                         st.integers(-10**4, 10**4), st.text(max_size=12),
+                         st.sampled_from(["fin.stern", "sensor.psidot", "frame.FIN_CMD", "bus",
+                                          "firmware", "jammed", "off", "garbage", "delay",
+                                          "reset", "clear"]),
+                         st.dictionaries(st.sampled_from(["uniform", "normal"]),
+                                         st.lists(st.floats(-1e3, 1e3), max_size=3),
+                                         max_size=2))
+
+
+@settings(max_examples=200, deadline=None)
+@given(entry=st.dictionaries(st.sampled_from(["target", "type", "t_s", "duration_s", "value",
+                                              "weight", "name", "x"]), fault_values,
+                             max_size=7),
+       group=st.sampled_from(["one_of", "each"]))
+def test_any_fault_entry_is_accepted_or_refused_in_one_line(entry: dict, group: str) -> None:
+    """Whatever a fault candidate holds: a valid plan, or one line naming the file and key
+    (never a traceback from the fault parser)."""
+    try:
+        spec = from_dict({**GOOD, "faults": {group: [entry]}}, path="c.toml")
+    except CampaignError as exc:
+        assert str(exc).startswith("c.toml: [faults") and "\n" not in str(exc)
+    else:
+        assert spec.faults is not None and len(spec.faults.candidates) == 1
+
+
+def test_the_documented_fault_example_is_valid() -> None:
+    """The `[faults]` example in finhil.tools.campaign.spec's docstring parses as written."""
+    import tomllib
+
+    from finhil.tools.campaign import spec as spec_mod
+
+    doc = spec_mod.__doc__
+    body = doc[doc.index("    [faults]"):doc.index("Every candidate is checked")]
+    data = tomllib.loads("\n".join(line[4:] for line in body.splitlines()))
+    got = from_dict({**GOOD, **data}, path="example.toml")
+    assert [c.name for c in got.faults.candidates] == ["stern-jammed", "sensor.depth_rate.bias"]
