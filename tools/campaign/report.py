@@ -17,6 +17,7 @@ from finhil.tools.output import json_safe, write_atomic
 
 Z95 = 1.959963984540054  # the normal quantile of a two-sided 95 % interval
 WORST = 10
+MIN_RANKED = 8  # cases a rank correlation needs (three points rank perfectly by chance)
 PLOTTED = ("settling_time_s", "depth_excursion_m", "steady_error.psidot", "steady_error.zdot",
            "steady_error.r", "steady_error.theta", "max_fin_rate_deg_s.stern",
            "max_fin_rate_deg_s.rudder", "fault_reaction_s")
@@ -62,11 +63,12 @@ def severity(row: dict, spec: CampaignSpec) -> float:
 
 
 def spearman(x: np.ndarray, y: np.ndarray) -> tuple[float, float]:
-    """Spearman's rank correlation and its p-value (NaN when either side is constant)."""
+    """Spearman's rank correlation and its p-value (NaN when either side is constant or fewer
+    than MIN_RANKED cases have both: a fault's time is there only where it was injected)."""
     from scipy.stats import spearmanr
 
     ok = np.isfinite(x) & ~np.isnan(y)
-    if ok.sum() < 3 or np.ptp(x[ok]) == 0 or np.ptp(np.where(np.isinf(y[ok]), 1e300,
+    if ok.sum() < MIN_RANKED or np.ptp(x[ok]) == 0 or np.ptp(np.where(np.isinf(y[ok]), 1e300,
                                                              y[ok])) == 0:
         return (math.nan, math.nan)
     res = spearmanr(x[ok], y[ok])
@@ -117,6 +119,20 @@ def analyse(spec: CampaignSpec, rows: list[dict]) -> dict:
                                    "median": float(np.median(fin)) if len(fin) else None,
                                    "p95": float(np.percentile(fin, 95)) if len(fin) else None,
                                    "max": float(fin.max()) if len(fin) else None}
+        by_fault = {}
+        for c in (spec.faults.candidates if spec.faults else ()):
+            hit = [r for r in rs if r.get(f"fault.{c.name}") == 1.0]
+            depth = np.array([r["depth_excursion_m"] for r in hit], dtype=float)
+            react = np.array([r["fault_reaction_s"] for r in hit], dtype=float)
+            depth, react = depth[np.isfinite(depth)], react[np.isfinite(react)]
+            by_fault[c.name] = {
+                "target": c.target, "type": c.type, "cases": len(hit),
+                "passed": sum(r["verdict"] == "pass" for r in hit),
+                "reactions_missing": int(sum(r["fault_reactions_missing"] or 0 for r in hit)),
+                "unrecovered": int(sum(r["faults_unrecovered"] or 0 for r in hit)),
+                "depth_excursion_median_m": float(np.median(depth)) if len(depth) else None,
+                "depth_excursion_max_m": float(depth.max()) if len(depth) else None,
+                "reaction_s_max": float(react.max()) if len(react) else None}
         out["arms"][arm.name] = {
             "controller": rs[0]["controller"] if rs else arm.controller,
             "scenario": rs[0]["scenario"] if rs else arm.scenario,
@@ -124,7 +140,7 @@ def analyse(spec: CampaignSpec, rows: list[dict]) -> dict:
             "pass_rate_ci95": [lo, hi], "failures_by_criterion": by_criterion,
             "diverged": int(sum(bool(r.get("diverged")) for r in rs)),
             "criteria": arm.criteria.given, "sensitivity": sens, "worst": worst,
-            "metrics": metric_stats,
+            "metrics": metric_stats, "by_fault": by_fault,
             "wall_s_per_case": float(np.mean([r["wall_s"] for r in rs])) if rs else None}
     return json_safe(out)
 
@@ -240,6 +256,20 @@ def markdown(spec: CampaignSpec, res: dict, images: list[Path], out: Path) -> st
             "not judged" if a["criteria"][c] is None else
             f"{a['criteria'][c]:g} (failed {a['failures_by_criterion'][c]})"
             for a in res["arms"].values()) + " |")
+    if any(a["by_fault"] for a in res["arms"].values()):
+        lines += ["", "## By fault", "", "Cases that drew each fault: passed, documented "
+                  "reactions missing, faults not recovered from, the depth excursion (median, "
+                  "max) and the slowest documented reaction.", "",
+                  "| arm | fault | cases | passed | reactions missing | unrecovered | depth "
+                  "excursion median / max (m) | slowest reaction (s) |",
+                  "|---|---|---|---|---|---|---|---|"]
+        for name, a in res["arms"].items():
+            for f, b in a["by_fault"].items():
+                lines.append(f"| {name} | {f} ({b['target']} {b['type']}) | {b['cases']} | "
+                             f"{b['passed']} | {b['reactions_missing']} | {b['unrecovered']} |"
+                             f" {_fmt(b['depth_excursion_median_m'])} / "
+                             f"{_fmt(b['depth_excursion_max_m'])} | "
+                             f"{_fmt(b['reaction_s_max'])} |")
     lines += ["", "## Metrics (5th percentile / median / 95th percentile / max)", "",
               "| metric | " + " | ".join(res["arms"]) + " |",
               "|---|" + "---|" * len(res["arms"])]

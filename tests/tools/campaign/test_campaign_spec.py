@@ -70,8 +70,13 @@ def test_cases_interleave_the_arms_so_more_cases_keep_every_number() -> None:
 ])
 def test_bad_campaigns_are_refused_naming_file_key_and_reason(change: dict, key: str,
                                                              reason: str) -> None:
+    assert_refused({**GOOD, **change}, key, reason)
+
+
+def assert_refused(data: dict, key: str, reason: str) -> None:
+    """`data` is refused in one line: the file, the key in brackets, the reason."""
     with pytest.raises(CampaignError) as exc:
-        from_dict({**GOOD, **change}, path="c.toml")
+        from_dict(data, path="c.toml")
     msg = str(exc.value)
     assert msg.startswith(f"c.toml: {key} ") and reason in msg and "\n" not in msg
 
@@ -218,10 +223,7 @@ def test_the_shipped_fault_campaign_loads_by_name() -> None:
     (fault(name="a b"), "[faults.one_of[0].name]", "non-empty word"),
 ])
 def test_bad_fault_candidates_are_refused_in_one_line(entry: dict, key: str, reason: str) -> None:
-    with pytest.raises(CampaignError) as exc:
-        from_dict(with_faults(entry), path="c.toml")
-    msg = str(exc.value)
-    assert msg.startswith(f"c.toml: {key} ") and reason in msg and "\n" not in msg
+    assert_refused(with_faults(entry), key, reason)
 
 
 @pytest.mark.parametrize(("data", "key", "reason"), [
@@ -237,10 +239,7 @@ def test_bad_fault_candidates_are_refused_in_one_line(entry: dict, key: str, rea
      "[arm[0].scenario]", "unknown scenario 'no-such'"),
 ])
 def test_bad_fault_plans_are_refused_in_one_line(data: dict, key: str, reason: str) -> None:
-    with pytest.raises(CampaignError) as exc:
-        from_dict({**GOOD, **data}, path="c.toml")
-    msg = str(exc.value)
-    assert msg.startswith(f"c.toml: {key} ") and reason in msg and "\n" not in msg
+    assert_refused({**GOOD, **data}, key, reason)
 
 
 def test_the_command_refuses_a_bad_fault_in_one_line(tmp_path: Path) -> None:
