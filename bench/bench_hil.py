@@ -116,6 +116,7 @@ def bare(img: Path) -> float:
 def realtime(img: Path, minutes: float) -> dict:
     from finhil.bus.transport import open_bus
     from finhil.firmware_sim.app import FirmwareApp
+    from finhil.firmware_sim.command_computer import CommandComputer
     from finhil.firmware_sim.image import load as load_image
     from finhil.firmware_sim.node import FirmwareNode
     from finhil.plant import trim as trim_mod
@@ -133,12 +134,13 @@ def realtime(img: Path, minutes: float) -> dict:
     spec = "virtual:bench-rt"
     app = FirmwareApp(im, step_timer=time.perf_counter_ns)
     schedule = command_schedule(load_config(img), load("nominal-small"))
-    node = FirmwareNode(app, open_bus(spec), im.rate_hz, schedule.source(app))
+    node = FirmwareNode(app, open_bus(spec), im.rate_hz)
+    cc = CommandComputer(im, rate_hz=im.rate_hz, source=schedule.player())
     stop = threading.Event()
     th = threading.Thread(target=node.run, args=(stop.is_set,), daemon=True)
     th.start()
     plant = PlantNode(v, open_bus(spec), t, period_s=im.period_s, realtime=True,
-                      keep_latencies=True, record=False)
+                      keep_latencies=True, record=False, commander=cc.period)
     syncs = []
     orig = plant.bus.send
 
@@ -195,6 +197,7 @@ def profile(img: Path, tmp: Path, top: int = 25) -> None:
     from collections import defaultdict
 
     import finhil.firmware_sim.app as app_mod
+    import finhil.firmware_sim.command_computer as cc_mod
     import finhil.firmware_sim.compensator as comp_mod
     import finhil.firmware_sim.mavlink_link as link_mod
     import finhil.firmware_sim.node as fw_node
@@ -212,6 +215,7 @@ def profile(img: Path, tmp: Path, top: int = 25) -> None:
         (app_mod.FirmwareApp, "on_frame"): "firmware app: frames in",
         (app_mod.FirmwareApp, "on_sync"): "firmware app: the step",
         (comp_mod.Compensator, "step"): "firmware app: compensator step (in the step)",
+        (cc_mod.CommandComputer, "period"): "command computer (everything it calls)",
         (station.ScenarioPlayer, "pump"): "link: ground station",
         (link_mod.MavlinkVehicle, "poll"): "link: vehicle, packets in",
         (link_mod.MavlinkVehicle, "telemetry"): "link: vehicle, telemetry out",

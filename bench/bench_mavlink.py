@@ -1,15 +1,16 @@
 """Benchmark of the operator link (issue 8 §8): command-to-fin latency in real-time mode.
 
 The setup of `finhil sim` in one process: the plant node is the real-time time master (SYNC at
-10 Hz by the wall clock) in the main thread, the firmware node runs its own loop in a thread
-with its MavlinkVehicle, both on the in-process virtual bus; a pymavlink ground station thread
+10 Hz by the wall clock) in the main thread with the command computer (its MavlinkVehicle, its
+OP_CMD before each SYNC), the firmware node runs its own loop in a thread, both on the in-process
+virtual bus; a pymavlink ground station thread
 arms the vehicle, then sends SET_POSITION_TARGET_LOCAL_NED setpoints with distinct bearing
 rates at random times (gaps uniform in 0.12-0.32 s, so one period never carries two).
 
 Timestamps (time.perf_counter_ns, one clock for all threads):
 - sent:      just before the ground station's sendto (loopback delivery takes microseconds);
-- received:  when the link has parsed the packet and handed the command to the application
-             (MavlinkVehicle._command wrapped) — the link reads its socket once per period,
+- received:  when the link has parsed the packet and handed the command to the command
+             computer (MavlinkVehicle._command wrapped) — the link reads its socket once per period,
              before the step, so this is also when the packet is taken off the socket;
 - fin:       the first FIN_CMD the firmware node puts on the bus (its bus.send wrapped) from a
              step that used the new command: every FIN_CMD after the command was handed over
@@ -56,6 +57,7 @@ def run(img_path: Path, samples: int, seed: int) -> dict:
     from finhil.bus.codec import database
     from finhil.bus.transport import open_bus
     from finhil.firmware_sim.app import FirmwareApp, Params, State
+    from finhil.firmware_sim.command_computer import CommandComputer
     from finhil.firmware_sim.image import load as load_image
     from finhil.firmware_sim.mavlink_link import MavlinkVehicle
     from finhil.firmware_sim.node import FirmwareNode
@@ -74,10 +76,11 @@ def run(img_path: Path, samples: int, seed: int) -> dict:
                                      source_component=190, dialect="ardupilotmega")
     gcs.mav.WIRE_PROTOCOL_VERSION = "2.0"
     app = FirmwareApp(img, Params())
-    link = MavlinkVehicle(app, f"udpout:127.0.0.1:{port}", rate_hz=img.rate_hz,
+    cc = CommandComputer(img, rate_hz=img.rate_hz)
+    link = MavlinkVehicle(cc, f"udpout:127.0.0.1:{port}", rate_hz=img.rate_hz,
                           controller=img.controller)
     fw_bus, plant_bus = open_bus(spec), open_bus(spec)
-    node = FirmwareNode(app, fw_bus, img.rate_hz, link=link)
+    node = FirmwareNode(app, fw_bus, img.rate_hz)
 
     sent: dict[int, int] = {}  # bearing-rate counts → sendto time
     received: dict[int, int] = {}  # → handed to the application
@@ -87,7 +90,7 @@ def run(img_path: Path, samples: int, seed: int) -> dict:
 
     def timed_command(rate: float, depth: float) -> None:
         original_command(rate, depth)
-        key = app._command[0]
+        key = cc.op.command[0]
         if key in sent and key not in received:
             received[key] = time.perf_counter_ns()
 
@@ -97,7 +100,7 @@ def run(img_path: Path, samples: int, seed: int) -> dict:
     def timed_send(msg, timeout=None) -> None:
         original_send(msg, timeout)
         if msg.arbitration_id == fin_id and app.state == State.ACTIVE:
-            key = app._command[0]
+            key = app.op.command[0]
             if key in received and key not in fin:
                 fin[key] = time.perf_counter_ns()
 
@@ -119,7 +122,7 @@ def run(img_path: Path, samples: int, seed: int) -> dict:
             while True:
                 rate = math.radians(rng.uniform(-2.5, 2.5))
                 key = round(rate / lsb)
-                if key not in used and key != app._command[0]:
+                if key not in used and key != cc.op.command[0]:
                     break
             used.add(key)
             msg = mav.MAVLink_set_position_target_local_ned_message(
@@ -139,7 +142,8 @@ def run(img_path: Path, samples: int, seed: int) -> dict:
     fw_thread = threading.Thread(target=node.run, args=(stop.is_set,), daemon=True)
     op_thread = threading.Thread(target=operator, daemon=True)
     plant = PlantNode(vehicle, plant_bus, load_config(img_path).start_trim(),
-                      period_s=img.period_s, realtime=True, record=False)
+                      period_s=img.period_s, realtime=True, record=False,
+                      commander=cc.period)
     fw_thread.start()
     op_thread.start()
     t0 = time.perf_counter()

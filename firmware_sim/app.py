@@ -9,12 +9,14 @@ BOOT → STANDBY (fins at trim, compensator held) → ACTIVE (closed loop) → F
 - Failsafes, each with a parameter: sensor frames stale for `sensor_timeout` periods → FAILSAFE,
   fins held at the last good command for `failsafe_hold` periods, then trim; FIN_STATUS showing a
   fin more than `follow_tolerance` away from its command for `follow_periods` periods while
-  neither rate- nor position-limited → the fin-not-following fault; two operator failsafes as
-  ArduSub has them: no pilot input (a command: MANUAL_CONTROL, setpoint, RC override) for
-  `operator_timeout` periods, or no ground-station heartbeat for `gcs_timeout` periods (once one
-  was heard) → hold course and depth (commands 0, 0). Entering either drops the command held
-  before it, so nothing stale comes back: commands resume only from fresh input (and, after a
-  ground-station loss, only once its heartbeat is back).
+  neither rate- nor position-limited → the fin-not-following fault. Operator commands come
+  only from the command computer's OP_CMD frames (arm, disarm, the commanded outputs, the mode,
+  its failsafes' hold); the firmware keeps its own checks as a second line: no valid OP_CMD for
+  `operator_timeout` periods → hold course and depth (commands 0, 0; the pilot timer of
+  `failsafes.OperatorFailsafes`), an OP_CMD for another period or in another mode than MANUAL
+  refused and counted, commands beyond what the output signals can carry clamped and counted,
+  OP_PARAM values beyond a parameter's range refused and counted (`refused`). Bad CRCs and
+  counters are the decoder's (bus.codec): counted and never seen here.
 - Leaving FAILSAFE takes an explicit re-arm and is bumpless: the integrators restart at the fins'
   actual positions (from FIN_STATUS) and the compensator states at zero.
 - A measured output that jumps more than a sixteenth of its signal's range from the last sample
@@ -37,12 +39,14 @@ clock in real time, the session's simulated clock in lockstep (where a step take
 from __future__ import annotations
 
 import math
+from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from enum import IntEnum
 
 from finhil.bus.codec import Frame
 from finhil.firmware_sim.compensator import Compensator
+from finhil.firmware_sim.failsafes import Event, OperatorFailsafes
 from finhil.firmware_sim.fixed_point import round_shift
 from finhil.firmware_sim.image import FIN_ORDER, Image
 
@@ -75,34 +79,26 @@ class Params:
     failsafe_hold: int = 20
     follow_tolerance_counts: int | None = None  # FIN_STATUS counts; None: FOLLOW_TOLERANCE_RAD
     follow_periods: int = 50
-    operator_timeout: int | None = None  # pilot input (FS_PILOT_TIMEOUT); None: PILOT_TIMEOUT_S
-    gcs_timeout: int | None = None  # ground-station heartbeat (FS_GCS_TIMEOUT), once one was
-    # heard; None: GCS_TIMEOUT_S
+    operator_timeout: int | None = None  # no valid OP_CMD this long: hold; None: PILOT_TIMEOUT_S
     step_budget_us: int = 5000  # a step longer than this is a deadline miss
 
 
 FOLLOW_TOLERANCE_RAD = math.radians(3.0)  # default gap between a fin's command and its angle
-PILOT_TIMEOUT_S = 3.0  # default pilot-input failsafe (ArduSub's FS_PILOT_TIMEOUT), any rate
-GCS_TIMEOUT_S = 5.0  # default ground-station failsafe (ArduSub's FS_GCS_TIMEOUT), any rate
+PILOT_TIMEOUT_S = 3.0  # default command timeout (ArduSub's FS_PILOT_TIMEOUT), any rate
+# OP_PARAM.Index → the parameter and its range (bus/finhil.dbc's comment on Index)
+OP_PARAMS = {0: ("sensor_timeout", 1, 50), 1: ("failsafe_hold", 0, 100),
+             2: ("follow_periods", 1, 1000), 3: ("follow_tolerance_counts", 1, 32767),
+             4: ("operator_timeout", 1, 65535)}
+ARM_KEEP, ARM_ARM, ARM_DISARM = 0, 1, 2  # OP_CMD.Arm
+MODE_MANUAL = 0  # OP_CMD.Mode
 JUMP_FRACTION = 16  # a measured output jumping more than 1/16 of its signal's range is refused
 
 
 def resolve_timeouts(params: Params, rate_hz: int) -> None:
-    """The failsafe timeouts in periods of this rate where they were left to their defaults
+    """The command timeout in periods of this rate where it was left to its default
     (seconds, so that a 20 Hz image waits as long as a 10 Hz one)."""
     if params.operator_timeout is None:
         params.operator_timeout = max(1, round(PILOT_TIMEOUT_S * rate_hz))
-    if params.gcs_timeout is None:
-        params.gcs_timeout = max(1, round(GCS_TIMEOUT_S * rate_hz))
-
-
-@dataclass
-class Event:
-    """A state change or failsafe, for FW_STATUS, STATUSTEXT and the run summary."""
-
-    tick: int
-    kind: str
-    detail: str
 
 
 @dataclass
@@ -118,6 +114,8 @@ class FirmwareApp:
     steps: int = 0
     deadline_misses: int = 0
     last_step_us: int = 0
+    # operator input refused by the firmware's own checks, by reason
+    refused: Counter = field(default_factory=Counter)
 
     def __post_init__(self) -> None:
         self._boot(0)
@@ -141,11 +139,11 @@ class FirmwareApp:
         self._follow_good = 0
         self._status: dict[str, int] = {}
         self._status_tick = -1
-        self._command = [0, 0]  # commanded outputs, raw counts of their signals
-        self._command_tick = tick
-        self._gcs_tick: int | None = None  # the ground station's last heartbeat (None: never)
-        self.pilot_lost = False  # the pilot-input failsafe holds
-        self.gcs_lost = False  # the ground-station failsafe holds
+        # the commanded outputs (raw counts of their signals) and the command timeout
+        self.op = OperatorFailsafes(self.events, "no operator command: holding course and depth",
+                                    "operator command again")
+        self.op.restart(tick)
+        self.held = False  # the command computer's failsafe holds (OP_CMD.Hold)
         self._last_good = None
         self._hold_left = 0
         self._follow_bad = [0, 0]
@@ -170,6 +168,13 @@ class FirmwareApp:
             self._status = frame.raw
             self._status_tick = tick
             return
+        if frame.name == "OP_CMD":
+            if self.comp is not None:
+                self._on_command(frame.raw, tick)
+            return
+        if frame.name == "OP_PARAM":
+            self._on_param(frame.raw)
+            return
         for sig, v in frame.raw.items():
             key = f"{frame.name}.{sig}"
             limit = self._jump.get(key) if self.comp is not None else None
@@ -187,34 +192,40 @@ class FirmwareApp:
                     continue
             self._sensors[key] = (v, tick)
 
-    def set_command(self, counts: tuple[int, int], tick: int) -> bool:
-        """Commanded outputs (raw counts of the output signals), e.g. from the operator link:
-        fresh pilot input. Refused (False) while the ground-station failsafe holds."""
-        if self.gcs_lost:
-            return False
-        self._command = [int(counts[0]), int(counts[1])]
-        self._command_tick = tick
-        if self.pilot_lost:
-            self.pilot_lost = False
-            self.events.append(Event(tick, "operator_regained", "pilot input again"))
-            self._update_operator_fault()
-        return True
+    @property
+    def pilot_lost(self) -> bool:
+        """The command timeout holds (no valid OP_CMD for `operator_timeout` periods)."""
+        return self.op.pilot_lost
 
-    def gcs_heartbeat(self, tick: int) -> None:
-        """The ground station's heartbeat: it keeps the ground-station failsafe off, never the
-        pilot-input one (a heartbeat is no command)."""
-        self._gcs_tick = tick
-        if self.gcs_lost:
-            self.gcs_lost = False
-            # the pilot timer restarts: the hold goes on until fresh input comes
-            self._command_tick = tick
-            self.pilot_lost = True
-            self.events.append(Event(tick, "gcs_regained",
-                                     "ground station back: holding until pilot input"))
-            self._update_operator_fault()
+    def set_command(self, counts: tuple[int, int], tick: int) -> bool:
+        """Commanded outputs (raw counts of the output signals): a fresh operator command."""
+        return self.op.set_command(counts, tick)
+
+    def _on_command(self, raw: dict, tick: int) -> None:
+        """OP_CMD before SYNC `tick`: arm or disarm, then the command (or the hold)."""
+        if raw["Tick"] != tick % 256:
+            self.refused["command_stale"] += 1  # for another period: a delayed frame
+            return
+        if raw["Mode"] != MODE_MANUAL:
+            self.refused["mode_refused"] += 1
+            return
+        if raw["Arm"] == ARM_ARM:
+            self.arm(tick)
+        elif raw["Arm"] == ARM_DISARM:
+            self.disarm(tick)
+        self.held = bool(raw["Hold"])
+        self.set_command((0, 0) if self.held else (raw["Cmd0"], raw["Cmd1"]), tick)
+
+    def _on_param(self, raw: dict) -> None:
+        """OP_PARAM: a parameter within its range, else refused and counted."""
+        spec = OP_PARAMS.get(raw["Index"])
+        if spec is None or not spec[1] <= raw["Value"] <= spec[2]:
+            self.refused["param_out_of_range"] += 1
+            return
+        setattr(self.params, spec[0], int(raw["Value"]))
 
     def _update_operator_fault(self) -> None:
-        if self.pilot_lost or self.gcs_lost:
+        if self.op.holding or self.held:
             self.faults |= 1 << Fault.OPERATOR_LOST
         else:
             self.faults &= ~(1 << Fault.OPERATOR_LOST)
@@ -276,19 +287,10 @@ class FirmwareApp:
         if self.state == State.ACTIVE and stale:
             self._set(State.FAILSAFE, tick, "sensor frames stale")
             self._hold_left = self.params.failsafe_hold
-        if not self.pilot_lost and tick - self._command_tick > self.params.operator_timeout:
-            self.pilot_lost = True
-            self._command = [0, 0]  # nothing stale comes back after the hold
-            self.events.append(Event(tick, "operator_lost", "no pilot input: holding "
-                                     "course and depth"))
-        if (not self.gcs_lost and self._gcs_tick is not None
-                and tick - self._gcs_tick > self.params.gcs_timeout):
-            self.gcs_lost = True
-            self._command = [0, 0]
-            self.events.append(Event(tick, "gcs_lost", "no ground station: holding course "
-                                     "and depth"))
+        command = self.op.check(tick, self.params.operator_timeout, None)
+        if self.held:
+            command = [0, 0]
         self._update_operator_fault()
-        command = [0, 0] if self.pilot_lost or self.gcs_lost else self._command
         self._check_following()
 
         if self.state == State.ACTIVE:

@@ -1,10 +1,11 @@
-"""Operator commands as the fin controller takes them, for runs without an operator link: one
-pair of raw counts of the output signals per control period (what the MAVLink endpoint would
-hand over), and arming at the first SYNC.
+"""Operator commands for runs without an operator link: one pair of raw counts of the output
+signals per control period (what the MAVLink endpoint would hand over), and arming at the first
+period. The command computer plays it (`player`) and sends it to the fin controller as OP_CMD
+frames, the same path as the MAVLink operator's commands.
 
 The bench turns a scenario (SI, ramps) into this schedule once (`tools.session.scenario`), the
-edge where floats become the firmware's integers; the firmware only reads integers — in this
-process, or from a JSON file when it is its own process (`firmware_sim.node --commands FILE`).
+edge where floats become the firmware's integers; a schedule file (`to_json`, `load`) keeps one
+for another process.
 """
 
 from __future__ import annotations
@@ -32,17 +33,18 @@ class CommandSchedule:
     def at(self, tick: int) -> tuple[int, int]:
         return self.counts[min(tick, len(self.counts) - 1)]
 
-    def source(self, app) -> Callable[[int], tuple[int, int]]:
-        """The firmware node's command source: arm the app at the first SYNC, then play."""
+    def player(self) -> Callable[[int], tuple[bool, tuple[int, int]]]:
+        """The command computer's source: tick → (arm now, counts); arms at the first period
+        played and at every re-arm period."""
         armed = []
         rearm = set(self.rearm)
 
-        def src(tick: int) -> tuple[int, int]:
-            if not armed or tick in rearm:
-                app.arm(tick)
+        def play(tick: int) -> tuple[bool, tuple[int, int]]:
+            arm = not armed or tick in rearm
+            if arm:
                 armed.append(tick)
-            return self.at(tick)
-        return src
+            return arm, self.at(tick)
+        return play
 
     def to_json(self) -> dict:
         return {"format": FORMAT, "counts": [list(c) for c in self.counts],

@@ -1,6 +1,13 @@
-"""The firmware's MAVLink 2 endpoint (pymavlink): the vehicle a ground station talks to.
+"""The command computer's MAVLink 2 endpoint (pymavlink): the vehicle a ground station talks to.
 
-Polled once per control period, before the step (`poll`: commands in) and after it (`telemetry`:
+It acts on the vehicle through the command computer (`command_computer.CommandComputer`: arm,
+disarm, commands, the fin controller's parameters, all sent to it as CAN frames) and reports
+what the bus shows of the fin controller. Its concerns, one module each: the wire
+(`mavlink_wire`: constants, keys, endpoints, datagrams), the parameters (`mavlink_params`), the
+telemetry (`mavlink_telemetry`); here the input side.
+
+Polled once per control period, before the SYNC (`poll`: commands in) and after the fin
+controller answered (`telemetry`:
 HEARTBEAT at 1 Hz with MAV_TYPE_SUBMARINE and the state in base_mode/custom_mode/system_status
 (CRITICAL in FAILSAFE and while an operator failsafe holds an armed vehicle, as ArduSub);
 SYS_STATUS (sensors, fin outputs and pilot input present/enabled/healthy, a healthy GEOFENCE
@@ -41,15 +48,12 @@ signals (what the integer firmware consumes); measured counts become SI for tele
 
 from __future__ import annotations
 
-import ipaddress
 import math
 import os
 import socket
 import struct
-import time
 from collections import Counter
 from collections.abc import Callable
-from dataclasses import dataclass
 from pathlib import Path
 from typing import ClassVar
 
@@ -58,218 +62,50 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from finhil.bus.codec import layouts
-from finhil.firmware_sim.app import Fault, FirmwareApp, State, resolve_timeouts
-
-GCS_SYSID = 255  # the operator's system id: MAVLink's convention for a ground station
-MANUAL_MODE = 19  # ArduSub MANUAL: ground stations show it by name for a submarine
-STATE_STATUS = {State.BOOT: mav.MAV_STATE_BOOT, State.STANDBY: mav.MAV_STATE_STANDBY,
-                State.ACTIVE: mav.MAV_STATE_ACTIVE, State.FAILSAFE: mav.MAV_STATE_CRITICAL}
-# SET_POSITION_TARGET_LOCAL_NED type_mask: position, acceleration and yaw must be ignored
-POS_BITS, VZ_BIT, ACC_BITS, YAW_BIT, YAWRATE_BIT = 0x007, 0x020, 0x1C0, 0x400, 0x800
-
-
-def setpoint_usable(mask: int) -> bool:
-    """Whether a SET_POSITION_TARGET_LOCAL_NED type_mask asks only for what this vehicle does:
-    position, acceleration and yaw ignored, at least one of vz and yaw rate used."""
-    return ((mask & POS_BITS) == POS_BITS and (mask & ACC_BITS) == ACC_BITS
-            and bool(mask & YAW_BIT) and not (mask & VZ_BIT and mask & YAWRATE_BIT))
-
-
-# the counts of packets the link refused, summed into SYS_STATUS.errors_comm: each rejected
-# packet (or datagram) counts once, under one reason
-LINK_REJECTIONS = ("malformed", "truncated", "wrong_peer", "wrong_source", "wrong_target",
-                   "non_finite", "setpoint_unsupported", "signature_rejected")
-# the counts of PARAM_SETs refused, by reason (each answered by PARAM_VALUE of the old value)
-PARAM_REJECTIONS = ("param_unknown", "param_out_of_range", "param_wrong_type",
-                    "param_non_finite")
-
-# RC_CHANNELS_OVERRIDE, ArduSub's default channel map (RCMAP_*): 1 pitch, 2 roll, 3 throttle
-# (vertical), 4 yaw, 5 forward, 6 lateral; PWM 1100…1900 µs with 1500 neutral; 0 and 65535 leave
-# a channel alone
-RC_THROTTLE, RC_YAW = 3, 4
-RC_MIN, RC_NEUTRAL, RC_MAX = 1100, 1500, 1900
-RC_IGNORE = (0, 0xFFFF)
-
-MAVLINK_VERSION = 200  # MAVLink 2 only (PROTOCOL_VERSION min and max)
-# AUTOPILOT_VERSION.capabilities: what this vehicle really does (no missions, fence, rally, FTP)
-CAPABILITIES = (mav.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | mav.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
-                | mav.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
-                | mav.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED)
-FLIGHT_SW_VERSION = (0 << 24) | (15 << 16) | (0 << 8) | mav.FIRMWARE_VERSION_TYPE_DEV
-# SYS_STATUS bits: the sensors the firmware reads (rates, attitude, depth), its fin outputs and
-# the pilot's input; GEOFENCE healthy (no fence, never breached: what ArduPilot reports)
-SENSORS = (mav.MAV_SYS_STATUS_SENSOR_3D_GYRO | mav.MAV_SYS_STATUS_AHRS
-           | mav.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE | mav.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
-           | mav.MAV_SYS_STATUS_SENSOR_RC_RECEIVER)
-SENSOR_BITS = (mav.MAV_SYS_STATUS_SENSOR_3D_GYRO | mav.MAV_SYS_STATUS_AHRS
-               | mav.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE)
-# the telemetry group whose interval REQUEST_DATA_STREAM / SET_MESSAGE_INTERVAL set
-PERIODIC_IDS = (mav.MAVLINK_MSG_ID_ATTITUDE, mav.MAVLINK_MSG_ID_VFR_HUD,
-                mav.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW, mav.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT)
-FIXED_1HZ_IDS = (mav.MAVLINK_MSG_ID_HEARTBEAT, mav.MAVLINK_MSG_ID_SYS_STATUS)
-MSG_ID_PROTOCOL_VERSION = 300
+from finhil.firmware_sim.mavlink_params import (  # noqa: F401 — the link's names, in one place
+    DEPTH_UNIT,
+    LIM_DEPTH_DEFAULT,
+    LIM_RATE_MAX,
+    LinkParams,
+    ParamSpec,
+    ParamTable,
+)
+from finhil.firmware_sim.mavlink_telemetry import Telemetry
+from finhil.firmware_sim.mavlink_wire import (  # noqa: F401 — the link's names, in one place
+    ACC_BITS,
+    CAPABILITIES,
+    FIXED_1HZ_IDS,
+    GCS_SYSID,
+    LINK_REJECTIONS,
+    MANUAL_MODE,
+    MSG_ID_PROTOCOL_VERSION,
+    PARAM_REJECTIONS,
+    PERIODIC_IDS,
+    POS_BITS,
+    RC_IGNORE,
+    RC_MAX,
+    RC_MIN,
+    RC_NEUTRAL,
+    RC_THROTTLE,
+    RC_YAW,
+    VZ_BIT,
+    YAW_BIT,
+    YAWRATE_BIT,
+    Datagram,
+    LinkSecurityError,
+    MAVLink_protocol_version_message,
+    _loopback,
+    check_endpoint,
+    load_key,
+    parse_datagram,
+    setpoint_usable,
+)
 
 
-class MAVLink_protocol_version_message(mav.MAVLink_message):  # noqa: N801 — pymavlink's naming
-    """PROTOCOL_VERSION (common.xml id 300), absent from pymavlink 2.4.50's generated dialects:
-    QGroundControl asks for it at connect."""
-
-    id = MSG_ID_PROTOCOL_VERSION
-    msgname = "PROTOCOL_VERSION"
-    fieldnames = ("version", "min_version", "max_version", "spec_version_hash",
-                  "library_version_hash")
-    ordered_fieldnames = fieldnames
-    fieldtypes = ("uint16_t", "uint16_t", "uint16_t", "uint8_t", "uint8_t")
-    fielddisplays_by_name: ClassVar[dict] = {}
-    fieldenums_by_name: ClassVar[dict] = {}
-    fieldunits_by_name: ClassVar[dict] = {}
-    native_format = bytearray(b"<HHHBB")
-    orders = (0, 1, 2, 3, 4)
-    lengths = (1, 1, 1, 8, 8)
-    array_lengths = (0, 0, 0, 8, 8)
-    crc_extra = 217
-    unpacker = struct.Struct("<HHH8B8B")
-    instance_field = None
-    instance_offset = -1
-
-    def __init__(self, version, min_version, max_version, spec_version_hash,
-                 library_version_hash):
-        mav.MAVLink_message.__init__(self, self.id, self.msgname)
-        self._fieldnames = self.fieldnames
-        self._instance_field, self._instance_offset = None, -1
-        self.version, self.min_version, self.max_version = version, min_version, max_version
-        self.spec_version_hash = list(spec_version_hash)
-        self.library_version_hash = list(library_version_hash)
-
-    def pack(self, mv, force_mavlink1: bool = False) -> bytes:
-        return self._pack(mv, self.crc_extra, self.unpacker.pack(
-            self.version, self.min_version, self.max_version, *self.spec_version_hash,
-            *self.library_version_hash), force_mavlink1=force_mavlink1)
-
-
-mav.mavlink_map.setdefault(MSG_ID_PROTOCOL_VERSION, MAVLink_protocol_version_message)
-
-
-def load_key(path: str | Path) -> bytes:
-    """A signing key file: the 32-byte secret as 64 hexadecimal characters."""
-    text = Path(path).read_text().strip()
-    if len(text) != 64 or any(c not in "0123456789abcdefABCDEF" for c in text):
-        raise ValueError(f"{path}: a signing key is 64 hexadecimal characters (32 bytes)")
-    return bytes.fromhex(text)
-
-
-class LinkSecurityError(ValueError):
-    """An endpoint beyond loopback without a signing key (and without the insecure flag)."""
-
-
-def _loopback(host: str) -> bool:
-    try:
-        return ipaddress.ip_address(socket.gethostbyname(host)).is_loopback
-    except (OSError, ValueError):
-        return False
-
-
-def check_endpoint(endpoint: str, *, signed: bool, insecure: bool = False) -> None:
-    """Refuse (LinkSecurityError) a UDP or TCP endpoint beyond loopback unless the link signs
-    or `insecure` says so explicitly; a serial port passes (it reaches no network)."""
-    kind, _, rest = endpoint.partition(":")
-    if kind not in ("udp", "udpin", "udpout", "udpbcast", "tcp", "tcpin"):
-        if endpoint.startswith(("/", "COM")) and ":" not in endpoint.split(",")[0][4:]:
-            return  # a serial port (a path, or COMn on Windows), with an optional ,baud
-        raise LinkSecurityError(f"{endpoint}: not a MAVLink endpoint (udpin:HOST:PORT, "
-                                "udpout:HOST:PORT, tcp:HOST:PORT, tcpin:HOST:PORT or a serial "
-                                "port such as /dev/ttyACM0,115200)")
-    host, _, port = rest.rpartition(":")
-    if not host or not port.isdigit() or not 0 < int(port) < 65536:
-        raise LinkSecurityError(f"{endpoint}: the endpoint needs HOST:PORT with a port "
-                                "1…65535")
-    if (kind == "udpbcast" or not _loopback(host)) and not (signed or insecure):
-        raise LinkSecurityError(
-            f"{endpoint}: a MAVLink endpoint beyond loopback needs a signing key "
-            "(--mavlink-key FILE), or --mavlink-insecure to accept unsigned commands "
-            "from the network")
-
-
-@dataclass
-class Datagram:
-    """What one datagram (or tlog record) held: its packets, and what was wrong with it."""
-
-    msgs: list
-    malformed: bool = False  # the parser raised
-    truncated: bool = False  # it ended inside a packet
-
-
-def parse_datagram(mv: mav.MAVLink, data: bytes | bytearray) -> Datagram:
-    """The packets of one UDP datagram through pymavlink's parser `mv` (signature checks
-    included when `mv` has a key). A datagram holds whole packets: a packet it cuts off is
-    dropped, not joined with the next datagram's bytes (whose first packet it would swallow)."""
-    out = Datagram([])
-    try:
-        out.msgs = mv.parse_buffer(bytearray(data)) or []
-    except Exception:  # pymavlink raises on some malformed input; the node goes on
-        out.malformed = True
-    if mv.buf_len() > 0:
-        out.truncated = True
-        mv.buf, mv.buf_index = bytearray(), 0
-        mv.expected_length = mav.HEADER_LEN_V1 + 2
-    return out
-
-
-# The depth-axis envelope by controller: the thesis's largest command with 20 % margin, so its
-# own schedules pass unclipped (Appendix C-1: ż 10 ft/s = 3.048 m/s; Table 5-1: θ 5°).
-LIM_DEPTH_DEFAULT = {"psi-zdot": 3.6, "r-theta": 6.0}  # m/s, deg
-LIM_RATE_MAX = 3.0  # deg/s: the bearing-rate envelope's widest (Fig 5-6's largest with margin)
-DEPTH_UNIT = {"psi-zdot": "m/s", "r-theta": "deg"}
-
-
-@dataclass
-class LinkParams:
-    """The operator-side parameters (SI inside; the PARAM protocol shows the units in names)."""
-
-    js_rate_fs_deg_s: float = 3.0  # MANUAL_CONTROL r = ±1000 ↔ ±this bearing rate
-    js_depth_fs: float = 3.0  # z = 0/1000 ↔ ±this depth rate (m/s), or pitch (deg) for r-theta
-    js_deadzone: float = 0.05  # fraction of full deflection ignored around neutral
-    lim_rate_deg_s: float = 3.0  # envelope of the bearing-rate command
-    # envelope of the depth-rate (m/s) or pitch (deg) command (the vehicle sets it by its
-    # controller)
-    lim_depth: float = LIM_DEPTH_DEFAULT["psi-zdot"]
-    pilot_timeout_s: float = 3.0  # pilot-input failsafe (ArduSub FS_PILOT_TIMEOUT)
-    gcs_timeout_s: float = 5.0  # ground-station failsafe (ArduSub FS_GCS_TIMEOUT)
-
-    @property
-    def op_timeout_s(self) -> float:
-        """The pilot-input timeout under its former name (FS_OP_TMO_S)."""
-        return self.pilot_timeout_s
-
-
-@dataclass(frozen=True)
-class ParamSpec:
-    """One parameter: its MAVLink type, range (inclusive) and unit; `get` reads it in the
-    unit, `put` sets it from a checked value."""
-
-    name: str
-    ptype: int  # MAV_PARAM_TYPE_REAL32 or _INT32 (C-cast encoding, as ArduPilot)
-    lo: float
-    hi: float
-    unit: str
-    get: Callable[[], float]
-    put: Callable[[float], None]
-    doc: str = ""
-
-    @property
-    def integer(self) -> bool:
-        return self.ptype != mav.MAV_PARAM_TYPE_REAL32
-
-
-def _f32(x: float) -> float:
-    """x as float32 would carry it (a range edge the wire can hold exactly)."""
-    return struct.unpack("<f", struct.pack("<f", x))[0]
-
-
-class MavlinkVehicle:
+class MavlinkVehicle(ParamTable, Telemetry):
     """The vehicle side of the operator link."""
 
-    def __init__(self, app: FirmwareApp, endpoint: str = "udpout:127.0.0.1:14550", *,
+    def __init__(self, cc, endpoint: str = "udpout:127.0.0.1:14550", *,
                  sysid: int = 1, compid: int = 1, gcs_sysid: int = GCS_SYSID,
                  key: bytes | None = None, insecure: bool = False,
                  tlog: str | Path | None = None,
@@ -279,7 +115,7 @@ class MavlinkVehicle:
                  monitor: Callable[[bytes], None] | None = None,
                  failure_injection: bool = False, injector=None) -> None:
         check_endpoint(endpoint, signed=key is not None, insecure=insecure)
-        self.app = app
+        self.cc = cc  # the command computer (command_computer.CommandComputer)
         # faults injected live (MAV_CMD_INJECT_FAILURE): off unless enabled, as PX4's
         # SYS_FAILURE_EN; `injector` (tools.session.live_faults.LiveFaults) puts them on the
         # plant, None where the plant is out of reach (answered UNSUPPORTED)
@@ -298,11 +134,10 @@ class MavlinkVehicle:
         # epoch (Unix s) plus the simulated time of the period (`tick / rate_hz`)
         self.epoch_s = epoch_s
         self.p = LinkParams(lim_depth=LIM_DEPTH_DEFAULT.get(controller, LinkParams.lim_depth))
-        resolve_timeouts(app.params, rate_hz)  # an app without an image has not yet
-        self.p.pilot_timeout_s = app.params.operator_timeout / rate_hz
-        self.p.gcs_timeout_s = app.params.gcs_timeout / rate_hz
+        self.p.pilot_timeout_s = cc.pilot_timeout / rate_hz
+        self.p.gcs_timeout_s = cc.gcs_timeout / rate_hz
         # the commanded outputs' names in NAMED_VALUE_FLOAT (with _cmd: the command)
-        self._names = (app.image.output_names if app.image is not None
+        self._names = (cc.image.output_names if cc.image is not None
                        else ("output0", "output1"))
         self.conn = mavutil.mavlink_connection(endpoint, source_system=sysid,
                                                source_component=compid, dialect="ardupilotmega",
@@ -319,7 +154,14 @@ class MavlinkVehicle:
         # every packet in and out, as a tlog record: the tlog file, the telemetry tap
         self._sinks: list[Callable[[bytes], object]] = [self.tlog.write] if self.tlog else []
         if monitor is not None:
-            self._sinks.append(monitor)
+            self._sinks.append(self._to_monitor)
+        self._monitor = monitor
+        # in a lockstep session the command computer polls before SYNC, but what it reads
+        # belongs to that SYNC's period: the poll's records reach the monitor when the session
+        # calls `release_records` after SYNC (the tlog gets them at once)
+        self.defer_poll_records = False
+        self._polling = False
+        self._held: list[bytes] = []
         if self._sinks:
             self.conn.mav.set_send_callback(self._log_sent)
         self.counts: Counter[str] = Counter()
@@ -328,13 +170,14 @@ class MavlinkVehicle:
         self._events_sent = 0
         self._cmd_si = [0.0, 0.0]
         self._cmd_reported: list[float] | None = None  # the commanded values last sent
-        img = app.image
+        img = cc.image
         self._lsb = [o.lsb for o in img.outputs] if img is not None else [1.0, 1.0]
         self._speed = img.design_point.speed_mps if img is not None else 0.0
         self._fin_lsb = img.fin_status_lsb if img is not None else 0.0
         self._lays = layouts()
         self._specs = self._param_specs()
         self._announce()
+        cc.link = self  # the command computer polls it before each SYNC
 
     # ------------------------------------------------------------------ who may talk
     def _bind(self, endpoint: str) -> tuple[str, int] | None:
@@ -378,11 +221,6 @@ class MavlinkVehicle:
                     self.conn.clients = {self._peer}
                     self.conn.clients_last_alive[self._peer] = math.inf
 
-    def _announce(self) -> None:
-        """A heartbeat at boot, so a listening ground station learns where the vehicle is."""
-        self.conn.mav.heartbeat_send(mav.MAV_TYPE_SUBMARINE, mav.MAV_AUTOPILOT_ARDUPILOTMEGA,
-                                     mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, MANUAL_MODE,
-                                     self._system_status())
 
     def _guard_stream_timestamps(self) -> None:
         """pymavlink's check_signature stores a packet's timestamp for its stream before it
@@ -399,108 +237,21 @@ class MavlinkVehicle:
             return False
         mv.check_signature = checked
 
-    # ------------------------------------------------------------------ params
-    def _param_specs(self) -> dict[str, ParamSpec]:
-        """Every parameter with its type, range and unit (ArduSub's names where it has one)."""
-        a, lp, hz = self.app.params, self.p, self.rate_hz
-        i32, f32 = mav.MAV_PARAM_TYPE_INT32, mav.MAV_PARAM_TYPE_REAL32
-        depth_max = LIM_DEPTH_DEFAULT.get(self.controller, LinkParams.lim_depth)
-        depth_unit = DEPTH_UNIT.get(self.controller, "m/s")
-        lsb = self._fin_lsb or 1.0
-
-        def put_pilot(v: float) -> None:
-            lp.pilot_timeout_s = v
-            a.operator_timeout = max(1, round(v * hz))
-
-        def put_gcs(v: float) -> None:
-            lp.gcs_timeout_s = v
-            a.gcs_timeout = max(1, round(v * hz))
-
-        specs = [
-            ParamSpec("FS_PILOT_TIMEOUT", f32, 0.1, 3.0, "s", lambda: lp.pilot_timeout_s,
-                      put_pilot, "no MANUAL_CONTROL, setpoint or RC override: hold"),
-            ParamSpec("FS_GCS_TIMEOUT", f32, 1.0, 30.0, "s", lambda: lp.gcs_timeout_s, put_gcs,
-                      "no ground-station heartbeat: hold"),
-            ParamSpec("FS_SENS_TMO", i32, 1, 50, "periods", lambda: a.sensor_timeout,
-                      lambda v: setattr(a, "sensor_timeout", int(v)),
-                      "sensor frames stale: FAILSAFE"),
-            ParamSpec("FS_HOLD", i32, 0, 100, "periods", lambda: a.failsafe_hold,
-                      lambda v: setattr(a, "failsafe_hold", int(v)),
-                      "FAILSAFE holds the last good fins this long, then trim"),
-            ParamSpec("FS_FOLLOW_N", i32, 1, 1000, "periods", lambda: a.follow_periods,
-                      lambda v: setattr(a, "follow_periods", int(v)),
-                      "a fin off its command this long: fault"),
-            ParamSpec("FS_FOLLOW_DEG", f32, 0.5, 30.0, "deg",
-                      lambda: math.degrees((a.follow_tolerance_counts or 0) * self._fin_lsb),
-                      lambda v: setattr(a, "follow_tolerance_counts",
-                                        max(1, round(math.radians(v) / lsb))),
-                      "the gap that counts as not following"),
-            ParamSpec("JS_RATE_FS", f32, 0.1, LIM_RATE_MAX, "deg/s",
-                      lambda: lp.js_rate_fs_deg_s, lambda v: setattr(lp, "js_rate_fs_deg_s", v),
-                      "full joystick/RC yaw deflection"),
-            ParamSpec("JS_DEPTH_FS", f32, 0.1, depth_max, depth_unit, lambda: lp.js_depth_fs,
-                      lambda v: setattr(lp, "js_depth_fs", v),
-                      "full joystick/RC throttle deflection"),
-            ParamSpec("JS_DEADZONE", f32, 0.0, 0.5, "fraction", lambda: lp.js_deadzone,
-                      lambda v: setattr(lp, "js_deadzone", v), "ignored around neutral"),
-            ParamSpec("LIM_RATE", f32, 0.1, LIM_RATE_MAX, "deg/s", lambda: lp.lim_rate_deg_s,
-                      lambda v: setattr(lp, "lim_rate_deg_s", v),
-                      "bearing-rate envelope (can only be narrowed)"),
-            ParamSpec("LIM_DEPTH", f32, 0.1, depth_max, depth_unit, lambda: lp.lim_depth,
-                      lambda v: setattr(lp, "lim_depth", v),
-                      "depth-rate (pitch for r-theta) envelope (can only be narrowed)"),
-            ParamSpec("SYS_FAILURE_EN", i32, 0, 1, "0/1", lambda: int(self.failure_injection),
-                      lambda v: setattr(self, "failure_injection", bool(v)),
-                      "1: MAV_CMD_INJECT_FAILURE takes effect (a bench; never on a boat)"),
-        ]
-        return {sp.name: sp for sp in specs}
-
-    def param_specs(self) -> dict[str, ParamSpec]:
-        return dict(self._specs)
-
-    def params(self) -> dict[str, float]:
-        """Every parameter by its MAVLink name (≤ 16 characters), in the units of the name."""
-        return {n: float(sp.get()) for n, sp in self._specs.items()}
-
-    def check_param(self, name: str, value: float,
-                    ptype: int | None = None) -> str | None:
-        """Why a value cannot be set (a PARAM_REJECTIONS key), or None when it can."""
-        sp = self._specs.get(name)
-        if sp is None:
-            return "param_unknown"
-        if not isinstance(value, (int, float)) or not math.isfinite(value):
-            return "param_non_finite"
-        # its own type, or REAL32: "a number", what MAVProxy and pymavlink send for any
-        # parameter of an ArduPilot vehicle (which takes the value by C cast whatever the type)
-        if ptype is not None and ptype not in (sp.ptype, mav.MAV_PARAM_TYPE_REAL32):
-            return "param_wrong_type"
-        if sp.integer and value != math.floor(value):
-            return "param_wrong_type"
-        if not min(sp.lo, _f32(sp.lo)) <= value <= max(sp.hi, _f32(sp.hi)):
-            return "param_out_of_range"
-        return None
-
-    def set_param(self, name: str, value: float, ptype: int | None = None) -> bool:
-        """Set one parameter; False (and counted by reason) for an unknown name, a value of the
-        wrong type, out of range or not finite."""
-        why = self.check_param(name, value, ptype)
-        if why is not None:
-            self.counts[why] += 1
-            return False
-        self._specs[name].put(float(value))
-        return True
-
     # ------------------------------------------------------------------ input
     def poll(self, tick: int, budget: int = 5000) -> None:
         """Handle every packet that has arrived (at most `budget`), before the step."""
         self.tick = tick
         mv = self.conn.mav
-        for data in self._datagrams(budget):
-            d = parse_datagram(mv, data)
-            self.counts["malformed"] += d.malformed
-            self.counts["truncated"] += d.truncated
-            for m in d.msgs:
-                self._handle(m)
+        self._polling = True
+        try:
+            for data in self._datagrams(budget):
+                d = parse_datagram(mv, data)
+                self.counts["malformed"] += d.malformed
+                self.counts["truncated"] += d.truncated
+                for m in d.msgs:
+                    self._handle(m)
+        finally:
+            self._polling = False
         self._sign_counts()
 
     def _sign_counts(self) -> None:
@@ -538,7 +289,7 @@ class MavlinkVehicle:
     def _on_heartbeat(self, m) -> None:
         if m.type == mav.MAV_TYPE_GCS or m.autopilot == mav.MAV_AUTOPILOT_INVALID:
             self._gcs_heard = True
-            self.app.gcs_heartbeat(self.tick)  # keeps the GCS failsafe off; commands nothing
+            self.cc.gcs_heartbeat(self.tick)  # keeps the GCS failsafe off; commands nothing
 
     def _on_manual_control(self, m) -> None:
         fs_r = self.p.js_rate_fs_deg_s
@@ -588,30 +339,6 @@ class MavlinkVehicle:
         else:  # r-theta: the depth rate as the pitch that gives it at the design speed
             depth = -math.asin(max(-1.0, min(1.0, m.vz / self._speed)))
         self._command(rate, depth)
-
-    def _on_param_request_list(self, m) -> None:
-        names = list(self._specs)
-        for i, n in enumerate(names):
-            self._param_value(n, i, len(names))
-
-    def _on_param_request_read(self, m) -> None:
-        names = list(self._specs)
-        name = m.param_id if m.param_index < 0 else (
-            names[m.param_index] if m.param_index < len(names) else "")
-        if name in names:
-            self._param_value(name, names.index(name), len(names))
-        else:
-            self.counts["param_unknown"] += 1
-
-    def _on_param_set(self, m) -> None:
-        names = list(self._specs)
-        if not self.set_param(m.param_id, m.param_value, m.param_type):
-            self.counts["param_rejected"] += 1
-            self._text(mav.MAV_SEVERITY_WARNING, f"param {m.param_id} rejected")
-            if m.param_id not in self._specs:
-                return  # nothing to show: the ground station learns from its timeout
-        # PARAM_VALUE with the value now in force: the new one, or the unchanged one
-        self._param_value(m.param_id, names.index(m.param_id), len(names))
 
     def _on_mission_request_list(self, m) -> None:
         """No missions, fence or rally points on this vehicle: an empty list of each."""
@@ -671,7 +398,7 @@ class MavlinkVehicle:
         if abs(depth) > lim_d:
             depth = math.copysign(lim_d, depth)
             self._clamp("depth command clamped to the envelope")
-        if self.app.set_command(self._counts([rate, depth]), self.tick):
+        if self.cc.set_command(self._counts([rate, depth]), self.tick):
             self._cmd_si = [rate, depth]
         else:
             self.counts["held_gcs_lost"] += 1
@@ -694,12 +421,12 @@ class MavlinkVehicle:
             self.counts["out_of_range"] += 1
             result = mav.MAV_RESULT_DENIED
         elif cmd == mav.MAV_CMD_COMPONENT_ARM_DISARM:
-            ok = self.app.arm(self.tick) if p1 == 1.0 else self.app.disarm(self.tick)
+            ok = self.cc.arm(self.tick) if p1 == 1.0 else self.cc.disarm(self.tick)
             result = mav.MAV_RESULT_ACCEPTED if ok else mav.MAV_RESULT_DENIED
             if ok and p1 == 1.0:
                 # arming starts from a zero command: what the pilot held before is stale
                 self._cmd_si = [0.0, 0.0]
-                self.app.set_command((0, 0), self.tick)
+                self.cc.set_command((0, 0), self.tick)
         elif cmd == mav.MAV_CMD_DO_SET_MODE:
             result = (mav.MAV_RESULT_ACCEPTED if p2 == MANUAL_MODE
                       else mav.MAV_RESULT_UNSUPPORTED)
@@ -778,130 +505,6 @@ class MavlinkVehicle:
             return mav.MAV_RESULT_DENIED
         return mav.MAV_RESULT_ACCEPTED
 
-    def _autopilot_version(self) -> None:
-        crc = (self.app.image.raw.get("crc32", "") if self.app.image is not None else "")
-        custom = list(crc.encode("ascii", "replace")[:8].ljust(8, b"\0"))
-        uid = int(crc, 16) if crc and all(c in "0123456789abcdefABCDEF" for c in crc) else 0
-        self.conn.mav.autopilot_version_send(CAPABILITIES, FLIGHT_SW_VERSION, 0, 0, 0, custom,
-                                             [0] * 8, [0] * 8, 0, 0, uid)
-
-    def _protocol_version(self) -> None:
-        self.conn.mav.send(MAVLink_protocol_version_message(
-            MAVLINK_VERSION, MAVLINK_VERSION, MAVLINK_VERSION, [0] * 8, [0] * 8))
-
-    # ------------------------------------------------------------------ output
-    def _now_s(self) -> float:
-        """The link's time: the wall clock, or in lockstep the epoch plus simulated time."""
-        if self.epoch_s is None:
-            return time.time()
-        return self.epoch_s + self.tick / self.rate_hz
-
-    def _system_status(self) -> int:
-        app = self.app
-        holding = app.state == State.ACTIVE and app.faults & (1 << Fault.OPERATOR_LOST)
-        if holding or app.state == State.FAILSAFE:
-            return mav.MAV_STATE_CRITICAL  # ArduSub: a failsafe of an armed vehicle
-        return STATE_STATUS[app.state]
-
-    def _heartbeat(self) -> None:
-        app = self.app
-        armed = mav.MAV_MODE_FLAG_SAFETY_ARMED if app.state in (State.ACTIVE,
-                                                                State.FAILSAFE) else 0
-        self.conn.mav.heartbeat_send(mav.MAV_TYPE_SUBMARINE, mav.MAV_AUTOPILOT_ARDUPILOTMEGA,
-                                     armed | mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
-                                     MANUAL_MODE, self._system_status())
-
-    def _sys_status(self) -> None:
-        """SYS_STATUS: the sensors, fin outputs and pilot input present, enabled and healthy
-        (pilot input unhealthy while a failsafe holds), the rejected packets in errors_comm,
-        the failsafes' holds in errors_count1 (pilot input) and errors_count2 (ground
-        station) as 0/1."""
-        app = self.app
-        health = SENSORS | mav.MAV_SYS_STATUS_GEOFENCE
-        if app.faults & (1 << Fault.SENSOR_STALE):
-            health &= ~SENSOR_BITS
-        if app.faults & (1 << Fault.FIN_NOT_FOLLOWING):
-            health &= ~mav.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
-        if app.pilot_lost or app.gcs_lost:
-            health &= ~mav.MAV_SYS_STATUS_SENSOR_RC_RECEIVER
-        rejected = min(0xFFFF, sum(self.counts[k] for k in LINK_REJECTIONS))
-        self.conn.mav.sys_status_send(SENSORS, SENSORS, health, 0, 0, -1, -1, 0, rejected,
-                                      int(app.pilot_lost), int(app.gcs_lost), 0, 0)
-
-    def _system_time(self, tick: int) -> None:
-        t_ms = round(tick * 1000 / self.rate_hz) & 0xFFFFFFFF  # uint32: wraps after 49.7 days
-        self.conn.mav.system_time_send(int(self._now_s() * 1e6), t_ms)
-
-    def telemetry(self, tick: int) -> None:
-        """The period's telemetry (after the step)."""
-        app, c = self.app, self.conn.mav
-        self.tick = tick
-        t_ms = round(tick * 1000 / self.rate_hz) & 0xFFFFFFFF  # uint32: wraps after 49.7 days
-        if tick % self.system_time_every == 0:
-            self._system_time(tick)
-        while self._events_sent < len(app.events):
-            ev = app.events[self._events_sent]
-            self._events_sent += 1
-            sev = (mav.MAV_SEVERITY_CRITICAL if ev.kind in ("failsafe", "operator_lost",
-                                                            "gcs_lost", "fin_not_following")
-                   else mav.MAV_SEVERITY_INFO)
-            self._text(sev, ev.detail)
-        if tick % self.rate_hz == 0:
-            self._heartbeat()
-            self._sys_status()
-        names = self._names
-        if app.pilot_lost or app.gcs_lost:
-            self._cmd_si = [0.0, 0.0]  # the failsafe holds course and depth; nothing stale
-        cmd = list(self._cmd_si)
-        periodic = tick % self.telemetry_every == 0
-        if periodic or cmd != self._cmd_reported:  # every change of the command, when it acts
-            for i, n in enumerate(names):
-                c.named_value_float_send(t_ms, f"{n}_cmd".encode(), cmd[i])
-            self._cmd_reported = cmd
-        if periodic:
-            self._periodic(tick)
-        if self.tlog is not None and tick % self.rate_hz == 0:
-            self.tlog.flush()  # once a second: a follower in another process sees the traffic
-
-    def _periodic(self, tick: int) -> None:
-        app, c = self.app, self.conn.mav
-        t_ms = round(tick * 1000 / self.rate_hz) & 0xFFFFFFFF
-        s = self._measured()
-        yaw = math.remainder(s["psi"], math.tau)  # MAVLink: −π…π
-        c.attitude_send(t_ms, s["phi"], s["theta"], yaw, s["p"], s["q"], s["r"])
-        c.vfr_hud_send(s["u"], s["u"], round(math.degrees(s["psi"])) % 360, 0,
-                       -s["depth"], -s["zdot"])
-        # fin commands as servo outputs: 1500 µs at 0, ±500 µs at the deflection limit
-        fins = app.comp.cmd if app.comp is not None else [0, 0]
-        lim = app.image.cmd_limit if app.image is not None else (1, 1)
-        pwm = [1500 + round(500 * f / max(1, li)) for f, li in zip(fins, lim, strict=True)]
-        c.servo_output_raw_send((t_ms * 1000) & 0xFFFFFFFF, 0, pwm[0], pwm[1], 1500,
-                                0, 0, 0, 0, 0)
-        for n in self._names:
-            c.named_value_float_send(t_ms, n.encode(), s[n])
-
-    def _measured(self) -> dict[str, float]:
-        raw = {k: v[0] for k, v in self.app._sensors.items()}
-
-        def si(msg: str, sig: str) -> float:
-            for s in self._lays[msg].signals:
-                if s.name == sig:
-                    return raw.get(f"{msg}.{sig}", 0) * s.scale + s.offset
-            return 0.0
-        return {"phi": si("SENS_ATTITUDE", "Phi"), "theta": si("SENS_ATTITUDE", "Theta"),
-                "psi": si("SENS_ATTITUDE", "Psi"), "p": si("SENS_RATES", "P"),
-                "q": si("SENS_RATES", "Q"), "r": si("SENS_RATES", "R"),
-                "u": si("SENS_SPEED", "U"), "depth": si("SENS_DEPTH", "Depth"),
-                "zdot": si("SENS_DEPTH", "DepthRate"), "psidot": si("SENS_DEPTH", "PsiDot")}
-
-    def _text(self, severity: int, text: str) -> None:
-        ascii_text = text.replace("→", "->").encode("ascii", "replace")[:50]
-        self.conn.mav.statustext_send(severity, ascii_text)
-
-    def _param_value(self, name: str, index: int, count: int) -> None:
-        sp = self._specs[name]
-        self.conn.mav.param_value_send(name.encode(), float(sp.get()), sp.ptype, count, index)
-
     # ------------------------------------------------------------------ tlog
     def _log(self, buf: bytes) -> None:
         record = struct.pack(">Q", int(self._now_s() * 1e6)) + bytes(buf)
@@ -910,6 +513,18 @@ class MavlinkVehicle:
 
     def _log_sent(self, msg, *args) -> None:
         self._log(msg.get_msgbuf())
+
+    def _to_monitor(self, record: bytes) -> None:
+        if self._polling and self.defer_poll_records:
+            self._held.append(record)
+        else:
+            self._monitor(record)
+
+    def release_records(self) -> None:
+        """Hand the monitor the records the last poll held back (`defer_poll_records`)."""
+        held, self._held = self._held, []
+        for record in held:
+            self._monitor(record)
 
     def close(self) -> None:
         self._sinks = []
@@ -921,8 +536,9 @@ class MavlinkVehicle:
         "HEARTBEAT": _on_heartbeat, "MANUAL_CONTROL": _on_manual_control,
         "RC_CHANNELS_OVERRIDE": _on_rc_override, "SET_POSITION_TARGET_LOCAL_NED": _on_setpoint,
         "COMMAND_LONG": _on_command_long, "COMMAND_INT": _on_command_int,
-        "PARAM_REQUEST_LIST": _on_param_request_list,
-        "PARAM_REQUEST_READ": _on_param_request_read, "PARAM_SET": _on_param_set,
+        "PARAM_REQUEST_LIST": ParamTable._on_param_request_list,
+        "PARAM_REQUEST_READ": ParamTable._on_param_request_read,
+        "PARAM_SET": ParamTable._on_param_set,
         "MISSION_REQUEST_LIST": _on_mission_request_list, "MISSION_COUNT": _on_mission_upload,
         "MISSION_REQUEST_INT": _on_mission_request, "MISSION_REQUEST": _on_mission_request,
         "MISSION_CLEAR_ALL": _on_mission_clear_all,

@@ -5,8 +5,10 @@ master when both nodes share one process, cooperative and deterministic), `run` 
 (a separate OS process, e.g. over socketcan). Its answer to SYNC(k) is FW_STATUS, the heartbeat
 once a second, and last FIN_CMD with tick k — the frame the master waits for.
 
-    python -m finhil.firmware_sim.node --image fw-image.json --can socketcan:vcan0 \
-        [--lockstep] [--mavlink ENDPOINT [--tlog FILE]] [--commands FILE]
+    python -m finhil.firmware_sim.node --image fw-image.json --can socketcan:vcan0 [--lockstep]
+
+Its commands come only from the bus: the command computer's OP_CMD (arm, disarm, the commanded
+outputs) and OP_PARAM frames (`firmware_sim.command_computer`), as any fin controller's would.
 
 In real time the node times its steps and watches SYNC on the wall clock; with `--lockstep`
 (the session's time master waits for every answer) its only clock is SYNC itself, as in every
@@ -29,7 +31,8 @@ from finhil.firmware_sim.app import FirmwareApp, Params, State
 from finhil.firmware_sim.image import ImageError, load
 
 BOOT_UP_ID = 0x702  # HB_FIRMWARE: its first heartbeat (NMT state 0) says the node is up
-READS = {"SYNC", "SENS_RATES", "SENS_ATTITUDE", "SENS_DEPTH", "SENS_SPEED", "FIN_STATUS", "NMT"}
+READS = {"SYNC", "SENS_RATES", "SENS_ATTITUDE", "SENS_DEPTH", "SENS_SPEED", "FIN_STATUS", "NMT",
+         "OP_CMD", "OP_PARAM"}
 NODE_ID = 2  # CANopen node ID of the fin controller (heartbeat 0x700 + 2)
 NMT_RESET_NODE = 129
 NMT = {State.BOOT: 0, State.STANDBY: 127, State.ACTIVE: 5, State.FAILSAFE: 4}
@@ -38,16 +41,12 @@ NMT = {State.BOOT: 0, State.STANDBY: 127, State.ACTIVE: 5, State.FAILSAFE: 4}
 class FirmwareNode:
     """FirmwareApp + codecs + a bus."""
 
-    def __init__(self, app: FirmwareApp, bus: can.BusABC, rate_hz: int,
-                 command_source=None, link=None, pre_step=None) -> None:
+    def __init__(self, app: FirmwareApp, bus: can.BusABC, rate_hz: int) -> None:
         self.app = app
         self.bus = bus
         self.enc = Encoder()
         self.dec = Decoder(accept=READS, physical=False)  # raw counts: integer firmware
         self.rate_hz = rate_hz
-        self.command_source = command_source  # callable(tick) → (counts, counts) | None
-        self.link = link  # the MAVLink endpoint (firmware_sim.mavlink_link.MavlinkVehicle)
-        self.pre_step = pre_step  # in one process: run the ground station before the step
         self.tick = 0
         self.syncs = 0
         self.resets = 0
@@ -81,14 +80,6 @@ class FirmwareNode:
             self.app.on_frame(p, self.tick)
         self._pending.clear()
         self.syncs += 1
-        if self.pre_step is not None:
-            self.pre_step()
-        if self.link is not None:
-            self.link.poll(self.tick)
-        if self.command_source is not None:
-            cmd = self.command_source(self.tick)
-            if cmd is not None:
-                self.app.set_command(cmd, self.tick)
         out = self.app.on_sync(self.tick)
         self.bus.send(self.enc.encode("FW_STATUS", self.app.status_raw(), raw=True))
         if self.tick % self.rate_hz == 0:
@@ -96,8 +87,6 @@ class FirmwareNode:
                                           raw=True))
         if out is not None:
             self.bus.send(self.enc.encode("FIN_CMD", out, raw=True))
-        if self.link is not None:
-            self.link.telemetry(self.tick)
         return True
 
     def service(self) -> None:
@@ -142,24 +131,8 @@ def main(argv: list[str] | None = None) -> int:
                                  description=__doc__.splitlines()[0])
     ap.add_argument("--image", required=True)
     ap.add_argument("--can", default="socketcan:vcan0")
-    ap.add_argument("--arm", action="store_true", help="arm at the first SYNC")
-    ap.add_argument("--commands", default=None, metavar="FILE",
-                    help="play this command schedule (raw counts per period; arms at the first "
-                         "SYNC) instead of an operator link")
     ap.add_argument("--lockstep", action="store_true",
                     help="the time master waits for every answer: SYNC is the only clock")
-    ap.add_argument("--mavlink", default=None, metavar="ENDPOINT",
-                    help="the operator link, e.g. udpout:127.0.0.1:14550")
-    ap.add_argument("--mavlink-key", default=None, metavar="FILE")
-    ap.add_argument("--mavlink-insecure", action="store_true",
-                    help="listen beyond loopback without a signing key")
-    ap.add_argument("--sim-epoch", type=float, default=None, metavar="UNIX_S",
-                    help="stamp the tlog and SYSTEM_TIME with this epoch plus simulated time "
-                         "(lockstep) instead of the wall clock")
-    ap.add_argument("--tlog", default=None, metavar="FILE")
-    ap.add_argument("--failure-injection", action="store_true",
-                    help="SYS_FAILURE_EN 1 (the plant is in another process: injections are "
-                         "answered UNSUPPORTED)")
     args = ap.parse_args(argv)
     try:
         img = load(args.image)
@@ -176,44 +149,12 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, lambda *_: stopping.append(1))
     rate_hz = img.rate_hz if img else 1  # without an image: heartbeats once per SYNC
     node = FirmwareNode(app, bus, rate_hz)
-    if args.mavlink:
-        from finhil.firmware_sim.mavlink_link import LinkSecurityError, MavlinkVehicle, load_key
-
-        key = load_key(args.mavlink_key) if args.mavlink_key else None
-        try:
-            node.link = MavlinkVehicle(app, args.mavlink, key=key, tlog=args.tlog,
-                                       rate_hz=rate_hz, insecure=args.mavlink_insecure,
-                                       epoch_s=args.sim_epoch,
-                                       failure_injection=args.failure_injection,
-                                       controller=img.controller if img else "none")
-        except LinkSecurityError as exc:
-            sys.stderr.write(f"firmware: {exc}\n")
-            bus.shutdown()
-            return 2
-    if args.commands and img is not None:
-        from finhil.firmware_sim.commands import ScheduleError
-        from finhil.firmware_sim.commands import load as load_schedule
-
-        try:
-            node.command_source = load_schedule(args.commands).source(app)
-        except ScheduleError as exc:
-            sys.stderr.write(f"firmware: {exc}\n")
-            return 2
-    elif args.arm:
-        armed = []
-
-        def arm_once(tick: int) -> None:
-            if not armed:
-                armed.append(app.arm(tick))
-        node.command_source = arm_once
     clock = (lambda: node.tick * img.period_s) if args.lockstep and img else time.monotonic
     try:
         node.run(stop=lambda: bool(stopping), clock=clock)
     except KeyboardInterrupt:
         pass
     finally:
-        if node.link is not None:
-            node.link.close()
         bus.shutdown()
     return 0
 

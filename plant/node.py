@@ -62,7 +62,7 @@ class PlantNode:
                  servo_timeout_s: float = 0.5, servo_hold_s: float = 2.0,
                  servo_behaviour: str = "hold-then-trim", record: bool = True,
                  keep_latencies: bool = False, log=None, log_channel: str = "vcan0",
-                 faults: FaultSet | None = None, on_fault=None) -> None:
+                 faults: FaultSet | None = None, on_fault=None, commander=None) -> None:
         self.vehicle = vehicle
         self.plant = Plant(vehicle)
         self.plant.compiled()  # the compiled kernel loads now, not in the first period
@@ -73,6 +73,15 @@ class PlantNode:
         # faults on purpose (plant.faults): scheduled and live; None: none can happen
         self.faults = faults
         self.on_fault = on_fault  # callable(tick, fault, started: bool), e.g. telemetry events
+        # another node on the master's adapter, run on the same SYNC, before it: commander(tick,
+        # the answers of the last period it ran, the frames sent with that SYNC) → frames to
+        # send before this SYNC (the command computer: firmware_sim.command_computer
+        # .CommandComputer.period); a period whose SYNC a fault keeps off the wire it skips
+        self.commander = commander
+        self.last_answers: list = []
+        self.last_sent: list[can.Message] = []
+        self.last_commanded: int | None = None  # the last period the commander ran
+        self._sync_id = self.enc.db.get_message_by_name("SYNC").frame_id
         self.port = (FaultPort(faults, {m.name: m.frame_id for m in self.enc.db.messages})
                      if faults is not None else None)
         self._sensor_faults = SensorFaults(sensor_seed) if faults is not None else None
@@ -192,7 +201,15 @@ class PlantNode:
     def step(self) -> None:
         """One control period."""
         self._apply_faults()
-        answers = self.master.period(self.tick, self.frames())
+        frames = self.frames()
+        commanded = self.commander is not None and (
+            self.port is None or self.port.passes(self.tick, self._sync_id))
+        if commanded:
+            frames += self.commander(self.tick, self.last_answers, self.last_sent)
+        answers = self.master.period(self.tick, frames)
+        if commanded:
+            self.last_answers, self.last_sent = answers, frames
+            self.last_commanded = self.tick
         answered = False
         for fr in answers:
             if fr.name == "FIN_CMD":

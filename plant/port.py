@@ -47,6 +47,11 @@ class FaultPort:
                 return f
         return None
 
+    def passes(self, tick: int, frame_id: int) -> bool:
+        """Whether a frame with this ID goes on the wire this period untouched (no fault of
+        the bus or of that frame is active)."""
+        return self._fault_for(tick, frame_id) is None
+
     def _apply(self, tick: int, msg: can.Message, held: list) -> can.Message | None:
         f = self._fault_for(tick, msg.arbitration_id)
         if f is None:

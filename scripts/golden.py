@@ -3,6 +3,7 @@ can.log and mavlink.tlog from `finhil run` in the default mode, taken before and
 
     python scripts/golden.py take DIR            # runs every scenario in scenarios/ into DIR/NAME
     python scripts/golden.py compare BEFORE AFTER
+    python scripts/golden.py fin-cmd BEFORE AFTER   # only the FIN_CMD streams, bit for bit
 
 `compare` ignores only what a run measures on the wall clock: the summary's wall_s and
 realtime_factor, and FW_STATUS.StepTimeUs (with the frame's CRC, which covers it) in can.log.
@@ -22,6 +23,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 WALL_CLOCK_KEYS = {"wall_s", "realtime_factor"}
 FW_STATUS_ID = 0x282  # bus/finhil.dbc: BO_ 642 FW_STATUS (CRC byte 0, StepTimeUs bytes 6-7)
+FIN_CMD_ID = 0x182  # bus/finhil.dbc: BO_ 386 FIN_CMD
 
 
 def scenarios() -> list[str]:
@@ -110,6 +112,30 @@ def compare(before: Path, after: Path) -> int:
     return 1 if problems else 0
 
 
+def fin_cmd(before: Path, after: Path) -> int:
+    """Every scenario's FIN_CMD stream (timestamp and frame) before and after, bit for bit: what
+    a change of the bus's other traffic must keep."""
+    problems = []
+    for a in sorted(d for d in before.iterdir() if (d / "can.log").is_file()):
+        b = after / a.name / "can.log"
+        if not b.is_file():
+            problems.append(f"{a.name}: no can.log in {after}")
+            continue
+        fa, fb = ([ln for ln in _frames(log) if int(ln.split()[2].split("#")[0], 16)
+                   == FIN_CMD_ID] for log in (a / "can.log", b))
+        if fa != fb:
+            first = next((i for i, (x, y) in enumerate(zip(fa, fb, strict=False)) if x != y),
+                         min(len(fa), len(fb)))
+            problems.append(f"{a.name}: FIN_CMD {len(fa)} vs {len(fb)} frames, first "
+                            f"difference at {first}: {fa[first:first + 1]} vs "
+                            f"{fb[first:first + 1]}")
+        else:
+            print(f"{a.name}: {len(fa)} FIN_CMD frames identical")
+    for p in problems:
+        print(p)
+    return 1 if problems else 0
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     sub = ap.add_subparsers(dest="cmd", required=True)
@@ -117,8 +143,13 @@ def main() -> int:
     c = sub.add_parser("compare")
     c.add_argument("before", type=Path)
     c.add_argument("after", type=Path)
+    f = sub.add_parser("fin-cmd")
+    f.add_argument("before", type=Path)
+    f.add_argument("after", type=Path)
     args = ap.parse_args()
-    return take(args.dest) if args.cmd == "take" else compare(args.before, args.after)
+    if args.cmd == "take":
+        return take(args.dest)
+    return (compare if args.cmd == "compare" else fin_cmd)(args.before, args.after)
 
 
 if __name__ == "__main__":

@@ -10,12 +10,12 @@ FIN_CMD, FW_STATUS, HEARTBEAT = "182#", "282#", "702#"
 
 
 def run_with(firmware: str, image: Path, scenario: str, out: Path,
-             extra: tuple[str, ...] = ()) -> dict:
-    """`finhil run --operator direct` with a firmware; returns the summary."""
+             extra: tuple[str, ...] = (), operator: str = "mavlink") -> dict:
+    """`finhil run --operator OPERATOR` with a firmware; returns the summary."""
     import json
 
     code, _out, err = run_main(["run", "--image", str(image), "--scenario", scenario,
-                                "--operator", "direct", "--rerun", "off", "--firmware",
+                                "--operator", operator, "--rerun", "off", "--firmware",
                                 firmware, *extra, "--out", str(out)])
     assert code == 0, err
     return json.loads((out / "summary.json").read_text())
@@ -66,7 +66,8 @@ def assert_back_to_back(ref: Path, dut: Path, watchdog_frames: bool = False) -> 
         assert len(frames(ref, FW_STATUS)) > len(frames(dut, FW_STATUS))
 
 
-def python_reference_runs(image: Path, root: Path, scenarios) -> dict[str, tuple[Path, Path]]:
+def python_reference_runs(image: Path, root: Path, scenarios, operator: str = "mavlink"
+                          ) -> dict[str, tuple[Path, Path]]:
     """The Python firmware's runs (inline, the default), the reference: per scenario its
     can.log and the image it ran (`image` for psi-zdot scenarios, else an image the run
     designed and built itself)."""
@@ -75,24 +76,26 @@ def python_reference_runs(image: Path, root: Path, scenarios) -> dict[str, tuple
     runs = {}
     for name in scenarios:
         if load_scenario(name).controller == "psi-zdot":
-            run_with("python", image, name, root / name)
+            run_with("python", image, name, root / name, operator=operator)
             runs[name] = (root / name / "can.log", image)
         else:
-            code, _out, err = run_main(["run", "--scenario", name, "--operator", "direct",
+            code, _out, err = run_main(["run", "--scenario", name, "--operator", operator,
                                         "--rerun", "off", "--out", str(root / name)])
             assert code == 0, err
             runs[name] = (root / name / "can.log", root / name / "fw-image.json")
     return runs
 
 
-def m4_back_to_back(refs: dict[str, tuple[Path, Path]], scenario: str, tmp: Path) -> None:
-    """The M4 firmware in qemu-system-arm against the reference; FW_PERF once per step."""
+def m4_back_to_back(refs: dict[str, tuple[Path, Path]], scenario: str, tmp: Path,
+                    operator: str = "mavlink") -> None:
+    """The M4 firmware in qemu-system-arm against the reference (run with the same operator);
+    FW_PERF once per step."""
     from provisioned import require_tool
 
     require_tool("arm-none-eabi-gcc")
     require_tool("qemu-system-arm")
     ref, img = refs[scenario]
-    s = run_with("m4", img, scenario, tmp / "run")
+    s = run_with("m4", img, scenario, tmp / "run", operator=operator)
     assert s["firmware"]["answers_missing"] == s.get("answers_faulted", 0)
     log = tmp / "run" / "can.log"
     assert_back_to_back(ref, log, watchdog_frames=scenario == "fault-tour")

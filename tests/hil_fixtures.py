@@ -21,6 +21,7 @@ from builds import shared_image  # noqa: F401  (the run's one image, re-exported
 from finhil.bus.codec import Decoder, Encoder, Frame
 from finhil.bus.transport import open_bus
 from finhil.firmware_sim.app import FirmwareApp, Params
+from finhil.firmware_sim.command_computer import CommandComputer
 from finhil.firmware_sim.image import Image, seal
 from finhil.firmware_sim.node import FirmwareNode
 from finhil.plant import trim as trim_mod
@@ -112,10 +113,11 @@ def raw_decoder() -> Decoder:
 
 class FirmwareThread:
     """A FirmwareNode running `run(stop, watchdog_s)` in its own thread on its own bus
-    connection; armed at its first SYNC (or after `arm_after` more), then playing `command`
-    (tick → counts or None)."""
+    connection, and its command computer on `plant` (the time master's adapter: OP_CMD before
+    each SYNC): armed at the plant's next period (or after `arm_after` more), then playing
+    `command` (tick → counts or None: keep the last)."""
 
-    def __init__(self, img: Image, spec: str, *, watchdog_s: float = 1.0,
+    def __init__(self, img: Image, spec: str, *, plant: PlantNode, watchdog_s: float = 1.0,
                  params: Params | None = None, arm_after: int = 0,
                  command: Callable[[int], tuple[int, int] | None] | None = None) -> None:
         self.bus = open_bus(spec)
@@ -123,19 +125,22 @@ class FirmwareThread:
         self.first_tick: int | None = None  # the SYNC it was armed at
         self._skip = arm_after
         self._command = command
-        self.node = FirmwareNode(self.app, self.bus, img.rate_hz, self._source)
+        self.node = FirmwareNode(self.app, self.bus, img.rate_hz)
+        self.cc = CommandComputer(img, rate_hz=img.rate_hz, source=self._source)
+        plant.commander = self.cc.period
         self._stop = threading.Event()
         self.thread = threading.Thread(target=self.node.run, args=(self._stop.is_set,),
                                        kwargs={"watchdog_s": watchdog_s}, daemon=True)
 
-    def _source(self, tick: int) -> tuple[int, int] | None:
+    def _source(self, tick: int) -> tuple[bool, tuple[int, int] | None]:
+        arm = False
         if self.first_tick is None:
             if self._skip > 0:
                 self._skip -= 1
             else:
                 self.first_tick = tick
-                self.app.arm(tick)
-        return self._command(tick) if self._command is not None else None
+                arm = True
+        return arm, self._command(tick) if self._command is not None else None
 
     def start(self) -> FirmwareThread:
         self.thread.start()

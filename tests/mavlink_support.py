@@ -11,8 +11,10 @@ the MAVLink tests builds it once).
 from __future__ import annotations
 
 import contextlib
+import copy
 import importlib
 import importlib.util
+import itertools
 import os
 import shutil
 import sys
@@ -29,10 +31,13 @@ from hil_fixtures import shared_image  # noqa: F401
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from finhil.bus.codec import Frame
+from finhil.bus.codec import Decoder, Encoder, Frame
+from finhil.bus.inprocess import LockstepBus
 from finhil.firmware_sim.app import FirmwareApp, Params
+from finhil.firmware_sim.command_computer import CommandComputer
 from finhil.firmware_sim.image import Image
 from finhil.firmware_sim.mavlink_link import MavlinkVehicle
+from finhil.firmware_sim.node import FirmwareNode
 from finhil.tools.session.session import free_udp_port
 
 GCS_SYSID, GCS_COMPID = 255, mav.MAV_COMP_ID_MISSIONPLANNER
@@ -86,14 +91,65 @@ def encoder(src_system: int = GCS_SYSID, src_component: int = GCS_COMPID,
     return m
 
 
-class Rig:
-    """A MavlinkVehicle around a FirmwareApp on ``udpout:127.0.0.1:PORT`` and a pymavlink
-    ground station (sysid 255) on ``udpin:127.0.0.1:PORT``; the test is the clock.
+_CHANNELS = itertools.count()
 
-    `step` runs control periods in the firmware node's order (link.poll, sensor frames, the
-    application's step, link.telemetry); the sensor frames carry `sensors` (raw counts) unless
-    `fresh` is False. Packets from the ground station reach the vehicle only when it polls:
-    `expect` polls until a counter of the link moved, which proves the packet was handled.
+
+class Vehicle:
+    """The vehicle's two computers on one in-process CAN channel, stepped by the caller as the
+    time master steps them: the command computer (`cc`) and the fin controller (`app` in a
+    FirmwareNode). A period: the sensor frames, the command computer's OP_PARAM/OP_CMD, SYNC,
+    the fin controller's step and answers; then the command computer takes the answers and sends
+    that period's MAVLink telemetry."""
+
+    def __init__(self, img: Image | None, params: Params | None = None) -> None:
+        rate = img.rate_hz if img is not None else 10
+        chan = f"mavlink-rig-{next(_CHANNELS)}-{id(self):x}"
+        self.master, fw_bus = LockstepBus(chan), LockstepBus(chan)
+        params = params or Params()
+        self.app = FirmwareApp(img, params)
+        self.node = FirmwareNode(self.app, fw_bus, rate)
+        self.cc = CommandComputer(img, rate_hz=rate, params=copy.copy(params))
+        self.enc = Encoder()
+        self.dec = Decoder(accept={"FIN_CMD", "FW_STATUS", "HB_FIRMWARE"})
+        self._answers: list[Frame] = []
+        self._sent: list = []
+
+    def step(self, tick: int, sensors: dict[str, int] | None) -> dict | None:
+        """One period; the FIN_CMD raw values it answered (None: none)."""
+        frames = [] if sensors is None else [
+            self.enc.encode(name, {"V": 0, "W": 0} | {s: sensors[s] for s in sigs}, raw=True)
+            for name, sigs in SENSOR_MESSAGES.items()]
+        frames += self.cc.period(tick, self._answers, self._sent)
+        for f in frames:
+            self.master.send(f)
+        self.master.send(self.enc.encode("SYNC", {"Tick": tick}))
+        self.node.service()
+        answers = []
+        while (m := self.master.recv(0.0)) is not None:
+            fr = self.dec.decode(m)
+            if fr is not None:
+                answers.append(fr)
+        self._answers, self._sent = answers, frames
+        self.cc.answered(tick, answers, frames)
+        fin = [fr.raw for fr in answers if fr.name == "FIN_CMD"]
+        return {k: v for k, v in fin[-1].items() if k != "CRC"} if fin else None
+
+    def close(self) -> None:
+        self.cc.close()
+        self.master.shutdown()
+        self.node.bus.shutdown()
+
+
+class Rig:
+    """A MavlinkVehicle on a command computer, the fin controller behind it on CAN
+    (`Vehicle`), on ``udpout:127.0.0.1:PORT`` and a pymavlink ground station (sysid 255) on
+    ``udpin:127.0.0.1:PORT``; the test is the clock.
+
+    `step` runs control periods in the session's order (the command computer's poll and OP_CMD,
+    the sensor frames, SYNC, the fin controller's step, the telemetry); the sensor frames carry
+    `sensors` (raw counts) unless `fresh` is False. Packets from the ground station reach the
+    command computer only when it polls: `expect` polls until a counter of the link moved, which
+    proves the packet was handled; the fin controller sees the result at the next step.
     """
 
     def __init__(self, img: Image | None, *, key: bytes | None = None,
@@ -107,8 +163,9 @@ class Rig:
         self.gcs.mav.WIRE_PROTOCOL_VERSION = "2.0"
         if gcs_key is not None:
             self.gcs.setup_signing(gcs_key, sign_outgoing=True)
-        self.app = FirmwareApp(img, params or Params())
-        self.link = MavlinkVehicle(self.app, f"udpout:127.0.0.1:{self.port}", key=key,
+        self.vehicle = Vehicle(img, params)
+        self.app, self.cc = self.vehicle.app, self.vehicle.cc
+        self.link = MavlinkVehicle(self.cc, f"udpout:127.0.0.1:{self.port}", key=key,
                                    tlog=tlog, monitor=monitor,
                                    rate_hz=img.rate_hz if img is not None else 10,
                                    controller=img.controller if img is not None else "none")
@@ -129,11 +186,8 @@ class Rig:
         """n control periods."""
         for _ in range(n):
             self.tick += 1
-            self.link.poll(self.tick)
-            if self.fresh:
-                self.feed(self.app, self.tick)
-            self.fin_cmds.append((self.tick, self.app.on_sync(self.tick)))
-            self.link.telemetry(self.tick)
+            fin = self.vehicle.step(self.tick, self.sensors if self.fresh else None)
+            self.fin_cmds.append((self.tick, fin))
             self._drain()
 
     def _drain(self) -> None:
@@ -144,7 +198,8 @@ class Rig:
                 self._pending.append(m)
 
     def feed(self, app: FirmwareApp, tick: int) -> None:
-        """This period's sensor frames (raw counts from `sensors`) into `app`."""
+        """This period's sensor frames (raw counts from `sensors`) straight into `app`: a twin
+        of the fin controller that a test commands by hand."""
         for name, sigs in SENSOR_MESSAGES.items():
             app.on_frame(Frame(name, 0, {}, {s: self.sensors[s] for s in sigs}, 0.0), tick)
 
@@ -202,8 +257,19 @@ class Rig:
         raise AssertionError("the vehicle's sentinel never arrived")
 
     def close(self) -> None:
-        self.link.close()
+        self.vehicle.close()
         self.gcs.close()
+
+
+def arm(rig: Rig) -> None:
+    """ARM_DISARM 1 from the ground station, and the period in which the fin controller takes
+    it (OP_CMD.Arm): ACTIVE after it."""
+    from finhil.firmware_sim.app import State
+
+    rig.send(mav.MAVLink_command_long_message(1, 1, mav.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1.0,
+                                              0, 0, 0, 0, 0, 0))
+    rig.step()
+    assert rig.app.state == State.ACTIVE
 
 
 def by_type(msgs: list, name: str) -> list:

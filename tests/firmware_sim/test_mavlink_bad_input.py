@@ -41,6 +41,7 @@ def rig(img: Image):
     r = Rig(img)
     r.send(mav.MAVLink_command_long_message(1, 1, AD, 0, 1, 0, 0, 0, 0, 0, 0))
     r.send(setpoint(math.radians(1.0), 0.2))
+    r.step()  # the fin controller takes it: OP_CMD before SYNC
     assert r.app.state == State.ACTIVE
     yield r
     r.close()
@@ -55,7 +56,7 @@ def setpoint(yaw_rate: float, vz: float, target: int = 1,
 
 def snapshot(rig: Rig) -> tuple:
     """What a command could change: the command counts, the state, every parameter."""
-    return (list(rig.app._command), rig.app.state, rig.link.params(),
+    return (list(rig.cc.command), rig.app.state, rig.link.params(),
             copy.copy(rig.app.params))
 
 
@@ -117,9 +118,9 @@ def test_random_datagrams_are_ignored_and_counted(rig: Rig, img: Image) -> None:
     for k in range(40):
         rig.gcs.mav.send(setpoint(math.radians(-0.5), 0.1 + k * 1e-3))
         settle(rig, 2)
-        if rig.app._command != before[0]:
+        if rig.cc.command != before[0]:
             break
-    assert rig.app._command != before[0], "the link never recovered"
+    assert rig.cc.command != before[0], "the link never recovered"
     assert rig.app.state == State.ACTIVE
 
 
@@ -155,7 +156,7 @@ def test_truncated_packet_does_not_swallow_the_next(rig: Rig, img: Image) -> Non
     rig.gcs.write(buf[:9])
     rig.gcs.mav.send(setpoint(math.radians(-2.0), -0.4))
     settle(rig)
-    assert near_counts(rig.app._command, counts_of(img, math.radians(-2.0), -0.4))
+    assert near_counts(rig.cc.command, counts_of(img, math.radians(-2.0), -0.4))
     assert rig.count("malformed") + rig.count("truncated") == bad_before + 1
 
 
@@ -198,6 +199,7 @@ def test_command_for_another_system_or_component_is_ignored(rig: Rig, target: in
 def test_broadcast_target_is_accepted(rig: Rig) -> None:
     """Target system and component 0 (broadcast) address every vehicle: a disarm works."""
     rig.send(mav.MAVLink_command_long_message(0, 0, AD, 0, 0, 0, 0, 0, 0, 0, 0))
+    rig.step()
     assert rig.app.state == State.STANDBY
 
 
@@ -227,7 +229,7 @@ def test_huge_setpoint_is_clamped_and_counted(rig: Rig, img: Image) -> None:
     counted."""
     rig.send(setpoint(3e38, -3e38))
     p = rig.link.params()
-    assert near_counts(rig.app._command, counts_of(img, math.radians(p["LIM_RATE"]),
+    assert near_counts(rig.cc.command, counts_of(img, math.radians(p["LIM_RATE"]),
                                                    -p["LIM_DEPTH"]))
     assert rig.count("clamped") == 2
     rig.step(3)
@@ -242,7 +244,7 @@ def test_manual_control_beyond_its_axes_is_clamped(rig: Rig, img: Image, r: int,
     """Axis values beyond ±1000 / 0…1000 (MANUAL_CONTROL carries int16) count as full
     deflection and are counted as clamped."""
     rig.send(mav.MAVLink_manual_control_message(1, 0, 0, z, r, 0))
-    assert near_counts(rig.app._command, counts_of(img, math.radians(rate_deg), depth))
+    assert near_counts(rig.cc.command, counts_of(img, math.radians(rate_deg), depth))
     assert rig.count("clamped") >= 1
 
 
@@ -347,8 +349,8 @@ def test_manual_control_flood_during_a_lockstep_run(img_path: Path, tmp_path: Pa
     assert fw["steps"] == 2400
     assert fw["deadline_misses"] == 0
     assert fw["answers_missing"] == 0 and fw["answers_late"] == 0
-    assert fw["final_state"] == "ACTIVE"
     c = links[0].counts
+    assert fw["final_state"] == "ACTIVE", (dict(c), fw["events"])
     # the run lasts seconds, so the flood sent thousands; every datagram that arrived while
     # the run polled was read (5000 per period allowed, the socket buffer holds hundreds):
     # at least half is a loose bound that still proves the flood went through the parser

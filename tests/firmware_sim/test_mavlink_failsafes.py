@@ -18,6 +18,7 @@ from mavlink_support import (
     LSB,
     SETPOINT_MASK,
     Rig,
+    arm,
     by_type,
     counts_of,
     encoder,
@@ -48,11 +49,6 @@ def command(cmd: int, *p: float) -> mav.MAVLink_command_long_message:
     return mav.MAVLink_command_long_message(1, 1, cmd, 0, *q)
 
 
-def arm(rig: Rig) -> None:
-    rig.send(command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1.0))
-    assert rig.app.state == State.ACTIVE
-
-
 def heartbeats(rig: Rig, seconds: int, msg=None) -> None:
     """`seconds` of vehicle time with the ground station's 1 Hz heartbeat (and `msg` with
     each, e.g. a joystick that keeps sending)."""
@@ -79,12 +75,12 @@ def test_pilot_input_lost_with_the_heartbeat_alive(rig: Rig, img: Image) -> None
     rig.send(GCS_HB)
     rig.send(setpoint(math.radians(1.7), 0.0))
     t_cmd = rig.tick
-    assert near_counts(rig.app._command, counts_of(img, math.radians(1.7), 0.0))
+    assert near_counts(rig.cc.command, counts_of(img, math.radians(1.7), 0.0))
     heartbeats(rig, 9)
-    assert [e.tick for e in rig.app.events if e.kind == "operator_lost"] == [t_cmd + 31]
-    assert not [e for e in rig.app.events if e.kind == "gcs_lost"]
-    assert rig.app.pilot_lost and rig.app.faults & (1 << Fault.OPERATOR_LOST)
-    assert rig.app._command == [0, 0]
+    assert [e.tick for e in rig.cc.events if e.kind == "operator_lost"] == [t_cmd + 31]
+    assert not [e for e in rig.cc.events if e.kind == "gcs_lost"]
+    assert rig.cc.pilot_lost and rig.app.faults & (1 << Fault.OPERATOR_LOST)
+    assert rig.cc.command == [0, 0]
     msgs = rig.collect()
     hb = [m for m in by_type(msgs, "HEARTBEAT")]
     assert hb and all(m.system_status == mav.MAV_STATE_CRITICAL for m in hb[-5:])
@@ -102,16 +98,16 @@ def test_recovery_from_pilot_loss_needs_fresh_input(rig: Rig, img: Image) -> Non
     arm(rig)
     rig.send(setpoint(math.radians(1.7), 0.4))
     heartbeats(rig, 5)
-    assert rig.app.pilot_lost
+    assert rig.cc.pilot_lost
     heartbeats(rig, 3)  # the ground station is there, its pilot is not
-    assert rig.app.pilot_lost and rig.app._command == [0, 0]
+    assert rig.cc.pilot_lost and rig.cc.command == [0, 0]
     only_vz = mav.MAVLink_set_position_target_local_ned_message(
         0, 1, 1, mav.MAV_FRAME_LOCAL_NED, SETPOINT_MASK | 0x800, 0, 0, 0, 0, 0, 0.2, 0, 0, 0, 0,
         0)
     rig.send(only_vz)
-    assert not rig.app.pilot_lost
-    assert near_counts(rig.app._command, counts_of(img, 0.0, 0.2))  # not the pre-loss 1.7 °/s
-    assert [e.kind for e in rig.app.events].count("operator_regained") == 1
+    assert not rig.cc.pilot_lost
+    assert near_counts(rig.cc.command, counts_of(img, 0.0, 0.2))  # not the pre-loss 1.7 °/s
+    assert [e.kind for e in rig.cc.events].count("operator_regained") == 1
     rig.step(10)
     msgs = rig.collect()
     assert last_of(msgs, "HEARTBEAT").system_status == mav.MAV_STATE_ACTIVE
@@ -122,8 +118,8 @@ def test_joystick_that_keeps_sending_keeps_the_command(rig: Rig, img: Image) -> 
     arm(rig)
     stick = mav.MAVLink_manual_control_message(1, 0, 0, 500, 600, 0)
     heartbeats(rig, 8, stick)
-    assert not rig.app.pilot_lost and not rig.app.gcs_lost
-    assert rig.app._command != [0, 0]
+    assert not rig.cc.pilot_lost and not rig.cc.gcs_lost
+    assert rig.cc.command != [0, 0]
 
 
 def test_rc_override_is_pilot_input_with_ardusub_channels(rig: Rig, img: Image) -> None:
@@ -136,18 +132,18 @@ def test_rc_override_is_pilot_input_with_ardusub_channels(rig: Rig, img: Image) 
     ch[2] = 1300  # throttle down: +ż
     rig.send(mav.MAVLink_rc_channels_override_message(1, 1, *ch))
     f = (0.5 - 0.05) / 0.95
-    assert near_counts(rig.app._command, counts_of(img, math.radians(3.0 * f), 3.0 * f))
+    assert near_counts(rig.cc.command, counts_of(img, math.radians(3.0 * f), 3.0 * f))
     ch[3] = 65535  # leave yaw as it is, throttle to neutral
     ch[2] = 1500
     rig.send(mav.MAVLink_rc_channels_override_message(1, 1, *ch))
-    assert near_counts(rig.app._command, counts_of(img, math.radians(3.0 * f), 0.0))
+    assert near_counts(rig.cc.command, counts_of(img, math.radians(3.0 * f), 0.0))
     for _ in range(6):  # the override keeps coming: no failsafe
         rig.send(mav.MAVLink_rc_channels_override_message(1, 1, *ch))
         rig.step(10)
-    assert not rig.app.pilot_lost
+    assert not rig.cc.pilot_lost
     rig.send(mav.MAVLink_rc_channels_override_message(1, 1, *([0] * 8)))  # `rc clear`
     rig.step(35)
-    assert rig.app.pilot_lost  # a released override is no input
+    assert rig.cc.pilot_lost  # a released override is no input
 
 
 def test_rc_override_beyond_its_range_is_clamped(rig: Rig, img: Image) -> None:
@@ -155,7 +151,7 @@ def test_rc_override_beyond_its_range_is_clamped(rig: Rig, img: Image) -> None:
     ch = [0, 0, 2500, 900, 0, 0, 0, 0]
     rig.send(mav.MAVLink_rc_channels_override_message(1, 1, *ch))
     assert rig.count("clamped") >= 1
-    assert near_counts(rig.app._command, counts_of(img, math.radians(-3.0), -3.0))
+    assert near_counts(rig.cc.command, counts_of(img, math.radians(-3.0), -3.0))
 
 
 # ---------------------------------------------------------------------- ground station lost
@@ -171,20 +167,20 @@ def test_ground_station_lost_holds_and_recovery_needs_fresh_input(rig: Rig, img:
     for _ in range(7):
         rig.send(sp)
         rig.step(10)
-    assert [e.tick for e in rig.app.events if e.kind == "gcs_lost"] == [t_hb + 51]
-    assert rig.app.gcs_lost and rig.app._command == [0, 0]
+    assert [e.tick for e in rig.cc.events if e.kind == "gcs_lost"] == [t_hb + 51]
+    assert rig.cc.gcs_lost and rig.cc.command == [0, 0]
     assert rig.count("held_gcs_lost") >= 1
     msgs = rig.collect()
     assert last_of(msgs, "HEARTBEAT").system_status == mav.MAV_STATE_CRITICAL
     assert last_of(msgs, "SYS_STATUS").errors_count2 == 1
     assert any("no ground station" in m.text for m in by_type(msgs, "STATUSTEXT"))
     rig.send(GCS_HB)
-    assert not rig.app.gcs_lost and rig.app.pilot_lost  # back, but holding
+    assert not rig.cc.gcs_lost and rig.cc.pilot_lost  # back, but holding
     rig.step(5)
-    assert rig.app._command == [0, 0]
+    assert rig.cc.command == [0, 0]
     rig.send(setpoint(math.radians(-0.5), 0.0))
-    assert not rig.app.pilot_lost
-    assert near_counts(rig.app._command, counts_of(img, math.radians(-0.5), 0.0))
+    assert not rig.cc.pilot_lost
+    assert near_counts(rig.cc.command, counts_of(img, math.radians(-0.5), 0.0))
 
 
 def test_no_heartbeat_ever_is_no_ground_station_failsafe(rig: Rig) -> None:
@@ -193,20 +189,20 @@ def test_no_heartbeat_ever_is_no_ground_station_failsafe(rig: Rig) -> None:
     for _ in range(8):
         rig.send(setpoint(0.0, 0.1))
         rig.step(10)
-    assert not rig.app.gcs_lost and not rig.app.pilot_lost
+    assert not rig.cc.gcs_lost and not rig.cc.pilot_lost
 
 
 def test_fs_gcs_timeout_parameter(rig: Rig) -> None:
     rig.send(mav.MAVLink_param_set_message(1, 1, b"FS_GCS_TIMEOUT", 2.0,
                                            mav.MAV_PARAM_TYPE_REAL32))
-    assert rig.app.params.gcs_timeout == 20
+    assert rig.cc.gcs_timeout == 20
     arm(rig)
     rig.send(GCS_HB)
     t_hb = rig.tick
     for _ in range(3):
         rig.send(setpoint(0.0, 0.1))
         rig.step(10)
-    assert [e.tick for e in rig.app.events if e.kind == "gcs_lost"] == [t_hb + 21]
+    assert [e.tick for e in rig.cc.events if e.kind == "gcs_lost"] == [t_hb + 21]
 
 
 def test_arming_starts_from_zero_not_the_pre_disarm_command(rig: Rig, img: Image) -> None:
@@ -214,7 +210,7 @@ def test_arming_starts_from_zero_not_the_pre_disarm_command(rig: Rig, img: Image
     rig.send(setpoint(math.radians(1.5), 0.2))
     rig.send(command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 0.0))
     arm(rig)
-    assert rig.app._command == [0, 0]
+    assert rig.cc.command == [0, 0]
 
 
 # ------------------------------------------------------------------------- non-finite input
@@ -245,7 +241,7 @@ def _fins_finite(rig: Rig, img: Image) -> None:
         assert out is not None
         for fin, lim in zip(("Stern", "Rudder"), img.cmd_limit, strict=True):
             assert isinstance(out[fin], int) and abs(out[fin]) <= lim, (fin, out)
-    assert all(isinstance(v, int) for v in rig.app._command)
+    assert all(isinstance(v, int) for v in rig.cc.command)
     assert all(math.isfinite(v) for v in rig.link._cmd_si)
     assert all(math.isfinite(v) for v in rig.link.params().values())
 
@@ -295,7 +291,7 @@ def test_fuzzed_setpoints_keep_the_fins_finite(rig: Rig, img: Image, fields: lis
     rig.step(1)
     _fins_finite(rig, img)
     lim = counts_of(img, math.radians(3.0), 3.6)
-    assert all(abs(c) <= li + 1 for c, li in zip(rig.app._command, lim, strict=True))
+    assert all(abs(c) <= li + 1 for c, li in zip(rig.cc.command, lim, strict=True))
 
 
 @settings(max_examples=60, deadline=None,
@@ -394,12 +390,12 @@ def test_lockstep_link_stamps_simulated_time_from_the_epoch(img: Image, tmp_path
     """With an epoch the tlog's stamps and SYSTEM_TIME are the epoch plus tick / rate."""
     import struct
 
-    from finhil.firmware_sim.app import FirmwareApp
+    from finhil.firmware_sim.command_computer import CommandComputer
     from finhil.tools.session.session import free_udp_port
 
-    app = FirmwareApp(img)
+    cc = CommandComputer(img, rate_hz=img.rate_hz)
     tlog = tmp_path / "t.tlog"
-    link = MavlinkVehicle(app, f"udpout:127.0.0.1:{free_udp_port()}", tlog=tlog,
+    link = MavlinkVehicle(cc, f"udpout:127.0.0.1:{free_udp_port()}", tlog=tlog,
                           rate_hz=img.rate_hz, controller=img.controller, epoch_s=1.7e9)
     for k in range(1, 31):
         link.poll(k)

@@ -21,6 +21,7 @@ from mavlink_support import (
     LSB,
     SETPOINT_MASK,
     Rig,
+    arm,
     by_type,
     counts_of,
     encoder,
@@ -64,11 +65,6 @@ def param_set(name: str, value: float, ptype: int | None = None) -> mav.MAVLink_
     if ptype is None:
         ptype = mav.MAV_PARAM_TYPE_INT32 if name in INT_PARAMS else mav.MAV_PARAM_TYPE_REAL32
     return mav.MAVLink_param_set_message(1, 1, name.encode(), value, ptype)
-
-
-def arm(rig: Rig) -> None:
-    rig.send(command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1.0))
-    assert rig.app.state == State.ACTIVE
 
 
 def texts(msgs: list) -> list[tuple[int, str]]:
@@ -115,7 +111,10 @@ def test_heartbeat_1hz_submarine_state_and_statustext(rig: Rig) -> None:
     # every state change once, in order; BOOT → STANDBY included (reported at the first period)
     states_seen = [e.kind for e in rig.app.events if e.kind in ("standby", "active", "failsafe")]
     assert states_seen == ["standby", "active", "failsafe"]
-    events = [as_text(e.detail) for e in rig.app.events]  # the operator loss is one too
+    # the command computer reports what the bus showed of the fin controller, and its own
+    # operator loss; the state changes in the fin controller's own words
+    events = [as_text(e.detail) for e in rig.cc.events]
+    assert [e for e in events if "->" in e] == [as_text(e.detail) for e in rig.app.events]
     got = [t for _s, t in texts(msgs) if not t.startswith("rig-sentinel")]
     assert got == events
     failsafe = [s for s, t in texts(msgs) if "FAILSAFE" in t]
@@ -224,8 +223,9 @@ def test_param_request_read_by_name_and_by_index(rig: Rig) -> None:
 
 
 def test_param_set_applies_and_echoes(rig: Rig) -> None:
-    """PARAM_SET changes the firmware's parameters (FS_PILOT_TIMEOUT in seconds → operator_timeout
-    in periods; FS_SENS_TMO → sensor_timeout) and is echoed by PARAM_VALUE with its index."""
+    """PARAM_SET changes the parameters (FS_PILOT_TIMEOUT in seconds → the command computer's
+    pilot timeout in periods; FS_SENS_TMO → the fin controller's sensor_timeout, by OP_PARAM at
+    the next period) and is echoed by PARAM_VALUE with its index."""
     names = list(rig.link.params())
     rig.send(param_set("FS_PILOT_TIMEOUT", 1.5))
     rig.send(param_set("FS_SENS_TMO", 8))
@@ -235,8 +235,11 @@ def test_param_set_applies_and_echoes(rig: Rig) -> None:
         ("FS_PILOT_TIMEOUT", 1.5, names.index("FS_PILOT_TIMEOUT"), len(names)),
         ("FS_SENS_TMO", 8.0, names.index("FS_SENS_TMO"), len(names)),
         ("JS_DEADZONE", 0.1, names.index("JS_DEADZONE"), len(names))]
-    assert rig.app.params.operator_timeout == 15  # 1.5 s at 10 Hz
-    assert rig.app.params.sensor_timeout == 8
+    assert rig.cc.pilot_timeout == 15  # 1.5 s at 10 Hz
+    assert rig.app.params.sensor_timeout == 5  # on its way: OP_PARAM before the next SYNC
+    rig.step()
+    assert rig.app.params.sensor_timeout == 8 == rig.cc.params.sensor_timeout
+    assert not rig.app.refused
     assert rig.link.params()["JS_DEADZONE"] == pytest.approx(0.1, rel=F32)
 
 
@@ -248,7 +251,7 @@ def test_param_set_timeout_changes_the_operator_failsafe(rig: Rig) -> None:
     rig.send(manual(r=600))
     last = rig.tick
     rig.step(40)
-    lost = [e.tick for e in rig.app.events if e.kind == "operator_lost"]
+    lost = [e.tick for e in rig.cc.events if e.kind == "operator_lost"]
     assert lost == [last + 16]
 
 
@@ -284,6 +287,7 @@ def test_param_set_invalid_is_rejected_and_answered(rig: Rig, name: str, value: 
     pv = _param_values(msgs)
     assert [(m.param_id, m.param_value) for m in pv] == [
         (name, pytest.approx(before[0][name], rel=F32))]
+    rig.step()  # no OP_PARAM went out
     assert (rig.link.params(), rig.app.params) == before
     assert rig.count("param_rejected") == 1 and rig.count(why) == 1
     assert any(name in t and "rejected" in t for _s, t in texts(msgs))
@@ -296,6 +300,7 @@ def test_integer_parameter_as_a_real32_number(rig: Rig) -> None:
     pv = _param_values(rig.collect())
     assert [(m.param_id, m.param_value, m.param_type) for m in pv] == [
         ("FS_SENS_TMO", 8.0, mav.MAV_PARAM_TYPE_INT32)]
+    rig.step()
     assert rig.app.params.sensor_timeout == 8
 
 
@@ -339,11 +344,11 @@ def test_manual_control_mapping(rig: Rig, img: Image, r: int, z: int) -> None:
     rig.send(manual(r=r, z=z))
     rate = math.radians(_js_expected(r, 0, 1000, 3.0, 0.05))
     depth = -_js_expected(z, 500, 500, 3.0, 0.05)
-    assert near_counts(rig.app._command, counts_of(img, rate, depth)), (rig.app._command, rate,
+    assert near_counts(rig.cc.command, counts_of(img, rate, depth)), (rig.cc.command, rate,
                                                                         depth)
     assert rig.count("clamped") == 0  # full scale is exactly the envelope, not beyond it
     if z > 500 + 25:
-        assert rig.app._command[1] < 0
+        assert rig.cc.command[1] < 0
 
 
 def test_manual_control_follows_its_parameters(rig: Rig, img: Image) -> None:
@@ -351,12 +356,12 @@ def test_manual_control_follows_its_parameters(rig: Rig, img: Image) -> None:
     for name, v in (("JS_RATE_FS", 2.0), ("JS_DEPTH_FS", 1.0), ("JS_DEADZONE", 0.2)):
         rig.send(param_set(name, v))
     rig.send(manual(r=150, z=590))  # both inside the 20 % deadzone
-    assert rig.app._command == [0, 0]
+    assert rig.cc.command == [0, 0]
     rig.send(manual(r=-1000, z=1000))
-    assert near_counts(rig.app._command, counts_of(img, math.radians(-2.0), -1.0))
+    assert near_counts(rig.cc.command, counts_of(img, math.radians(-2.0), -1.0))
     rig.send(manual(r=600, z=300))
     want = counts_of(img, math.radians(2.0 * 0.4 / 0.8), 1.0 * 0.2 / 0.8)
-    assert near_counts(rig.app._command, want)
+    assert near_counts(rig.cc.command, want)
 
 
 def test_setpoint_with_vz_and_yaw_rate(rig: Rig, img: Image) -> None:
@@ -364,11 +369,11 @@ def test_setpoint_with_vz_and_yaw_rate(rig: Rig, img: Image) -> None:
     that ignores one of them (MAVProxy's `velocity` sends vx, vy, vz and ignores yaw_rate)
     changes only the other."""
     rig.send(setpoint(math.radians(-1.3), 0.4))
-    assert near_counts(rig.app._command, counts_of(img, math.radians(-1.3), 0.4))
+    assert near_counts(rig.cc.command, counts_of(img, math.radians(-1.3), 0.4))
     rig.send(setpoint(math.radians(2.0), -0.7, mask=4039))  # vz used, yaw_rate ignored
-    assert near_counts(rig.app._command, counts_of(img, math.radians(-1.3), -0.7))
+    assert near_counts(rig.cc.command, counts_of(img, math.radians(-1.3), -0.7))
     rig.send(setpoint(math.radians(0.5), 2.0, mask=SETPOINT_MASK | 0x020))  # vz ignored
-    assert near_counts(rig.app._command, counts_of(img, math.radians(0.5), -0.7))
+    assert near_counts(rig.cc.command, counts_of(img, math.radians(0.5), -0.7))
     assert rig.count("setpoint_unsupported") == 0
 
 
@@ -378,9 +383,9 @@ def test_setpoint_asking_for_other_control_is_refused(rig: Rig, mask: int) -> No
     """Position, acceleration or yaw-angle control (or a setpoint that selects nothing the
     vehicle can follow) is refused, counted, and changes nothing."""
     rig.send(setpoint(math.radians(1.0), 0.5))
-    before = list(rig.app._command)
+    before = list(rig.cc.command)
     rig.send(setpoint(math.radians(-2.0), -1.0, mask=mask))
-    assert rig.app._command == before
+    assert rig.cc.command == before
     assert rig.count("setpoint_unsupported") == 1
 
 
@@ -390,12 +395,15 @@ def _acks(rig: Rig) -> list[tuple[int, int]]:
 
 def test_arm_disarm_with_ack(rig: Rig) -> None:
     """ARM_DISARM: STANDBY → ACTIVE → STANDBY, each ACCEPTED; arming when armed is ACCEPTED
-    too; the ACK goes to the sender."""
+    too; the ACK goes to the sender; the fin controller follows at the next period."""
     ad = mav.MAV_CMD_COMPONENT_ARM_DISARM
     rig.send(command(ad, 1.0))
+    rig.step()
     assert rig.app.state == State.ACTIVE
     rig.send(command(ad, 1.0))
+    rig.step()
     rig.send(command(ad, 0.0))
+    rig.step()
     assert rig.app.state == State.STANDBY
     acks = by_type(rig.collect(), "COMMAND_ACK")
     assert [(m.command, m.result) for m in acks] == [(ad, mav.MAV_RESULT_ACCEPTED)] * 3
@@ -444,7 +452,7 @@ def test_request_data_stream_is_tolerated(rig: Rig, img: Image) -> None:
     rig.send(mav.MAVLink_request_data_stream_message(1, 1, 10, 0, 0))
     rig.step(2)
     rig.send(setpoint(math.radians(0.7), 0.1))
-    assert near_counts(rig.app._command, counts_of(img, math.radians(0.7), 0.1))
+    assert near_counts(rig.cc.command, counts_of(img, math.radians(0.7), 0.1))
     assert by_type(rig.collect(), "SYSTEM_TIME")
 
 
@@ -455,11 +463,11 @@ def test_beyond_envelope_is_clamped_reported_once_counted_each_time(rig: Rig,
     STATUSTEXT and counted every time."""
     for _ in range(3):
         rig.send(setpoint(math.radians(10.0), 0.0))
-    assert near_counts(rig.app._command, counts_of(img, math.radians(3.0), 0.0))
+    assert near_counts(rig.cc.command, counts_of(img, math.radians(3.0), 0.0))
     for _ in range(2):
         rig.send(setpoint(math.radians(-1.0), -5.0))
     assert rig.link.params()["LIM_DEPTH"] == 3.6
-    assert near_counts(rig.app._command, counts_of(img, math.radians(-1.0), -3.6))
+    assert near_counts(rig.cc.command, counts_of(img, math.radians(-1.0), -3.6))
     assert rig.count("clamped") == 5
     warn = [t for s, t in texts(rig.collect()) if "clamp" in t]
     assert len(warn) == 2 and len(set(warn)) == 2
@@ -469,7 +477,7 @@ def test_lim_rate_parameter_moves_the_envelope(rig: Rig, img: Image) -> None:
     """With LIM_RATE = 1 °/s a full-scale joystick (3 °/s) is clamped to 1 °/s."""
     rig.send(param_set("LIM_RATE", 1.0))
     rig.send(manual(r=1000))
-    assert near_counts(rig.app._command, counts_of(img, math.radians(1.0), 0.0))
+    assert near_counts(rig.cc.command, counts_of(img, math.radians(1.0), 0.0))
     assert rig.count("clamped") == 1
 
 
@@ -478,13 +486,13 @@ def test_other_source_system_is_ignored(rig: Rig, img: Image) -> None:
     """Commands, arming and parameter changes from a system other than the ground station
     (255) are ignored and counted, whatever they carry."""
     rig.send(setpoint(math.radians(1.0), 0.2))
-    before = list(rig.app._command)
+    before = list(rig.cc.command)
     other = encoder(src_system=42)
     for m in (manual(r=-1000, z=0), setpoint(math.radians(-2.0), 1.0),
               command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1.0), param_set("FS_PILOT_TIMEOUT", 9.0),
               mav.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3)):
         rig.write(m.pack(other), "wrong_source")
-    assert rig.app._command == before
+    assert rig.cc.command == before
     assert rig.app.state == State.STANDBY
     assert rig.link.params()["FS_PILOT_TIMEOUT"] == 3.0
     assert rig.count("wrong_source") == 5
@@ -515,9 +523,8 @@ def test_signed_link_accepts_the_ground_station(signed, img: Image) -> None:
     vehicle signs its own packets."""
     rig, _key = signed
     rig.send(setpoint(math.radians(1.0), 0.3))
-    assert near_counts(rig.app._command, counts_of(img, math.radians(1.0), 0.3))
-    rig.send(command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1.0))
-    assert rig.app.state == State.ACTIVE
+    assert near_counts(rig.cc.command, counts_of(img, math.radians(1.0), 0.3))
+    arm(rig)
     rig.step(10)
     msgs = rig.collect()
     assert msgs and all(m._signed for m in msgs)
@@ -527,11 +534,11 @@ def test_unsigned_commands_are_rejected(signed) -> None:
     """Unsigned packets from the right system do not take effect and are counted."""
     rig, _key = signed
     plain = encoder()
-    before = list(rig.app._command)
+    before = list(rig.cc.command)
     rig.write(manual(r=1000, z=0).pack(plain), "signature_rejected")
     rig.write(command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1.0).pack(plain), "signature_rejected")
     rig.write(param_set("LIM_RATE", 9.0).pack(plain), "signature_rejected")
-    assert rig.app._command == before and rig.app.state == State.STANDBY
+    assert rig.cc.command == before and rig.app.state == State.STANDBY
     assert rig.link.params()["LIM_RATE"] == 3.0
     assert rig.count("rx_MANUAL_CONTROL") == 0 and rig.count("rx_COMMAND_LONG") == 0
 
@@ -549,10 +556,10 @@ def test_wrongly_signed_commands_are_rejected(signed) -> None:
     effect and are counted as bad signatures."""
     rig, key = signed
     wrong = encoder(key=bytes(b ^ 1 for b in key), link_id=rig.gcs.mav.signing.link_id)
-    before = list(rig.app._command)
+    before = list(rig.cc.command)
     rig.write(manual(r=-1000, z=1000).pack(wrong), "bad_signature")
     rig.write(command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1.0).pack(wrong), "bad_signature")
-    assert rig.app._command == before and rig.app.state == State.STANDBY
+    assert rig.cc.command == before and rig.app.state == State.STANDBY
     assert rig.count("bad_signature") == 2 and rig.count("signature_rejected") == 2
 
 
@@ -561,19 +568,20 @@ def test_replayed_command_is_refused(signed, img: Image) -> None:
     after the operator re-armed) is refused: its timestamp is not newer than the stream's."""
     rig, _key = signed
     ad = mav.MAV_CMD_COMPONENT_ARM_DISARM
-    rig.send(command(ad, 1.0))
+    arm(rig)
     disarm = command(ad, 0.0).pack(rig.gcs.mav)
     rig.write(disarm, "rx_COMMAND_LONG")
+    rig.step()
     assert rig.app.state == State.STANDBY
-    rig.send(command(ad, 1.0))
-    assert rig.app.state == State.ACTIVE
+    arm(rig)
     rig.write(disarm, "bad_signature")  # the replay
+    rig.step()
     assert rig.app.state == State.ACTIVE
     sp = setpoint(math.radians(0.5), 0.5).pack(rig.gcs.mav)
     rig.write(sp, "rx_SET_POSITION_TARGET_LOCAL_NED")
     rig.send(setpoint(0.0, 0.0))
     rig.write(sp, "bad_signature")
-    assert near_counts(rig.app._command, (0, 0))
+    assert near_counts(rig.cc.command, (0, 0))
     assert rig.count("bad_signature") == 2
 
 
@@ -589,7 +597,7 @@ def test_wrongly_signed_packet_cannot_lock_out_the_operator(signed, img: Image) 
     rig.poll_until(lambda: rig.count("rx_SET_POSITION_TARGET_LOCAL_NED")
                    + rig.count("bad_signature") > handled)
     assert rig.count("bad_signature") == 1
-    assert near_counts(rig.app._command, counts_of(img, math.radians(-1.0), 0.2))
+    assert near_counts(rig.cc.command, counts_of(img, math.radians(-1.0), 0.2))
 
 
 # -------------------------------------------------------------------- operator-loss failsafe
@@ -606,7 +614,7 @@ def test_operator_loss_holds_course_and_depth(rig: Rig, img: Image) -> None:
     assert not rig.app.faults & (1 << Fault.OPERATOR_LOST)
     held, still = copy.deepcopy(rig.app), copy.deepcopy(rig.app)
     held.set_command((0, 0), loss)
-    still.set_command(tuple(rig.app._command), loss)
+    still.set_command(tuple(rig.cc.command), loss)
     twins: dict[str, list] = {"held": [], "still": []}
     for _ in range(20):
         rig.step()
@@ -616,11 +624,12 @@ def test_operator_loss_holds_course_and_depth(rig: Rig, img: Image) -> None:
     ours = [o for _t, o in rig.fin_cmds[-20:]]
     assert ours == twins["held"]
     assert ours != twins["still"]
-    assert [e.tick for e in rig.app.events if e.kind == "operator_lost"] == [loss]
+    assert [e.tick for e in rig.cc.events if e.kind == "operator_lost"] == [loss]
     assert rig.app.faults & (1 << Fault.OPERATOR_LOST)
     lost = [(s, t) for s, t in texts(rig.collect()) if "no pilot" in t]
     assert lost == [(mav.MAV_SEVERITY_CRITICAL, "no pilot input: holding course and depth")]
     rig.send(manual(r=500))
+    rig.step()
     assert not rig.app.faults & (1 << Fault.OPERATOR_LOST)
 
 
@@ -635,10 +644,10 @@ def test_ground_station_heartbeat_does_not_keep_the_command(rig: Rig, img: Image
         rig.step(10)
         rig.send(mav.MAVLink_heartbeat_message(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0,
                                                mav.MAV_STATE_ACTIVE, 3))
-    assert [e.tick for e in rig.app.events if e.kind == "operator_lost"] == [t_cmd + 31]
-    assert not [e for e in rig.app.events if e.kind == "gcs_lost"]
-    assert rig.app.pilot_lost and not rig.app.gcs_lost
-    assert rig.app._command == [0, 0]
+    assert [e.tick for e in rig.cc.events if e.kind == "operator_lost"] == [t_cmd + 31]
+    assert not [e for e in rig.cc.events if e.kind == "gcs_lost"]
+    assert rig.cc.pilot_lost and not rig.cc.gcs_lost
+    assert rig.cc.command == [0, 0]
 
 
 def test_commanded_telemetry_shows_the_failsafe_command(rig: Rig) -> None:

@@ -22,7 +22,9 @@ from mavlink_support import SETPOINT_MASK, Rig, by_type, counts_of, near_counts
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from finhil.firmware_sim.app import FirmwareApp, State
+from finhil.bus.codec import Decoder
+from finhil.firmware_sim.app import State
+from finhil.firmware_sim.command_computer import CommandComputer
 from finhil.firmware_sim.image import Image
 from finhil.firmware_sim.mavlink_link import (
     CAPABILITIES,
@@ -181,10 +183,11 @@ def test_autopilot_version_is_honest(rig: Rig) -> None:
 def test_command_int_setpoint_free_commands_like_command_long(rig: Rig, img: Image) -> None:
     rig.send(mav.MAVLink_command_int_message(1, 1, 0, mav.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0,
                                              1.0, 0, 0, 0, 0, 0, 0.0))
+    rig.step()
     assert rig.app.state == State.ACTIVE
     rig.send(mav.MAVLink_set_position_target_local_ned_message(
         0, 1, 1, mav.MAV_FRAME_LOCAL_NED, SETPOINT_MASK, 0, 0, 0, 0, 0, 0.3, 0, 0, 0, 0, 0.01))
-    assert near_counts(rig.app._command, counts_of(img, 0.01, 0.3))
+    assert near_counts(rig.cc.command, counts_of(img, 0.01, 0.3))
 
 
 def test_set_message_interval_sets_the_periodic_rate(rig: Rig) -> None:
@@ -202,8 +205,9 @@ def test_set_message_interval_sets_the_periodic_rate(rig: Rig) -> None:
 def test_default_endpoint_binds_to_loopback(img: Image) -> None:
     """udpout to a loopback ground station: the vehicle's socket is bound to 127.0.0.1, not
     0.0.0.0 (pymavlink leaves an outgoing socket to the kernel)."""
-    link = MavlinkVehicle(FirmwareApp(img), f"udpout:127.0.0.1:{free_udp_port()}",
-                          rate_hz=img.rate_hz, controller=img.controller)
+    link = MavlinkVehicle(CommandComputer(img, rate_hz=img.rate_hz),
+                          f"udpout:127.0.0.1:{free_udp_port()}", rate_hz=img.rate_hz,
+                          controller=img.controller)
     try:
         assert link.conn.port.getsockname()[0] == "127.0.0.1"
     finally:
@@ -217,7 +221,7 @@ def test_beyond_loopback_needs_a_key_or_the_insecure_flag(img: Image, endpoint: 
     """Refused before any socket is opened; a key or the explicit flag lets it through (only
     the check is run here: the tests open loopback sockets only)."""
     with pytest.raises(LinkSecurityError, match="signing key"):
-        MavlinkVehicle(FirmwareApp(img), endpoint, rate_hz=img.rate_hz,
+        MavlinkVehicle(CommandComputer(img, rate_hz=img.rate_hz), endpoint, rate_hz=img.rate_hz,
                        controller=img.controller)
     check_endpoint(endpoint, signed=True)
     check_endpoint(endpoint, signed=False, insecure=True)
@@ -260,8 +264,10 @@ def test_incoming_endpoint_keeps_the_first_ground_station(img: Image) -> None:
     """udpin: the first ground station heard (its heartbeat) is the one; another address is
     then dropped and counted, and the vehicle answers only the first."""
     port = free_udp_port()
-    link = MavlinkVehicle(FirmwareApp(img), f"udpin:127.0.0.1:{port}", rate_hz=img.rate_hz,
+    cc = CommandComputer(img, rate_hz=img.rate_hz)
+    link = MavlinkVehicle(cc, f"udpin:127.0.0.1:{port}", rate_hz=img.rate_hz,
                           controller=img.controller)
+    dec = Decoder(accept={"OP_CMD"})
     a = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=255,
                                    source_component=QGC_COMP, dialect="ardupilotmega")
     b = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=255,
@@ -274,10 +280,12 @@ def test_incoming_endpoint_keeps_the_first_ground_station(img: Image) -> None:
         b.mav.command_long_send(1, 1, mav.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0,
                                 0)
         _poll_until(link, lambda: link.counts["wrong_peer"] >= 2)
-        assert link.app.state == State.STANDBY
+        # the OP_CMD to the fin controller: no arming from the other address
+        assert [dec.decode(m).raw["Arm"] for m in cc.period(1)] == [0]
         a.mav.command_long_send(1, 1, mav.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0,
                                 0)
-        _poll_until(link, lambda: link.app.state == State.ACTIVE)
+        _poll_until(link, lambda: link.counts["rx_COMMAND_LONG"] >= 1)
+        assert [dec.decode(m).raw["Arm"] for m in cc.period(2)] == [1]
         link.telemetry(10)
         got_a = a.recv_match(type="HEARTBEAT", blocking=True, timeout=5)
         assert got_a is not None
@@ -308,8 +316,10 @@ def test_signed_rejections_from_the_ground_station_address(img: Image) -> None:
 
         rig.write(bytes(long(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1.0).pack(encoder())),
                   "signature_rejected")
+        rig.step()
         assert rig.app.state == State.STANDBY
         rig.send(long(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1.0))
+        rig.step()
         assert rig.app.state == State.ACTIVE
     finally:
         rig.close()
@@ -322,13 +332,12 @@ def test_math_is_not_used_for_time(rig: Rig) -> None:
     assert st.time_unix_usec > 1.6e15 and math.isfinite(st.time_unix_usec)
 
 
-def test_firmware_process_refuses_an_open_endpoint_without_a_key(img_path: Path,
-                                                                 capsys) -> None:
-    """`python -m finhil.firmware_sim.node --mavlink udpin:0.0.0.0:…` without a key: exit 2
-    with the reason, before it runs (the session passes --mavlink-insecure when asked)."""
+def test_fin_controller_process_has_no_mavlink_endpoint() -> None:
+    """The operator's endpoint is the command computer's (`test_beyond_loopback_…` holds its
+    refusals): the fin controller's process has no `--mavlink` to open, an unknown option
+    (exit 2)."""
     from finhil.firmware_sim.node import main
 
-    rc = main(["--image", str(img_path), "--can", f"virtual:refuse-{free_udp_port()}",
-               "--mavlink", "udpin:0.0.0.0:14550"])
-    assert rc == 2
-    assert "signing key" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exc:
+        main(["--image", "x.json", "--mavlink", "udpin:0.0.0.0:14550"])
+    assert exc.value.code == 2

@@ -37,7 +37,7 @@ def test_the_native_firmware_on_vcan0_matches_the_python_one(vcan_runner, tmp_pa
     for name in SCENARIOS:
         run_with("python", img, name, tmp_path / f"py-{name}")
         jobs.append(" ".join([sys.executable, "-m", "finhil.tools.cli", "run", "--firmware",
-                              "native", "--can", "socketcan:vcan0", "--operator", "direct",
+                              "native", "--can", "socketcan:vcan0", "--operator", "mavlink",
                               "--rerun", "off", "--image", str(img), "--scenario", name,
                               "--out", str(tmp_path / f"c-{name}")]))
     res = vcan_runner(["/bin/sh", "-c", " && ".join(jobs)], 1500.0, tmp_path,

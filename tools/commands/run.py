@@ -99,9 +99,7 @@ def options(args: argparse.Namespace) -> Options:
         firmware, device = "process", firmware
     if args.realtime and firmware == "inline":
         firmware = "thread"
-    operator = args.operator
-    if operator is None:  # the C firmware has no operator link until the command computer
-        operator = "mavlink" if device == "python" else "direct"
+    operator = args.operator or "mavlink"
     return Options(bus=args.can, realtime=args.realtime, firmware=firmware,
                    operator=operator, failure_injection=args.failure_injection,
                    device=device)
@@ -211,14 +209,14 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "thread), process (its own OS process; needs --can socketcan:...); or "
                         "the C firmware: native (a Linux process, on --can socketcan:IFACE or "
                         "an SLCAN line on loopback), m4 (cross-compiled, in qemu-system-arm, "
-                        "SLCAN on its UART); both take the scenario as a command schedule "
-                        "(--operator direct) until the command computer exists")
+                        "SLCAN on its UART); every one takes its commands from the command "
+                        "computer's OP_CMD frames")
     p.add_argument("--processes", action="store_true", help="the same as --firmware process")
     p.add_argument("--operator", choices=OPERATOR_MODES, default=None,
-                   help="mavlink: a ground station plays the scenario over the operator link "
-                        "(default); direct: the scenario goes to the firmware as a command "
-                        "schedule, no link (the default, and the only way, for the native and "
-                        "m4 firmware until the command computer exists)")
+                   help="mavlink: a ground station plays the scenario over MAVLink to the "
+                        "command computer (default); direct: the command computer plays the "
+                        "scenario as a command schedule, no link; either way the fin "
+                        "controller gets OP_CMD frames")
     p.add_argument("--failure-injection", action="store_true",
                    help="let MAV_CMD_INJECT_FAILURE take effect (SYS_FAILURE_EN 1): faults "
                         "injected live by the ground station")

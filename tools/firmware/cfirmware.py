@@ -12,8 +12,8 @@ What is generated (the rest is `c/`, shipped with finhil):
   outputs' DBC signals, the firmware's parameters resolved as `FirmwareApp` resolves them), in
   the `.fw_image` section, sealed with a CRC-32 that the firmware checks at boot.
 
-The command schedule (operator commands until the command computer exists) is a small binary
-blob (`schedule_blob`): a file for the native process, loaded into the M4's RAM by QEMU.
+The firmware takes its commands only from the bus, as the Python one: the command computer's
+OP_CMD and OP_PARAM frames (`firmware_sim.command_computer`, in the bench's process).
 Builds are cached by the hash of everything that goes into them
 (`$FINHIL_FW_CACHE`, default `~/.cache/finhil-fw/<target>-<hash>/`).
 """
@@ -34,7 +34,6 @@ from pathlib import Path
 
 from finhil.bus.codec import DBC_PATH, Layout, layouts
 from finhil.firmware_sim.app import FOLLOW_TOLERANCE_RAD, Params, _jump_limits, resolve_timeouts
-from finhil.firmware_sim.commands import CommandSchedule
 from finhil.firmware_sim.fixed_point import round_shift
 from finhil.firmware_sim.image import FIN_ORDER, Image
 from finhil.firmware_sim.node import READS
@@ -47,9 +46,6 @@ CFLAGS = ("-std=c99", "-O2", "-Wall", "-Wextra", "-Werror", "-pedantic")
 M4_FLAGS = ("-mcpu=cortex-m4", "-mthumb", "-mfloat-abi=soft", "-ffreestanding", "-nostdlib",
             "-fno-builtin", "-Os")
 IMAGE_MAGIC = 0x49574846
-SCHED_MAGIC = 0x53434846
-M4_SCHED_ADDR = 0x20100000  # main_m4.c: FW_SCHED_ADDR
-M4_SCHED_MAX = 3 * 1024 * 1024
 M4_MACHINE = "mps2-an386"
 M4_ICOUNT_SHIFT = 0  # one instruction per nanosecond of virtual time
 M4_SYSCLK_HZ = 25_000_000  # the MPS2's system clock: SysTick's "processor clock"
@@ -209,16 +205,6 @@ def generate_image(img: Image, corrupt: bool = False) -> str:
             + f",\n    .json_crc32 = 0x{json_crc:08x}u,\n    .crc32 = 0x{crc:08x}u\n}};\n")
 
 
-# ------------------------------------------------------------------------------- commands
-def schedule_blob(schedule: CommandSchedule) -> bytes:
-    """The command schedule as the C firmware reads it (fw_app.h: magic, counts, rearm, CRC)."""
-    body = [v for pair in schedule.counts for v in pair] + list(schedule.rearm)
-    data = words_bytes(body)
-    head = [SCHED_MAGIC, len(schedule.counts), len(schedule.rearm),
-            zlib.crc32(data) & 0xFFFFFFFF]
-    return words_bytes(head) + data
-
-
 # ------------------------------------------------------------------------------- building
 def _tool(target: str, name: str) -> str | None:
     return shutil.which(("arm-none-eabi-" if target == "m4" else "") + name)
@@ -334,18 +320,14 @@ def wait_listening(port: int, proc: subprocess.Popen, timeout_s: float = 30.0) -
     raise FirmwareBuildError(f"nothing listens on 127.0.0.1:{port} after {timeout_s:g} s")
 
 
-def start(img: Image, target: str, *, bus: str | None, schedule: CommandSchedule | None,
-          workdir: Path, lockstep: bool = True, corrupt: bool = False,
+def start(img: Image, target: str, *, bus: str | None, workdir: Path, lockstep: bool = True,
+          corrupt: bool = False,
           progress=None) -> Device:
     """Build (if needed) and start the C firmware. `bus`: `socketcan:IFACE` for the native
     process on SocketCAN; otherwise it speaks SLCAN on a loopback TCP port (native: its own
     listening socket; m4: QEMU's UART chardev) and `Device.spec` is python-can's slcan spec."""
     binary = build(img, target, corrupt=corrupt, progress=progress)
     workdir.mkdir(parents=True, exist_ok=True)
-    sched_path = None
-    if schedule is not None:
-        sched_path = workdir / "commands.bin"
-        sched_path.write_bytes(schedule_blob(schedule))
     if target == "native":
         argv = [str(binary)]
         if bus is not None and bus.startswith("socketcan:"):
@@ -356,8 +338,6 @@ def start(img: Image, target: str, *, bus: str | None, schedule: CommandSchedule
             port = free_tcp_port()
             argv += ["--slcan-listen", str(port)]
             spec = f"slcan:socket://127.0.0.1:{port}"
-        if sched_path is not None:
-            argv += ["--commands", str(sched_path)]
         if lockstep:
             argv.append("--lockstep")
         proc = subprocess.Popen(argv, stdout=subprocess.DEVNULL)
@@ -368,15 +348,10 @@ def start(img: Image, target: str, *, bus: str | None, schedule: CommandSchedule
     if qemu is None:
         raise FirmwareBuildError("no qemu-system-arm on PATH: install qemu-system-arm "
                                  "(bash scripts/provision.sh)")
-    if sched_path is not None and sched_path.stat().st_size > M4_SCHED_MAX:
-        raise FirmwareBuildError(f"the command schedule ({sched_path.stat().st_size} bytes) "
-                                 f"does not fit the M4's {M4_SCHED_MAX} bytes")
     port = free_tcp_port()
     argv = [qemu, "-M", M4_MACHINE, "-nographic", "-monitor", "none", "-kernel", str(binary),
             "-icount", f"shift={M4_ICOUNT_SHIFT}",
             "-serial", f"tcp:127.0.0.1:{port},server=on,wait=off,nodelay=on"]
-    if sched_path is not None:
-        argv += ["-device", f"loader,file={sched_path},addr=0x{M4_SCHED_ADDR:08x}"]
     with open(workdir / "qemu.log", "wb") as log:  # QEMU's own messages, kept out of the run's
         proc = subprocess.Popen(argv, stdout=log, stderr=log, stdin=subprocess.DEVNULL)
     wait_listening(port, proc)

@@ -1,9 +1,12 @@
 """A HIL session: one run configuration, the participants, one simulated clock.
 
 The participants are the plant (the time master: sensors out, SYNC, FIN_CMD in, one period of
-physics), the fin controller (the firmware node), the ground station (the operator on MAVLink, or
-a command schedule handed straight to the firmware) and the telemetry tap (a listener on every
-frame the master sees). How they run is a choice of the session, not a different wiring:
+physics), the fin controller (the firmware node, or the C firmware as the device under test),
+the vehicle's command computer (`firmware_sim.command_computer`: the MAVLink endpoint, or a
+command schedule it plays, and the fin controller's commands as OP_CMD frames on the master's
+CAN adapter before each SYNC), the ground station (the operator on MAVLink) and the telemetry tap
+(a listener on every frame the master sees). How they run is a choice of the session, not a
+different wiring:
 
 - `firmware="inline"`: the firmware node runs inside the master's period, between SYNC and the
   answer (cooperative lockstep: deterministic, as fast as the machine allows);
@@ -11,6 +14,10 @@ frame the master sees). How they run is a choice of the session, not a different
   answer every period, in real time (`realtime=True`) it takes what arrived by the deadline;
 - `firmware="process"`: the firmware node as its own OS process on a bus between processes
   (SocketCAN), lockstep or real time.
+
+The command computer runs in the master's thread in every mode, once per period before SYNC; in
+lockstep the ground station's player is pumped by it (deterministic in every firmware mode), in
+real time the player runs in its own thread on the wall clock.
 
 In lockstep every timeout and watchdog of the firmware reads the session's `SimClock` (which only
 the time master advances): a step takes no simulated time, and a firmware never finds SYNC late.
@@ -23,7 +30,6 @@ from __future__ import annotations
 import contextlib
 import gc
 import itertools
-import json
 import socket
 import subprocess
 import sys
@@ -38,6 +44,7 @@ import can
 
 from finhil.bus.transport import CandumpLog, open_bus
 from finhil.firmware_sim.app import Event, FirmwareApp, Params, State
+from finhil.firmware_sim.command_computer import CommandComputer
 from finhil.firmware_sim.commands import CommandSchedule
 from finhil.firmware_sim.compensator import Counters
 from finhil.firmware_sim.node import BOOT_UP_ID, FirmwareNode
@@ -54,6 +61,10 @@ FIRMWARE_MODES = ("inline", "thread", "process")
 # which fin controller runs as the process: the Python firmware, or the C firmware
 # (tools/firmware/cfirmware) as a Linux process or on an emulated Cortex-M4
 DEVICES = ("python", "native", "m4")
+# a firmware the bench does not start (`finhil plant`): a board, or a process started by someone
+# else, on the bus `Options.bus` names; it must answer the first SYNC within answer_timeout_s
+EXTERNAL = "external"
+EXTERNAL_WAIT_S = 10.0
 OPERATOR_MODES = ("mavlink", "direct")
 # In lockstep nobody watches the operator link at 100× real time: its ATTITUDE/VFR_HUD/servo/
 # named-value telemetry and SYSTEM_TIME go at 1 Hz of simulated time (the player, pumped once
@@ -61,6 +72,8 @@ OPERATOR_MODES = ("mavlink", "direct")
 # time at the link's default 5 Hz, SYSTEM_TIME every period. Each packet costs the ground
 # station ~50 µs to parse.
 LOCKSTEP_TELEMETRY_EVERY_S = 1.0
+# the command computer's failsafe events, in the run's summary with the fin controller's
+OPERATOR_EVENTS = ("operator_lost", "operator_regained", "gcs_lost", "gcs_regained")
 BOOT_UP_TIMEOUT_S = 180.0  # a firmware process may import for a while before its boot-up frame
 _CHANNELS = itertools.count()
 
@@ -103,13 +116,10 @@ class Options:
     device: str = "python"  # the process's firmware (DEVICES); not python: firmware="process"
 
     def _check_device(self) -> None:
-        """The C firmware: its own process, no operator link yet (issue 19 part 1), its bus
-        SocketCAN (native) or the SLCAN line the bench opens itself."""
+        """The C firmware: its own process, its bus SocketCAN (native) or the SLCAN line the
+        bench opens itself."""
         if self.firmware != "process":
             raise UsageError(f"the {self.device} firmware runs as its own process")
-        if self.operator != "direct":
-            raise UsageError(f"the {self.device} firmware has no MAVLink operator link until "
-                             "the command computer exists: add --operator direct")
         if self.bus is not None and not (self.device == "native"
                                          and self.bus.startswith("socketcan:")):
             raise UsageError(f"the {self.device} firmware's bus is "
@@ -119,15 +129,26 @@ class Options:
         if self.engine != "fixed":
             raise UsageError("the float reference runs in-process only")
 
+    def _check_external(self) -> None:
+        """A device the bench does not start: its own process on a real bus."""
+        if self.bus is None or self.bus.startswith(("virtual", "lockstep")):
+            raise UsageError("a device the bench does not start needs a bus it can reach: "
+                             "--can socketcan:IFACE, slcan:/dev/ttyACM0 or "
+                             "slcan:socket://HOST:PORT")
+        if self.firmware != "process" or self.engine != "fixed":
+            raise UsageError("a device the bench does not start runs as its own process")
+
     def check(self) -> None:
         """One-line refusals for combinations that cannot run."""
         if self.firmware not in FIRMWARE_MODES:
             raise UsageError(f"firmware mode must be one of {', '.join(FIRMWARE_MODES)}")
         if self.operator not in OPERATOR_MODES:
             raise UsageError(f"operator must be one of {', '.join(OPERATOR_MODES)}")
-        if self.device not in DEVICES:
+        if self.device not in (*DEVICES, EXTERNAL):
             raise UsageError(f"the firmware must be one of {', '.join(DEVICES)}")
-        if self.device != "python":
+        if self.device == EXTERNAL:
+            self._check_external()
+        elif self.device != "python":
             self._check_device()
         elif self.firmware == "process" and (self.bus is None
                                              or self.bus.startswith(("virtual", "lockstep"))):
@@ -182,6 +203,7 @@ class Session:
         self.app: FirmwareApp | None = None
         self.fw_node: FirmwareNode | None = None
         self.link = None
+        self.cc: CommandComputer | None = None
         self.gcs = self.player = None
         self.proc: subprocess.Popen | None = None
         self._threads: list[threading.Thread] = []
@@ -212,7 +234,7 @@ class Session:
     def _tap_monitor(self, in_order: bool):
         return self.tap.monitor(in_order=in_order) if self.tap is not None else None
 
-    def _firmware_in_process(self, endpoint: str | None) -> FirmwareNode:
+    def _firmware_in_process(self) -> FirmwareNode:
         """The fin controller in this process (inline or its own thread)."""
         lockstep = not self.opt.realtime
         timer = self.clock.now_ns if lockstep else time.perf_counter_ns
@@ -223,33 +245,35 @@ class Session:
             app.comp = FloatEngine(self.cfg.image)
         self.app = app
         bus = self._stack.enter_context(_closing_bus(open_bus(self.spec)))
-        link = None
-        if endpoint is not None:
-            from finhil.firmware_sim.mavlink_link import MavlinkVehicle
+        return FirmwareNode(app, bus, self.cfg.rate_hz)
 
-            every = self._lockstep_every()
-            # in cooperative lockstep the link's packets come in order with the bus frames
-            in_order = self.opt.firmware == "inline"
-            from finhil.tools.console.station import signing_key
-
-            link = MavlinkVehicle(app, endpoint, key=signing_key(self.opt.link_key_file),
-                                  tlog=self.tlog,
-                                  insecure=self.opt.link_insecure,
-                                  rate_hz=self.cfg.rate_hz, controller=self.cfg.controller,
-                                  telemetry_every=every if lockstep else 2,
-                                  system_time_every=every if lockstep else 1,
-                                  # lockstep: the tlog on simulated time from the logs' epoch
-                                  epoch_s=LOG_EPOCH_S if lockstep else None,
-                                  monitor=self._tap_monitor(in_order),
-                                  failure_injection=self.opt.failure_injection,
-                                  injector=self._injector())
-            self._stack.callback(link.close)
-            self.link = link
+    def _command_computer(self, endpoint: str | None) -> CommandComputer:
+        """The vehicle's command computer: the MAVLink endpoint (or the scenario's schedule,
+        played) and the fin controller's OP_CMD frames, on the master's adapter."""
+        lockstep = not self.opt.realtime
         source = None
         if self.opt.operator == "direct":
-            schedule = command_schedule(self.cfg, self.scen)
-            source = schedule.source(app)
-        return FirmwareNode(app, bus, self.cfg.rate_hz, command_source=source, link=link)
+            source = command_schedule(self.cfg, self.scen).player()
+        cc = CommandComputer(self.cfg.image, rate_hz=self.cfg.rate_hz, source=source)
+        self._stack.callback(cc.close)
+        if endpoint is not None:
+            from finhil.firmware_sim.mavlink_link import MavlinkVehicle
+            from finhil.tools.console.station import signing_key
+
+            every = self._lockstep_every()
+            self.link = MavlinkVehicle(
+                cc, endpoint, key=signing_key(self.opt.link_key_file), tlog=self.tlog,
+                insecure=self.opt.link_insecure, rate_hz=self.cfg.rate_hz,
+                controller=self.cfg.controller,
+                telemetry_every=every if lockstep else 2,
+                system_time_every=every if lockstep else 1,
+                # lockstep: the tlog on simulated time from the logs' epoch
+                epoch_s=LOG_EPOCH_S if lockstep else None,
+                # in lockstep the link's packets come in order with the bus frames (one thread)
+                monitor=self._tap_monitor(lockstep),
+                failure_injection=self.opt.failure_injection, injector=self._injector())
+        self.cc = cc
+        return cc
 
     def _injector(self):
         """Live faults for the operator link (None: no fault set to put them on)."""
@@ -268,29 +292,12 @@ class Session:
             self.tap.note_event(tick * self.cfg.period_s, "WARN" if started else "INFO",
                                 f"fault {'on' if started else 'over'}: {what}")
 
-    def _firmware_process(self, endpoint: str | None, plant_bus: can.BusABC) -> None:
-        """The fin controller as its own OS process (it speaks only CAN and, if asked, MAVLink)."""
+    def _firmware_process(self, plant_bus: can.BusABC) -> None:
+        """The fin controller as its own OS process (it speaks only CAN)."""
         argv = [sys.executable, "-m", "finhil.firmware_sim.node", "--image",
                 str(self.cfg.image_path), "--can", self.spec]
         if not self.opt.realtime:
             argv.append("--lockstep")
-        if endpoint is not None:
-            argv += ["--mavlink", endpoint, "--tlog", str(self.tlog)]
-            if self.opt.link_key_file:
-                argv += ["--mavlink-key", self.opt.link_key_file]
-            if self.opt.link_insecure:
-                argv.append("--mavlink-insecure")
-            if self.opt.failure_injection:
-                argv.append("--failure-injection")
-            if not self.opt.realtime:
-                argv += ["--sim-epoch", repr(LOG_EPOCH_S)]
-            if self.tap is not None:
-                self.tap.follow_tlog(self.tlog)  # the link lives in the firmware's process
-        if self.opt.operator == "direct":
-            tmp = Path(self._stack.enter_context(tempfile.TemporaryDirectory()))
-            path = tmp / "commands.json"
-            path.write_text(json.dumps(command_schedule(self.cfg, self.scen).to_json()))
-            argv += ["--commands", str(path)]
         self.proc = subprocess.Popen(argv)
         self._stack.callback(stop_process, self.proc, 10.0)
         _wait_boot_up(plant_bus, self.proc, BOOT_UP_TIMEOUT_S)
@@ -302,8 +309,7 @@ class Session:
 
         tmp = Path(self._stack.enter_context(tempfile.TemporaryDirectory()))
         try:
-            dev = cfirmware.start(self.cfg.image, self.opt.device, bus=self.opt.bus,
-                                  schedule=command_schedule(self.cfg, self.scen), workdir=tmp,
+            dev = cfirmware.start(self.cfg.image, self.opt.device, bus=self.opt.bus, workdir=tmp,
                                   lockstep=not self.opt.realtime, progress=_progress)
         except cfirmware.FirmwareBuildError as exc:
             raise UsageError(str(exc)) from None
@@ -313,6 +319,20 @@ class Session:
         bus = self._stack.enter_context(_closing_bus(cfirmware.open_device_bus(dev.spec)))
         _wait_boot_up(bus, dev.proc, BOOT_UP_TIMEOUT_S)
         return bus
+
+    def _external(self) -> can.BusABC:
+        """The bus to a device the bench did not start (an SLCAN line without settle time and
+        with TCP_NODELAY, as for the C firmware); a bus that cannot be opened is refused."""
+        from finhil.bus.transport import BusError
+        from finhil.tools.firmware.cfirmware import open_device_bus
+
+        try:
+            bus = open_device_bus(self.spec)
+        except BusError as exc:
+            raise UsageError(str(exc)) from None
+        except (OSError, ValueError) as exc:
+            raise UsageError(f"cannot open {self.spec}: {exc}") from None
+        return self._stack.enter_context(_closing_bus(bus))
 
     def _ground_station(self) -> None:
         """The operator: the scenario played over MAVLink by the console's player."""
@@ -328,6 +348,8 @@ class Session:
         """Run `periods` control periods (or until `stop` is set); returns the Result."""
         if periods is None and stop is None:
             raise ValueError("a session runs for a number of periods or until stopped")
+        # a device the bench does not start: its bus first (a bad spec writes nothing)
+        self._device_bus = self._external() if self.opt.device == EXTERNAL else None
         # candump format, in batches (at every SYNC in real time); the tap takes its batches
         log = CandumpLog(self.out / self.opt.log_name, followers=(self.tap,) if self.tap else (),
                          max_delay_s=0.0 if self.opt.realtime else 0.25)
@@ -348,7 +370,13 @@ class Session:
                         plant.step()
                         self.clock.tick = plant.tick
                         n += 1
+                        if n == 1 and self.opt.device == EXTERNAL:
+                            self._check_answered(plant)
                     wall = time.perf_counter() - t0
+                if plant.last_commanded is not None:  # the last period's telemetry
+                    self.cc.answered(plant.last_commanded, plant.last_answers, plant.last_sent)
+                if self.link is not None:
+                    self.link.release_records()
                 self._stop.set()
                 for th in self._threads:
                     th.join(5)
@@ -364,29 +392,36 @@ class Session:
         kernel.warm_up()  # the plant's compiled kernel loads before anyone listens or times out
         endpoint = self._link_endpoint()
         pump = None
-        if self.opt.device != "python":  # the C firmware: started before its bus opens
+        if self.opt.device == EXTERNAL:  # a firmware the bench does not start
+            plant_bus = self._device_bus
+        elif self.opt.device != "python":  # the C firmware: started before its bus opens
             plant_bus = self._device()
         else:
             plant_bus = self._stack.enter_context(_closing_bus(open_bus(self.spec)))
             if self.opt.firmware == "process":
-                self._firmware_process(endpoint, plant_bus)
+                self._firmware_process(plant_bus)
             else:
-                self.fw_node = self._firmware_in_process(endpoint)
+                self.fw_node = self._firmware_in_process()
+        cc = self._command_computer(endpoint)
         self._ground_station()
         node = self.fw_node
+        if self.player is not None and not self.opt.realtime:
+            cc.pre_step = self.player.pump  # lockstep: the operator acts before each period
         if self.opt.firmware == "inline":
             pump = node.service  # the master runs the firmware between SYNC and the answer
             node.clock = self.clock.now_s  # its SYNC watchdog, on simulated time
-            if self.player is not None:
-                node.pre_step = self.player.pump  # the operator acts before each step
+        if self.link is not None and self.tap is not None and not self.opt.realtime:
+            # the packets read before SYNC(k) belong to period k: to the tap after SYNC
+            self.link.defer_poll_records = True
+            pump = _after_sync(self.link.release_records, pump)
         elif self.opt.firmware == "thread":
-            if self.player is not None and not self.opt.realtime:
-                node.pre_step = self.player.pump  # lockstep: in the firmware's thread
             clock = self.clock.now_s if not self.opt.realtime else time.monotonic
             self._spawn(lambda: node.run(self._stop.is_set, clock=clock), "firmware")
-        if self.player is not None and (self.opt.realtime or self.opt.firmware == "process"):
+        if self.player is not None and self.opt.realtime:
             self._spawn(lambda: _play(self.player, self._stop), "ground-station")
-        timeout = self.opt.answer_timeout_s or (5.0 if self.opt.firmware != "inline" else 1.0)
+        timeout = self.opt.answer_timeout_s or (
+            EXTERNAL_WAIT_S if self.opt.device == EXTERNAL
+            else 5.0 if self.opt.firmware != "inline" else 1.0)
         spec_channel = self.spec.split(":", 1)[1] if not self.spec.startswith(
             ("virtual", "lockstep")) else "vcan0"
         if self.spec.startswith("slcan:"):
@@ -395,8 +430,18 @@ class Session:
                           period_s=self.cfg.period_s, realtime=self.opt.realtime, pump=pump,
                           timeout_s=timeout, sensors_enabled=self.opt.sensors,
                           sensor_seed=self.opt.seed, log=log, log_channel=spec_channel,
-                          record=self.opt.record, faults=self.faults, on_fault=self._on_fault)
+                          record=self.opt.record, faults=self.faults, on_fault=self._on_fault,
+                          commander=cc.period)
         return plant
+
+    def _check_answered(self, plant: PlantNode) -> None:
+        """A device the bench did not start must answer the first SYNC (FW_STATUS or FIN_CMD)
+        within the answer timeout: else a one-line refusal naming the bus and the wait."""
+        if plant.master.stats.answered == 0 and plant.fw_status is None:
+            wait = self.opt.answer_timeout_s or EXTERNAL_WAIT_S
+            raise UsageError(f"no answer from the device on {self.spec} to the first SYNC "
+                             f"within {wait:g} s (is it running, on this bus, at the DBC's "
+                             "bitrate?)")
 
     def _spawn(self, target: Callable[[], None], name: str) -> None:
         th = threading.Thread(target=target, name=f"finhil-{name}", daemon=True)
@@ -408,7 +453,7 @@ class Session:
         if self.fw_node is not None:
             for k, v in self.fw_node.dec.rejected.items():
                 rejected[k] = rejected.get(k, 0) + v
-        app = self.app if self.app is not None else app_from_bus(plant)
+        app = self._firmware_seen(plant)
         summary = None
         if self.scen is not None and plant.rec is not None:
             extra = None
@@ -422,6 +467,18 @@ class Session:
                                 wall_s=wall, rejected=rejected, extra=extra)
         counts = dict(self.link.counts) if self.link is not None else {}
         return Result(summary=summary, plant=plant, wall_s=wall, app=app, link_counts=counts)
+
+
+    def _firmware_seen(self, plant: PlantNode):
+        """The fin controller for the summary (the app in this process, else as the bus showed
+        it), its events with the command computer's failsafes among them."""
+        app = self.app if self.app is not None else app_from_bus(plant)
+        if self.cc is None:
+            return app
+        own = [e for e in self.cc.events if e.kind in OPERATOR_EVENTS]
+        events = sorted([*app.events, *own], key=lambda e: e.tick)  # stable: order within one
+        return BusView(comp=app.comp, steps=app.steps, deadline_misses=app.deadline_misses,
+                       events=events, state=app.state)
 
 
 # ---------------------------------------------------------------------------------- helpers
@@ -453,6 +510,17 @@ def _progress(text: str) -> None:
     """A long step (a firmware build) said on the terminal."""
     if sys.stderr.isatty():
         sys.stderr.write(f"finhil: {text}\n")
+
+
+def _after_sync(first: Callable[[], None], then: Callable[[], None] | None) -> Callable[[], None]:
+    """One call for the master's after-SYNC hook: `first`, then `then` (if any)."""
+    if then is None:
+        return first
+
+    def both() -> None:
+        first()
+        then()
+    return both
 
 
 def _play(player, stop: threading.Event) -> None:
@@ -507,5 +575,5 @@ def app_from_bus(plant: PlantNode) -> BusView:
                    state=State(plant.fw_state) if plant.fw_state in names else State.BOOT)
 
 
-__all__ = ["DEVICES", "FIRMWARE_MODES", "OPERATOR_MODES", "BusView", "CommandSchedule",
+__all__ = ["DEVICES", "EXTERNAL", "FIRMWARE_MODES", "OPERATOR_MODES", "BusView", "CommandSchedule",
            "Options", "Result", "Session", "SimClock", "app_from_bus", "free_udp_port"]

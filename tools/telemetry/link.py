@@ -40,7 +40,7 @@ from pathlib import Path
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from finhil.firmware_sim.app import GCS_TIMEOUT_S
+from finhil.firmware_sim.command_computer import GCS_TIMEOUT_S
 from finhil.firmware_sim.mavlink_link import (
     GCS_SYSID,
     VZ_BIT,

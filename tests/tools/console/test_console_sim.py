@@ -36,7 +36,7 @@ from mavlink_support import counts_of, key_file, near_counts, shared_image, wait
 from provisioned import require_tool
 from pymavlink import mavutil
 
-from finhil.firmware_sim.app import FirmwareApp, Params, State
+from finhil.firmware_sim.app import State
 from finhil.firmware_sim.image import Image
 from finhil.firmware_sim.image import load as load_image
 from finhil.firmware_sim.mavlink_link import MavlinkVehicle, load_key
@@ -218,31 +218,27 @@ def test_interactive_console_exists() -> None:
 
 
 class VehicleLoop:
-    """A MavlinkVehicle around a FirmwareApp stepped at 20 Hz of wall time by a thread, with
-    fresh sensor frames (all zero apart from depth and speed) each period."""
+    """The command computer's MavlinkVehicle and the fin controller behind it on CAN
+    (`mavlink_support.Vehicle`) stepped at 20 Hz of wall time by a thread, with fresh sensor
+    frames (all zero apart from depth and speed) each period."""
 
     def __init__(self, img: Image, port: int) -> None:
-        from finhil.bus.codec import Frame
+        from mavlink_support import Vehicle
 
-        self.app = FirmwareApp(img, Params())
-        self.link = MavlinkVehicle(self.app, f"udpout:127.0.0.1:{port}", rate_hz=img.rate_hz,
-                                   controller=img.controller)
-        self._frame = Frame
+        self.vehicle = Vehicle(img)
+        self.app = self.vehicle.app
+        self.link = MavlinkVehicle(self.vehicle.cc, f"udpout:127.0.0.1:{port}",
+                                   rate_hz=img.rate_hz, controller=img.controller)
         self.stop = threading.Event()
         self.thread = threading.Thread(target=self._run, daemon=True)
 
     def _run(self) -> None:
         tick = 0
-        sens = {"SENS_DEPTH": {"Depth": 10_000, "DepthRate": 0, "PsiDot": 0},
-                "SENS_ATTITUDE": {"Phi": 0, "Theta": 0, "Psi": 0},
-                "SENS_RATES": {"P": 0, "Q": 0, "R": 0}, "SENS_SPEED": {"U": 30_000}}
+        sens = {"Depth": 10_000, "DepthRate": 0, "PsiDot": 0, "Phi": 0, "Theta": 0, "Psi": 0,
+                "P": 0, "Q": 0, "R": 0, "U": 30_000}
         while not self.stop.is_set():
             tick += 1
-            self.link.poll(tick)
-            for name, raw in sens.items():
-                self.app.on_frame(self._frame(name, 0, {}, raw, 0.0), tick)
-            self.app.on_sync(tick)
-            self.link.telemetry(tick)
+            self.vehicle.step(tick, sens)
             time.sleep(0.05)
 
     def __enter__(self) -> VehicleLoop:
@@ -252,7 +248,7 @@ class VehicleLoop:
     def __exit__(self, *exc) -> None:
         self.stop.set()
         self.thread.join(5)
-        self.link.close()
+        self.vehicle.close()
 
 
 def _until(cond, what: str, timeout_s: float = 20.0) -> None:
@@ -295,7 +291,7 @@ def test_interactive_console_under_tmux(img_path: Path) -> None:
                 keys(k)
                 time.sleep(0.1)
             want = counts_of(img, math.radians(0.3), -0.2)
-            _until(lambda: near_counts(v.app._command, want), "the commanded rates")
+            _until(lambda: near_counts(v.app.op.command, want), "the commanded rates")
             _until(lambda: "psidot +0.30 deg/s  zdot -0.20 m/s" in screen(), "the status line")
             keys("d")
             _until(lambda: v.app.state == State.STANDBY, "disarming")

@@ -24,7 +24,6 @@ from cli_support import run_main
 from provisioned import require_tool
 
 from finhil.bus.codec import DBC_PATH, e2e_crc, layouts
-from finhil.firmware_sim.commands import CommandSchedule
 from finhil.firmware_sim.image import load
 from finhil.tools.firmware import cfirmware
 
@@ -172,9 +171,7 @@ def test_a_corrupt_image_section_keeps_the_firmware_in_boot(target: str, image: 
     if target == "m4":
         require_tool("qemu-system-arm")
     img = load(image)
-    sched = CommandSchedule(((0, 0),))
-    dev = cfirmware.start(img, target, bus=None, schedule=sched, workdir=tmp_path,
-                          corrupt=True)
+    dev = cfirmware.start(img, target, bus=None, workdir=tmp_path, corrupt=True)
     try:
         got = _exchange(dev.spec, 3)
     finally:
@@ -194,45 +191,172 @@ def test_a_corrupt_image_section_keeps_the_firmware_in_boot(target: str, image: 
 
 
 def test_the_c_firmware_refuses_what_it_cannot_run(image: Path, tmp_path: Path) -> None:
-    """One line and exit 2: the MAVLink operator (part 1 is not there yet), a bus the M4
-    cannot have."""
+    """One line and exit 2: a bus the M4 cannot have."""
     common = ["run", "--image", str(image), "--scenario", "nominal-small", "--rerun", "off"]
-    code, _out, err = run_main([*common, "--firmware", "native", "--operator", "mavlink",
-                                "--out", str(tmp_path / "a")])
-    assert code == 2 and "--operator direct" in err and len(err.strip().splitlines()) == 1
-    code, _out, err = run_main([*common, "--firmware", "m4", "--operator", "direct", "--can",
-                                "virtual:x", "--out", str(tmp_path / "b")])
-    assert code == 2 and "no --can" in err
-    assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()
+    code, _out, err = run_main([*common, "--firmware", "m4", "--can", "virtual:x", "--out",
+                                str(tmp_path / "b")])
+    assert code == 2 and "no --can" in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "b").exists()
 
 
-def test_a_bad_command_schedule_is_refused_by_the_native_firmware(image: Path,
-                                                                 tmp_path: Path) -> None:
-    """The native process reads its schedule file with its CRC: a flipped byte is one line
-    and exit 2."""
+def _operator_script(img) -> list[tuple[list[tuple[str, dict]], bool]]:
+    """Per period: the frames before SYNC (name, raw values) and whether to corrupt the
+    OP_CMD's CRC — arming, a command, then what the fin controller's own checks refuse: an
+    OP_CMD for another period, in another mode, with a bad CRC, a hold, OP_PARAM values out of
+    range and one in range (the sensor timeout), the sensors going quiet, a disarm."""
+    from finhil.tools.session.config import START_DEPTH_M
+
+    sens = [("SENS_DEPTH", {"Depth": round(START_DEPTH_M / 0.001), "DepthRate": 40,
+                            "PsiDot": -30}),
+            ("SENS_ATTITUDE", {"Phi": 0, "Theta": 12, "Psi": 100}),
+            ("SENS_RATES", {"P": 0, "Q": 3, "R": -30}),
+            ("SENS_SPEED", {"U": round(img.design_point.speed_mps / 2.0**-11), "V": 0,
+                            "W": 0})]
+    status = ("FIN_STATUS", {f"{f}{k}": 0 for f in ("Stern", "Rudder", "Sail")
+                             for k in ("RateLimited", "PosLimited", "Timeout", "Angle")})
+
+    def cmd(tick: int, arm: int = 0, hold: int = 0, mode: int = 0, c=(200, -150)):
+        return ("OP_CMD", {"Tick": tick % 256, "Arm": arm, "Hold": hold, "Mode": mode,
+                           "Cmd0": c[0], "Cmd1": c[1]})
+
+    script = []
+    for k in range(16):
+        frames = [] if 9 <= k <= 12 else list(sens)
+        frames.append(status)
+        bad_crc = False
+        if k == 0:
+            frames.append(cmd(k, arm=1))
+        elif k == 3:
+            frames.append(cmd(k, mode=3, c=(900, 900)))  # not MANUAL: refused
+        elif k == 4:
+            frames.append(cmd(k, c=(900, 900)))
+            bad_crc = True  # the decoder's rejection
+        elif k == 5:
+            frames.append(cmd(k, hold=1, c=(900, 900)))
+        elif k == 13:  # for another period: refused; the next one's counter then goes back
+            frames.append(cmd(k + 2, c=(900, 900)))  # (rejected by the decoder as skipped)
+        elif k == 6:
+            frames += [("OP_PARAM", {"Index": 0, "Value": 0}),  # out of range
+                       ("OP_PARAM", {"Index": 1, "Value": 101}),
+                       ("OP_PARAM", {"Index": 0, "Value": 2})]
+            frames.append(cmd(k))
+        elif k == 15:
+            frames.append(cmd(k, arm=2))
+        elif k not in (10, 11):  # two periods without any command
+            frames.append(cmd(k))
+        script.append((frames, bad_crc))
+    return script
+
+
+def _play_script(send, recv, script, enc) -> list:
+    """Send each period's frames and SYNC; the FIN_CMD and FW_STATUS answered, raw."""
+    from finhil.bus.codec import Decoder
+
+    dec = Decoder(accept={"FIN_CMD", "FW_STATUS"}, physical=False)
+    out = []
+    for tick, (frames, bad_crc) in enumerate(script):
+        for name, raw in frames:
+            m = enc.encode(name, raw, raw=True)
+            if name == "OP_CMD" and bad_crc:
+                m.data[0] ^= 0x5A
+            send(m)
+        send(enc.encode("SYNC", {"Tick": tick}))
+        for m in recv(tick):
+            fr = dec.decode(m)
+            if fr is not None:
+                out.append((tick, fr.name, {k: v for k, v in fr.raw.items() if k != "CRC"}))
+    return out
+
+
+def test_operator_frames_are_checked_alike_by_both_firmwares(image: Path, tmp_path: Path
+                                                             ) -> None:
+    """Failure injection on the DBC contract: the same OP_CMD/OP_PARAM script (good, stale,
+    wrong mode, bad CRC, hold, out-of-range and good parameters, commands stopping) to the
+    Python firmware node and to the native C process: the same FIN_CMD and FW_STATUS answers,
+    and both firmwares took what they should (ACTIVE, the sensor timeout of 2 periods in force:
+    stale within three quiet periods) and refused the rest."""
     require_tool("gcc")
-    binary = cfirmware.build(load(image), "native")
-    blob = bytearray(cfirmware.schedule_blob(CommandSchedule(((1, 2), (3, 4)), (7,))))
-    blob[-1] ^= 1
-    (tmp_path / "c.bin").write_bytes(bytes(blob))
-    r = subprocess.run([str(binary), "--slcan-listen", "1", "--commands",
-                        str(tmp_path / "c.bin")], capture_output=True, text=True, timeout=10)
-    assert r.returncode == 2 and "not a command schedule" in r.stderr
-    assert len(r.stderr.strip().splitlines()) == 1
+    from finhil.bus.codec import Encoder
+    from finhil.bus.inprocess import LockstepBus
+    from finhil.firmware_sim.app import Fault, FirmwareApp, Params
+    from finhil.firmware_sim.node import FirmwareNode
+
+    img = load(image)
+    script = _operator_script(img)
+    master, fw_bus = LockstepBus("op-script-py"), LockstepBus("op-script-py")
+    app = FirmwareApp(img, Params())
+    node = FirmwareNode(app, fw_bus, img.rate_hz)
+
+    def recv_py(_tick: int) -> list:
+        node.service()
+        got = []
+        while (m := master.recv(0.0)) is not None:
+            got.append(m)
+        return got
+
+    try:
+        py = _play_script(master.send, recv_py, script, Encoder())
+    finally:
+        master.shutdown()
+        fw_bus.shutdown()
+    assert app.refused == {"command_stale": 1, "mode_refused": 1, "param_out_of_range": 2}
+    assert node.dec.rejected["crc_mismatch"] == 1 and node.dec.rejected["counter_skipped"] == 1
+    assert app.params.sensor_timeout == 2
+    status = [raw for _t, name, raw in py if name == "FW_STATUS"]
+    assert [s["State"] for s in status][:2] == [2, 2] and status[-1]["State"] == 1
+    assert status[5]["Faults"] & (1 << Fault.OPERATOR_LOST)  # the hold
+    assert not status[4]["Faults"] & (1 << Fault.OPERATOR_LOST)
+    assert any(s["State"] == 3 for s in status)  # stale sensors: FAILSAFE
+
+    dev = cfirmware.start(img, "native", bus=None, workdir=tmp_path)
+    bus = cfirmware.open_device_bus(dev.spec)
+    try:
+        end = time.monotonic() + 10
+        while time.monotonic() < end:  # the boot-up heartbeat
+            msg = bus.recv(0.2)
+            if msg is not None and msg.arbitration_id == 0x702:
+                break
+
+        def recv_c(_tick: int) -> list:
+            got = []
+            end = time.monotonic() + 5
+            while time.monotonic() < end:
+                msg = bus.recv(0.5)
+                if msg is None:
+                    continue
+                got.append(msg)
+                if msg.arbitration_id == 0x182:  # FIN_CMD ends the answer
+                    return got
+            return got
+        c = _play_script(bus.send, recv_c, script, Encoder())
+    finally:
+        bus.shutdown()
+        dev.proc.terminate()
+        dev.proc.wait(10)
+    assert c == py
 
 
 @pytest.fixture(scope="module")
 def python_runs(image: Path, tmp_path_factory) -> dict[str, tuple[Path, Path]]:
-    """The Python firmware's runs of the shipped scenarios: the reference."""
+    """The Python firmware's runs of the shipped scenarios with the MAVLink operator (the
+    ground station's player over the command computer): the reference."""
     return python_reference_runs(image, tmp_path_factory.mktemp("python-runs"), SCENARIOS)
+
+
+@pytest.fixture(scope="module")
+def python_direct_runs(image: Path, tmp_path_factory) -> dict[str, tuple[Path, Path]]:
+    """The same with `--operator direct` (the command computer playing the schedule)."""
+    return python_reference_runs(image, tmp_path_factory.mktemp("python-direct"),
+                                 ["nominal-small"], operator="direct")
 
 
 @pytest.mark.parametrize("scenario", SCENARIOS)
 def test_the_native_firmware_matches_the_python_one_bit_for_bit(scenario: str, image: Path,
                                                                 python_runs, tmp_path: Path
                                                                 ) -> None:
-    """Every shipped scenario, lockstep, the native C firmware on an SLCAN line: FIN_CMD and
-    FW_STATUS as the Python firmware sends them (fault-tour: see assert_back_to_back)."""
+    """Every shipped scenario, lockstep, the MAVLink operator (ground station → command
+    computer → OP_CMD), the native C firmware on an SLCAN line: FIN_CMD and FW_STATUS as the
+    Python firmware sends them (fault-tour: see assert_back_to_back)."""
     require_tool("gcc")
     ref, img = python_runs[scenario]
     s = run_with("native", img, scenario, tmp_path / "run")
@@ -254,6 +378,20 @@ def test_the_native_firmware_matches_the_python_one_bit_for_bit(scenario: str, i
 def test_the_m4_firmware_matches_the_python_one_bit_for_bit(scenario: str, image: Path,
                                                             python_runs, tmp_path: Path) -> None:
     """The same C cross-compiled for a Cortex-M4 in qemu-system-arm (-icount), SLCAN on its
-    UART: the same streams; FW_PERF carries each step's cycles. (Here one scenario; every
-    shipped one in tests/vm/test_qemu_m4.py, with the slow tests.)"""
+    UART, the MAVLink operator: the same streams; FW_PERF carries each step's cycles. (Here one
+    scenario; every shipped one in tests/vm/test_qemu_m4.py, with the slow tests.)"""
     m4_back_to_back(python_runs, scenario, tmp_path)
+
+
+@pytest.mark.parametrize("target", cfirmware.TARGETS)
+def test_the_c_firmware_matches_with_the_direct_operator(target: str, python_direct_runs,
+                                                         tmp_path: Path) -> None:
+    """`--operator direct`: the command computer plays the schedule on the same OP_CMD path;
+    native and M4 as the Python firmware, bit for bit."""
+    if target == "native":
+        require_tool("gcc")
+        ref, img = python_direct_runs["nominal-small"]
+        run_with("native", img, "nominal-small", tmp_path / "run", operator="direct")
+        assert_back_to_back(ref, tmp_path / "run" / "can.log")
+    else:
+        m4_back_to_back(python_direct_runs, "nominal-small", tmp_path, operator="direct")

@@ -69,7 +69,7 @@ def test_plant_killed_firmware_enters_failsafe(img: Image, vehicle: Vehicle) -> 
     spec = channel("kill-plant")
     watchdog_s = 0.3
     with plant_on(spec, vehicle, img, timeout_s=LOCKSTEP_TIMEOUT_S) as plant:
-        fw = FirmwareThread(img, spec, watchdog_s=watchdog_s,
+        fw = FirmwareThread(img, spec, plant=plant, watchdog_s=watchdog_s,
                             command=lambda _t: output_counts(img, (TURN, 0.0))).start()
         try:
             for _ in range(20):
@@ -112,7 +112,8 @@ def test_firmware_killed_servos_time_out(img: Image, vehicle: Vehicle, behaviour
     with plant_on(spec, vehicle, img, timeout_s=LOCKSTEP_TIMEOUT_S, log=log,
                   servo_timeout_s=servo_timeout_s, servo_hold_s=hold_s,
                   servo_behaviour=behaviour) as plant:
-        fw = FirmwareThread(img, spec, command=lambda _t: output_counts(img, (TURN, 0.0)))
+        fw = FirmwareThread(img, spec, plant=plant,
+                             command=lambda _t: output_counts(img, (TURN, 0.0)))
         fw.start()
         try:
             for _ in range(80):
@@ -158,7 +159,8 @@ def test_firmware_restart_rearms_bumplessly(img: Image, vehicle: Vehicle,
     spec = channel("restart-fw")
     log = Collector()
     with plant_on(spec, vehicle, img, timeout_s=LOCKSTEP_TIMEOUT_S, log=log) as plant:
-        fw1 = FirmwareThread(img, spec, command=lambda _t: output_counts(img, (TURN, 0.0)))
+        fw1 = FirmwareThread(img, spec, plant=plant,
+                             command=lambda _t: output_counts(img, (TURN, 0.0)))
         fw1.start()
         try:
             for _ in range(60):
@@ -179,7 +181,7 @@ def test_firmware_restart_rearms_bumplessly(img: Image, vehicle: Vehicle,
             return output_counts(img, (y["psidot"], y["depth_rate"]))
 
         hold = [hold_now()]
-        fw2 = FirmwareThread(img, spec, arm_after=arm_after,
+        fw2 = FirmwareThread(img, spec, plant=plant, arm_after=arm_after,
                              command=lambda _t: hold[0]).start()
         try:
             plant.master.timeout_s = LOCKSTEP_TIMEOUT_S
@@ -264,7 +266,8 @@ def test_flood_of_foreign_and_corrupt_frames(img: Image, vehicle: Vehicle) -> No
                 time.sleep(0.002)  # spread over the run, between and inside periods
 
     with plant_on(spec, vehicle, img, timeout_s=LOCKSTEP_TIMEOUT_S) as plant:
-        fw = FirmwareThread(img, spec, command=lambda _t: output_counts(img, (TURN, 0.0)))
+        fw = FirmwareThread(img, spec, plant=plant,
+                             command=lambda _t: output_counts(img, (TURN, 0.0)))
         fw.start()
         flooder = threading.Thread(target=flood, daemon=True)
         flooder.start()
@@ -288,7 +291,7 @@ def test_flood_of_foreign_and_corrupt_frames(img: Image, vehicle: Vehicle) -> No
         assert [e.kind for e in fw.app.events] == ["standby", "active"]
         plant_reads = {"FIN_CMD", "FW_STATUS", "HB_FIRMWARE"}
         fw_reads = {"SYNC", "SENS_RATES", "SENS_ATTITUDE", "SENS_DEPTH", "SENS_SPEED",
-                    "FIN_STATUS"}
+                    "FIN_STATUS", "OP_CMD", "OP_PARAM"}
         for dec, reads in ((plant.dec, plant_reads), (fw.node.dec, fw_reads)):
             expected = {r: 0 for r in dec.rejected}
             for reason, name in sent:

@@ -243,8 +243,8 @@ def test_fin_metrics_match_fin_status(runs: list) -> None:
 def test_can_log_is_candump_that_cantools_decodes(runs: list) -> None:
     """`python -m cantools decode bus/finhil.dbc` reads the log: every line decodes to a
     message of the database (no unknown IDs), and the frame counts per period are the design's:
-    12 plant frames (+2 heartbeats once a second), FW_STATUS, HB_FIRMWARE once a second, and
-    FIN_CMD."""
+    11 plant frames and SYNC (+2 heartbeats once a second), the command computer's OP_CMD,
+    FW_STATUS, HB_FIRMWARE once a second, and FIN_CMD."""
     s, d = runs[0]
     text = (d / "can.log").read_text()
     proc = subprocess.run([sys.executable, "-m", "cantools", "decode", "-s", str(DBC_PATH)],
@@ -256,7 +256,8 @@ def test_can_log_is_candump_that_cantools_decodes(runs: list) -> None:
     assert all(" :: " in ln and "Unknown" not in ln for ln in decoded)
     n = round(DURATION_S / PERIOD_S)
     seconds = round(DURATION_S)
-    assert len(lines) == n * (11 + 1 + 1) + seconds * (2 + 1)
+    assert len(lines) == n * (11 + 1 + 1 + 1) + seconds * (2 + 1)
+    assert sum(" 202#" in ln for ln in lines) == n  # OP_CMD: one per period
     assert s["bus"]["frames"] == len(lines)
 
 

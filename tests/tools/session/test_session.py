@@ -244,17 +244,21 @@ def test_the_arrow_check_catches_a_wrong_way_import(tmp_path: Path) -> None:
 @pytest.mark.parametrize("hz", [5, 10, 20])
 def test_failsafe_timeouts_are_seconds_at_every_rate(hz: int,
                                                      images_by_rate: dict[int, Path]) -> None:
-    """The pilot-input and ground-station timeouts default to ArduSub's 3 s and 5 s whatever
-    the image's rate (they count periods inside, so 60 and 100 at 20 Hz), and the link shows
-    them in seconds; a value the user set is kept."""
+    """The command computer's pilot-input and ground-station timeouts default to ArduSub's 3 s
+    and 5 s whatever the image's rate (they count periods inside, so 60 and 100 at 20 Hz), and
+    the link shows them in seconds; the fin controller's own command timeout is 3 s too; a
+    value the user set is kept."""
     from finhil.firmware_sim.app import FirmwareApp, Params
+    from finhil.firmware_sim.command_computer import CommandComputer
     from finhil.firmware_sim.mavlink_link import MavlinkVehicle
     from finhil.tools.session.session import free_udp_port
 
     img = load_image(images_by_rate[hz])
     app = FirmwareApp(img, Params())
-    assert (app.params.operator_timeout, app.params.gcs_timeout) == (3 * hz, 5 * hz)
-    link = MavlinkVehicle(app, f"udpout:127.0.0.1:{free_udp_port()}", rate_hz=img.rate_hz,
+    cc = CommandComputer(img, rate_hz=img.rate_hz)
+    assert app.params.operator_timeout == 3 * hz
+    assert (cc.pilot_timeout, cc.gcs_timeout) == (3 * hz, 5 * hz)
+    link = MavlinkVehicle(cc, f"udpout:127.0.0.1:{free_udp_port()}", rate_hz=img.rate_hz,
                           controller=img.controller)
     try:
         params = link.params()

@@ -26,21 +26,6 @@ int fw_image_valid(const fw_image_t *img)
     return fw_crc32((const uint8_t *)img, (uint32_t)(sizeof(*img) - 4u)) == img->crc32;
 }
 
-int fw_schedule_parse(fw_schedule_t *s, const int32_t *w, uint32_t nwords)
-{
-    uint32_t n, nr;
-    if (nwords < 4u || (uint32_t)w[0] != FW_SCHED_MAGIC) return 0;
-    n = (uint32_t)w[1];
-    nr = (uint32_t)w[2];
-    if (n < 1u || n > 10000000u || nr > 100000u || 4u + 2u * n + nr != nwords) return 0;
-    if (fw_crc32((const uint8_t *)(w + 4), (2u * n + nr) * 4u) != (uint32_t)w[3]) return 0;
-    s->counts = w + 4;
-    s->n = n;
-    s->rearm = w + 4 + 2u * n;
-    s->n_rearm = nr;
-    return 1;
-}
-
 /* ------------------------------------------------------------------ arithmetic */
 static int64_t round_shift(int64_t acc, int32_t s)
 {
@@ -192,6 +177,7 @@ static void app_boot(fw_node_t *n, int64_t tick)
     n->have_status = 0;
     n->command_tick = tick;
     n->pilot_lost = 0;
+    n->held = 0;
     n->have_last_good = 0;
     n->hold_left = 0;
     n->tick = tick;
@@ -203,6 +189,49 @@ static void app_boot(fw_node_t *n, int64_t tick)
     n->state = FW_STANDBY;
 }
 
+static void app_set_command(fw_node_t *n, const int32_t *counts, int64_t tick);
+static void app_arm(fw_node_t *n);
+
+/* OP_CMD before SYNC `tick` (app.py _on_command): arm or disarm, then the command or the hold;
+ * a command for another period or in another mode is refused and counted. */
+static void app_on_command(fw_node_t *n, const int64_t *raw, int64_t tick)
+{
+    int32_t counts[2];
+    if (raw[FW_SIG_OP_CMD_TICK] != tick % 256 || raw[FW_SIG_OP_CMD_MODE] != 0) {
+        n->refused++;
+        return;
+    }
+    if (raw[FW_SIG_OP_CMD_ARM] == 1) {
+        app_arm(n);
+    } else if (raw[FW_SIG_OP_CMD_ARM] == 2) {
+        if (n->state == FW_ACTIVE || n->state == FW_FAILSAFE) n->state = FW_STANDBY;
+    }
+    n->held = raw[FW_SIG_OP_CMD_HOLD] != 0;
+    counts[0] = n->held ? 0 : (int32_t)raw[FW_SIG_OP_CMD_CMD0];
+    counts[1] = n->held ? 0 : (int32_t)raw[FW_SIG_OP_CMD_CMD1];
+    app_set_command(n, counts, tick);
+}
+
+/* OP_PARAM (app.py OP_PARAMS): a parameter within its range, else refused and counted. */
+static void app_on_param(fw_node_t *n, const int64_t *raw)
+{
+    static const int32_t lo[5] = {1, 0, 1, 1, 1};
+    static const int32_t hi[5] = {50, 100, 1000, 32767, 65535};
+    int64_t i = raw[FW_SIG_OP_PARAM_INDEX];
+    int64_t v = raw[FW_SIG_OP_PARAM_VALUE];
+    if (i < 0 || i > 4 || v < lo[i] || v > hi[i]) {
+        n->refused++;
+        return;
+    }
+    switch (i) {
+    case 0: n->sensor_timeout = (int32_t)v; break;
+    case 1: n->failsafe_hold = (int32_t)v; break;
+    case 2: n->follow_periods = (int32_t)v; break;
+    case 3: n->follow_tolerance = (int32_t)v; break;
+    default: n->operator_timeout = (int32_t)v; break;
+    }
+}
+
 static void app_on_frame(fw_node_t *n, int m, const int64_t *raw, int64_t tick)
 {
     const fw_image_t *img = n->img;
@@ -212,7 +241,15 @@ static void app_on_frame(fw_node_t *n, int m, const int64_t *raw, int64_t tick)
         n->have_status = 1;
         return;
     }
+    if (m == FW_MSG_OP_PARAM) {
+        app_on_param(n, raw);
+        return;
+    }
     if (img == 0) return;
+    if (m == FW_MSG_OP_CMD) {
+        app_on_command(n, raw, tick);
+        return;
+    }
     for (k = 0; k < 2; ++k) {
         int32_t v;
         if (img->out_msg[k] != m) continue;
@@ -280,12 +317,12 @@ static void app_check_following(fw_node_t *n)
             continue;
         }
         gap = iabs64((int64_t)(n->comp.cmd[i] >> img->fs_shift) - n->status[img->fs_angle[i]]);
-        n->follow_bad[i] = gap > img->follow_tolerance ? n->follow_bad[i] + 1 : 0;
-        if (n->follow_bad[i] == img->follow_periods) n->faults |= BIT(FW_F_FIN_NOT_FOLLOWING);
+        n->follow_bad[i] = gap > n->follow_tolerance ? n->follow_bad[i] + 1 : 0;
+        if (n->follow_bad[i] == n->follow_periods) n->faults |= BIT(FW_F_FIN_NOT_FOLLOWING);
     }
     if (n->faults & BIT(FW_F_FIN_NOT_FOLLOWING)) {
         n->follow_good = (n->follow_bad[0] == 0 && n->follow_bad[1] == 0) ? n->follow_good + 1 : 0;
-        if (n->follow_good >= img->follow_periods) {
+        if (n->follow_good >= n->follow_periods) {
             n->faults &= ~BIT(FW_F_FIN_NOT_FOLLOWING);
             n->follow_good = 0;
         }
@@ -307,7 +344,7 @@ static int app_on_sync(fw_node_t *n, int64_t tick, int32_t out[2])
     stale = !n->have_meas[0] || !n->have_meas[1];
     if (!stale) {
         int64_t oldest = n->meas_tick[0] < n->meas_tick[1] ? n->meas_tick[0] : n->meas_tick[1];
-        stale = tick - oldest > img->sensor_timeout;
+        stale = tick - oldest > n->sensor_timeout;
     }
     if (stale) n->faults |= BIT(FW_F_SENSOR_STALE);
     else n->faults &= ~BIT(FW_F_SENSOR_STALE);
@@ -319,15 +356,15 @@ static int app_on_sync(fw_node_t *n, int64_t tick, int32_t out[2])
     }
     if (n->state == FW_ACTIVE && stale) {
         n->state = FW_FAILSAFE;
-        n->hold_left = img->failsafe_hold;
+        n->hold_left = n->failsafe_hold;
     }
-    if (!n->pilot_lost && tick - n->command_tick > img->operator_timeout) {
+    if (!n->pilot_lost && tick - n->command_tick > n->operator_timeout) {
         n->pilot_lost = 1;
         n->command[0] = n->command[1] = 0;
     }
-    if (n->pilot_lost) n->faults |= BIT(FW_F_OPERATOR_LOST);
+    if (n->pilot_lost || n->held) n->faults |= BIT(FW_F_OPERATOR_LOST);
     else n->faults &= ~BIT(FW_F_OPERATOR_LOST);
-    command = n->pilot_lost ? zero : n->command;
+    command = (n->pilot_lost || n->held) ? zero : n->command;
     app_check_following(n);
     if (n->state == FW_ACTIVE) {
         int32_t e[2];
@@ -370,6 +407,13 @@ void fw_node_init(fw_node_t *n, const fw_image_t *img, fw_send_fn send, void *ct
     uint32_t i;
     for (i = 0; i < sizeof(*n); ++i) p[i] = 0;
     n->img = (img != 0 && fw_image_valid(img)) ? img : 0;
+    if (n->img != 0) {
+        n->sensor_timeout = n->img->sensor_timeout;
+        n->failsafe_hold = n->img->failsafe_hold;
+        n->follow_tolerance = n->img->follow_tolerance;
+        n->follow_periods = n->img->follow_periods;
+        n->operator_timeout = n->img->operator_timeout;
+    }
     n->send = send;
     n->ctx = ctx;
     for (m = 0; m < FW_N_MSGS; ++m) {
@@ -415,19 +459,6 @@ static int decode(fw_node_t *n, const fw_frame_t *f, int64_t *raw)
     return m;
 }
 
-static void schedule_command(fw_node_t *n, int64_t tick)
-{
-    uint32_t i, at;
-    int rearm = !n->armed_once;
-    for (i = 0; i < n->sched.n_rearm && !rearm; ++i) rearm = n->sched.rearm[i] == tick;
-    if (rearm) {
-        app_arm(n);
-        n->armed_once = 1;
-    }
-    at = tick < (int64_t)n->sched.n ? (uint32_t)tick : n->sched.n - 1u;
-    app_set_command(n, &n->sched.counts[2u * at], tick);
-}
-
 int fw_node_handle(fw_node_t *n, const fw_frame_t *f)
 {
     int64_t raw[FW_MAX_SIGS];
@@ -465,7 +496,6 @@ int fw_node_handle(fw_node_t *n, const fw_frame_t *f)
     }
     n->n_pending = 0;
     n->syncs++;
-    if (n->have_sched && n->img != 0) schedule_command(n, n->tick);
     {
         int send_cmd = app_on_sync(n, n->tick, out);
         send_status(n);
@@ -495,7 +525,7 @@ void fw_node_sync_lost(fw_node_t *n)
     n->faults |= BIT(FW_F_SENSOR_STALE);
     if (n->state == FW_ACTIVE && n->img != 0) {
         n->state = FW_FAILSAFE;
-        n->hold_left = n->img->failsafe_hold;
+        n->hold_left = n->failsafe_hold;
     }
     send_status(n);
     send_heartbeat(n, nmt_of(n->state));

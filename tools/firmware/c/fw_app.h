@@ -25,16 +25,6 @@ typedef struct {
     uint8_t data[8];
 } fw_frame_t;
 
-/* The command schedule (no operator link yet): words, little-endian int32:
- * [FW_SCHED_MAGIC, n_counts, n_rearm, crc32 of what follows], n_counts pairs, n_rearm ticks. */
-#define FW_SCHED_MAGIC 0x53434846u /* "FHCS" */
-typedef struct {
-    const int32_t *counts; /* 2 * n */
-    uint32_t n;
-    const int32_t *rearm;
-    uint32_t n_rearm;
-} fw_schedule_t;
-
 typedef struct {
     int32_t z[FW_N_STATES];
     int32_t cmd[2];
@@ -50,8 +40,6 @@ typedef struct {
     void *ctx;
     int64_t (*now_ns)(void);   /* step timer for StepTimeUs; NULL: 0 (lockstep) */
     uint32_t (*cycles)(void);  /* a 24-bit up-counting cycle counter for FW_PERF; NULL: none */
-    fw_schedule_t sched;
-    int have_sched, armed_once;
     /* node */
     int64_t tick;
     uint32_t syncs, resets;
@@ -78,6 +66,10 @@ typedef struct {
     int32_t command[2];
     int64_t command_tick;
     int pilot_lost;
+    int held; /* OP_CMD.Hold: the command computer's failsafe holds */
+    /* the parameters OP_PARAM may change: the image's values at power-on */
+    int32_t sensor_timeout, failsafe_hold, follow_tolerance, follow_periods, operator_timeout;
+    uint32_t refused; /* operator input refused by the firmware's own checks */
     int have_last_good;
     int32_t last_good[2];
     int32_t hold_left;
@@ -89,8 +81,6 @@ typedef struct {
 uint32_t fw_crc32(const uint8_t *p, uint32_t n);
 /* 1 when the image section's magic, version and CRC hold. */
 int fw_image_valid(const fw_image_t *img);
-/* 1 when the schedule blob (nwords int32) is well formed and its CRC holds; fills s. */
-int fw_schedule_parse(fw_schedule_t *s, const int32_t *words, uint32_t nwords);
 
 void fw_node_init(fw_node_t *n, const fw_image_t *img, fw_send_fn send, void *ctx);
 /* CANopen boot-up: the heartbeat with NMT state 0. */

@@ -1,6 +1,6 @@
 /* m4.ld: ARM MPS2 AN386 (Cortex-M4) as qemu-system-arm maps it: code from 0x0, RAM from
- * 0x20000000 (its first MiB for data and stack; the command schedule is loaded at
- * 0x20100000). The image's coefficients are their own flash section, .fw_image. */
+ * 0x20000000 (its first MiB for data and stack). The image's coefficients are their own flash
+ * section, .fw_image. */
 MEMORY
 {
     FLASH (rx) : ORIGIN = 0x00000000, LENGTH = 4M

@@ -2,8 +2,8 @@
  * its CAN is SLCAN on UART0 (a CMSDK APB UART, polled), its step cost is read from SysTick
  * (the 25 MHz system clock, a 24-bit down-counter) and reported in FW_PERF; FW_STATUS's
  * StepTimeUs stays 0, as in lockstep for every firmware (SYNC is the only clock).
- * The image is the .fw_image flash section, checked by its CRC at boot; the command schedule
- * (until the command computer exists) is a blob the bench loads at FW_SCHED_ADDR. */
+ * The image is the .fw_image flash section, checked by its CRC at boot; its commands come only
+ * from the bus (the command computer's OP_CMD and OP_PARAM). */
 #include "fw_app.h"
 #include "fw_slcan.h"
 
@@ -18,8 +18,6 @@
 #define SYST_CSR (*(volatile uint32_t *)0xE000E010u)
 #define SYST_RVR (*(volatile uint32_t *)0xE000E014u)
 #define SYST_CVR (*(volatile uint32_t *)0xE000E018u)
-#define FW_SCHED_ADDR 0x20100000u
-#define FW_SCHED_MAX_WORDS (3u * 1024u * 1024u / 4u)
 
 extern uint32_t _sidata, _sdata, _edata, _sbss, _ebss, _estack;
 int main(void);
@@ -102,11 +100,6 @@ int main(void)
     SYST_CSR = 5u; /* enabled, processor clock, no interrupt */
     fw_node_init(&node, &fw_image, send_frame, 0);
     node.cycles = systick_up;
-    if (node.img != 0 &&
-        fw_schedule_parse(&node.sched, (const int32_t *)FW_SCHED_ADDR,
-                          4u + 2u * ((const uint32_t *)FW_SCHED_ADDR)[1] +
-                              ((const uint32_t *)FW_SCHED_ADDR)[2]))
-        node.have_sched = 1;
     for (;;) {
         fw_frame_t f;
         int got;

@@ -2,9 +2,9 @@
  * or an SLCAN line on a loopback TCP port it listens on (`--slcan-listen PORT`: the bench
  * connects with python-can's slcan interface, as it does to the emulated Cortex-M4's UART).
  *
- *   fw-native (--socketcan IFACE | --slcan-listen PORT) [--commands FILE] [--lockstep]
+ *   fw-native (--socketcan IFACE | --slcan-listen PORT) [--lockstep]
  *
- * --commands: the command schedule (binary, see fw_app.h), armed at the first SYNC. Without
+ * Its commands come only from the bus (the command computer's OP_CMD and OP_PARAM). Without
  * --lockstep the step is timed (StepTimeUs) and a 1 s SYNC watchdog on the monotonic clock
  * fails safe; with it SYNC is the only clock, as for the Python firmware process. Bad
  * arguments: one line, exit 2. SIGTERM ends it. */
@@ -30,8 +30,6 @@
 #include "fw_app.h"
 #include "fw_slcan.h"
 
-#define MAX_SCHED_WORDS (4u + 2u * 400000u + 100000u)
-static int32_t sched_words[MAX_SCHED_WORDS]; /* static: no dynamic allocation */
 static volatile sig_atomic_t stopping;
 static int fd = -1;
 static int slcan;
@@ -81,27 +79,8 @@ static void send_frame(void *ctx, const fw_frame_t *f)
 static int usage(const char *why)
 {
     fprintf(stderr, "fw-native: %s (usage: fw-native (--socketcan IFACE | --slcan-listen PORT) "
-            "[--commands FILE] [--lockstep])\n", why);
+            "[--lockstep])\n", why);
     return 2;
-}
-
-static int load_schedule(const char *path)
-{
-    FILE *fp = fopen(path, "rb");
-    size_t n;
-    if (fp == NULL) {
-        fprintf(stderr, "fw-native: %s: cannot read the command schedule (%s)\n", path,
-                strerror(errno));
-        return 0;
-    }
-    n = fread(sched_words, 4, MAX_SCHED_WORDS, fp);
-    fclose(fp);
-    if (!fw_schedule_parse(&node.sched, sched_words, (uint32_t)n)) {
-        fprintf(stderr, "fw-native: %s: not a command schedule (magic, length or CRC)\n", path);
-        return 0;
-    }
-    node.have_sched = 1;
-    return 1;
 }
 
 static int open_socketcan(const char *ifname)
@@ -144,7 +123,7 @@ static int accept_slcan(int port)
 
 int main(int argc, char **argv)
 {
-    const char *iface = NULL, *commands = NULL;
+    const char *iface = NULL;
     int port = -1, lockstep = 0, i;
     int64_t last_sync, reported;
     struct sigaction sa;
@@ -155,15 +134,13 @@ int main(int argc, char **argv)
             long v = strtol(argv[++i], &end, 10);
             if (*end || v < 1 || v > 65535) return usage("--slcan-listen needs a port 1..65535");
             port = (int)v;
-        } else if (!strcmp(argv[i], "--commands") && i + 1 < argc) commands = argv[++i];
-        else if (!strcmp(argv[i], "--lockstep")) lockstep = 1;
+        } else if (!strcmp(argv[i], "--lockstep")) lockstep = 1;
         else return usage("unknown argument");
     }
     if ((iface == NULL) == (port < 0)) return usage("name one bus");
     fw_node_init(&node, &fw_image, send_frame, NULL);
     if (node.img == NULL) fprintf(stderr, "fw-native: refusing image: CRC mismatch\n");
     if (!lockstep) node.now_ns = mono_ns;
-    if (commands != NULL && !load_schedule(commands)) return 2;
     memset(&sa, 0, sizeof(sa));
     sa.sa_handler = on_term;
     sigaction(SIGTERM, &sa, NULL);

@@ -1,0 +1,189 @@
+"""The operator link's parameters (the PARAM protocol): each with a MAVLink type, a range and a
+unit; the link's own (joystick scaling, envelope, failsafe timeouts) and the fin controller's,
+which the command computer forwards as OP_PARAM frames."""
+
+from __future__ import annotations
+
+import math
+import struct
+from collections.abc import Callable
+from dataclasses import dataclass
+
+from pymavlink.dialects.v20 import ardupilotmega as mav
+
+# own schedules pass unclipped (Appendix C-1: ż 10 ft/s = 3.048 m/s; Table 5-1: θ 5°).
+LIM_DEPTH_DEFAULT = {"psi-zdot": 3.6, "r-theta": 6.0}  # m/s, deg
+LIM_RATE_MAX = 3.0  # deg/s: the bearing-rate envelope's widest (Fig 5-6's largest with margin)
+DEPTH_UNIT = {"psi-zdot": "m/s", "r-theta": "deg"}
+
+
+@dataclass
+class LinkParams:
+    """The operator-side parameters (SI inside; the PARAM protocol shows the units in names)."""
+
+    js_rate_fs_deg_s: float = 3.0  # MANUAL_CONTROL r = ±1000 ↔ ±this bearing rate
+    js_depth_fs: float = 3.0  # z = 0/1000 ↔ ±this depth rate (m/s), or pitch (deg) for r-theta
+    js_deadzone: float = 0.05  # fraction of full deflection ignored around neutral
+    lim_rate_deg_s: float = 3.0  # envelope of the bearing-rate command
+    # envelope of the depth-rate (m/s) or pitch (deg) command (the vehicle sets it by its
+    # controller)
+    lim_depth: float = LIM_DEPTH_DEFAULT["psi-zdot"]
+    pilot_timeout_s: float = 3.0  # pilot-input failsafe (ArduSub FS_PILOT_TIMEOUT)
+    gcs_timeout_s: float = 5.0  # ground-station failsafe (ArduSub FS_GCS_TIMEOUT)
+
+    @property
+    def op_timeout_s(self) -> float:
+        """The pilot-input timeout under its former name (FS_OP_TMO_S)."""
+        return self.pilot_timeout_s
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    """One parameter: its MAVLink type, range (inclusive) and unit; `get` reads it in the
+    unit, `put` sets it from a checked value."""
+
+    name: str
+    ptype: int  # MAV_PARAM_TYPE_REAL32 or _INT32 (C-cast encoding, as ArduPilot)
+    lo: float
+    hi: float
+    unit: str
+    get: Callable[[], float]
+    put: Callable[[float], None]
+    doc: str = ""
+
+    @property
+    def integer(self) -> bool:
+        return self.ptype != mav.MAV_PARAM_TYPE_REAL32
+
+
+def _f32(x: float) -> float:
+    """x as float32 would carry it (a range edge the wire can hold exactly)."""
+    return struct.unpack("<f", struct.pack("<f", x))[0]
+
+
+class ParamTable:
+    """The PARAM protocol of `mavlink_link.MavlinkVehicle` (a mixin: its counts, connection,
+    command computer and `_text`)."""
+
+    def _param_specs(self) -> dict[str, ParamSpec]:
+        """Every parameter with its type, range and unit (ArduSub's names where it has one)."""
+        a, lp, hz = self.cc.params, self.p, self.rate_hz
+        i32, f32 = mav.MAV_PARAM_TYPE_INT32, mav.MAV_PARAM_TYPE_REAL32
+        depth_max = LIM_DEPTH_DEFAULT.get(self.controller, LinkParams.lim_depth)
+        depth_unit = DEPTH_UNIT.get(self.controller, "m/s")
+        lsb = self._fin_lsb or 1.0
+
+        cc = self.cc
+
+        def put_pilot(v: float) -> None:
+            lp.pilot_timeout_s = v
+            cc.pilot_timeout = max(1, round(v * hz))
+
+        def put_gcs(v: float) -> None:
+            lp.gcs_timeout_s = v
+            cc.gcs_timeout = max(1, round(v * hz))
+
+        def put_fw(name: str) -> Callable[[float], None]:
+            return lambda v: cc.set_fw_param(name, int(v))
+
+        specs = [
+            ParamSpec("FS_PILOT_TIMEOUT", f32, 0.1, 3.0, "s", lambda: lp.pilot_timeout_s,
+                      put_pilot, "no MANUAL_CONTROL, setpoint or RC override: hold"),
+            ParamSpec("FS_GCS_TIMEOUT", f32, 1.0, 30.0, "s", lambda: lp.gcs_timeout_s, put_gcs,
+                      "no ground-station heartbeat: hold"),
+            ParamSpec("FS_SENS_TMO", i32, 1, 50, "periods", lambda: a.sensor_timeout,
+                      put_fw("sensor_timeout"),
+                      "sensor frames stale: FAILSAFE"),
+            ParamSpec("FS_HOLD", i32, 0, 100, "periods", lambda: a.failsafe_hold,
+                      put_fw("failsafe_hold"),
+                      "FAILSAFE holds the last good fins this long, then trim"),
+            ParamSpec("FS_FOLLOW_N", i32, 1, 1000, "periods", lambda: a.follow_periods,
+                      put_fw("follow_periods"),
+                      "a fin off its command this long: fault"),
+            ParamSpec("FS_FOLLOW_DEG", f32, 0.5, 30.0, "deg",
+                      lambda: math.degrees((a.follow_tolerance_counts or 0) * self._fin_lsb),
+                      lambda v: cc.set_fw_param("follow_tolerance_counts",
+                                                max(1, round(math.radians(v) / lsb))),
+                      "the gap that counts as not following"),
+            ParamSpec("JS_RATE_FS", f32, 0.1, LIM_RATE_MAX, "deg/s",
+                      lambda: lp.js_rate_fs_deg_s, lambda v: setattr(lp, "js_rate_fs_deg_s", v),
+                      "full joystick/RC yaw deflection"),
+            ParamSpec("JS_DEPTH_FS", f32, 0.1, depth_max, depth_unit, lambda: lp.js_depth_fs,
+                      lambda v: setattr(lp, "js_depth_fs", v),
+                      "full joystick/RC throttle deflection"),
+            ParamSpec("JS_DEADZONE", f32, 0.0, 0.5, "fraction", lambda: lp.js_deadzone,
+                      lambda v: setattr(lp, "js_deadzone", v), "ignored around neutral"),
+            ParamSpec("LIM_RATE", f32, 0.1, LIM_RATE_MAX, "deg/s", lambda: lp.lim_rate_deg_s,
+                      lambda v: setattr(lp, "lim_rate_deg_s", v),
+                      "bearing-rate envelope (can only be narrowed)"),
+            ParamSpec("LIM_DEPTH", f32, 0.1, depth_max, depth_unit, lambda: lp.lim_depth,
+                      lambda v: setattr(lp, "lim_depth", v),
+                      "depth-rate (pitch for r-theta) envelope (can only be narrowed)"),
+            ParamSpec("SYS_FAILURE_EN", i32, 0, 1, "0/1", lambda: int(self.failure_injection),
+                      lambda v: setattr(self, "failure_injection", bool(v)),
+                      "1: MAV_CMD_INJECT_FAILURE takes effect (a bench; never on a boat)"),
+        ]
+        return {sp.name: sp for sp in specs}
+
+    def param_specs(self) -> dict[str, ParamSpec]:
+        return dict(self._specs)
+
+    def params(self) -> dict[str, float]:
+        """Every parameter by its MAVLink name (≤ 16 characters), in the units of the name."""
+        return {n: float(sp.get()) for n, sp in self._specs.items()}
+
+    def check_param(self, name: str, value: float,
+                    ptype: int | None = None) -> str | None:
+        """Why a value cannot be set (a PARAM_REJECTIONS key), or None when it can."""
+        sp = self._specs.get(name)
+        if sp is None:
+            return "param_unknown"
+        if not isinstance(value, (int, float)) or not math.isfinite(value):
+            return "param_non_finite"
+        # its own type, or REAL32: "a number", what MAVProxy and pymavlink send for any
+        # parameter of an ArduPilot vehicle (which takes the value by C cast whatever the type)
+        if ptype is not None and ptype not in (sp.ptype, mav.MAV_PARAM_TYPE_REAL32):
+            return "param_wrong_type"
+        if sp.integer and value != math.floor(value):
+            return "param_wrong_type"
+        if not min(sp.lo, _f32(sp.lo)) <= value <= max(sp.hi, _f32(sp.hi)):
+            return "param_out_of_range"
+        return None
+
+    def set_param(self, name: str, value: float, ptype: int | None = None) -> bool:
+        """Set one parameter; False (and counted by reason) for an unknown name, a value of the
+        wrong type, out of range or not finite."""
+        why = self.check_param(name, value, ptype)
+        if why is not None:
+            self.counts[why] += 1
+            return False
+        self._specs[name].put(float(value))
+        return True
+
+    def _on_param_request_list(self, m) -> None:
+        names = list(self._specs)
+        for i, n in enumerate(names):
+            self._param_value(n, i, len(names))
+
+    def _on_param_request_read(self, m) -> None:
+        names = list(self._specs)
+        name = m.param_id if m.param_index < 0 else (
+            names[m.param_index] if m.param_index < len(names) else "")
+        if name in names:
+            self._param_value(name, names.index(name), len(names))
+        else:
+            self.counts["param_unknown"] += 1
+
+    def _on_param_set(self, m) -> None:
+        names = list(self._specs)
+        if not self.set_param(m.param_id, m.param_value, m.param_type):
+            self.counts["param_rejected"] += 1
+            self._text(mav.MAV_SEVERITY_WARNING, f"param {m.param_id} rejected")
+            if m.param_id not in self._specs:
+                return  # nothing to show: the ground station learns from its timeout
+        # PARAM_VALUE with the value now in force: the new one, or the unchanged one
+        self._param_value(m.param_id, names.index(m.param_id), len(names))
+
+    def _param_value(self, name: str, index: int, count: int) -> None:
+        sp = self._specs[name]
+        self.conn.mav.param_value_send(name.encode(), float(sp.get()), sp.ptype, count, index)

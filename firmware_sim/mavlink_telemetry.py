@@ -1,0 +1,158 @@
+"""The operator link's telemetry: what the vehicle tells the ground station after each period
+(HEARTBEAT, SYS_STATUS, SYSTEM_TIME, ATTITUDE, VFR_HUD, SERVO_OUTPUT_RAW, NAMED_VALUE_FLOAT,
+STATUSTEXT) from what the command computer knows of the fin controller (FW_STATUS, FIN_CMD,
+the sensor frames) and its own failsafes."""
+
+from __future__ import annotations
+
+import math
+import time
+
+from pymavlink.dialects.v20 import ardupilotmega as mav
+
+from finhil.firmware_sim.app import Fault, State
+from finhil.firmware_sim.mavlink_wire import (
+    CAPABILITIES,
+    FLIGHT_SW_VERSION,
+    LINK_REJECTIONS,
+    MANUAL_MODE,
+    MAVLINK_VERSION,
+    SENSOR_BITS,
+    SENSORS,
+    STATE_STATUS,
+    MAVLink_protocol_version_message,
+)
+
+
+class Telemetry:
+    """The output side of `mavlink_link.MavlinkVehicle` (a mixin: its connection, command
+    computer, counts and rates)."""
+
+    def _announce(self) -> None:
+        """A heartbeat at boot, so a listening ground station learns where the vehicle is."""
+        self.conn.mav.heartbeat_send(mav.MAV_TYPE_SUBMARINE, mav.MAV_AUTOPILOT_ARDUPILOTMEGA,
+                                     mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, MANUAL_MODE,
+                                     self._system_status())
+
+    def _autopilot_version(self) -> None:
+        crc = (self.cc.image.raw.get("crc32", "") if self.cc.image is not None else "")
+        custom = list(crc.encode("ascii", "replace")[:8].ljust(8, b"\0"))
+        uid = int(crc, 16) if crc and all(c in "0123456789abcdefABCDEF" for c in crc) else 0
+        self.conn.mav.autopilot_version_send(CAPABILITIES, FLIGHT_SW_VERSION, 0, 0, 0, custom,
+                                             [0] * 8, [0] * 8, 0, 0, uid)
+
+    def _protocol_version(self) -> None:
+        self.conn.mav.send(MAVLink_protocol_version_message(
+            MAVLINK_VERSION, MAVLINK_VERSION, MAVLINK_VERSION, [0] * 8, [0] * 8))
+
+    def _now_s(self) -> float:
+        """The link's time: the wall clock, or in lockstep the epoch plus simulated time."""
+        if self.epoch_s is None:
+            return time.time()
+        return self.epoch_s + self.tick / self.rate_hz
+
+    def _system_status(self) -> int:
+        cc = self.cc
+        holding = cc.state == State.ACTIVE and cc.faults & (1 << Fault.OPERATOR_LOST)
+        if holding or cc.state == State.FAILSAFE:
+            return mav.MAV_STATE_CRITICAL  # ArduSub: a failsafe of an armed vehicle
+        return STATE_STATUS[cc.state]
+
+    def _heartbeat(self) -> None:
+        cc = self.cc
+        armed = mav.MAV_MODE_FLAG_SAFETY_ARMED if cc.state in (State.ACTIVE,
+                                                                State.FAILSAFE) else 0
+        self.conn.mav.heartbeat_send(mav.MAV_TYPE_SUBMARINE, mav.MAV_AUTOPILOT_ARDUPILOTMEGA,
+                                     armed | mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                                     MANUAL_MODE, self._system_status())
+
+    def _sys_status(self) -> None:
+        """SYS_STATUS: the sensors, fin outputs and pilot input present, enabled and healthy
+        (pilot input unhealthy while a failsafe holds), the rejected packets in errors_comm,
+        the failsafes' holds in errors_count1 (pilot input) and errors_count2 (ground
+        station) as 0/1."""
+        cc = self.cc
+        health = SENSORS | mav.MAV_SYS_STATUS_GEOFENCE
+        if cc.faults & (1 << Fault.SENSOR_STALE):
+            health &= ~SENSOR_BITS
+        if cc.faults & (1 << Fault.FIN_NOT_FOLLOWING):
+            health &= ~mav.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+        if cc.pilot_lost or cc.gcs_lost:
+            health &= ~mav.MAV_SYS_STATUS_SENSOR_RC_RECEIVER
+        rejected = min(0xFFFF, sum(self.counts[k] for k in LINK_REJECTIONS))
+        self.conn.mav.sys_status_send(SENSORS, SENSORS, health, 0, 0, -1, -1, 0, rejected,
+                                      int(cc.pilot_lost), int(cc.gcs_lost), 0, 0)
+
+    def _system_time(self, tick: int) -> None:
+        t_ms = round(tick * 1000 / self.rate_hz) & 0xFFFFFFFF  # uint32: wraps after 49.7 days
+        self.conn.mav.system_time_send(int(self._now_s() * 1e6), t_ms)
+
+    def telemetry(self, tick: int) -> None:
+        """The period's telemetry (after the step)."""
+        cc, c = self.cc, self.conn.mav
+        self.tick = tick
+        t_ms = round(tick * 1000 / self.rate_hz) & 0xFFFFFFFF  # uint32: wraps after 49.7 days
+        if tick % self.system_time_every == 0:
+            self._system_time(tick)
+        while self._events_sent < len(cc.events):
+            ev = cc.events[self._events_sent]
+            self._events_sent += 1
+            sev = (mav.MAV_SEVERITY_CRITICAL if ev.kind in ("failsafe", "operator_lost",
+                                                            "gcs_lost", "fin_not_following")
+                   else mav.MAV_SEVERITY_INFO)
+            self._text(sev, ev.detail)
+        if tick % self.rate_hz == 0:
+            self._heartbeat()
+            self._sys_status()
+        names = self._names
+        if cc.pilot_lost or cc.gcs_lost:
+            self._cmd_si = [0.0, 0.0]  # the failsafe holds course and depth; nothing stale
+        cmd = list(self._cmd_si)
+        periodic = tick % self.telemetry_every == 0
+        if periodic or cmd != self._cmd_reported:  # every change of the command, when it acts
+            for i, n in enumerate(names):
+                c.named_value_float_send(t_ms, f"{n}_cmd".encode(), cmd[i])
+            self._cmd_reported = cmd
+        if periodic:
+            self._periodic(tick)
+        if self.tlog is not None and tick % self.rate_hz == 0:
+            self.tlog.flush()  # once a second: a follower in another process sees the traffic
+
+    def _periodic(self, tick: int) -> None:
+        cc, c = self.cc, self.conn.mav
+        t_ms = round(tick * 1000 / self.rate_hz) & 0xFFFFFFFF
+        s = self._measured()
+        yaw = math.remainder(s["psi"], math.tau)  # MAVLink: −π…π
+        c.attitude_send(t_ms, s["phi"], s["theta"], yaw, s["p"], s["q"], s["r"])
+        c.vfr_hud_send(s["u"], s["u"], round(math.degrees(s["psi"])) % 360, 0,
+                       -s["depth"], -s["zdot"])
+        # fin commands as servo outputs: 1500 µs at 0, ±500 µs at the deflection limit
+        out = cc.fin_commands()
+        img = cc.image
+        if out is None or img is None:
+            fins, lim = [0, 0], (1, 1)
+        else:  # FIN_CMD's Q(qout) counts in the limits' Q(qcmd)
+            fins, lim = [v << (img.qcmd - img.qout) for v in out], img.cmd_limit
+        pwm = [1500 + round(500 * f / max(1, li)) for f, li in zip(fins, lim, strict=True)]
+        c.servo_output_raw_send((t_ms * 1000) & 0xFFFFFFFF, 0, pwm[0], pwm[1], 1500,
+                                0, 0, 0, 0, 0)
+        for n in self._names:
+            c.named_value_float_send(t_ms, n.encode(), s[n])
+
+    def _measured(self) -> dict[str, float]:
+        raw = self.cc.sensor_raw()
+
+        def si(msg: str, sig: str) -> float:
+            for s in self._lays[msg].signals:
+                if s.name == sig:
+                    return raw.get(f"{msg}.{sig}", 0) * s.scale + s.offset
+            return 0.0
+        return {"phi": si("SENS_ATTITUDE", "Phi"), "theta": si("SENS_ATTITUDE", "Theta"),
+                "psi": si("SENS_ATTITUDE", "Psi"), "p": si("SENS_RATES", "P"),
+                "q": si("SENS_RATES", "Q"), "r": si("SENS_RATES", "R"),
+                "u": si("SENS_SPEED", "U"), "depth": si("SENS_DEPTH", "Depth"),
+                "zdot": si("SENS_DEPTH", "DepthRate"), "psidot": si("SENS_DEPTH", "PsiDot")}
+
+    def _text(self, severity: int, text: str) -> None:
+        ascii_text = text.replace("→", "->").encode("ascii", "replace")[:50]
+        self.conn.mav.statustext_send(severity, ascii_text)
