@@ -9,7 +9,8 @@ MAVLink telemetry (`mavlink_link.MavlinkVehicle.telemetry`), lets the ground sta
 operator failsafes (`failsafes.OperatorFailsafes`: no pilot input, no ground station) and
 returns the frames to send with the period's frames before SYNC — so the fin controller takes
 the command in the step of the same SYNC, whatever its mode (inline, thread, process, a C
-firmware, a board).
+firmware, a board). It is a node on that bus: a period whose SYNC a fault keeps off the wire (the
+bus off) it does not run (`plant.node.PlantNode`'s commander), and its MAVLink side waits with it.
 
 Without a MAVLink link (`--operator direct`) the command computer plays a command schedule
 (`source`: arm at the first period and at the schedule's re-arm periods, then its counts), on
