@@ -12,6 +12,7 @@ and takes what has arrived by the deadline. Missing and late answers are counted
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import can
@@ -60,15 +61,20 @@ class TimeMaster:
         self._answer_id = answer_msg.frame_id
         self._tick_bits = answer_msg.get_signal_by_name("Tick").length
 
-    def period(self, tick: int, frames: list[can.Message]) -> list[Frame]:
+    def period(self, tick: int, frames: list[can.Message],
+               last: Callable[[], list[can.Message]] | None = None) -> list[Frame]:
         """Send `frames` then SYNC(tick); return the frames received until the answer (in
-        lockstep) or the deadline (in real time), the answer last if it came."""
+        lockstep) or the deadline (in real time), the answer last if it came. `last`: more
+        frames, made just before they are sent (in real time after the wait for the period's
+        start: another node on this adapter that reads its inputs as late as it can)."""
         if self.realtime:
             if self._t0 is None:
                 self._t0 = time.perf_counter() - tick * self.period_s
             wait = self._t0 + tick * self.period_s - time.perf_counter()
             if wait > 0:
                 time.sleep(wait)
+        if last is not None:
+            frames = frames + last()
         sync = self.encoder.encode("SYNC", {"Tick": tick & 0xFFFFFFFF})
         port = self.port
         if port is None:

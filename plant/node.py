@@ -204,11 +204,16 @@ class PlantNode:
         frames = self.frames()
         commanded = self.commander is not None and (
             self.port is None or self.port.passes(self.tick, self._sync_id))
+        sent = frames
         if commanded:
-            frames += self.commander(self.tick, self.last_answers, self.last_sent)
-        answers = self.master.period(self.tick, frames)
+            def last() -> list[can.Message]:  # made when they go out (after a real-time wait)
+                nonlocal sent
+                extra = self.commander(self.tick, self.last_answers, self.last_sent)
+                sent = frames + extra
+                return extra
+        answers = self.master.period(self.tick, frames, last if commanded else None)
         if commanded:
-            self.last_answers, self.last_sent = answers, frames
+            self.last_answers, self.last_sent = answers, sent
             self.last_commanded = self.tick
         answered = False
         for fr in answers:
