@@ -9,15 +9,18 @@ independent pymavlink ground station; raw datagrams go to the vehicle's own sock
 from __future__ import annotations
 
 import copy
+import json
 import math
 import random
-import socket
-import threading
+import subprocess
+import sys
 import time
 from pathlib import Path
 
 import pytest
 from mavlink_support import (
+    GCS_COMPID,
+    GCS_SYSID,
     SETPOINT_MASK,
     Rig,
     by_type,
@@ -41,6 +44,7 @@ def rig(img: Image):
     r = Rig(img)
     r.send(mav.MAVLink_command_long_message(1, 1, AD, 0, 1, 0, 0, 0, 0, 0, 0))
     r.send(setpoint(math.radians(1.0), 0.2))
+    r.step()  # the fin controller takes it: OP_CMD before SYNC
     assert r.app.state == State.ACTIVE
     yield r
     r.close()
@@ -55,7 +59,7 @@ def setpoint(yaw_rate: float, vz: float, target: int = 1,
 
 def snapshot(rig: Rig) -> tuple:
     """What a command could change: the command counts, the state, every parameter."""
-    return (list(rig.app._command), rig.app.state, rig.link.params(),
+    return (list(rig.cc.command), rig.app.state, rig.link.params(),
             copy.copy(rig.app.params))
 
 
@@ -117,9 +121,9 @@ def test_random_datagrams_are_ignored_and_counted(rig: Rig, img: Image) -> None:
     for k in range(40):
         rig.gcs.mav.send(setpoint(math.radians(-0.5), 0.1 + k * 1e-3))
         settle(rig, 2)
-        if rig.app._command != before[0]:
+        if rig.cc.command != before[0]:
             break
-    assert rig.app._command != before[0], "the link never recovered"
+    assert rig.cc.command != before[0], "the link never recovered"
     assert rig.app.state == State.ACTIVE
 
 
@@ -155,7 +159,7 @@ def test_truncated_packet_does_not_swallow_the_next(rig: Rig, img: Image) -> Non
     rig.gcs.write(buf[:9])
     rig.gcs.mav.send(setpoint(math.radians(-2.0), -0.4))
     settle(rig)
-    assert near_counts(rig.app._command, counts_of(img, math.radians(-2.0), -0.4))
+    assert near_counts(rig.cc.command, counts_of(img, math.radians(-2.0), -0.4))
     assert rig.count("malformed") + rig.count("truncated") == bad_before + 1
 
 
@@ -198,6 +202,7 @@ def test_command_for_another_system_or_component_is_ignored(rig: Rig, target: in
 def test_broadcast_target_is_accepted(rig: Rig) -> None:
     """Target system and component 0 (broadcast) address every vehicle: a disarm works."""
     rig.send(mav.MAVLink_command_long_message(0, 0, AD, 0, 0, 0, 0, 0, 0, 0, 0))
+    rig.step()
     assert rig.app.state == State.STANDBY
 
 
@@ -227,7 +232,7 @@ def test_huge_setpoint_is_clamped_and_counted(rig: Rig, img: Image) -> None:
     counted."""
     rig.send(setpoint(3e38, -3e38))
     p = rig.link.params()
-    assert near_counts(rig.app._command, counts_of(img, math.radians(p["LIM_RATE"]),
+    assert near_counts(rig.cc.command, counts_of(img, math.radians(p["LIM_RATE"]),
                                                    -p["LIM_DEPTH"]))
     assert rig.count("clamped") == 2
     rig.step(3)
@@ -242,7 +247,7 @@ def test_manual_control_beyond_its_axes_is_clamped(rig: Rig, img: Image, r: int,
     """Axis values beyond ±1000 / 0…1000 (MANUAL_CONTROL carries int16) count as full
     deflection and are counted as clamped."""
     rig.send(mav.MAVLink_manual_control_message(1, 0, 0, z, r, 0))
-    assert near_counts(rig.app._command, counts_of(img, math.radians(rate_deg), depth))
+    assert near_counts(rig.cc.command, counts_of(img, math.radians(rate_deg), depth))
     assert rig.count("clamped") >= 1
 
 
@@ -284,10 +289,40 @@ points = [[0.0, 0.0, 0.0], [5.0, 0.0, 0.0], [6.0, -1.0, 0.2], [240.0, -1.0, 0.2]
 """
 
 
+# the flood's sender process (argv: PORT GCS_SYSID GCS_COMPID): MANUAL_CONTROL at 5 kHz (bursts
+# of five per ms) to 127.0.0.1:PORT from its own address, every tenth from a foreign system,
+# until its stdin closes; prints its counts
+FLOOD_SENDER = """
+import json, random, select, socket, sys, time
+from pymavlink.dialects.v20 import ardupilotmega as mav
+def enc(sysid):
+    m = mav.MAVLink(None, srcSystem=sysid, srcComponent=int(sys.argv[3]))
+    m.WIRE_PROTOCOL_VERSION = "2.0"
+    return m
+gcs, foreign = enc(int(sys.argv[2])), enc(42)
+rng = random.Random(1)
+sent = {"gcs": 0, "foreign": 0}
+addr = ("127.0.0.1", int(sys.argv[1]))
+with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+    end = time.perf_counter() + 60.0
+    k = 0
+    while time.perf_counter() < end:
+        if select.select([sys.stdin], [], [], 0.001 if k % 5 == 0 else 0)[0]:
+            break
+        who = "foreign" if k % 10 == 9 else "gcs"
+        m = mav.MAVLink_manual_control_message(1, 0, 0, rng.randint(0, 1000),
+                                               rng.randint(-1000, 1000), 0)
+        s.sendto(m.pack(foreign if who == "foreign" else gcs), addr)
+        sent[who] += 1
+        k += 1
+print(json.dumps(sent))
+"""
+
+
 def test_manual_control_flood_during_a_lockstep_run(img_path: Path, tmp_path: Path,
                                                     monkeypatch: pytest.MonkeyPatch) -> None:
-    """MANUAL_CONTROL at 5 kHz from another address than the ground station's (every tenth
-    also from a foreign system) to the vehicle's socket for the whole of a lockstep
+    """MANUAL_CONTROL at 5 kHz from another process and address than the ground station's
+    (every tenth also from a foreign system) to the vehicle's socket for the whole of a lockstep
     `tools.session.run.simulate` run (240 s simulated, a few seconds of wall
     time): every period answered, no deadline miss, the run ends ACTIVE, and the link counted
     what it read. (A lockstep run gives its firmware no wall-clock step budget, so its
@@ -300,56 +335,39 @@ def test_manual_control_flood_during_a_lockstep_run(img_path: Path, tmp_path: Pa
             super().__init__(*a, **k)
             links.append(self)
 
-    monkeypatch.setattr(mavlink_link, "MavlinkVehicle", Recorded)
-    stop = threading.Event()
-    sent = {"gcs": 0, "foreign": 0}
-
-    def flood() -> None:
-        while not links and not stop.is_set():
-            time.sleep(0.001)
-        if stop.is_set():
-            return
-        addr = links[0].conn.port.getsockname()
-        gcs, foreign = encoder(), encoder(src_system=42)
-        rng = random.Random(1)
-        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-            t_next = time.perf_counter()
-            end = t_next + 20.0  # bounded even if the run were to hang
-            k = 0
-            while not stop.is_set() and time.perf_counter() < end:
-                who = "foreign" if k % 10 == 9 else "gcs"
-                enc = foreign if who == "foreign" else gcs
-                m = mav.MAVLink_manual_control_message(1, 0, 0, rng.randint(0, 1000),
-                                                       rng.randint(-1000, 1000), 0)
-                s.sendto(m.pack(enc), addr)
-                sent[who] += 1
-                k += 1
-                if k % 5 == 0:  # 5 kHz in bursts of five per ms: the run lasts ~0.5 s now
-                    t_next += 0.001
-                delay = t_next - time.perf_counter()
-                if delay > 0:
-                    time.sleep(delay)
-
     scen_path = tmp_path / "flood.toml"
     scen_path.write_text(FLOOD_SCENARIO)
     scen = load_scenario(str(scen_path))
-    th = threading.Thread(target=flood, daemon=True)
-    th.start()
     from finhil.tools.session.config import load_config
     from finhil.tools.session.run import run_scenario
 
+    # the flood is its own process (a thread here would share the run's GIL and be starved
+    # under load): it starts once the link's socket exists and stops when its stdin closes
+    flooder: list[subprocess.Popen] = []
+
+    class Flooded(Recorded):
+        def __init__(self, *a, **k) -> None:
+            super().__init__(*a, **k)
+            port = self.conn.port.getsockname()[1]
+            argv = [sys.executable, "-c", FLOOD_SENDER, str(port), str(GCS_SYSID), str(GCS_COMPID)]
+            flooder.append(subprocess.Popen(argv,
+                                            stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                            text=True))
+
+    monkeypatch.setattr(mavlink_link, "MavlinkVehicle", Flooded)
     try:
         summary = run_scenario(load_config(img_path), scen, tmp_path).summary
     finally:
-        at_end = dict(sent)
-        stop.set()
-        th.join(5)
+        for proc in flooder:
+            out, _ = proc.communicate(timeout=30)  # closes stdin: the sender stops and counts
+    assert len(flooder) == 1 and flooder[0].returncode == 0
+    at_end = json.loads(out)
     fw = summary["firmware"]
     assert fw["steps"] == 2400
     assert fw["deadline_misses"] == 0
     assert fw["answers_missing"] == 0 and fw["answers_late"] == 0
-    assert fw["final_state"] == "ACTIVE"
     c = links[0].counts
+    assert fw["final_state"] == "ACTIVE", (dict(c), fw["events"])
     # the run lasts about half a second, so the flood sent thousands; every datagram that
     # arrived while the run polled was read (5000 per period allowed, the socket buffer holds
     # hundreds): at least half is a loose bound that still proves the flood went through the parser
