@@ -35,7 +35,7 @@ import pytest
 from mavlink_support import mavproxy_or_skip, shared_image, wait_bound
 from pymavlink import mavutil
 
-from finhil.firmware_sim.app import FirmwareApp
+from finhil.firmware_sim.command_computer import CommandComputer
 from finhil.firmware_sim.image import load as load_image
 from finhil.firmware_sim.mavlink_link import MavlinkVehicle
 from finhil.tools.session.session import free_udp_port
@@ -162,7 +162,8 @@ def test_mavproxy_drives_finhil_sim(mavproxy: Path, img_path: Path, tmp_path: Pa
     the hold stays until fresh input; GET_HOME_POSITION and REQUEST_DATA_STREAM are answered
     or taken; the sim stops on SIGTERM with exit 0."""
     img = load_image(img_path)
-    probe = MavlinkVehicle(FirmwareApp(img), f"udpout:127.0.0.1:{free_udp_port()}",
+    probe = MavlinkVehicle(CommandComputer(img, rate_hz=img.rate_hz),
+                           f"udpout:127.0.0.1:{free_udp_port()}",
                            rate_hz=img.rate_hz, controller=img.controller)
     expected_params = probe.params()
     probe.close()
