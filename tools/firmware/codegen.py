@@ -95,6 +95,27 @@ static const int32_t TRIM[FW_N_FINS] = {_arr(img.trim_cmd)};
 """
 
 
+# the rounding rule and the bumpless reset, the same C in both generators (after `constants`)
+HELPERS = """/* The rounding rule: round half up (s >= 1). */
+static int64_t round_shift(int64_t acc, unsigned s)
+{
+    return (acc + ((int64_t)1 << (s - 1u))) >> s;
+}
+
+void fw_reset(fw_state_t *s, const int32_t *cmd)
+{
+    int i;
+    for (i = 0; i < FW_N_STATES; ++i) s->z[i] = 0;
+    for (i = 0; i < FW_N_FINS; ++i) {
+        int32_t c = cmd ? cmd[i] : TRIM[i];
+        if (c > LIMIT[i]) c = LIMIT[i];
+        if (c < -LIMIT[i]) c = -LIMIT[i];
+        s->cmd[i] = c;
+    }
+}
+"""
+
+
 def generate(img: Image) -> dict[str, str]:
     """The header and source text for an image. The coefficients are written into the code as
     the nonzero terms of each row (the modal realization is sparse)."""
@@ -142,24 +163,7 @@ typedef char fw_check_arithmetic_shift[((-(int64_t)3) >> 1) == -2 ? 1 : -1];
 #define INT32_SAT_MIN (-(int64_t)2147483647)
 
 {constants(img)}
-/* The rounding rule: round half up (s >= 1). */
-static int64_t round_shift(int64_t acc, unsigned s)
-{{
-    return (acc + ((int64_t)1 << (s - 1u))) >> s;
-}}
-
-void fw_reset(fw_state_t *s, const int32_t *cmd)
-{{
-    int i;
-    for (i = 0; i < FW_N_STATES; ++i) s->z[i] = 0;
-    for (i = 0; i < FW_N_FINS; ++i) {{
-        int32_t c = cmd ? cmd[i] : TRIM[i];
-        if (c > LIMIT[i]) c = LIMIT[i];
-        if (c < -LIMIT[i]) c = -LIMIT[i];
-        s->cmd[i] = c;
-    }}
-}}
-
+{HELPERS}
 void fw_step(fw_state_t *s, int32_t e0, int32_t e1, int32_t out[FW_N_FINS])
 {{
     int32_t e[2];

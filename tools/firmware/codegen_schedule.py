@@ -15,7 +15,7 @@ from pathlib import Path
 
 from finhil.firmware_sim.image import Image
 from finhil.firmware_sim.schedule import QW, RECIP_SHIFT
-from finhil.tools.firmware.codegen import CEngine, _arr, constants, shared_library
+from finhil.tools.firmware.codegen import HELPERS, CEngine, _arr, constants, shared_library
 
 HEADER = "fw_sched_compensator.h"
 SOURCE = "fw_sched_compensator.c"
@@ -99,11 +99,7 @@ static const int64_t RATE_RECIP[NR] = {_arr([*sch.rate.recip, 0])};
 static const int32_t RATE_EDGES[NR] = {_arr([*sch.rate.edges, 0])};
 static const int32_t HYST[2] = {{{sch.speed.hysteresis}, {sch.rate.hysteresis}}};
 {constants(img)}
-static int64_t round_shift(int64_t acc, unsigned s)
-{{
-    return (acc + ((int64_t)1 << (s - 1u))) >> s;
-}}
-
+{HELPERS}
 static void load(fw_state_t *s, int32_t k)
 {{
     int i, j;
@@ -114,18 +110,6 @@ static void load(fw_state_t *s, int32_t k)
     for (i = 0; i < FW_N_FINS; ++i) {{
         for (j = 0; j < FW_N_STATES; ++j) s->C[i][j] = SET_C[k][i][j];
         for (j = 0; j < 2; ++j) s->D[i][j] = SET_D[k][i][j];
-    }}
-}}
-
-void fw_reset(fw_state_t *s, const int32_t *cmd)
-{{
-    int i;
-    for (i = 0; i < FW_N_STATES; ++i) s->z[i] = 0;
-    for (i = 0; i < FW_N_FINS; ++i) {{
-        int32_t c = cmd ? cmd[i] : TRIM[i];
-        if (c > LIMIT[i]) c = LIMIT[i];
-        if (c < -LIMIT[i]) c = -LIMIT[i];
-        s->cmd[i] = c;
     }}
 }}
 
