@@ -18,6 +18,7 @@ import argparse
 import json
 import subprocess
 import sys
+from collections.abc import Sequence
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
@@ -78,6 +79,12 @@ def _frames(log: Path) -> list[str]:
     return lines
 
 
+def _first_difference(a: Sequence, b: Sequence) -> int:
+    """The index of the first element where two sequences differ (or the shorter's length)."""
+    return next((i for i, (x, y) in enumerate(zip(a, b, strict=False)) if x != y),
+                min(len(a), len(b)))
+
+
 def compare(before: Path, after: Path) -> int:
     problems = []
     names = sorted(d.name for d in before.iterdir() if (d / "summary.json").is_file())
@@ -92,15 +99,13 @@ def compare(before: Path, after: Path) -> int:
         problems += diffs
         fa, fb = _frames(a / "can.log"), _frames(b / "can.log")
         if fa != fb:
-            first = next((i for i, (x, y) in enumerate(zip(fa, fb, strict=False)) if x != y),
-                         min(len(fa), len(fb)))
+            first = _first_difference(fa, fb)
             problems.append(f"{name} can.log: {len(fa)} vs {len(fb)} frames, first difference "
                             f"at line {first + 1}: {fa[first:first + 1]} vs {fb[first:first + 1]}")
             continue
         ta, tb = (a / "mavlink.tlog").read_bytes(), (b / "mavlink.tlog").read_bytes()
         if ta != tb:
-            first = next((i for i, (x, y) in enumerate(zip(ta, tb, strict=False)) if x != y),
-                         min(len(ta), len(tb)))
+            first = _first_difference(ta, tb)
             problems.append(f"{name} mavlink.tlog: {len(ta)} vs {len(tb)} bytes, first "
                             f"difference at byte {first}")
             continue
@@ -124,8 +129,7 @@ def fin_cmd(before: Path, after: Path) -> int:
         fa, fb = ([ln for ln in _frames(log) if int(ln.split()[2].split("#")[0], 16)
                    == FIN_CMD_ID] for log in (a / "can.log", b))
         if fa != fb:
-            first = next((i for i, (x, y) in enumerate(zip(fa, fb, strict=False)) if x != y),
-                         min(len(fa), len(fb)))
+            first = _first_difference(fa, fb)
             problems.append(f"{a.name}: FIN_CMD {len(fa)} vs {len(fb)} frames, first "
                             f"difference at {first}: {fa[first:first + 1]} vs "
                             f"{fb[first:first + 1]}")
