@@ -78,16 +78,19 @@ def key_file(path: Path, key: bytes) -> Path:
 
 
 def encoder(src_system: int = GCS_SYSID, src_component: int = GCS_COMPID,
-            key: bytes | None = None, link_id: int = 0) -> mav.MAVLink:
+            key: bytes | None = None, link_id: int = 0,
+            timestamp: int | None = None) -> mav.MAVLink:
     """A bare MAVLink 2 encoder (no socket) for packets built byte by byte: other senders,
-    forged signatures, replays."""
+    forged signatures, replays. Signed packets carry the signing timestamp from now, or from
+    `timestamp` (10 µs units since 2015) for bytes that must not depend on the clock."""
     m = mav.MAVLink(None, srcSystem=src_system, srcComponent=src_component)
     m.WIRE_PROTOCOL_VERSION = "2.0"
     if key is not None:
         m.signing.secret_key = key
         m.signing.sign_outgoing = True
         m.signing.link_id = link_id
-        m.signing.timestamp = int((time.time() - 1420070400) * 100 * 1000)
+        m.signing.timestamp = (int((time.time() - 1420070400) * 100 * 1000) if timestamp is None
+                               else timestamp)
     return m
 
 

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 os.environ.setdefault("MAVLINK20", "1")
+from mavlink_support import encoder
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from finhil.tools.console.station import PLAYER_READS, ScenarioPlayer, _packets_of
@@ -21,13 +22,7 @@ SHIPPED = ("appendix-c", "nominal-small", "table-5-1", "turn-2dps")
 
 
 def _link(key: bytes | None = None) -> mav.MAVLink:
-    m = mav.MAVLink(None, srcSystem=1, srcComponent=1)
-    m.WIRE_PROTOCOL_VERSION = "2.0"
-    if key is not None:
-        m.signing.secret_key = key
-        m.signing.sign_outgoing = True
-        m.signing.timestamp = 1
-    return m
+    return encoder(1, 1, key, timestamp=1)
 
 
 @pytest.mark.parametrize("key", [None, bytes(range(32))], ids=["unsigned", "signed"])

@@ -16,6 +16,7 @@ from hypothesis import strategies as st
 
 os.environ.setdefault("MAVLINK20", "1")
 os.environ.setdefault("RERUN_ANALYTICS", "0")
+from mavlink_support import encoder as mavlink_encoder
 from pymavlink.dialects.v20 import ardupilotmega as mav
 from recording_support import period_traffic, read_recording
 
@@ -35,13 +36,7 @@ SETPOINT_MASK = 0x007 | 0x008 | 0x010 | 0x1C0 | 0x400  # only vz and yaw_rate
 
 
 def encoder(sysid: int, key: bytes | None = None) -> mav.MAVLink:
-    m = mav.MAVLink(None, srcSystem=sysid, srcComponent=1)
-    m.WIRE_PROTOCOL_VERSION = "2.0"
-    if key is not None:
-        m.signing.secret_key = key
-        m.signing.sign_outgoing = True
-        m.signing.timestamp = 1
-    return m
+    return mavlink_encoder(sysid, 1, key, timestamp=1)
 
 
 VEHICLE, GCS = encoder(1), encoder(255)
