@@ -282,7 +282,10 @@ def _crc_expr(lay: Layout, word: str) -> tuple[str, dict]:
 class Codec(NamedTuple):
     """One frame compiled: `encode(values, clamp, counters, clamped) → payload bytes` (raw or
     physical values, as `Encoder.encode`), `unpack(word) → raw dict`, `physical(raw) → dict`,
-    `crc(word) → int` (None for an unprotected frame)."""
+    `crc(word) → int` (None for an unprotected frame), and the whole of a received frame's
+    checks and decoding, `decode(msg, last, rejected, accepted) → Frame | None` (with the
+    physical values, or `decode_raw`: raw counts only), as `Decoder.decode` after it has found
+    the frame's ID."""
 
     layout: Layout
     encode_physical: object
@@ -290,6 +293,8 @@ class Codec(NamedTuple):
     unpack: object
     physical: object
     crc: object
+    decode: object
+    decode_raw: object
 
 
 def _signal_code(lay: Layout, sig: SignalLayout, raw: bool, indent: str) -> list[str]:
@@ -385,6 +390,41 @@ def _physical_source(lay: Layout) -> str:
     return "def physical(raw):\n    return {" + ", ".join(items) + "}\n"
 
 
+def _decoder_source(lay: Layout, physical: bool) -> str:
+    """A received frame of this ID, checked and decoded in the order and with the counts of
+    `Decoder.decode_reference`: length, CRC, counter, ranges, then the frame."""
+    dlc, fid = lay.dlc, lay.frame_id
+    lines = ["def decode(msg, last, rejected, accepted):", "    data = msg.data",
+             f"    if len(data) != {dlc} or msg.dlc != {dlc}:",
+             "        rejected['wrong_dlc'] += 1", "        return None",
+             "    word = int.from_bytes(data, 'little')"]
+    if lay.crc is not None:
+        expr, _ = _crc_expr(lay, "word")
+        lines += [f"    if word & 0xFF != {expr}:", "        rejected['crc_mismatch'] += 1",
+                  "        return None"]
+    items = _unpack_source(lay).split("return ", 1)[1].strip()
+    lines.append(f"    raw = {items}")
+    if lay.counter is not None:
+        lines += [f"    c = raw[{lay.counter!r}]", f"    prev = last.get({fid})",
+                  f"    last[{fid}] = c  # resynchronize on whatever arrived",
+                  "    if prev is not None:",
+                  f"        delta = (c - prev) & {(1 << lay.counter_bits) - 1}",
+                  "        if delta == 0:", "            rejected['counter_repeated'] += 1",
+                  "            return None", f"        if delta > {lay.max_delta}:",
+                  "            rejected['counter_skipped'] += 1", "            return None"]
+    if lay.allowed:
+        cond = " and ".join(f"{lo} <= raw[{n!r}] <= {hi}" for n, lo, hi in lay.allowed)
+        lines += [f"    if not ({cond}):", "        rejected['out_of_range'] += 1",
+                  "        return None"]
+    phys = ("{" + ", ".join(f"{s.name!r}: raw[{s.name!r}] * {s.scale!r} + {s.offset!r}"
+                            for s in lay.signals) + "}") if physical else "{}"
+    lines += [f"    accepted[{lay.name!r}] += 1", "    fr = _new(Frame)",
+              f"    fr.name = {lay.name!r}", f"    fr.frame_id = {fid}",
+              f"    fr.signals = {phys}", "    fr.raw = raw", "    fr.timestamp = msg.timestamp",
+              "    return fr"]
+    return "\n".join(lines) + "\n"
+
+
 @cache
 def _compiled_codecs(path: str) -> dict[str, Codec]:
     return {name: compile_codec(lay) for name, lay in layouts(path).items()}
@@ -393,11 +433,13 @@ def _compiled_codecs(path: str) -> dict[str, Codec]:
 def compile_codec(lay: Layout) -> Codec:
     """A frame's encoder and decoder as Python functions of their own (see the module
     docstring); the generated source is in each function's `__source__`."""
-    env = {"CodecError": CodecError, "_inf": math.inf, "_ninf": -math.inf}
+    env = {"CodecError": CodecError, "_inf": math.inf, "_ninf": -math.inf, "_new": _new,
+           "Frame": Frame}
     fns = {}
     sources = {"encode_physical": _encoder_source(lay, False),
                "encode_raw": _encoder_source(lay, True),
-               "unpack": _unpack_source(lay), "physical": _physical_source(lay)}
+               "unpack": _unpack_source(lay), "physical": _physical_source(lay),
+               "decode": _decoder_source(lay, True), "decode_raw": _decoder_source(lay, False)}
     if lay.crc is not None:
         expr, tables = _crc_expr(lay, "word")
         env.update(tables)
@@ -409,10 +451,10 @@ def compile_codec(lay: Layout) -> Codec:
         fn.__source__ = src
         fns[key] = fn
     return Codec(lay, fns["encode_physical"], fns["encode_raw"], fns["unpack"],
-                 fns["physical"], fns.get("crc"))
+                 fns["physical"], fns.get("crc"), fns["decode"], fns["decode_raw"])
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class Frame:
     """A decoded, accepted frame: physical values (SI as in the DBC) and raw integers."""
 
@@ -531,12 +573,11 @@ class Decoder:
         self._by_id = {lay.frame_id: lay for lay in lays.values()}
         codecs = (_compiled_codecs(str(DBC_PATH)) if db is None
                   else {n: compile_codec(lay) for n, lay in lays.items()})
-        # frame id → what the hot path reads, positionally
+        # frame id → (extended, the frame's compiled decoder, or None: not read by this node)
         self._fast = {
-            c.layout.frame_id: (c.layout, c.layout.name, c.layout.extended, c.layout.dlc, c.crc,
-                                c.unpack, c.physical, c.layout.counter,
-                                (1 << c.layout.counter_bits) - 1, c.layout.max_delta,
-                                c.layout.allowed)
+            c.layout.frame_id: (c.layout.extended,
+                                (c.decode if physical else c.decode_raw)
+                                if accept is None or c.layout.name in accept else None)
             for c in codecs.values()}
 
     @property
@@ -550,45 +591,14 @@ class Decoder:
                 self.rejected["malformed"] += 1
                 return None
             ent = self._fast.get(msg.arbitration_id)
-            if ent is None or ent[2] != msg.is_extended_id:
+            if ent is None or ent[0] != msg.is_extended_id:
                 self.rejected["unknown_id"] += 1
                 return None
-            lay, name, _ext, dlc, crc, unpack_fn, physical_fn, counter, cmask, max_delta, \
-                allowed = ent
-            if self.accept is not None and name not in self.accept:
+            fn = ent[1]
+            if fn is None:
                 self.ignored += 1
                 return None
-            data = msg.data
-            if len(data) != dlc or msg.dlc != dlc:
-                self.rejected["wrong_dlc"] += 1
-                return None
-            word = int.from_bytes(data, "little")
-            if crc is not None and word & 0xFF != crc(word):
-                self.rejected["crc_mismatch"] += 1
-                return None
-            raw = unpack_fn(word)
-            if counter is not None:
-                c = raw[counter]
-                last = self._last.get(lay.frame_id)
-                self._last[lay.frame_id] = c  # resynchronize on whatever arrived
-                if last is not None:
-                    delta = (c - last) & cmask
-                    if delta == 0:
-                        self.rejected["counter_repeated"] += 1
-                        return None
-                    if delta > max_delta:
-                        self.rejected["counter_skipped"] += 1
-                        return None
-            for sname, lo, hi in allowed:  # [min, max] of the DBC as raw bounds
-                if not lo <= raw[sname] <= hi:
-                    self.rejected["out_of_range"] += 1
-                    return None
-            self.accepted[name] += 1
-            fr = _new(Frame)
-            fr.__dict__.update(name=name, frame_id=lay.frame_id,
-                               signals=physical_fn(raw) if self.physical else {}, raw=raw,
-                               timestamp=msg.timestamp)
-            return fr
+            return fn(msg, self._last, self.rejected, self.accepted)
         except Exception:
             self.rejected["malformed"] += 1
             return None

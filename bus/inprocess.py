@@ -13,6 +13,8 @@ waits up to `timeout` for another connection's `send` (a thread may feed it; the
 session never waits: the answers are there when the master reads). Filters (`can_filters`,
 `set_filters`), `send_periodic`, `Notifier`, `Logger` and the rest of python-can work as on any
 bus: it is a `BusABC`, and a wrapper (a fault injector) can sit on it like on any other.
+Filters act as a CAN controller's acceptance filters: a frame no filter of a connection takes is
+never delivered to it.
 
 Frames are never shared between connections: a receiver may keep or change what it got. The
 sender's own message is not touched.
@@ -72,6 +74,11 @@ class LockstepBus(can.BusABC):
         self._rx: deque[can.Message] = deque()
         self._wake: threading.Condition | None = None  # made when someone waits
         self._open = True
+        # the filters, applied where a CAN controller applies its acceptance filters: when a
+        # frame is delivered (a frame no filter takes is never copied here); `_ids`: the
+        # standard IDs of exact-match filters, `_accept`: any other filter set's predicate
+        self._ids: frozenset[int] | None = None
+        self._accept: Callable[[can.Message], bool] | None = None
         with _channels_lock:
             self._peers = _channels.setdefault(self.channel_id, [])
             self._peers.append(self)
@@ -83,8 +90,14 @@ class LockstepBus(can.BusABC):
             raise can.CanOperationError("Cannot operate on a closed bus")
         ts = msg.timestamp if self.preserve_timestamps else self.clock()
         ch = self.channel_id
+        arb, ext = msg.arbitration_id, msg.is_extended_id
         for peer in self._peers:
             if peer is self and not self.receive_own_messages:
+                continue
+            if peer._ids is not None:
+                if ext or arb not in peer._ids:
+                    continue
+            elif peer._accept is not None and not peer._accept(msg):
                 continue
             peer._rx.append(_received(msg, ts, ch, peer is not self))
             if peer._wake is not None:
@@ -92,8 +105,8 @@ class LockstepBus(can.BusABC):
                     peer._wake.notify()
 
     def recv(self, timeout: float | None = None) -> can.Message | None:
-        # the lockstep path: a frame is there and no filter is set
-        if self._rx and self._filters is None:
+        # the lockstep path: a frame is there (filtered when it was delivered)
+        if self._rx:
             return self._rx.popleft()
         if not self._open:
             raise can.CanOperationError("Cannot operate on a closed bus")
@@ -104,16 +117,32 @@ class LockstepBus(can.BusABC):
             raise can.CanOperationError("Cannot operate on a closed bus")
         rx = self._rx
         if rx:
-            return rx.popleft(), False
+            return rx.popleft(), True
         if timeout is not None and timeout <= 0:
-            return None, False
+            return None, True
         if self._wake is None:
             self._wake = threading.Condition()
         with self._wake:
             self._wake.wait_for(lambda: rx or not self._open, timeout)
         if rx:
-            return rx.popleft(), False
-        return None, False
+            return rx.popleft(), True
+        return None, True
+
+    def _apply_filters(self, filters) -> None:
+        """python-can's filters (`set_filters`, `can_filters`), applied at delivery; frames
+        already received that no filter takes are dropped as well."""
+        self._ids = self._accept = None
+        if filters:
+            exact = all(f.get("extended") is False and f["can_mask"] & 0x7FF == 0x7FF
+                        and f["can_id"] <= 0x7FF for f in filters)
+            if exact:
+                self._ids = frozenset(f["can_id"] for f in filters)
+            else:
+                self._accept = self._matches_filters
+        if self._ids is not None or self._accept is not None:
+            kept = [m for m in self._rx if self._matches_filters(m)]
+            self._rx.clear()
+            self._rx.extend(kept)
 
     def shutdown(self) -> None:
         super().shutdown()

@@ -148,6 +148,9 @@ class FirmwareApp:
         self._hold_left = 0
         self._follow_bad = [0, 0]
         self._tick = tick
+        # message → signal → ("MSG.Signal", its jump limit or None), made at first use
+        self._keys: dict[str, dict[str, tuple[str, int | None]]] = {}
+        self._jump: dict[str, int] = {}
         if self.image is None:
             self.faults |= 1 << Fault.IMAGE_INVALID
             self.comp = None
@@ -182,9 +185,16 @@ class FirmwareApp:
         if frame.name == "OP_PARAM":
             self._on_param(frame.raw)
             return
+        keys = self._keys.get(frame.name)
+        if keys is None:
+            keys = self._keys[frame.name] = {}
+        sensors = self._sensors
         for sig, v in frame.raw.items():
-            key = f"{frame.name}.{sig}"
-            limit = self._jump.get(key) if self.comp is not None else None
+            kl = keys.get(sig)
+            if kl is None:
+                key = f"{frame.name}.{sig}"
+                kl = keys[sig] = (key, self._jump.get(key))
+            key, limit = kl
             if limit is not None:
                 last = self._sensors.get(key)
                 cand = self._candidate.pop(key, None)
@@ -197,7 +207,7 @@ class FirmwareApp:
                     self._implausible_now = True
                     self._candidate[key] = (v, tick)
                     continue
-            self._sensors[key] = (v, tick)
+            sensors[key] = (v, tick)
 
     @property
     def pilot_lost(self) -> bool:
@@ -367,12 +377,12 @@ class FirmwareApp:
             self._follow_bad = [0, 0]
             return
         sig, sh = self.image.fin_status_signals, self.image.fin_status_shift
-        for i, fin in enumerate(FIN_ORDER):
-            cap = fin.capitalize()
-            if self._status.get(f"{cap}RateLimited") or self._status.get(f"{cap}PosLimited"):
+        status = self._status
+        for i, (fin, rate_limited, pos_limited) in enumerate(_LIMIT_FLAGS):
+            if status.get(rate_limited) or status.get(pos_limited):
                 self._follow_bad[i] = 0
                 continue
-            gap = abs((self.comp.cmd[i] >> sh) - self._status[sig[fin]])
+            gap = abs((self.comp.cmd[i] >> sh) - status[sig[fin]])
             self._follow_bad[i] = self._follow_bad[i] + 1 if gap > (
                 self.params.follow_tolerance_counts) else 0
             if self._follow_bad[i] == self.params.follow_periods:
@@ -386,6 +396,11 @@ class FirmwareApp:
                 self._follow_good = 0
                 self.events.append(Event(self._tick, "fin_following",
                                          "both fins follow their commands again"))
+
+
+# per fin of FIN_ORDER: its FIN_STATUS flags of a limit acting (rate, position)
+_LIMIT_FLAGS = tuple((fin, f"{fin.capitalize()}RateLimited", f"{fin.capitalize()}PosLimited")
+                     for fin in FIN_ORDER)
 
 
 def _jump_limits(image: Image) -> dict[str, int]:

@@ -47,6 +47,7 @@ GCS_TIMEOUT_S = 5.0  # default ground-station failsafe (ArduSub's FS_GCS_TIMEOUT
 SENSOR_FRAMES = ("SENS_RATES", "SENS_ATTITUDE", "SENS_DEPTH", "SENS_SPEED")
 PARAM_INDEX = {name: i for i, (name, _lo, _hi) in OP_PARAMS.items()}
 CMD_RANGE = (-(1 << 15), (1 << 15) - 1)  # OP_CMD.Cmd0/Cmd1: int16 counts
+_STATES = {int(s): s for s in State}  # FW_STATUS.State → the state (unknown: BOOT)
 # a command source for runs without an operator link: tick → (arm now, counts or None: no
 # new command)
 Source = Callable[[int], tuple[bool, tuple[int, int] | None]]
@@ -75,7 +76,7 @@ class FinView:
                 self._status(tick, fr.raw, events)
 
     def _status(self, tick: int, raw: dict, events: list[Event]) -> None:
-        new = State(raw["State"]) if raw["State"] in State._value2member_map_ else State.BOOT
+        new = _STATES.get(raw["State"], State.BOOT)
         old, faults = self.state, raw["Faults"]
         if not self.heard and self.image is not None:  # the boot the firmware did before
             events.append(Event(tick, "standby", "BOOT → STANDBY: image verified (crc32 "
@@ -230,8 +231,9 @@ class CommandComputer:
                for i, v in self._param_out]
         self._param_out.clear()
         lo, hi = CMD_RANGE
-        c0, c1 = (min(hi, max(lo, c)) for c in cmd)
-        if (c0, c1) != (cmd[0], cmd[1]):
+        c0, c1 = cmd
+        if not (lo <= c0 <= hi and lo <= c1 <= hi):
+            c0, c1 = min(hi, max(lo, c0)), min(hi, max(lo, c1))
             self.clamped += 1
         out.append(self.enc.encode("OP_CMD", {
             "Tick": tick % 256, "Arm": self._arm, "Hold": int(self.op.holding),

@@ -47,6 +47,10 @@ class FirmwareNode:
         self.bus = bus
         self.enc = Encoder()
         self.dec = Decoder(accept=READS, physical=False)  # raw counts: integer firmware
+        # the acceptance filters of a CAN controller: only the frames the node reads reach it
+        # (the kernel filters them on socketcan; the lockstep bus never delivers the others)
+        bus.set_filters([{"can_id": m.frame_id, "can_mask": 0x7FF, "extended": False}
+                         for m in self.enc.db.messages if m.name in READS])
         self.rate_hz = rate_hz
         self.tick = 0
         self.syncs = 0

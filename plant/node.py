@@ -35,6 +35,10 @@ LOG_EPOCH_S = 1767225600.0
 SERVO_TIMEOUT_S = 0.5  # a servo without FIN_CMD for this long holds, then goes to trim
 _U, _V, _W, _P, _Q, _R, _PHI, _THETA, _X, _Y, _Z, _PSI = (STATE_INDEX[n] for n in (
     "u", "v", "w", "p", "q", "r", "phi", "theta", "x", "y", "z", "psi"))
+# FIN_STATUS's signals per fin of FINS: angle, rate limited, position limited, timeout
+_STATUS_KEYS = tuple(tuple(f"{f.capitalize()}{k}" for k in ("Angle", "RateLimited", "PosLimited",
+                                                             "Timeout")) for f in FINS)
+_CMD_SIGNALS = tuple(f.capitalize() for f in FINS)  # FIN_CMD's signal per fin of FINS
 
 
 @dataclass
@@ -100,6 +104,7 @@ class PlantNode:
         self.servos = {f: FinServo(vehicle.fins[f], self.controls[i], self.controls[i],
                                    servo_timeout_s, servo_hold_s, servo_behaviour)
                        for i, f in enumerate(FINS)}
+        self._servo_list = [self.servos[f] for f in FINS]  # in the order of FINS
         self.sensors = SensorSuite(vehicle.sensors, sensor_seed, sensors_enabled)
         self.tick = 0
         self.fw_state = 0
@@ -176,13 +181,12 @@ class PlantNode:
         ]
         out += [e(name, vals, clamp=True) for name, vals in sens if name not in silent]
         st = {}
-        for f in FINS:
-            s = self.servos[f]
-            cap = f.capitalize()
-            st[f"{cap}Angle"] = s.angle
-            st[f"{cap}RateLimited"] = int(s.flags.rate_limited)
-            st[f"{cap}PosLimited"] = int(s.flags.position_limited)
-            st[f"{cap}Timeout"] = int(s.flags.timeout)
+        for s, (angle, rate_limited, pos_limited, timeout) in zip(self._servo_list, _STATUS_KEYS):
+            flags = s.flags
+            st[angle] = s.angle
+            st[rate_limited] = int(flags.rate_limited)
+            st[pos_limited] = int(flags.position_limited)
+            st[timeout] = int(flags.timeout)
         out.append(e("FIN_STATUS", st, clamp=True))
         x = self.x
         out += [
@@ -217,31 +221,35 @@ class PlantNode:
             self.last_answers, self.last_sent = answers, sent
             self.last_commanded = self.tick
         answered = False
+        servos = self._servo_list
         for fr in answers:
             if fr.name == "FIN_CMD":
                 answered = True
-                for f in FINS:
-                    self.servos[f].command_received(fr.signals[f.capitalize()])
+                sig = fr.signals
+                for s, name in zip(servos, _CMD_SIGNALS):
+                    s.command_received(sig[name])
             elif fr.name == "FW_STATUS":
                 if fr.raw["State"] != self.fw_state or self.fw_status is None:
                     self.fw_transitions.append((self.tick, self.fw_state, fr.raw["State"]))
                 self.fw_state = fr.raw["State"]
                 self.fw_status = fr.raw
-        mean = [self.servos[f].advance(self.period_s) for f in FINS]
-        u = [mean[0], mean[1], mean[2], self.controls[3]]
+        dt = self.period_s
+        mean = [s.advance(dt) for s in servos]
+        u = [*mean, self.controls[3]]
         if self.rec is not None:
             r = self.rec
-            r.t.append(self.tick * self.period_s)
+            r.t.append(self.tick * dt)
             r.state.append(list(self.x))
-            r.fins.append([self.servos[f].angle for f in FINS])
-            r.fin_cmd.append([self.servos[f].command for f in FINS])
-            r.fin_rate.append([self.servos[f].rate for f in FINS])
-            r.rate_limited.append([self.servos[f].flags.rate_limited for f in FINS])
-            r.pos_limited.append([self.servos[f].flags.position_limited for f in FINS])
+            r.fins.append([s.angle for s in servos])
+            r.fin_cmd.append([s.command for s in servos])
+            r.fin_rate.append([s.rate for s in servos])
+            flags = [s.flags for s in servos]
+            r.rate_limited.append([f.rate_limited for f in flags])
+            r.pos_limited.append([f.position_limited for f in flags])
             r.answered.append(answered)
             r.fw_state.append(self.fw_state)
             r.fw_faults.append(self.fw_status["Faults"] if self.fw_status else 0)
-            r.servo_timeout.append([self.servos[f].flags.timeout for f in FINS])
+            r.servo_timeout.append([f.timeout for f in flags])
         self.x = rk4_step(self.plant, self.x, u, self.period_s)
         if not all(math.isfinite(v) for v in self.x):
             raise FloatingPointError(f"plant state is not finite at t = {self.tick * self.period_s}"

@@ -28,14 +28,15 @@ def wrap_2pi(a: float) -> float:
 CHANNELS = ("p", "q", "r", "phi", "theta", "psi", "psidot", "depth", "depth_rate", "u", "v", "w")
 
 
+_P, _Q, _R, _PHI, _THETA, _U, _V, _W, _PSI, _Z = (STATE_INDEX[n] for n in (
+    "p", "q", "r", "phi", "theta", "u", "v", "w", "psi", "z"))
+
+
 def truth(x: Sequence[float]) -> dict[str, float]:
     """The exact value of every channel for a 12-element state."""
-    i = STATE_INDEX
-    return {
-        **{n: x[i[n]] for n in ("p", "q", "r", "phi", "theta", "u", "v", "w")},
-        "psi": wrap_2pi(x[i["psi"]]), "psidot": heading_rate(x), "depth": x[i["z"]],
-        "depth_rate": depth_rate(x),
-    }
+    return {"p": x[_P], "q": x[_Q], "r": x[_R], "phi": x[_PHI], "theta": x[_THETA],
+            "u": x[_U], "v": x[_V], "w": x[_W], "psi": wrap_2pi(x[_PSI]),
+            "psidot": heading_rate(x), "depth": x[_Z], "depth_rate": depth_rate(x)}
 
 
 class SensorSuite:

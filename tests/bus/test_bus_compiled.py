@@ -132,11 +132,11 @@ def test_compiled_encoders_are_the_reference(name, data):
 @given(data=st.data())
 def test_compiled_decoder_is_the_reference(name, data):
     """Good frames, corrupted ones, wrong lengths, repeated and skipped counters, extended and
-    remote frames: the compiled decoder and the reference return equal frames and count the
-    same rejections (by reason) and acceptances."""
+    remote frames, with and without physical values: the compiled decoder and the reference
+    return equal frames and count the same rejections (by reason) and acceptances."""
     lay = layouts()[name]
-    fast, ref = Decoder(accept=set(data.draw(st.sets(st.sampled_from(MESSAGES))) | {name})
-                        if data.draw(st.booleans()) else None), None
+    fast = Decoder(accept=set(data.draw(st.sets(st.sampled_from(MESSAGES))) | {name})
+                   if data.draw(st.booleans()) else None, physical=data.draw(st.booleans()))
     ref = Decoder(accept=fast.accept, physical=fast.physical)
     enc = Encoder()
     for _ in range(6):
