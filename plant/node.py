@@ -181,7 +181,8 @@ class PlantNode:
         ]
         out += [e(name, vals, clamp=True) for name, vals in sens if name not in silent]
         st = {}
-        for s, (angle, rate_limited, pos_limited, timeout) in zip(self._servo_list, _STATUS_KEYS):
+        for s, (angle, rate_limited, pos_limited, timeout) in zip(
+                self._servo_list, _STATUS_KEYS, strict=True):
             flags = s.flags
             st[angle] = s.angle
             st[rate_limited] = int(flags.rate_limited)
@@ -226,7 +227,7 @@ class PlantNode:
             if fr.name == "FIN_CMD":
                 answered = True
                 sig = fr.signals
-                for s, name in zip(servos, _CMD_SIGNALS):
+                for s, name in zip(servos, _CMD_SIGNALS, strict=True):
                     s.command_received(sig[name])
             elif fr.name == "FW_STATUS":
                 if fr.raw["State"] != self.fw_state or self.fw_status is None:
