@@ -68,6 +68,19 @@ def open_bus(spec: str = DEFAULT_SPEC, **kwargs) -> can.BusABC:
         raise BusError(f"cannot open {spec}: {exc}{hint}") from None
 
 
+def accept_only(bus: can.BusABC, frame_ids: Iterable[int]) -> bool:
+    """Acceptance filters for the standard IDs a node reads, where the bus applies them before
+    `recv` (the lockstep bus at delivery, SocketCAN in the kernel); True when set. Elsewhere
+    python-can filters inside `recv`, where a read with no wait returns None at the first frame
+    it drops, so the bus is left unfiltered (the node's decoder ignores what it does not read)."""
+    from finhil.bus.inprocess import LockstepBus
+
+    if not isinstance(bus, LockstepBus) and type(bus).__name__ != "SocketcanBus":
+        return False
+    bus.set_filters([{"can_id": i, "can_mask": 0x7FF, "extended": False} for i in frame_ids])
+    return True
+
+
 class TrafficLog:
     """Every frame on a bus, written to a candump-format file (python-can's CanutilsLogWriter,
     readable by can-utils and `cantools decode`), from a listening connection of its own."""

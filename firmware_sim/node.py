@@ -26,7 +26,7 @@ from collections.abc import Callable
 import can
 
 from finhil.bus.codec import Decoder, Encoder
-from finhil.bus.transport import BusError, open_bus
+from finhil.bus.transport import BusError, accept_only, open_bus
 from finhil.firmware_sim.app import FirmwareApp, Params, State
 from finhil.firmware_sim.image import ImageError, load
 
@@ -47,10 +47,9 @@ class FirmwareNode:
         self.bus = bus
         self.enc = Encoder()
         self.dec = Decoder(accept=READS, physical=False)  # raw counts: integer firmware
-        # the acceptance filters of a CAN controller: only the frames the node reads reach it
-        # (the kernel filters them on socketcan; the lockstep bus never delivers the others)
-        bus.set_filters([{"can_id": m.frame_id, "can_mask": 0x7FF, "extended": False}
-                         for m in self.enc.db.messages if m.name in READS])
+        # a CAN controller's acceptance filters: only the frames the node reads reach it
+        self.filtered = accept_only(bus, [m.frame_id for m in self.enc.db.messages
+                                          if m.name in READS])
         self.rate_hz = rate_hz
         self.tick = 0
         self.syncs = 0

@@ -120,6 +120,47 @@ def test_filters_and_iteration_as_python_can_documents():
         b.shutdown()
 
 
+_filter = st.fixed_dictionaries(
+    {"can_id": st.integers(0, 0x1FFFFFFF), "can_mask": st.sampled_from(
+        [0x7FF, 0x1FFFFFFF, 0x7F0, 0x700, 0x0, 0x1F]) | st.integers(0, 0x1FFFFFFF)},
+    optional={"extended": st.booleans()})
+
+
+@settings(max_examples=200, deadline=None)
+@given(filters=st.lists(_filter, max_size=4) | st.lists(
+           st.builds(lambda i: {"can_id": i, "can_mask": 0x7FF, "extended": False},
+                     st.integers(0, 0x7FF)), min_size=1, max_size=9),
+       frames=st.lists(st.tuples(st.integers(0, 0x7FF), st.booleans()), max_size=12),
+       late=st.booleans())
+def test_filters_act_at_delivery_as_python_can_matches_them(filters, frames, late):
+    """Any filter set (exact IDs, masks, extended or not), set before the frames or after
+    they are queued: the connection gets exactly the frames python-can's filter rule takes,
+    in order, and `pending` counts only those; the filters are never consulted again in
+    `recv` (the frames were filtered when they arrived)."""
+    ch = _chan()
+    a = LockstepBus(ch)
+    b = LockstepBus(ch, can_filters=None if late else filters)
+    try:
+        msgs = [can.Message(arbitration_id=arb if not ext else arb | 0x10000000,
+                            is_extended_id=ext) for arb, ext in frames]
+        for m in msgs:
+            a.send(m)
+        if late:
+            b.set_filters(filters)
+        rule = can.BusABC._matches_filters
+        want = [m.arbitration_id for m in msgs
+                if rule(type("F", (), {"_filters": filters or None})(), m)]
+        assert b.pending() == len(want)
+        b._matches_filters = None  # recv must not need it
+        got = []
+        while (m := b.recv(0.0)) is not None:
+            got.append(m.arbitration_id)
+        assert got == want
+    finally:
+        a.shutdown()
+        b.shutdown()
+
+
 def test_recv_waits_for_another_thread_and_times_out():
     ch = _chan()
     a, b = LockstepBus(ch), LockstepBus(ch)

@@ -159,6 +159,32 @@ def test_node_without_image_reports_boot_and_sends_no_fin_cmd(img: Image) -> Non
         other.shutdown()
 
 
+@pytest.mark.parametrize("kind", ["lockstep", "virtual"])
+def test_node_receives_only_the_frames_it_reads(kind: str) -> None:
+    """The node's acceptance filters: on the lockstep bus (filtered at delivery) the plant's
+    diagnostic truth and heartbeats never reach it (nothing to ignore); on python-can's virtual
+    bus (which would filter inside recv) it takes every frame and ignores them. Either way the
+    frames it reads arrive and SYNC runs the step."""
+    spec = f"{kind}:{channel('fw-filters').split(':', 1)[1]}"
+    fw_bus, other = open_bus(spec), open_bus(spec)
+    try:
+        node = FirmwareNode(FirmwareApp(None), fw_bus, 10)
+        enc = Encoder()
+        other.send(enc.encode("DIAG_POS_XY", {"X": 1.0, "Y": 2.0}))
+        other.send(enc.encode("HB_PLANT", {"NmtState": 5}, raw=True))
+        other.send(enc.encode("FIN_STATUS", {s.name: 0 for s in enc.db.get_message_by_name(
+            "FIN_STATUS").signals if s.name not in ("CRC", "Counter")}, raw=True))
+        other.send(enc.encode("SYNC", {"Tick": 0}))
+        node.service()  # one pump takes everything that arrived
+        assert node.syncs == 1 and node.filtered == (kind == "lockstep")
+        assert node.dec.ignored == (0 if kind == "lockstep" else 2)
+        assert node.dec.rejected_total == 0
+        assert dict(node.dec.accepted) == {"FIN_STATUS": 1, "SYNC": 1}
+    finally:
+        fw_bus.shutdown()
+        other.shutdown()
+
+
 # ------------------------------------------------------------------- standby and arming
 
 
