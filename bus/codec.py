@@ -25,6 +25,7 @@ counting each clamp.
 from __future__ import annotations
 
 import math
+import types
 from collections import Counter
 from dataclasses import dataclass
 from functools import cache
@@ -344,9 +345,13 @@ def _signal_code(lay: Layout, sig: SignalLayout, raw: bool, indent: str) -> list
     return out
 
 
-def _encoder_source(lay: Layout, raw: bool) -> str:
-    lines = ["def encode(values, clamp, counters, clamped):", "    get = values.get",
-             "    word = 0"]
+def _encoder_source(lay: Layout, raw: bool, message: bool = False) -> str:
+    """The encoder's source: `encode(values, clamp, counters, clamped) → payload bytes`, or with
+    `message` `encode(values, clamp=False, timestamp=0.0) → WireMessage` whose counters and
+    clamp counts are its globals (`Encoder` makes one per instance, see `_message_code`)."""
+    head = ("def encode(values, clamp=False, timestamp=0.0):" if message
+            else "def encode(values, clamp, counters, clamped):")
+    lines = [head, "    get = values.get", "    word = 0"]
     for sig in lay.signals:
         if sig.name == lay.crc:
             continue
@@ -367,7 +372,15 @@ def _encoder_source(lay: Layout, raw: bool) -> str:
     if lay.crc is not None:
         expr, _ = _crc_expr(lay, "word")
         lines.append(f"    word |= {expr}")
-    lines.append(f"    return word.to_bytes({lay.dlc}, 'little')")
+    if not message:
+        lines.append(f"    return word.to_bytes({lay.dlc}, 'little')")
+        return "\n".join(lines) + "\n"
+    lines += ["    m = _new(WireMessage)", "    m.timestamp = timestamp",
+              f"    m.arbitration_id = {lay.frame_id}", f"    m.is_extended_id = {lay.extended}",
+              "    m.is_remote_frame = m.is_error_frame = m.is_fd = False", "    m.is_rx = True",
+              "    m.channel = None", "    m.bitrate_switch = m.error_state_indicator = False",
+              f"    m.data = bytearray(word.to_bytes({lay.dlc}, 'little'))",
+              f"    m.dlc = {lay.dlc}", "    return m"]
     return "\n".join(lines) + "\n"
 
 
@@ -425,6 +438,27 @@ def _decoder_source(lay: Layout, physical: bool) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _message_code(lay: Layout) -> tuple[dict, object, object]:
+    """A frame's message encoders compiled once: (their globals, without the counters and
+    clamp counts an `Encoder` adds, the raw encoder's code, the physical encoder's code)."""
+    env = {"CodecError": CodecError, "_inf": math.inf, "_ninf": -math.inf, "_new": _new,
+           "WireMessage": WireMessage}
+    if lay.crc is not None:
+        env.update(_crc_expr(lay, "word")[1])
+    codes = []
+    for raw in (True, False):
+        module = compile(_encoder_source(lay, raw, message=True),
+                         f"<finhil codec {lay.name}.message_{'raw' if raw else 'physical'}>",
+                         "exec")
+        codes.append(next(c for c in module.co_consts if isinstance(c, types.CodeType)))
+    return env, codes[0], codes[1]
+
+
+@cache
+def _message_codes(path: str) -> dict[str, tuple[dict, object, object]]:
+    return {name: _message_code(lay) for name, lay in layouts(path).items()}
+
+
 @cache
 def _compiled_codecs(path: str) -> dict[str, Codec]:
     return {name: compile_codec(lay) for name, lay in layouts(path).items()}
@@ -472,13 +506,17 @@ class Encoder:
         self.db = db or database()
         self._layouts = layouts() if db is None else {m.name: compile_layout(m)
                                                       for m in self.db.messages}
-        codecs = (_compiled_codecs(str(DBC_PATH)) if db is None
-                  else {n: compile_codec(lay) for n, lay in self._layouts.items()})
-        # name → (raw encoder, physical encoder, frame id, extended)
-        self._fast = {n: (c.encode_raw, c.encode_physical, c.layout.frame_id, c.layout.extended)
-                      for n, c in codecs.items()}
         self._counters: dict[int, int] = {}
         self.clamped: Counter[str] = Counter()
+        codes = (_message_codes(str(DBC_PATH)) if db is None
+                 else {n: _message_code(lay) for n, lay in self._layouts.items()})
+        # name → (raw encoder, physical encoder): each frame's compiled encoder as a function
+        # of this encoder's counters and clamp counts
+        self._fast = {}
+        for name, (env, raw_code, phys_code) in codes.items():
+            g = {**env, "counters": self._counters, "clamped": self.clamped}
+            self._fast[name] = (types.FunctionType(raw_code, g, "encode", (False, 0.0)),
+                                types.FunctionType(phys_code, g, "encode", (False, 0.0)))
 
     def encode(self, name: str, values: dict[str, float], *, raw: bool = False,
                clamp: bool = False, timestamp: float = 0.0) -> can.Message:
@@ -490,18 +528,16 @@ class Encoder:
         fast = self._fast.get(name)
         if fast is None:
             raise CodecError(f"no message {name!r} in the CAN database")
-        data = (fast[0] if raw else fast[1])(values, clamp, self._counters, self.clamped)
-        m = _new(WireMessage)  # wire_message, inline: this is the hottest call of a run
-        m.timestamp = timestamp
-        m.arbitration_id = fast[2]
-        m.is_extended_id = fast[3]
-        m.is_remote_frame = m.is_error_frame = m.is_fd = False
-        m.is_rx = True
-        m.channel = None
-        m.bitrate_switch = m.error_state_indicator = False
-        m.data = bytearray(data)
-        m.dlc = len(data)
-        return m
+        return (fast[0] if raw else fast[1])(values, clamp, timestamp)
+
+    def encoder(self, name: str, *, raw: bool = False):
+        """`encode` for one frame as a function of its own, `f(values, clamp=False,
+        timestamp=0.0) → can.Message` (the same counters and clamp counts): what a node calls
+        every period."""
+        fast = self._fast.get(name)
+        if fast is None:
+            raise CodecError(f"no message {name!r} in the CAN database")
+        return fast[0] if raw else fast[1]
 
     def encode_reference(self, name: str, values: dict[str, float], *, raw: bool = False,
                          clamp: bool = False, timestamp: float = 0.0) -> can.Message:

@@ -57,6 +57,7 @@ class TimeMaster:
         # sends and takes; None: a plain port
         self.port = port
         self._t0: float | None = None
+        self._sync = encoder.encoder("SYNC")
         answer_msg = decoder.db.get_message_by_name(answer)
         self._answer_id = answer_msg.frame_id
         self._tick_bits = answer_msg.get_signal_by_name("Tick").length
@@ -75,7 +76,7 @@ class TimeMaster:
                 time.sleep(wait)
         if last is not None:
             frames = frames + last()
-        sync = self.encoder.encode("SYNC", {"Tick": tick & 0xFFFFFFFF})
+        sync = self._sync({"Tick": tick & 0xFFFFFFFF})
         port = self.port
         if port is None:
             for f in frames:

@@ -134,6 +134,7 @@ class CommandComputer:
         self.pre_step: Callable[[], None] | None = None  # the ground station, in lockstep
         self.source = source
         self.enc = Encoder()
+        self._op_cmd = self.enc.encoder("OP_CMD", raw=True)
         self.tick = 0
         self.sent_commands = 0
         self.clamped = 0  # commands beyond what OP_CMD carries (int16 counts)
@@ -235,9 +236,9 @@ class CommandComputer:
         if not (lo <= c0 <= hi and lo <= c1 <= hi):
             c0, c1 = min(hi, max(lo, c0)), min(hi, max(lo, c1))
             self.clamped += 1
-        out.append(self.enc.encode("OP_CMD", {
+        out.append(self._op_cmd({
             "Tick": tick % 256, "Arm": self._arm, "Hold": int(self.op.holding),
-            "Mode": MODE_MANUAL, "Cmd0": c0, "Cmd1": c1}, raw=True))
+            "Mode": MODE_MANUAL, "Cmd0": c0, "Cmd1": c1}))
         self._arm = ARM_KEEP
         self.sent_commands += 1
         return out

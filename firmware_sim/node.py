@@ -46,6 +46,8 @@ class FirmwareNode:
         self.app = app
         self.bus = bus
         self.enc = Encoder()
+        self._status_frame = self.enc.encoder("FW_STATUS", raw=True)
+        self._cmd_frame = self.enc.encoder("FIN_CMD", raw=True)
         self.dec = Decoder(accept=READS, physical=False)  # raw counts: integer firmware
         # a CAN controller's acceptance filters: only the frames the node reads reach it
         self.filtered = accept_only(bus, [m.frame_id for m in self.enc.db.messages
@@ -85,12 +87,12 @@ class FirmwareNode:
         self._pending.clear()
         self.syncs += 1
         out = self.app.on_sync(self.tick)
-        self.bus.send(self.enc.encode("FW_STATUS", self.app.status_raw(), raw=True))
+        send = self.bus.send
+        send(self._status_frame(self.app.status_raw()))
         if self.tick % self.rate_hz == 0:
-            self.bus.send(self.enc.encode("HB_FIRMWARE", {"NmtState": NMT[self.app.state]},
-                                          raw=True))
+            send(self.enc.encode("HB_FIRMWARE", {"NmtState": NMT[self.app.state]}, raw=True))
         if out is not None:
-            self.bus.send(self.enc.encode("FIN_CMD", out, raw=True))
+            send(self._cmd_frame(out))
         return True
 
     def service(self) -> None:

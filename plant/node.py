@@ -39,6 +39,7 @@ _U, _V, _W, _P, _Q, _R, _PHI, _THETA, _X, _Y, _Z, _PSI = (STATE_INDEX[n] for n i
 _STATUS_KEYS = tuple(tuple(f"{f.capitalize()}{k}" for k in ("Angle", "RateLimited", "PosLimited",
                                                              "Timeout")) for f in FINS)
 _CMD_SIGNALS = tuple(f.capitalize() for f in FINS)  # FIN_CMD's signal per fin of FINS
+_TAU = 2 * math.pi
 
 
 @dataclass
@@ -74,6 +75,10 @@ class PlantNode:
         self.bus = bus
         self.period_s = period_s
         self.enc = Encoder()
+        # the frames sent every period, each by its own compiled encoder
+        self._encode = {name: self.enc.encoder(name) for name in (
+            "SENS_RATES", "SENS_ATTITUDE", "SENS_DEPTH", "SENS_SPEED", "FIN_STATUS", "DIAG_POS_XY",
+            "DIAG_POS_Z", "DIAG_VEL", "DIAG_RATES", "DIAG_ATT")}
         self.dec = Decoder(accept=READS)
         # faults on purpose (plant.faults): scheduled and live; None: none can happen
         self.faults = faults
@@ -171,15 +176,17 @@ class PlantNode:
             silent = self._sensor_faults.apply(m, self._active)
             if any(x.target == "firmware" and x.start == self.tick for x in self._active):
                 out.append(e("NMT", {"Command": 129, "NodeId": 2}, raw=True))  # reset node 2
-        sens = [
-            ("SENS_RATES", {"P": m["p"], "Q": m["q"], "R": m["r"]}),
-            ("SENS_ATTITUDE", {"Phi": m["phi"], "Theta": m["theta"], "Psi": m["psi"] % (
-                2 * math.pi)}),
-            ("SENS_DEPTH", {"Depth": m["depth"], "DepthRate": m["depth_rate"],
-                            "PsiDot": m["psidot"]}),
-            ("SENS_SPEED", {"U": m["u"], "V": m["v"], "W": m["w"]}),
-        ]
-        out += [e(name, vals, clamp=True) for name, vals in sens if name not in silent]
+        f = self._encode
+        if "SENS_RATES" not in silent:
+            out.append(f["SENS_RATES"]({"P": m["p"], "Q": m["q"], "R": m["r"]}, True))
+        if "SENS_ATTITUDE" not in silent:
+            out.append(f["SENS_ATTITUDE"]({"Phi": m["phi"], "Theta": m["theta"],
+                                           "Psi": m["psi"] % _TAU}, True))
+        if "SENS_DEPTH" not in silent:
+            out.append(f["SENS_DEPTH"]({"Depth": m["depth"], "DepthRate": m["depth_rate"],
+                                        "PsiDot": m["psidot"]}, True))
+        if "SENS_SPEED" not in silent:
+            out.append(f["SENS_SPEED"]({"U": m["u"], "V": m["v"], "W": m["w"]}, True))
         st = {}
         for s, (angle, rate_limited, pos_limited, timeout) in zip(
                 self._servo_list, _STATUS_KEYS, strict=True):
@@ -188,16 +195,15 @@ class PlantNode:
             st[rate_limited] = int(flags.rate_limited)
             st[pos_limited] = int(flags.position_limited)
             st[timeout] = int(flags.timeout)
-        out.append(e("FIN_STATUS", st, clamp=True))
+        out.append(f["FIN_STATUS"](st, True))
         x = self.x
         out += [
-            e("DIAG_POS_XY", {"X": x[_X], "Y": x[_Y]}, clamp=True),
-            e("DIAG_POS_Z", {"Z": x[_Z], "SimTimeMs": min(round(self.tick * self.period_s * 1000),
-                                                         2**32 - 1)}, clamp=True),
-            e("DIAG_VEL", {"U": x[_U], "V": x[_V], "W": x[_W]}, clamp=True),
-            e("DIAG_RATES", {"P": x[_P], "Q": x[_Q], "R": x[_R]}, clamp=True),
-            e("DIAG_ATT", {"Phi": x[_PHI], "Theta": x[_THETA], "Psi": x[_PSI] % (2 * math.pi)},
-              clamp=True),
+            f["DIAG_POS_XY"]({"X": x[_X], "Y": x[_Y]}, True),
+            f["DIAG_POS_Z"]({"Z": x[_Z], "SimTimeMs": min(round(self.tick * self.period_s * 1000),
+                                                          2**32 - 1)}, True),
+            f["DIAG_VEL"]({"U": x[_U], "V": x[_V], "W": x[_W]}, True),
+            f["DIAG_RATES"]({"P": x[_P], "Q": x[_Q], "R": x[_R]}, True),
+            f["DIAG_ATT"]({"Phi": x[_PHI], "Theta": x[_THETA], "Psi": x[_PSI] % _TAU}, True),
         ]
         if self.tick % round(1.0 / self.period_s) == 0:
             out.append(e("HB_PLANT", {"NmtState": 5}, raw=True))
@@ -252,7 +258,7 @@ class PlantNode:
             r.fw_faults.append(self.fw_status["Faults"] if self.fw_status else 0)
             r.servo_timeout.append([f.timeout for f in flags])
         self.x = rk4_step(self.plant, self.x, u, self.period_s)
-        if not all(math.isfinite(v) for v in self.x):
+        if not all(map(math.isfinite, self.x)):
             raise FloatingPointError(f"plant state is not finite at t = {self.tick * self.period_s}"
                                      " s: the vehicle left the model's envelope")
         self.tick += 1

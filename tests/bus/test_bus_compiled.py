@@ -161,6 +161,29 @@ def test_compiled_decoder_is_the_reference(name, data):
     assert fast.ignored == ref.ignored
 
 
+@pytest.mark.parametrize("name", MESSAGES)
+@settings(max_examples=20, deadline=None)
+@given(data=st.data())
+def test_a_frames_own_encoder_is_encode(name, data):
+    """`Encoder.encoder(name)` and `Encoder.encode(name, ...)` called in any interleaving: one
+    alive counter, one clamp count, the reference's frames."""
+    lay = layouts()[name]
+    enc, ref = Encoder(), Encoder()
+    raw = data.draw(st.booleans())
+    own = enc.encoder(name, raw=raw)
+    for i in range(4):
+        values = {s.name: 0 for s in lay.signals if s.name not in (lay.crc, lay.counter)}
+        if data.draw(st.booleans()):
+            m = own(values, True, float(i))
+        else:
+            m = enc.encode(name, values, raw=raw, clamp=True, timestamp=float(i))
+        want = ref.encode_reference(name, values, raw=raw, clamp=True, timestamp=float(i))
+        assert m.equals(want) and m.timestamp == float(i)
+    assert enc._counters == ref._counters and enc.clamped == ref.clamped
+    with pytest.raises(CodecError, match="no message"):
+        enc.encoder("NO_SUCH_FRAME")
+
+
 def test_wire_message_is_what_the_keyword_constructor_makes():
     a = wire_message(0x181, b"\x01\x02", False, 12.5)
     b = can.Message(timestamp=12.5, arbitration_id=0x181, data=b"\x01\x02",
