@@ -10,8 +10,8 @@
 (c) memory: the resident size of the main job (without the per-period record the summary is
     made from, which grows with the run by design) after a quarter of a 4× longer run and at its
     end — flat means the bus stack, the log and the tap hold nothing per period;
-(d) with --profile: where the main job's time goes — the main thread's CPU time by part of the
-    loop, and cProfile's top entries;
+(d) where the main job's time goes (what is left of it): the main thread's CPU time by part of
+    the loop, and with --profile cProfile's top entries;
 (e) with --realtime-minutes M: real-time mode at 10 Hz for M minutes (firmware node in its own
     thread): SYNC → FIN_CMD latency and SYNC period jitter, p50 / p99 / max.
 
@@ -190,12 +190,15 @@ def memory(img: Path, tmp: Path, factor: int = 4) -> tuple[float, float, int]:
     return marks[n // 4], marks[n], n - n // 4
 
 
-def profile(img: Path, tmp: Path, top: int = 25) -> None:
-    """Where the main job's time goes: thread CPU time by part, then cProfile's top entries."""
+def profile(img: Path, tmp: Path, top: int = 25, cprofile: bool = False) -> None:
+    """Where the main job's time goes (what is left of it): thread CPU time by part, and with
+    `cprofile` cProfile's top entries."""
     import cProfile
     import pstats
     from collections import defaultdict
 
+    import finhil.bus.codec as codec
+    import finhil.bus.inprocess as inprocess
     import finhil.firmware_sim.app as app_mod
     import finhil.firmware_sim.command_computer as cc_mod
     import finhil.firmware_sim.compensator as comp_mod
@@ -209,6 +212,8 @@ def profile(img: Path, tmp: Path, top: int = 25) -> None:
         (plant_node.PlantNode, "step"): "the whole period (PlantNode.step)",
         (plant_node.PlantNode, "frames"): "plant: sensors and frames encoded",
         (servo_mod.FinServo, "advance"): "plant: servos",
+        (inprocess.LockstepBus, "send"): "bus: frames delivered (every node's)",
+        (codec.Decoder, "decode"): "codec: frames decoded (every node's)",
         (plant_node.PlantNode, "_log_many"): "can.log and tap: frames sent",
         (plant_node.PlantNode, "_log"): "can.log and tap: frames received",
         (fw_node.FirmwareNode, "service"): "firmware node (everything it calls)",
@@ -244,6 +249,8 @@ def profile(img: Path, tmp: Path, top: int = 25) -> None:
     for label in parts.values():
         print(f"  {label:<48} {spent[label]:6.3f} s {spent[label] / 6000 * 1e6:7.1f} µs/period"
               f" {100 * spent[label] / total:5.1f} %")
+    if not cprofile:
+        return
     pr = cProfile.Profile()
     orig = plant_node.PlantNode.step
 
@@ -266,7 +273,8 @@ def profile(img: Path, tmp: Path, top: int = 25) -> None:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=3)
-    ap.add_argument("--profile", action="store_true", help="where the main job's time goes")
+    ap.add_argument("--profile", action="store_true",
+                    help="cProfile's top entries too (the time by part is always printed)")
     ap.add_argument("--realtime-minutes", type=float, default=0.0)
     args = ap.parse_args()
     from finhil.plant import kernel
@@ -314,8 +322,7 @@ def main() -> None:
         print(f"memory: the main job over {4 * SIM_S:g} s (no record): resident {quarter:.1f} MB "
               f"after a quarter, {end:.1f} MB at the end: {1000 * (end - quarter) / between:+.3f}"
               f" MB per 1000 periods")
-        if args.profile:
-            profile(img, tmp)
+        profile(img, tmp, cprofile=args.profile)
         if args.realtime_minutes > 0:
             r = realtime(img, args.realtime_minutes)
             print(f"real time, 10 Hz, {args.realtime_minutes:g} min ({r['periods']} periods): "
