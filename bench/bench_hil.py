@@ -8,8 +8,9 @@
     compensator with no bus and no codec; interleaved, medians of --repeat runs: real-time
     factors, the ratio main job / bare loop, the link's and the tap's shares of the main job;
 (c) memory: the resident size of the main job (without the per-period record the summary is
-    made from, which grows with the run by design) after a quarter of a 4× longer run and at its
-    end — flat means the bus stack, the log and the tap hold nothing per period;
+    made from, which grows with the run by design) after a quarter of an 8× longer run and at its
+    end, less the traffic waiting in the tap's bounded queue to its worker — flat means the bus
+    stack, the log and the tap hold nothing per period;
 (d) where the main job's time goes (what is left of it): the main thread's CPU time by part of
     the loop, and with --profile cProfile's top entries;
 (e) with --realtime-minutes M: real-time mode at 10 Hz for M minutes (firmware node in its own
@@ -169,19 +170,24 @@ def _rss_mb() -> float:
         return int(fh.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
 
 
-def memory(img: Path, tmp: Path, factor: int = 4) -> tuple[float, float, int]:
+def memory(img: Path, tmp: Path, factor: int = 4) -> tuple[tuple[float, float],
+                                                            tuple[float, float], int]:
     """Resident MB of the main job (no record) at a quarter of a run `factor`× appendix-c's
-    length and at its end, and the periods between."""
+    length and at its end, the MB of traffic waiting then in the tap's queue to its worker
+    (bounded by `tap.QUEUE_LIMIT_BYTES`: a worker slower than the run fills it up to there),
+    and the periods between."""
     import finhil.plant.node as plant_node
 
     n = factor * round(SIM_S / 0.1)
-    marks: dict[int, float] = {}
+    marks: dict[int, tuple[float, float]] = {}
     orig = plant_node.PlantNode.step
 
     def step(self):
         orig(self)
         if self.tick in (n // 4, n):
-            marks[self.tick] = _rss_mb()
+            taps = self.log.followers if self.log is not None else []
+            queued = sum(getattr(t, "_waiting", 0) for t in taps) / 2**20
+            marks[self.tick] = (_rss_mb(), queued)
     plant_node.PlantNode.step = step
     try:
         session_run(img, tmp, link=True, tap=True, periods=n, record=False)
@@ -318,10 +324,14 @@ def main() -> None:
         for label, val, goal, ok in rows:
             verdict = "" if ok is None else ("met" if ok else "NOT met")
             print(f"  {label:<34} {val:>9}  {goal:>9}  {verdict}")
-        quarter, end, between = memory(img, tmp)
-        print(f"memory: the main job over {4 * SIM_S:g} s (no record): resident {quarter:.1f} MB "
-              f"after a quarter, {end:.1f} MB at the end: {1000 * (end - quarter) / between:+.3f}"
-              f" MB per 1000 periods")
+        from finhil.tools.telemetry.tap import QUEUE_LIMIT_BYTES
+
+        (quarter, q_tap), (end, e_tap), between = memory(img, tmp, factor=8)
+        grow = ((end - e_tap) - (quarter - q_tap)) / between * 1000
+        print(f"memory: the main job over {8 * SIM_S:g} s (no record): resident {quarter:.1f} MB "
+              f"after a quarter, {end:.1f} MB at the end, of which traffic waiting in the tap's "
+              f"queue to its worker (bounded at {QUEUE_LIMIT_BYTES / 2**20:g} MB) {q_tap:.1f} and "
+              f"{e_tap:.1f} MB: the rest {grow:+.3f} MB per 1000 periods")
         profile(img, tmp, cprofile=args.profile)
         if args.realtime_minutes > 0:
             r = realtime(img, args.realtime_minutes)
