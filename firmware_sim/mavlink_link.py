@@ -62,6 +62,7 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from finhil.bus.codec import layouts
+from finhil.firmware_sim.mavlink_packets import Sender
 from finhil.firmware_sim.mavlink_params import (  # noqa: F401 — the link's names, in one place
     DEPTH_UNIT,
     LIM_DEPTH_DEFAULT,
@@ -70,6 +71,7 @@ from finhil.firmware_sim.mavlink_params import (  # noqa: F401 — the link's na
     ParamSpec,
     ParamTable,
 )
+from finhil.firmware_sim.mavlink_pipe import PipeEnd
 from finhil.firmware_sim.mavlink_telemetry import Telemetry
 from finhil.firmware_sim.mavlink_wire import (  # noqa: F401 — the link's names, in one place
     ACC_BITS,
@@ -101,11 +103,13 @@ from finhil.firmware_sim.mavlink_wire import (  # noqa: F401 — the link's name
     setpoint_usable,
 )
 
+_STAMP = struct.Struct(">Q").pack  # a tlog record's time: µs since the Unix epoch, big-endian
+
 
 class MavlinkVehicle(ParamTable, Telemetry):
     """The vehicle side of the operator link."""
 
-    def __init__(self, cc, endpoint: str = "udpout:127.0.0.1:14550", *,
+    def __init__(self, cc, endpoint: str | PipeEnd = "udpout:127.0.0.1:14550", *,
                  sysid: int = 1, compid: int = 1, gcs_sysid: int = GCS_SYSID,
                  key: bytes | None = None, insecure: bool = False,
                  tlog: str | Path | None = None,
@@ -114,7 +118,8 @@ class MavlinkVehicle(ParamTable, Telemetry):
                  epoch_s: float | None = None,
                  monitor: Callable[[bytes], None] | None = None,
                  failure_injection: bool = False, injector=None) -> None:
-        check_endpoint(endpoint, signed=key is not None, insecure=insecure)
+        if isinstance(endpoint, str):
+            check_endpoint(endpoint, signed=key is not None, insecure=insecure)
         self.cc = cc  # the command computer (command_computer.CommandComputer)
         # faults injected live (MAV_CMD_INJECT_FAILURE): off unless enabled, as PX4's
         # SYS_FAILURE_EN; `injector` (tools.session.live_faults.LiveFaults) puts them on the
@@ -139,11 +144,15 @@ class MavlinkVehicle(ParamTable, Telemetry):
         # the commanded outputs' names in NAMED_VALUE_FLOAT (with _cmd: the command)
         self._names = (cc.image.output_names if cc.image is not None
                        else ("output0", "output1"))
-        self.conn = mavutil.mavlink_connection(endpoint, source_system=sysid,
-                                               source_component=compid, dialect="ardupilotmega",
-                                               autoreconnect=True)
+        if isinstance(endpoint, PipeEnd):  # in this process (mavlink_pipe): no sockets
+            self.conn = endpoint.speak_as(sysid, compid)
+            self._peer = None
+        else:
+            self.conn = mavutil.mavlink_connection(endpoint, source_system=sysid,
+                                                   source_component=compid,
+                                                   dialect="ardupilotmega", autoreconnect=True)
+            self._peer = self._bind(endpoint)
         self.conn.mav.WIRE_PROTOCOL_VERSION = "2.0"
-        self._peer = self._bind(endpoint)
         self._gcs_heard = False  # a ground-station heartbeat passed every check
         self.signed = key is not None
         if key is not None:
@@ -164,6 +173,9 @@ class MavlinkVehicle(ParamTable, Telemetry):
         self._held: list[bytes] = []
         if self._sinks:
             self.conn.mav.set_send_callback(self._log_sent)
+        # what the vehicle sends, packed by code compiled per message (mavlink_packets;
+        # signed packets by pymavlink, through the send callback)
+        self.tx = Sender(self.conn.mav, on_packet=self._log if self._sinks else None)
         self.counts: Counter[str] = Counter()
         self.clamp_reported: set[str] = set()
         self.tick = 0
@@ -342,7 +354,7 @@ class MavlinkVehicle(ParamTable, Telemetry):
 
     def _on_mission_request_list(self, m) -> None:
         """No missions, fence or rally points on this vehicle: an empty list of each."""
-        self.conn.mav.mission_count_send(m.get_srcSystem(), m.get_srcComponent(), 0,
+        self.tx.mission_count_send(m.get_srcSystem(), m.get_srcComponent(), 0,
                                          m.mission_type)
 
     def _on_mission_upload(self, m) -> None:
@@ -351,15 +363,15 @@ class MavlinkVehicle(ParamTable, Telemetry):
             result = mav.MAV_MISSION_ACCEPTED
         else:
             result = mav.MAV_MISSION_UNSUPPORTED
-        self.conn.mav.mission_ack_send(m.get_srcSystem(), m.get_srcComponent(), result,
+        self.tx.mission_ack_send(m.get_srcSystem(), m.get_srcComponent(), result,
                                        m.mission_type)
 
     def _on_mission_request(self, m) -> None:
-        self.conn.mav.mission_ack_send(m.get_srcSystem(), m.get_srcComponent(),
+        self.tx.mission_ack_send(m.get_srcSystem(), m.get_srcComponent(),
                                        mav.MAV_MISSION_INVALID_SEQUENCE, m.mission_type)
 
     def _on_mission_clear_all(self, m) -> None:
-        self.conn.mav.mission_ack_send(m.get_srcSystem(), m.get_srcComponent(),
+        self.tx.mission_ack_send(m.get_srcSystem(), m.get_srcComponent(),
                                        mav.MAV_MISSION_ACCEPTED, m.mission_type)
 
     def _on_request_data_stream(self, m) -> None:
@@ -370,7 +382,7 @@ class MavlinkVehicle(ParamTable, Telemetry):
 
     def _on_timesync(self, m) -> None:
         if m.tc1 == 0:  # a request: answer with our time, its timestamp mirrored
-            self.conn.mav.timesync_send(int(self._now_s() * 1e9), m.ts1)
+            self.tx.timesync_send(int(self._now_s() * 1e9), m.ts1)
 
     def _on_command_long(self, m) -> None:
         self._command_long(m, m.param1, m.param2, m.param3, m.param4)
@@ -445,7 +457,7 @@ class MavlinkVehicle(ParamTable, Telemetry):
             result = self._inject(cmd, m, p1, p2, p3, p4)
         else:
             self.counts["command_unsupported"] += 1
-        self.conn.mav.command_ack_send(cmd, result, 0, 0, src, comp)
+        self.tx.command_ack_send(cmd, result, 0, 0, src, comp)
         if after is not None:
             after()
 
@@ -506,8 +518,8 @@ class MavlinkVehicle(ParamTable, Telemetry):
         return mav.MAV_RESULT_ACCEPTED
 
     # ------------------------------------------------------------------ tlog
-    def _log(self, buf: bytes) -> None:
-        record = struct.pack(">Q", int(self._now_s() * 1e6)) + bytes(buf)
+    def _log(self, buf: bytes | bytearray) -> None:
+        record = _STAMP(int(self._now_s() * 1e6)) + buf  # bytes
         for sink in self._sinks:
             sink(record)
 
@@ -522,6 +534,8 @@ class MavlinkVehicle(ParamTable, Telemetry):
 
     def release_records(self) -> None:
         """Hand the monitor the records the last poll held back (`defer_poll_records`)."""
+        if not self._held:
+            return
         held, self._held = self._held, []
         for record in held:
             self._monitor(record)

@@ -186,4 +186,4 @@ class ParamTable:
 
     def _param_value(self, name: str, index: int, count: int) -> None:
         sp = self._specs[name]
-        self.conn.mav.param_value_send(name.encode(), float(sp.get()), sp.ptype, count, index)
+        self.tx.param_value_send(name.encode(), float(sp.get()), sp.ptype, count, index)

@@ -30,7 +30,7 @@ class Telemetry:
 
     def _announce(self) -> None:
         """A heartbeat at boot, so a listening ground station learns where the vehicle is."""
-        self.conn.mav.heartbeat_send(mav.MAV_TYPE_SUBMARINE, mav.MAV_AUTOPILOT_ARDUPILOTMEGA,
+        self.tx.heartbeat_send(mav.MAV_TYPE_SUBMARINE, mav.MAV_AUTOPILOT_ARDUPILOTMEGA,
                                      mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, MANUAL_MODE,
                                      self._system_status())
 
@@ -38,7 +38,7 @@ class Telemetry:
         crc = (self.cc.image.raw.get("crc32", "") if self.cc.image is not None else "")
         custom = list(crc.encode("ascii", "replace")[:8].ljust(8, b"\0"))
         uid = int(crc, 16) if crc and all(c in "0123456789abcdefABCDEF" for c in crc) else 0
-        self.conn.mav.autopilot_version_send(CAPABILITIES, FLIGHT_SW_VERSION, 0, 0, 0, custom,
+        self.tx.autopilot_version_send(CAPABILITIES, FLIGHT_SW_VERSION, 0, 0, 0, custom,
                                              [0] * 8, [0] * 8, 0, 0, uid)
 
     def _protocol_version(self) -> None:
@@ -62,7 +62,7 @@ class Telemetry:
         cc = self.cc
         armed = mav.MAV_MODE_FLAG_SAFETY_ARMED if cc.state in (State.ACTIVE,
                                                                 State.FAILSAFE) else 0
-        self.conn.mav.heartbeat_send(mav.MAV_TYPE_SUBMARINE, mav.MAV_AUTOPILOT_ARDUPILOTMEGA,
+        self.tx.heartbeat_send(mav.MAV_TYPE_SUBMARINE, mav.MAV_AUTOPILOT_ARDUPILOTMEGA,
                                      armed | mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
                                      MANUAL_MODE, self._system_status())
 
@@ -80,16 +80,16 @@ class Telemetry:
         if cc.pilot_lost or cc.gcs_lost:
             health &= ~mav.MAV_SYS_STATUS_SENSOR_RC_RECEIVER
         rejected = min(0xFFFF, sum(self.counts[k] for k in LINK_REJECTIONS))
-        self.conn.mav.sys_status_send(SENSORS, SENSORS, health, 0, 0, -1, -1, 0, rejected,
+        self.tx.sys_status_send(SENSORS, SENSORS, health, 0, 0, -1, -1, 0, rejected,
                                       int(cc.pilot_lost), int(cc.gcs_lost), 0, 0)
 
     def _system_time(self, tick: int) -> None:
         t_ms = round(tick * 1000 / self.rate_hz) & 0xFFFFFFFF  # uint32: wraps after 49.7 days
-        self.conn.mav.system_time_send(int(self._now_s() * 1e6), t_ms)
+        self.tx.system_time_send(int(self._now_s() * 1e6), t_ms)
 
     def telemetry(self, tick: int) -> None:
         """The period's telemetry (after the step)."""
-        cc, c = self.cc, self.conn.mav
+        cc, c = self.cc, self.tx
         self.tick = tick
         t_ms = round(tick * 1000 / self.rate_hz) & 0xFFFFFFFF  # uint32: wraps after 49.7 days
         if tick % self.system_time_every == 0:
@@ -119,7 +119,7 @@ class Telemetry:
             self.tlog.flush()  # once a second: a follower in another process sees the traffic
 
     def _periodic(self, tick: int) -> None:
-        cc, c = self.cc, self.conn.mav
+        cc, c = self.cc, self.tx
         t_ms = round(tick * 1000 / self.rate_hz) & 0xFFFFFFFF
         s = self._measured()
         yaw = math.remainder(s["psi"], math.tau)  # MAVLink: −π…π
@@ -155,4 +155,4 @@ class Telemetry:
 
     def _text(self, severity: int, text: str) -> None:
         ascii_text = text.replace("→", "->").encode("ascii", "replace")[:50]
-        self.conn.mav.statustext_send(severity, ascii_text)
+        self.tx.statustext_send(severity, ascii_text)

@@ -1,6 +1,7 @@
 """The operator link's wire: MAVLink 2 constants of this vehicle, the PROTOCOL_VERSION message
 pymavlink lacks, signing keys, who may be an endpoint (loopback, or signed), and datagrams
-through pymavlink's parser."""
+through pymavlink's parser (one packet of a known message by `mavlink_packets.parse_one`: the
+same message, faster)."""
 
 from __future__ import annotations
 
@@ -16,6 +17,7 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from finhil.firmware_sim.app import State
+from finhil.firmware_sim.mavlink_packets import parse_one
 
 GCS_SYSID = 255  # the operator's system id: MAVLink's convention for a ground station
 MANUAL_MODE = 19  # ArduSub MANUAL: ground stations show it by name for a submarine
@@ -160,6 +162,9 @@ def parse_datagram(mv: mav.MAVLink, data: bytes | bytearray) -> Datagram:
     """The packets of one UDP datagram through pymavlink's parser `mv` (signature checks
     included when `mv` has a key). A datagram holds whole packets: a packet it cuts off is
     dropped, not joined with the next datagram's bytes (whose first packet it would swallow)."""
+    one = parse_one(mv, data)  # the common case, by code compiled per message
+    if one is not None:
+        return Datagram([one])
     out = Datagram([])
     try:
         out.msgs = mv.parse_buffer(bytearray(data)) or []

@@ -21,6 +21,8 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from finhil.firmware_sim.mavlink_link import GCS_SYSID, parse_datagram
+from finhil.firmware_sim.mavlink_packets import Sender
+from finhil.firmware_sim.mavlink_pipe import PipeEnd
 from finhil.tools.errors import UsageError
 from finhil.tools.session.scenario import Scenario
 
@@ -34,14 +36,20 @@ COMMANDS_AHEAD = 32  # pumps whose commands are looked up at once
 class GroundStation:
     """A MAVLink connection as a ground station (sysid 255), optionally signing."""
 
-    def __init__(self, endpoint: str = "udpin:127.0.0.1:14550", key: bytes | None = None,
-                 target: int = 1, reads: tuple[str, ...] | None = None) -> None:
-        self.conn = mavutil.mavlink_connection(endpoint, source_system=GCS_SYSID,
-                                               source_component=mav.MAV_COMP_ID_MISSIONPLANNER,
-                                               dialect="ardupilotmega")
+    def __init__(self, endpoint: str | PipeEnd = "udpin:127.0.0.1:14550",
+                 key: bytes | None = None, target: int = 1,
+                 reads: tuple[str, ...] | None = None) -> None:
+        if isinstance(endpoint, PipeEnd):  # the vehicle in this process (mavlink_pipe)
+            self.conn = endpoint.speak_as(GCS_SYSID, mav.MAV_COMP_ID_MISSIONPLANNER)
+        else:
+            self.conn = mavutil.mavlink_connection(
+                endpoint, source_system=GCS_SYSID,
+                source_component=mav.MAV_COMP_ID_MISSIONPLANNER, dialect="ardupilotmega")
         self.conn.mav.WIRE_PROTOCOL_VERSION = "2.0"
         if key is not None:
             self.conn.setup_signing(key, sign_outgoing=True)
+        # its packets, packed by code compiled per message (signed ones by pymavlink)
+        self.tx = Sender(self.conn.mav)
         self.target = target
         self.vehicle_time_ms: int | None = None
         self.status: dict[str, object] = {}
@@ -76,16 +84,16 @@ class GroundStation:
             self.status[m.name] = m.value
 
     def heartbeat(self) -> None:
-        self.conn.mav.heartbeat_send(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0,
+        self.tx.heartbeat_send(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0,
                                      mav.MAV_STATE_ACTIVE)
 
     def arm(self, arm: bool = True) -> None:
-        self.conn.mav.command_long_send(self.target, 1, mav.MAV_CMD_COMPONENT_ARM_DISARM, 0,
+        self.tx.command_long_send(self.target, 1, mav.MAV_CMD_COMPONENT_ARM_DISARM, 0,
                                         1.0 if arm else 0.0, 0, 0, 0, 0, 0, 0)
 
     def setpoint(self, yaw_rate: float, vz: float) -> None:
         """Exact setpoint: bearing rate (rad/s) and depth rate (m/s, down positive)."""
-        self.conn.mav.set_position_target_local_ned_send(
+        self.tx.set_position_target_local_ned_send(
             0, self.target, 1, mav.MAV_FRAME_LOCAL_NED, SETPOINT_MASK, 0, 0, 0, 0, 0, vz,
             0, 0, 0, 0, yaw_rate)
 

@@ -39,6 +39,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import can
 
@@ -56,6 +57,9 @@ from finhil.tools.session.config import RunConfig
 from finhil.tools.session.fault_report import reactions
 from finhil.tools.session.scenario import Scenario, command_schedule
 from finhil.tools.session.summary import summarize
+
+if TYPE_CHECKING:
+    from finhil.firmware_sim.mavlink_pipe import PipeEnd
 
 FIRMWARE_MODES = ("inline", "thread", "process")
 # which fin controller runs as the process: the Python firmware, or the C firmware
@@ -218,14 +222,22 @@ class Session:
     def _lockstep_every(self) -> int:
         return max(1, round(LOCKSTEP_TELEMETRY_EVERY_S / self.cfg.period_s))
 
-    def _link_endpoint(self) -> str | None:
-        """Where the firmware's MAVLink endpoint sends (None: no operator link)."""
+    def _link_endpoint(self) -> str | PipeEnd | None:
+        """Where the firmware's MAVLink endpoint sends: a `--link` endpoint, loopback UDP to
+        the player in real time, in lockstep an in-process pipe to it (None: no link)."""
         if self.opt.operator != "mavlink":
             return None
         if self.opt.link is not None:
             return self.opt.link
         from finhil.tools.console.station import PLAYER_READS, GroundStation
 
+        if not self.opt.realtime:  # lockstep: the player in this thread, through a pipe
+            from finhil.firmware_sim.mavlink_pipe import pipe
+
+            vehicle_end, gcs_end = pipe()
+            self.gcs = GroundStation(gcs_end, reads=PLAYER_READS)
+            self._stack.callback(self.gcs.close)
+            return vehicle_end
         port = free_udp_port()
         self.gcs = GroundStation(f"udpin:127.0.0.1:{port}", reads=PLAYER_READS)
         self._stack.callback(self.gcs.close)
@@ -247,7 +259,7 @@ class Session:
         bus = self._stack.enter_context(_closing_bus(open_bus(self.spec)))
         return FirmwareNode(app, bus, self.cfg.rate_hz)
 
-    def _command_computer(self, endpoint: str | None) -> CommandComputer:
+    def _command_computer(self, endpoint: str | PipeEnd | None) -> CommandComputer:
         """The vehicle's command computer: the MAVLink endpoint (or the scenario's schedule,
         played) and the fin controller's OP_CMD frames, on the master's adapter."""
         lockstep = not self.opt.realtime
