@@ -36,8 +36,9 @@ dropped and counted (`wrong_peer`); only the ground-station system (255) may com
 signing key, unsigned or wrongly signed packets and replays are rejected (pymavlink's signing)
 and counted once (`signature_rejected`).
 
-Every packet in and out is written to a tlog when one is given (flushed every second, so another
-process can follow it) and handed to a `monitor` (the telemetry tap) as the same tlog record,
+Every packet in and out is written to a tlog when one is given (flushed each second of simulated
+time at most once a wall-clock second, so another process can follow it within a second) and
+handed to a `monitor` (the telemetry tap) as the same tlog record,
 stamped with the wall clock or, in lockstep (`epoch_s`), with the epoch plus simulated time.
 SYS_STATUS.errors_comm carries the number of packets the link rejected (`LINK_REJECTIONS`), so a
 listener sees the rejections, not just the packets that got through.
@@ -144,9 +145,10 @@ class MavlinkVehicle(ParamTable, Telemetry):
         # the commanded outputs' names in NAMED_VALUE_FLOAT (with _cmd: the command)
         self._names = (cc.image.output_names if cc.image is not None
                        else ("output0", "output1"))
+        self._inbox = None  # an in-process pipe's inbox (nothing to read: nothing to do)
         if isinstance(endpoint, PipeEnd):  # in this process (mavlink_pipe): no sockets
             self.conn = endpoint.speak_as(sysid, compid)
-            self._peer = None
+            self._peer, self._inbox = None, endpoint.inbox
         else:
             self.conn = mavutil.mavlink_connection(endpoint, source_system=sysid,
                                                    source_component=compid,
@@ -160,6 +162,7 @@ class MavlinkVehicle(ParamTable, Telemetry):
                                     allow_unsigned_callback=lambda *_: False)
             self._guard_stream_timestamps()
         self.tlog = open(tlog, "ab") if tlog else None  # noqa: SIM115 — closed in close()
+        self._stamp_tick, self._stamp = -1, b""  # the last tlog record's time, and its tick
         # every packet in and out, as a tlog record: the tlog file, the telemetry tap
         self._sinks: list[Callable[[bytes], object]] = [self.tlog.write] if self.tlog else []
         if monitor is not None:
@@ -253,6 +256,10 @@ class MavlinkVehicle(ParamTable, Telemetry):
     def poll(self, tick: int, budget: int = 5000) -> None:
         """Handle every packet that has arrived (at most `budget`), before the step."""
         self.tick = tick
+        if self._inbox is not None and not self._inbox:  # an in-process pipe, empty
+            if self.signed:
+                self._sign_counts()
+            return
         mv = self.conn.mav
         self._polling = True
         try:
@@ -519,7 +526,10 @@ class MavlinkVehicle(ParamTable, Telemetry):
 
     # ------------------------------------------------------------------ tlog
     def _log(self, buf: bytes | bytearray) -> None:
-        record = _STAMP(int(self._now_s() * 1e6)) + buf  # bytes
+        if self._stamp_tick != self.tick or self.epoch_s is None:  # lockstep: one per period
+            self._stamp_tick = self.tick
+            self._stamp = _STAMP(int(self._now_s() * 1e6))
+        record = self._stamp + buf  # bytes
         for sink in self._sinks:
             sink(record)
 

@@ -17,6 +17,7 @@ class PipeEnd(mavutil.mavfile):
     usual) whose datagrams go to the other end's inbox."""
 
     def __init__(self, inbox: deque, outbox: deque) -> None:
+        mavutil.set_dialect("ardupilotmega")  # what mavlink_connection(dialect=…) does
         super().__init__(None, "pipe", input=False)
         self.inbox, self.outbox = inbox, outbox
 

@@ -23,6 +23,12 @@ from finhil.firmware_sim.mavlink_wire import (
     MAVLink_protocol_version_message,
 )
 
+# the measured values telemetry reports, by the sensor frame and signal that carry them
+MEASURED = {"phi": ("SENS_ATTITUDE", "Phi"), "theta": ("SENS_ATTITUDE", "Theta"),
+            "psi": ("SENS_ATTITUDE", "Psi"), "p": ("SENS_RATES", "P"), "q": ("SENS_RATES", "Q"),
+            "r": ("SENS_RATES", "R"), "u": ("SENS_SPEED", "U"), "depth": ("SENS_DEPTH", "Depth"),
+            "zdot": ("SENS_DEPTH", "DepthRate"), "psidot": ("SENS_DEPTH", "PsiDot")}
+
 
 class Telemetry:
     """The output side of `mavlink_link.MavlinkVehicle` (a mixin: its connection, command
@@ -116,7 +122,12 @@ class Telemetry:
         if periodic:
             self._periodic(tick)
         if self.tlog is not None and tick % self.rate_hz == 0:
-            self.tlog.flush()  # once a second: a follower in another process sees the traffic
+            # once a second (of simulated time, and at most once a wall-clock second): a
+            # follower in another process sees the traffic within a second
+            now = time.monotonic()
+            if now - getattr(self, "_flushed_at", -math.inf) >= 1.0:
+                self.tlog.flush()
+                self._flushed_at = now
 
     def _periodic(self, tick: int) -> None:
         cc, c = self.cc, self.tx
@@ -141,17 +152,21 @@ class Telemetry:
 
     def _measured(self) -> dict[str, float]:
         raw = self.cc.sensor_raw()
+        return {name: raw.get(key, 0) * scale + offset if key is not None else 0.0
+                for name, key, scale, offset in self._scales()}
 
-        def si(msg: str, sig: str) -> float:
-            for s in self._lays[msg].signals:
-                if s.name == sig:
-                    return raw.get(f"{msg}.{sig}", 0) * s.scale + s.offset
-            return 0.0
-        return {"phi": si("SENS_ATTITUDE", "Phi"), "theta": si("SENS_ATTITUDE", "Theta"),
-                "psi": si("SENS_ATTITUDE", "Psi"), "p": si("SENS_RATES", "P"),
-                "q": si("SENS_RATES", "Q"), "r": si("SENS_RATES", "R"),
-                "u": si("SENS_SPEED", "U"), "depth": si("SENS_DEPTH", "Depth"),
-                "zdot": si("SENS_DEPTH", "DepthRate"), "psidot": si("SENS_DEPTH", "PsiDot")}
+    def _scales(self) -> list[tuple[str, str | None, float, float]]:
+        """(measured value, "MSG.Signal", scale, offset) of the values telemetry reports, from
+        the DBC's layouts (looked up once)."""
+        got = getattr(self, "_scale_rows", None)
+        if got is None:
+            got = []
+            for name, (msg, sig) in MEASURED.items():
+                s = next((s for s in self._lays[msg].signals if s.name == sig), None)
+                got.append((name, f"{msg}.{sig}", s.scale, s.offset) if s is not None
+                           else (name, None, 0.0, 0.0))
+            self._scale_rows = got
+        return got
 
     def _text(self, severity: int, text: str) -> None:
         ascii_text = text.replace("→", "->").encode("ascii", "replace")[:50]

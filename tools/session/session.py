@@ -229,9 +229,16 @@ class Session:
             return None
         if self.opt.link is not None:
             return self.opt.link
+        if self.opt.realtime:  # the player in its own thread
+            return self._player_endpoint(udp=True)
+        return self._player_endpoint(udp=False)  # lockstep: the player in this thread
+
+    def _player_endpoint(self, udp: bool) -> str | PipeEnd:
+        """The session's own ground station (the scenario player), over loopback UDP or an
+        in-process pipe (the same datagrams); the vehicle's end of the link."""
         from finhil.tools.console.station import PLAYER_READS, GroundStation
 
-        if not self.opt.realtime:  # lockstep: the player in this thread, through a pipe
+        if not udp:
             from finhil.firmware_sim.mavlink_pipe import pipe
 
             vehicle_end, gcs_end = pipe()
