@@ -74,17 +74,18 @@ def {name}_send({sig}):
     _p = PACK({", ".join(_wire_args(cls))})
     _p = _p.rstrip(b"\\0") or _p[:1]
     _seq = _mv.seq
-    _b = bytes((0xFD, len(_p), 0, 0, _seq, _mv.srcSystem, _mv.srcComponent)) + TAIL + _p
+    _b = BYTES((0xFD, LEN(_p), 0, 0, _seq, _mv.srcSystem, _mv.srcComponent)) + TAIL + _p
     _buf = _b + CRC(_b[1:] + EXTRA).to_bytes(2, "little")
     _mv.file.write(_buf)
     _mv.seq = (_seq + 1) % 256
     _mv.total_packets_sent += 1
-    _mv.total_bytes_sent += len(_buf)
+    _mv.total_bytes_sent += LEN(_buf)
     if ON is not None:
         ON(_buf)
 """
     env = {"MV": mv, "SLOW": slow, "PACK": cls.unpacker.pack, "TAIL": tail,
-           "CRC": _crc_function(mod), "EXTRA": bytes((cls.crc_extra,)), "ON": on_packet}
+           "CRC": _crc_function(mod), "EXTRA": bytes((cls.crc_extra,)), "ON": on_packet,
+           "BYTES": bytes, "LEN": len}  # field names may shadow builtins (len, id, type)
     exec(compile(src, f"<mavlink_packets {name}_send>", "exec"), env)
     return env[f"{name}_send"]
 
@@ -130,9 +131,9 @@ def _compile_decoder(cls) -> Callable[[bytes], tuple]:
         elif n == 1:
             exprs.append(f"_t[{tip}]")
         else:
-            exprs.append(f"list(_t[{tip}:{tip + n}])")
+            exprs.append(f"LIST(_t[{tip}:{tip + n}])")
     src = f"def args(_p):\n    _t = UNPACK(_p)\n    return ({', '.join(exprs)},)\n"
-    env = {"UNPACK": cls.unpacker.unpack}
+    env = {"UNPACK": cls.unpacker.unpack, "LIST": list}
     exec(compile(src, f"<mavlink_packets {cls.msgname}>", "exec"), env)
     return env["args"]
 
