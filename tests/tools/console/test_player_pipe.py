@@ -74,7 +74,7 @@ def test_a_vehicle_answers_a_ground_station_through_the_pipe(image: Path) -> Non
 
 
 def _run(image: Path, scenario: Path, out: Path) -> dict:
-    code, stdout, err = run_main(["run", "--image", str(image), "--scenario", str(scenario),
+    code, _out, err = run_main(["run", "--image", str(image), "--scenario", str(scenario),
                                   "--out", str(out), "--json", "--rerun", "off"])
     assert code == 0, err
     return {k: v for k, v in json.loads((out / "summary.json").read_text()).items()
