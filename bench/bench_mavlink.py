@@ -20,15 +20,24 @@ Reported, p50 / p99 / max over the samples: received → FIN_CMD (the firmware's
 the rest of the poll, the step, FW_STATUS and FIN_CMD encoding) and sent → FIN_CMD (what an
 operator sees: dominated by the wait for the next SYNC, uniform over one period).
 
+With --parts (issue 21 §2), instead: what the lockstep link pays per packet, side by side in
+one run — pymavlink's `<msg>_send` against the compiled sender (mavlink_packets) for the
+messages a lockstep run sends, pymavlink's parser against the compiled one, and loopback UDP
+against the in-process pipe (a datagram there and back, and an empty read); µs per call, the
+median of --repeat rounds, and the ratio.
+
     python bench/bench_mavlink.py [--samples 200] [--seed 1] [--image fw-image.json]
+    python bench/bench_mavlink.py --parts [--repeat 5]
 """
 
 from __future__ import annotations
 
 import argparse
+import functools
 import math
 import os
 import random
+import statistics
 import sys
 import tempfile
 import threading
@@ -170,12 +179,98 @@ def run(img_path: Path, samples: int, seed: int) -> dict:
             "deadline_misses": app.deadline_misses, "counts": dict(link.counts)}
 
 
+# what a lockstep run sends (appendix-c: per period 0.5 NAMED_VALUE_FLOAT, 0.15 setpoints,
+# per second one of each of the others), with the arguments the link gives them
+SENT = {
+    "named_value_float": (1234, b"psidot_cmd", 0.0123),
+    "set_position_target_local_ned": (0, 1, 1, 1, 0x5C7, 0, 0, 0, 0, 0, 0.1, 0, 0, 0, 0, 0.02),
+    "heartbeat": (12, 3, 129, 19, 4),
+    "system_time": (1_700_000_000_000_000, 1234),
+    "sys_status": (0x2000027, 0x2000027, 0x2000027, 0, 0, -1, -1, 0, 0, 0, 0, 0, 0),
+    "attitude": (1234, 0.01, -0.02, 1.5, 0.001, 0.002, -0.003),
+    "vfr_hud": (15.4, 15.4, 86, 0, -10.0, 0.01),
+    "servo_output_raw": (1234000, 0, 1510, 1490, 1500, 0, 0, 0, 0, 0),
+}
+
+
+def _per_call_us(fn, n: int) -> float:
+    t = time.perf_counter()
+    for _ in range(n):
+        fn()
+    return (time.perf_counter() - t) / n * 1e6
+
+
+def parts(repeat: int, n: int = 5000) -> list[tuple[str, float, float]]:
+    """(what, µs before, µs now) per packet: pymavlink vs compiled, UDP vs the pipe."""
+    import socket
+
+    from pymavlink.dialects.v20 import ardupilotmega as mav
+
+    from finhil.firmware_sim.mavlink_packets import Sender, parse_one
+    from finhil.firmware_sim.mavlink_pipe import pipe
+
+    class Sink:
+        def write(self, buf) -> None:
+            pass
+
+    mv = mav.MAVLink(Sink(), 1, 1)
+    tx = Sender(mv)
+    cases = []
+    for name, args in SENT.items():
+        cases.append((f"pack {name}", functools.partial(getattr(mv, f"{name}_send"), *args),
+                      functools.partial(getattr(tx, f"{name}_send"), *args)))
+    packet = mav.MAVLink_set_position_target_local_ned_message(
+        *SENT["set_position_target_local_ned"]).pack(mav.MAVLink(Sink(), 255, 190))
+    ref, fast = mav.MAVLink(Sink(), 1, 1), mav.MAVLink(Sink(), 1, 1)
+    cases.append(("parse set_position_target_local_ned",
+                  lambda: ref.parse_buffer(bytearray(packet)), lambda: parse_one(fast, packet)))
+    a, b = socket.socket(socket.AF_INET, socket.SOCK_DGRAM), socket.socket(
+        socket.AF_INET, socket.SOCK_DGRAM)
+    a.bind(("127.0.0.1", 0))
+    b.bind(("127.0.0.1", 0))
+    b.setblocking(False)
+    dest = b.getsockname()
+    p, q = pipe()
+
+    def udp_empty() -> None:  # as pymavlink's mavudp.recv reads it
+        try:  # noqa: SIM105
+            b.recvfrom(65535)
+        except BlockingIOError:
+            pass
+
+    def udp_trip() -> None:
+        a.sendto(packet, dest)
+        b.recvfrom(65535)
+
+    cases.append(("datagram there and back", udp_trip, lambda: (p.write(packet), q.recv())))
+    cases.append(("an empty read", udp_empty, q.recv))
+    out = []
+    try:
+        for what, before, now in cases:
+            tb = statistics.median(_per_call_us(before, n) for _ in range(repeat))
+            tn = statistics.median(_per_call_us(now, n) for _ in range(repeat))
+            out.append((what, tb, tn))
+    finally:
+        a.close()
+        b.close()
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--samples", type=int, default=200)
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--image", default=None, help="a psi-zdot fw-image.json (default: build)")
+    ap.add_argument("--parts", action="store_true",
+                    help="per-packet costs: pymavlink vs compiled, UDP vs the in-process pipe")
+    ap.add_argument("--repeat", type=int, default=5, help="rounds for --parts (median)")
     args = ap.parse_args(argv)
+    if args.parts:
+        print(f"{'per packet (µs per call, median of ' + str(args.repeat) + ')':42s}"
+              f"{'pymavlink/UDP':>14s}{'now':>9s}{'ratio':>8s}")
+        for what, before, now in parts(args.repeat):
+            print(f"  {what:40s}{before:12.2f}{now:9.2f}{before / now:7.1f}x")
+        return 0
     with tempfile.TemporaryDirectory() as tmp:
         if args.image:
             img = Path(args.image)

@@ -34,6 +34,7 @@ import finhil.firmware_sim.mavlink_link as mavlink_link
 from finhil.firmware_sim.app import State
 from finhil.firmware_sim.image import Image
 from finhil.tools.session.scenario import load as load_scenario
+from finhil.tools.session.session import Session
 
 AD = mav.MAV_CMD_COMPONENT_ARM_DISARM
 
@@ -355,6 +356,9 @@ def test_manual_control_flood_during_a_lockstep_run(img_path: Path, tmp_path: Pa
                                             text=True))
 
     monkeypatch.setattr(mavlink_link, "MavlinkVehicle", Flooded)
+    # the player on loopback UDP, as an outside ground station would be (a lockstep run's own
+    # player talks through an in-process pipe: no socket another process could flood)
+    monkeypatch.setattr(Session, "_link_endpoint", lambda self: self._player_endpoint(udp=True))
     try:
         summary = run_scenario(load_config(img_path), scen, tmp_path).summary
     finally:
