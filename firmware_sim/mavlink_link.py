@@ -145,6 +145,7 @@ class MavlinkVehicle(ParamTable, Telemetry):
         # the commanded outputs' names in NAMED_VALUE_FLOAT (with _cmd: the command)
         self._names = (cc.image.output_names if cc.image is not None
                        else ("output0", "output1"))
+        self._cmd_names = tuple(f"{n}_cmd".encode() for n in self._names)
         self._inbox = None  # an in-process pipe's inbox (nothing to read: nothing to do)
         if isinstance(endpoint, PipeEnd):  # in this process (mavlink_pipe): no sockets
             self.conn = endpoint.speak_as(sysid, compid)

@@ -116,7 +116,7 @@ class Sender:
 
 
 # ---------------------------------------------------------------------- parsing
-_DECODERS: dict[tuple[str, int], Callable[[bytes], tuple] | None] = {}
+_DECODERS: dict[tuple[type, int], tuple] = {}  # (MAVLink class, msgid) → what decodes it
 
 
 def _compile_decoder(cls) -> Callable[[bytes], tuple]:
@@ -138,6 +138,21 @@ def _compile_decoder(cls) -> Callable[[bytes], tuple]:
     return env["args"]
 
 
+def _decoding(mvtype: type, msgid: int):
+    """What decoding `msgid` for a MAVLink class needs, compiled once (None: not a message
+    of its dialect)."""
+    key = (mvtype, msgid)
+    got = _DECODERS.get(key)
+    if got is None:
+        mod = sys.modules[mvtype.__module__]
+        cls = mod.mavlink_map.get(msgid)
+        if cls is None:
+            return None  # not remembered: a message may be registered later
+        got = _DECODERS[key] = (mod, cls, _compile_decoder(cls), _crc_function(mod),
+                                bytes((cls.crc_extra,)), cls.unpacker.size)
+    return got
+
+
 def parse_one(mv: Any, data: bytes | bytearray):
     """The message of a datagram that is one unsigned MAVLink 2 packet of a known message with
     a good CRC, decoded as pymavlink's parser does it (the same object, the same parser state
@@ -147,32 +162,30 @@ def parse_one(mv: Any, data: bytes | bytearray):
             or mv.buf_index != len(mv.buf) or mv.callback is not None
             or mv.signing.secret_key is not None):
         return None
-    mod = _dialect(mv)
     msgid = data[7] | data[8] << 8 | data[9] << 16
-    cls = mod.mavlink_map.get(msgid)
-    if cls is None or getattr(mod, "MAVLINK_IGNORE_CRC", 0):
+    got = _decoding(type(mv), msgid)
+    if got is None:
         return None
-    key = (mod.__name__, msgid)
-    dec = _DECODERS.get(key)
-    if dec is None:
-        if key in _DECODERS:
-            return None
-        dec = _DECODERS[key] = _compile_decoder(cls)
-    mlen = data[1]
+    mod, cls, dec, crc_of, extra, size = got
+    if mod.MAVLINK_IGNORE_CRC:
+        return None
+    buf = data if type(data) is bytes else bytes(data)
     crc = data[n - 2] | data[n - 1] << 8
-    buf = bytes(data)
-    if _crc_function(mod)(buf[1:n - 2] + bytes((cls.crc_extra,))) != crc:
+    if crc_of(buf[1:n - 2] + extra) != crc:
         return None
-    size = cls.unpacker.size
+    mlen = n - 12
     payload = buf[HEADER_LEN:n - 2]
-    payload = payload + bytes(size - mlen) if mlen < size else payload[:size]
+    if mlen < size:
+        payload += bytes(size - mlen)
+    elif mlen > size:
+        payload = payload[:size]
     try:
         m = cls(*dec(payload))
     except Exception:  # pymavlink reports it (MAVError)
         return None
     m._signed = False
-    m._msgbuf = bytearray(buf)
-    m._payload = m._msgbuf[6:n - 2]  # pymavlink's decode keeps bytes 6… (sic)
+    m._msgbuf = msgbuf = bytearray(buf)
+    m._payload = msgbuf[6:n - 2]  # pymavlink's decode keeps bytes 6… (sic)
     m._crc = crc
     m._header = mod.MAVLink_header(msgid, 0, data[3], mlen, data[4], data[5], data[6])
     # the parser's state after pymavlink's parse_buffer of the same datagram

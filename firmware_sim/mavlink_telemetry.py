@@ -95,9 +95,8 @@ class Telemetry:
 
     def telemetry(self, tick: int) -> None:
         """The period's telemetry (after the step)."""
-        cc, c = self.cc, self.tx
+        cc = self.cc
         self.tick = tick
-        t_ms = round(tick * 1000 / self.rate_hz) & 0xFFFFFFFF  # uint32: wraps after 49.7 days
         if tick % self.system_time_every == 0:
             self._system_time(tick)
         while self._events_sent < len(cc.events):
@@ -107,21 +106,23 @@ class Telemetry:
                                                             "gcs_lost", "fin_not_following")
                    else mav.MAV_SEVERITY_INFO)
             self._text(sev, ev.detail)
-        if tick % self.rate_hz == 0:
+        second = tick % self.rate_hz == 0
+        if second:
             self._heartbeat()
             self._sys_status()
-        names = self._names
         if cc.pilot_lost or cc.gcs_lost:
             self._cmd_si = [0.0, 0.0]  # the failsafe holds course and depth; nothing stale
-        cmd = list(self._cmd_si)
+        cmd = self._cmd_si  # replaced, never changed in place: what was reported stays
         periodic = tick % self.telemetry_every == 0
         if periodic or cmd != self._cmd_reported:  # every change of the command, when it acts
-            for i, n in enumerate(names):
-                c.named_value_float_send(t_ms, f"{n}_cmd".encode(), cmd[i])
+            t_ms = round(tick * 1000 / self.rate_hz) & 0xFFFFFFFF  # uint32: wraps in 49.7 d
+            send = self.tx.named_value_float_send
+            for name, value in zip(self._cmd_names, cmd, strict=True):
+                send(t_ms, name, value)
             self._cmd_reported = cmd
         if periodic:
             self._periodic(tick)
-        if self.tlog is not None and tick % self.rate_hz == 0:
+        if second and self.tlog is not None:
             # once a second (of simulated time, and at most once a wall-clock second): a
             # follower in another process sees the traffic within a second
             now = time.monotonic()

@@ -105,8 +105,12 @@ def _packets_of(data: bytes, ids: frozenset[int]) -> bytes:
     """The MAVLink 2 packets of a datagram whose message id is in `ids`, found by their
     headers alone (magic 0xFD, payload length, incompat flags: signed or not; id in bytes 7-9).
     Anything else (MAVLink 1, a cut or garbled packet) goes to the parser whole."""
+    n = len(data)
+    if n >= 12 and data[0] == 0xFD and n == 12 + data[1] + (13 if data[2] & 0x01 else 0):
+        # one packet (what the vehicle's every send is): kept or dropped whole
+        return data if (data[7] | data[8] << 8 | data[9] << 16) in ids else b""
     out = []
-    i, n = 0, len(data)
+    i = 0
     while i < n:
         if data[i] != 0xFD or i + 12 > n:
             return data
