@@ -167,13 +167,12 @@ class MavlinkVehicle(ParamTable, Telemetry):
         # every packet in and out, as a tlog record: the tlog file, the telemetry tap
         self._sinks: list[Callable[[bytes], object]] = [self.tlog.write] if self.tlog else []
         if monitor is not None:
-            self._sinks.append(self._to_monitor)
+            self._sinks.append(monitor)
         self._monitor = monitor
         # in a lockstep session the command computer polls before SYNC, but what it reads
         # belongs to that SYNC's period: the poll's records reach the monitor when the session
         # calls `release_records` after SYNC (the tlog gets them at once)
         self.defer_poll_records = False
-        self._polling = False
         self._held: list[bytes] = []
         if self._sinks:
             self.conn.mav.set_send_callback(self._log_sent)
@@ -262,7 +261,9 @@ class MavlinkVehicle(ParamTable, Telemetry):
                 self._sign_counts()
             return
         mv = self.conn.mav
-        self._polling = True
+        sinks = self._sinks
+        if self.defer_poll_records and self._monitor is not None:  # the monitor's, held back
+            self._sinks = [self._held.append if s is self._monitor else s for s in sinks]
         try:
             for data in self._datagrams(budget):
                 d = parse_datagram(mv, data)
@@ -271,7 +272,8 @@ class MavlinkVehicle(ParamTable, Telemetry):
                 for m in d.msgs:
                     self._handle(m)
         finally:
-            self._polling = False
+            if self._sinks:  # (not closed meanwhile)
+                self._sinks = sinks
         self._sign_counts()
 
     def _sign_counts(self) -> None:
@@ -536,12 +538,6 @@ class MavlinkVehicle(ParamTable, Telemetry):
 
     def _log_sent(self, msg, *args) -> None:
         self._log(msg.get_msgbuf())
-
-    def _to_monitor(self, record: bytes) -> None:
-        if self._polling and self.defer_poll_records:
-            self._held.append(record)
-        else:
-            self._monitor(record)
 
     def release_records(self) -> None:
         """Hand the monitor the records the last poll held back (`defer_poll_records`)."""

@@ -29,12 +29,13 @@ def _dialect(mv: Any):
 
 
 @functools.cache
-def _crc_function(mod) -> Callable[[bytes], int]:
-    """CRC-16/MCRF4XX of a buffer as pymavlink computes it (fastcrc when it has it)."""
+def _crc_function(mod) -> Callable[[bytes, int], int]:
+    """CRC-16/MCRF4XX of a buffer from 0xFFFF as pymavlink computes it (its fastcrc function
+    when it has one): `crc(buf, 0xFFFF)`."""
     fast = getattr(mod, "mcrf4xx", None)
     if fast is not None:
-        return lambda buf: fast(buf, 0xFFFF)
-    return lambda buf: mod.x25crc(buf).crc
+        return fast
+    return lambda buf, _start: mod.x25crc(buf).crc
 
 
 def _wire_args(cls) -> list[str]:
@@ -75,7 +76,7 @@ def {name}_send({sig}):
     _p = _p.rstrip(b"\\0") or _p[:1]
     _seq = _mv.seq
     _b = BYTES((0xFD, LEN(_p), 0, 0, _seq, _mv.srcSystem, _mv.srcComponent)) + TAIL + _p
-    _buf = _b + CRC(_b[1:] + EXTRA).to_bytes(2, "little")
+    _buf = _b + CRC(_b[1:] + EXTRA, 0xFFFF).to_bytes(2, "little")
     _mv.file.write(_buf)
     _mv.seq = (_seq + 1) % 256
     _mv.total_packets_sent += 1
@@ -171,7 +172,7 @@ def parse_one(mv: Any, data: bytes | bytearray):
         return None
     buf = data if type(data) is bytes else bytes(data)
     crc = data[n - 2] | data[n - 1] << 8
-    if crc_of(buf[1:n - 2] + extra) != crc:
+    if crc_of(buf[1:n - 2] + extra, 0xFFFF) != crc:
         return None
     mlen = n - 12
     payload = buf[HEADER_LEN:n - 2]

@@ -30,7 +30,7 @@ SETPOINT_MASK = 0x007 | 0x008 | 0x010 | 0x1C0 | 0x400  # use only vz and yaw_rat
 INPUT_EVERY_S = 1.0  # the player repeats its command this often (vehicle time)
 # what a scenario player reads of the vehicle: its clock, its state, what it says
 PLAYER_READS = ("SYSTEM_TIME", "HEARTBEAT", "STATUSTEXT", "COMMAND_ACK")
-COMMANDS_AHEAD = 32  # pumps whose commands are looked up at once
+COMMANDS_AHEAD = 256  # pumps whose commands are looked up at once
 
 
 class GroundStation:
