@@ -165,6 +165,12 @@ def parse_datagram(mv: mav.MAVLink, data: bytes | bytearray) -> Datagram:
     one = parse_one(mv, data)  # the common case, by code compiled per message
     if one is not None:
         return Datagram([one])
+    return parse_by_pymavlink(mv, data)
+
+
+def parse_by_pymavlink(mv: mav.MAVLink, data: bytes | bytearray) -> Datagram:
+    """`parse_datagram` by pymavlink's parser alone (what judges anything out of the
+    ordinary: several packets, a cut or garbled one, signed ones)."""
     out = Datagram([])
     try:
         out.msgs = mv.parse_buffer(bytearray(data)) or []

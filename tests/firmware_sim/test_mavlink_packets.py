@@ -25,7 +25,7 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from finhil.firmware_sim.mavlink_packets import Sender, parse_one
-from finhil.firmware_sim.mavlink_wire import Datagram, parse_datagram
+from finhil.firmware_sim.mavlink_wire import parse_by_pymavlink, parse_datagram
 
 INTS = {"uint8_t": (0, 0xFF), "int8_t": (-0x80, 0x7F), "uint16_t": (0, 0xFFFF),
         "int16_t": (-0x8000, 0x7FFF), "uint32_t": (0, 0xFFFFFFFF),
@@ -140,20 +140,6 @@ def test_every_message_parses_as_pymavlink_does(name: str) -> None:
     check()
 
 
-def reference(mv: mav.MAVLink, data: bytes) -> Datagram:
-    """parse_datagram by pymavlink's parser alone (what it was before the compiled path)."""
-    out = Datagram([])
-    try:
-        out.msgs = mv.parse_buffer(bytearray(data)) or []
-    except Exception:
-        out.malformed = True
-    if mv.buf_len() > 0:
-        out.truncated = True
-        mv.buf, mv.buf_index = bytearray(), 0
-        mv.expected_length = mav.HEADER_LEN_V1 + 2
-    return out
-
-
 def _setpoint(seq: int = 3) -> bytes:
     tx, _ = _pair(seq)
     tx.set_position_target_local_ned_send(5, 1, 1, mav.MAV_FRAME_LOCAL_NED, 0x5C7, 0, 0, 0, 0,
@@ -179,7 +165,7 @@ def test_any_datagram_parses_as_pymavlink_alone_parses_it(data: bytes, twice: bo
     ref, fast = mav.MAVLink(Wire(), 1, 1), mav.MAVLink(Wire(), 1, 1)
     ref.robust_parsing = fast.robust_parsing = True
     for d in ([data, _setpoint(9)] if twice else [data]):
-        want, got = reference(ref, d), parse_datagram(fast, d)
+        want, got = parse_by_pymavlink(ref, d), parse_datagram(fast, d)
         assert (got.malformed, got.truncated, len(got.msgs)) == (
             want.malformed, want.truncated, len(want.msgs))
         for m1, m2 in zip(want.msgs, got.msgs, strict=True):
