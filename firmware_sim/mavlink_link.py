@@ -34,7 +34,10 @@ endpoint beyond loopback needs a signing key (or `insecure`); datagrams from ano
 than the ground station's (the udpout peer, or for udpin the first that sent a heartbeat) are
 dropped and counted (`wrong_peer`); only the ground-station system (255) may command; with a
 signing key, unsigned or wrongly signed packets and replays are rejected (pymavlink's signing)
-and counted once (`signature_rejected`).
+and counted once (`signature_rejected`). In a lockstep session the endpoint is the vehicle's end
+of an in-process pipe (`mavlink_pipe`) to the session's own player: nothing beyond the process.
+What it sends is packed by code compiled per message (`mavlink_packets`; signed packets by
+pymavlink), what it reads parsed by it where a datagram is one plain packet (`parse_datagram`).
 
 Every packet in and out is written to a tlog when one is given (flushed each second of simulated
 time at most once a wall-clock second, so another process can follow it within a second) and

@@ -6,8 +6,9 @@ yaw_rate only) at every change and, like a joystick, again once a second of vehi
 vehicle's pilot-input failsafe holds after FS_PILOT_TIMEOUT without input; a heartbeat is no
 input), and its own HEARTBEAT once a second of vehicle time. Or, without a
 scenario, it runs interactively in a terminal: keys change the commanded ψ̇ and ż, arm and
-disarm, with a live status line. `finhil run` plays its scenario with this same player over
-loopback UDP, pumped by the time master in lockstep, so every run exercises the MAVLink path.
+disarm, with a live status line. `finhil run` plays its scenario with this same player, pumped
+by the time master in lockstep (through an in-process pipe: the same datagrams, no sockets) or
+over loopback UDP in real time, so every run exercises the MAVLink path.
 """
 
 from __future__ import annotations
