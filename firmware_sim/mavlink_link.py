@@ -34,10 +34,14 @@ endpoint beyond loopback needs a signing key (or `insecure`); datagrams from ano
 than the ground station's (the udpout peer, or for udpin the first that sent a heartbeat) are
 dropped and counted (`wrong_peer`); only the ground-station system (255) may command; with a
 signing key, unsigned or wrongly signed packets and replays are rejected (pymavlink's signing)
-and counted once (`signature_rejected`).
+and counted once (`signature_rejected`). In a lockstep session the endpoint is the vehicle's end
+of an in-process pipe (`mavlink_pipe`) to the session's own player: nothing beyond the process.
+What it sends is packed by code compiled per message (`mavlink_packets`; signed packets by
+pymavlink), what it reads parsed by it where a datagram is one plain packet (`parse_datagram`).
 
-Every packet in and out is written to a tlog when one is given (flushed every second, so another
-process can follow it) and handed to a `monitor` (the telemetry tap) as the same tlog record,
+Every packet in and out is written to a tlog when one is given (flushed each second of simulated
+time at most once a wall-clock second, so another process can follow it within a second) and
+handed to a `monitor` (the telemetry tap) as the same tlog record,
 stamped with the wall clock or, in lockstep (`epoch_s`), with the epoch plus simulated time.
 SYS_STATUS.errors_comm carries the number of packets the link rejected (`LINK_REJECTIONS`), so a
 listener sees the rejections, not just the packets that got through.
@@ -62,6 +66,7 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from finhil.bus.codec import layouts
+from finhil.firmware_sim.mavlink_packets import Sender
 from finhil.firmware_sim.mavlink_params import (  # noqa: F401 — the link's names, in one place
     DEPTH_UNIT,
     LIM_DEPTH_DEFAULT,
@@ -70,6 +75,7 @@ from finhil.firmware_sim.mavlink_params import (  # noqa: F401 — the link's na
     ParamSpec,
     ParamTable,
 )
+from finhil.firmware_sim.mavlink_pipe import PipeEnd
 from finhil.firmware_sim.mavlink_telemetry import Telemetry
 from finhil.firmware_sim.mavlink_wire import (  # noqa: F401 — the link's names, in one place
     ACC_BITS,
@@ -101,11 +107,13 @@ from finhil.firmware_sim.mavlink_wire import (  # noqa: F401 — the link's name
     setpoint_usable,
 )
 
+_STAMP = struct.Struct(">Q").pack  # a tlog record's time: µs since the Unix epoch, big-endian
+
 
 class MavlinkVehicle(ParamTable, Telemetry):
     """The vehicle side of the operator link."""
 
-    def __init__(self, cc, endpoint: str = "udpout:127.0.0.1:14550", *,
+    def __init__(self, cc, endpoint: str | PipeEnd = "udpout:127.0.0.1:14550", *,
                  sysid: int = 1, compid: int = 1, gcs_sysid: int = GCS_SYSID,
                  key: bytes | None = None, insecure: bool = False,
                  tlog: str | Path | None = None,
@@ -114,7 +122,8 @@ class MavlinkVehicle(ParamTable, Telemetry):
                  epoch_s: float | None = None,
                  monitor: Callable[[bytes], None] | None = None,
                  failure_injection: bool = False, injector=None) -> None:
-        check_endpoint(endpoint, signed=key is not None, insecure=insecure)
+        if isinstance(endpoint, str):
+            check_endpoint(endpoint, signed=key is not None, insecure=insecure)
         self.cc = cc  # the command computer (command_computer.CommandComputer)
         # faults injected live (MAV_CMD_INJECT_FAILURE): off unless enabled, as PX4's
         # SYS_FAILURE_EN; `injector` (tools.session.live_faults.LiveFaults) puts them on the
@@ -139,11 +148,17 @@ class MavlinkVehicle(ParamTable, Telemetry):
         # the commanded outputs' names in NAMED_VALUE_FLOAT (with _cmd: the command)
         self._names = (cc.image.output_names if cc.image is not None
                        else ("output0", "output1"))
-        self.conn = mavutil.mavlink_connection(endpoint, source_system=sysid,
-                                               source_component=compid, dialect="ardupilotmega",
-                                               autoreconnect=True)
+        self._cmd_names = tuple(f"{n}_cmd".encode() for n in self._names)
+        self._inbox = None  # an in-process pipe's inbox (nothing to read: nothing to do)
+        if isinstance(endpoint, PipeEnd):  # in this process (mavlink_pipe): no sockets
+            self.conn = endpoint.speak_as(sysid, compid)
+            self._peer, self._inbox = None, endpoint.inbox
+        else:
+            self.conn = mavutil.mavlink_connection(endpoint, source_system=sysid,
+                                                   source_component=compid,
+                                                   dialect="ardupilotmega", autoreconnect=True)
+            self._peer = self._bind(endpoint)
         self.conn.mav.WIRE_PROTOCOL_VERSION = "2.0"
-        self._peer = self._bind(endpoint)
         self._gcs_heard = False  # a ground-station heartbeat passed every check
         self.signed = key is not None
         if key is not None:
@@ -151,19 +166,22 @@ class MavlinkVehicle(ParamTable, Telemetry):
                                     allow_unsigned_callback=lambda *_: False)
             self._guard_stream_timestamps()
         self.tlog = open(tlog, "ab") if tlog else None  # noqa: SIM115 — closed in close()
+        self._stamp_tick, self._stamp = -1, b""  # the last tlog record's time, and its tick
         # every packet in and out, as a tlog record: the tlog file, the telemetry tap
         self._sinks: list[Callable[[bytes], object]] = [self.tlog.write] if self.tlog else []
         if monitor is not None:
-            self._sinks.append(self._to_monitor)
+            self._sinks.append(monitor)
         self._monitor = monitor
         # in a lockstep session the command computer polls before SYNC, but what it reads
         # belongs to that SYNC's period: the poll's records reach the monitor when the session
         # calls `release_records` after SYNC (the tlog gets them at once)
         self.defer_poll_records = False
-        self._polling = False
         self._held: list[bytes] = []
         if self._sinks:
             self.conn.mav.set_send_callback(self._log_sent)
+        # what the vehicle sends, packed by code compiled per message (mavlink_packets;
+        # signed packets by pymavlink, through the send callback)
+        self.tx = Sender(self.conn.mav, on_packet=self._log if self._sinks else None)
         self.counts: Counter[str] = Counter()
         self.clamp_reported: set[str] = set()
         self.tick = 0
@@ -241,8 +259,14 @@ class MavlinkVehicle(ParamTable, Telemetry):
     def poll(self, tick: int, budget: int = 5000) -> None:
         """Handle every packet that has arrived (at most `budget`), before the step."""
         self.tick = tick
+        if self._inbox is not None and not self._inbox:  # an in-process pipe, empty
+            if self.signed:
+                self._sign_counts()
+            return
         mv = self.conn.mav
-        self._polling = True
+        sinks = self._sinks
+        if self.defer_poll_records and self._monitor is not None:  # the monitor's, held back
+            self._sinks = [self._held.append if s is self._monitor else s for s in sinks]
         try:
             for data in self._datagrams(budget):
                 d = parse_datagram(mv, data)
@@ -251,7 +275,8 @@ class MavlinkVehicle(ParamTable, Telemetry):
                 for m in d.msgs:
                     self._handle(m)
         finally:
-            self._polling = False
+            if self._sinks:  # (not closed meanwhile)
+                self._sinks = sinks
         self._sign_counts()
 
     def _sign_counts(self) -> None:
@@ -342,7 +367,7 @@ class MavlinkVehicle(ParamTable, Telemetry):
 
     def _on_mission_request_list(self, m) -> None:
         """No missions, fence or rally points on this vehicle: an empty list of each."""
-        self.conn.mav.mission_count_send(m.get_srcSystem(), m.get_srcComponent(), 0,
+        self.tx.mission_count_send(m.get_srcSystem(), m.get_srcComponent(), 0,
                                          m.mission_type)
 
     def _on_mission_upload(self, m) -> None:
@@ -351,15 +376,15 @@ class MavlinkVehicle(ParamTable, Telemetry):
             result = mav.MAV_MISSION_ACCEPTED
         else:
             result = mav.MAV_MISSION_UNSUPPORTED
-        self.conn.mav.mission_ack_send(m.get_srcSystem(), m.get_srcComponent(), result,
+        self.tx.mission_ack_send(m.get_srcSystem(), m.get_srcComponent(), result,
                                        m.mission_type)
 
     def _on_mission_request(self, m) -> None:
-        self.conn.mav.mission_ack_send(m.get_srcSystem(), m.get_srcComponent(),
+        self.tx.mission_ack_send(m.get_srcSystem(), m.get_srcComponent(),
                                        mav.MAV_MISSION_INVALID_SEQUENCE, m.mission_type)
 
     def _on_mission_clear_all(self, m) -> None:
-        self.conn.mav.mission_ack_send(m.get_srcSystem(), m.get_srcComponent(),
+        self.tx.mission_ack_send(m.get_srcSystem(), m.get_srcComponent(),
                                        mav.MAV_MISSION_ACCEPTED, m.mission_type)
 
     def _on_request_data_stream(self, m) -> None:
@@ -370,7 +395,7 @@ class MavlinkVehicle(ParamTable, Telemetry):
 
     def _on_timesync(self, m) -> None:
         if m.tc1 == 0:  # a request: answer with our time, its timestamp mirrored
-            self.conn.mav.timesync_send(int(self._now_s() * 1e9), m.ts1)
+            self.tx.timesync_send(int(self._now_s() * 1e9), m.ts1)
 
     def _on_command_long(self, m) -> None:
         self._command_long(m, m.param1, m.param2, m.param3, m.param4)
@@ -445,7 +470,7 @@ class MavlinkVehicle(ParamTable, Telemetry):
             result = self._inject(cmd, m, p1, p2, p3, p4)
         else:
             self.counts["command_unsupported"] += 1
-        self.conn.mav.command_ack_send(cmd, result, 0, 0, src, comp)
+        self.tx.command_ack_send(cmd, result, 0, 0, src, comp)
         if after is not None:
             after()
 
@@ -506,22 +531,21 @@ class MavlinkVehicle(ParamTable, Telemetry):
         return mav.MAV_RESULT_ACCEPTED
 
     # ------------------------------------------------------------------ tlog
-    def _log(self, buf: bytes) -> None:
-        record = struct.pack(">Q", int(self._now_s() * 1e6)) + bytes(buf)
+    def _log(self, buf: bytes | bytearray) -> None:
+        if self._stamp_tick != self.tick or self.epoch_s is None:  # lockstep: one per period
+            self._stamp_tick = self.tick
+            self._stamp = _STAMP(int(self._now_s() * 1e6))
+        record = self._stamp + buf  # bytes
         for sink in self._sinks:
             sink(record)
 
     def _log_sent(self, msg, *args) -> None:
         self._log(msg.get_msgbuf())
 
-    def _to_monitor(self, record: bytes) -> None:
-        if self._polling and self.defer_poll_records:
-            self._held.append(record)
-        else:
-            self._monitor(record)
-
     def release_records(self) -> None:
         """Hand the monitor the records the last poll held back (`defer_poll_records`)."""
+        if not self._held:
+            return
         held, self._held = self._held, []
         for record in held:
             self._monitor(record)

@@ -23,6 +23,12 @@ from finhil.firmware_sim.mavlink_wire import (
     MAVLink_protocol_version_message,
 )
 
+# the measured values telemetry reports, by the sensor frame and signal that carry them
+MEASURED = {"phi": ("SENS_ATTITUDE", "Phi"), "theta": ("SENS_ATTITUDE", "Theta"),
+            "psi": ("SENS_ATTITUDE", "Psi"), "p": ("SENS_RATES", "P"), "q": ("SENS_RATES", "Q"),
+            "r": ("SENS_RATES", "R"), "u": ("SENS_SPEED", "U"), "depth": ("SENS_DEPTH", "Depth"),
+            "zdot": ("SENS_DEPTH", "DepthRate"), "psidot": ("SENS_DEPTH", "PsiDot")}
+
 
 class Telemetry:
     """The output side of `mavlink_link.MavlinkVehicle` (a mixin: its connection, command
@@ -30,7 +36,7 @@ class Telemetry:
 
     def _announce(self) -> None:
         """A heartbeat at boot, so a listening ground station learns where the vehicle is."""
-        self.conn.mav.heartbeat_send(mav.MAV_TYPE_SUBMARINE, mav.MAV_AUTOPILOT_ARDUPILOTMEGA,
+        self.tx.heartbeat_send(mav.MAV_TYPE_SUBMARINE, mav.MAV_AUTOPILOT_ARDUPILOTMEGA,
                                      mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, MANUAL_MODE,
                                      self._system_status())
 
@@ -38,7 +44,7 @@ class Telemetry:
         crc = (self.cc.image.raw.get("crc32", "") if self.cc.image is not None else "")
         custom = list(crc.encode("ascii", "replace")[:8].ljust(8, b"\0"))
         uid = int(crc, 16) if crc and all(c in "0123456789abcdefABCDEF" for c in crc) else 0
-        self.conn.mav.autopilot_version_send(CAPABILITIES, FLIGHT_SW_VERSION, 0, 0, 0, custom,
+        self.tx.autopilot_version_send(CAPABILITIES, FLIGHT_SW_VERSION, 0, 0, 0, custom,
                                              [0] * 8, [0] * 8, 0, 0, uid)
 
     def _protocol_version(self) -> None:
@@ -62,7 +68,7 @@ class Telemetry:
         cc = self.cc
         armed = mav.MAV_MODE_FLAG_SAFETY_ARMED if cc.state in (State.ACTIVE,
                                                                 State.FAILSAFE) else 0
-        self.conn.mav.heartbeat_send(mav.MAV_TYPE_SUBMARINE, mav.MAV_AUTOPILOT_ARDUPILOTMEGA,
+        self.tx.heartbeat_send(mav.MAV_TYPE_SUBMARINE, mav.MAV_AUTOPILOT_ARDUPILOTMEGA,
                                      armed | mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
                                      MANUAL_MODE, self._system_status())
 
@@ -80,18 +86,17 @@ class Telemetry:
         if cc.pilot_lost or cc.gcs_lost:
             health &= ~mav.MAV_SYS_STATUS_SENSOR_RC_RECEIVER
         rejected = min(0xFFFF, sum(self.counts[k] for k in LINK_REJECTIONS))
-        self.conn.mav.sys_status_send(SENSORS, SENSORS, health, 0, 0, -1, -1, 0, rejected,
+        self.tx.sys_status_send(SENSORS, SENSORS, health, 0, 0, -1, -1, 0, rejected,
                                       int(cc.pilot_lost), int(cc.gcs_lost), 0, 0)
 
     def _system_time(self, tick: int) -> None:
         t_ms = round(tick * 1000 / self.rate_hz) & 0xFFFFFFFF  # uint32: wraps after 49.7 days
-        self.conn.mav.system_time_send(int(self._now_s() * 1e6), t_ms)
+        self.tx.system_time_send(int(self._now_s() * 1e6), t_ms)
 
     def telemetry(self, tick: int) -> None:
         """The period's telemetry (after the step)."""
-        cc, c = self.cc, self.conn.mav
+        cc = self.cc
         self.tick = tick
-        t_ms = round(tick * 1000 / self.rate_hz) & 0xFFFFFFFF  # uint32: wraps after 49.7 days
         if tick % self.system_time_every == 0:
             self._system_time(tick)
         while self._events_sent < len(cc.events):
@@ -101,25 +106,32 @@ class Telemetry:
                                                             "gcs_lost", "fin_not_following")
                    else mav.MAV_SEVERITY_INFO)
             self._text(sev, ev.detail)
-        if tick % self.rate_hz == 0:
+        second = tick % self.rate_hz == 0
+        if second:
             self._heartbeat()
             self._sys_status()
-        names = self._names
         if cc.pilot_lost or cc.gcs_lost:
             self._cmd_si = [0.0, 0.0]  # the failsafe holds course and depth; nothing stale
-        cmd = list(self._cmd_si)
+        cmd = self._cmd_si  # replaced, never changed in place: what was reported stays
         periodic = tick % self.telemetry_every == 0
         if periodic or cmd != self._cmd_reported:  # every change of the command, when it acts
-            for i, n in enumerate(names):
-                c.named_value_float_send(t_ms, f"{n}_cmd".encode(), cmd[i])
+            t_ms = round(tick * 1000 / self.rate_hz) & 0xFFFFFFFF  # uint32: wraps in 49.7 d
+            send = self.tx.named_value_float_send
+            for name, value in zip(self._cmd_names, cmd, strict=True):
+                send(t_ms, name, value)
             self._cmd_reported = cmd
         if periodic:
             self._periodic(tick)
-        if self.tlog is not None and tick % self.rate_hz == 0:
-            self.tlog.flush()  # once a second: a follower in another process sees the traffic
+        if second and self.tlog is not None:
+            # once a second (of simulated time, and at most once a wall-clock second): a
+            # follower in another process sees the traffic within a second
+            now = time.monotonic()
+            if now - getattr(self, "_flushed_at", -math.inf) >= 1.0:
+                self.tlog.flush()
+                self._flushed_at = now
 
     def _periodic(self, tick: int) -> None:
-        cc, c = self.cc, self.conn.mav
+        cc, c = self.cc, self.tx
         t_ms = round(tick * 1000 / self.rate_hz) & 0xFFFFFFFF
         s = self._measured()
         yaw = math.remainder(s["psi"], math.tau)  # MAVLink: −π…π
@@ -141,18 +153,22 @@ class Telemetry:
 
     def _measured(self) -> dict[str, float]:
         raw = self.cc.sensor_raw()
+        return {name: raw.get(key, 0) * scale + offset if key is not None else 0.0
+                for name, key, scale, offset in self._scales()}
 
-        def si(msg: str, sig: str) -> float:
-            for s in self._lays[msg].signals:
-                if s.name == sig:
-                    return raw.get(f"{msg}.{sig}", 0) * s.scale + s.offset
-            return 0.0
-        return {"phi": si("SENS_ATTITUDE", "Phi"), "theta": si("SENS_ATTITUDE", "Theta"),
-                "psi": si("SENS_ATTITUDE", "Psi"), "p": si("SENS_RATES", "P"),
-                "q": si("SENS_RATES", "Q"), "r": si("SENS_RATES", "R"),
-                "u": si("SENS_SPEED", "U"), "depth": si("SENS_DEPTH", "Depth"),
-                "zdot": si("SENS_DEPTH", "DepthRate"), "psidot": si("SENS_DEPTH", "PsiDot")}
+    def _scales(self) -> list[tuple[str, str | None, float, float]]:
+        """(measured value, "MSG.Signal", scale, offset) of the values telemetry reports, from
+        the DBC's layouts (looked up once)."""
+        got = getattr(self, "_scale_rows", None)
+        if got is None:
+            got = []
+            for name, (msg, sig) in MEASURED.items():
+                s = next((s for s in self._lays[msg].signals if s.name == sig), None)
+                got.append((name, f"{msg}.{sig}", s.scale, s.offset) if s is not None
+                           else (name, None, 0.0, 0.0))
+            self._scale_rows = got
+        return got
 
     def _text(self, severity: int, text: str) -> None:
         ascii_text = text.replace("→", "->").encode("ascii", "replace")[:50]
-        self.conn.mav.statustext_send(severity, ascii_text)
+        self.tx.statustext_send(severity, ascii_text)

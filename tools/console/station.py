@@ -6,8 +6,9 @@ yaw_rate only) at every change and, like a joystick, again once a second of vehi
 vehicle's pilot-input failsafe holds after FS_PILOT_TIMEOUT without input; a heartbeat is no
 input), and its own HEARTBEAT once a second of vehicle time. Or, without a
 scenario, it runs interactively in a terminal: keys change the commanded ψ̇ and ż, arm and
-disarm, with a live status line. `finhil run` plays its scenario with this same player over
-loopback UDP, pumped by the time master in lockstep, so every run exercises the MAVLink path.
+disarm, with a live status line. `finhil run` plays its scenario with this same player, pumped
+by the time master in lockstep (through an in-process pipe: the same datagrams, no sockets) or
+over loopback UDP in real time, so every run exercises the MAVLink path.
 """
 
 from __future__ import annotations
@@ -21,6 +22,8 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from finhil.firmware_sim.mavlink_link import GCS_SYSID, parse_datagram
+from finhil.firmware_sim.mavlink_packets import Sender
+from finhil.firmware_sim.mavlink_pipe import PipeEnd
 from finhil.tools.errors import UsageError
 from finhil.tools.session.scenario import Scenario
 
@@ -28,20 +31,26 @@ SETPOINT_MASK = 0x007 | 0x008 | 0x010 | 0x1C0 | 0x400  # use only vz and yaw_rat
 INPUT_EVERY_S = 1.0  # the player repeats its command this often (vehicle time)
 # what a scenario player reads of the vehicle: its clock, its state, what it says
 PLAYER_READS = ("SYSTEM_TIME", "HEARTBEAT", "STATUSTEXT", "COMMAND_ACK")
-COMMANDS_AHEAD = 32  # pumps whose commands are looked up at once
+COMMANDS_AHEAD = 256  # pumps whose commands are looked up at once
 
 
 class GroundStation:
     """A MAVLink connection as a ground station (sysid 255), optionally signing."""
 
-    def __init__(self, endpoint: str = "udpin:127.0.0.1:14550", key: bytes | None = None,
-                 target: int = 1, reads: tuple[str, ...] | None = None) -> None:
-        self.conn = mavutil.mavlink_connection(endpoint, source_system=GCS_SYSID,
-                                               source_component=mav.MAV_COMP_ID_MISSIONPLANNER,
-                                               dialect="ardupilotmega")
+    def __init__(self, endpoint: str | PipeEnd = "udpin:127.0.0.1:14550",
+                 key: bytes | None = None, target: int = 1,
+                 reads: tuple[str, ...] | None = None) -> None:
+        if isinstance(endpoint, PipeEnd):  # the vehicle in this process (mavlink_pipe)
+            self.conn = endpoint.speak_as(GCS_SYSID, mav.MAV_COMP_ID_MISSIONPLANNER)
+        else:
+            self.conn = mavutil.mavlink_connection(
+                endpoint, source_system=GCS_SYSID,
+                source_component=mav.MAV_COMP_ID_MISSIONPLANNER, dialect="ardupilotmega")
         self.conn.mav.WIRE_PROTOCOL_VERSION = "2.0"
         if key is not None:
             self.conn.setup_signing(key, sign_outgoing=True)
+        # its packets, packed by code compiled per message (signed ones by pymavlink)
+        self.tx = Sender(self.conn.mav)
         self.target = target
         self.vehicle_time_ms: int | None = None
         self.status: dict[str, object] = {}
@@ -76,16 +85,16 @@ class GroundStation:
             self.status[m.name] = m.value
 
     def heartbeat(self) -> None:
-        self.conn.mav.heartbeat_send(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0,
+        self.tx.heartbeat_send(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0,
                                      mav.MAV_STATE_ACTIVE)
 
     def arm(self, arm: bool = True) -> None:
-        self.conn.mav.command_long_send(self.target, 1, mav.MAV_CMD_COMPONENT_ARM_DISARM, 0,
+        self.tx.command_long_send(self.target, 1, mav.MAV_CMD_COMPONENT_ARM_DISARM, 0,
                                         1.0 if arm else 0.0, 0, 0, 0, 0, 0, 0)
 
     def setpoint(self, yaw_rate: float, vz: float) -> None:
         """Exact setpoint: bearing rate (rad/s) and depth rate (m/s, down positive)."""
-        self.conn.mav.set_position_target_local_ned_send(
+        self.tx.set_position_target_local_ned_send(
             0, self.target, 1, mav.MAV_FRAME_LOCAL_NED, SETPOINT_MASK, 0, 0, 0, 0, 0, vz,
             0, 0, 0, 0, yaw_rate)
 
@@ -97,8 +106,12 @@ def _packets_of(data: bytes, ids: frozenset[int]) -> bytes:
     """The MAVLink 2 packets of a datagram whose message id is in `ids`, found by their
     headers alone (magic 0xFD, payload length, incompat flags: signed or not; id in bytes 7-9).
     Anything else (MAVLink 1, a cut or garbled packet) goes to the parser whole."""
+    n = len(data)
+    if n >= 12 and data[0] == 0xFD and n == 12 + data[1] + (13 if data[2] & 0x01 else 0):
+        # one packet (what the vehicle's every send is): kept or dropped whole
+        return data if (data[7] | data[8] << 8 | data[9] << 16) in ids else b""
     out = []
-    i, n = 0, len(data)
+    i = 0
     while i < n:
         if data[i] != 0xFD or i + 12 > n:
             return data
