@@ -16,6 +16,7 @@ from __future__ import annotations
 import functools
 import inspect
 import sys
+import types
 from collections.abc import Callable
 from typing import Any
 
@@ -57,11 +58,22 @@ def compile_sender(mv: Any, name: str, on_packet: Callable[[bytes], object] | No
     Signing, MAVLink 1 or a send callback without `on_packet`: pymavlink's own `send`."""
     mod = _dialect(mv)
     slow = getattr(mv, f"{name}_send")
-    encode = getattr(type(mv), f"{name}_encode")
-    params = [p for p in inspect.signature(encode).parameters.values() if p.name != "self"]
-    cls = _class_of(mod, name)
     if float(mod.WIRE_PROTOCOL_VERSION) != 2.0:
         return slow
+    code, static, defaults = _sender_code(type(mv), name)
+    env = {**static, "MV": mv, "SLOW": slow, "ON": on_packet}
+    return types.FunctionType(code, env, f"{name}_send", defaults)
+
+
+@functools.cache
+def _sender_code(mvtype: type, name: str) -> tuple[types.CodeType, dict, tuple]:
+    """A message's sender compiled once per dialect: its code (the connection, pymavlink's
+    own send and the packet's receiver are globals a `compile_sender` binds), the constants
+    it reads, its parameters' defaults."""
+    mod = sys.modules[mvtype.__module__]
+    encode = getattr(mvtype, f"{name}_encode")
+    params = [p for p in inspect.signature(encode).parameters.values() if p.name != "self"]
+    cls = _class_of(mod, name)
     sig = ", ".join(p.name if p.default is inspect.Parameter.empty else f"{p.name}={p.default!r}"
                     for p in params)
     call = ", ".join(p.name for p in params)
@@ -84,11 +96,13 @@ def {name}_send({sig}):
     if ON is not None:
         ON(_buf)
 """
-    env = {"MV": mv, "SLOW": slow, "PACK": cls.unpacker.pack, "TAIL": tail,
-           "CRC": _crc_function(mod), "EXTRA": bytes((cls.crc_extra,)), "ON": on_packet,
-           "BYTES": bytes, "LEN": len}  # field names may shadow builtins (len, id, type)
-    exec(compile(src, f"<mavlink_packets {name}_send>", "exec"), env)
-    return env[f"{name}_send"]
+    static = {"PACK": cls.unpacker.pack, "TAIL": tail, "CRC": _crc_function(mod),
+              "EXTRA": bytes((cls.crc_extra,)),
+              "BYTES": bytes, "LEN": len}  # field names may shadow builtins (len, id, type)
+    module = compile(src, f"<mavlink_packets {name}_send>", "exec")
+    code = next(c for c in module.co_consts if isinstance(c, types.CodeType))
+    defaults = tuple(p.default for p in params if p.default is not inspect.Parameter.empty)
+    return code, static, defaults or None
 
 
 def _class_of(mod, name: str):
