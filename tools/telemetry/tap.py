@@ -32,6 +32,7 @@ This module is the front end a run talks to: `TelemetryTap`, `FanOut`, and befor
 from __future__ import annotations
 
 import atexit
+import collections
 import contextlib
 import math
 import os
@@ -85,6 +86,9 @@ def worker_start_s() -> float:
 # bus traffic waiting for the worker, at most: past it the run waits for the worker, so that
 # memory stays flat however long the run (a loaded machine's worker can fall behind the loop)
 QUEUE_LIMIT_BYTES = 16 << 20
+# and at most this old (wall clock): a worker that falls behind a fast loop holds the run back
+# rather than lag, so that a run killed with -9 loses at most its last second of recording
+QUEUE_LIMIT_S = 0.5
 
 
 class TelemetryError(UsageError):
@@ -141,6 +145,7 @@ class TelemetryTap(can.Listener):
         self._proc: subprocess.Popen | None = None
         self._backend: Backend | None = None
         self._waiting = 0  # bytes of traffic queued for the worker and not yet in its pipe
+        self._queued_at: collections.deque[float] = collections.deque()  # when, each of them
         self._room = threading.Condition()
         try:
             if process:
@@ -241,16 +246,22 @@ class TelemetryTap(can.Listener):
     def _sent(self, size: int) -> None:
         with self._room:
             self._waiting -= size
+            if size and self._queued_at:
+                self._queued_at.popleft()
             self._room.notify_all()
 
     def _put(self, item: tuple) -> None:
-        """Queue traffic for the worker; past QUEUE_LIMIT_BYTES wait until it has taken some."""
+        """Queue traffic for the worker; past QUEUE_LIMIT_BYTES waiting, or with traffic waiting
+        for longer than QUEUE_LIMIT_S, wait until it has taken some."""
         size = _traffic_size(item)
         with self._room:
-            while (self._waiting > QUEUE_LIMIT_BYTES and not self._dead
-                   and self._feeder.is_alive()):
-                self._room.wait(0.1)
+            while ((self._waiting > QUEUE_LIMIT_BYTES or (
+                    self._queued_at and time.monotonic() - self._queued_at[0] > QUEUE_LIMIT_S))
+                   and not self._dead and self._feeder.is_alive()):
+                self._room.wait(0.05)
             self._waiting += size
+            if size:
+                self._queued_at.append(time.monotonic())
         self._queue.put(item)
 
     # -------------------------------------------------------------------- listener

@@ -228,9 +228,12 @@ def test_sigterm_closes_the_run_like_ctrl_c(image: Path, tmp_path: Path) -> None
 def test_kill_9_loses_at_most_the_last_second_of_the_recording(image: Path,
                                                                tmp_path: Path) -> None:
     """kill -9 of the whole run (the command and its telemetry worker) at a random point: the
-    recording verifies with rerun's own reader, every per-period entity has the same rows, and
-    the last period it holds was seen less than a second of wall time before the kill (the
-    worker writes and flushes every 0.25 s)."""
+    recording verifies with rerun's own reader, the last period it holds was seen less than a
+    second of wall time before the kill (the worker writes and flushes every 0.25 s), and the
+    per-period entities hold the same periods but for the last write: each entity is a chunk
+    of its own in the file, so a kill while a write goes out can leave some of them one write
+    ahead (at most `chunk_steps` periods plus what one candump batch brings)."""
+    import inspect
     import os
     import random
     import signal
@@ -240,9 +243,19 @@ def test_kill_9_loses_at_most_the_last_second_of_the_recording(image: Path,
 
     from recording_support import read_recording
 
+    from finhil.bus.transport import CandumpLog
+    from finhil.tools.telemetry.worker import TelemetryConfig
+
+    FRAMES_PER_PERIOD = 14  # a run's traffic: about 14.3 frames a period, rounded down
+
+    # a run long enough that the kill lands in its loop (appendix-c's 600 s take under a
+    # second of wall time now: a kill 1.5 s on would often come after its loop, while the run
+    # closes, with nothing new to record)
+    long = tmp_path / "long.toml"
+    long.write_text(SHORT.replace("[10.0, -1.2, 0.1]", "[4000.0, -1.2, 0.1]"))
     out = tmp_path / "killed"
     proc = subprocess.Popen([sys.executable, "-m", "finhil.tools.cli", "run", "--image",
-                             str(image), "--scenario", "appendix-c", "--out", str(out)],
+                             str(image), "--scenario", str(long), "--out", str(out)],
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
                             start_new_session=True)
     rrd = out / "telemetry.rrd"
@@ -264,8 +277,10 @@ def test_kill_9_loses_at_most_the_last_second_of_the_recording(image: Path,
     per_period = ("/heading/psidot_deg_s#Scalars:scalars", "/depth/zdot_m_s#Scalars:scalars",
                   "/heading/r_deg_s#Scalars:scalars", "/depth/theta_deg#Scalars:scalars")
     rows = {k: len(rec[k]["values"]) for k in per_period}
-    assert rows and len(set(rows.values())) == 1, rows
-    assert next(iter(rows.values())) > 100
+    batch = inspect.signature(CandumpLog).parameters["batch_frames"].default
+    one_write = TelemetryConfig.chunk_steps + batch // FRAMES_PER_PERIOD + 1
+    assert rows and max(rows.values()) - min(rows.values()) <= one_write, rows
+    assert min(rows.values()) > 100
 
     import rerun as rr
 
