@@ -438,11 +438,15 @@ def _decoder_source(lay: Layout, physical: bool) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _generated_globals() -> dict:
+    """What every generated encoder and decoder refers to."""
+    return {"CodecError": CodecError, "_inf": math.inf, "_ninf": -math.inf, "_new": _new}
+
+
 def _message_code(lay: Layout) -> tuple[dict, object, object]:
     """A frame's message encoders compiled once: (their globals, without the counters and
     clamp counts an `Encoder` adds, the raw encoder's code, the physical encoder's code)."""
-    env = {"CodecError": CodecError, "_inf": math.inf, "_ninf": -math.inf, "_new": _new,
-           "WireMessage": WireMessage}
+    env = {**_generated_globals(), "WireMessage": WireMessage}
     if lay.crc is not None:
         env.update(_crc_expr(lay, "word")[1])
     codes = []
@@ -467,8 +471,7 @@ def _compiled_codecs(path: str) -> dict[str, Codec]:
 def compile_codec(lay: Layout) -> Codec:
     """A frame's encoder and decoder as Python functions of their own (see the module
     docstring); the generated source is in each function's `__source__`."""
-    env = {"CodecError": CodecError, "_inf": math.inf, "_ninf": -math.inf, "_new": _new,
-           "Frame": Frame}
+    env = {**_generated_globals(), "Frame": Frame}
     fns = {}
     sources = {"encode_physical": _encoder_source(lay, False),
                "encode_raw": _encoder_source(lay, True),

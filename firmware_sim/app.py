@@ -185,9 +185,7 @@ class FirmwareApp:
         if frame.name == "OP_PARAM":
             self._on_param(frame.raw)
             return
-        keys = self._keys.get(frame.name)
-        if keys is None:
-            keys = self._keys[frame.name] = {}
+        keys = self._keys.setdefault(frame.name, {})
         sensors = self._sensors
         for sig, v in frame.raw.items():
             kl = keys.get(sig)
@@ -196,7 +194,7 @@ class FirmwareApp:
                 kl = keys[sig] = (key, self._jump.get(key))
             key, limit = kl
             if limit is not None:
-                last = self._sensors.get(key)
+                last = sensors.get(key)
                 cand = self._candidate.pop(key, None)
                 stale = self.faults & (1 << Fault.SENSOR_STALE)  # nothing to compare with
                 if last is not None and not stale and abs(v - last[0]) > limit and not (

@@ -23,7 +23,7 @@ from finhil.plant.dynamics import FINS, STATE_INDEX, Plant
 from finhil.plant.faults import Fault, FaultSet, SensorFaults
 from finhil.plant.integrate import rk4_step
 from finhil.plant.port import FaultPort
-from finhil.plant.sensors import SensorSuite, truth
+from finhil.plant.sensors import TAU, SensorSuite, truth
 from finhil.plant.servo import FinServo
 from finhil.plant.trim import Trim
 from finhil.plant.vehicle import Vehicle
@@ -39,7 +39,6 @@ _U, _V, _W, _P, _Q, _R, _PHI, _THETA, _X, _Y, _Z, _PSI = (STATE_INDEX[n] for n i
 _STATUS_KEYS = tuple(tuple(f"{f.capitalize()}{k}" for k in ("Angle", "RateLimited", "PosLimited",
                                                              "Timeout")) for f in FINS)
 _CMD_SIGNALS = tuple(f.capitalize() for f in FINS)  # FIN_CMD's signal per fin of FINS
-_TAU = 2 * math.pi
 
 
 @dataclass
@@ -181,7 +180,7 @@ class PlantNode:
             out.append(f["SENS_RATES"]({"P": m["p"], "Q": m["q"], "R": m["r"]}, True))
         if "SENS_ATTITUDE" not in silent:
             out.append(f["SENS_ATTITUDE"]({"Phi": m["phi"], "Theta": m["theta"],
-                                           "Psi": m["psi"] % _TAU}, True))
+                                           "Psi": m["psi"] % TAU}, True))
         if "SENS_DEPTH" not in silent:
             out.append(f["SENS_DEPTH"]({"Depth": m["depth"], "DepthRate": m["depth_rate"],
                                         "PsiDot": m["psidot"]}, True))
@@ -203,7 +202,7 @@ class PlantNode:
                                                           2**32 - 1)}, True),
             f["DIAG_VEL"]({"U": x[_U], "V": x[_V], "W": x[_W]}, True),
             f["DIAG_RATES"]({"P": x[_P], "Q": x[_Q], "R": x[_R]}, True),
-            f["DIAG_ATT"]({"Phi": x[_PHI], "Theta": x[_THETA], "Psi": x[_PSI] % _TAU}, True),
+            f["DIAG_ATT"]({"Phi": x[_PHI], "Theta": x[_THETA], "Psi": x[_PSI] % TAU}, True),
         ]
         if self.tick % round(1.0 / self.period_s) == 0:
             out.append(e("HB_PLANT", {"NmtState": 5}, raw=True))

@@ -229,9 +229,8 @@ class Session:
             return None
         if self.opt.link is not None:
             return self.opt.link
-        if self.opt.realtime:  # the player in its own thread
-            return self._player_endpoint(udp=True)
-        return self._player_endpoint(udp=False)  # lockstep: the player in this thread
+        # real time: the player in its own thread, over UDP; lockstep: in this thread
+        return self._player_endpoint(udp=self.opt.realtime)
 
     def _player_endpoint(self, udp: bool) -> str | PipeEnd:
         """The session's own ground station (the scenario player), over loopback UDP or an
