@@ -6,15 +6,24 @@ import argparse
 import json
 import sys
 
+from finhil.tools.commands._args import whole
 from finhil.tools.errors import UsageError
 from finhil.tools.output import staged_output, write_atomic
-from finhil.tools.session.compare import SPEED_SWEEP_KN, SWEEP_DEG_S, markdown, plot, run_all
+from finhil.tools.session.compare import (
+    SPEED_SWEEP_KN,
+    SWEEP_DEG_S,
+    markdown,
+    plot,
+    regions_picture,
+    run_all,
+)
 from finhil.tools.spec.args import add_spec_argument, requirements_of
 
 #: What `finhil compare` writes into its folder (a reused folder is cleared of these only): each
 #: controller's runs, the schedule made here, the table, the report and the plot.
 COMPARE_OWNED = ("compare.json", "compare.md", "compare_sweep.png", "psi-zdot/", "r-theta/",
-                 "psi-zdot-scheduled-*/", "schedule-psi-zdot/")
+                 "psi-zdot-scheduled-*/", "r-theta-scheduled-*/", "schedule-psi-zdot/",
+                 "schedule-r-theta/", "regions.png")
 
 
 def _floats(text: str, name: str, unit: str, lo: float, hi: float) -> tuple[float, ...]:
@@ -42,10 +51,11 @@ def cmd_compare(args: argparse.Namespace) -> int:
             sys.stderr.write(f"\r\033[K{text[:70]}")
     with staged_output(args.out, COMPARE_OWNED) as staged:
         out = staged.path
-        res = run_all(out, args.vehicle, sweep, args.schedule, speeds, progress, reqs)
+        res = run_all(out, args.vehicle, sweep, args.schedule, speeds, progress, reqs,
+                      args.workers)
         if progress is not None:
             sys.stderr.write("\r\033[K")
-        imgs = plot(res, out)
+        imgs = plot(res, out) + regions_picture(res, out)
         write_atomic(out / "compare.json", json.dumps(res, indent=1, default=str) + "\n")
         write_atomic(out / "compare.md", markdown(res, imgs))
     sys.stdout.write(markdown(res, imgs))
@@ -58,11 +68,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--vehicle", default=None)
     p.add_argument("--sweep", default=None, metavar="DEG_S,...",
                    help="commanded bearing rates (default -3 … +1 deg/s in 0.5 steps)")
-    p.add_argument("--schedule", default=None, metavar="DIR",
-                   help="`finhil schedule --controller psi-zdot` output with the scheduled "
-                        "images (default: made here, in DIR/schedule-psi-zdot)")
+    p.add_argument("--schedule", action="append", default=None, metavar="DIR",
+                   help="`finhil schedule` output with a controller's scheduled images, once "
+                        "per controller (default: made here, in DIR/schedule-CONTROLLER)")
     p.add_argument("--speeds-kn", default=None, metavar="KN,...",
                    help="the speed sweep's speeds (default 10,15,20,25,30)")
+    p.add_argument("--workers", type=whole(1, 64, "processes"), default=1, metavar="N",
+                   help="processes flying the sweep runs at once (default 1)")
     p.add_argument("--out", required=True, metavar="DIR")
     add_spec_argument(p)
     p.set_defaults(func=cmd_compare)

@@ -3,10 +3,11 @@ the plots and the scheduled images, written to one folder.
 
 DIR/designs/NN.json (one design.json per node), DIR/regions.json (per node: where it is, how it
 was trimmed, robust / performs / region as lists of node numbers, the short simulations'
-metrics; the chosen rows and columns and what they leave uncovered), DIR/regions.png (Fig 5-12
-in the speed × bearing-rate plane, one panel per chosen point), DIR/fw-scheduled-switch.json
-(the chosen points, switched with hysteresis) and DIR/fw-scheduled-interpolate.json (every node,
-blended), each with its build report.
+metrics; the chosen rows and columns and what they leave uncovered), DIR/regions.png (Fig 5-12:
+the speed × bearing-rate envelope, each chosen point's regions outlined, the cover shaded),
+DIR/fw-scheduled-switch.json (the chosen points, switched with hysteresis) and
+DIR/fw-scheduled-interpolate.json (every node, blended), each with its build report. For r–θ
+the images' rate axis is the yaw rate r its firmware reads (`rate_breaks`).
 """
 
 from __future__ import annotations
@@ -25,9 +26,9 @@ from finhil.tools.design.regions import (
     PerformanceSpec,
     choose_cover,
     performance_matrix,
-    plot_regions,
     robust_matrix,
 )
+from finhil.tools.design.regions_plot import plot_envelopes
 from finhil.tools.firmware.build import DEFAULT_RATE_HZ
 from finhil.tools.firmware.schedule_build import build_scheduled
 from finhil.tools.output import ensure_dir, write_atomic
@@ -83,10 +84,10 @@ def run_schedule(controller: str, out: Path, grid: Grid | None = None,
                    "uncovered": [int(g) for g in (~cov).nonzero()[0]]},
     }
     write_atomic(out / "regions.json", json.dumps(regions, indent=1, allow_nan=False) + "\n")
-    plot_regions(nodes, grid, robust, performs, rows, cols, str(out / "regions.png"),
-                 f"{controller}: regions of the chosen points (robust: 3-2; performs: "
-                 f"settling ≤ {spec.settling_s:g} s, |ż| ≤ {spec.zdot_error_m_s:g} m/s, "
-                 f"depth ≤ {spec.depth_excursion_m:g} m)")
+    plot_envelopes([regions], out / "regions.png",
+                   note=f"performs: settling ≤ {spec.settling_s:g} s, |ż| ≤ "
+                        f"{spec.zdot_error_m_s:g} m/s, depth ≤ {spec.depth_excursion_m:g} m "
+                        f"after a {spec.step_deg_s:g} °/s step")
     fins = {f: {"max_deflection_rad": vehicle.fins[f].max_deflection_rad,
                 "rate_limit_rad_s": vehicle.fins[f].rate_limit_rad_s} for f in FIN_ORDER}
     home = nearest(grid, vehicle.design_speed_kn, _design_rate(nodes, grid, vehicle))
@@ -94,18 +95,16 @@ def run_schedule(controller: str, out: Path, grid: Grid | None = None,
     images = {}
     for mode, name in IMAGES.items():
         say(f"building the {mode} image")
-        if mode == "switch":
-            idx = [grid.index(a, b) for a in rows for b in cols]
-            sp = [grid.speeds_kn[a] for a in rows]
-            rt = [grid.rates_deg_s[b] for b in cols]
-        else:
-            idx = list(range(len(nodes)))
-            sp, rt = list(grid.speeds_kn), list(grid.rates_deg_s)
+        r_s, c_s = (rows, cols) if mode == "switch" else (range(grid.shape[0]),
+                                                          range(grid.shape[1]))
+        idx = [grid.index(a, b) for a in r_s for b in c_s]
+        sp = [grid.speeds_kn[a] for a in r_s]
+        rt = rate_breaks(controller, [[nodes[grid.index(a, b)] for a in r_s] for b in c_s])
         default = min(range(len(idx)), key=lambda i: (idx[i] != home, _dist(grid, idx[i],
                                                                             home)))
         image, report = build_scheduled(
             [arts[i] for i in idx], [shas[i] for i in idx], [s * KNOT for s in sp],
-            [math.radians(r) for r in rt], default, mode, rate_hz, fins,
+            rt, default, mode, rate_hz, fins,
             [{**_point(nodes[i]), "node": i} for i in idx])
         write_atomic(out / name, json.dumps(image, indent=1) + "\n")
         write_atomic(out / name.replace(".json", ".report.json"),
@@ -119,6 +118,20 @@ def run_schedule(controller: str, out: Path, grid: Grid | None = None,
             "chosen_points": regions["chosen"]["points"],
             "uncovered": regions["chosen"]["uncovered"], "images": images,
             "out": str(out), "written": written}
+
+
+def rate_breaks(controller: str, columns: list[list]) -> list[float]:
+    """The rate axis's breakpoints (rad/s), one per grid column, in what the firmware reads as
+    its bearing rate: ψ̇ for ψ̇–ż (the nodes' own rates); for r–θ the yaw rate r of the
+    column's trims (r = ψ̇ cos φ cos θ in a steady turn: the mean over the column's reachable
+    nodes, all of them if none is)."""
+    if controller == "psi-zdot":
+        return [math.radians(col[0].rate_deg_s) for col in columns]
+    out = []
+    for col in columns:
+        use = [n for n in col if n.reachable] or col
+        out.append(float(sum(n.lin.trim.state[5] for n in use) / len(use)))
+    return out
 
 
 def _dist(grid: Grid, a: int, b: int) -> int:

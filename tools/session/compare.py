@@ -14,12 +14,14 @@ better in a turn (by the peak), by how much, and where each degrades.
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 from pathlib import Path
 
 import numpy as np
 
+from finhil.plant.vehicle import KNOT
 from finhil.tools.design.controllers import CONTROLLER_OUTPUTS
 from finhil.tools.errors import UsageError
 from finhil.tools.output import write_atomic
@@ -68,7 +70,8 @@ def sweep_row(cfg, scen: Scenario, d: Path, cmd: float, reqs: RequirementSet | N
     cmds = np.array(plant.rec.fin_cmd)
     cmd_rate = np.degrees(np.abs(np.diff(cmds, axis=0)).max(axis=0)) / plant.period_s
     comp = getattr(r.app, "comp", None)
-    row = {"psidot_cmd_deg_s": cmd, "integral_yaw_error_deg": yaw_int,
+    u_end_kn = float(plant.rec.state[-1][0]) / KNOT
+    row = {"psidot_cmd_deg_s": cmd, "integral_yaw_error_deg": yaw_int, "end_speed_kn": u_end_kn,
            "depth_excursion_peak_m": s["depth_excursion_m"]["peak_abs"],
            "depth_excursion_end_m": s["depth_excursion_m"]["end"],
            "max_stern_deg": s["fins"]["stern"]["max_angle_deg"],
@@ -90,33 +93,95 @@ def sweep_row(cfg, scen: Scenario, d: Path, cmd: float, reqs: RequirementSet | N
     return row
 
 
-def scheduled_configs(out: Path, vehicle_name: str | None, schedule_dir: str | None,
-                      single, progress=None) -> dict:
-    """The scheduled ψ̇–ż controllers (`finhil schedule`'s images: given, or made here), each
-    started in the single design's trim so that all four fly the same sweeps."""
+def schedule_folders(dirs: list[str] | None) -> dict[str, Path]:
+    """Per controller, the `finhil schedule` folder given (`--schedule`, any number): the
+    controller is the one its switched image holds; two folders of one controller are refused."""
+    from finhil.firmware_sim.image import ImageError
+    from finhil.firmware_sim.image import load as load_image
+    from finhil.tools.design.scheduling import IMAGES
+
+    out: dict[str, Path] = {}
+    for d in dirs or []:
+        path = Path(d) / IMAGES["switch"]
+        if not path.exists():
+            raise UsageError(f"{d}: no {IMAGES['switch']} (make it with `finhil schedule "
+                             f"--controller psi-zdot|r-theta --out {d}`)")
+        try:
+            ctl = load_image(path).controller
+        except ImageError as e:
+            raise UsageError(str(e)) from None
+        if ctl in out:
+            raise UsageError(f"--schedule: {out[ctl]} and {d} both hold {ctl} schedules")
+        out[ctl] = Path(d)
+    return out
+
+
+def scheduled_configs(out: Path, vehicle_name: str | None, schedule_dirs: list[str] | None,
+                      single, progress=None) -> tuple[dict, dict[str, str]]:
+    """The scheduled controllers of both kinds (`finhil schedule`'s images: given, or made here
+    in DIR/schedule-CONTROLLER), each started in the single ψ̇–ż design's trim so that all fly
+    the same sweeps; and the schedule folder of each controller."""
     import dataclasses
 
     from finhil.tools.design.scheduling import IMAGES, run_schedule
 
-    folder = Path(schedule_dir) if schedule_dir else out / "schedule-psi-zdot"
-    if not schedule_dir:
-        run_schedule("psi-zdot", folder, vehicle_name=vehicle_name, progress=progress)
+    given = schedule_folders(schedule_dirs)
     dp = single.image.design_point
-    cfgs = {}
-    for mode, name in IMAGES.items():
-        path = folder / name
-        if not path.exists():
-            raise UsageError(f"{folder}: no {name} (make it with `finhil schedule "
-                             f"--controller psi-zdot --out {folder}`)")
-        cfg = load_config(path, vehicle_name, controller="psi-zdot")
-        cfgs[f"psi-zdot-scheduled-{mode}"] = dataclasses.replace(
-            cfg, start_speed_mps=dp.speed_mps, start_rudder_rad=dp.trim_fins_rad["rudder"])
-    return cfgs
+    cfgs, folders = {}, {}
+    for ctl in MATCHING:
+        folder = given.get(ctl) or out / f"schedule-{ctl}"
+        if ctl not in given:
+            run_schedule(ctl, folder, vehicle_name=vehicle_name, progress=progress)
+        # a folder made here is named relative to the compare folder (made under a staging name)
+        folders[ctl] = str(folder) if ctl in given else folder.name
+        for mode, name in IMAGES.items():
+            path = folder / name
+            if not path.exists():
+                raise UsageError(f"{folder}: no {name} (make it with `finhil schedule "
+                                 f"--controller {ctl} --out {folder}`)")
+            cfg = load_config(path, vehicle_name, controller=ctl)
+            cfgs[f"{ctl}-scheduled-{mode}"] = dataclasses.replace(
+                cfg, start_speed_mps=dp.speed_mps, start_rudder_rad=dp.trim_fins_rad["rudder"])
+    return cfgs, folders
+
+
+_JOBS: list[tuple] = []  # the sweep runs a forked worker reads (set before the pool forks)
+
+
+def _job(i: int) -> dict:
+    _part, _ctl, _extra, cfg, scen, d, cmd, reqs = _JOBS[i]
+    return sweep_row(cfg, scen, d, cmd, reqs)
+
+
+def sweep_rows(jobs: list[tuple], reqs: RequirementSet, workers: int, say) -> list[dict]:
+    """Every sweep run's row, in the order of `jobs`: in this process, or over `workers`
+    forked processes (each run is independent: its own session, folder and seedless plant)."""
+    label = lambda j: f"{j[1]} {j[2].get('speed_kn', 30):g} kn {j[6]:+.1f} deg/s"  # noqa: E731
+    if workers <= 1:
+        rows = []
+        for j in jobs:
+            say(label(j))
+            rows.append(sweep_row(*j[3:], reqs))
+        return rows
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    global _JOBS
+    _JOBS = [(*j, reqs) for j in jobs]
+    try:
+        with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("fork")) as ex:
+            rows = []
+            for j, row in zip(jobs, ex.map(_job, range(len(jobs))), strict=True):
+                say(label(j))
+                rows.append(row)
+    finally:
+        _JOBS = []
+    return rows
 
 
 def run_all(out: Path, vehicle_name: str | None, sweep=SWEEP_DEG_S,
-            schedule_dir: str | None = None, speeds=SPEED_SWEEP_KN, progress=None,
-            reqs: RequirementSet | None = None) -> dict:
+            schedule_dirs: list[str] | None = None, speeds=SPEED_SWEEP_KN, progress=None,
+            reqs: RequirementSet | None = None, workers: int = 1) -> dict:
     import dataclasses
 
     reqs = reqs or shipped()
@@ -124,8 +189,9 @@ def run_all(out: Path, vehicle_name: str | None, sweep=SWEEP_DEG_S,
     say = progress or (lambda _t: None)
     configs = {c: load_config(prepare(out / c, c, vehicle_name, None, None), vehicle_name,
                               controller=c) for c in MATCHING}
-    everyone = {**configs, **scheduled_configs(out, vehicle_name, schedule_dir,
-                                               configs["psi-zdot"], say)}
+    scheduled, folders = scheduled_configs(out, vehicle_name, schedule_dirs,
+                                           configs["psi-zdot"], say)
+    everyone = {**configs, **scheduled}
     res: dict = {"scenarios": {}, "sweep": {c: [] for c in everyone},
                  "speed_sweep": {c: [] for c in everyone}}
     for ctl, names in MATCHING.items():
@@ -150,34 +216,57 @@ def run_all(out: Path, vehicle_name: str | None, sweep=SWEEP_DEG_S,
     # the first controller's design-point bearing rate, for every controller
     start = math.degrees(configs["psi-zdot"].image.design_point.trim_outputs.get(
         "psidot", -0.0183))
+    jobs: list[tuple] = []  # (part, controller, extra, cfg, scenario, folder, command)
     for ctl, cfg in everyone.items():
-        base = "r-theta" if ctl == "r-theta" else "psi-zdot"
         for cmd in sweep:
-            say(f"{ctl} sweep {cmd:+.1f} deg/s")
-            res["sweep"][ctl].append(sweep_row(cfg, sweep_scenario(cmd, base, start),
-                                               out / ctl / f"sweep{cmd:+.1f}", cmd, reqs))
+            jobs.append(("sweep", ctl, {}, cfg, sweep_scenario(cmd, cfg.controller, start),
+                         out / ctl / f"sweep{cmd:+.1f}", cmd))
     dp = configs["psi-zdot"].image.design_point
     from finhil.plant.dynamics import heading_rate
-    from finhil.plant.vehicle import KNOT
 
     for sp in speeds:
         for ctl, cfg in everyone.items():
-            base = "r-theta" if ctl == "r-theta" else "psi-zdot"
             c2 = dataclasses.replace(cfg, start_speed_mps=sp * KNOT,
                                      start_rudder_rad=dp.trim_fins_rad["rudder"])
             start_sp = math.degrees(heading_rate(c2.start_trim().state))
             for cmd in sweep:
-                say(f"{ctl} {sp:g} kn {cmd:+.1f} deg/s")
-                row = sweep_row(c2, sweep_scenario(cmd, base, start_sp),
-                                out / ctl / f"speed{sp:g}" / f"sweep{cmd:+.1f}", cmd, reqs)
-                res["speed_sweep"][ctl].append({"speed_kn": sp, **row})
+                jobs.append(("speed_sweep", ctl, {"speed_kn": sp}, c2,
+                             sweep_scenario(cmd, cfg.controller, start_sp),
+                             out / ctl / f"speed{sp:g}" / f"sweep{cmd:+.1f}", cmd))
+    for (part, ctl, extra, *_rest), row in zip(jobs, sweep_rows(jobs, reqs, workers, say),
+                                               strict=True):
+        res[part][ctl].append({**extra, **row})
     res["verdict"] = verdict(res)
     img = configs["psi-zdot"].image
     res["goal"] = goal(res, everyone["psi-zdot"].vehicle,
                        math.degrees(2.0 ** -img.qout) / img.period_s * 1.0001, depth_limit)
+    res["depth"] = depth_summary(res)
+    res["schedules"] = folders
+    res["goal_range_deg_s"] = list(GOAL_RANGE_DEG_S)
     res["requirements"] = requirement_counts(res)
     res["requirements_spec"] = {"name": reqs.name, "path": reqs.path}
     return res
+
+
+def depth_summary(res: dict) -> dict:
+    """Per controller, over GOAL_RANGE_DEG_S: the largest peak |Δz| and the largest |end Δz|
+    of the 30 kn sweep and of the speed sweep (m), with the runs they are of."""
+    lo, hi = GOAL_RANGE_DEG_S
+    out = {}
+    for ctl in res["sweep"]:
+        per = {}
+        for part in ("sweep", "speed_sweep"):
+            rows = [r for r in res[part][ctl] if lo <= r["psidot_cmd_deg_s"] <= hi]
+            if not rows:
+                continue
+            pk = max(rows, key=lambda r: r["depth_excursion_peak_m"])
+            en = max(rows, key=lambda r: abs(r["depth_excursion_end_m"]))
+            per[part] = {"runs": len(rows), "peak_max_m": pk["depth_excursion_peak_m"],
+                         "peak_at": {k: pk.get(k) for k in ("speed_kn", "psidot_cmd_deg_s")},
+                         "end_max_abs_m": abs(en["depth_excursion_end_m"]),
+                         "end_at": {k: en.get(k) for k in ("speed_kn", "psidot_cmd_deg_s")}}
+        out[ctl] = per
+    return out
 
 
 def goal_depth_m(reqs: RequirementSet) -> float:
@@ -271,6 +360,19 @@ def verdict(res: dict) -> dict:
     }
 
 
+def regions_picture(res: dict, out: Path) -> list[str]:
+    """DIR/regions.png: every scheduled controller's envelope with the sweeps' misses marked
+    (`tools.design.regions_plot`), from the schedule folders compare flew."""
+    from finhil.tools.design.regions_plot import plot_envelopes
+
+    regions = [json.loads((out / folder / "regions.json").read_text(encoding="utf-8"))
+               for folder in res.get("schedules", {}).values()]
+    if not regions:
+        return []
+    plot_envelopes(regions, out / "regions.png", res)
+    return ["regions.png"]
+
+
 def plot(res: dict, out: Path) -> list[str]:
     import matplotlib
 
@@ -278,7 +380,7 @@ def plot(res: dict, out: Path) -> list[str]:
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(1, 2, figsize=(11, 4.2))
-    styles = ("o-", "s--", "^-", "v-.")
+    styles = itertools.cycle(("o-", "s--", "^-", "v-.", "D-", "P--", "X-."))
     for ctl, style in zip(res["sweep"], styles, strict=False):
         rows = res["sweep"][ctl]
         x = [r["psidot_cmd_deg_s"] for r in rows]
@@ -362,6 +464,31 @@ def requirement_table(res: dict) -> list[str]:
     return lines
 
 
+def depth_tables(res: dict) -> list[str]:
+    """The depth excursion (peak / end) of every controller per commanded rate at 30 kn, and
+    per controller its worst peak and end over the goal's range, at 30 kn and over the speed
+    sweep, with the goal's misses (the README's table is this one)."""
+    ctls = list(res["sweep"])
+    lines = ["| ψ̇c (°/s) | " + " | ".join(ctls) + " |", "|---|" + "---|" * len(ctls)]
+    for k, r in enumerate(res["sweep"][ctls[0]]):
+        lines.append(f"| {r['psidot_cmd_deg_s']:+.1f} | " + " | ".join(
+            _depth(res["sweep"][c][k]) for c in ctls) + " |")
+    if "depth" not in res:
+        return lines
+    lo, hi = GOAL_RANGE_DEG_S
+    lines += ["", f"| controller | 30 kn, {lo:+g}…{hi:+g} °/s: worst peak \\|Δz\\| / worst "
+              "\\|end Δz\\| (m) | speed sweep: worst peak / worst \\|end\\| (m) | goal: runs "
+              "missed |", "|---|---|---|---|"]
+    for c in ctls:
+        d = res["depth"][c]
+        cells = [f"{d[p]['peak_max_m']:.2f} / {d[p]['end_max_abs_m']:.2f}" if p in d else "–"
+                 for p in ("sweep", "speed_sweep")]
+        g = res.get("goal", {}).get(c)
+        miss = f"{len(g['misses'])} of {g['runs']}" if g else "–"
+        lines.append(f"| {c} | {cells[0]} | {cells[1]} | {miss} |")
+    return lines
+
+
 def sweep_tables(res: dict) -> list[str]:
     """The depth excursion (peak / end) of every controller per commanded rate, at 30 kn and
     per speed of the speed sweep, and issue 20's goal per controller."""
@@ -369,10 +496,7 @@ def sweep_tables(res: dict) -> list[str]:
     head = "| ψ̇c (°/s) | " + " | ".join(ctls) + " |"
     sep = "|---|" + "---|" * len(ctls)
     lines = ["", "## Depth excursion over 100 s, peak |Δz| / end Δz (m), every controller, "
-             "30 kn", "", head, sep]
-    for k, r in enumerate(res["sweep"][ctls[0]]):
-        lines.append(f"| {r['psidot_cmd_deg_s']:+.1f} | " + " | ".join(
-            _depth(res["sweep"][c][k]) for c in ctls) + " |")
+             "30 kn", "", *depth_tables(res)]
     speeds = sorted({r["speed_kn"] for r in res.get("speed_sweep", {}).get(ctls[0], [])})
     for sp in speeds:
         lines += ["", f"### {sp:g} kn (propeller; start at the design rudder)", "", head, sep]
