@@ -5,8 +5,10 @@ comments (`<!-- figures:NAME -->` … `<!-- /figures:NAME -->`), so they cannot 
     python scripts/figures.py --check         # exit 1 naming each stale block, write nothing
     python scripts/figures.py --only calibration reference-linear   # some blocks only
 
-The nonlinear blocks run the bench: `reference-nonlinear` eight scenarios, `sweep` the 18 runs
-of `finhil compare`'s single-design sweep (a minute or two each on a shared two-core machine).
+The nonlinear block `reference-nonlinear` runs eight scenarios on the bench. `sweep` formats
+`finhil compare`'s sweeps from docs/compare-sweep.json and draws docs/schedule-regions.png;
+`--compare DIR` refreshes that file from a compare folder first (the compare itself, 324 sweep
+runs, takes most of an hour on the shared two-core machine with --workers 3).
 """
 
 from __future__ import annotations
@@ -138,65 +140,63 @@ def reference_nonlinear() -> str:
     return "\n".join(out) + "\n\n" + "\n".join(fins) + "\n"
 
 
-def _sweep_rows(configs: dict, sweep) -> dict[str, list[tuple[float, float, float]]]:
-    """Per controller: (command °/s, depth change at the end of the window, peak |Δz|) in m."""
-    import numpy as np
+#: `finhil compare`'s sweeps as the README's table and the regions picture read them: the rows
+#: (peak, end, the speed at the end), the goal's misses, the per-controller worst figures and the
+#: schedules' regions, taken from a compare folder by `--compare DIR` (with the command that
+#: made it) so that the check needs no hour of runs
+SWEEP_DATA = ROOT / "docs" / "compare-sweep.json"
+REGIONS_PNG = ROOT / "docs" / "schedule-regions.png"
+ROW_KEYS = ("speed_kn", "psidot_cmd_deg_s", "depth_excursion_peak_m", "depth_excursion_end_m",
+            "end_speed_kn")
+NODE_KEYS = ("index", "speed_kn", "rate_deg_s", "reachable", "robust", "performs", "region")
+COMPARE_DIR: Path | None = None  # set by --compare
+WRITE_FILES = True  # False under --check: nothing written, the picture included
 
-    from finhil.tools.session.compare import sweep_scenario
-    from finhil.tools.session.run import run_scenario
 
-    start = math.degrees(configs["psi-zdot"].image.design_point.trim_outputs["psidot"])
-    rows: dict[str, list[tuple[float, float, float]]] = {}
-    with tempfile.TemporaryDirectory() as tmp:
-        for ctl, cfg in configs.items():
-            rows[ctl] = []
-            for cmd in sweep:
-                where = Path(tmp) / ctl / f"{cmd:+.1f}"
-                where.mkdir(parents=True)
-                base = "r-theta" if ctl == "r-theta" else "psi-zdot"
-                r = run_scenario(cfg, sweep_scenario(cmd, base, start), where)
-                dz = r.plant.outputs()["depth"]
-                dz = dz - dz[0]
-                rows[ctl].append((cmd, float(dz[-1]), float(np.abs(dz).max())))
-    return rows
+def sweep_data(folder: Path) -> dict:
+    """The part of a `finhil compare` folder (its compare.json and the regions.json of the
+    schedules it flew) that the sweep block and the regions picture show."""
+    res = json.loads((folder / "compare.json").read_text(encoding="utf-8"))
+    rows = lambda part: {c: [{k: r[k] for k in ROW_KEYS if k in r} for r in v]  # noqa: E731
+                         for c, v in res[part].items()}
+    regions = []
+    for where in res["schedules"].values():
+        reg = json.loads((folder / where / "regions.json").read_text(encoding="utf-8"))
+        regions.append({"controller": reg["controller"], "grid": reg["grid"],
+                        "chosen": reg["chosen"],
+                        "nodes": [{k: n[k] for k in NODE_KEYS} for n in reg["nodes"]]})
+    return {"command": res.get("command", "finhil compare"), "sweep": rows("sweep"),
+            "speed_sweep": rows("speed_sweep"),
+            "depth": res["depth"], "goal_range_deg_s": res["goal_range_deg_s"],
+            "goal": {c: {"runs": g["runs"], "depth_limit_m": g["depth_limit_m"],
+                         "misses": [{k: m[k] for k in ("speed_kn", "psidot_cmd_deg_s")}
+                                    for m in g["misses"]]} for c, g in res["goal"].items()},
+            "regions": regions}
+
+
+def regions_picture(data: dict, path: Path) -> None:
+    """docs/schedule-regions.png: both controllers' envelopes, the sweeps' misses marked."""
+    from finhil.tools.design.regions_plot import plot_envelopes
+
+    plot_envelopes(data["regions"], path, data)
 
 
 def sweep() -> str:
-    """README: `finhil compare`'s single-design sweep with the default designs at 30 kn — the
-    depth change at the end of the 100 s window and its peak |Δz| over the window."""
-    from finhil.tools.session.compare import MATCHING, SWEEP_DEG_S
-    from finhil.tools.session.config import load_config
-    from finhil.tools.session.run import prepare
+    """README: `finhil compare`'s depth excursion, peak / end, for every controller over the
+    30 kn sweep, and each controller's worst peak and end at 30 kn and over 10–30 kn with the
+    goal's misses; docs/schedule-regions.png beside it (not under --check)."""
+    from finhil.tools.session.compare import depth_tables
 
-    with tempfile.TemporaryDirectory() as tmp:
-        configs = {c: load_config(prepare(Path(tmp) / c, c, None, None, None), None,
-                                  controller=c) for c in MATCHING}
-        rows = _sweep_rows(configs, SWEEP_DEG_S)
-    out = ["| ψ̇c (°/s) | ψ̇–ż end (m) | ψ̇–ż peak \\|Δz\\| (m) | r–θ end (m) | "
-           "r–θ peak \\|Δz\\| (m) |", "|---|---|---|---|---|"]
-    for a, b in zip(rows["psi-zdot"], rows["r-theta"], strict=True):
-        out.append(f"| {a[0]:+.1f} | {a[1]:+.2f} | {a[2]:.2f} | {b[1]:+.2f} | {b[2]:.2f} |")
-    return "\n".join(out) + "\n"
-
-
-def sweep_scheduled() -> str:
-    """README: the same sweep with the scheduled ψ̇–ż controllers (`finhil schedule`'s images,
-    made here; each started in the single design's trim, as `finhil compare` does)."""
-    from finhil.tools.session.compare import SWEEP_DEG_S, scheduled_configs
-    from finhil.tools.session.config import load_config
-    from finhil.tools.session.run import prepare
-
-    with tempfile.TemporaryDirectory() as tmp:
-        single = load_config(prepare(Path(tmp) / "psi-zdot", "psi-zdot", None, None, None),
-                             None, controller="psi-zdot")
-        configs = {"psi-zdot": single, **scheduled_configs(Path(tmp), None, None, single)}
-        rows = _sweep_rows(configs, SWEEP_DEG_S)
-    sw, ip = rows["psi-zdot-scheduled-switch"], rows["psi-zdot-scheduled-interpolate"]
-    out = ["| ψ̇c (°/s) | switch end (m) | switch peak \\|Δz\\| (m) | interpolate end (m) | "
-           "interpolate peak \\|Δz\\| (m) |", "|---|---|---|---|---|"]
-    for a, b in zip(sw, ip, strict=True):
-        out.append(f"| {a[0]:+.1f} | {a[1]:+.2f} | {a[2]:.2f} | {b[1]:+.2f} | {b[2]:.2f} |")
-    return "\n".join(out) + "\n"
+    if COMPARE_DIR is not None:
+        data = sweep_data(COMPARE_DIR)
+        if WRITE_FILES:
+            SWEEP_DATA.write_text(json.dumps(data, indent=1) + "\n", encoding="utf-8")
+    else:
+        data = json.loads(SWEEP_DATA.read_text(encoding="utf-8"))
+    if WRITE_FILES:
+        regions_picture(data, REGIONS_PNG)
+    return (f"(`{data['command']}`, its compare.json in `docs/compare-sweep.json`; peak |Δz| "
+            "/ end Δz in m)\n\n" + "\n".join(depth_tables(data)) + "\n")
 
 
 #: the wall-clock figures of `finhil run`'s first line ("in 1.14 s (525x real time)"): what a
@@ -237,7 +237,6 @@ BLOCKS: dict[str, tuple[Path, Callable[[], str]]] = {
     "reference-linear": (REFERENCE_DOC, reference_linear),
     "reference-nonlinear": (REFERENCE_DOC, reference_nonlinear),
     "sweep": (README, sweep),
-    "sweep-scheduled": (README, sweep_scheduled),
 }
 
 
@@ -259,9 +258,13 @@ def replace(text: str, name: str, body: str) -> str:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--check", action="store_true", help="compare only; exit 1 if stale")
+    ap.add_argument("--compare", type=Path, metavar="DIR",
+                    help="a `finhil compare` folder: refresh docs/compare-sweep.json from it")
     ap.add_argument("--only", nargs="+", choices=sorted(BLOCKS), metavar="BLOCK",
                     help=f"these blocks only ({', '.join(BLOCKS)})")
     args = ap.parse_args(argv)
+    global COMPARE_DIR, WRITE_FILES
+    COMPARE_DIR, WRITE_FILES = args.compare, not args.check
     stale, missing = [], []
     for name in args.only or list(BLOCKS):
         path, gen = BLOCKS[name]

@@ -36,6 +36,18 @@ def _floats(text: str, name: str, unit: str, lo: float, hi: float) -> tuple[floa
     return vals
 
 
+def command_line(args: argparse.Namespace) -> str:
+    """The command that made this comparison, for compare.json (the README's table cites it)."""
+    opts = [f"--schedule {d}" for d in args.schedule or []]
+    for flag, value in (("--sweep", args.sweep), ("--speeds-kn", args.speeds_kn),
+                        ("--spec", args.requirements), ("--vehicle", args.vehicle)):
+        if value is not None:
+            opts.append(f"{flag}={value}")
+    if args.workers != 1:
+        opts.append(f"--workers {args.workers}")
+    return " ".join(["finhil compare", *opts, "--out", args.out])
+
+
 def cmd_compare(args: argparse.Namespace) -> int:
     reqs = requirements_of(args)
     sweep = _floats(args.sweep, "--sweep", "deg/s", -3.0, 3.0) if args.sweep else SWEEP_DEG_S
@@ -55,6 +67,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
                       args.workers)
         if progress is not None:
             sys.stderr.write("\r\033[K")
+        res["command"] = command_line(args)
         imgs = plot(res, out) + regions_picture(res, out)
         write_atomic(out / "compare.json", json.dumps(res, indent=1, default=str) + "\n")
         write_atomic(out / "compare.md", markdown(res, imgs))

@@ -11,9 +11,10 @@ box of the scheduled firmware). A region is a set of nodes, drawn as the outline
 their cells, inset so that nested outlines stay apart: dashed for robust, solid for performing,
 in the chosen point's colour. The robust outline is drawn within one grid step of its point (the
 neighbours the performance test flies, so the whole region lies there; regions.json lists
-every node each design is robust for, often far beyond). A cell is shaded in the colour of the
-chosen point that covers it (its box holds the cell and its region, robust and performing,
-holds the node), hatched red when nothing covers it.
+every node each design is robust for, often far beyond). A region of the point's own cell
+alone is that cell's border (no outline of its own). A cell is shaded green when the chosen
+point whose box holds it covers it (its region, robust and performing, holds the node), hatched
+red when not.
 """
 
 from __future__ import annotations
@@ -30,6 +31,7 @@ PERFORMS_INSET = (0.19, 0.27)
 #: colours of neighbouring points differ: colour (i_r + 3·i_s) mod 7 of seven (Okabe–Ito)
 PALETTE = ("#0072B2", "#E69F00", "#009E73", "#CC79A7", "#56B4E9", "#D55E00", "#7F7F00")
 PX = 40  # mask pixels per cell: the outlines' resolution
+COVERED, UNCOVERED = "#e5f5e0", "#fcbba1"
 MISS_STYLE = (("X", "#a50f15"), ("P", "#3f007d"))  # switch, interpolate
 TITLES = {"psi-zdot": "ψ̇–ż", "r-theta": "r–θ"}
 
@@ -70,21 +72,6 @@ def outline(ax, cells: set[tuple[int, int]], shape: tuple[int, int], speeds: lis
     ax.contour(xs[keep_r], ys[keep_s], depth[np.ix_(keep_s, keep_r)], levels=[inset], **style)
 
 
-def _covering(regions: dict) -> dict[int, int]:
-    """Per covered node, the chosen point that covers it (the one whose box holds it)."""
-    grid, chosen = regions["grid"], regions["chosen"]
-    nr = len(grid["rates_deg_s"])
-    rows, cols = chosen["speed_rows"], chosen["rate_columns"]
-    covered = set(chosen["covered"])
-    out = {}
-    for k in covered:
-        a, b = divmod(k, nr)
-        ra = min(rows, key=lambda c: (abs(c - a), c))
-        cb = min(cols, key=lambda c: (abs(c - b), c))
-        out[k] = ra * nr + cb
-    return out
-
-
 def draw_envelope(ax, regions: dict, runs: dict[str, list[dict]] | None = None) -> dict:
     """One controller's envelope on `ax`; `runs` maps a scheduled controller's label to its
     sweep rows (with `end_speed_kn` and `miss`), the misses drawn where the run ended (their
@@ -99,39 +86,44 @@ def draw_envelope(ax, regions: dict, runs: dict[str, list[dict]] | None = None) 
     chosen = regions["chosen"]["points"]
     colour = {k: PALETTE[(k % nr + 3 * (k // nr)) % len(PALETTE)] for k in chosen}
     es, er = _edges(speeds), _edges(rates)
-    cover = _covering(regions)
+    covered = set(regions["chosen"]["covered"])
     for n in nodes:
         a, b = divmod(n["index"], nr)
         box = (er[b], es[a]), er[b + 1] - er[b], es[a + 1] - es[a]
-        if n["index"] in cover:
-            ax.add_patch(mpatches.Rectangle(*box, facecolor=colour[cover[n["index"]]],
-                                            alpha=0.28, lw=0))
+        if n["index"] in covered:
+            ax.add_patch(mpatches.Rectangle(*box, facecolor=COVERED, lw=0))
         else:
-            ax.add_patch(mpatches.Rectangle(*box, facecolor="#fcbba1", edgecolor="#cb181d",
+            ax.add_patch(mpatches.Rectangle(*box, facecolor=UNCOVERED, edgecolor="#cb181d",
                                             hatch="xx", lw=0))
+    for e in es:
+        ax.axhline(e, color="0.55", lw=0.6)
+    for e in er:
+        ax.axvline(e, color="0.55", lw=0.6)
     for k in chosen:
         n = nodes[k]
         a, b = divmod(k, nr)
         side = (a + b) % 2
-        outline(ax, _near(n["robust"], a, b, nr), shape, speeds, rates, ROBUST_INSET[side],
-                colors=[colour[k]], linestyles=[(0, (4, 2))], linewidths=1.2)
-        outline(ax, _near(n["performs"], a, b, nr), shape, speeds, rates, PERFORMS_INSET[side],
-                colors=[colour[k]], linestyles="solid", linewidths=2.0)
-    xs = [n["rate_deg_s"] for n in nodes]
-    ys = [n["speed_kn"] for n in nodes]
-    reach = [n["reachable"] for n in nodes]
-    ax.scatter([x for x, r in zip(xs, reach, strict=True) if not r],
-               [y for y, r in zip(ys, reach, strict=True) if not r], s=26,
-               facecolors="white", edgecolors="0.3", zorder=3)
-    ax.scatter([xs[k] for k in chosen], [ys[k] for k in chosen], s=70, marker="*",
-               color="k", zorder=4)
+        for ids, inset, ls, lw in ((n["robust"], ROBUST_INSET[side], (0, (3, 2)), 1.0),
+                                   (n["performs"], PERFORMS_INSET[side], "solid", 2.2)):
+            cells = _near(ids, a, b, nr)
+            if cells != {(a, b)}:  # a region of its own cell alone is the cell's border
+                outline(ax, cells, shape, speeds, rates, inset, colors=[colour[k]],
+                        linestyles=[ls], linewidths=lw)
+    reach = {n["index"]: n["reachable"] for n in nodes}
+    for filled in (True, False):
+        pts = [nodes[k] for k in chosen if reach[k] is filled]
+        ax.scatter([p["rate_deg_s"] for p in pts], [p["speed_kn"] for p in pts], s=80,
+                   marker="*", facecolors="k" if filled else "white", edgecolors="k",
+                   linewidths=0.8, zorder=4)
     handles = {
-        "chosen point": Line2D([], [], marker="*", color="k", ls="", ms=9),
-        "robust region (3-2), within one step": Line2D([], [], color="0.2", ls="--", lw=1.2),
-        "performing region": Line2D([], [], color="0.2", ls="-", lw=2.0),
-        "covered (shade: by which point)": mpatches.Patch(facecolor="0.6", alpha=0.4),
-        "not covered": mpatches.Patch(facecolor="#fcbba1", edgecolor="#cb181d", hatch="xx"),
-        "turn beyond the rudder": Line2D([], [], marker="o", mfc="white", mec="0.3", ls=""),
+        "chosen point": Line2D([], [], marker="*", color="k", ls="", ms=10),
+        "chosen point, turn beyond the rudder": Line2D([], [], marker="*", mfc="white",
+                                                       mec="k", ls="", ms=10),
+        "robust region (3-2), within one step": Line2D([], [], color="0.2", ls="--", lw=1.3),
+        "performing region (a cell's border: that cell alone)": Line2D([], [], color="0.2",
+                                                                       ls="-", lw=2.2),
+        "covered": mpatches.Patch(facecolor=COVERED),
+        "not covered": mpatches.Patch(facecolor=UNCOVERED, edgecolor="#cb181d", hatch="xx"),
     }
     misses = []
     for (label, rows), (marker, col) in zip((runs or {}).items(), MISS_STYLE, strict=False):
@@ -184,7 +176,7 @@ def plot_envelopes(regions: list[dict], path: str | Path, res: dict | None = Non
     import matplotlib.pyplot as plt
 
     n = len(regions)
-    fig, axes = plt.subplots(1, n, figsize=(6.4 * n, 6.0), squeeze=False, layout="constrained")
+    fig, axes = plt.subplots(1, n, figsize=(7.2 * n, 6.6), squeeze=False, layout="constrained")
     handles: dict = {}
     for ax, reg in zip(axes.flat, regions, strict=True):
         ctl = reg["controller"]
