@@ -16,6 +16,7 @@ from finhil.tools.session.compare import (
     plot,
     regions_picture,
     run_all,
+    schedule_folders,
 )
 from finhil.tools.spec.args import add_spec_argument, requirements_of
 
@@ -57,6 +58,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
         from finhil.plant.vehicle import load
 
         load(args.vehicle)  # a bad vehicle file is refused before the folder is made
+    schedule_folders(args.schedule)  # and a --schedule folder without images
     progress = None
     if sys.stderr.isatty():
         def progress(text: str) -> None:

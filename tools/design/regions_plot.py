@@ -74,8 +74,8 @@ def outline(ax, cells: set[tuple[int, int]], shape: tuple[int, int], speeds: lis
 
 def draw_envelope(ax, regions: dict, runs: dict[str, list[dict]] | None = None) -> dict:
     """One controller's envelope on `ax`; `runs` maps a scheduled controller's label to its
-    sweep rows (with `end_speed_kn` and `miss`), the misses drawn where the run ended (their
-    legend in the panel). Returns the shared legend's handles by label."""
+    sweep rows (with `end_speed_kn` and `miss`), the misses drawn where the run ended.
+    Returns the legend's handles by label."""
     import matplotlib.patches as mpatches
     from matplotlib.lines import Line2D
 
@@ -108,7 +108,7 @@ def draw_envelope(ax, regions: dict, runs: dict[str, list[dict]] | None = None) 
             cells = _near(ids, a, b, nr)
             if cells != {(a, b)}:  # a region of its own cell alone is the cell's border
                 outline(ax, cells, shape, speeds, rates, inset, colors=[colour[k]],
-                        linestyles=[ls], linewidths=lw)
+                        linestyles=[ls], linewidths=lw, alpha=0.6 if ls != "solid" else 1.0)
     reach = {n["index"]: n["reachable"] for n in nodes}
     for filled in (True, False):
         pts = [nodes[k] for k in chosen if reach[k] is filled]
@@ -125,17 +125,13 @@ def draw_envelope(ax, regions: dict, runs: dict[str, list[dict]] | None = None) 
         "covered": mpatches.Patch(facecolor=COVERED),
         "not covered": mpatches.Patch(facecolor=UNCOVERED, edgecolor="#cb181d", hatch="xx"),
     }
-    misses = []
     for (label, rows), (marker, col) in zip((runs or {}).items(), MISS_STYLE, strict=False):
         miss = [r for r in rows if r["miss"]]
         ax.scatter([r["psidot_cmd_deg_s"] for r in miss], [r["end_speed_kn"] for r in miss],
-                   s=46, marker=marker, color=col, edgecolors="white", linewidths=0.5,
+                   s=110, marker=marker, color=col, edgecolors="white", linewidths=0.8,
                    zorder=5)
-        misses.append((Line2D([], [], marker=marker, ls="", ms=8, color=col),
-                       f"{label}: {len(miss)} of {len(rows)} runs miss"))
-    if misses:
-        ax.legend(*zip(*misses, strict=True), loc="upper right", fontsize=8,
-                  title="sweep runs (goal)", title_fontsize=8, framealpha=0.9)
+        handles[f"sweep run missing the goal, {label}"] = Line2D(
+            [], [], marker=marker, ls="", ms=10, color=col, mec="white")
     ax.set_xlim(er[0], er[-1])
     ax.set_ylim(es[0], es[-1])
     ax.set_xticks(rates)
@@ -183,12 +179,15 @@ def plot_envelopes(regions: list[dict], path: str | Path, res: dict | None = Non
         runs = sweep_runs(res, ctl) if res else None
         handles.update(draw_envelope(ax, reg, runs))
         c = reg["chosen"]
-        ax.set_title(f"{TITLES.get(ctl, ctl)}: {len(c['points'])} chosen of "
-                     f"{len(reg['nodes'])} nodes, {len(c['uncovered'])} not covered",
-                     fontsize=11)
+        title = (f"{TITLES.get(ctl, ctl)}: {len(c['points'])} chosen of {len(reg['nodes'])} "
+                 f"nodes, {len(c['uncovered'])} not covered")
+        if runs:
+            title += "\nsweep runs missing the goal: " + ", ".join(
+                f"{m} {sum(r['miss'] for r in rows)} of {len(rows)}" for m, rows in runs.items())
+        ax.set_title(title, fontsize=11)
     fig.legend(list(handles.values()), list(handles), loc="outside lower center",
                ncol=3 if n > 1 else 2, fontsize=9, frameon=False)
     if note:
         fig.suptitle(note, fontsize=10)
-    fig.savefig(path, dpi=90)
+    fig.savefig(path, dpi=100)
     plt.close(fig)

@@ -101,3 +101,12 @@ def test_two_schedules_of_one_controller_are_refused(tmp_path_factory) -> None:
         compare.schedule_folders([str(rt), str(rt)])
     with pytest.raises(compare.UsageError, match=r"no fw-scheduled-switch\.json"):
         compare.schedule_folders([str(tmp_path_factory.mktemp("empty"))])
+
+
+def test_compare_refuses_a_schedule_folder_without_images(tmp_path) -> None:
+    from cli_support import run_main
+
+    code, _out, err = run_main(["compare", "--schedule", str(tmp_path), "--out",
+                                str(tmp_path / "cmp")])
+    assert code == 2 and len(err.strip().splitlines()) == 1
+    assert "no fw-scheduled-switch.json" in err and not (tmp_path / "cmp").exists()
