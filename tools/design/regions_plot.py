@@ -32,7 +32,9 @@ PERFORMS_INSET = (0.19, 0.27)
 PALETTE = ("#0072B2", "#E69F00", "#009E73", "#CC79A7", "#56B4E9", "#D55E00", "#7F7F00")
 PX = 40  # mask pixels per cell: the outlines' resolution
 COVERED, UNCOVERED = "#e5f5e0", "#fcbba1"
-MISS_STYLE = (("X", "#a50f15"), ("P", "#3f007d"))  # switch, interpolate
+#: switch, interpolate: marker, colour and the offset from the run's command (°/s), so that a
+#: run both miss shows both
+MISS_STYLE = (("X", "#a50f15", -0.13), ("P", "#3f007d", 0.13))
 TITLES = {"psi-zdot": "ψ̇–ż", "r-theta": "r–θ"}
 
 
@@ -125,12 +127,14 @@ def draw_envelope(ax, regions: dict, runs: dict[str, list[dict]] | None = None) 
         "covered": mpatches.Patch(facecolor=COVERED),
         "not covered": mpatches.Patch(facecolor=UNCOVERED, edgecolor="#cb181d", hatch="xx"),
     }
-    for (label, rows), (marker, col) in zip((runs or {}).items(), MISS_STYLE, strict=False):
+    for (label, rows), (marker, col, dx) in zip((runs or {}).items(), MISS_STYLE,
+                                                strict=False):
         miss = [r for r in rows if r["miss"]]
-        ax.scatter([r["psidot_cmd_deg_s"] for r in miss], [r["end_speed_kn"] for r in miss],
+        ax.scatter([r["psidot_cmd_deg_s"] + dx for r in miss], [r["end_speed_kn"] for r in miss],
                    s=110, marker=marker, color=col, edgecolors="white", linewidths=0.8,
                    zorder=5)
-        handles[f"sweep run missing the goal, {label}"] = Line2D(
+        handles[f"sweep run missing the goal, {label} ({'left' if dx < 0 else 'right'} of "
+                f"its command)"] = Line2D(
             [], [], marker=marker, ls="", ms=10, color=col, mec="white")
     ax.set_xlim(er[0], er[-1])
     ax.set_ylim(es[0], es[-1])
