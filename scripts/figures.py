@@ -8,7 +8,7 @@ comments (`<!-- figures:NAME -->` … `<!-- /figures:NAME -->`), so they cannot 
 The nonlinear block `reference-nonlinear` runs eight scenarios on the bench. `sweep` formats
 `finhil compare`'s sweeps from docs/compare-sweep.json and draws docs/schedule-regions.png;
 `--compare DIR` refreshes that file from a compare folder first (the compare itself, 324 sweep
-runs, takes most of an hour on the shared two-core machine with --workers 3).
+runs and six scenarios, took 16 min with --workers 3 on the shared two-core machine, load 10–24).
 """
 
 from __future__ import annotations
