@@ -164,6 +164,7 @@ class FirmwareApp:
             self.comp = Compensator(self.image)
             self._sched = None
         self._outs = [(f"{o.message}.{o.signal}", o.mult, o.shift) for o in self.image.outputs]
+        self._ff = _feedforward(self.image)
         self._jump = _jump_limits(self.image)
         resolve_timeouts(self.params, self.image.rate_hz)
         if self.params.follow_tolerance_counts is None:  # configuration time, not the step
@@ -314,6 +315,8 @@ class FirmwareApp:
             if self._sched is not None:
                 self._schedule()
             out = self.comp.step(e[0], e[1])
+            if self._ff is not None:  # the turn feedforward (firmware_sim.feedforward)
+                out = self._ff.apply(self.comp.cmd, *self._ff_inputs(command))
             self._last_good = out
         elif self.state == State.FAILSAFE:
             if self._hold_left > 0 and self._last_good is not None:
@@ -323,6 +326,8 @@ class FirmwareApp:
                 out = self._trim_out()
         else:  # STANDBY: fins at trim, compensator held
             self.comp.reset()
+            if self._ff is not None:
+                self._ff.reset()
             out = self._trim_out()
         self.steps += 1
         self.last_step_us = ((self.step_timer() - t0) // 1000 if self.step_timer is not None
@@ -350,6 +355,15 @@ class FirmwareApp:
         sp, rt = (self._sensors.get(k) for k in self._sched)
         if sp is not None and rt is not None and hasattr(self.comp, "schedule"):
             self.comp.schedule(sp[0], rt[0])
+
+    def _ff_inputs(self, command: list[int]) -> tuple[int, tuple[int, ...]]:
+        """The feedforward's raw inputs: the speed log and per fin the commanded first output or
+        its measured signal (a signal never received reads 0: the grid's clamped edge)."""
+        ff = self._ff.ff
+        get = self._sensors.get
+        return get(ff.speed.key, (0, 0))[0], tuple(
+            command[0] if src == "command" else get(ax.key, (0, 0))[0]
+            for ax, src in zip(ff.axes, ff.source, strict=True))
 
     def _set(self, state: State, tick: int, why: str) -> None:
         if state != self.state:
@@ -399,6 +413,15 @@ class FirmwareApp:
 # per fin of FIN_ORDER: its FIN_STATUS flags of a limit acting (rate, position)
 _LIMIT_FLAGS = tuple((fin, f"{fin.capitalize()}RateLimited", f"{fin.capitalize()}PosLimited")
                      for fin in FIN_ORDER)
+
+
+def _feedforward(image: Image):
+    """The image's turn feedforward (None: the image has none)."""
+    if image.feedforward is None:
+        return None
+    from finhil.firmware_sim.feedforward import Feedforward
+
+    return Feedforward(image.feedforward, image.cmd_limit, image.qcmd, image.qout)
 
 
 def _jump_limits(image: Image) -> dict[str, int]:

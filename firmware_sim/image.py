@@ -36,7 +36,7 @@ SCHEDULED_FORM = "design-coordinates"  # a scheduled image's (`firmware_sim.sche
 KEYS = {
     "": {"format", "version", "controller", "rate_hz", "period_us", "design", "design_point",
          "scaling", "q", "error_limit_counts", "io", "fins", "compensator", "float_reference",
-         "crc32", "schedule"},
+         "crc32", "schedule", "feedforward"},
     "design": {"sha256", "vehicle", "finhil_version"},
     "design.vehicle": {"name", "sha256", "path"},
     "design_point": {"trim_fins_rad", "trim_outputs", "speed_mps"},
@@ -172,6 +172,7 @@ class Image:
     fin_limits: dict[str, FinLimits]  # controlled fin → its limits
     sail_counts: int  # the sail planes' fixed FIN_CMD value
     schedule: Schedule | None = None  # the gain sets of a scheduled image (None: one design)
+    feedforward: object | None = None  # feedforward.FeedforwardTable (None: no turn offsets)
 
     @property
     def period_s(self) -> float:
@@ -470,17 +471,23 @@ def from_dict(raw: dict, path: str = "<image>") -> Image:
         from dataclasses import replace
 
         img = replace(img, schedule=_schedule(raw["schedule"], img, path))
+    if "feedforward" in raw:
+        from dataclasses import replace
+
+        from finhil.firmware_sim.feedforward import from_block
+
+        img = replace(img, feedforward=from_block(raw["feedforward"], img, path, ImageError))
     _check_consistency(raw, img, path)
     return img
 
 
-def _axis(node, name: str, img: Image, path: str):
+def _axis(node, name: str, img: Image, path: str, block: str = "schedule"):
     """One scheduling axis, checked: a DBC signal, ascending breakpoints, the reciprocals
     recomputed and compared (an edited table is refused, not run)."""
     from finhil.bus.codec import signal_layout
     from finhil.firmware_sim.schedule import Axis, reciprocal
 
-    w = f"schedule.{name}"
+    w = f"{block}.{name}"
     if not isinstance(node, dict):
         raise ImageError(f"{path}: {w} must be an object")
     msg, sig = _text(node, "message", w, path), _text(node, "signal", w, path)

@@ -37,11 +37,12 @@ from finhil.firmware_sim.app import FOLLOW_TOLERANCE_RAD, Params, _jump_limits, 
 from finhil.firmware_sim.fixed_point import round_shift
 from finhil.firmware_sim.image import FIN_ORDER, Image
 from finhil.firmware_sim.node import READS
+from finhil.tools.firmware import codegen_feedforward
 
 C_DIR = Path(__file__).with_name("c")
 TARGETS = ("native", "m4")
-SOURCES = {"native": ("fw_app.c", "fw_can.c", "fw_slcan.c", "main_native.c"),
-           "m4": ("fw_app.c", "fw_can.c", "fw_slcan.c", "main_m4.c")}
+SOURCES = {"native": ("fw_app.c", "fw_can.c", "fw_slcan.c", "main_native.c", "fw_feedforward.c"),
+           "m4": ("fw_app.c", "fw_can.c", "fw_slcan.c", "main_m4.c", "fw_feedforward.c")}
 CFLAGS = ("-std=c99", "-O2", "-Wall", "-Wextra", "-Werror", "-pedantic")
 M4_FLAGS = ("-mcpu=cortex-m4", "-mthumb", "-mfloat-abi=soft", "-ffreestanding", "-nostdlib",
             "-fno-builtin", "-Os")
@@ -232,6 +233,7 @@ def sources(img: Image, target: str, corrupt: bool = False) -> dict[str, str]:
              if p.suffix in (".c", ".h", ".ld")}
     files.update(generate_dbc())
     files["fw_image.c"] = generate_image(img, corrupt=corrupt)
+    files[codegen_feedforward.SOURCE] = codegen_feedforward.generate(img)
     return files
 
 
@@ -257,7 +259,8 @@ def build(img: Image, target: str, *, corrupt: bool = False, cache: Path | None 
     tmp.mkdir(parents=True, exist_ok=True)
     for name, text in files.items():
         (tmp / name).write_text(text)
-    srcs = [str(tmp / n) for n in (*SOURCES[target], "fw_dbc.c", "fw_image.c")]
+    srcs = [str(tmp / n) for n in (*SOURCES[target], "fw_dbc.c", "fw_image.c",
+                                   codegen_feedforward.SOURCE)]
     argv = [cc, *flags, "-I", str(tmp), "-o", str(tmp / binary.name), *srcs]
     if target == "m4":
         argv += ["-T", str(tmp / "m4.ld"), "-Wl,--gc-sections", "-lgcc"]

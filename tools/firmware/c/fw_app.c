@@ -1,6 +1,7 @@
 /* fw_app.c: the fin-controller application and node (see fw_app.h); every rule is the Python
  * firmware's, in the same order, so that the back-to-back tests find the same frames. */
 #include "fw_app.h"
+#include "fw_feedforward.h"
 
 typedef char fw_check_arithmetic_shift[((-(int64_t)3) >> 1) == -2 ? 1 : -1];
 
@@ -245,6 +246,7 @@ static void app_on_frame(fw_node_t *n, int m, const int64_t *raw, int64_t tick)
         app_on_param(n, raw);
         return;
     }
+    fw_ff_on_frame(m, raw); /* the turn feedforward's speed log (fw_feedforward.h) */
     if (img == 0) return;
     if (m == FW_MSG_OP_CMD) {
         app_on_command(n, raw, tick);
@@ -372,6 +374,7 @@ static int app_on_sync(fw_node_t *n, int64_t tick, int32_t out[2])
             e[k] = (int32_t)round_shift(((int64_t)command[k] - n->meas[k]) * img->out_mult[k],
                                         img->out_eshift[k]);
         comp_step(&n->comp, img, e[0], e[1], out);
+        fw_ff_apply(n->comp.cmd, command[0], n->meas, out); /* the turn feedforward */
         n->last_good[0] = out[0];
         n->last_good[1] = out[1];
         n->have_last_good = 1;
@@ -386,6 +389,7 @@ static int app_on_sync(fw_node_t *n, int64_t tick, int32_t out[2])
         }
     } else { /* STANDBY: fins at trim, compensator held */
         comp_reset(&n->comp, img, 0);
+        fw_ff_reset();
         out[0] = img->trim_out[0];
         out[1] = img->trim_out[1];
     }
