@@ -90,7 +90,8 @@ def trim_grid(plant: Plant, controller: str, speeds_mps: list[float],
             r0 = rates_rad_s[near] if near is not None else 0.0
             steps = max(1, math.ceil(abs(rates_rad_s[k] - r0) / math.radians(0.25)))
             for i in range(1, steps + 1):
-                t, g = held_trim(plant, controller, u, r0 + (rates_rad_s[k] - r0) * i / steps, g)
+                rate = rates_rad_s[k] if i == steps else r0 + (rates_rad_s[k] - r0) * i / steps
+                t, g = held_trim(plant, controller, u, rate, g)
             row[k] = t
             guesses[k] = g
         out.append(row)  # type: ignore[arg-type]
@@ -98,7 +99,7 @@ def trim_grid(plant: Plant, controller: str, speeds_mps: list[float],
 
 
 def block(image: dict, plant: Plant, speeds_mps: list[float], rates_rad_s: list[float],
-          source: str = "roll", rolls_rad: list[float] | None = None) -> dict:
+          source: str = "mixed", rolls_rad: list[float] | None = None) -> dict:
     """The image's `feedforward` block: the speed axis (SENS_SPEED.U, raw counts) and per fin
     its second axis (the commanded or measured bearing rate, or the measured roll
     SENS_ATTITUDE.Phi) with the fin's held-trim angle minus the design point's at every node,
@@ -142,7 +143,7 @@ ROLLS_DEG = (-32.0, -28.0, -24.0, -20.0, -16.0, -12.0, -8.0, -4.0, 0.0, 4.0, 8.0
 RATES_DEG_S = (-3.5, -3.0, -2.5, -2.0, -1.5, -1.0, -0.5, 0.0, 0.5, 1.0, 1.5)
 
 
-def add_to_image(image: dict, vehicle, source: str = "roll",
+def add_to_image(image: dict, vehicle, source: str = "mixed",
                  speeds_mps=SPEEDS_MPS, rates_deg_s=RATES_DEG_S) -> dict:
     """A copy of a sealed image with the feedforward block, sealed again (verified on load)."""
     from finhil.firmware_sim.image import from_dict, seal
@@ -171,7 +172,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m finhil.tools.design.feedforward")
     ap.add_argument("image")
     ap.add_argument("--out", required=True)
-    ap.add_argument("--source", choices=INPUTS, default="roll")
+    ap.add_argument("--source", choices=INPUTS, default="mixed")
     a = ap.parse_args(argv)
     try:
         img = load(a.image)

@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from finhil.firmware_sim.image import load as load_image
 from finhil.tools.design.controllers import CONTROLLER_OUTPUTS
 from finhil.tools.errors import UsageError
 from finhil.tools.output import write_atomic
@@ -114,6 +115,21 @@ def scheduled_configs(out: Path, vehicle_name: str | None, schedule_dir: str | N
     return cfgs
 
 
+def feedforward_configs(out: Path, single) -> dict:
+    """The ψ̇–ż design with the turn feedforward (`tools.design.feedforward`, its default
+    source), built here from the single design's image."""
+    import dataclasses
+
+    from finhil.tools.design.feedforward import add_to_image
+
+    path = out / "feedforward-psi-zdot" / "fw-image.json"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    write_atomic(path, json.dumps(add_to_image(single.image.raw, single.vehicle), indent=1)
+                 + "\n")
+    cfg = dataclasses.replace(single, image=load_image(path), image_path=path)
+    return {"psi-zdot-feedforward": cfg}
+
+
 def run_all(out: Path, vehicle_name: str | None, sweep=SWEEP_DEG_S,
             schedule_dir: str | None = None, speeds=SPEED_SWEEP_KN, progress=None,
             reqs: RequirementSet | None = None) -> dict:
@@ -125,7 +141,8 @@ def run_all(out: Path, vehicle_name: str | None, sweep=SWEEP_DEG_S,
     configs = {c: load_config(prepare(out / c, c, vehicle_name, None, None), vehicle_name,
                               controller=c) for c in MATCHING}
     everyone = {**configs, **scheduled_configs(out, vehicle_name, schedule_dir,
-                                               configs["psi-zdot"], say)}
+                                               configs["psi-zdot"], say),
+                **feedforward_configs(out, configs["psi-zdot"])}
     res: dict = {"scenarios": {}, "sweep": {c: [] for c in everyone},
                  "speed_sweep": {c: [] for c in everyone}}
     for ctl, names in MATCHING.items():
