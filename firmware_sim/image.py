@@ -3,9 +3,11 @@
 An image holds the format version, the control rate, the Q formats, the integer coefficient
 arrays of the compensator (12 states) and the integrator rows (2 fin commands), the design point
 (trim fins and outputs), fin limits and slew limits in counts, the output scaling, the design's
-hash, the float reference of the same discrete compensator, and a CRC-32 (zlib's, the IEEE 802.3
-polynomial) over the canonical JSON of everything else. `load` refuses an image with a wrong CRC,
-an unknown format or version, or inconsistent shapes, with a message that names the file.
+hash, the float reference of the same discrete compensator, optionally a gain schedule
+(`firmware_sim.schedule`) and a turn feedforward table (`firmware_sim.feedforward`), and a
+CRC-32 (zlib's, the IEEE 802.3 polynomial) over the canonical JSON of everything else. `load`
+refuses an image with a wrong CRC, an unknown format or version, or inconsistent shapes, with a
+message that names the file.
 """
 
 from __future__ import annotations

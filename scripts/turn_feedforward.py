@@ -71,7 +71,7 @@ def _run(job: tuple) -> tuple:
     from finhil.tools.session.config import load_config
 
     cfg = load_config(image, None)
-    start = math.degrees(cfg.image.design_point.trim_outputs["psidot"])
+    start = math.degrees(cfg.image.design_point.trim_outputs.get("psidot", 0.0))
     if len(job) > 4:  # the speed sweep: compare's start (the design rudder at this speed)
         import dataclasses
 
