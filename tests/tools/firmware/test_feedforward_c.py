@@ -1,7 +1,7 @@
 """The turn feedforward in the C firmware (fw_feedforward.c, fw_ff_table.c generated): an image
 with the block flies nominal-small on the native firmware sending the Python firmware's FIN_CMD
-bit for bit, with the stern read at the measured roll or bearing rate and the rudder at the
-command; an image without it generates the empty table."""
+(and FW_STATUS, the heartbeat) bit for bit, with the stern read at the measured roll or bearing
+rate and the rudder at the command; an image without it generates the empty table."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import json
 from pathlib import Path
 
 import pytest
-from cfirmware_support import FIN_CMD, frames, run_with
+from cfirmware_support import FIN_CMD, assert_back_to_back, frames, run_with
 from provisioned import require_tool
 
 from finhil.firmware_sim.image import load
@@ -49,8 +49,7 @@ def test_the_native_firmware_applies_the_feedforward_as_the_python_one(source: s
     assert "table_1[8]" in src  # 2 speeds × 4 nodes per fin
     run_with("python", img, "nominal-small", tmp_path / "py")
     run_with("native", img, "nominal-small", tmp_path / "c")
+    assert_back_to_back(tmp_path / "py" / "can.log", tmp_path / "c" / "can.log")
     a = frames(tmp_path / "py" / "can.log", FIN_CMD)
-    b = frames(tmp_path / "c" / "can.log", FIN_CMD)
-    assert len(set(a)) > 50 and b == a
     run_with("python", base, "nominal-small", tmp_path / "base")
     assert frames(tmp_path / "base" / "can.log", FIN_CMD) != a  # the offsets act
