@@ -181,6 +181,12 @@ def regions_picture(data: dict, path: Path) -> None:
     plot_envelopes(data["regions"], path, data)
 
 
+def _portable(command: str) -> str:
+    """A recorded command line with each absolute path cut to its last name (the README names
+    no folder of the machine that made the figures)."""
+    return re.sub(r"(?<![\w.])/(?:[^\s/]+/)*([^\s/]+)", r"\1", command)
+
+
 def sweep() -> str:
     """README: `finhil compare`'s depth excursion, peak / end, for every controller over the
     30 kn sweep, and each controller's worst peak and end at 30 kn and over 10–30 kn with the
@@ -195,8 +201,8 @@ def sweep() -> str:
         data = json.loads(SWEEP_DATA.read_text(encoding="utf-8"))
     if WRITE_FILES:
         regions_picture(data, REGIONS_PNG)
-    return (f"(`{data['command']}`, its compare.json in `docs/compare-sweep.json`; peak |Δz| "
-            "/ end Δz in m)\n\n" + "\n".join(depth_tables(data)) + "\n")
+    return (f"(`{_portable(data['command'])}`, its compare.json in `docs/compare-sweep.json`; "
+            "peak |Δz| / end Δz in m)\n\n" + "\n".join(depth_tables(data)) + "\n")
 
 
 #: the wall-clock figures of `finhil run`'s first line ("in 1.14 s (525x real time)"): what a

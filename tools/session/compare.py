@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from finhil.firmware_sim.image import load as load_image
 from finhil.plant.vehicle import KNOT
 from finhil.tools.design.controllers import CONTROLLER_OUTPUTS
 from finhil.tools.errors import UsageError
@@ -179,6 +180,21 @@ def sweep_rows(jobs: list[tuple], reqs: RequirementSet, workers: int, say) -> li
     return rows
 
 
+def feedforward_configs(out: Path, single) -> dict:
+    """The ψ̇–ż design with the turn feedforward (`tools.design.feedforward`, its default
+    source), built here from the single design's image."""
+    import dataclasses
+
+    from finhil.tools.design.feedforward import add_to_image
+
+    path = out / "feedforward-psi-zdot" / "fw-image.json"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    write_atomic(path, json.dumps(add_to_image(single.image.raw, single.vehicle), indent=1)
+                 + "\n")
+    cfg = dataclasses.replace(single, image=load_image(path), image_path=path)
+    return {"psi-zdot-feedforward": cfg}
+
+
 def run_all(out: Path, vehicle_name: str | None, sweep=SWEEP_DEG_S,
             schedule_dirs: list[str] | None = None, speeds=SPEED_SWEEP_KN, progress=None,
             reqs: RequirementSet | None = None, workers: int = 1) -> dict:
@@ -191,7 +207,7 @@ def run_all(out: Path, vehicle_name: str | None, sweep=SWEEP_DEG_S,
                               controller=c) for c in MATCHING}
     scheduled, folders = scheduled_configs(out, vehicle_name, schedule_dirs,
                                            configs["psi-zdot"], say)
-    everyone = {**configs, **scheduled}
+    everyone = {**configs, **scheduled, **feedforward_configs(out, configs["psi-zdot"])}
     res: dict = {"scenarios": {}, "sweep": {c: [] for c in everyone},
                  "speed_sweep": {c: [] for c in everyone}}
     for ctl, names in MATCHING.items():
