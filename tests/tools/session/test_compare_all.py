@@ -1,5 +1,5 @@
-"""`finhil compare` with every controller (issue 31): the single designs and both controllers'
-scheduled images (switch and interpolate) fly the same sweep; compare.json carries the peak and
+"""`finhil compare` with every controller (issue 31): the single designs, both controllers'
+scheduled images (switch and interpolate) and the ψ̇–ż design with the turn feedforward fly the same sweep; compare.json carries the peak and
 end depth excursion of every one, per run and as its worst over the goal's range; sweep runs
 over worker processes give what they give in one; the regions picture is written."""
 
@@ -17,7 +17,7 @@ from finhil.tools.design.scheduling import IMAGES
 
 CONTROLLERS = ["psi-zdot", "r-theta", "psi-zdot-scheduled-switch",
                "psi-zdot-scheduled-interpolate", "r-theta-scheduled-switch",
-               "r-theta-scheduled-interpolate"]
+               "r-theta-scheduled-interpolate", "psi-zdot-feedforward"]
 
 
 @pytest.fixture(scope="module")
