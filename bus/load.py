@@ -13,7 +13,7 @@ from collections.abc import Iterable
 
 from cantools.database.can import Database
 
-DEFAULT_BITRATE = 500_000
+from finhil.defaults import BITRATE_BPS as DEFAULT_BITRATE
 
 
 def frame_bits(dlc: int, extended: bool = False) -> int:

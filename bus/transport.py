@@ -20,7 +20,8 @@ from pathlib import Path
 import can
 from can.io.canutils import CAN_ERR_BUSERROR, CAN_ERR_FLAG, CANFD_BRS, CANFD_ESI
 
-DEFAULT_SPEC = "virtual:finhil"
+from finhil.defaults import BUS as DEFAULT_SPEC
+
 LOCKSTEP = "lockstep"  # finhil.bus.inprocess.LockstepBus (also python-can's interface "lockstep")
 # python-can's udp_multicast sends to multicast group addresses, which these machines must not
 # reach; it is refused here rather than left to fail later.

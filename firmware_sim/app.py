@@ -84,6 +84,14 @@ class Params:
 
 
 FOLLOW_TOLERANCE_RAD = math.radians(3.0)  # default gap between a fin's command and its angle
+
+
+def follow_tolerance_counts(image: Image) -> int:
+    """FOLLOW_TOLERANCE_RAD in the image's FIN_STATUS counts: the follow tolerance a firmware
+    takes when none was set (one rule for the Python, the command computer and the C)."""
+    return round(FOLLOW_TOLERANCE_RAD / image.fin_status_lsb)
+
+
 PILOT_TIMEOUT_S = 3.0  # default command timeout (ArduSub's FS_PILOT_TIMEOUT), any rate
 # OP_PARAM.Index → the parameter and its range (bus/finhil.dbc's comment on Index)
 OP_PARAMS = {0: ("sensor_timeout", 1, 50), 1: ("failsafe_hold", 0, 100),
@@ -167,8 +175,7 @@ class FirmwareApp:
         self._jump = _jump_limits(self.image)
         resolve_timeouts(self.params, self.image.rate_hz)
         if self.params.follow_tolerance_counts is None:  # configuration time, not the step
-            self.params.follow_tolerance_counts = round(FOLLOW_TOLERANCE_RAD
-                                                        / self.image.fin_status_lsb)
+            self.params.follow_tolerance_counts = follow_tolerance_counts(self.image)
         self._set(State.STANDBY, tick, "image verified (crc32 " + self.image.raw["crc32"] + ")")
 
     # ------------------------------------------------------------------ inputs

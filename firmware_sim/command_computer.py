@@ -38,6 +38,7 @@ from finhil.firmware_sim.app import (
     Fault,
     Params,
     State,
+    follow_tolerance_counts,
     resolve_timeouts,
 )
 from finhil.firmware_sim.failsafes import Event, OperatorFailsafes
@@ -121,10 +122,7 @@ class CommandComputer:
         self.params = params or Params()
         resolve_timeouts(self.params, rate_hz)
         if self.params.follow_tolerance_counts is None and image is not None:
-            from finhil.firmware_sim.app import FOLLOW_TOLERANCE_RAD
-
-            self.params.follow_tolerance_counts = round(FOLLOW_TOLERANCE_RAD
-                                                        / image.fin_status_lsb)
+            self.params.follow_tolerance_counts = follow_tolerance_counts(image)
         self.events: list[Event] = []
         self.op = OperatorFailsafes(self.events)
         self.pilot_timeout = max(1, round(PILOT_TIMEOUT_S * rate_hz))  # FS_PILOT_TIMEOUT

@@ -10,6 +10,7 @@ an unknown format or version, or inconsistent shapes, with a message that names 
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import json
 import math
@@ -18,6 +19,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from finhil.datafiles.read import read_json
+from finhil.defaults import MAX_RATE_HZ
 
 FORMAT = "finhil-fw-image"
 VERSION = 1
@@ -327,14 +329,22 @@ def _float_matrix(raw, rows: int, cols: int, name: str, path: str) -> None:
         raise ImageError(f"{path}: {name} must be a {rows}×{cols} matrix of finite numbers")
 
 
-def _check_consistency(raw: dict, img: Image, path: str) -> None:
-    """What no single field shows: one period (rate_hz and period_us agree), the output scaling
-    S_y (finite, positive, the one the error multipliers were made from), output names the
-    firmware knows on their own signals, and the state count of every matrix."""
-    if img.period_us != round(1e6 / img.rate_hz):
+def period_us_of(rate_hz: int) -> int:
+    """The control period of a rate, µs: the image stores both and `load` checks them one
+    against the other with this (one rule, used by the builder too)."""
+    return round(1e6 / rate_hz)
+
+
+def _check_period(raw: dict, img: Image, path: str) -> None:
+    """One period: rate_hz and period_us agree (the compensator was discretized for one)."""
+    if img.period_us != period_us_of(img.rate_hz):
         raise ImageError(f"{path}: rate_hz {img.rate_hz} and period_us {img.period_us} disagree "
-                         f"({img.rate_hz} Hz is a period of {round(1e6 / img.rate_hz)} µs): the "
+                         f"({img.rate_hz} Hz is a period of {period_us_of(img.rate_hz)} µs): the "
                          "compensator was discretized for one period and would run at another")
+
+
+def _check_output_names(raw: dict, img: Image, path: str) -> None:
+    """Output names the firmware knows, each on its own signal, none twice."""
     for k, o in enumerate(img.outputs):
         if o.name not in OUTPUT_SIGNALS:
             raise ImageError(f"{path}: io.outputs[{k}].name {o.name!r} is not an output the "
@@ -345,6 +355,11 @@ def _check_consistency(raw: dict, img: Image, path: str) -> None:
                              f"{o.signal}, the firmware measures it on {want}")
     if len(set(img.output_names)) != N_IN:
         raise ImageError(f"{path}: io.outputs names {img.output_names[0]!r} twice")
+
+
+def _check_scaling(raw: dict, img: Image, path: str) -> None:
+    """The output scaling S_y: on the outputs io.outputs reads, finite and positive, the one
+    the error multipliers were made from."""
     sc = raw["scaling"]
     if not isinstance(sc, dict) or sc.get("outputs") != list(img.output_names):
         raise ImageError(f"{path}: scaling.outputs must be {list(img.output_names)} (the "
@@ -362,6 +377,13 @@ def _check_consistency(raw: dict, img: Image, path: str) -> None:
             raise ImageError(f"{path}: io.outputs[{k}].mult/2^shift is "
                              f"{o.mult * 2.0**-o.shift:.6g}, the scaling S_y = {sy:g} and the "
                              f"signal's LSB give {want:.6g}")
+    units = sc.get("output_units", [])
+    if not isinstance(units, list) or not all(isinstance(u, str) for u in units):
+        raise ImageError(f"{path}: scaling.output_units must list unit names")
+
+
+def _check_design(raw: dict, img: Image, path: str) -> None:
+    """The design's hash, the design point's outputs and the bench's notes (text)."""
     sha = raw["design"].get("sha256")
     if not isinstance(sha, str) or len(sha) != 64 or set(sha) - set("0123456789abcdef"):
         raise ImageError(f"{path}: design.sha256 must be the design file's sha256 (64 hex "
@@ -370,12 +392,14 @@ def _check_consistency(raw: dict, img: Image, path: str) -> None:
         raise ImageError(f"{path}: design_point.trim_outputs must give exactly "
                          f"{', '.join(img.output_names)}")
     for where, node, key in (("design", raw["design"], "finhil_version"),
-                             ("scaling", sc, "note")):
+                             ("scaling", raw["scaling"], "note")):
         if not isinstance(node.get(key, ""), str):
             raise ImageError(f"{path}: {where}.{key} must be text")
-    units = sc.get("output_units", [])
-    if not isinstance(units, list) or not all(isinstance(u, str) for u in units):
-        raise ImageError(f"{path}: scaling.output_units must list unit names")
+
+
+def _check_compensator(raw: dict, img: Image, path: str) -> None:
+    """The realization's form (a scheduled image's own) and the state count of every matrix,
+    the float reference's included."""
     comp = raw["compensator"]
     form = comp.get("form")
     if form not in (*FORMS, SCHEDULED_FORM) or (form == SCHEDULED_FORM) != (
@@ -394,8 +418,48 @@ def _check_consistency(raw: dict, img: Image, path: str) -> None:
         _float_matrix(ref.get(name), rows, cols, f"float_reference.{name}", path)
 
 
-def from_dict(raw: dict, path: str = "<image>") -> Image:
-    """Verify and unpack an image; raises ImageError with the reason."""
+def _check_q_formats(raw: dict, img: Image, path: str) -> None:
+    """The update rule and Q formats the step can run: no negative shift, every rounding shift
+    at least 1 (round half up)."""
+    if img.update not in ("delta", "shift"):
+        raise ImageError(f"{path}: compensator.update must be 'delta' or 'shift'")
+    if min(img.sB + img.sD) < 0 or min(img.shift_C) < 0 or img.qout > img.qcmd:
+        raise ImageError(f"{path}: inconsistent Q formats (a negative shift)")
+    if min(img.qA) < 1 or min(img.shift_C) < 1 or img.qout >= img.qcmd:
+        raise ImageError(f"{path}: inconsistent Q formats (a rounding shift below 1: the "
+                         "round-half-up rule needs s ≥ 1)")
+
+
+def _check_bounds(raw: dict, img: Image, path: str) -> None:
+    """The proved int64 accumulator bound of every row, and trim fin angles within limits."""
+    for arow, brow, s in [*zip(img.A, img.B, img.sB, strict=True),
+                          *zip(img.C, img.D, img.sD, strict=True)]:
+        bound = 2**31 * sum(abs(a) for a in arow) + 2**s * sum(
+            abs(b) * e for b, e in zip(brow, img.emax, strict=True))
+        if bound >= 2**63:
+            raise ImageError(f"{path}: the coefficients break the int64 accumulator bound "
+                             f"(2^{bound.bit_length() - 1} ≥ 2^63)")
+    if any(abs(t) > lim for t, lim in zip(img.trim_cmd, img.cmd_limit, strict=True)):
+        raise ImageError(f"{path}: a trim fin angle is beyond its limit")
+
+
+#: what no single field shows, checked in this order on every image (each raises ImageError)
+_STEP_CHECKS = (_check_q_formats, _check_bounds)
+_CONSISTENCY_CHECKS = (_check_period, _check_output_names, _check_scaling, _check_design,
+                       _check_compensator)
+
+
+def _check_consistency(raw: dict, img: Image, path: str) -> None:
+    """What no single field shows: one period (rate_hz and period_us agree), the output scaling
+    S_y (finite, positive, the one the error multipliers were made from), output names the
+    firmware knows on their own signals, and the state count of every matrix."""
+    for check in _CONSISTENCY_CHECKS:
+        check(raw, img, path)
+
+
+def _check_header(raw: dict, path: str) -> None:
+    """An image at all: an object of our format and version, its CRC right, its required
+    fields present and no key it does not have."""
     if not isinstance(raw, dict):
         raise ImageError(f"{path}: not a firmware image (top level is not an object)")
     if raw.get("format") != FORMAT:
@@ -419,57 +483,57 @@ def from_dict(raw: dict, path: str = "<image>") -> Image:
                 raise ImageError(f"{path}: missing field {'.'.join(keys)}")
             node = node[k]
     _check_keys(raw, path)
+
+
+def _rate(raw: dict, path: str) -> tuple[int, int]:
+    """rate_hz and period_us, whole numbers, the rate within the bench's (1 Hz to
+    `finhil.defaults.MAX_RATE_HZ`); that they agree is `_check_period`'s."""
+    rate, period = raw["rate_hz"], raw["period_us"]
+    if isinstance(rate, bool) or not isinstance(rate, int) or not 1 <= rate <= MAX_RATE_HZ:
+        raise ImageError(f"{path}: rate_hz must be a whole number of Hz in 1..{MAX_RATE_HZ} "
+                         f"(the bench's largest control rate), not {rate!r}")
+    if isinstance(period, bool) or not isinstance(period, int):
+        raise ImageError(f"{path}: period_us must be a whole number of µs, not {period!r}")
+    return rate, period
+
+
+def _unpack(raw: dict, path: str) -> Image:
+    """The image's fields as the typed, shape-checked values the step reads."""
+    q = raw["q"]
+    comp = raw["compensator"]
+    fins = raw["fins"]
+    qv = lambda name, n: _int_vector(q[name], n, f"q.{name}", path, 0, 62)  # noqa: E731
+    q1 = lambda name: _int_vector([q[name]], 1, f"q.{name}", path, 0, 31)[0]  # noqa: E731
+    per_fin = lambda key, lo: _int_vector([fins[f][key] for f in FIN_ORDER], N_FINS,  # noqa: E731
+                                          f"fins.*.{key}", path, lo, 2**31 - 1)
+    rate_hz, period_us = _rate(raw, path)
+    return Image(
+        path=path, raw=raw, rate_hz=rate_hz, period_us=period_us, update=comp["update"],
+        qx=q1("x"), qe=q1("e"), qcmd=q1("cmd"), qout=q1("out"),
+        qA=qv("A", N_STATES), qB=qv("B", N_STATES), qC=qv("C", N_FINS), qD=qv("D", N_FINS),
+        A=_int_matrix(comp["A"], N_STATES, N_STATES, "compensator.A", path),
+        B=_int_matrix(comp["B"], N_STATES, N_IN, "compensator.B", path),
+        C=_int_matrix(comp["C"], N_FINS, N_STATES, "compensator.C", path),
+        D=_int_matrix(comp["D"], N_FINS, N_IN, "compensator.D", path),
+        emax=_int_vector(raw["error_limit_counts"], N_IN, "error_limit_counts", path, 1,
+                         2**31 - 1),
+        cmd_limit=per_fin("limit_counts", 1), slew=per_fin("slew_counts", 1),
+        trim_cmd=per_fin("trim_counts", -(2**31 - 1)),
+        **_typed_blocks(raw, path),
+    )
+
+
+def from_dict(raw: dict, path: str = "<image>") -> Image:
+    """Verify and unpack an image; raises ImageError with the reason."""
+    _check_header(raw, path)
     try:
-        q = raw["q"]
-        comp = raw["compensator"]
-        fins = raw["fins"]
-        qv = lambda name, n: _int_vector(q[name], n, f"q.{name}", path, 0, 62)  # noqa: E731
-        img = Image(
-            path=path, raw=raw,
-            rate_hz=_int_vector([raw["rate_hz"]], 1, "rate_hz", path, 1, 10_000)[0],
-            period_us=_int_vector([raw["period_us"]], 1, "period_us", path, 100, 10_000_000)[0],
-            update=comp["update"],
-            qx=_int_vector([q["x"]], 1, "q.x", path, 0, 31)[0],
-            qe=_int_vector([q["e"]], 1, "q.e", path, 0, 31)[0],
-            qcmd=_int_vector([q["cmd"]], 1, "q.cmd", path, 0, 31)[0],
-            qout=_int_vector([q["out"]], 1, "q.out", path, 0, 31)[0],
-            qA=qv("A", N_STATES), qB=qv("B", N_STATES), qC=qv("C", N_FINS), qD=qv("D", N_FINS),
-            A=_int_matrix(comp["A"], N_STATES, N_STATES, "compensator.A", path),
-            B=_int_matrix(comp["B"], N_STATES, N_IN, "compensator.B", path),
-            C=_int_matrix(comp["C"], N_FINS, N_STATES, "compensator.C", path),
-            D=_int_matrix(comp["D"], N_FINS, N_IN, "compensator.D", path),
-            emax=_int_vector(raw["error_limit_counts"], N_IN, "error_limit_counts", path, 1,
-                             2**31 - 1),
-            cmd_limit=_int_vector([fins[f]["limit_counts"] for f in FIN_ORDER], N_FINS,
-                                  "fins.*.limit_counts", path, 1, 2**31 - 1),
-            slew=_int_vector([fins[f]["slew_counts"] for f in FIN_ORDER], N_FINS,
-                             "fins.*.slew_counts", path, 1, 2**31 - 1),
-            trim_cmd=_int_vector([fins[f]["trim_counts"] for f in FIN_ORDER], N_FINS,
-                                 "fins.*.trim_counts", path, -(2**31 - 1), 2**31 - 1),
-            **_typed_blocks(raw, path),
-        )
+        img = _unpack(raw, path)
     except (KeyError, TypeError, AttributeError) as exc:
         raise ImageError(f"{path}: missing or malformed field {exc}") from None
-    if img.update not in ("delta", "shift"):
-        raise ImageError(f"{path}: compensator.update must be 'delta' or 'shift'")
-    if min(img.sB + img.sD) < 0 or min(img.shift_C) < 0 or img.qout > img.qcmd:
-        raise ImageError(f"{path}: inconsistent Q formats (a negative shift)")
-    if min(img.qA) < 1 or min(img.shift_C) < 1 or img.qout >= img.qcmd:
-        raise ImageError(f"{path}: inconsistent Q formats (a rounding shift below 1: the "
-                         "round-half-up rule needs s ≥ 1)")
-    for arow, brow, s in [*zip(img.A, img.B, img.sB, strict=True),
-                          *zip(img.C, img.D, img.sD, strict=True)]:
-        bound = 2**31 * sum(abs(a) for a in arow) + 2**s * sum(
-            abs(b) * e for b, e in zip(brow, img.emax, strict=True))
-        if bound >= 2**63:
-            raise ImageError(f"{path}: the coefficients break the int64 accumulator bound "
-                             f"(2^{bound.bit_length() - 1} ≥ 2^63)")
-    if any(abs(t) > lim for t, lim in zip(img.trim_cmd, img.cmd_limit, strict=True)):
-        raise ImageError(f"{path}: a trim fin angle is beyond its limit")
+    for check in _STEP_CHECKS:
+        check(raw, img, path)
     if "schedule" in raw:
-        from dataclasses import replace
-
-        img = replace(img, schedule=_schedule(raw["schedule"], img, path))
+        img = dataclasses.replace(img, schedule=_schedule(raw["schedule"], img, path))
     _check_consistency(raw, img, path)
     return img
 

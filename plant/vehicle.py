@@ -20,10 +20,10 @@ import numpy as np
 
 from finhil.datafiles.read import is_file, read_toml
 from finhil.datafiles.shipped import shipped_file
+from finhil.defaults import VEHICLE as DEFAULT_VEHICLE
 from finhil.plant.coefficients import NAMES
 
 VEHICLE_DIR = Path(__file__).parent / "vehicles"
-DEFAULT_VEHICLE = "thesis-30kt"
 FIN_NAMES = ("stern", "sail", "rudder")  # design-input order of the thesis (Table 2-2)
 SENSOR_NAMES = ("p", "q", "r", "phi", "theta", "psi", "psidot", "depth", "depth_rate",
                 "u", "v", "w")

@@ -72,13 +72,14 @@ from pathlib import Path
 
 from finhil.datafiles.read import is_file, read_toml
 from finhil.datafiles.shipped import shipped_file
+from finhil.defaults import MAX_RATE_HZ
+from finhil.defaults import RATE_HZ as DEFAULT_RATE_HZ
 from finhil.plant.coefficients import NAMES as COEFFICIENT_NAMES
 from finhil.plant.vehicle import FIN_NAMES, SENSOR_NAMES
 from finhil.tools.campaign.criteria import Criteria, criteria_from
 from finhil.tools.campaign.seaway import SeaPlan, parse_plan
 from finhil.tools.design.controllers import CONTROLLER_OUTPUTS
 from finhil.tools.errors import UsageError
-from finhil.tools.firmware.build import DEFAULT_RATE_HZ, MAX_RATE_HZ
 from finhil.tools.spec.requirements import RequirementSet
 
 CAMPAIGN_DIR = Path(__file__).resolve().parent / "campaigns"  # finhil/tools/campaign/campaigns

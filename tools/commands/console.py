@@ -6,6 +6,8 @@ import argparse
 import sys
 import time
 
+from finhil.defaults import MAX_RATE_HZ
+from finhil.defaults import RATE_HZ as DEFAULT_RATE_HZ
 from finhil.plant.vehicle import load as load_vehicle
 from finhil.tools.commands._args import bounded
 from finhil.tools.console.station import (
@@ -15,7 +17,6 @@ from finhil.tools.console.station import (
     signing_key,
 )
 from finhil.tools.errors import UsageError
-from finhil.tools.firmware.build import DEFAULT_RATE_HZ
 
 
 def cmd_console(args: argparse.Namespace) -> int:
@@ -75,7 +76,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--vehicle", default=None, metavar="NAME|PATH",
                    help="the boat (its design speed turns an r-theta pitch command into the "
                         "depth rate the link carries)")
-    p.add_argument("--rate-hz", type=bounded(1, 10_000, "Hz", lo_open=False),  # an image's
+    p.add_argument("--rate-hz", type=bounded(1, MAX_RATE_HZ, "Hz", lo_open=False),  # an image's
                    default=DEFAULT_RATE_HZ,
                    help=f"the vehicle's control rate (default {DEFAULT_RATE_HZ})")
     p.add_argument("--timeout", type=bounded(0, 1e6, "s"), default=3600.0,

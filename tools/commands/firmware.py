@@ -11,11 +11,12 @@ import sys
 from pathlib import Path
 
 from finhil.datafiles.read import check_regular
+from finhil.defaults import MAX_RATE_HZ
+from finhil.defaults import RATE_HZ as DEFAULT_RATE_HZ
 from finhil.firmware_sim.compensator import Compensator
 from finhil.firmware_sim.image import FIN_ORDER, Image, ImageError, load
 from finhil.tools.errors import UsageError
 from finhil.tools.firmware import codegen
-from finhil.tools.firmware.build import DEFAULT_RATE_HZ, MAX_RATE_HZ
 from finhil.tools.firmware.toolchain import build, read_design
 from finhil.tools.output import Progress, check_file_target, staged_files
 

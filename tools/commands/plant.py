@@ -6,10 +6,11 @@ from __future__ import annotations
 
 import argparse
 
+from finhil.defaults import MAX_RATE_HZ
+from finhil.defaults import RATE_HZ as DEFAULT_RATE_HZ
 from finhil.tools.commands._args import image_rate, whole
 from finhil.tools.commands.run import RUN_OWNED, _finish, _scenario, prepared_config
 from finhil.tools.errors import UsageError
-from finhil.tools.firmware.build import DEFAULT_RATE_HZ, MAX_RATE_HZ
 from finhil.tools.output import Progress, staged_output
 from finhil.tools.session.run import run_scenario
 from finhil.tools.session.session import EXTERNAL, EXTERNAL_WAIT_S, OPERATOR_MODES, Options

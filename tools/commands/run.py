@@ -9,13 +9,15 @@ import sys
 from pathlib import Path
 
 from finhil.bus.transport import DEFAULT_SPEC
+from finhil.defaults import MAX_RATE_HZ
+from finhil.defaults import RATE_HZ as DEFAULT_RATE_HZ
+from finhil.defaults import SCENARIO as DEFAULT_SCENARIO
 from finhil.firmware_sim.image import load as load_image
 from finhil.plant.vehicle import KNOT
 from finhil.plant.vehicle import load as load_vehicle
 from finhil.tools.commands._args import check_bus, image_rate, whole
 from finhil.tools.design.controllers import OUTPUT_UNITS, integral_unit
 from finhil.tools.errors import UsageError
-from finhil.tools.firmware.build import DEFAULT_RATE_HZ, MAX_RATE_HZ
 from finhil.tools.output import (
     Progress,
     emit_json,
@@ -25,7 +27,7 @@ from finhil.tools.output import (
 )
 from finhil.tools.session.config import RunConfig, load_config
 from finhil.tools.session.run import float_comparison, prepare, run_scenario
-from finhil.tools.session.scenario import DEFAULT_SCENARIO, ScenarioError, within_envelope
+from finhil.tools.session.scenario import ScenarioError, within_envelope
 from finhil.tools.session.scenario import load as load_scenario
 from finhil.tools.session.session import DEVICES, FIRMWARE_MODES, OPERATOR_MODES, Options
 from finhil.tools.session.wave_metrics import run_sea_metrics

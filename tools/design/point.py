@@ -22,6 +22,7 @@ from finhil.plant.linearize import Linearization, linearize
 from finhil.plant.vehicle import KNOT, Vehicle
 from finhil.tools.design import lqg_ltr as lt
 from finhil.tools.design.controllers import CONTROLLER_OUTPUTS, OUTPUT_UNITS
+from finhil.tools.firmware.build import vehicle_record
 
 FREQ = np.logspace(-4, 2, 601)  # rad/s: the grid of every frequency-domain check and plot
 THESIS_Q = 10.0
@@ -109,8 +110,7 @@ class Design:
         s, c = t.state, t.controls
         return {
             "controller": self.request.controller,
-            "vehicle": {"name": self.vehicle.name, "sha256": self.vehicle.sha256,
-                        "path": self.vehicle.path},
+            "vehicle": vehicle_record(self.vehicle.name, self.vehicle.sha256, self.vehicle.path),
             "design_point": {
                 "speed_mps": t.speed_mps,
                 "speed_kn": t.speed_mps / KNOT,

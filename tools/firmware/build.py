@@ -16,14 +16,16 @@ largest error the firmware accepts — is the same, and Q formats follow from th
 
 from __future__ import annotations
 
+import hashlib
 import math
 from dataclasses import dataclass
 
 import numpy as np
 from scipy import linalg
 
+from finhil.defaults import RATE_HZ
 from finhil.firmware_sim.fixed_point import INT32_MAX, to_q
-from finhil.firmware_sim.image import FIN_ORDER, FORMS, OUTPUT_SIGNALS
+from finhil.firmware_sim.image import FIN_ORDER, FORMS, OUTPUT_SIGNALS, period_us_of
 
 # The largest |output| the firmware accepts per channel (SI); the error input saturates at
 # Sy⁻¹·(2·range) so the bounds below hold by construction. ψ̇ and r: 0.2 rad/s (11.5 °/s, beyond
@@ -62,10 +64,7 @@ def discretize(art: dict, T: float) -> Discrete:
     return Discrete(T, Phi_c[:n, :n], Gam_c[:n], Phi_c[n:, :n], Gam_c[n:])
 
 
-DEFAULT_RATE_HZ = 10  # the firmware's control rate unless a build asks for another
-# the fastest build: the l1 bounds' impulse responses (slowest pole ~0.01 rad/s) must decay
-# within their 200,000 periods, and a lockstep run at 200 Hz still takes minutes per hour
-MAX_RATE_HZ = 200
+DEFAULT_RATE_HZ = RATE_HZ  # the firmware's control rate unless a build asks for another
 
 
 def default_rate_hz(art: dict) -> tuple[float, str]:
@@ -402,6 +401,19 @@ def output_q_from_dbc() -> int:
     return round(q)
 
 
+def vehicle_record(name: str, sha256: str, path: str | None = None) -> dict:
+    """The vehicle as a design or an image records it: its name and the sha256 of its bytes,
+    and its path only when it is not the shipped vehicle of that name (a shipped one is found
+    by name), so the record — and the image's CRC — is the same in every checkout."""
+    from finhil.plant.vehicle import VEHICLE_DIR
+
+    shipped = VEHICLE_DIR / f"{name}.toml"
+    if path is None or ("/" not in name and shipped.is_file()
+                        and hashlib.sha256(shipped.read_bytes()).hexdigest() == sha256):
+        return {"name": name, "sha256": sha256}
+    return {"name": name, "sha256": sha256, "path": path}
+
+
 def build_image(art: dict, design_sha256: str, rate_hz: int, fins: dict) -> tuple[dict, dict]:
     """The sealed image (dict) and the build report (dict) for a design artifact.
 
@@ -439,8 +451,8 @@ def build_image(art: dict, design_sha256: str, rate_hz: int, fins: dict) -> tupl
         "version": VERSION,
         "controller": art["controller"],
         "rate_hz": int(rate_hz),
-        "period_us": round(1e6 / rate_hz),
-        "design": {"sha256": design_sha256, "vehicle": art["vehicle"],
+        "period_us": period_us_of(rate_hz),
+        "design": {"sha256": design_sha256, "vehicle": vehicle_record(**art["vehicle"]),
                    "finhil_version": art.get("finhil_version", "")},
         "design_point": {"trim_fins_rad": trim,
                          "trim_outputs": art["design_point"]["trim_outputs"],

@@ -33,7 +33,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from finhil.bus.codec import DBC_PATH, Layout, layouts
-from finhil.firmware_sim.app import FOLLOW_TOLERANCE_RAD, Params, _jump_limits, resolve_timeouts
+from finhil.firmware_sim.app import Params, _jump_limits, follow_tolerance_counts, resolve_timeouts
 from finhil.firmware_sim.fixed_point import round_shift
 from finhil.firmware_sim.image import FIN_ORDER, Image
 from finhil.firmware_sim.node import READS
@@ -161,7 +161,7 @@ def image_fields(img: Image) -> dict[str, object]:
         "trim_out": [round_shift(img.trim_cmd[0], s), round_shift(img.trim_cmd[1], s)],
         "sensor_timeout": params.sensor_timeout, "failsafe_hold": params.failsafe_hold,
         # as FirmwareApp._boot resolves it (configuration time, not the step)
-        "follow_tolerance": round(FOLLOW_TOLERANCE_RAD / img.fin_status_lsb),
+        "follow_tolerance": follow_tolerance_counts(img),
         "follow_periods": params.follow_periods, "operator_timeout": params.operator_timeout,
         "step_budget_us": params.step_budget_us, "json_crc32": int(img.raw["crc32"], 16),
     }

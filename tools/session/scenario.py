@@ -32,7 +32,6 @@ if TYPE_CHECKING:
 SCENARIO_DIR = Path(__file__).resolve().parents[2] / "scenarios"  # finhil/scenarios when installed
 UNITS = {"psidot_deg_s": ("psidot", math.pi / 180), "zdot_m_s": ("zdot", 1.0),
          "r_deg_s": ("r", math.pi / 180), "theta_deg": ("theta", math.pi / 180)}
-DEFAULT_SCENARIO = {"psi-zdot": "appendix-c", "r-theta": "table-5-1"}
 # the longest scenario a run takes: six simulated hours (the run's records grow ~160 MB and its
 # folder ~50 MB per simulated hour at 10 Hz, measured: a run of 6 h peaks near 1.2 GB)
 MAX_DURATION_S = 21_600.0

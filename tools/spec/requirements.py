@@ -36,11 +36,11 @@ from pathlib import Path
 
 from finhil.datafiles.read import read_toml
 from finhil.datafiles.shipped import shipped_file
+from finhil.defaults import REQUIREMENTS as DEFAULT
 from finhil.tools.errors import UsageError
 from finhil.tools.spec.metrics import METRICS, OUTPUT_UNIT_SUFFIX, SUBJECTS
 
 SPEC_DIR = Path(__file__).resolve().parent  # finhil/tools/spec: the shipped sets
-DEFAULT = "thesis"
 _TOP = {"name", "description", "extends", "drop", "requirement"}
 #: a metric's parameters (band_floor: per output) → what a value must be, and the test of it
 PARAMS = {"band_fraction": ("in (0, 1)", lambda v: 0 < v < 1),

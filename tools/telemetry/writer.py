@@ -41,6 +41,7 @@ from collections.abc import Callable
 import numpy as np
 
 from finhil.bus.codec import REASONS, Frame
+from finhil.firmware_sim.image import OUTPUT_SIGNALS
 from finhil.tools.telemetry import blueprint as lay
 from finhil.tools.telemetry.link import SERIES as LINK_SERIES
 from finhil.tools.telemetry.link import LinkSample
@@ -270,9 +271,7 @@ class RerunWriter:
             self._send(path, index(sel), rr.Scalars.columns(scalars=M[rows].ravel()).partition(
                 np.full(len(rows), k, dtype=np.int32)), len(rows))
 
-        measured = {"psidot": ("SENS_DEPTH", "PsiDot"), "zdot": ("SENS_DEPTH", "DepthRate"),
-                    "r": ("SENS_RATES", "R"), "theta": ("SENS_ATTITUDE", "Theta")}
-        for name, (fname, sig) in measured.items():
+        for name, (fname, sig) in OUTPUT_SIGNALS.items():
             path, unit, _label = lay.OUTPUTS[name]
             y = signal(fname, sig, unit)
             if name in self.commanded:
