@@ -23,6 +23,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from finhil.defaults import PSI_ZDOT
+
 CAMPAIGN = """name = "bench"
 seed = 7
 cases = {cases}
@@ -77,7 +79,7 @@ def main() -> int:
 
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        image = prepare(tmp, "psi-zdot", None, None, None)
+        image = prepare(tmp, PSI_ZDOT, None, None, None)
         path = tmp / "bench.toml"
         path.write_text(CAMPAIGN.format(cases=args.cases, image=image))
         spec = load(str(path))

@@ -17,6 +17,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from finhil.defaults import CONTROLLER_NAMES
+
 
 def in_process(out: Path) -> float:
     from finhil.tools.design import point as design_mod
@@ -25,7 +27,7 @@ def in_process(out: Path) -> float:
 
     design_mod._LINEARIZATIONS.clear()  # no cache carried between repetitions
     t0 = time.perf_counter()
-    for ctl in ("psi-zdot", "r-theta"):
+    for ctl in CONTROLLER_NAMES:
         write_design(out / ctl, DesignRequest(controller=ctl), None)
     return time.perf_counter() - t0
 
@@ -35,7 +37,7 @@ def two_processes(out: Path) -> float:
     procs = [subprocess.Popen([sys.executable, "-m", "finhil.tools.cli", "design",
                                "--controller", ctl, "--out", str(out / f"cli-{ctl}")],
                               stdout=subprocess.DEVNULL)
-             for ctl in ("psi-zdot", "r-theta")]
+             for ctl in CONTROLLER_NAMES]
     codes = [p.wait() for p in procs]
     if any(codes):
         raise SystemExit(f"finhil design failed: exit codes {codes}")

@@ -32,6 +32,8 @@ from types import SimpleNamespace
 
 import numpy as np
 
+from finhil.defaults import PSI_ZDOT
+
 SIM_S = 600.0
 VARIANTS = {  # name: (operator link, telemetry tap)
     "main job (link, tap, can.log)": (True, True),
@@ -45,7 +47,7 @@ GOAL_RTF, GOAL_RATIO, GOAL_BARE_RTF, GOAL_SHARE = 1000.0, 2.0, 3000.0, 0.10
 def prepared_image(tmp: Path) -> Path:
     from finhil.tools.session.run import prepare
 
-    return prepare(tmp, "psi-zdot", None, None, None)
+    return prepare(tmp, PSI_ZDOT, None, None, None)
 
 
 def session_run(img: Path, tmp: Path, link: bool, tap: bool, periods: int | None = None,

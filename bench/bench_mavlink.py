@@ -46,6 +46,8 @@ from pathlib import Path
 
 import numpy as np
 
+from finhil.defaults import PSI_ZDOT
+
 os.environ.setdefault("MAVLINK20", "1")
 
 
@@ -277,7 +279,7 @@ def main(argv: list[str] | None = None) -> int:
         else:
             from finhil.tools.session.run import prepare
 
-            img = prepare(Path(tmp), "psi-zdot", None, None, None)
+            img = prepare(Path(tmp), PSI_ZDOT, None, None, None)
         r = run(img, args.samples, args.seed)
     print(f"real time, 10 Hz, firmware node in a thread, loopback UDP: {r['complete']} of "
           f"{r['sent']} setpoints reached a FIN_CMD in {r['periods']} periods "

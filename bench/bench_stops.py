@@ -31,6 +31,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from finhil.defaults import PSI_ZDOT
+
 LONG = """name = "stops-long"
 controller = "psi-zdot"
 columns = ["t_s", "psidot_deg_s", "zdot_m_s"]
@@ -45,7 +47,7 @@ def image(tmp: Path) -> Path:
     """The default psi-zdot image, designed and built here."""
     from finhil.tools.session.run import prepare
 
-    return prepare(tmp, "psi-zdot", None, None, None)
+    return prepare(tmp, PSI_ZDOT, None, None, None)
 
 
 def last_sync_tick(log: Path) -> int | None:

@@ -21,6 +21,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from finhil.defaults import PSI_ZDOT
+
 os.environ.setdefault("RERUN_ANALYTICS", "0")
 
 
@@ -56,7 +58,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as d:
         tmp = Path(d)
         t0 = time.perf_counter()
-        img = prepare(tmp, "psi-zdot", None, None, None)
+        img = prepare(tmp, PSI_ZDOT, None, None, None)
         print(f"image prepared in {time.perf_counter() - t0:.1f} s")
         try:
             load = os.getloadavg()[0]

@@ -66,6 +66,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import ClassVar
 
+from finhil.defaults import PSI_ZDOT
+
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mav
@@ -370,7 +372,7 @@ class MavlinkVehicle(ParamTable, Telemetry):
         ż = −up·JS_DEPTH_FS m/s (ψ̇–ż; ż > 0 dives) or, for r-theta, θ = +up·JS_DEPTH_FS
         degrees, in radians (θ > 0 is bow up, which climbs). Both climb for a stick up."""
         fs = self.p.js_depth_fs
-        return -up * fs if self.controller == "psi-zdot" else math.radians(up * fs)
+        return -up * fs if self.controller == PSI_ZDOT else math.radians(up * fs)
 
     def _on_setpoint(self, m) -> None:
         mask = m.type_mask
@@ -382,7 +384,7 @@ class MavlinkVehicle(ParamTable, Telemetry):
             depth = self._cmd_si[1]
         elif not math.isfinite(m.vz):
             depth = m.vz  # refused by _command
-        elif self.controller == "psi-zdot":
+        elif self.controller == PSI_ZDOT:
             depth = m.vz
         else:  # r-theta: the depth rate as the pitch that gives it at the design speed
             depth = -math.asin(max(-1.0, min(1.0, m.vz / self._speed)))
@@ -438,7 +440,7 @@ class MavlinkVehicle(ParamTable, Telemetry):
             self.counts["non_finite"] += 1
             return
         lim_r = math.radians(self.p.lim_rate_deg_s)
-        lim_d = self.p.lim_depth if self.controller == "psi-zdot" else math.radians(
+        lim_d = self.p.lim_depth if self.controller == PSI_ZDOT else math.radians(
             self.p.lim_depth)
         if abs(rate) > lim_r:
             rate = math.copysign(lim_r, rate)

@@ -11,10 +11,12 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
+from finhil.defaults import PSI_ZDOT, R_THETA
+
 # own schedules pass unclipped (Appendix C-1: ż 10 ft/s = 3.048 m/s; Table 5-1: θ 5°).
-LIM_DEPTH_DEFAULT = {"psi-zdot": 3.6, "r-theta": 6.0}  # m/s, deg
+LIM_DEPTH_DEFAULT = {PSI_ZDOT: 3.6, R_THETA: 6.0}  # m/s, deg
 LIM_RATE_MAX = 3.0  # deg/s: the bearing-rate envelope's widest (Fig 5-6's largest with margin)
-DEPTH_UNIT = {"psi-zdot": "m/s", "r-theta": "deg"}
+DEPTH_UNIT = {PSI_ZDOT: "m/s", R_THETA: "deg"}
 
 
 @dataclass
@@ -27,7 +29,7 @@ class LinkParams:
     lim_rate_deg_s: float = 3.0  # envelope of the bearing-rate command
     # envelope of the depth-rate (m/s) or pitch (deg) command (the vehicle sets it by its
     # controller)
-    lim_depth: float = LIM_DEPTH_DEFAULT["psi-zdot"]
+    lim_depth: float = LIM_DEPTH_DEFAULT[PSI_ZDOT]
     pilot_timeout_s: float = 3.0  # pilot-input failsafe (ArduSub FS_PILOT_TIMEOUT)
     gcs_timeout_s: float = 5.0  # ground-station failsafe (ArduSub FS_GCS_TIMEOUT)
 

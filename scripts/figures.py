@@ -21,6 +21,8 @@ import tempfile
 from collections.abc import Callable
 from pathlib import Path
 
+from finhil.defaults import PSI_ZDOT, R_THETA
+
 ROOT = Path(__file__).resolve().parents[1]
 README = ROOT / "README.md"
 CALIBRATION_DOC = ROOT / "docs" / "calibration.md"
@@ -145,7 +147,7 @@ def _sweep_rows(configs: dict, sweep) -> dict[str, list[tuple[float, float, floa
     from finhil.tools.session.compare import sweep_scenario
     from finhil.tools.session.run import run_scenario
 
-    start = math.degrees(configs["psi-zdot"].image.design_point.trim_outputs["psidot"])
+    start = math.degrees(configs[PSI_ZDOT].image.design_point.trim_outputs["psidot"])
     rows: dict[str, list[tuple[float, float, float]]] = {}
     with tempfile.TemporaryDirectory() as tmp:
         for ctl, cfg in configs.items():
@@ -153,7 +155,7 @@ def _sweep_rows(configs: dict, sweep) -> dict[str, list[tuple[float, float, floa
             for cmd in sweep:
                 where = Path(tmp) / ctl / f"{cmd:+.1f}"
                 where.mkdir(parents=True)
-                base = "r-theta" if ctl == "r-theta" else "psi-zdot"
+                base = R_THETA if ctl == R_THETA else PSI_ZDOT
                 r = run_scenario(cfg, sweep_scenario(cmd, base, start), where)
                 dz = r.plant.outputs()["depth"]
                 dz = dz - dz[0]
@@ -174,7 +176,7 @@ def sweep() -> str:
         rows = _sweep_rows(configs, SWEEP_DEG_S)
     out = ["| ψ̇c (°/s) | ψ̇–ż end (m) | ψ̇–ż peak \\|Δz\\| (m) | r–θ end (m) | "
            "r–θ peak \\|Δz\\| (m) |", "|---|---|---|---|---|"]
-    for a, b in zip(rows["psi-zdot"], rows["r-theta"], strict=True):
+    for a, b in zip(rows[PSI_ZDOT], rows[R_THETA], strict=True):
         out.append(f"| {a[0]:+.1f} | {a[1]:+.2f} | {a[2]:.2f} | {b[1]:+.2f} | {b[2]:.2f} |")
     return "\n".join(out) + "\n"
 
@@ -187,9 +189,9 @@ def sweep_scheduled() -> str:
     from finhil.tools.session.run import prepare
 
     with tempfile.TemporaryDirectory() as tmp:
-        single = load_config(prepare(Path(tmp) / "psi-zdot", "psi-zdot", None, None, None),
-                             None, controller="psi-zdot")
-        configs = {"psi-zdot": single, **scheduled_configs(Path(tmp), None, None, single)}
+        single = load_config(prepare(Path(tmp) / PSI_ZDOT, PSI_ZDOT, None, None, None),
+                             None, controller=PSI_ZDOT)
+        configs = {PSI_ZDOT: single, **scheduled_configs(Path(tmp), None, None, single)}
         rows = _sweep_rows(configs, SWEEP_DEG_S)
     sw, ip = rows["psi-zdot-scheduled-switch"], rows["psi-zdot-scheduled-interpolate"]
     out = ["| ψ̇c (°/s) | switch end (m) | switch peak \\|Δz\\| (m) | interpolate end (m) | "

@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from finhil.defaults import CONTROLLER_NAMES
 from finhil.plant.sea import SEA_STATES
 from finhil.tools.session.config import load_config
 from finhil.tools.session.run import prepare, run_scenario
@@ -30,7 +31,7 @@ from finhil.tools.session.scenario import load
 from finhil.tools.session.session import Options
 from finhil.tools.session.wave_metrics import wave_metrics
 
-CONTROLLERS = ("psi-zdot", "r-theta")
+CONTROLLERS = CONTROLLER_NAMES
 BASE = "periscope-head-seas"
 
 

@@ -6,6 +6,7 @@ import argparse
 import math
 import sys
 
+from finhil.defaults import CONTROLLER
 from finhil.tools.commands._args import bounded
 from finhil.tools.design.lqg_ltr import CONTROLLERS
 from finhil.tools.design.point import REFERENCE_CHOICES, SHAPINGS, THESIS_CHOICES, DesignRequest
@@ -117,7 +118,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                                       "robustness analysis and plots")
     p.add_argument("--vehicle", metavar="NAME|PATH", default=None,
                    help="shipped vehicle or vehicle TOML (default: thesis-30kt)")
-    p.add_argument("--controller", choices=sorted(CONTROLLERS), default="psi-zdot")
+    p.add_argument("--controller", choices=sorted(CONTROLLERS), default=CONTROLLER)
     p.add_argument("--speed-kn", type=_positive, default=None,
                    help="straight-ahead speed (default: the vehicle's design point)")
     p.add_argument("--rudder-deg", type=bounded(-90.0, 90.0, "deg"), default=None,

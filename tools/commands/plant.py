@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import argparse
 
-from finhil.defaults import MAX_RATE_HZ
+from finhil.defaults import CONTROLLER_NAMES, MAX_RATE_HZ
 from finhil.defaults import RATE_HZ as DEFAULT_RATE_HZ
 from finhil.tools.commands._args import image_rate, whole
 from finhil.tools.commands.run import RUN_OWNED, _finish, _scenario, prepared_config
@@ -63,7 +63,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "slcan:socket://127.0.0.1:PORT, or any python-can spec")
     p.add_argument("--scenario", metavar="NAME|PATH", default=None,
                    help="default: appendix-c (psi-zdot) or table-5-1 (r-theta)")
-    p.add_argument("--controller", choices=("psi-zdot", "r-theta"), default=None,
+    p.add_argument("--controller", choices=CONTROLLER_NAMES, default=None,
                    help="default: the scenario's controller (or the image's; else psi-zdot)")
     p.add_argument("--image", metavar="fw-image.json", default=None,
                    help="the image the device runs (its rate, outputs and design point); "

@@ -9,7 +9,7 @@ import sys
 from pathlib import Path
 
 from finhil.bus.transport import DEFAULT_SPEC
-from finhil.defaults import MAX_RATE_HZ
+from finhil.defaults import CONTROLLER, CONTROLLER_NAMES, MAX_RATE_HZ
 from finhil.defaults import RATE_HZ as DEFAULT_RATE_HZ
 from finhil.defaults import SCENARIO as DEFAULT_SCENARIO
 from finhil.firmware_sim.image import load as load_image
@@ -42,7 +42,7 @@ def _image_controller(path: str) -> str:
     try:
         return load_image(Path(path)).controller
     except (ValueError, OSError, KeyError):
-        return "psi-zdot"
+        return CONTROLLER
 
 
 def _scenario(args: argparse.Namespace):
@@ -52,7 +52,7 @@ def _scenario(args: argparse.Namespace):
         scen = load_scenario(args.scenario) if args.scenario else None
         if args.controller is None:
             args.controller = (scen.controller if scen is not None else
-                               _image_controller(args.image) if args.image else "psi-zdot")
+                               _image_controller(args.image) if args.image else CONTROLLER)
         if scen is None:
             scen = load_scenario(DEFAULT_SCENARIO[args.controller])
         scen, warnings = within_envelope(scen.for_controller(args.controller))
@@ -228,7 +228,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("run", help="the HIL loop: plant and firmware on CAN, a scenario")
     p.add_argument("--scenario", metavar="NAME|PATH", default=None,
                    help="default: appendix-c (psi-zdot) or table-5-1 (r-theta)")
-    p.add_argument("--controller", choices=("psi-zdot", "r-theta"), default=None,
+    p.add_argument("--controller", choices=CONTROLLER_NAMES, default=None,
                    help="default: the scenario's controller (or the image's; else psi-zdot)")
     p.add_argument("--vehicle", metavar="NAME|PATH", default=None)
     p.add_argument("--realtime", action="store_true", help="pace SYNC by the wall clock")

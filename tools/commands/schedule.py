@@ -7,6 +7,7 @@ import argparse
 import itertools
 import sys
 
+from finhil.defaults import CONTROLLER
 from finhil.tools.commands._args import bounded
 from finhil.tools.design.envelope import DEFAULT_RATES_DEG_S, DEFAULT_SPEEDS_KN, Grid
 from finhil.tools.design.lqg_ltr import CONTROLLERS
@@ -77,7 +78,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     """Add `finhil schedule` to the parser."""
     p = sub.add_parser("schedule", help="designs over speed × bearing rate, their robust and "
                                         "performance regions, a cover, scheduled images")
-    p.add_argument("--controller", choices=sorted(CONTROLLERS), default="psi-zdot")
+    p.add_argument("--controller", choices=sorted(CONTROLLERS), default=CONTROLLER)
     p.add_argument("--vehicle", metavar="NAME|PATH", default=None)
     p.add_argument("--speeds-kn", default=",".join(f"{v:g}" for v in DEFAULT_SPEEDS_KN),
                    metavar="KN,...", help="speeds through the water of the grid (default "

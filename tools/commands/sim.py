@@ -13,6 +13,7 @@ import sys
 import threading
 from pathlib import Path
 
+from finhil.defaults import CONTROLLER, CONTROLLER_NAMES
 from finhil.plant.vehicle import load as load_vehicle
 from finhil.tools.commands._args import check_bus
 from finhil.tools.console.station import signing_key
@@ -92,7 +93,7 @@ def _sim(cfg: RunConfig, out: Path, opts: Options, args: argparse.Namespace) -> 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("sim", help="the vehicle in real time, waiting for a ground station")
     p.add_argument("--vehicle", default=None)
-    p.add_argument("--controller", choices=("psi-zdot", "r-theta"), default="psi-zdot")
+    p.add_argument("--controller", choices=CONTROLLER_NAMES, default=CONTROLLER)
     p.add_argument("--image", default=None, metavar="fw-image.json")
     p.add_argument("--mavlink", default="udpout:127.0.0.1:14550", metavar="ENDPOINT")
     p.add_argument("--mavlink-key", default=None, metavar="FILE",

@@ -18,6 +18,8 @@ import os
 import time
 from collections.abc import Callable
 
+from finhil.defaults import R_THETA
+
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mav
@@ -179,7 +181,7 @@ class ScenarioPlayer:
             self._rearm.pop(0)
             g.arm(True)  # after a failsafe or a reset: arming is the operator's
         a, b = self._commands(t)
-        if self.scen.controller == "r-theta":  # θ travels as the depth rate it gives
+        if self.scen.controller == R_THETA:  # θ travels as the depth rate it gives
             b = -self.speed * math.sin(b)
         cmd = (a, b)
         if cmd != self.last_sent or t - self.last_sent_s >= INPUT_EVERY_S - 1e-9:

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import linalg
 
+from finhil.defaults import PSI_ZDOT, R_THETA
 from finhil.tools.design import lqg_ltr as lt
 from finhil.tools.design.point import Design, design_point, loop_crossover
 
@@ -21,8 +22,8 @@ SETTLING_BAND = 0.02  # settling: within 2 % of the step for good
 SPEC_SETTLING_S = 60.0  # thesis 2.5: settling within 50–60 s
 # Step sizes (deviations from the design point), in the outputs' SI units.
 STEPS = {
-    "psi-zdot": {"psidot": math.radians(0.5), "zdot": 0.3},  # 0.5 °/s; 0.3 m/s ≈ 1 ft/s
-    "r-theta": {"r": math.radians(0.5), "theta": math.radians(2.0)},  # 0.5 °/s; 2°
+    PSI_ZDOT: {"psidot": math.radians(0.5), "zdot": 0.3},  # 0.5 °/s; 0.3 m/s ≈ 1 ft/s
+    R_THETA: {"r": math.radians(0.5), "theta": math.radians(2.0)},  # 0.5 °/s; 2°
 }
 
 

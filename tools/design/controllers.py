@@ -7,10 +7,11 @@ it without paying for the design bench. The output sets themselves are the plant
 
 from __future__ import annotations
 
+from finhil.defaults import PSI_ZDOT, R_THETA
 from finhil.plant.linearize import OUTPUTS
 
 #: controller name → the key of its C matrix in `plant.linearize`
-CONTROLLERS = {"psi-zdot": "psidot_zdot", "r-theta": "r_theta"}
+CONTROLLERS = {PSI_ZDOT: "psidot_zdot", R_THETA: "r_theta"}
 #: controller name → the outputs it commands, in the compensator's order
 CONTROLLER_OUTPUTS = {name: OUTPUTS[key] for name, key in CONTROLLERS.items()}
 #: the SI unit of each output inside finhil (the scenario files' units are in their column names)

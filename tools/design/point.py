@@ -16,6 +16,7 @@ import control
 import numpy as np
 from scipy.optimize import brentq
 
+from finhil.defaults import CONTROLLER, PSI_ZDOT, R_THETA
 from finhil.plant import trim as trim_mod
 from finhil.plant.dynamics import Plant, depth_rate, heading_rate
 from finhil.plant.linearize import Linearization, linearize
@@ -37,14 +38,14 @@ REFERENCE_CHOICES = {"crossover_rad_s": 0.1, "q": 30.0, "scaling": "reference"}
 #: per controller, the S_y of the reference designs: ψ̇–ż the rule of 4.3 applied exactly (this
 #: plant's separation, not rounded to 10 and 0.01: the rounding leaves σmin(T) at 0.057 rad/s);
 #: r–θ the thesis's own 10 (the exact rule's 1.9 breaks 3-2 below 0.063 rad/s).
-REFERENCE_SCALING = {"psi-zdot": "auto", "r-theta": "thesis"}
+REFERENCE_SCALING = {PSI_ZDOT: "auto", R_THETA: "thesis"}
 
 
 @dataclass
 class DesignRequest:
     """What to design: controller, design point, and the free parameters of the procedure."""
 
-    controller: str = "psi-zdot"
+    controller: str = CONTROLLER
     speed_kn: float | None = None
     rudder_deg: float | None = None
     crossover_rad_s: float = REFERENCE_CHOICES["crossover_rad_s"]  # ω0 of the Kalman filter
@@ -100,7 +101,7 @@ class Design:
     def trim_outputs(self) -> dict[str, float]:
         """The design-point values of the controlled outputs (SI)."""
         s = self.lin.trim.state
-        if self.request.controller == "psi-zdot":
+        if self.request.controller == PSI_ZDOT:
             return {"psidot": heading_rate(s), "zdot": depth_rate(s)}
         return {"r": float(s[5]), "theta": float(s[7])}
 
@@ -173,7 +174,7 @@ def design_point(vehicle: Vehicle, speed_kn: float | None, rudder_deg: float | N
 
 #: The thesis's own S_y⁻¹ (4.3), for the SI outputs: r–θ "r scaled by a factor of 10 (versus
 #: 16)"; ψ̇–ż "ψ̇ scaled up by 10, ż scaled down by 0.01" with ż in ft/s, i.e. 0.01/0.3048 per m/s.
-THESIS_SY_INV = {"r-theta": (10.0, 1.0), "psi-zdot": (10.0, 0.01 / lt.FT)}
+THESIS_SY_INV = {R_THETA: (10.0, 1.0), PSI_ZDOT: (10.0, 0.01 / lt.FT)}
 
 
 def parse_scaling(text: str) -> tuple[str, np.ndarray | None]:

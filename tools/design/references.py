@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from finhil.defaults import PSI_ZDOT, R_THETA
 from finhil.plant.vehicle import load
 from finhil.tools.design import lqg_ltr as lt
 from finhil.tools.design.analysis import analyse
@@ -28,8 +29,8 @@ from finhil.tools.design.point import (
 )
 
 CHOICES = {"thesis": THESIS_CHOICES, "reference": REFERENCE_CHOICES}
-SCENARIOS = {"psi-zdot": ("nominal-small", "step-small"),
-             "r-theta": ("nominal-small", "step-small-r-theta")}
+SCENARIOS = {PSI_ZDOT: ("nominal-small", "step-small"),
+             R_THETA: ("nominal-small", "step-small-r-theta")}
 
 
 def slowest(poles: np.ndarray) -> complex:

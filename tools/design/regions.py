@@ -24,6 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from finhil.defaults import PSI_ZDOT
 from finhil.plant.dynamics import Plant, depth_rate, heading_rate
 from finhil.plant.integrate import rk4_step
 from finhil.plant.servo import FinServo
@@ -105,7 +106,7 @@ def simulate(design_node: Node, plant_node: Node, spec: PerformanceSpec,
     z = np.zeros(len(disc.Phi))
     Syinv = 1.0 / np.diag(d.Sy)
     ctl = d.request.controller
-    r0 = heading_rate(x) if ctl == "psi-zdot" else x[5]
+    r0 = heading_rate(x) if ctl == PSI_ZDOT else x[5]
     step = math.radians(spec.step_deg_s) * (-1.0 if r0 > 0 else 1.0)
     n = round(spec.duration_s / T)
     ramp = round(5.0 / T)
@@ -113,7 +114,7 @@ def simulate(design_node: Node, plant_node: Node, spec: PerformanceSpec,
     z0 = x[10]
     for k in range(n):
         ref = np.array([r0 + step * min(1.0, k / ramp), 0.0])
-        y = (np.array([heading_rate(x), depth_rate(x)]) if ctl == "psi-zdot"
+        y = (np.array([heading_rate(x), depth_rate(x)]) if ctl == PSI_ZDOT
              else np.array([x[5], x[7]]))
         ys.append(y)
         e = Syinv * (ref - y)

@@ -20,6 +20,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.figure import Figure
 
+from finhil.defaults import PSI_ZDOT, R_THETA
 from finhil.plant.vehicle import KNOT, load
 from finhil.tools.design.analysis import Analysis, analyse, bands_text
 from finhil.tools.design.point import Design, DesignRequest, run_design
@@ -27,12 +28,12 @@ from finhil.tools.output import ensure_dir, json_safe
 from finhil.tools.spec.judge import design_data, judge, table, unit_text, verdict_line
 from finhil.tools.spec.requirements import RequirementSet, shipped
 
-_LABELS = {"psi-zdot": ("ψ̇–ż", "ψ̇", "ż"), "r-theta": ("r–θ", "r", "θ")}
+_LABELS = {PSI_ZDOT: ("ψ̇–ż", "ψ̇", "ż"), R_THETA: ("r–θ", "r", "θ")}
 #: the thesis's Table 4-1 (1/s), shown beside the design's zeros
 TABLE_4_1 = {
-    "r-theta": [-0.2907426, complex(-0.1882, -0.3060423), complex(-0.1882, 0.3060423),
+    R_THETA: [-0.2907426, complex(-0.1882, -0.3060423), complex(-0.1882, 0.3060423),
                 -0.1578456, -0.0379625],
-    "psi-zdot": [-0.3115217, -0.2387799, complex(-0.181341, -0.3088241),
+    PSI_ZDOT: [-0.3115217, -0.2387799, complex(-0.181341, -0.3088241),
                  complex(-0.181341, 0.3088241), -0.0379648, 0.7209455],
 }
 
@@ -256,7 +257,7 @@ def markdown(d: Design, a: Analysis, images: list[str], v: dict | None = None) -
         f"| greatest separation of the shaped, unscaled σ(G_FOL), thesis's units | "
         f"{sep['thesis_units']['ratio']:.4g} ({sep['thesis_units']['db']:.1f} dB) at "
         f"{sep['thesis_units']['at_rad_s']:.3g} rad/s (thesis 4.3: "
-        + ("16, 24 dB, at 0.02 rad/s" if d.request.controller == "r-theta" else
+        + ("16, 24 dB, at 0.02 rad/s" if d.request.controller == R_THETA else
            "nearly four orders of magnitude") + ") |",
         f"| the same in SI | {sep['si']['ratio']:.4g} ({sep['si']['db']:.1f} dB) at "
         f"{sep['si']['at_rad_s']:.3g} rad/s |",

@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from finhil.defaults import PSI_ZDOT, R_THETA
 from finhil.tools.design.controllers import CONTROLLER_OUTPUTS
 from finhil.tools.errors import UsageError
 from finhil.tools.output import write_atomic
@@ -31,8 +32,8 @@ from finhil.tools.spec.judge import judge_run
 from finhil.tools.spec.requirements import RequirementSet, shipped
 
 SWEEP_DEG_S = (-3.0, -2.5, -2.0, -1.5, -1.0, -0.5, 0.0, 0.5, 1.0)
-MATCHING = {"psi-zdot": ("appendix-c", "nominal-small", "turn-2dps"),
-            "r-theta": ("table-5-1", "nominal-small", "turn-2dps")}
+MATCHING = {PSI_ZDOT: ("appendix-c", "nominal-small", "turn-2dps"),
+            R_THETA: ("table-5-1", "nominal-small", "turn-2dps")}
 SWEEP_S = 100.0
 DEGRADED_M = 10.0  # peak |depth excursion| over 100 s an operator would not accept in a turn
 SPEED_SWEEP_KN = (10.0, 15.0, 20.0, 25.0, 30.0)  # the speed sweep's straight-ahead speeds
@@ -100,7 +101,7 @@ def scheduled_configs(out: Path, vehicle_name: str | None, schedule_dir: str | N
 
     folder = Path(schedule_dir) if schedule_dir else out / "schedule-psi-zdot"
     if not schedule_dir:
-        run_schedule("psi-zdot", folder, vehicle_name=vehicle_name, progress=progress)
+        run_schedule(PSI_ZDOT, folder, vehicle_name=vehicle_name, progress=progress)
     dp = single.image.design_point
     cfgs = {}
     for mode, name in IMAGES.items():
@@ -108,7 +109,7 @@ def scheduled_configs(out: Path, vehicle_name: str | None, schedule_dir: str | N
         if not path.exists():
             raise UsageError(f"{folder}: no {name} (make it with `finhil schedule "
                              f"--controller psi-zdot --out {folder}`)")
-        cfg = load_config(path, vehicle_name, controller="psi-zdot")
+        cfg = load_config(path, vehicle_name, controller=PSI_ZDOT)
         cfgs[f"psi-zdot-scheduled-{mode}"] = dataclasses.replace(
             cfg, start_speed_mps=dp.speed_mps, start_rudder_rad=dp.trim_fins_rad["rudder"])
     return cfgs
@@ -125,7 +126,7 @@ def run_all(out: Path, vehicle_name: str | None, sweep=SWEEP_DEG_S,
     configs = {c: load_config(prepare(out / c, c, vehicle_name, None, None), vehicle_name,
                               controller=c) for c in MATCHING}
     everyone = {**configs, **scheduled_configs(out, vehicle_name, schedule_dir,
-                                               configs["psi-zdot"], say)}
+                                               configs[PSI_ZDOT], say)}
     res: dict = {"scenarios": {}, "sweep": {c: [] for c in everyone},
                  "speed_sweep": {c: [] for c in everyone}}
     for ctl, names in MATCHING.items():
@@ -148,21 +149,21 @@ def run_all(out: Path, vehicle_name: str | None, sweep=SWEEP_DEG_S,
                 "max_fin_rate_deg_s": {f: v["max_rate_deg_s"] for f, v in s["fins"].items()},
             }
     # the first controller's design-point bearing rate, for every controller
-    start = math.degrees(configs["psi-zdot"].image.design_point.trim_outputs.get(
+    start = math.degrees(configs[PSI_ZDOT].image.design_point.trim_outputs.get(
         "psidot", -0.0183))
     for ctl, cfg in everyone.items():
-        base = "r-theta" if ctl == "r-theta" else "psi-zdot"
+        base = R_THETA if ctl == R_THETA else PSI_ZDOT
         for cmd in sweep:
             say(f"{ctl} sweep {cmd:+.1f} deg/s")
             res["sweep"][ctl].append(sweep_row(cfg, sweep_scenario(cmd, base, start),
                                                out / ctl / f"sweep{cmd:+.1f}", cmd, reqs))
-    dp = configs["psi-zdot"].image.design_point
+    dp = configs[PSI_ZDOT].image.design_point
     from finhil.plant.dynamics import heading_rate
     from finhil.plant.vehicle import KNOT
 
     for sp in speeds:
         for ctl, cfg in everyone.items():
-            base = "r-theta" if ctl == "r-theta" else "psi-zdot"
+            base = R_THETA if ctl == R_THETA else PSI_ZDOT
             c2 = dataclasses.replace(cfg, start_speed_mps=sp * KNOT,
                                      start_rudder_rad=dp.trim_fins_rad["rudder"])
             start_sp = math.degrees(heading_rate(c2.start_trim().state))
@@ -172,8 +173,8 @@ def run_all(out: Path, vehicle_name: str | None, sweep=SWEEP_DEG_S,
                                 out / ctl / f"speed{sp:g}" / f"sweep{cmd:+.1f}", cmd, reqs)
                 res["speed_sweep"][ctl].append({"speed_kn": sp, **row})
     res["verdict"] = verdict(res)
-    img = configs["psi-zdot"].image
-    res["goal"] = goal(res, everyone["psi-zdot"].vehicle,
+    img = configs[PSI_ZDOT].image
+    res["goal"] = goal(res, everyone[PSI_ZDOT].vehicle,
                        math.degrees(2.0 ** -img.qout) / img.period_s * 1.0001, depth_limit)
     res["requirements"] = requirement_counts(res)
     res["requirements_spec"] = {"name": reqs.name, "path": reqs.path}
@@ -250,8 +251,8 @@ def goal(res: dict, vehicle, cmd_tolerance_deg_s: float = 0.01,
 def verdict(res: dict) -> dict:
     """Which controller holds depth better in a turn (the peak |depth excursion| over the 100
     s), by how much, and where each degrades."""
-    pz = {r["psidot_cmd_deg_s"]: r["depth_excursion_peak_m"] for r in res["sweep"]["psi-zdot"]}
-    rt = {r["psidot_cmd_deg_s"]: r["depth_excursion_peak_m"] for r in res["sweep"]["r-theta"]}
+    pz = {r["psidot_cmd_deg_s"]: r["depth_excursion_peak_m"] for r in res["sweep"][PSI_ZDOT]}
+    rt = {r["psidot_cmd_deg_s"]: r["depth_excursion_peak_m"] for r in res["sweep"][R_THETA]}
     common = sorted(set(pz) & set(rt))
     better = [c for c in common if pz[c] < rt[c]]
     ratio = {c: (rt[c] / pz[c] if pz[c] > 0 else math.inf) for c in common}
@@ -266,8 +267,8 @@ def verdict(res: dict) -> dict:
         "at_2_deg_s_turn": {"psi-zdot_m": pz.get(turn), "r-theta_m": rt.get(turn)},
         "degrades_psi_zdot_deg_s": degrades(pz),
         "degrades_r_theta_deg_s": degrades(rt),
-        "mean_peak_depth_excursion_m": {"psi-zdot": float(np.mean([pz[c] for c in common])),
-                                       "r-theta": float(np.mean([rt[c] for c in common]))},
+        "mean_peak_depth_excursion_m": {PSI_ZDOT: float(np.mean([pz[c] for c in common])),
+                                       R_THETA: float(np.mean([rt[c] for c in common]))},
     }
 
 
@@ -313,16 +314,16 @@ def markdown(res: dict, images: list[str]) -> str:
              "Depth: the peak |z − z0| over the 100 s / the end value z(100 s) − z0 (m, + down).",
              "", "| ψ̇c (°/s) | ψ̇–ż ∫yaw err (°) | r–θ ∫yaw err (°) | ψ̇–ż depth peak / end (m)"
              " | r–θ depth peak / end (m) |", "|---|---|---|---|---|"]
-    for a, b in zip(res["sweep"]["psi-zdot"], res["sweep"]["r-theta"], strict=True):
+    for a, b in zip(res["sweep"][PSI_ZDOT], res["sweep"][R_THETA], strict=True):
         lines.append(f"| {a['psidot_cmd_deg_s']:+.1f} | {a['integral_yaw_error_deg']:+.2f} | "
                      f"{b['integral_yaw_error_deg']:+.2f} | {_depth(a)} | {_depth(b)} |")
     t = v["at_2_deg_s_turn"]
     lines += ["", "## Answer", "",
               f"- Depth in a turn: ψ̇–ż holds depth better (peak |Δz|) at "
-              f"{len(v['depth_better_by_psi_zdot_at_deg_s'])} of {len(res['sweep']['psi-zdot'])}"
+              f"{len(v['depth_better_by_psi_zdot_at_deg_s'])} of {len(res['sweep'][PSI_ZDOT])}"
               f" commanded rates; mean peak |depth excursion| over 100 s "
-              f"{v['mean_peak_depth_excursion_m']['psi-zdot']:.2f} m (ψ̇–ż) against "
-              f"{v['mean_peak_depth_excursion_m']['r-theta']:.2f} m (r–θ).",
+              f"{v['mean_peak_depth_excursion_m'][PSI_ZDOT]:.2f} m (ψ̇–ż) against "
+              f"{v['mean_peak_depth_excursion_m'][R_THETA]:.2f} m (r–θ).",
               f"- In the 2 °/s turn: peak {t['psi-zdot_m']:.2f} m (ψ̇–ż) against "
               f"{t['r-theta_m']:.2f} m (r–θ).",
               f"- Degradation (peak |depth excursion| over 100 s above {DEGRADED_M:g} m): ψ̇–ż "

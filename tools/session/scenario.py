@@ -21,6 +21,7 @@ import numpy as np
 
 from finhil.datafiles.read import read_toml
 from finhil.datafiles.shipped import shipped_file
+from finhil.defaults import PSI_ZDOT, R_THETA
 from finhil.firmware_sim.commands import CommandSchedule
 from finhil.plant.environment import Environment, EnvironmentSpecError, parse_environment
 from finhil.plant.faults import Fault, FaultError, parse_faults
@@ -117,7 +118,7 @@ class Scenario:
         bearing-rate command as r, and zero depth rate as zero pitch."""
         if controller == self.controller:
             return self
-        if self.controller == "psi-zdot" and controller == "r-theta":
+        if self.controller == PSI_ZDOT and controller == R_THETA:
             if np.any(self.values[:, 1] != 0):
                 raise ScenarioError(f"{self.path}: commands a depth rate, which has no r-theta "
                                     "equivalent; choose a scenario written for r-theta")
@@ -207,7 +208,7 @@ def envelope(controller: str) -> tuple[float, float]:
 
     depth = LIM_DEPTH_DEFAULT[controller]
     return (math.radians(LIM_RATE_MAX),
-            depth if controller == "psi-zdot" else math.radians(depth))
+            depth if controller == PSI_ZDOT else math.radians(depth))
 
 
 def within_envelope(scen: Scenario) -> tuple[Scenario, list[str]]:

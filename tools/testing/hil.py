@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from finhil.bus.codec import Decoder, Frame
+from finhil.defaults import R_THETA
 from finhil.firmware_sim.app import FirmwareApp, State
 from finhil.plant.dynamics import STATE_INDEX
 from finhil.plant.faults import Fault, make_fault
@@ -265,7 +266,7 @@ class Hil:
         psi-zdot; `start_outputs` holds the trim) as SET_POSITION_TARGET_LOCAL_NED, repeated
         once a second like a held stick (θ travels as the depth rate it gives, as the
         scenario player sends it)."""
-        if self.cfg.controller == "r-theta":
+        if self.cfg.controller == R_THETA:
             speed = self.cfg.start_speed_mps or self.cfg.image.design_point.speed_mps
             wire = (a, -speed * math.sin(b))
         else:

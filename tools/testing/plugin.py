@@ -17,6 +17,7 @@ from pathlib import Path
 
 import pytest
 
+from finhil.defaults import PSI_ZDOT
 from finhil.tools.errors import UsageError
 from finhil.tools.testing.tiers import TIERS
 
@@ -89,7 +90,7 @@ def hil_image(request: pytest.FixtureRequest) -> Path:
     path = root / "fw-image.json"
     if not path.exists():
         root.mkdir(parents=True, exist_ok=True)
-        prepare(root, "psi-zdot", request.config.getoption("finhil_vehicle"), None, None)
+        prepare(root, PSI_ZDOT, request.config.getoption("finhil_vehicle"), None, None)
     return path
 
 
