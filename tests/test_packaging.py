@@ -115,7 +115,7 @@ def test_every_package_folder_is_in_the_wheel_list() -> None:
     cfg = tomllib.loads((REPO / "pyproject.toml").read_text())["tool"]["setuptools"]
     mapped = {Path(v) for v in cfg["package-dir"].values()}
     assert set(cfg["packages"]) == set(cfg["package-dir"])
-    folders = {p.parent.relative_to(REPO) for root in ("datafiles", "plant", "bus",
+    folders = {p.parent.relative_to(REPO) for root in ("datafiles", "defaults", "plant", "bus",
                                                        "firmware_sim", "tools")
                for p in (REPO / root).rglob("__init__.py")}
     assert folders <= mapped, f"package folders missing from pyproject.toml: {folders - mapped}"
@@ -161,6 +161,7 @@ def test_wheel_holds_one_namespace_and_the_data(wheel: Path) -> None:
                  "finhil/tools/campaign/campaigns/coefficient-tolerance.toml",
                  "finhil/tools/spec/thesis.toml",
                  "finhil/tools/commands/run.py", "finhil/tools/commands/view.py",
+                 "finhil/defaults/__init__.py",
                  "finhil/tools/firmware/c/fw_app.c", "finhil/tools/firmware/c/fw_image.h",
                  "finhil/tools/firmware/c/main_m4.c", "finhil/tools/firmware/c/m4.ld"):
         assert data in names, data
