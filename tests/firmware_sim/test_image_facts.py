@@ -109,6 +109,16 @@ def test_the_image_crc_is_the_same_from_two_checkouts(built: Path, raw: dict,
     assert image == raw
 
 
+def test_an_image_that_recorded_a_path_still_loads(raw: dict) -> None:
+    """Images built before (their vehicle with the absolute path it was read from) load as
+    they did, the path kept as the hint it was."""
+    old = resealed(raw, lambda r: r["design"]["vehicle"].update(path="/elsewhere/v.toml"))
+    img = from_dict(old, "old.json")
+    assert (img.vehicle.path, img.vehicle.sha256) == ("/elsewhere/v.toml",
+                                                      raw["design"]["vehicle"]["sha256"])
+    assert img.raw["crc32"] != raw["crc32"]
+
+
 def test_the_record_is_the_same_at_any_path_of_the_shipped_bytes(tmp_path: Path) -> None:
     """Two copies of a shipped vehicle in two folders record the same; a vehicle that is not
     the shipped one of its name (edited bytes) keeps its path, the hint by which a run finds it
