@@ -23,11 +23,13 @@ from pathlib import Path
 
 import numpy as np
 
+from finhil.defaults import PSI_ZDOT, R_THETA
+
 REPO = Path(__file__).resolve().parents[1]
 OUT = REPO / "docs" / "turn-feedforward.md"
 RATES_DEG_S = (-3.0, -2.0, -1.5, -1.05, -0.5, 0.0, 0.5, 1.0)
-SCENARIOS = {"step-small": "psi-zdot", "nominal-small": "psi-zdot",
-             "step-small-r-theta": "r-theta"}
+SCENARIOS = {"step-small": PSI_ZDOT, "nominal-small": PSI_ZDOT,
+             "step-small-r-theta": R_THETA}
 VARIANTS = ("command", "mixed", "roll")  # tools.design.feedforward.INPUTS
 SWEEP_VARIANTS = ("mixed",)
 
@@ -36,7 +38,7 @@ def coupling_table(plant, speed: float) -> list[str]:
     """Held ψ̇–ż trims and the heave/pitch contributions of roll, sideslip and turn rate."""
     from finhil.tools.design.feedforward import trim_grid
 
-    rows = trim_grid(plant, "psi-zdot", [speed], [math.radians(r) for r in RATES_DEG_S])[0]
+    rows = trim_grid(plant, PSI_ZDOT, [speed], [math.radians(r) for r in RATES_DEG_S])[0]
     out = ["| ψ̇ (°/s) | φ (°) | β (°) | r (°/s) | θ (°) | stern (°) | rudder (°) | "
            "stern to cancel: roll φ | sideslip v | turn rate r, p, q | ż from v sinφ cosθ (m/s) |",
            "|---|---|---|---|---|---|---|---|---|---|---|"]
@@ -100,7 +102,7 @@ def _run(job: tuple) -> tuple:
                               for f, v in s["fins"].items() if f != "sail"}}
     from finhil.tools.session.compare import sweep_row, sweep_scenario
 
-    row = sweep_row(cfg, sweep_scenario(what, "psi-zdot", start), Path(folder), what)
+    row = sweep_row(cfg, sweep_scenario(what, PSI_ZDOT, start), Path(folder), what)
     return key, {"peak": row["depth_excursion_peak_m"], "end": row["depth_excursion_end_m"],
                  "rate": row["max_commanded_rate_deg_s"]}
 

@@ -6,10 +6,11 @@ from __future__ import annotations
 
 import argparse
 
+from finhil.defaults import CONTROLLER_NAMES, MAX_RATE_HZ
+from finhil.defaults import RATE_HZ as DEFAULT_RATE_HZ
 from finhil.tools.commands._args import image_rate, whole
 from finhil.tools.commands.run import RUN_OWNED, _finish, _scenario, prepared_config
 from finhil.tools.errors import UsageError
-from finhil.tools.firmware.build import DEFAULT_RATE_HZ, MAX_RATE_HZ
 from finhil.tools.output import Progress, staged_output
 from finhil.tools.session.run import run_scenario
 from finhil.tools.session.session import EXTERNAL, EXTERNAL_WAIT_S, OPERATOR_MODES, Options
@@ -62,7 +63,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "slcan:socket://127.0.0.1:PORT, or any python-can spec")
     p.add_argument("--scenario", metavar="NAME|PATH", default=None,
                    help="default: appendix-c (psi-zdot) or table-5-1 (r-theta)")
-    p.add_argument("--controller", choices=("psi-zdot", "r-theta"), default=None,
+    p.add_argument("--controller", choices=CONTROLLER_NAMES, default=None,
                    help="default: the scenario's controller (or the image's; else psi-zdot)")
     p.add_argument("--image", metavar="fw-image.json", default=None,
                    help="the image the device runs (its rate, outputs and design point); "

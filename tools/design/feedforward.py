@@ -16,6 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from finhil.defaults import PSI_ZDOT, R_THETA
 from finhil.firmware_sim.fixed_point import to_q
 from finhil.plant.dynamics import Plant
 from finhil.plant.trim import _solve, straight
@@ -26,7 +27,7 @@ from finhil.plant.trim import _solve, straight
 INPUTS = {"command": ("command", "command"), "measured": ("measured", "measured"),
           "mixed": ("measured", "command"), "roll": ("roll", "command")}
 SPEED_SIGNAL = ("SENS_SPEED", "U")
-RATE_SIGNALS = {"psi-zdot": ("SENS_DEPTH", "PsiDot"), "r-theta": ("SENS_RATES", "R")}
+RATE_SIGNALS = {PSI_ZDOT: ("SENS_DEPTH", "PsiDot"), R_THETA: ("SENS_RATES", "R")}
 
 
 @dataclass(frozen=True)
@@ -45,12 +46,12 @@ def held_trim(plant: Plant, controller: str, u: float, rate: float,
               guess: np.ndarray | None = None) -> tuple[HeldTrim, np.ndarray]:
     """The trim at surge speed u with the first output at `rate` (rad/s) and the second at zero;
     returns it and the solver's vector (a guess for a neighbouring point)."""
-    if controller == "psi-zdot":
+    if controller == PSI_ZDOT:
         def fun(z):  # z = v w p q r phi theta stern rudder rps
             x = [u, z[0], z[1], z[2], z[3], z[4], z[5], z[6], 0.0, 0.0, 0.0, 0.0]
             d = plant.f_complex(x, [z[7], 0.0, z[8], z[9]])
             return np.array([*d[:8], d[10], d[11] - rate])
-    elif controller == "r-theta":
+    elif controller == R_THETA:
         def fun(z):  # z = v w p q phi stern rudder rps (r = rate, θ = 0)
             x = [u, z[0], z[1], z[2], z[3], rate, z[4], 0.0, 0.0, 0.0, 0.0, 0.0]
             d = plant.f_complex(x, [z[5], 0.0, z[6], z[7]])
@@ -61,11 +62,11 @@ def held_trim(plant: Plant, controller: str, u: float, rate: float,
         base = straight(plant, u)
         s, c = base.state, base.controls
         guess = (np.array([s[1], s[2], 0, 0, 0, s[6], s[7], c[0], c[2], c[3]])
-                 if controller == "psi-zdot"
+                 if controller == PSI_ZDOT
                  else np.array([s[1], s[2], 0, 0, s[6], c[0], c[2], c[3]]))
     z, _res = _solve(fun, np.asarray(guess, dtype=float),
                      f"{controller} trim at {u:.3g} m/s, rate {math.degrees(rate):.3g} deg/s")
-    if controller == "psi-zdot":
+    if controller == PSI_ZDOT:
         st = np.array([u, *z[:7]])
         t = HeldTrim(u, rate, st, float(z[7]), float(z[8]), float(z[9]))
     else:

@@ -24,6 +24,8 @@ from pathlib import Path
 
 import numpy as np
 
+from finhil.defaults import PSI_ZDOT, R_THETA
+
 #: the inset of an outline, in cells: robust outside, performing inside it; neighbouring
 #: points (a checkerboard) alternate between two insets so that their outlines never coincide
 ROBUST_INSET = (0.04, 0.11)
@@ -35,7 +37,7 @@ COVERED, UNCOVERED = "#e5f5e0", "#fcbba1"
 #: switch, interpolate: marker, colour and the offset from the run's command (°/s), so that a
 #: run both miss shows both
 MISS_STYLE = (("X", "#a50f15", -0.13), ("P", "#3f007d", 0.13))
-TITLES = {"psi-zdot": "ψ̇–ż", "r-theta": "r–θ"}
+TITLES = {PSI_ZDOT: "ψ̇–ż", R_THETA: "r–θ"}
 
 
 def _edges(values: list[float]) -> np.ndarray:

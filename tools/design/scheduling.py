@@ -18,6 +18,7 @@ import math
 from collections.abc import Callable
 from pathlib import Path
 
+from finhil.defaults import PSI_ZDOT
 from finhil.firmware_sim.image import FIN_ORDER
 from finhil.plant.vehicle import KNOT
 from finhil.plant.vehicle import load as load_vehicle
@@ -125,7 +126,7 @@ def rate_breaks(controller: str, columns: list[list]) -> list[float]:
     its bearing rate: ψ̇ for ψ̇–ż (the nodes' own rates); for r–θ the yaw rate r of the
     column's trims (r = ψ̇ cos φ cos θ in a steady turn: the mean over the column's reachable
     nodes, all of them if none is)."""
-    if controller == "psi-zdot":
+    if controller == PSI_ZDOT:
         return [math.radians(col[0].rate_deg_s) for col in columns]
     out = []
     for col in columns:

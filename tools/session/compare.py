@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from finhil.defaults import PSI_ZDOT, R_THETA
 from finhil.firmware_sim.image import load as load_image
 from finhil.plant.vehicle import KNOT
 from finhil.tools.design.controllers import CONTROLLER_OUTPUTS
@@ -34,8 +35,8 @@ from finhil.tools.spec.judge import judge_run
 from finhil.tools.spec.requirements import RequirementSet, shipped
 
 SWEEP_DEG_S = (-3.0, -2.5, -2.0, -1.5, -1.0, -0.5, 0.0, 0.5, 1.0)
-MATCHING = {"psi-zdot": ("appendix-c", "nominal-small", "turn-2dps"),
-            "r-theta": ("table-5-1", "nominal-small", "turn-2dps")}
+MATCHING = {PSI_ZDOT: ("appendix-c", "nominal-small", "turn-2dps"),
+            R_THETA: ("table-5-1", "nominal-small", "turn-2dps")}
 SWEEP_S = 100.0
 DEGRADED_M = 10.0  # peak |depth excursion| over 100 s an operator would not accept in a turn
 SPEED_SWEEP_KN = (10.0, 15.0, 20.0, 25.0, 30.0)  # the speed sweep's straight-ahead speeds
@@ -192,7 +193,7 @@ def feedforward_configs(out: Path, single) -> dict:
     write_atomic(path, json.dumps(add_to_image(single.image.raw, single.vehicle), indent=1)
                  + "\n")
     cfg = dataclasses.replace(single, image=load_image(path), image_path=path)
-    return {"psi-zdot-feedforward": cfg}
+    return {f"{PSI_ZDOT}-feedforward": cfg}
 
 
 def run_all(out: Path, vehicle_name: str | None, sweep=SWEEP_DEG_S,
@@ -206,8 +207,8 @@ def run_all(out: Path, vehicle_name: str | None, sweep=SWEEP_DEG_S,
     configs = {c: load_config(prepare(out / c, c, vehicle_name, None, None), vehicle_name,
                               controller=c) for c in MATCHING}
     scheduled, folders = scheduled_configs(out, vehicle_name, schedule_dirs,
-                                           configs["psi-zdot"], say)
-    everyone = {**configs, **scheduled, **feedforward_configs(out, configs["psi-zdot"])}
+                                           configs[PSI_ZDOT], say)
+    everyone = {**configs, **scheduled, **feedforward_configs(out, configs[PSI_ZDOT])}
     res: dict = {"scenarios": {}, "sweep": {c: [] for c in everyone},
                  "speed_sweep": {c: [] for c in everyone}}
     for ctl, names in MATCHING.items():
@@ -230,14 +231,14 @@ def run_all(out: Path, vehicle_name: str | None, sweep=SWEEP_DEG_S,
                 "max_fin_rate_deg_s": {f: v["max_rate_deg_s"] for f, v in s["fins"].items()},
             }
     # the first controller's design-point bearing rate, for every controller
-    start = math.degrees(configs["psi-zdot"].image.design_point.trim_outputs.get(
+    start = math.degrees(configs[PSI_ZDOT].image.design_point.trim_outputs.get(
         "psidot", -0.0183))
     jobs: list[tuple] = []  # (part, controller, extra, cfg, scenario, folder, command)
     for ctl, cfg in everyone.items():
         for cmd in sweep:
             jobs.append(("sweep", ctl, {}, cfg, sweep_scenario(cmd, cfg.controller, start),
                          out / ctl / f"sweep{cmd:+.1f}", cmd))
-    dp = configs["psi-zdot"].image.design_point
+    dp = configs[PSI_ZDOT].image.design_point
     from finhil.plant.dynamics import heading_rate
 
     for sp in speeds:
@@ -253,8 +254,8 @@ def run_all(out: Path, vehicle_name: str | None, sweep=SWEEP_DEG_S,
                                                strict=True):
         res[part][ctl].append({**extra, **row})
     res["verdict"] = verdict(res)
-    img = configs["psi-zdot"].image
-    res["goal"] = goal(res, everyone["psi-zdot"].vehicle,
+    img = configs[PSI_ZDOT].image
+    res["goal"] = goal(res, everyone[PSI_ZDOT].vehicle,
                        math.degrees(2.0 ** -img.qout) / img.period_s * 1.0001, depth_limit)
     res["depth"] = depth_summary(res)
     res["schedules"] = folders
@@ -355,8 +356,8 @@ def goal(res: dict, vehicle, cmd_tolerance_deg_s: float = 0.01,
 def verdict(res: dict) -> dict:
     """Which controller holds depth better in a turn (the peak |depth excursion| over the 100
     s), by how much, and where each degrades."""
-    pz = {r["psidot_cmd_deg_s"]: r["depth_excursion_peak_m"] for r in res["sweep"]["psi-zdot"]}
-    rt = {r["psidot_cmd_deg_s"]: r["depth_excursion_peak_m"] for r in res["sweep"]["r-theta"]}
+    pz = {r["psidot_cmd_deg_s"]: r["depth_excursion_peak_m"] for r in res["sweep"][PSI_ZDOT]}
+    rt = {r["psidot_cmd_deg_s"]: r["depth_excursion_peak_m"] for r in res["sweep"][R_THETA]}
     common = sorted(set(pz) & set(rt))
     better = [c for c in common if pz[c] < rt[c]]
     ratio = {c: (rt[c] / pz[c] if pz[c] > 0 else math.inf) for c in common}
@@ -371,8 +372,8 @@ def verdict(res: dict) -> dict:
         "at_2_deg_s_turn": {"psi-zdot_m": pz.get(turn), "r-theta_m": rt.get(turn)},
         "degrades_psi_zdot_deg_s": degrades(pz),
         "degrades_r_theta_deg_s": degrades(rt),
-        "mean_peak_depth_excursion_m": {"psi-zdot": float(np.mean([pz[c] for c in common])),
-                                       "r-theta": float(np.mean([rt[c] for c in common]))},
+        "mean_peak_depth_excursion_m": {PSI_ZDOT: float(np.mean([pz[c] for c in common])),
+                                       R_THETA: float(np.mean([rt[c] for c in common]))},
     }
 
 
@@ -431,16 +432,16 @@ def markdown(res: dict, images: list[str]) -> str:
              "Depth: the peak |z − z0| over the 100 s / the end value z(100 s) − z0 (m, + down).",
              "", "| ψ̇c (°/s) | ψ̇–ż ∫yaw err (°) | r–θ ∫yaw err (°) | ψ̇–ż depth peak / end (m)"
              " | r–θ depth peak / end (m) |", "|---|---|---|---|---|"]
-    for a, b in zip(res["sweep"]["psi-zdot"], res["sweep"]["r-theta"], strict=True):
+    for a, b in zip(res["sweep"][PSI_ZDOT], res["sweep"][R_THETA], strict=True):
         lines.append(f"| {a['psidot_cmd_deg_s']:+.1f} | {a['integral_yaw_error_deg']:+.2f} | "
                      f"{b['integral_yaw_error_deg']:+.2f} | {_depth(a)} | {_depth(b)} |")
     t = v["at_2_deg_s_turn"]
     lines += ["", "## Answer", "",
               f"- Depth in a turn: ψ̇–ż holds depth better (peak |Δz|) at "
-              f"{len(v['depth_better_by_psi_zdot_at_deg_s'])} of {len(res['sweep']['psi-zdot'])}"
+              f"{len(v['depth_better_by_psi_zdot_at_deg_s'])} of {len(res['sweep'][PSI_ZDOT])}"
               f" commanded rates; mean peak |depth excursion| over 100 s "
-              f"{v['mean_peak_depth_excursion_m']['psi-zdot']:.2f} m (ψ̇–ż) against "
-              f"{v['mean_peak_depth_excursion_m']['r-theta']:.2f} m (r–θ).",
+              f"{v['mean_peak_depth_excursion_m'][PSI_ZDOT]:.2f} m (ψ̇–ż) against "
+              f"{v['mean_peak_depth_excursion_m'][R_THETA]:.2f} m (r–θ).",
               f"- In the 2 °/s turn: peak {t['psi-zdot_m']:.2f} m (ψ̇–ż) against "
               f"{t['r-theta_m']:.2f} m (r–θ).",
               f"- Degradation (peak |depth excursion| over 100 s above {DEGRADED_M:g} m): ψ̇–ż "

@@ -1,7 +1,8 @@
 """`finhil compare` with every controller (issue 31): the single designs, both controllers'
-scheduled images (switch and interpolate) and the ψ̇–ż design with the turn feedforward fly the same sweep; compare.json carries the peak and
-end depth excursion of every one, per run and as its worst over the goal's range; sweep runs
-over worker processes give what they give in one; the regions picture is written."""
+scheduled images (switch and interpolate) and the ψ̇–ż design with the turn feedforward fly the
+same sweep; compare.json carries the peak and end depth excursion of every one, per run and as
+its worst over the goal's range; sweep runs over worker processes give what they give in one;
+the regions picture is written."""
 
 from __future__ import annotations
 
