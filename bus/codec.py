@@ -281,19 +281,12 @@ def _crc_expr(lay: Layout, word: str) -> tuple[str, dict]:
 
 
 class Codec(NamedTuple):
-    """One frame compiled: `encode(values, clamp, counters, clamped) → payload bytes` (raw or
-    physical values, as `Encoder.encode`), `unpack(word) → raw dict`, `physical(raw) → dict`,
-    `crc(word) → int` (None for an unprotected frame), and the whole of a received frame's
-    checks and decoding, `decode(msg, last, rejected, accepted) → Frame | None` (with the
-    physical values, or `decode_raw`: raw counts only), as `Decoder.decode` after it has found
-    the frame's ID."""
+    """One frame's decoder compiled: the whole of a received frame's checks and decoding,
+    `decode(msg, last, rejected, accepted) → Frame | None` (with the physical values, or
+    `decode_raw`: raw counts only), as `Decoder.decode` after it has found the frame's ID.
+    (The encoders are compiled per `Encoder`, see `_message_code`.)"""
 
     layout: Layout
-    encode_physical: object
-    encode_raw: object
-    unpack: object
-    physical: object
-    crc: object
     decode: object
     decode_raw: object
 
@@ -345,13 +338,12 @@ def _signal_code(lay: Layout, sig: SignalLayout, raw: bool, indent: str) -> list
     return out
 
 
-def _encoder_source(lay: Layout, raw: bool, message: bool = False) -> str:
-    """The encoder's source: `encode(values, clamp, counters, clamped) → payload bytes`, or with
-    `message` `encode(values, clamp=False, timestamp=0.0) → WireMessage` whose counters and
-    clamp counts are its globals (`Encoder` makes one per instance, see `_message_code`)."""
-    head = ("def encode(values, clamp=False, timestamp=0.0):" if message
-            else "def encode(values, clamp, counters, clamped):")
-    lines = [head, "    get = values.get", "    word = 0"]
+def _encoder_source(lay: Layout, raw: bool) -> str:
+    """The encoder's source: `encode(values, clamp=False, timestamp=0.0) → WireMessage` whose
+    counters and clamp counts are its globals (`Encoder` makes one per instance, see
+    `_message_code`)."""
+    lines = ["def encode(values, clamp=False, timestamp=0.0):", "    get = values.get",
+             "    word = 0"]
     for sig in lay.signals:
         if sig.name == lay.crc:
             continue
@@ -372,9 +364,6 @@ def _encoder_source(lay: Layout, raw: bool, message: bool = False) -> str:
     if lay.crc is not None:
         expr, _ = _crc_expr(lay, "word")
         lines.append(f"    word |= {expr}")
-    if not message:
-        lines.append(f"    return word.to_bytes({lay.dlc}, 'little')")
-        return "\n".join(lines) + "\n"
     lines += ["    m = _new(WireMessage)", "    m.timestamp = timestamp",
               f"    m.arbitration_id = {lay.frame_id}", f"    m.is_extended_id = {lay.extended}",
               "    m.is_remote_frame = m.is_error_frame = m.is_fd = False", "    m.is_rx = True",
@@ -384,7 +373,8 @@ def _encoder_source(lay: Layout, raw: bool, message: bool = False) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _unpack_source(lay: Layout) -> str:
+def _unpack_expr(lay: Layout) -> str:
+    """A Python expression of the raw values, `{name: count}`, from the payload `word`."""
     items = []
     for sig in lay.signals:
         mask = (1 << sig.length) - 1
@@ -395,12 +385,13 @@ def _unpack_source(lay: Layout) -> str:
             half = 1 << (sig.length - 1)
             field = f"(({field} ^ {half}) - {half})"
         items.append(f"{sig.name!r}: {field}")
-    return "def unpack(word):\n    return {" + ", ".join(items) + "}\n"
+    return "{" + ", ".join(items) + "}"
 
 
-def _physical_source(lay: Layout) -> str:
-    items = [f"{s.name!r}: raw[{s.name!r}] * {s.scale!r} + {s.offset!r}" for s in lay.signals]
-    return "def physical(raw):\n    return {" + ", ".join(items) + "}\n"
+def _physical_expr(lay: Layout) -> str:
+    """A Python expression of the physical values, `{name: SI value}`, from `raw`."""
+    return "{" + ", ".join(f"{s.name!r}: raw[{s.name!r}] * {s.scale!r} + {s.offset!r}"
+                           for s in lay.signals) + "}"
 
 
 def _decoder_source(lay: Layout, physical: bool) -> str:
@@ -415,8 +406,7 @@ def _decoder_source(lay: Layout, physical: bool) -> str:
         expr, _ = _crc_expr(lay, "word")
         lines += [f"    if word & 0xFF != {expr}:", "        rejected['crc_mismatch'] += 1",
                   "        return None"]
-    items = _unpack_source(lay).split("return ", 1)[1].strip()
-    lines.append(f"    raw = {items}")
+    lines.append(f"    raw = {_unpack_expr(lay)}")
     if lay.counter is not None:
         lines += [f"    c = raw[{lay.counter!r}]", f"    prev = last.get({fid})",
                   f"    last[{fid}] = c  # resynchronize on whatever arrived",
@@ -429,8 +419,7 @@ def _decoder_source(lay: Layout, physical: bool) -> str:
         cond = " and ".join(f"{lo} <= raw[{n!r}] <= {hi}" for n, lo, hi in lay.allowed)
         lines += [f"    if not ({cond}):", "        rejected['out_of_range'] += 1",
                   "        return None"]
-    phys = ("{" + ", ".join(f"{s.name!r}: raw[{s.name!r}] * {s.scale!r} + {s.offset!r}"
-                            for s in lay.signals) + "}") if physical else "{}"
+    phys = _physical_expr(lay) if physical else "{}"
     lines += [f"    accepted[{lay.name!r}] += 1", "    fr = _new(Frame)",
               f"    fr.name = {lay.name!r}", f"    fr.frame_id = {fid}",
               f"    fr.signals = {phys}", "    fr.raw = raw", "    fr.timestamp = msg.timestamp",
@@ -451,7 +440,7 @@ def _message_code(lay: Layout) -> tuple[dict, object, object]:
         env.update(_crc_expr(lay, "word")[1])
     codes = []
     for raw in (True, False):
-        module = compile(_encoder_source(lay, raw, message=True),
+        module = compile(_encoder_source(lay, raw),
                          f"<finhil codec {lay.name}.message_{'raw' if raw else 'physical'}>",
                          "exec")
         codes.append(next(c for c in module.co_consts if isinstance(c, types.CodeType)))
@@ -469,26 +458,19 @@ def _compiled_codecs(path: str) -> dict[str, Codec]:
 
 
 def compile_codec(lay: Layout) -> Codec:
-    """A frame's encoder and decoder as Python functions of their own (see the module
-    docstring); the generated source is in each function's `__source__`."""
+    """A frame's decoders as Python functions of their own (see the module docstring); the
+    generated source is in each function's `__source__`."""
     env = {**_generated_globals(), "Frame": Frame}
-    fns = {}
-    sources = {"encode_physical": _encoder_source(lay, False),
-               "encode_raw": _encoder_source(lay, True),
-               "unpack": _unpack_source(lay), "physical": _physical_source(lay),
-               "decode": _decoder_source(lay, True), "decode_raw": _decoder_source(lay, False)}
     if lay.crc is not None:
-        expr, tables = _crc_expr(lay, "word")
-        env.update(tables)
-        sources["crc"] = f"def crc(word):\n    return {expr}\n"
-    for key, src in sources.items():
+        env.update(_crc_expr(lay, "word")[1])
+    fns = {}
+    for key, physical in (("decode", True), ("decode_raw", False)):
+        src = _decoder_source(lay, physical)
         ns = dict(env)
         exec(compile(src, f"<finhil codec {lay.name}.{key}>", "exec"), ns)
-        fn = ns[next(k for k in ns if k not in env and not k.startswith("__"))]
-        fn.__source__ = src
-        fns[key] = fn
-    return Codec(lay, fns["encode_physical"], fns["encode_raw"], fns["unpack"],
-                 fns["physical"], fns.get("crc"), fns["decode"], fns["decode_raw"])
+        ns["decode"].__source__ = src
+        fns[key] = ns["decode"]
+    return Codec(lay, fns["decode"], fns["decode_raw"])
 
 
 @dataclass(slots=True)
@@ -550,44 +532,49 @@ class Encoder:
         if lay is None:
             raise CodecError(f"no message {name!r} in the CAN database")
         word = 0
-        crc_name, ctr_name = lay.crc, lay.counter
-        for sname, start, length, _sg, scale, offset, rlo, rhi, plo, phi in lay.signals:
-            if sname == crc_name:
+        for sig in lay.signals:
+            if sig.name == lay.crc:
                 continue
-            v = values.get(sname)
+            v = values.get(sig.name)
             if v is None:
-                if sname != ctr_name:
-                    raise CodecError(f"{name}: no value for signal {sname}")
+                if sig.name != lay.counter:
+                    raise CodecError(f"{name}: no value for signal {sig.name}")
                 iv = (self._counters.get(lay.frame_id, -1) + 1) % (1 << lay.counter_bits)
-            elif raw:
-                iv = int(v)
-                if iv < rlo or iv > rhi:
-                    if not clamp:
-                        raise CodecError(f"{name}.{sname} raw {v} outside {rlo}..{rhi}")
-                    iv = rlo if iv < rlo else rhi
-                    self.clamped[f"{name}.{sname}"] += 1
             else:
-                if v != v or v in (math.inf, -math.inf):
-                    raise CodecError(f"{name}.{sname} is {v}: non-finite values never go on "
-                                     "the wire")
-                if plo is not None and (v < plo or v > phi):
-                    if not clamp:
-                        raise CodecError(f"{name}.{sname} = {v} outside [{plo}, {phi}]")
-                    v = plo if v < plo else phi
-                    self.clamped[f"{name}.{sname}"] += 1
-                iv = round((v - offset) / scale)
-                if iv < rlo:  # rounding at the edge of the range
-                    iv = rlo
-                elif iv > rhi:
-                    iv = rhi
-            if sname == ctr_name:
+                iv = self._reference_count(name, sig, v, raw, clamp)
+            if sig.name == lay.counter:
                 self._counters[lay.frame_id] = iv
-            word |= (iv & ((1 << length) - 1)) << start
+            word |= (iv & ((1 << sig.length) - 1)) << sig.start
         payload = bytearray(word.to_bytes(lay.dlc, "little"))
         if lay.crc is not None:
             payload[0] = e2e_crc(lay.frame_id, payload)
         return WireMessage(arbitration_id=lay.frame_id, data=bytes(payload),
                            is_extended_id=lay.extended, timestamp=timestamp)
+
+
+    def _reference_count(self, name: str, sig: SignalLayout, v: float, raw: bool,
+                         clamp: bool) -> int:
+        """A signal's given value as its raw count, checked (and clamped and counted, when
+        asked) as the compiled encoders do."""
+        rlo, rhi, plo, phi = sig.raw_min, sig.raw_max, sig.phys_min, sig.phys_max
+        key = f"{name}.{sig.name}"
+        if raw:
+            iv = int(v)
+            if iv < rlo or iv > rhi:
+                if not clamp:
+                    raise CodecError(f"{key} raw {v} outside {rlo}..{rhi}")
+                iv = rlo if iv < rlo else rhi
+                self.clamped[key] += 1
+            return iv
+        if v != v or v in (math.inf, -math.inf):
+            raise CodecError(f"{key} is {v}: non-finite values never go on the wire")
+        if plo is not None and (v < plo or v > phi):
+            if not clamp:
+                raise CodecError(f"{key} = {v} outside [{plo}, {phi}]")
+            v = plo if v < plo else phi
+            self.clamped[key] += 1
+        iv = round((v - sig.offset) / sig.scale)
+        return rlo if iv < rlo else rhi if iv > rhi else iv  # rounding at the range's edge
 
 
 def _raw_limits(s) -> tuple[int, int]:

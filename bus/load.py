@@ -13,7 +13,9 @@ from collections.abc import Iterable
 
 from cantools.database.can import Database
 
-DEFAULT_BITRATE = 500_000
+from finhil.bus.wire import WIRE, WireFacts
+
+DEFAULT_BITRATE = WIRE.bitrate()  # the shipped database's BusBitrate
 
 
 def frame_bits(dlc: int, extended: bool = False) -> int:
@@ -24,8 +26,11 @@ def frame_bits(dlc: int, extended: bool = False) -> int:
     return stuffed + (stuffed - 1) // 4 + 10 + 3
 
 
-def budget(db: Database, bitrate: int = DEFAULT_BITRATE) -> dict:
-    """Load from the DBC's cycle times: per message bits/s, and the total in percent."""
+def budget(db: Database, bitrate: int | None = None) -> dict:
+    """Load from the DBC's cycle times: per message bits/s, and the total in percent (at the
+    database's own BusBitrate unless `bitrate` is given)."""
+    if bitrate is None:
+        bitrate = WireFacts(db).bitrate()
     rows = {}
     total = 0.0
     for m in db.messages:

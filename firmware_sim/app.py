@@ -45,30 +45,15 @@ from dataclasses import dataclass, field
 from enum import IntEnum
 
 from finhil.bus.codec import Frame
+from finhil.bus.wire import WIRE, WireError, WireFacts
 from finhil.firmware_sim.compensator import Compensator
 from finhil.firmware_sim.failsafes import Event, OperatorFailsafes
 from finhil.firmware_sim.fixed_point import round_shift
 from finhil.firmware_sim.image import FIN_ORDER, Image
 
-
-class State(IntEnum):
-    """FW_STATUS.State values (the DBC's VAL_ table)."""
-
-    BOOT = 0
-    STANDBY = 1
-    ACTIVE = 2
-    FAILSAFE = 3
-
-
-class Fault(IntEnum):
-    """FW_STATUS.Faults bit numbers."""
-
-    SENSOR_STALE = 0
-    FIN_NOT_FOLLOWING = 1
-    OPERATOR_LOST = 2
-    DEADLINE_MISS = 3
-    IMAGE_INVALID = 4
-    SENSOR_IMPLAUSIBLE = 5
+# FW_STATUS.State values and FW_STATUS.Faults bit numbers: the DBC's value table and FlagBits
+State = WIRE.enum("State", "FW_STATUS", "State", __name__)
+Fault = IntEnum("Fault", WIRE.flag_bits("FW_STATUS", "Faults"), module=__name__)
 
 
 @dataclass
@@ -85,12 +70,45 @@ class Params:
 
 FOLLOW_TOLERANCE_RAD = math.radians(3.0)  # default gap between a fin's command and its angle
 PILOT_TIMEOUT_S = 3.0  # default command timeout (ArduSub's FS_PILOT_TIMEOUT), any rate
-# OP_PARAM.Index → the parameter and its range (bus/finhil.dbc's comment on Index)
-OP_PARAMS = {0: ("sensor_timeout", 1, 50), 1: ("failsafe_hold", 0, 100),
-             2: ("follow_periods", 1, 1000), 3: ("follow_tolerance_counts", 1, 32767),
-             4: ("operator_timeout", 1, 65535)}
-ARM_KEEP, ARM_ARM, ARM_DISARM = 0, 1, 2  # OP_CMD.Arm
-MODE_MANUAL = 0  # OP_CMD.Mode
+# OP_PARAM.Index's names (the DBC's value table) → the parameter each sets
+PARAM_FIELDS = {"SENSOR_TIMEOUT": "sensor_timeout", "FAILSAFE_HOLD": "failsafe_hold",
+                "FOLLOW_PERIODS": "follow_periods", "FOLLOW_TOLERANCE": "follow_tolerance_counts",
+                "COMMAND_TIMEOUT": "operator_timeout"}
+
+
+@dataclass(frozen=True)
+class AppWire:
+    """What the application takes from the wire's definition (one database's `WireFacts`):
+    the OP_CMD.Arm and .Mode values, the tick's and the saturation counters' moduli, and
+    OP_PARAM.Index → (parameter, lowest, highest value)."""
+
+    arm: int
+    disarm: int
+    manual: int
+    tick_modulus: int
+    sat_modulus: int
+    params: dict[int, tuple[str, int, int]]
+
+    @classmethod
+    def of(cls, facts: WireFacts) -> AppWire:
+        arm, mode = facts.choices("OP_CMD", "Arm"), facts.choices("OP_CMD", "Mode")
+        ranges = facts.param_ranges()
+        unbound = sorted({n for n, _lo, _hi in ranges.values()} - set(PARAM_FIELDS))
+        if unbound:
+            raise WireError(f"OP_PARAM.Index {', '.join(unbound)}: no such firmware parameter")
+        return cls(arm["ARM"], arm["DISARM"], mode["MANUAL"],
+                   facts.modulus("FIN_CMD", "Tick"), facts.modulus("FW_STATUS", "SatState"),
+                   {i: (PARAM_FIELDS[n], lo, hi) for i, (n, lo, hi) in ranges.items()})
+
+
+APP_WIRE = AppWire.of(WIRE)
+OP_PARAMS = APP_WIRE.params  # the shipped database's
+_ARM = WIRE.choices("OP_CMD", "Arm")
+ARM_KEEP, ARM_ARM, ARM_DISARM = _ARM["KEEP"], _ARM["ARM"], _ARM["DISARM"]  # OP_CMD.Arm
+MODE_MANUAL = WIRE.choices("OP_CMD", "Mode")["MANUAL"]  # OP_CMD.Mode
+TICK_MODULUS = APP_WIRE.tick_modulus  # FIN_CMD.Tick and OP_CMD.Tick: the tick mod this
+_FAULT_MASK = WIRE.modulus("FW_STATUS", "Faults") - 1
+_STEP_US_MAX = WIRE.modulus("FW_STATUS", "StepTimeUs") - 1  # a longer step shows this
 JUMP_FRACTION = 16  # a measured output jumping more than 1/16 of its signal's range is refused
 
 
@@ -108,6 +126,7 @@ class FirmwareApp:
     image: Image | None
     params: Params = field(default_factory=Params)
     step_timer: Callable[[], int] | None = None  # ns; None: steps are not timed (0 µs)
+    wire: AppWire = APP_WIRE  # the wire's definition (another database's: AppWire.of)
     state: State = State.BOOT
     faults: int = 0
     events: list[Event] = field(default_factory=list)
@@ -218,22 +237,23 @@ class FirmwareApp:
 
     def _on_command(self, raw: dict, tick: int) -> None:
         """OP_CMD before SYNC `tick`: arm or disarm, then the command (or the hold)."""
-        if raw["Tick"] != tick % 256:
+        wire = self.wire
+        if raw["Tick"] != tick % wire.tick_modulus:
             self.refused["command_stale"] += 1  # for another period: a delayed frame
             return
-        if raw["Mode"] != MODE_MANUAL:
+        if raw["Mode"] != wire.manual:
             self.refused["mode_refused"] += 1
             return
-        if raw["Arm"] == ARM_ARM:
+        if raw["Arm"] == wire.arm:
             self.arm(tick)
-        elif raw["Arm"] == ARM_DISARM:
+        elif raw["Arm"] == wire.disarm:
             self.disarm(tick)
         self.held = bool(raw["Hold"])
         self.set_command((0, 0) if self.held else (raw["Cmd0"], raw["Cmd1"]), tick)
 
     def _on_param(self, raw: dict) -> None:
         """OP_PARAM: a parameter within its range, else refused and counted."""
-        spec = OP_PARAMS.get(raw["Index"])
+        spec = self.wire.params.get(raw["Index"])
         if spec is None or not spec[1] <= raw["Value"] <= spec[2]:
             self.refused["param_out_of_range"] += 1
             return
@@ -330,17 +350,19 @@ class FirmwareApp:
         if self.last_step_us > self.params.step_budget_us:
             self.deadline_misses += 1
             self.faults |= 1 << Fault.DEADLINE_MISS
-        return {"Tick": tick % 256, "Stern": out[0], "Rudder": out[1], "Sail": img.sail_counts}
+        return {"Tick": tick % self.wire.tick_modulus, "Stern": out[0], "Rudder": out[1],
+                "Sail": img.sail_counts}
 
     def status_raw(self) -> dict:
         """FW_STATUS raw signal values for the current step."""
         c = self.comp.counters if self.comp is not None else None
+        mod = self.wire.sat_modulus
         return {
-            "State": int(self.state), "Faults": self.faults & 0xFF,
-            "SatState": (c.state_saturated if c else 0) % 256,
-            "SatRate": (sum(c.rate_limited) if c else 0) % 256,
-            "SatPos": (sum(c.position_limited) if c else 0) % 256,
-            "StepTimeUs": min(self.last_step_us, 65535),
+            "State": int(self.state), "Faults": self.faults & _FAULT_MASK,
+            "SatState": (c.state_saturated if c else 0) % mod,
+            "SatRate": (sum(c.rate_limited) if c else 0) % mod,
+            "SatPos": (sum(c.position_limited) if c else 0) % mod,
+            "StepTimeUs": min(self.last_step_us, _STEP_US_MAX),
         }
 
     # ------------------------------------------------------------------ helpers

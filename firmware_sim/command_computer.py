@@ -28,6 +28,7 @@ from collections.abc import Callable, Iterable, Sequence
 import can
 
 from finhil.bus.codec import Encoder, Frame, layouts, unpack
+from finhil.bus.wire import WIRE
 from finhil.firmware_sim.app import (
     ARM_ARM,
     ARM_DISARM,
@@ -35,6 +36,7 @@ from finhil.firmware_sim.app import (
     MODE_MANUAL,
     OP_PARAMS,
     PILOT_TIMEOUT_S,
+    TICK_MODULUS,
     Fault,
     Params,
     State,
@@ -45,6 +47,7 @@ from finhil.firmware_sim.image import Image
 
 GCS_TIMEOUT_S = 5.0  # default ground-station failsafe (ArduSub's FS_GCS_TIMEOUT), any rate
 SENSOR_FRAMES = ("SENS_RATES", "SENS_ATTITUDE", "SENS_DEPTH", "SENS_SPEED")
+_BOOT_UP = WIRE.choices("HB_FIRMWARE", "NmtState")["BOOT_UP"]  # the firmware's boot-up
 PARAM_INDEX = {name: i for i, (name, _lo, _hi) in OP_PARAMS.items()}
 CMD_RANGE = (-(1 << 15), (1 << 15) - 1)  # OP_CMD.Cmd0/Cmd1: int16 counts
 _STATES = {int(s): s for s in State}  # FW_STATUS.State → the state (unknown: BOOT)
@@ -69,7 +72,7 @@ class FinView:
             name = fr.name
             if name == "FIN_CMD":
                 self.fins = (fr.raw["Stern"], fr.raw["Rudder"])
-            elif name == "HB_FIRMWARE" and fr.raw["NmtState"] == 0 and self.heard:
+            elif name == "HB_FIRMWARE" and fr.raw["NmtState"] == _BOOT_UP and self.heard:
                 events.append(Event(tick, "reset", f"{self.state.name} → BOOT: reset"))
                 self.state = State.BOOT
             elif name == "FW_STATUS":
@@ -237,7 +240,7 @@ class CommandComputer:
             c0, c1 = min(hi, max(lo, c0)), min(hi, max(lo, c1))
             self.clamped += 1
         out.append(self._op_cmd({
-            "Tick": tick % 256, "Arm": self._arm, "Hold": int(self.op.holding),
+            "Tick": tick % TICK_MODULUS, "Arm": self._arm, "Hold": int(self.op.holding),
             "Mode": MODE_MANUAL, "Cmd0": c0, "Cmd1": c1}))
         self._arm = ARM_KEEP
         self.sent_commands += 1

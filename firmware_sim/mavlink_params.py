@@ -11,10 +11,14 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
+from finhil.firmware_sim.app import OP_PARAMS
+
 # own schedules pass unclipped (Appendix C-1: ż 10 ft/s = 3.048 m/s; Table 5-1: θ 5°).
 LIM_DEPTH_DEFAULT = {"psi-zdot": 3.6, "r-theta": 6.0}  # m/s, deg
 LIM_RATE_MAX = 3.0  # deg/s: the bearing-rate envelope's widest (Fig 5-6's largest with margin)
 DEPTH_UNIT = {"psi-zdot": "m/s", "r-theta": "deg"}
+# the fin controller's parameters the link forwards: their ranges are the wire's (OP_PARAM)
+FW_RANGE = {name: (lo, hi) for name, lo, hi in OP_PARAMS.values()}
 
 
 @dataclass
@@ -133,14 +137,14 @@ class ParamTable:
                       step=period_s),
             ParamSpec("FS_GCS_TIMEOUT", f32, 1.0, 30.0, "s", lambda: cc.gcs_timeout * period_s,
                       put_gcs, "no ground-station heartbeat: hold", step=period_s),
-            ParamSpec("FS_SENS_TMO", i32, 1, 50, "periods", lambda: a.sensor_timeout,
-                      put_fw("sensor_timeout"),
+            ParamSpec("FS_SENS_TMO", i32, *FW_RANGE["sensor_timeout"], "periods",
+                      lambda: a.sensor_timeout, put_fw("sensor_timeout"),
                       "sensor frames stale: FAILSAFE"),
-            ParamSpec("FS_HOLD", i32, 0, 100, "periods", lambda: a.failsafe_hold,
-                      put_fw("failsafe_hold"),
+            ParamSpec("FS_HOLD", i32, *FW_RANGE["failsafe_hold"], "periods",
+                      lambda: a.failsafe_hold, put_fw("failsafe_hold"),
                       "FAILSAFE holds the last good fins this long, then trim"),
-            ParamSpec("FS_FOLLOW_N", i32, 1, 1000, "periods", lambda: a.follow_periods,
-                      put_fw("follow_periods"),
+            ParamSpec("FS_FOLLOW_N", i32, *FW_RANGE["follow_periods"], "periods",
+                      lambda: a.follow_periods, put_fw("follow_periods"),
                       "a fin off its command this long: fault"),
             # FIN_STATUS counts on the wire (2^-13 rad each): it reads back the count in force,
             # in degrees

@@ -27,16 +27,23 @@ import can
 
 from finhil.bus.codec import Decoder, Encoder
 from finhil.bus.transport import BusError, accept_only, open_bus
+from finhil.bus.wire import WIRE
 from finhil.firmware_sim.app import FirmwareApp, Params, State
 from finhil.firmware_sim.image import ImageError, load
 
-BOOT_UP_ID = 0x702  # HB_FIRMWARE: its first heartbeat (NMT state 0) says the node is up
+# HB_FIRMWARE: its first heartbeat (NMT state BOOT_UP) says the node is up
+BOOT_UP_ID = WIRE.frame_id("HB_FIRMWARE")
 READS = {"SYNC", "SENS_RATES", "SENS_ATTITUDE", "SENS_DEPTH", "SENS_SPEED", "FIN_STATUS", "NMT",
          "OP_CMD", "OP_PARAM"}
-NODE_ID = 2  # CANopen node ID of the fin controller (heartbeat 0x700 + 2)
-NMT_RESET_NODE = 129
+NODE_ID = WIRE.node_id("HB_FIRMWARE")  # CANopen node ID of the fin controller
+NMT_RESET_NODE = WIRE.choices("NMT", "Command")["RESET_NODE"]
 SYNC_WATCHDOG_S = 1.0  # no SYNC for this long: FAILSAFE (the time master is gone)
-NMT = {State.BOOT: 0, State.STANDBY: 127, State.ACTIVE: 5, State.FAILSAFE: 4}
+_NMT_STATE = WIRE.choices("HB_FIRMWARE", "NmtState")
+NMT_BOOT_UP = _NMT_STATE["BOOT_UP"]
+# the application's state → the heartbeat's NMT state (by the DBC's names)
+NMT = {state: _NMT_STATE[name] for state, name in (
+    (State.BOOT, "BOOT_UP"), (State.STANDBY, "PRE_OPERATIONAL"), (State.ACTIVE, "OPERATIONAL"),
+    (State.FAILSAFE, "STOPPED"))}
 
 
 class FirmwareNode:
@@ -81,7 +88,7 @@ class FirmwareNode:
             self._reset_pending = False
             self.resets += 1
             self.app.reboot(self.tick)
-            self.bus.send(self.enc.encode("HB_FIRMWARE", {"NmtState": 0}, raw=True))
+            self.bus.send(self.enc.encode("HB_FIRMWARE", {"NmtState": NMT_BOOT_UP}, raw=True))
         for p in self._pending:
             self.app.on_frame(p, self.tick)
         self._pending.clear()
@@ -125,7 +132,7 @@ class FirmwareNode:
         application goes to FAILSAFE and the node keeps reporting FW_STATUS and its heartbeat
         once per watchdog period."""
         # CANopen boot-up: a heartbeat with NMT state 0 tells the time master this node is there
-        self.bus.send(self.enc.encode("HB_FIRMWARE", {"NmtState": 0}, raw=True))
+        self.bus.send(self.enc.encode("HB_FIRMWARE", {"NmtState": NMT_BOOT_UP}, raw=True))
         self.watchdog_s = watchdog_s
         self._watch(clock(), True)
         while not stop():

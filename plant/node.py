@@ -20,6 +20,7 @@ import numpy as np
 
 from finhil.bus.codec import Decoder, Encoder
 from finhil.bus.lockstep import TimeMaster
+from finhil.bus.wire import WIRE
 from finhil.plant.dynamics import FINS, STATE_INDEX, Plant
 from finhil.plant.environment import Environment
 from finhil.plant.faults import Fault, FaultSet, SensorFaults
@@ -41,6 +42,11 @@ _U, _V, _W, _P, _Q, _R, _PHI, _THETA, _X, _Y, _Z, _PSI = (STATE_INDEX[n] for n i
 _STATUS_KEYS = tuple(tuple(f"{f.capitalize()}{k}" for k in ("Angle", "RateLimited", "PosLimited",
                                                              "Timeout")) for f in FINS)
 _CMD_SIGNALS = tuple(f.capitalize() for f in FINS)  # FIN_CMD's signal per fin of FINS
+
+# NMT reset-node to the fin controller (the DBC's NMT.Command value table, HB_FIRMWARE's node)
+_RESET_FIRMWARE = {"Command": WIRE.choices("NMT", "Command")["RESET_NODE"],
+                   "NodeId": WIRE.node_id("HB_FIRMWARE")}
+_OPERATIONAL = {"NmtState": WIRE.choices("HB_PLANT", "NmtState")["OPERATIONAL"]}  # heartbeats
 
 
 _TYPECODES = {float: "d", bool: "b", int: "q"}  # array.array codes of a Column
@@ -236,7 +242,7 @@ class PlantNode:
         if self._sensor_faults is not None and self._active:
             silent = self._sensor_faults.apply(m, self._active)
             if any(x.target == "firmware" and x.start == self.tick for x in self._active):
-                out.append(e("NMT", {"Command": 129, "NodeId": 2}, raw=True))  # reset node 2
+                out.append(e("NMT", _RESET_FIRMWARE, raw=True))
         f = self._encode
         if "SENS_RATES" not in silent:
             out.append(f["SENS_RATES"]({"P": m["p"], "Q": m["q"], "R": m["r"]}, True))
@@ -267,8 +273,8 @@ class PlantNode:
             f["DIAG_ATT"]({"Phi": x[_PHI], "Theta": x[_THETA], "Psi": x[_PSI] % TAU}, True),
         ]
         if self.tick % round(1.0 / self.period_s) == 0:
-            out.append(e("HB_PLANT", {"NmtState": 5}, raw=True))
-            out.append(e("HB_SERVO", {"NmtState": 5}, raw=True))
+            out.append(e("HB_PLANT", _OPERATIONAL, raw=True))
+            out.append(e("HB_SERVO", _OPERATIONAL, raw=True))
         return out
 
     def step(self) -> None:

@@ -8,6 +8,7 @@ import math
 
 import can
 import pytest
+from codec_support import compiled_crc, compiled_physical, compiled_unpack
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -27,10 +28,6 @@ DB = database()
 MESSAGES = [m.name for m in DB.messages]
 
 
-def _codec(name: str):
-    return compile_codec(layouts()[name])
-
-
 def _raw_values(name: str, data) -> dict[str, int]:
     """Raw counts over each signal's whole bit range (the CRC byte included)."""
     m = DB.get_message_by_name(name)
@@ -44,19 +41,21 @@ def test_compiled_unpack_and_physical_are_cantools(name, data):
     """Any payload: the compiled unpacker gives cantools' raw values, the physical values are
     cantools' scaled ones, and a protected frame's CRC is the E2E CRC of its bytes."""
     m = DB.get_message_by_name(name)
-    c = _codec(name)
+    lay = layouts()[name]
     payload = bytes(data.draw(st.binary(min_size=m.length, max_size=m.length)))
     word = int.from_bytes(payload, "little")
-    raw = c.unpack(word)
+    raw = compiled_unpack(lay)(word)
     assert raw == {k: int(v) for k, v in
                    m.decode(payload, scaling=False, decode_choices=False).items()}
-    phys = c.physical(raw)
+    phys = compiled_physical(lay)(raw)
     want = m.decode(payload, scaling=True, decode_choices=False)
     assert phys.keys() == want.keys()
     for k, v in want.items():
         assert phys[k] == v, k
-    if c.crc is not None:
-        assert c.crc(word) == e2e_crc(m.frame_id, payload)
+    crc = compiled_crc(lay)
+    assert (crc is None) == (lay.crc is None)
+    if crc is not None:
+        assert crc(word) == e2e_crc(m.frame_id, payload)
 
 
 @pytest.mark.parametrize("name", MESSAGES)
@@ -196,6 +195,7 @@ def test_wire_message_is_what_the_keyword_constructor_makes():
 
 
 def test_generated_source_is_kept_for_reading():
-    c = _codec("SENS_RATES")
-    assert "def encode(values, clamp, counters, clamped)" in c.encode_physical.__source__
-    assert "_T0[" in c.crc.__source__
+    c = compile_codec(layouts()["SENS_RATES"])
+    assert "def decode(msg, last, rejected, accepted)" in c.decode.__source__
+    assert "_T0[" in c.decode.__source__ and "_T0[" in c.decode_raw.__source__
+    assert " * " in c.decode.__source__ and " * " not in c.decode_raw.__source__

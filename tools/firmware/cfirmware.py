@@ -8,6 +8,8 @@ What is generated (the rest is `c/`, shipped with finhil):
   start, length and sign, the E2E CRC and counter signals, `E2EMaxDeltaCounter`, the raw bounds
   of each signal's [min, max]) with an index per message and signal; `fw_can.c` packs, unpacks
   and checks over it (tested bit for bit against cantools, `tests/tools/firmware`);
+- `fw_wire.h`: the DBC's wire facts the application acts on (value tables, fault bits, counter
+  moduli, the OP_PARAM ranges, the node ID) as #defines (`wire_header`);
 - `fw_image.c`: the image as the `fw_image_t` words (coefficients, Q shifts, limits, the
   outputs' DBC signals, the firmware's parameters resolved as `FirmwareApp` resolves them), in
   the `.fw_image` section, sealed with a CRC-32 that the firmware checks at boot.
@@ -32,11 +34,14 @@ import zlib
 from dataclasses import dataclass
 from pathlib import Path
 
-from finhil.bus.codec import DBC_PATH, Layout, layouts
+from cantools.database.can import Database
+
+from finhil.bus.codec import DBC_PATH, Layout, compile_layout, layouts
 from finhil.firmware_sim.app import FOLLOW_TOLERANCE_RAD, Params, _jump_limits, resolve_timeouts
 from finhil.firmware_sim.fixed_point import round_shift
 from finhil.firmware_sim.image import FIN_ORDER, Image
 from finhil.firmware_sim.node import READS
+from finhil.tools.firmware.wire_header import generate_wire
 
 C_DIR = Path(__file__).with_name("c")
 TARGETS = ("native", "m4")
@@ -226,19 +231,23 @@ def cache_root() -> Path:
     return Path(env) if env else Path.home() / ".cache" / "finhil-fw"
 
 
-def sources(img: Image, target: str, corrupt: bool = False) -> dict[str, str]:
-    """Every source file of a build, by name."""
+def sources(img: Image, target: str, corrupt: bool = False,
+            db: Database | None = None) -> dict[str, str]:
+    """Every source file of a build, by name (`db`: another CAN database than the shipped)."""
     files = {p.name: p.read_text() for p in sorted(C_DIR.iterdir())
              if p.suffix in (".c", ".h", ".ld")}
-    files.update(generate_dbc())
+    files.update(generate_dbc(None if db is None else {m.name: compile_layout(m)
+                                                       for m in db.messages}))
+    files.update(generate_wire(db))
     files["fw_image.c"] = generate_image(img, corrupt=corrupt)
     return files
 
 
 def build(img: Image, target: str, *, corrupt: bool = False, cache: Path | None = None,
-          progress=None) -> Path:
+          progress=None, db: Database | None = None) -> Path:
     """The firmware binary for `target` (built once per content, then cached): the native
-    executable or the M4's ELF. `progress(text)` hears what is being done."""
+    executable or the M4's ELF. `progress(text)` hears what is being done; `db`: built over
+    another CAN database than the shipped one (a test's copy)."""
     if target not in TARGETS:
         raise FirmwareBuildError(f"target must be one of {', '.join(TARGETS)}")
     if img.schedule is not None:
@@ -246,7 +255,7 @@ def build(img: Image, target: str, *, corrupt: bool = False, cache: Path | None 
                                  "single designs only (scheduled images run in the Python "
                                  "firmware; their generated C: finhil firmware codegen)")
     cc = compiler(target)
-    files = sources(img, target, corrupt)
+    files = sources(img, target, corrupt, db)
     flags = CFLAGS + (M4_FLAGS if target == "m4" else ())
     h = hashlib.sha256(repr((target, cc, flags, sorted(files.items()))).encode()).hexdigest()
     out = (cache or cache_root()) / f"{target}-{h[:16]}"
@@ -326,11 +335,11 @@ def wait_listening(port: int, proc: subprocess.Popen, timeout_s: float = 30.0) -
 
 def start(img: Image, target: str, *, bus: str | None, workdir: Path, lockstep: bool = True,
           corrupt: bool = False,
-          progress=None) -> Device:
+          progress=None, db: Database | None = None) -> Device:
     """Build (if needed) and start the C firmware. `bus`: `socketcan:IFACE` for the native
     process on SocketCAN; otherwise it speaks SLCAN on a loopback TCP port (native: its own
     listening socket; m4: QEMU's UART chardev) and `Device.spec` is python-can's slcan spec."""
-    binary = build(img, target, corrupt=corrupt, progress=progress)
+    binary = build(img, target, corrupt=corrupt, progress=progress, db=db)
     workdir.mkdir(parents=True, exist_ok=True)
     if target == "native":
         argv = [str(binary)]

@@ -139,10 +139,10 @@ static void send_heartbeat(fw_node_t *n, int64_t nmt)
 static int64_t nmt_of(int state)
 {
     switch (state) {
-    case FW_STANDBY: return 127;
-    case FW_ACTIVE: return 5;
-    case FW_FAILSAFE: return 4;
-    default: return 0;
+    case FW_STANDBY: return FW_VAL_HB_FIRMWARE_NMTSTATE_PRE_OPERATIONAL;
+    case FW_ACTIVE: return FW_VAL_HB_FIRMWARE_NMTSTATE_OPERATIONAL;
+    case FW_FAILSAFE: return FW_VAL_HB_FIRMWARE_NMTSTATE_STOPPED;
+    default: return FW_VAL_HB_FIRMWARE_NMTSTATE_BOOT_UP;
     }
 }
 
@@ -154,12 +154,14 @@ static void send_status(fw_node_t *n)
     raw[FW_SIG_FW_STATUS_CRC] = 0;
     raw[FW_SIG_FW_STATUS_COUNTER] = -1;
     raw[FW_SIG_FW_STATUS_STATE] = n->state;
-    raw[FW_SIG_FW_STATUS_FAULTS] = n->faults & 0xFFu;
-    raw[FW_SIG_FW_STATUS_SATSTATE] = ok ? c->state_saturated % 256u : 0;
-    raw[FW_SIG_FW_STATUS_SATRATE] = ok ? (c->rate_limited[0] + c->rate_limited[1]) % 256u : 0;
+    raw[FW_SIG_FW_STATUS_FAULTS] = n->faults % FW_MOD_FW_STATUS_FAULTS;
+    raw[FW_SIG_FW_STATUS_SATSTATE] = ok ? c->state_saturated % FW_MOD_FW_STATUS_SATSTATE : 0;
+    raw[FW_SIG_FW_STATUS_SATRATE] =
+        ok ? (c->rate_limited[0] + c->rate_limited[1]) % FW_MOD_FW_STATUS_SATRATE : 0;
     raw[FW_SIG_FW_STATUS_SATPOS] =
-        ok ? (c->position_limited[0] + c->position_limited[1]) % 256u : 0;
-    raw[FW_SIG_FW_STATUS_STEPTIMEUS] = n->last_step_us > 65535u ? 65535u : n->last_step_us;
+        ok ? (c->position_limited[0] + c->position_limited[1]) % FW_MOD_FW_STATUS_SATPOS : 0;
+    raw[FW_SIG_FW_STATUS_STEPTIMEUS] = n->last_step_us < FW_MOD_FW_STATUS_STEPTIMEUS
+        ? n->last_step_us : FW_MOD_FW_STATUS_STEPTIMEUS - 1;
     send_msg(n, FW_MSG_FW_STATUS, raw);
 }
 
@@ -197,13 +199,14 @@ static void app_arm(fw_node_t *n);
 static void app_on_command(fw_node_t *n, const int64_t *raw, int64_t tick)
 {
     int32_t counts[2];
-    if (raw[FW_SIG_OP_CMD_TICK] != tick % 256 || raw[FW_SIG_OP_CMD_MODE] != 0) {
+    if (raw[FW_SIG_OP_CMD_TICK] != tick % FW_MOD_OP_CMD_TICK ||
+        raw[FW_SIG_OP_CMD_MODE] != FW_VAL_OP_CMD_MODE_MANUAL) {
         n->refused++;
         return;
     }
-    if (raw[FW_SIG_OP_CMD_ARM] == 1) {
+    if (raw[FW_SIG_OP_CMD_ARM] == FW_VAL_OP_CMD_ARM_ARM) {
         app_arm(n);
-    } else if (raw[FW_SIG_OP_CMD_ARM] == 2) {
+    } else if (raw[FW_SIG_OP_CMD_ARM] == FW_VAL_OP_CMD_ARM_DISARM) {
         if (n->state == FW_ACTIVE || n->state == FW_FAILSAFE) n->state = FW_STANDBY;
     }
     n->held = raw[FW_SIG_OP_CMD_HOLD] != 0;
@@ -212,23 +215,25 @@ static void app_on_command(fw_node_t *n, const int64_t *raw, int64_t tick)
     app_set_command(n, counts, tick);
 }
 
-/* OP_PARAM (app.py OP_PARAMS): a parameter within its range, else refused and counted. */
+/* OP_PARAM (app.py _on_param): a parameter within its range (the DBC's ParamRanges, in
+ * fw_wire.h), else refused and counted. */
 static void app_on_param(fw_node_t *n, const int64_t *raw)
 {
-    static const int32_t lo[5] = {1, 0, 1, 1, 1};
-    static const int32_t hi[5] = {50, 100, 1000, 32767, 65535};
+    static const int64_t lo[FW_N_PARAMS] = FW_PARAM_LO;
+    static const int64_t hi[FW_N_PARAMS] = FW_PARAM_HI;
     int64_t i = raw[FW_SIG_OP_PARAM_INDEX];
     int64_t v = raw[FW_SIG_OP_PARAM_VALUE];
-    if (i < 0 || i > 4 || v < lo[i] || v > hi[i]) {
+    if (i < 0 || i >= FW_N_PARAMS || v < lo[i] || v > hi[i]) {
         n->refused++;
         return;
     }
     switch (i) {
-    case 0: n->sensor_timeout = (int32_t)v; break;
-    case 1: n->failsafe_hold = (int32_t)v; break;
-    case 2: n->follow_periods = (int32_t)v; break;
-    case 3: n->follow_tolerance = (int32_t)v; break;
-    default: n->operator_timeout = (int32_t)v; break;
+    case FW_PARAM_SENSOR_TIMEOUT: n->sensor_timeout = (int32_t)v; break;
+    case FW_PARAM_FAILSAFE_HOLD: n->failsafe_hold = (int32_t)v; break;
+    case FW_PARAM_FOLLOW_PERIODS: n->follow_periods = (int32_t)v; break;
+    case FW_PARAM_FOLLOW_TOLERANCE: n->follow_tolerance = (int32_t)v; break;
+    case FW_PARAM_COMMAND_TIMEOUT: n->operator_timeout = (int32_t)v; break;
+    default: break;
     }
 }
 
@@ -424,7 +429,7 @@ void fw_node_init(fw_node_t *n, const fw_image_t *img, fw_send_fn send, void *ct
     app_boot(n, 0);
 }
 
-void fw_node_boot_up(fw_node_t *n) { send_heartbeat(n, 0); }
+void fw_node_boot_up(fw_node_t *n) { send_heartbeat(n, FW_VAL_HB_FIRMWARE_NMTSTATE_BOOT_UP); }
 
 /* The decoder (bus/codec.Decoder with the firmware's accept list): the message index, or -1
  * when the frame is rejected or not for this node. */
@@ -467,8 +472,8 @@ int fw_node_handle(fw_node_t *n, const fw_frame_t *f)
     int m = decode(n, f, raw);
     if (m < 0) return 0;
     if (m == FW_MSG_NMT) {
-        if (raw[FW_SIG_NMT_COMMAND] == 129 && (raw[FW_SIG_NMT_NODEID] == 0 ||
-                                               raw[FW_SIG_NMT_NODEID] == 2)) {
+        if (raw[FW_SIG_NMT_COMMAND] == FW_VAL_NMT_COMMAND_RESET_NODE &&
+            (raw[FW_SIG_NMT_NODEID] == 0 || raw[FW_SIG_NMT_NODEID] == FW_NODE_ID)) {
             n->reset_pending = 1; /* at the next SYNC's tick */
             n->n_pending = 0;     /* what arrived before it is gone with the RAM */
         }
@@ -485,7 +490,7 @@ int fw_node_handle(fw_node_t *n, const fw_frame_t *f)
         n->state = FW_BOOT;
         n->faults = 0;
         app_boot(n, n->tick);
-        send_heartbeat(n, 0);
+        send_heartbeat(n, FW_VAL_HB_FIRMWARE_NMTSTATE_BOOT_UP);
     }
     for (i = 0; i < n->n_pending; ++i) { /* decoded again: the counters were checked on arrival */
         const fw_frame_t *p = &n->pending[i];
@@ -510,7 +515,7 @@ int fw_node_handle(fw_node_t *n, const fw_frame_t *f)
         if (send_cmd) {
             int64_t craw[FW_FIN_CMD_NSIG];
             craw[FW_SIG_FIN_CMD_CRC] = 0;
-            craw[FW_SIG_FIN_CMD_TICK] = n->tick % 256;
+            craw[FW_SIG_FIN_CMD_TICK] = n->tick % FW_MOD_FIN_CMD_TICK;
             craw[FW_SIG_FIN_CMD_STERN] = out[0];
             craw[FW_SIG_FIN_CMD_RUDDER] = out[1];
             craw[FW_SIG_FIN_CMD_SAIL] = n->img->sail_counts;

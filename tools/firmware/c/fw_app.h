@@ -1,6 +1,7 @@
 /* fw_app.h: the fin-controller firmware in C, a port of finhil.firmware_sim (app.py, node.py,
  * compensator.py): one step per SYNC, the same states, failsafes and bumpless arming, frames
- * checked and built from tables generated from the DBC (fw_dbc.h), the compensator's
+ * checked and built from tables generated from the DBC (fw_dbc.h, and its wire facts in
+ * fw_wire.h), the compensator's
  * coefficients and the parameters from a CRC-sealed image section (fw_image.h).
  * Integer-only, no dynamic allocation, nothing from the C library but <stdint.h>. */
 #ifndef FW_APP_H
@@ -10,11 +11,20 @@
 
 #include "fw_dbc.h"
 #include "fw_image.h"
+#include "fw_wire.h"
 
-enum { FW_BOOT = 0, FW_STANDBY = 1, FW_ACTIVE = 2, FW_FAILSAFE = 3 };
+/* FW_STATUS.State and the FW_STATUS.Faults bits: the DBC's (fw_wire.h, generated) */
 enum {
-    FW_F_SENSOR_STALE = 0, FW_F_FIN_NOT_FOLLOWING = 1, FW_F_OPERATOR_LOST = 2,
-    FW_F_DEADLINE_MISS = 3, FW_F_IMAGE_INVALID = 4, FW_F_SENSOR_IMPLAUSIBLE = 5
+    FW_BOOT = FW_VAL_FW_STATUS_STATE_BOOT, FW_STANDBY = FW_VAL_FW_STATUS_STATE_STANDBY,
+    FW_ACTIVE = FW_VAL_FW_STATUS_STATE_ACTIVE, FW_FAILSAFE = FW_VAL_FW_STATUS_STATE_FAILSAFE
+};
+enum {
+    FW_F_SENSOR_STALE = FW_BIT_FW_STATUS_FAULTS_SENSOR_STALE,
+    FW_F_FIN_NOT_FOLLOWING = FW_BIT_FW_STATUS_FAULTS_FIN_NOT_FOLLOWING,
+    FW_F_OPERATOR_LOST = FW_BIT_FW_STATUS_FAULTS_OPERATOR_LOST,
+    FW_F_DEADLINE_MISS = FW_BIT_FW_STATUS_FAULTS_DEADLINE_MISS,
+    FW_F_IMAGE_INVALID = FW_BIT_FW_STATUS_FAULTS_IMAGE_INVALID,
+    FW_F_SENSOR_IMPLAUSIBLE = FW_BIT_FW_STATUS_FAULTS_SENSOR_IMPLAUSIBLE
 };
 
 typedef struct {

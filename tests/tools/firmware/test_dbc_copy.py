@@ -1,0 +1,124 @@
+"""The DBC as the one source of the wire facts the firmwares act on (issue 29 §1): a copy of
+bus/finhil.dbc with one OP_PARAM range and one value table changed, and both the Python firmware
+(`AppWire.of` that copy) and the native C firmware (built with `fw_dbc.h`/`fw_wire.h` generated
+from it) take, refuse and arm by the copy — the same FW_STATUS and FIN_CMD answers — where the
+shipped database's firmware does otherwise."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import cantools
+import pytest
+from provisioned import require_tool
+from test_cfirmware import _operator_script, _play_script
+
+from finhil.bus.codec import DBC_PATH, Encoder
+from finhil.bus.inprocess import LockstepBus
+from finhil.bus.wire import WIRE, WireFacts
+from finhil.firmware_sim.app import TICK_MODULUS, AppWire, FirmwareApp, Params, State
+from finhil.firmware_sim.image import load
+from finhil.firmware_sim.node import FirmwareNode
+from finhil.tools.firmware import cfirmware
+
+SHIPPED_RANGE = "SENSOR_TIMEOUT 1..50"
+COPY_RANGE = "SENSOR_TIMEOUT 3..60"
+SHIPPED_ARM = 'VAL_ 514 Arm 0 "KEEP" 1 "ARM" 2 "DISARM" ;'
+COPY_ARM = 'VAL_ 514 Arm 0 "KEEP" 1 "DISARM" 2 "ARM" ;'  # the two commands swapped
+QUIET = range(4, 16)  # periods without sensor frames: longer than the shipped default timeout
+
+
+@pytest.fixture(scope="module")
+def image(tmp_path_factory) -> Path:
+    from builds import shared_image
+
+    return shared_image(tmp_path_factory)
+
+
+@pytest.fixture(scope="module")
+def copy_db(tmp_path_factory) -> cantools.database.can.Database:
+    text = DBC_PATH.read_text()
+    assert SHIPPED_RANGE in text and SHIPPED_ARM in text
+    path = tmp_path_factory.mktemp("dbc") / "copy.dbc"
+    path.write_text(text.replace(SHIPPED_RANGE, COPY_RANGE).replace(SHIPPED_ARM, COPY_ARM))
+    return cantools.database.load_file(str(path), strict=True)
+
+
+def _script(img) -> list[tuple[list[tuple[str, dict]], bool]]:
+    """Per period, the frames before SYNC: sensors and FIN_STATUS (none in QUIET), OP_CMD with
+    Arm 2 first, then 0; OP_PARAM sensor timeout 2 (within the shipped range, not the copy's)
+    and 55 (the reverse) in period 1."""
+    # the sensor and FIN_STATUS frames of test_cfirmware's operator script (its period 1)
+    sens = [f for f in _operator_script(img)[1][0] if f[0] != "OP_CMD"]
+    script = []
+    for k in range(18):
+        frames = [] if k in QUIET else list(sens)
+        if k == 1:
+            frames += [("OP_PARAM", {"Index": 0, "Value": 2}),
+                       ("OP_PARAM", {"Index": 0, "Value": 55})]
+        frames.append(("OP_CMD", {"Tick": k % TICK_MODULUS, "Arm": 2 if k == 0 else 0, "Hold": 0,
+                                  "Mode": 0, "Cmd0": 200, "Cmd1": -150}))
+        script.append((frames, False))  # (the frames, no CRC corrupted)
+    return script
+
+
+def _python(img, wire: AppWire, script) -> tuple[FirmwareApp, list]:
+    master, fw_bus = LockstepBus("dbc-copy"), LockstepBus("dbc-copy")
+    app = FirmwareApp(img, Params(), wire=wire)
+    node = FirmwareNode(app, fw_bus, img.rate_hz)
+
+    def recv(_tick: int) -> list:
+        node.service()
+        return list(iter(lambda: master.recv(0.0), None))
+
+    try:
+        return app, _play_script(master.send, recv, script, Encoder())
+    finally:
+        master.shutdown()
+        fw_bus.shutdown()
+
+
+def _until(bus, frame_id: int, timeout_s: float = 10.0) -> list:
+    """The frames received up to the first of `frame_id` (FIN_CMD ends an answer), or those of
+    `timeout_s` without it."""
+    got: list = []
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end and not (got and got[-1].arbitration_id == frame_id):
+        if (msg := bus.recv(0.2)) is not None:
+            got.append(msg)
+    return got
+
+
+def _states(answers) -> list[int]:
+    return [raw["State"] for _t, name, raw in answers if name == "FW_STATUS"]
+
+
+def test_both_firmwares_follow_a_changed_range_and_value_table(image: Path, copy_db,
+                                                                tmp_path: Path) -> None:
+    require_tool("gcc")
+    img = load(image)
+    script = _script(img)
+    shipped_app, shipped = _python(img, AppWire.of(WIRE), script)
+    # the shipped database: Arm 2 disarms (nothing to do in STANDBY), 2 is a sensor timeout
+    # and 55 is refused: no arming, no FAILSAFE
+    assert set(_states(shipped)) == {State.STANDBY}
+    assert shipped_app.params.sensor_timeout == 2
+    assert shipped_app.refused["param_out_of_range"] == 1
+
+    app, py = _python(img, AppWire.of(WireFacts(copy_db)), script)
+    # the copy: Arm 2 arms, 2 is refused and 55 taken: ACTIVE through the quiet periods
+    assert app.params.sensor_timeout == 55 and app.refused["param_out_of_range"] == 1
+    assert _states(py) == [State.ACTIVE] * len(script)
+
+    dev = cfirmware.start(img, "native", bus=None, workdir=tmp_path, db=copy_db)
+    bus = cfirmware.open_device_bus(dev.spec)
+    try:
+        _until(bus, WIRE.frame_id("HB_FIRMWARE"))  # the boot-up heartbeat
+        c = _play_script(bus.send, lambda _tick: _until(bus, WIRE.frame_id("FIN_CMD")), script,
+                         Encoder())
+    finally:
+        bus.shutdown()
+        dev.proc.terminate()
+        dev.proc.wait(10)
+    assert c == py
