@@ -10,9 +10,10 @@ the tick). A repeated counter is always rejected; a forward jump larger than the
 the decoder resynchronizes on it.
 
 Packing uses layouts compiled from the DBC at load (shift and mask over a little-endian word),
-and each frame's encoder and decoder are compiled once more into a Python function of their own
-(`compile_codec`: the signals' constants, ranges and shifts written into the code, the CRC by
-table lookups over the payload word): the same bits cantools produces and the same values,
+and each frame's encoders (`_message_code`, bound per `Encoder`) and decoders (`compile_codec`)
+are compiled once more into Python functions of their own (the signals' constants, ranges and
+shifts written into the code, the CRC by table lookups over the payload word; what only tests
+call on its own is tests/codec_support.py): the same bits cantools produces and the same values,
 clamps, counts and errors as the generic reference (`Encoder.encode_reference`,
 `Decoder.decode_reference`; property tests check both), several times faster, which the HIL loop
 needs. `Decoder.decode` never raises into a node's loop: a frame is either returned
