@@ -4,7 +4,8 @@ a design or a build takes when the user names nothing, each with what it is and 
 A core as low as `finhil.datafiles`: it imports nothing of finhil, so `plant/`, `firmware_sim/`,
 `bus/` and `tools/` all read their defaults here and none restates one. The controllers' names
 live here too (`PSI_ZDOT`, `R_THETA`): code compares and indexes by these constants, only data
-files (scenarios, TOML) and command-line help spell the words.
+files (scenarios, TOML) and command-line help spell the words. Wire facts (the CAN bit rate, the
+frames, ranges and value tables) are not defaults: they are the DBC's (`finhil.bus.wire`).
 """
 
 from __future__ import annotations
@@ -26,7 +27,6 @@ MAX_RATE_HZ = 200
 SCENARIO = {PSI_ZDOT: "appendix-c", R_THETA: "table-5-1"}
 REQUIREMENTS = "thesis"
 BUS = "virtual:finhil"
-BITRATE_BPS = 500_000
 
 
 @dataclass(frozen=True)
@@ -54,5 +54,4 @@ defaults: dict[str, Default] = {
                                               "(tools/spec/NAME.toml)"),
     "bus": Default(BUS, "", "the CAN bus spec INTERFACE:CHANNEL (python-can) when none is "
                             "named"),
-    "bitrate_bps": Default(BITRATE_BPS, "bit/s", "the CAN bit rate bus-load budgets assume"),
 }

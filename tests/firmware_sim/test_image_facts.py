@@ -17,6 +17,7 @@ import pytest
 from image_support import resealed
 
 from finhil import defaults
+from finhil.bus.wire import WIRE
 from finhil.firmware_sim.image import ImageError, from_dict, period_us_of
 from finhil.plant.vehicle import VEHICLE_DIR
 from finhil.plant.vehicle import load as load_vehicle
@@ -149,7 +150,7 @@ def test_every_registry_entry_says_what_it_is_and_its_unit() -> None:
     consts = {"controller": defaults.CONTROLLER, "vehicle": defaults.VEHICLE,
               "rate_hz": defaults.RATE_HZ, "max_rate_hz": defaults.MAX_RATE_HZ,
               "scenario": defaults.SCENARIO, "requirements": defaults.REQUIREMENTS,
-              "bus": defaults.BUS, "bitrate_bps": defaults.BITRATE_BPS}
+              "bus": defaults.BUS}
     assert set(defaults.defaults) == set(consts)
     for name, d in defaults.defaults.items():
         assert d.value == consts[name] and isinstance(d.unit, str) and len(d.what) > 20
@@ -169,10 +170,10 @@ def test_the_layers_read_their_defaults_from_the_registry() -> None:
     from finhil.tools.firmware import build
     from finhil.tools.spec import requirements
 
-    assert (vehicle.DEFAULT_VEHICLE, transport.DEFAULT_SPEC, load.DEFAULT_BITRATE,
-            build.DEFAULT_RATE_HZ, requirements.DEFAULT) == (
-        defaults.VEHICLE, defaults.BUS, defaults.BITRATE_BPS, defaults.RATE_HZ,
-        defaults.REQUIREMENTS)
+    assert (vehicle.DEFAULT_VEHICLE, transport.DEFAULT_SPEC, build.DEFAULT_RATE_HZ,
+            requirements.DEFAULT) == (defaults.VEHICLE, defaults.BUS, defaults.RATE_HZ,
+                                      defaults.REQUIREMENTS)
+    assert WIRE.bitrate() == load.DEFAULT_BITRATE  # a wire fact: the DBC's, not a default
     assert tuple(CONTROLLERS) == defaults.CONTROLLER_NAMES
     assert (VEHICLE_DIR / f"{defaults.VEHICLE}.toml").is_file()
     assert all((REPO / "scenarios" / f"{s}.toml").is_file() for s in defaults.SCENARIO.values())
