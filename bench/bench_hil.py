@@ -121,7 +121,7 @@ def realtime(img: Path, minutes: float) -> dict:
     from finhil.firmware_sim.node import FirmwareNode
     from finhil.plant import trim as trim_mod
     from finhil.plant.dynamics import Plant
-    from finhil.plant.node import PlantNode
+    from finhil.plant.node import NodeConfig, PlantNode
     from finhil.plant.vehicle import load as load_vehicle
     from finhil.tools.session.config import load_config
     from finhil.tools.session.scenario import command_schedule, load
@@ -139,8 +139,9 @@ def realtime(img: Path, minutes: float) -> dict:
     stop = threading.Event()
     th = threading.Thread(target=node.run, args=(stop.is_set,), daemon=True)
     th.start()
-    plant = PlantNode(v, open_bus(spec), t, period_s=im.period_s, realtime=True,
-                      keep_latencies=True, record=False, commander=cc.period)
+    plant = PlantNode(v, open_bus(spec), t, NodeConfig(period_s=im.period_s, realtime=True,
+                                                       keep_latencies=True, record=False),
+                      commander=cc.period)
     syncs = []
     orig = plant.bus.send
 
@@ -235,8 +236,7 @@ def profile(img: Path, tmp: Path, top: int = 25, cprofile: bool = False) -> None
         (servo_mod.FinServo, "advance"): "plant: servos",
         (inprocess.LockstepBus, "send"): "bus: frames delivered (every node's)",
         (codec.Decoder, "decode"): "codec: frames decoded (every node's)",
-        (plant_node.PlantNode, "_log_many"): "can.log and tap: frames sent",
-        (plant_node.PlantNode, "_log"): "can.log and tap: frames received",
+        (plant_node.PlantNode, "_log_frames"): "can.log and tap: frames sent and received",
         (fw_node.FirmwareNode, "service"): "firmware node (everything it calls)",
         (app_mod.FirmwareApp, "on_frame"): "firmware app: frames in",
         (app_mod.FirmwareApp, "on_sync"): "firmware app: the step",

@@ -70,7 +70,7 @@ def run(img_path: Path, samples: int, seed: int) -> dict:
     from finhil.firmware_sim.image import load as load_image
     from finhil.firmware_sim.mavlink_link import MavlinkVehicle
     from finhil.firmware_sim.node import FirmwareNode
-    from finhil.plant.node import PlantNode
+    from finhil.plant.node import NodeConfig, PlantNode
     from finhil.plant.vehicle import load as load_vehicle
     from finhil.tools.console.station import SETPOINT_MASK
     from finhil.tools.session.config import load_config
@@ -151,7 +151,7 @@ def run(img_path: Path, samples: int, seed: int) -> dict:
     fw_thread = threading.Thread(target=node.run, args=(stop.is_set,), daemon=True)
     op_thread = threading.Thread(target=operator, daemon=True)
     plant = PlantNode(vehicle, plant_bus, load_config(img_path).start_trim(),
-                      period_s=img.period_s, realtime=True, record=False,
+                      NodeConfig(period_s=img.period_s, realtime=True, record=False),
                       commander=cc.period)
     fw_thread.start()
     op_thread.start()

@@ -14,6 +14,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Protocol
 
 import can
 
@@ -32,14 +33,57 @@ class MasterStats:
     latencies_s: list[float] = field(default_factory=list)  # SYNC sent → answer received
 
 
+class Port(Protocol):
+    """The master's port to the wire: what it puts on the wire of what it sends, and what it
+    takes of what comes in (`PlainPort`; `plant.port.FaultPort` with faults on purpose)."""
+
+    corrupted_last: bool  # the last frame `receive` took was corrupted by the port
+
+    def idle(self, tick: int) -> bool: ...
+
+    def send(self, tick: int, frames: list[can.Message]) -> list[can.Message]: ...
+
+    def receive(self, tick: int, msg: can.Message) -> can.Message | None: ...
+
+    def released(self, tick: int) -> list[can.Message]: ...
+
+
+class PlainPort:
+    """A port with no faults: what the master sends goes on the wire, what comes in is taken
+    as it is. The master uses it in every period its own port is idle (none, or no fault
+    active), so that a run without active faults costs what a run without a fault port costs."""
+
+    corrupted_last = False
+
+    def idle(self, tick: int) -> bool:
+        """Whether the port does nothing this period: always."""
+        return True
+
+    def send(self, tick: int, frames: list[can.Message]) -> list[can.Message]:
+        """What goes on the wire this period: `frames`, as they are."""
+        return frames
+
+    def receive(self, tick: int, msg: can.Message) -> can.Message | None:
+        """A frame from the wire: as it is."""
+        return msg
+
+    def released(self, tick: int) -> list[can.Message]:
+        """Received frames held back until now: none."""
+        return []
+
+
+PLAIN = PlainPort()
+Tap = Callable[[list[can.Message], bool], None]
+
+
 class TimeMaster:
     """The plant's side: send a period's frames and SYNC, then collect the answer."""
 
     def __init__(self, bus: can.BusABC, encoder: Encoder, decoder: Decoder, *,
                  period_s: float, answer: str = "FIN_CMD", realtime: bool = False,
                  timeout_s: float = 2.0, deadline_s: float | None = None,
-                 keep_latencies: bool = False, after_sync=None, tap=None, port=None,
-                 tap_many=None) -> None:
+                 keep_latencies: bool = False, after_sync: Callable[[], None] | None = None,
+                 tap: Tap | None = None, port: Port | None = None) -> None:
         self.bus, self.encoder, self.decoder = bus, encoder, decoder
         self.answer = answer
         self.realtime = realtime
@@ -49,13 +93,13 @@ class TimeMaster:
         self.stats = MasterStats()
         self.keep_latencies = keep_latencies
         self.after_sync = after_sync  # in one process: run the other nodes (cooperative)
-        # every frame sent or received goes to tap(msg, sent: bool): the master sees all the
-        # traffic of a period, so the run's log is written here, in bus order
+        # every frame put on or taken from the wire goes to tap(frames, sent: bool) (the
+        # period's sent frames in one call, each received one as it comes): the master sees
+        # all the traffic of a period, so the run's log is written here, in bus order
         self.tap = tap
-        self.tap_many = tap_many  # optional: tap_many(msgs, sent) for the period's sent frames
-        # faults on purpose between the master and the wire (plant.port.FaultPort): what it
-        # sends and takes; None: a plain port
-        self.port = port
+        # faults on purpose between the master and the wire (plant.port.FaultPort); in a
+        # period it is idle, and without one, the plain port
+        self.port = port if port is not None else PLAIN
         self._t0: float | None = None
         self._sync = encoder.encoder("SYNC")
         answer_msg = decoder.db.get_message_by_name(answer)
@@ -69,112 +113,78 @@ class TimeMaster:
         frames, made just before they are sent (in real time after the wait for the period's
         start: another node on this adapter that reads its inputs as late as it can)."""
         if self.realtime:
-            if self._t0 is None:
-                self._t0 = time.perf_counter() - tick * self.period_s
-            wait = self._t0 + tick * self.period_s - time.perf_counter()
-            if wait > 0:
-                time.sleep(wait)
+            self._pace(tick)
         if last is not None:
             frames = frames + last()
         sync = self._sync({"Tick": tick & 0xFFFFFFFF})
-        port = self.port
-        if port is not None and port.idle(tick):
-            port = None  # no frame or bus fault this period: the plain path
-        if port is None:
-            for f in frames:
-                self.bus.send(f)
-            self.bus.send(sync)
-            if self.tap_many is not None:
-                self.tap_many([*frames, sync], True)
-            elif self.tap is not None:
-                for f in frames:
-                    self.tap(f, True)
-                self.tap(sync, True)
-            sync_sent = True
-        else:
-            wire = port.send(tick, [*frames, sync])
-            for f in wire:
-                self.bus.send(f)
-                if self.tap is not None:
-                    self.tap(f, True)
-            sync_sent = any(f is sync for f in wire)
+        port = PLAIN if self.port.idle(tick) else self.port
+        wire = port.send(tick, [*frames, sync])
+        send = self.bus.send
+        for f in wire:
+            send(f)
+        if wire and self.tap is not None:
+            self.tap(wire, True)
         sent = time.perf_counter()
         if self.after_sync is not None:
             self.after_sync()
+        self.stats.periods += 1
+        got = self._taken(port.released(tick))  # received frames a fault held back until now
+        # SYNC on the wire as made is the last frame sent (a port sends what it held first)
+        if not wire or wire[-1] is not sync:  # a fault took SYNC: no answer will come
+            self._faulted()
+            return got
+        self._collect(tick, port, sent, got)
+        return got
+
+    def _pace(self, tick: int) -> None:
+        """Real time: wait for period `tick`'s start on the wall clock (the first sets it)."""
+        if self._t0 is None:
+            self._t0 = time.perf_counter() - tick * self.period_s
+        wait = self._t0 + tick * self.period_s - time.perf_counter()
+        if wait > 0:
+            time.sleep(wait)
+
+    def _taken(self, msgs: list[can.Message]) -> list[Frame]:
+        """Frames received in one go: to the tap, then decoded (the ones the decoder takes)."""
+        if msgs and self.tap is not None:
+            self.tap(msgs, False)
+        decode = self.decoder.decode
+        return [fr for fr in map(decode, msgs) if fr is not None]
+
+    def _faulted(self) -> None:
+        """A fault on purpose took this period's SYNC or answer: missing, and counted so."""
+        self.stats.missing += 1
+        self.stats.faulted += 1
+
+    def _collect(self, tick: int, port: Port, sent: float, got: list[Frame]) -> None:
+        """Append the frames received to `got` until the answer (last) or the limit, as the
+        port takes them; count how the period ended."""
         limit = sent + (self.deadline_s if self.realtime else self.timeout_s)
         want = tick % (1 << self._tick_bits)
-        got: list[Frame] = []
-        self.stats.periods += 1
-        if port is not None:
-            for msg in port.released(tick):  # received frames a fault held back until now
-                if self.tap is not None:
-                    self.tap(msg, False)
-                fr = self.decoder.decode(msg)
-                if fr is not None:
-                    got.append(fr)
-            if not sync_sent:  # a fault took SYNC: no answer will come
-                self.stats.missing += 1
-                self.stats.faulted += 1
-                return got
-        while True:
-            left = limit - time.perf_counter()
-            if left <= 0:
-                self.stats.missing += 1
-                return got
-            msg = self.bus.recv(timeout=left)
+        recv, decode, tap, answer_id = self.bus.recv, self.decoder.decode, self.tap, self._answer_id
+        while (left := limit - time.perf_counter()) > 0:
+            msg = recv(timeout=left)
             if msg is None:
                 continue
-            if port is not None:
-                wire_id = msg.arbitration_id
-                msg = port.receive(tick, msg)
-                if msg is None:
-                    if wire_id == self._answer_id:  # the answer dropped or held by a fault
-                        self.stats.missing += 1
-                        self.stats.faulted += 1
-                        return got
-                    continue
-            if self.tap is not None:
-                self.tap(msg, False)
-            fr = self.decoder.decode(msg)
+            wire_id = msg.arbitration_id
+            msg = port.receive(tick, msg)
+            if msg is not None and tap is not None:
+                tap([msg], False)
+            fr = decode(msg) if msg is not None else None
             if fr is None:
-                if port is not None and msg.arbitration_id == self._answer_id and (
-                        port.corrupted_last):
-                    self.stats.missing += 1  # the answer corrupted by a fault: rejected
-                    self.stats.faulted += 1
-                    return got
+                # the answer dropped, held back or corrupted (then rejected) by a fault
+                if wire_id == answer_id and (msg is None or port.corrupted_last):
+                    self._faulted()
+                    return
                 continue
-            if fr.name == self.answer:
-                if fr.raw["Tick"] == want:
-                    self.stats.answered += 1
-                    if self.keep_latencies:
-                        self.stats.latencies_s.append(time.perf_counter() - sent)
-                    got.append(fr)
-                    return got
+            if fr.name != self.answer:
+                got.append(fr)
+            elif fr.raw["Tick"] != want:
                 self.stats.late += 1
-                continue
-            got.append(fr)
-
-
-class Follower:
-    """A node's side: collect frames until SYNC arrives."""
-
-    def __init__(self, bus: can.BusABC, decoder: Decoder) -> None:
-        self.bus, self.decoder = bus, decoder
-
-    def wait_sync(self, timeout_s: float) -> tuple[int | None, list[Frame]]:
-        """(tick, frames received before it), or (None, frames) if no SYNC within timeout."""
-        end = time.perf_counter() + timeout_s
-        got: list[Frame] = []
-        while True:
-            left = end - time.perf_counter()
-            if left <= 0:
-                return None, got
-            msg = self.bus.recv(timeout=left)
-            if msg is None:
-                continue
-            fr = self.decoder.decode(msg)
-            if fr is None:
-                continue
-            if fr.name == "SYNC":
-                return fr.raw["Tick"], got
-            got.append(fr)
+            else:
+                self.stats.answered += 1
+                if self.keep_latencies:
+                    self.stats.latencies_s.append(time.perf_counter() - sent)
+                got.append(fr)
+                return
+        self.stats.missing += 1

@@ -6,8 +6,8 @@ thread queue or deep copy per frame), `socketcan:<channel>` (Linux SocketCAN, e.
 any other python-can interface as `<interface>:<channel>`. Our transports are python-can buses,
 not a wrapper hierarchy: a node gets a `can.BusABC` and uses it as python-can documents.
 
-The traffic logs: `TrafficLog` (a listening connection of its own) and `CandumpLog` (a listener
-the time master hands every frame: python-can's candump writer's bytes, written in batches).
+The traffic log: `CandumpLog` (a listener the time master hands every frame: python-can's candump
+writer's bytes, written in batches).
 """
 
 from __future__ import annotations
@@ -84,27 +84,6 @@ def accept_only(bus: can.BusABC, frame_ids: Iterable[int]) -> bool:
         return False
     bus.set_filters([{"can_id": i, "can_mask": 0x7FF, "extended": False} for i in frame_ids])
     return True
-
-
-class TrafficLog:
-    """Every frame on a bus, written to a candump-format file (python-can's CanutilsLogWriter,
-    readable by can-utils and `cantools decode`), from a listening connection of its own."""
-
-    def __init__(self, spec: str, path: str | Path) -> None:
-        self.bus = open_bus(spec)
-        self.writer = can.Logger(str(path))  # ".log" → candump -L format
-        self.notifier = can.Notifier(self.bus, [self.writer], timeout=0.05)
-
-    def close(self) -> None:
-        self.notifier.stop()
-        self.writer.stop()
-        self.bus.shutdown()
-
-    def __enter__(self) -> TrafficLog:
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
 
 
 class CandumpLog(can.Listener):

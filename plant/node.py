@@ -13,6 +13,7 @@ from __future__ import annotations
 import math
 import time
 from array import array
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import can
@@ -119,22 +120,54 @@ class Record:
         return sum(getattr(self, f).nbytes() for f in self.__dataclass_fields__)
 
 
-class PlantNode:
-    """Plant + servos + sensors + time master on a bus."""
+@dataclass(frozen=True)
+class ServoSettings:
+    """How the fin servos meet a silent controller (plant.servo.FinServo): hold the last command
+    for `timeout_s` without FIN_CMD, then `behaviour` ("hold-then-trim": to trim after a further
+    `hold_s`; or hold where they are)."""
 
-    def __init__(self, vehicle: Vehicle, bus: can.BusABC, trim: Trim, *, period_s: float,
-                 realtime: bool = False, timeout_s: float = 2.0, pump=None,
-                 sensors_enabled: bool = False, sensor_seed: int | None = None,
-                 servo_timeout_s: float = SERVO_TIMEOUT_S, servo_hold_s: float = 2.0,
-                 servo_behaviour: str = "hold-then-trim", record: bool = True,
-                 keep_latencies: bool = False, log=None, log_channel: str = "vcan0",
-                 faults: FaultSet | None = None, on_fault=None, commander=None,
+    timeout_s: float = SERVO_TIMEOUT_S
+    hold_s: float = 2.0
+    behaviour: str = "hold-then-trim"
+
+
+@dataclass(frozen=True)
+class NodeConfig:
+    """How a plant node runs: its control period, its clock (`realtime`: pace SYNC by the wall
+    clock, else lockstep, each answer waited for up to `timeout_s`), the sensors' noise and its
+    seed, the servos, what it keeps (`record`: the per-period `Record`; `keep_latencies`: the
+    master's answer latencies) and the channel name its log writes."""
+
+    period_s: float
+    realtime: bool = False
+    timeout_s: float = 2.0
+    sensors_enabled: bool = False
+    sensor_seed: int | None = None
+    servos: ServoSettings = field(default_factory=ServoSettings)
+    record: bool = True
+    keep_latencies: bool = False
+    log_channel: str = "vcan0"
+
+
+class PlantNode:
+    """Plant + servos + sensors + time master on a bus, run as `config` says. The others it
+    works with: `pump` (run the other nodes of this process between SYNC and the answer), `log`
+    (a python-can writer of every frame; timestamps: simulated time in lockstep), `faults` and
+    `on_fault`, `commander` (another node on this adapter, run on the same SYNC) and the
+    `environment` (waves, current; None: calm)."""
+
+    def __init__(self, vehicle: Vehicle, bus: can.BusABC, trim: Trim, config: NodeConfig, *,
+                 pump: Callable[[], None] | None = None, log: can.Listener | None = None,
+                 faults: FaultSet | None = None,
+                 on_fault: Callable[[int, Fault, bool], None] | None = None,
+                 commander: Callable[..., list[can.Message]] | None = None,
                  environment: Environment | None = None) -> None:
         self.vehicle = vehicle
+        self.config = config
         self.plant = Plant(vehicle, environment=environment)  # waves, current (None: calm)
         self.plant.compiled()  # the compiled kernel loads now, not in the first period
         self.bus = bus
-        self.period_s = period_s
+        self.period_s = config.period_s
         self.enc = Encoder()
         # the frames sent every period, each by its own compiled encoder
         self._encode = {name: self.enc.encoder(name) for name in (
@@ -155,28 +188,29 @@ class PlantNode:
         self._sync_id = self.enc.db.get_message_by_name("SYNC").frame_id
         self.port = (FaultPort(faults, {m.name: m.frame_id for m in self.enc.db.messages})
                      if faults is not None else None)
-        self._sensor_faults = SensorFaults(sensor_seed) if faults is not None else None
+        self._sensor_faults = SensorFaults(config.sensor_seed) if faults is not None else None
         self._active: list[Fault] = []
-        self.master = TimeMaster(bus, self.enc, self.dec, realtime=realtime, period_s=period_s,
-                                 timeout_s=timeout_s, keep_latencies=keep_latencies,
-                                 after_sync=pump, tap=self._log if log is not None else None,
-                                 port=self.port,
-                                 tap_many=self._log_many if log is not None else None)
+        self.master = TimeMaster(bus, self.enc, self.dec, realtime=config.realtime,
+                                 period_s=config.period_s, timeout_s=config.timeout_s,
+                                 keep_latencies=config.keep_latencies, after_sync=pump,
+                                 tap=self._log_frames if log is not None else None,
+                                 port=self.port)
         self.log = log  # a python-can writer (candump format); timestamps: simulated time
-        self.realtime = realtime
-        self.log_channel = log_channel
+        self.realtime = config.realtime
+        self.log_channel = config.log_channel
         self.x = [float(v) for v in trim.state]
         self.controls = [float(v) for v in trim.controls]
+        sv = config.servos
         self.servos = {f: FinServo(vehicle.fins[f], self.controls[i], self.controls[i],
-                                   servo_timeout_s, servo_hold_s, servo_behaviour)
+                                   sv.timeout_s, sv.hold_s, sv.behaviour)
                        for i, f in enumerate(FINS)}
         self._servo_list = [self.servos[f] for f in FINS]  # in the order of FINS
-        self.sensors = SensorSuite(vehicle.sensors, sensor_seed, sensors_enabled)
+        self.sensors = SensorSuite(vehicle.sensors, config.sensor_seed, config.sensors_enabled)
         self.tick = 0
         self.fw_state = 0
         self.fw_status: dict | None = None  # the last FW_STATUS (raw), as the bus carried it
         self.fw_transitions: list[tuple[int, int, int]] = []
-        self.rec = Record() if record else None
+        self.rec = Record() if config.record else None
         self._log_last = 0.0  # the last can.log timestamp: the log never goes backwards
 
     def _log(self, msg: can.Message, sent: bool) -> None:
@@ -199,8 +233,9 @@ class PlantNode:
             timestamp=ts, arbitration_id=msg.arbitration_id, data=msg.data,
             is_extended_id=msg.is_extended_id, is_rx=not sent, channel=self.log_channel))
 
-    def _log_many(self, msgs: list[can.Message], sent: bool) -> None:
-        """`_log` for the frames the master sends in one go (one timestamp in lockstep)."""
+    def _log_frames(self, msgs: list[can.Message], sent: bool) -> None:
+        """The master's tap: `_log` for the frames it puts on or takes from the wire in one go
+        (one timestamp in lockstep)."""
         fast = getattr(self.log, "log_frames", None)  # finhil.bus.transport.CandumpLog
         if fast is None or self.realtime:
             for m in msgs:

@@ -26,7 +26,7 @@ from finhil.firmware_sim.image import Image, seal
 from finhil.firmware_sim.node import FirmwareNode
 from finhil.plant import trim as trim_mod
 from finhil.plant.dynamics import Plant
-from finhil.plant.node import PlantNode
+from finhil.plant.node import NodeConfig, PlantNode, ServoSettings
 from finhil.plant.vehicle import Vehicle
 from finhil.plant.vehicle import load as load_vehicle
 
@@ -155,11 +155,15 @@ class FirmwareThread:
 
 
 @contextlib.contextmanager
-def plant_on(spec: str, vehicle: Vehicle, img: Image, **kwargs) -> Iterator[PlantNode]:
-    """A PlantNode (lockstep time master, stepped by the caller) on its own bus connection."""
+def plant_on(spec: str, vehicle: Vehicle, img: Image, *, timeout_s: float,
+             servos: ServoSettings | None = None, **others) -> Iterator[PlantNode]:
+    """A PlantNode (lockstep time master, stepped by the caller, at the image's period) on its
+    own bus connection; `others`: the node's others (`log`, ...)."""
     bus = open_bus(spec)
+    config = NodeConfig(period_s=img.period_s, timeout_s=timeout_s,
+                        servos=servos or ServoSettings())
     try:
-        yield PlantNode(vehicle, bus, design_trim(vehicle, img), period_s=img.period_s, **kwargs)
+        yield PlantNode(vehicle, bus, design_trim(vehicle, img), config, **others)
     finally:
         bus.shutdown()
 

@@ -1,4 +1,9 @@
-"""Bus load accounting, transports, the candump traffic log, and lockstep SYNC (virtual bus)."""
+"""Bus load accounting, transports, the candump traffic log, and lockstep SYNC (virtual bus).
+
+No test here waits on the wall clock for something to happen: python-can's virtual bus puts a
+frame in every other connection's queue inside `send`, so what was sent is there to read at once
+(timeout 0); a thread is waited for on an event or a condition. The only timeouts left end the
+wait of a test whose mechanism broke, and are no claim on how fast it works."""
 
 from __future__ import annotations
 
@@ -6,14 +11,16 @@ import itertools
 import subprocess
 import sys
 import threading
+import time
 
 import can
 import pytest
+from wire_support import Follower, TrafficLog
 
 from finhil.bus.codec import DBC_PATH, Decoder, Encoder, database
 from finhil.bus.load import budget, frame_bits, measured
-from finhil.bus.lockstep import Follower, TimeMaster
-from finhil.bus.transport import BusError, TrafficLog, open_bus, parse_spec
+from finhil.bus.lockstep import TimeMaster
+from finhil.bus.transport import BusError, open_bus, parse_spec
 
 
 def test_frame_bits_worst_case_stuffing():
@@ -60,9 +67,9 @@ def test_virtual_bus_carries_frames_between_connections():
     try:
         msg = Encoder().encode("SENS_DEPTH", {"Depth": 100.0, "DepthRate": 0.1, "PsiDot": 0.0})
         a.send(msg)
-        got = b.recv(timeout=1.0)
+        got = b.recv(timeout=0)  # delivered inside send: no wait
         assert got is not None and bytes(got.data) == bytes(msg.data)
-        assert a.recv(timeout=0.05) is None  # no own messages echoed back
+        assert a.recv(timeout=0) is None  # no own messages echoed back
     finally:
         a.shutdown()
         b.shutdown()
@@ -72,14 +79,13 @@ def test_traffic_log_is_candump_format_readable_by_cantools(tmp_path):
     log = tmp_path / "can.log"
     tx = open_bus("virtual:log-test")
     enc = Encoder()
-    with TrafficLog("virtual:log-test", log):
+    with TrafficLog("virtual:log-test", log) as traffic:
         sent = [enc.encode("SYNC", {"Tick": k}) for k in range(5)]
         sent.append(enc.encode("FIN_CMD", {"Tick": 4, "Stern": -0.01, "Rudder": 0.0349,
                                            "Sail": 0.0}))
         for m in sent:
             tx.send(m)
-        import time
-        time.sleep(0.3)
+        assert traffic.wait_frames(len(sent)), f"the log got {traffic.frames} of {len(sent)}"
     tx.shutdown()
     lines = log.read_text().strip().splitlines()
     assert len(lines) == len(sent)
@@ -96,75 +102,96 @@ def test_traffic_log_is_candump_format_readable_by_cantools(tmp_path):
     assert out.stdout.count("SYNC(") == 5
 
 
-def _follower(spec: str, stop: threading.Event, skip: set[int]) -> None:
-    bus = open_bus(spec)
-    enc, f = Encoder(), Follower(bus, Decoder(accept={"SYNC", "SENS_RATES"}))
-    try:
-        while not stop.is_set():
-            tick, frames = f.wait_sync(0.2)
-            if tick is None or tick in skip:
-                continue
-            assert [fr.name for fr in frames] == ["SENS_RATES"]  # sensors arrive before SYNC
-            bus.send(enc.encode("FW_STATUS", {"State": 2, "Faults": 0, "SatState": 0,
-                                              "SatRate": 0, "SatPos": 0, "StepTimeUs": 10}))
-            bus.send(enc.encode("FIN_CMD", {"Tick": tick % 256, "Stern": 0.0, "Rudder": 0.0,
-                                            "Sail": 0.0}))
-    finally:
-        bus.shutdown()
+class _FollowerThread:
+    """A node in its own thread on its own connection: it answers each SYNC with FW_STATUS then
+    FIN_CMD(tick), except the ticks in `skip`, and notes the frames that came before each SYNC."""
+
+    def __init__(self, spec: str, skip: set[int] = frozenset()) -> None:
+        self.spec, self.skip = spec, skip
+        self.before_sync: list[tuple[int, list[str]]] = []
+        self.ready, self._stop = threading.Event(), threading.Event()
+        self.thread = threading.Thread(target=self._run, daemon=True)
+
+    def __enter__(self) -> _FollowerThread:
+        self.thread.start()
+        assert self.ready.wait(60), "the follower did not open its bus"
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._stop.set()
+        self.thread.join(60)
+        assert not self.thread.is_alive()
+
+    def _run(self) -> None:
+        bus = open_bus(self.spec)  # before `ready`: the master's first SYNC cannot be missed
+        enc, f = Encoder(), Follower(bus, Decoder(accept={"SYNC", "SENS_RATES"}))
+        self.ready.set()
+        try:
+            while not self._stop.is_set():
+                tick, frames = f.wait_sync(0.2)  # 0.2 s: how often it looks at `_stop`
+                if tick is None:
+                    continue
+                self.before_sync.append((tick, [fr.name for fr in frames]))
+                if tick in self.skip:
+                    continue
+                bus.send(enc.encode("FW_STATUS", {"State": 2, "Faults": 0, "SatState": 0,
+                                                  "SatRate": 0, "SatPos": 0, "StepTimeUs": 10}))
+                bus.send(enc.encode("FIN_CMD", {"Tick": tick % 256, "Stern": 0.0,
+                                                "Rudder": 0.0, "Sail": 0.0}))
+        finally:
+            bus.shutdown()
 
 
 def test_lockstep_waits_for_the_answer_and_counts_missing_ones():
+    """The master returns at the answer of its tick, the answer last; a tick the node does not
+    answer is counted missing. Bounds from the mechanism: an answered period waits as long as it
+    takes (the timeout only ends a broken test); a skipped one needs no wait at all, since no
+    answer will come (timeout 0: missing at once, and nothing is left to arrive late)."""
     spec = "virtual:lockstep-test"
-    master_bus = open_bus(spec)
-    stop = threading.Event()
     skip = {7, 8, 30}
-    th = threading.Thread(target=_follower, args=(spec, stop, skip), daemon=True)
-    th.start()
+    master_bus = open_bus(spec)
     enc = Encoder()
-    m = TimeMaster(master_bus, enc, Decoder(accept={"FIN_CMD", "FW_STATUS"}), period_s=0.1,
-                   timeout_s=0.1)
-    import time
-    time.sleep(0.1)
+    m = TimeMaster(master_bus, enc, Decoder(accept={"FIN_CMD", "FW_STATUS"}), period_s=0.1)
     try:
-        for k in range(50):
-            got = m.period(k, [enc.encode("SENS_RATES", {"P": 0.0, "Q": 0.0, "R": 0.0})])
-            if k not in skip:
-                # the answer is the last frame, with the same tick, after the node's status
-                assert [f.name for f in got] == ["FW_STATUS", "FIN_CMD"]
-                assert got[-1].raw["Tick"] == k % 256
+        with _FollowerThread(spec, skip) as node:
+            for k in range(50):
+                m.timeout_s = 0.0 if k in skip else 60.0
+                got = m.period(k, [enc.encode("SENS_RATES", {"P": 0.0, "Q": 0.0, "R": 0.0})])
+                if k in skip:
+                    assert got == []
+                else:
+                    # the answer is the last frame, with the same tick, after the node's status
+                    assert [f.name for f in got] == ["FW_STATUS", "FIN_CMD"]
+                    assert got[-1].raw["Tick"] == k % 256
     finally:
-        stop.set()
-        th.join()
         master_bus.shutdown()
-    assert m.stats.periods == 50
+    # the node saw every SYNC, in order, each after that period's SENS_RATES
+    assert node.before_sync == [(k, ["SENS_RATES"]) for k in range(50)]
+    assert m.stats.periods == 50 and m.stats.late == 0
     assert m.stats.missing == len(skip) and m.stats.answered == 50 - len(skip)
 
 
 def test_realtime_mode_paces_sync_by_the_wall_clock():
-    import time
     spec = "virtual:rt-test"
     master_bus = open_bus(spec)
-    stop = threading.Event()
-    th = threading.Thread(target=_follower, args=(spec, stop, set()), daemon=True)
-    th.start()
     enc = Encoder()
     m = TimeMaster(master_bus, enc, Decoder(accept={"FIN_CMD", "FW_STATUS"}), realtime=True,
                    period_s=0.05)
     sent: list[float] = []
     orig = master_bus.send
+    sync_id = enc.db.get_message_by_name("SYNC").frame_id
 
     def spy(msg, timeout=None):
-        if msg.arbitration_id == 0x080:
+        if msg.arbitration_id == sync_id:
             sent.append(time.perf_counter())
         return orig(msg, timeout)
 
     master_bus.send = spy  # type: ignore[method-assign]
     try:
-        for k in range(20):
-            m.period(k, [enc.encode("SENS_RATES", {"P": 0.0, "Q": 0.0, "R": 0.0})])
+        with _FollowerThread(spec):
+            for k in range(20):
+                m.period(k, [enc.encode("SENS_RATES", {"P": 0.0, "Q": 0.0, "R": 0.0})])
     finally:
-        stop.set()
-        th.join()
         master_bus.shutdown()
     # paced: SYNC k is not sent before t0 + k·period (the master sleeps until then). Only this
     # lower bound is asserted: how late a loaded machine wakes up is not the code's property.

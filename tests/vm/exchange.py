@@ -18,8 +18,11 @@ import time
 from pathlib import Path
 
 from finhil.bus.codec import Decoder, Encoder, layouts
-from finhil.bus.lockstep import Follower, TimeMaster
+from finhil.bus.lockstep import TimeMaster
 from finhil.bus.transport import open_bus
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # tests/: run as a script, too
+from wire_support import Follower
 
 MASTER_SENDS = ("SENS_RATES", "SENS_ATTITUDE", "SENS_DEPTH", "SENS_SPEED", "FIN_STATUS",
                 "DIAG_POS_XY", "DIAG_POS_Z", "DIAG_VEL", "DIAG_RATES", "DIAG_ATT", "HB_PLANT",

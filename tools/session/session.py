@@ -52,7 +52,7 @@ from finhil.firmware_sim.commands import CommandSchedule
 from finhil.firmware_sim.compensator import Counters
 from finhil.firmware_sim.node import BOOT_UP_ID, FirmwareNode
 from finhil.plant.faults import Fault, FaultSet
-from finhil.plant.node import LOG_EPOCH_S, PlantNode
+from finhil.plant.node import LOG_EPOCH_S, NodeConfig, PlantNode
 from finhil.tools.errors import UsageError
 from finhil.tools.processes import stop_process
 from finhil.tools.session.config import RunConfig
@@ -558,11 +558,12 @@ class Session:
             ("virtual", "lockstep")) else "vcan0"
         if self.spec.startswith("slcan:"):
             spec_channel = "slcan0"
-        plant = PlantNode(self.cfg.vehicle, plant_bus, self.cfg.start_trim(),
-                          period_s=self.cfg.period_s, realtime=self.opt.realtime, pump=pump,
-                          timeout_s=timeout, sensors_enabled=self.opt.sensors,
-                          sensor_seed=self.opt.seed, log=log, log_channel=spec_channel,
-                          record=self.opt.record, faults=self.faults, on_fault=self._on_fault,
+        config = NodeConfig(period_s=self.cfg.period_s, realtime=self.opt.realtime,
+                            timeout_s=timeout, sensors_enabled=self.opt.sensors,
+                            sensor_seed=self.opt.seed, record=self.opt.record,
+                            log_channel=spec_channel)
+        plant = PlantNode(self.cfg.vehicle, plant_bus, self.cfg.start_trim(), config, pump=pump,
+                          log=log, faults=self.faults, on_fault=self._on_fault,
                           commander=cc.period,
                           environment=self.scen.environment if self.scen is not None else None)
         return plant

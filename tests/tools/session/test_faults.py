@@ -33,6 +33,7 @@ from finhil.bus.codec import Decoder, e2e_crc, layouts
 from finhil.bus.transport import open_bus
 from finhil.firmware_sim.app import State
 from finhil.firmware_sim.image import Image, load
+from finhil.plant.node import ServoSettings
 from finhil.plant.sensors import truth
 from finhil.plant.vehicle import Vehicle
 
@@ -110,8 +111,7 @@ def test_firmware_killed_servos_time_out(img: Image, vehicle: Vehicle, behaviour
     log = Collector()
     servo_timeout_s, hold_s = 0.35, 0.5  # off the 0.1 s grid: unambiguous boundaries
     with plant_on(spec, vehicle, img, timeout_s=LOCKSTEP_TIMEOUT_S, log=log,
-                  servo_timeout_s=servo_timeout_s, servo_hold_s=hold_s,
-                  servo_behaviour=behaviour) as plant:
+                  servos=ServoSettings(servo_timeout_s, hold_s, behaviour)) as plant:
         fw = FirmwareThread(img, spec, plant=plant,
                              command=lambda _t: output_counts(img, (TURN, 0.0)))
         fw.start()
