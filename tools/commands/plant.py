@@ -7,7 +7,7 @@ from __future__ import annotations
 import argparse
 
 from finhil.tools.commands._args import image_rate, whole
-from finhil.tools.commands.run import RUN_OWNED, _finish, _scenario, prepared_config
+from finhil.tools.commands._run_folder import RUN_OWNED, finish, prepared_config, scenario_for
 from finhil.tools.errors import UsageError
 from finhil.tools.firmware.build import DEFAULT_RATE_HZ, MAX_RATE_HZ
 from finhil.tools.output import Progress, staged_output
@@ -31,8 +31,8 @@ def _wait_s(text: str) -> float:
 
 def cmd_plant(args: argparse.Namespace) -> int:
     args.rate_hz = image_rate(args, DEFAULT_RATE_HZ)
-    args.requirement_set = requirements_of(args)  # what `_finish` judges by (the shipped set)
-    scen = _scenario(args)
+    requirement_set = requirements_of(args)  # what the session judges by (the shipped set)
+    scen = scenario_for(args)
     opts = Options(bus=args.can, realtime=args.realtime, firmware="process",
                    operator=args.operator, device=EXTERNAL, answer_timeout_s=args.wait_s)
     opts.check()
@@ -44,13 +44,13 @@ def cmd_plant(args: argparse.Namespace) -> int:
                        keep_serving=False)
         try:
             res = run_scenario(cfg, scen, out, opts, telemetry=tap,
-                               progress=Progress.of("plant", args))
+                               progress=Progress.of("plant", args),
+                               requirements=requirement_set)
         except UsageError:
             if tap is not None:
                 tap.stop()
             raise
-        args.float_reference = False
-        return _finish(args, cfg, scen, opts, res, tap, out)
+        return finish(args, res, tap, out)
 
 
 def register(sub: argparse._SubParsersAction) -> None:

@@ -21,6 +21,7 @@ from finhil.tools.output import Progress, write_atomic
 from finhil.tools.session.config import RunConfig
 from finhil.tools.session.scenario import Scenario
 from finhil.tools.session.session import Options, Result, Session
+from finhil.tools.spec.requirements import RequirementSet
 
 
 def prepare(out: Path, controller: str, vehicle: str | None, design: str | None,
@@ -51,20 +52,40 @@ def prepare(out: Path, controller: str, vehicle: str | None, design: str | None,
 
 
 def run_scenario(config: RunConfig, scen: Scenario, out: Path, options: Options | None = None,
-                 telemetry=None, progress: Progress | None = None) -> Result:
+                 telemetry=None, progress: Progress | None = None,
+                 requirements: RequirementSet | None = None,
+                 float_reference: bool = False) -> Result:
     """Play `scen` once through a session (default options: in-process, cooperative lockstep,
-    the scenario over MAVLink); the Result carries the summary. `progress`: a bar of the
-    simulated time on a terminal."""
+    the scenario over MAVLink); the Result carries the summary, judged by `requirements` when
+    given. `progress`: a bar of the simulated time on a terminal. `float_reference`: then the
+    same run with the float64 compensator (can-float.log), compared in the summary's
+    `float_reference`."""
     if tuple(scen.outputs) != config.outputs:
         raise UsageError(f"{scen.path}: commands {scen.outputs}, the image controls "
                          f"{config.outputs}")
-    session = Session(config, out, options or Options(), scenario=scen, telemetry=telemetry)
+    options = options or Options()
+    session = Session(config, out, options, scenario=scen, telemetry=telemetry,
+                      requirements=requirements)
     periods = config.periods(scen.duration_s)
     if progress is None:
-        return session.run(periods)
-    with progress.watch(periods * config.period_s, lambda: session.clock.tick * config.period_s,
-                        "s simulated", scen.name):
-        return session.run(periods)
+        res = session.run(periods)
+    else:
+        with progress.watch(periods * config.period_s,
+                            lambda: session.clock.tick * config.period_s, "s simulated",
+                            scen.name):
+            res = session.run(periods)
+    if float_reference:
+        flt = run_scenario(config, scen, out, float_options(options))
+        res.summary["float_reference"] = float_comparison(res.plant, flt.plant, scen)
+    return res
+
+
+def float_options(options: Options) -> Options:
+    """The float reference's session beside a run with `options`: in-process, the same operator,
+    its own log; on the run's bus unless that is an in-process one (then a fresh one)."""
+    bus = options.bus
+    return Options(bus=None if bus is None or bus.startswith("virtual") else bus,
+                   operator=options.operator, engine="float", log_name="can-float.log")
 
 
 def float_comparison(fixed: PlantNode, flt: PlantNode, scen) -> dict:

@@ -58,7 +58,8 @@ from finhil.tools.processes import stop_process
 from finhil.tools.session.config import RunConfig
 from finhil.tools.session.fault_report import reactions
 from finhil.tools.session.scenario import Scenario, command_schedule
-from finhil.tools.session.summary import summarize
+from finhil.tools.session.summary import run_keys, summarize
+from finhil.tools.spec.requirements import RequirementSet
 
 if TYPE_CHECKING:
     from finhil.firmware_sim.mavlink_pipe import PipeEnd
@@ -226,7 +227,8 @@ class Session:
 
     def __init__(self, config: RunConfig, out: Path, options: Options,
                  scenario: Scenario | None = None, telemetry=None,
-                 app_factory: Callable[..., FirmwareApp] | None = None) -> None:
+                 app_factory: Callable[..., FirmwareApp] | None = None,
+                 requirements: RequirementSet | None = None) -> None:
         options.check()
         if options.operator == "direct" and scenario is None:
             raise UsageError("a run without an operator link needs a scenario to play")
@@ -258,6 +260,7 @@ class Session:
                        if self._faults_planned or options.operator == "mavlink" else None)
         self.fault_log: list[tuple[int, Fault, bool]] = []
         self.app_factory = app_factory
+        self.requirements = requirements  # the summary's verdicts by them (None: none)
         # the run, once open(): the time master, its log, the stall watch, the loop's wall time
         self.plant: PlantNode | None = None
         self._log: CandumpLog | None = None
@@ -590,12 +593,15 @@ class Session:
         app = self._firmware_seen(plant)
         summary = None
         if self.scen is not None and plant.rec is not None:
-            extra = None
+            extra = run_keys(self.cfg, self.scen, plant, self.requirements)
             if self.faults is not None and (self._faults_planned or self.faults.faults):
-                extra = {"faults": reactions(self.faults.faults, plant.rec, self.cfg.period_s,
-                                             getattr(app, "events", None)),
-                         "fault_port": dict(plant.port.counts),
-                         "answers_faulted": plant.master.stats.faulted}
+                extra.update({"faults": reactions(self.faults.faults, plant.rec,
+                                                  self.cfg.period_s, getattr(app, "events", None)),
+                              "fault_port": dict(plant.port.counts),
+                              "answers_faulted": plant.master.stats.faulted})
+            failed = self.tap.stats.get("error") if self.tap is not None else None
+            if failed:  # the recording failed during the run (the tap is stopped by now)
+                extra["telemetry_error"] = failed
             summary = summarize(scen=self.scen, plant_node=plant, app=app,
                                 outputs=plant.outputs(), log=self.out / self.opt.log_name,
                                 wall_s=wall, rejected=rejected, extra=extra)

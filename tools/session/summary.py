@@ -11,11 +11,15 @@ import numpy as np
 
 from finhil.bus.load import measured
 from finhil.plant.dynamics import FINS
+from finhil.plant.vehicle import KNOT
 from finhil.tools.output import json_safe
+from finhil.tools.session.config import RunConfig
 from finhil.tools.session.scenario import Scenario
+from finhil.tools.session.wave_metrics import run_sea_metrics
+from finhil.tools.spec.judge import judge_run
 from finhil.tools.spec.metrics import step_settling as step_settling_details
 from finhil.tools.spec.metrics import steps_of
-from finhil.tools.spec.requirements import Requirement, shipped
+from finhil.tools.spec.requirements import Requirement, RequirementSet, shipped
 
 
 def settling_requirement() -> Requirement:
@@ -85,6 +89,24 @@ def bus_metrics(log: Path, sim_s: float, rejected: dict) -> dict:
     load = measured(frames, sim_s) if sim_s > 0 else {"load_percent": 0.0, "frames": 0}
     return {"load_percent": load["load_percent"], "frames": load["frames"],
             "bitrate": 500_000, "rejected": rejected}
+
+
+def run_keys(config: RunConfig, scen: Scenario, plant_node, requirements: RequirementSet | None,
+             ) -> dict:
+    """The summary's keys about what ran: the vehicle (and the image's, when it was designed
+    for another), where the run started, the sea's metrics of a run in waves, the verdicts by
+    `requirements` (None: none) and the design point's speed."""
+    out: dict = {"vehicle": config.vehicle.name}
+    if not config.vehicle_checked:
+        out["vehicle_mismatch"] = {"image_designed_for": config.image.vehicle.name,
+                                   "vehicle_file": config.vehicle.path}
+    out["start_depth_m"] = config.start_depth_m
+    if scen.environment is not None and scen.environment.sea is not None:
+        out["sea"] = run_sea_metrics(plant_node, config.vehicle)
+    if requirements is not None:
+        out.update(judge_run(requirements, plant_node, scen, config.vehicle))
+    out["design_point"] = {"speed_kn": config.image.design_point.speed_mps / KNOT}
+    return out
 
 
 def summarize(*, scen: Scenario, plant_node, app, outputs: dict, log: Path, wall_s: float,

@@ -16,7 +16,7 @@ import pytest
 from cli_support import run, run_main, short_scenario
 from hil_fixtures import shared_image
 
-from finhil.tools.commands.run import RUN_FILES
+from finhil.tools.commands._run_folder import RUN_FILES
 from finhil.tools.telemetry import blueprint as telemetry_blueprint
 from finhil.tools.telemetry.tap import TelemetryError, TelemetryTap, check_recording
 
