@@ -72,79 +72,90 @@ def codec_costs(number: int = 4096) -> dict[str, tuple[float, float, float, floa
     return out
 
 
+def _encode_cost(f, values: dict, n_frames: int) -> float:
+    """Seconds per frame of encoder `f` over the period's traffic."""
+    def run(n):
+        for _ in range(n // len(PERIOD)):
+            for name in PERIOD:
+                f(name, values[name], raw=True)
+    return _best(run, n_frames)
+
+
+def _transport_cost(spec: str, msgs: list, n_frames: int) -> float:
+    """Seconds per frame of one send and one receive on the bus `spec`, in the same thread."""
+    from finhil.bus.transport import open_bus
+
+    tx, rx = open_bus(spec), open_bus(spec)
+
+    def run(n):
+        for _ in range(n // len(msgs)):
+            for m in msgs:
+                tx.send(m)
+            while rx.recv(0.0) is not None:
+                pass
+    try:
+        return _best(run, n_frames)
+    finally:
+        tx.shutdown()
+        rx.shutdown()
+
+
+def _decode_cost(attr: str, stream: list, n_frames: int) -> float:
+    """Seconds per frame of a fresh decoder's method `attr` over `stream`."""
+    def run(n):
+        f = getattr(Decoder(), attr)
+        for m in stream[:n]:
+            f(m)
+    return _best(run, n_frames)
+
+
+def _log_costs(d: Path, msgs: list, n_frames: int) -> tuple[float, float]:
+    """Seconds per frame of the candump log: CandumpLog.log_frames / can.Logger with a
+    can.Message built per frame."""
+    from finhil.bus.transport import CandumpLog
+
+    def candump(n):
+        log = CandumpLog(d / "a.log")
+        for k in range(n // len(msgs)):
+            log.log_frames(1767225600.0 + 0.1 * k, msgs, False, "vcan0")
+        log.stop()
+
+    def logger(n):
+        log = can.Logger(str(d / "b.log"))
+        for k in range(n // len(msgs)):
+            ts = 1767225600.0 + 0.1 * k
+            for m in msgs:
+                log.on_message_received(can.Message(
+                    timestamp=ts, arbitration_id=m.arbitration_id, data=m.data,
+                    is_extended_id=m.is_extended_id, is_rx=False, channel="vcan0"))
+        log.stop()
+
+    return _best(candump, n_frames), _best(logger, n_frames)
+
+
 def layer_costs(periods: int = 300) -> dict[str, tuple[float, float]]:
     """Per frame of a period's traffic (PERIOD), µs, each layer now and what it replaced:
     encode (compiled / reference), transport (the lockstep bus / python-can's virtual bus: one
     send and one receive in the same thread), decode (compiled / reference), the candump log
     (CandumpLog.log_frames / a can.Message built per frame for can.Logger) and the telemetry
     tap's front end (its share of the log's batches / one packed record per frame)."""
-    from finhil.bus.transport import CandumpLog, open_bus
-
     enc = Encoder()
     values = {n: _values(n) for n in PERIOD}
     n_frames = periods * len(PERIOD)
     out = {}
-
-    def encode_with(f):
-        def run(n):
-            for _ in range(n // len(PERIOD)):
-                for name in PERIOD:
-                    f(name, values[name], raw=True)
-        return run
-
-    out["encode"] = (_best(encode_with(Encoder().encode), n_frames) * 1e6,
-                     _best(encode_with(Encoder().encode_reference), n_frames) * 1e6)
+    out["encode"] = (_encode_cost(Encoder().encode, values, n_frames) * 1e6,
+                     _encode_cost(Encoder().encode_reference, values, n_frames) * 1e6)
     msgs = [enc.encode(name, values[name], raw=True) for name in PERIOD]
-
-    def transport(spec):
-        tx, rx = open_bus(spec), open_bus(spec)
-
-        def run(n):
-            for _ in range(n // len(msgs)):
-                for m in msgs:
-                    tx.send(m)
-                while rx.recv(0.0) is not None:
-                    pass
-        try:
-            return _best(run, n_frames)
-        finally:
-            tx.shutdown()
-            rx.shutdown()
-
-    out["transport"] = (transport("lockstep:bench-bus") * 1e6,
-                        transport("virtual:bench-bus") * 1e6)
+    out["transport"] = (_transport_cost("lockstep:bench-bus", msgs, n_frames) * 1e6,
+                        _transport_cost("virtual:bench-bus", msgs, n_frames) * 1e6)
     stream = []
     for _ in range(periods):
         stream += [enc.encode(name, values[name], raw=True) for name in PERIOD]
-
-    def decode_with(attr):
-        def run(n):
-            f = getattr(Decoder(), attr)
-            for m in stream[:n]:
-                f(m)
-        return run
-
-    out["decode"] = (_best(decode_with("decode"), n_frames) * 1e6,
-                     _best(decode_with("decode_reference"), n_frames) * 1e6)
+    out["decode"] = (_decode_cost("decode", stream, n_frames) * 1e6,
+                     _decode_cost("decode_reference", stream, n_frames) * 1e6)
     with tempfile.TemporaryDirectory() as d:
-        def candump(n):
-            log = CandumpLog(Path(d) / "a.log")
-            for k in range(n // len(msgs)):
-                log.log_frames(1767225600.0 + 0.1 * k, msgs, False, "vcan0")
-            log.stop()
-
-        def logger(n):
-            log = can.Logger(str(Path(d) / "b.log"))
-            for k in range(n // len(msgs)):
-                ts = 1767225600.0 + 0.1 * k
-                for m in msgs:
-                    log.on_message_received(can.Message(
-                        timestamp=ts, arbitration_id=m.arbitration_id, data=m.data,
-                        is_extended_id=m.is_extended_id, is_rx=False, channel="vcan0"))
-            log.stop()
-
-        out["candump log"] = (_best(candump, n_frames) * 1e6, _best(logger, n_frames) * 1e6)
-
+        fast, ref = _log_costs(Path(d), msgs, n_frames)
+        out["candump log"] = (fast * 1e6, ref * 1e6)
         out["tap front end"] = tap_costs(Path(d), msgs, periods)
     return out
 

@@ -73,19 +73,34 @@ class Compensator:
     def step(self, e0: int, e1: int) -> tuple[int, int]:
         """One control period: error counts in, fin-command counts (Q(qout)) out."""
         img = self.image
+        e = self._clamped(int(e0), int(e1))  # numpy integers in, Python ints (checked) inside
+        self._integrate(e)
+        self.z = self._next_states(e)
+        cmd = self.cmd
+        s = img.qcmd - img.qout
+        if self.anti_windup:
+            return round_shift(cmd[0], s), round_shift(cmd[1], s)
+        # without anti-windup the servo clamps what the free integrator asks for
+        lim = img.cmd_limit
+        return (round_shift(max(-lim[0], min(lim[0], cmd[0])), s),
+                round_shift(max(-lim[1], min(lim[1], cmd[1])), s))
+
+    def _clamped(self, e0: int, e1: int) -> tuple[int, int]:
+        """Step 1: the errors saturated at ±emax (counted)."""
+        em = self.image.emax
         cnt = self.counters
-        em = img.emax
-        e0, e1 = int(e0), int(e1)  # numpy integers in, Python ints (unbounded, checked) inside
         if e0 > em[0] or e0 < -em[0]:
             e0 = em[0] if e0 > 0 else -em[0]
             cnt.error_clamped[0] += 1
         if e1 > em[1] or e1 < -em[1]:
             e1 = em[1] if e1 > 0 else -em[1]
             cnt.error_clamped[1] += 1
-        e = (e0, e1)
-        z = self.z
-        cmd = self.cmd
-        # integrator increments from the current state and error (int64 accumulators)
+        return e0, e1
+
+    def _integrate(self, e: tuple[int, int]) -> None:
+        """Steps 2-3: the fin-command integrators advanced by their increments from the
+        current state and error (int64 accumulators), limited."""
+        z, cmd, limited = self.z, self.cmd, self._limited
         for crow, drow, sd, sh, half, slew, lim, i in self._fins:
             acc = 0
             for j, c in crow:
@@ -98,27 +113,37 @@ class Compensator:
                 raise OverflowError("integrator accumulator outside int64: image bounds wrong")
             delta = (acc + half) >> sh  # the rounding rule: round half up
             if self.anti_windup:
-                if delta > slew:
-                    delta = slew
-                    cnt.rate_limited[i] += 1
-                elif delta < -slew:
-                    delta = -slew
-                    cnt.rate_limited[i] += 1
-                if (delta > 0 and cmd[i] >= lim) or (delta < 0 and cmd[i] <= -lim):
-                    delta = 0
-                    cnt.windup_held[i] += 1
-                v = cmd[i] + delta
-                if v > lim:
-                    v = lim
-                    cnt.position_limited[i] += 1
-                elif v < -lim:
-                    v = -lim
-                    cnt.position_limited[i] += 1
+                cmd[i] = limited(i, cmd[i], delta, slew, lim)
             else:  # plain integrator, saturated only at the int32 range
                 v = cmd[i] + delta
-                v = INT32_MAX if v > INT32_MAX else INT32_MIN if v < INT32_MIN else v
-            cmd[i] = v
-        # compensator state update
+                cmd[i] = INT32_MAX if v > INT32_MAX else INT32_MIN if v < INT32_MIN else v
+
+    def _limited(self, i: int, c: int, delta: int, slew: int, lim: int) -> int:
+        """Step 3: fin `i`'s command `c` moved by `delta`, slewed to ±slew, not integrating
+        toward a limit it is at, held within ±lim (each counted)."""
+        cnt = self.counters
+        if delta > slew:
+            delta = slew
+            cnt.rate_limited[i] += 1
+        elif delta < -slew:
+            delta = -slew
+            cnt.rate_limited[i] += 1
+        if (delta > 0 and c >= lim) or (delta < 0 and c <= -lim):
+            delta = 0
+            cnt.windup_held[i] += 1
+        v = c + delta
+        if v > lim:
+            v = lim
+            cnt.position_limited[i] += 1
+        elif v < -lim:
+            v = -lim
+            cnt.position_limited[i] += 1
+        return v
+
+    def _next_states(self, e: tuple[int, int]) -> list[int]:
+        """Step 4: the compensator states' update, each saturated to int32 (counted)."""
+        z = self.z
+        cnt = self.counters
         new = [0] * len(z)
         for arow, brow, sb, qa, half, delta_form, i in self._rows:
             acc = 0
@@ -140,11 +165,4 @@ class Compensator:
                 v = INT32_MIN
                 cnt.state_saturated += 1
             new[i] = v
-        self.z = new
-        s = img.qcmd - img.qout
-        if self.anti_windup:
-            return round_shift(cmd[0], s), round_shift(cmd[1], s)
-        # without anti-windup the servo clamps what the free integrator asks for
-        lim = img.cmd_limit
-        return (round_shift(max(-lim[0], min(lim[0], cmd[0])), s),
-                round_shift(max(-lim[1], min(lim[1], cmd[1])), s))
+        return new

@@ -100,47 +100,69 @@ def _number(where: str, key: str, v: object) -> float:
     return f
 
 
+def _fin_value(name: str, type_: str, value: float | None, where: str) -> float:
+    """A fin fault's value in SI (slow: the rate-limit factor; jammed: the angle, rad)."""
+    v = 0.0 if value is None else value
+    if name not in FIN_NAMES:
+        raise FaultError(f"{where}: unknown fin {name!r} (fins: {', '.join(FIN_NAMES)})")
+    if type_ not in FIN_TYPES:
+        raise FaultError(f"{where}: a fin fault is one of {', '.join(FIN_TYPES)}")
+    if type_ == "slow":
+        if value is None or not 0 < v <= 1:
+            raise FaultError(f"{where}: a slow fin needs value = its rate-limit factor in "
+                             "(0, 1]")
+    elif type_ == "jammed":
+        if value is None or abs(v) > MAX_JAM_DEG:
+            raise FaultError(f"{where}: a jammed fin needs value = its angle in degrees "
+                             f"(|value| ≤ {MAX_JAM_DEG:g})")
+        v = math.radians(v)
+    return v
+
+
+def _sensor_value(name: str, type_: str, value: float | None, where: str) -> float:
+    """A sensor fault's value in SI (bias and noise: from the channel's display unit)."""
+    v = 0.0 if value is None else value
+    if name not in CHANNELS:
+        raise FaultError(f"{where}: unknown sensor channel {name!r} (channels: "
+                         f"{', '.join(CHANNELS)})")
+    if type_ not in SENSOR_TYPES:
+        raise FaultError(f"{where}: a sensor fault is one of {', '.join(SENSOR_TYPES)}")
+    unit, k = CHANNEL_UNITS[name]
+    if type_ in ("bias", "noise"):
+        if value is None or abs(v) > MAX_BIAS[unit] or (type_ == "noise" and v <= 0):
+            raise FaultError(f"{where}: {type_} on {name} needs value in {unit}, "
+                             f"{'0 < value' if type_ == 'noise' else '|value|'} ≤ "
+                             f"{MAX_BIAS[unit]:g}")
+        v *= k
+    return v
+
+
+def _frame_value(name: str, type_: str, value: float | None, frames: Iterable[str],
+                 where: str) -> float:
+    """A frame fault's value (delay: whole periods)."""
+    v = 0.0 if value is None else value
+    if name not in set(frames):
+        raise FaultError(f"{where}: unknown frame {name!r} (the DBC's frames: "
+                         f"{', '.join(sorted(frames))})")
+    if type_ not in FRAME_TYPES:
+        raise FaultError(f"{where}: a frame fault is one of {', '.join(FRAME_TYPES)}")
+    if type_ == "delay" and (value is None or v != int(v) or not 1 <= v <= MAX_DELAY_PERIODS):
+        raise FaultError(f"{where}: a delay needs value = whole periods, 1…"
+                         f"{MAX_DELAY_PERIODS}")
+    return v
+
+
 def make_fault(target: str, type_: str, start: int, end: int | None, value: float | None,
                *, frames: Iterable[str], where: str, source: str = "scenario") -> Fault:
     """A checked fault (value in the file's units, converted to SI here)."""
     kind, _, name = target.partition(".")
     v = 0.0 if value is None else value
     if kind == "fin":
-        if name not in FIN_NAMES:
-            raise FaultError(f"{where}: unknown fin {name!r} (fins: {', '.join(FIN_NAMES)})")
-        if type_ not in FIN_TYPES:
-            raise FaultError(f"{where}: a fin fault is one of {', '.join(FIN_TYPES)}")
-        if type_ == "slow":
-            if value is None or not 0 < v <= 1:
-                raise FaultError(f"{where}: a slow fin needs value = its rate-limit factor in "
-                                 "(0, 1]")
-        elif type_ == "jammed":
-            if value is None or abs(v) > MAX_JAM_DEG:
-                raise FaultError(f"{where}: a jammed fin needs value = its angle in degrees "
-                                 f"(|value| ≤ {MAX_JAM_DEG:g})")
-            v = math.radians(v)
+        v = _fin_value(name, type_, value, where)
     elif kind == "sensor":
-        if name not in CHANNELS:
-            raise FaultError(f"{where}: unknown sensor channel {name!r} (channels: "
-                             f"{', '.join(CHANNELS)})")
-        if type_ not in SENSOR_TYPES:
-            raise FaultError(f"{where}: a sensor fault is one of {', '.join(SENSOR_TYPES)}")
-        unit, k = CHANNEL_UNITS[name]
-        if type_ in ("bias", "noise"):
-            if value is None or abs(v) > MAX_BIAS[unit] or (type_ == "noise" and v <= 0):
-                raise FaultError(f"{where}: {type_} on {name} needs value in {unit}, "
-                                 f"{'0 < value' if type_ == 'noise' else '|value|'} ≤ "
-                                 f"{MAX_BIAS[unit]:g}")
-            v *= k
+        v = _sensor_value(name, type_, value, where)
     elif kind == "frame":
-        if name not in set(frames):
-            raise FaultError(f"{where}: unknown frame {name!r} (the DBC's frames: "
-                             f"{', '.join(sorted(frames))})")
-        if type_ not in FRAME_TYPES:
-            raise FaultError(f"{where}: a frame fault is one of {', '.join(FRAME_TYPES)}")
-        if type_ == "delay" and (value is None or v != int(v) or not 1 <= v <= MAX_DELAY_PERIODS):
-            raise FaultError(f"{where}: a delay needs value = whole periods, 1…"
-                             f"{MAX_DELAY_PERIODS}")
+        v = _frame_value(name, type_, value, frames, where)
     elif target == "bus":
         if type_ != "off":
             raise FaultError(f"{where}: a bus fault is 'off'")

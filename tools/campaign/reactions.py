@@ -37,7 +37,7 @@ do not overlap.
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 
 from finhil.firmware_sim.app import FOLLOW_TOLERANCE_RAD, Params
@@ -103,6 +103,24 @@ def _fin_expected(f: Fault, rec, hi: int, period_s: float) -> Expected:
     return Expected("none", only_active=True)  # at the tolerance: either is documented
 
 
+def _frame_expected(f: Fault, frames: set[str], period_s: float,
+                    timed: Callable[..., Expected], tmo: int) -> Expected:
+    """`expected` of a frame fault; `frames`: the sensor frames the controller reads, `timed`:
+    the reaction if the fault lasts past its timeout, `tmo`: the sensor timeout (periods)."""
+    if f.name == "FIN_CMD" and f.type == "drop":
+        servo = round(SERVO_TIMEOUT_S / period_s)
+        return timed("servo_timeout", servo + 2, only_active=True)
+    if f.name not in _SENSOR_FRAMES:
+        return Expected(None)
+    if f.name in frames and f.type in ("drop", "corrupt"):
+        return timed("failsafe", tmo)
+    if f.type == "delay":
+        if f.name in frames and f.value > Params().sensor_timeout:
+            return Expected(None)
+        return Expected("none", only_active=True)
+    return Expected("none", only_active=True)  # a sensor frame the controller does not read
+
+
 def expected(f: Fault, rec, controlled: set[str], period_s: float, hi: int) -> Expected:
     """The documented reaction to fault `f` (the module's table); `hi`: its window's end tick."""
     tmo = Params().sensor_timeout + 1  # periods
@@ -125,18 +143,7 @@ def expected(f: Fault, rec, controlled: set[str], period_s: float, hi: int) -> E
             return timed("implausible", tmo)
         return Expected("none", only_active=True)
     if f.kind == "frame":
-        if f.name == "FIN_CMD" and f.type == "drop":
-            servo = round(SERVO_TIMEOUT_S / period_s)
-            return timed("servo_timeout", servo + 2, only_active=True)
-        if f.name not in _SENSOR_FRAMES:
-            return Expected(None)
-        if f.name in frames and f.type in ("drop", "corrupt"):
-            return timed("failsafe", tmo)
-        if f.type == "delay":
-            if f.name in frames and f.value > Params().sensor_timeout:
-                return Expected(None)
-            return Expected("none", only_active=True)
-        return Expected("none", only_active=True)  # a sensor frame the controller does not read
+        return _frame_expected(f, frames, period_s, timed, tmo)
     if f.kind == "bus":
         watchdog = round(SYNC_WATCHDOG_S / period_s)
         e = timed("failsafe", watchdog + 1)

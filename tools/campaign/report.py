@@ -294,22 +294,9 @@ def requirement_lines(res: dict) -> list[str]:
     return lines
 
 
-def markdown(spec: CampaignSpec, res: dict, images: list[Path], out: Path) -> str:
-    """The report's text."""
-    lines = [f"# Campaign `{spec.name}`", "", spec.description.strip(), "",
-             f"Seed {spec.seed}; {spec.cases} plant samples per arm; every arm flies every "
-             "sample (paired). Pass: every criterion holds (see "
-             "`finhil.tools.campaign.criteria`).", "",
-             "## Pass rates", "",
-             "| arm | controller | scenario | cases | passed | pass rate | 95 % interval "
-             "(Wilson) | diverged |", "|---|---|---|---|---|---|---|---|"]
-    for name, a in res["arms"].items():
-        rate = a["pass_rate"]
-        lo, hi = a["pass_rate_ci95"]
-        lines.append(f"| {name} | {a['controller']} | {a['scenario']} | {a['cases']} | "
-                     f"{a['passed']} | {100 * rate:.1f} % | {100 * lo:.1f} – {100 * hi:.1f} % |"
-                     f" {a['diverged']} |" if rate is not None else f"| {name} | – |")
-    lines += requirement_lines(res)
+def _answer_lines(res: dict) -> list[str]:
+    """The answer per arm: its pass rate, failures, and what drives them."""
+    lines: list[str] = []
     lines += ["", "## Answer", ""]
     for name, a in res["arms"].items():
         if a["pass_rate"] is None:
@@ -334,6 +321,12 @@ def markdown(spec: CampaignSpec, res: dict, images: list[Path], out: Path) -> st
                      f"{100 * a['pass_rate_ci95'][1]:.1f} %); failures by criterion: "
                      f"{fails or 'none'}; what drives the severity: {drivers}; per metric "
                      f"(Spearman ρ, p < 0.05): {'; '.join(per)}.")
+    return lines
+
+
+def _criteria_lines(res: dict) -> list[str]:
+    """The bench's own criteria per arm."""
+    lines: list[str] = []
     lines += ["", "## The bench's own criteria (beyond the specification)", "",
               "| criterion | " + " | ".join(res["arms"]) + " |",
               "|---|" + "---|" * len(res["arms"])]
@@ -342,6 +335,12 @@ def markdown(spec: CampaignSpec, res: dict, images: list[Path], out: Path) -> st
             "not judged" if a["criteria"].get(c) is None else
             f"{a['criteria'][c]:g} (failed {a['failures_by_criterion'].get(c, 0)})"
             for a in res["arms"].values()) + " |")
+    return lines
+
+
+def _fault_lines(res: dict) -> list[str]:
+    """Per arm and fault drawn: passed, reactions missing, unrecovered, excursion."""
+    lines: list[str] = []
     if any(a["by_fault"] for a in res["arms"].values()):
         lines += ["", "## By fault", "", "Cases that drew each fault: passed, documented "
                   "reactions missing, faults not recovered from, the depth excursion (median, "
@@ -356,6 +355,12 @@ def markdown(spec: CampaignSpec, res: dict, images: list[Path], out: Path) -> st
                              f" {_fmt(b['depth_excursion_median_m'])} / "
                              f"{_fmt(b['depth_excursion_max_m'])} | "
                              f"{_fmt(b['reaction_s_max'])} |")
+    return lines
+
+
+def _metric_lines(res: dict) -> list[str]:
+    """The distribution of each metric per arm."""
+    lines: list[str] = []
     lines += ["", "## Metrics (5th percentile / median / 95th percentile / max; SI, the unit in "
               "the name, a requirement's value `req.<id>` in its unit)", "",
               "| metric | " + " | ".join(res["arms"]) + " |",
@@ -371,6 +376,12 @@ def markdown(spec: CampaignSpec, res: dict, images: list[Path], out: Path) -> st
                                                  if s["infinite"] else ""))
         if any(c != "–" for c in cells):
             lines.append(f"| {m} | " + " | ".join(cells) + " |")
+    return lines
+
+
+def _sensitivity_lines(res: dict) -> list[str]:
+    """Per arm: the Spearman correlation of each sampled parameter."""
+    lines: list[str] = []
     lines += ["", "## Sensitivity: Spearman rank correlation", "",
               "Of each sampled parameter with failing, with the severity (the largest metric / "
               "limit over the criteria; above 1 fails) and with each metric; * marks p < 0.05. "
@@ -385,6 +396,12 @@ def markdown(spec: CampaignSpec, res: dict, images: list[Path], out: Path) -> st
             cells += [_rho(s["metrics"][m]["rho"], s["metrics"][m]["p"]) for m in ms]
             lines.append(f"| {s['parameter']} | " + " | ".join(cells) + " |")
         lines.append("")
+    return lines
+
+
+def _worst_lines(res: dict, out: Path) -> list[str]:
+    """Per arm: the worst cases, each with the command that reruns it."""
+    lines: list[str] = []
     lines += ["## Worst cases", ""]
     for name, a in res["arms"].items():
         faults = any(w["faults"] for w in a["worst"])
@@ -398,6 +415,31 @@ def markdown(spec: CampaignSpec, res: dict, images: list[Path], out: Path) -> st
                          + f"`finhil run --campaign {out} --case {w['case']} --out "
                          f"case-{w['case']}` |")
         lines.append("")
+    return lines
+
+
+def markdown(spec: CampaignSpec, res: dict, images: list[Path], out: Path) -> str:
+    """The report's text."""
+    lines = [f"# Campaign `{spec.name}`", "", spec.description.strip(), "",
+             f"Seed {spec.seed}; {spec.cases} plant samples per arm; every arm flies every "
+             "sample (paired). Pass: every criterion holds (see "
+             "`finhil.tools.campaign.criteria`).", "",
+             "## Pass rates", "",
+             "| arm | controller | scenario | cases | passed | pass rate | 95 % interval "
+             "(Wilson) | diverged |", "|---|---|---|---|---|---|---|---|"]
+    for name, a in res["arms"].items():
+        rate = a["pass_rate"]
+        lo, hi = a["pass_rate_ci95"]
+        lines.append(f"| {name} | {a['controller']} | {a['scenario']} | {a['cases']} | "
+                     f"{a['passed']} | {100 * rate:.1f} % | {100 * lo:.1f} – {100 * hi:.1f} % |"
+                     f" {a['diverged']} |" if rate is not None else f"| {name} | – |")
+    lines += requirement_lines(res)
+    lines += _answer_lines(res)
+    lines += _criteria_lines(res)
+    lines += _fault_lines(res)
+    lines += _metric_lines(res)
+    lines += _sensitivity_lines(res)
+    lines += _worst_lines(res, out)
     if images:
         lines += ["## Plots", ""] + [f"![{p.stem}]({p.relative_to(out)})" for p in images]
     return "\n".join(lines) + "\n"

@@ -66,20 +66,8 @@ def environment_of(plan: SeaPlan, values: dict, seed: int, base: Environment | N
     return Environment(sea=env.sea, second_order=env.second_order, **keep)
 
 
-def parse_plan(path: str, data, distribution, fail) -> SeaPlan:
-    """The `[environment]` table of a campaign file, checked at the ends of every list and law
-    (`distribution(path, key, value)` and `fail(path, key, what)` are spec's)."""
-    if not isinstance(data, dict):
-        raise fail(path, "environment", f"must be a table, got {type(data).__name__}")
-    allowed = (set(KEYS) - {"seed"}) | {"sea_state"}
-    unknown = sorted(set(data) - allowed)
-    if unknown:
-        raise fail(path, "environment", f"unknown key(s): {', '.join(unknown)} (known: "
-                                        f"{', '.join(sorted(allowed))})")
-    if "sea_state" in data and ({"hs_m", "tp_s"} & set(data)):
-        raise fail(path, "environment", "give sea_state or hs_m and tp_s, not both")
-    if "sea_state" not in data and not {"hs_m", "tp_s"} <= set(data):
-        raise fail(path, "environment", "needs sea_state, or hs_m and tp_s")
+def _split(path: str, data: dict, distribution, fail) -> tuple[dict, list, dict]:
+    """The table's keys as (fixed values, `each` lists, drawn laws), the sea states checked."""
     fixed, each, drawn = {}, [], {}
     for k, v in data.items():
         key = f"environment.{k}"
@@ -105,6 +93,24 @@ def parse_plan(path: str, data, distribution, fail) -> SeaPlan:
                                  or fixed["sea_state"] not in SEA_STATES):
         raise fail(path, "environment.sea_state", f"sea states are {sorted(SEA_STATES)}, got "
                                                   f"{fixed['sea_state']!r}")
+    return fixed, each, drawn
+
+
+def parse_plan(path: str, data, distribution, fail) -> SeaPlan:
+    """The `[environment]` table of a campaign file, checked at the ends of every list and law
+    (`distribution(path, key, value)` and `fail(path, key, what)` are spec's)."""
+    if not isinstance(data, dict):
+        raise fail(path, "environment", f"must be a table, got {type(data).__name__}")
+    allowed = (set(KEYS) - {"seed"}) | {"sea_state"}
+    unknown = sorted(set(data) - allowed)
+    if unknown:
+        raise fail(path, "environment", f"unknown key(s): {', '.join(unknown)} (known: "
+                                        f"{', '.join(sorted(allowed))})")
+    if "sea_state" in data and ({"hs_m", "tp_s"} & set(data)):
+        raise fail(path, "environment", "give sea_state or hs_m and tp_s, not both")
+    if "sea_state" not in data and not {"hs_m", "tp_s"} <= set(data):
+        raise fail(path, "environment", "needs sea_state, or hs_m and tp_s")
+    fixed, each, drawn = _split(path, data, distribution, fail)
     plan = SeaPlan(fixed, tuple(each), drawn)
     # every listed value and every law's ends (a normal's mean ± 4 sigma) must parse
     ends = [(k, v) for k, vals in each for v in vals] + [

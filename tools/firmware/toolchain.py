@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import hashlib
 import math
+from collections.abc import Callable
 from pathlib import Path
 
 from finhil.datafiles.read import read_json
@@ -43,6 +44,21 @@ def _finite(v) -> bool:
     return not isinstance(v, bool) and isinstance(v, int | float) and math.isfinite(v)
 
 
+def _check_design_point(dp, outs: tuple[str, ...], fail: Callable[[str, str], UsageError],
+                        ) -> None:
+    """`design_point`: a positive speed, the trim fins and outputs as finite numbers."""
+    if not isinstance(dp, dict):
+        raise fail("design_point", "must be an object")
+    if not _finite(dp.get("speed_mps")) or dp["speed_mps"] <= 0:
+        raise fail("design_point.speed_mps", f"must be a positive number, got "
+                                             f"{str(dp.get('speed_mps'))[:40]}")
+    for key, names in (("trim_fins", [f"{f}_rad" for f in ("stern", "sail", "rudder")]),
+                       ("trim_outputs", list(outs))):
+        t = dp.get(key)
+        if not isinstance(t, dict) or not all(_finite(t.get(n)) for n in names):
+            raise fail(f"design_point.{key}", f"must give {', '.join(names)} as finite numbers")
+
+
 def check_design(art: dict, path: str) -> None:
     """Every field the image builder reads, with its type, shape and range; unknown keys refused
     (a design.json edited by hand fails here in one line, not inside the build)."""
@@ -65,17 +81,7 @@ def check_design(art: dict, path: str) -> None:
                                             for k in ("name", "sha256")) or not isinstance(
             veh.get("path"), str | None) or set(veh) - {"name", "sha256", "path"}:
         raise fail("vehicle", "must be {name, sha256, path} (strings)")
-    dp = art["design_point"]
-    if not isinstance(dp, dict):
-        raise fail("design_point", "must be an object")
-    if not _finite(dp.get("speed_mps")) or dp["speed_mps"] <= 0:
-        raise fail("design_point.speed_mps", f"must be a positive number, got "
-                                             f"{str(dp.get('speed_mps'))[:40]}")
-    for key, names in (("trim_fins", [f"{f}_rad" for f in ("stern", "sail", "rudder")]),
-                       ("trim_outputs", list(outs))):
-        t = dp.get(key)
-        if not isinstance(t, dict) or not all(_finite(t.get(n)) for n in names):
-            raise fail(f"design_point.{key}", f"must give {', '.join(names)} as finite numbers")
+    _check_design_point(art["design_point"], outs, fail)
     size = {"n": N_STATES, "m": N_IN}
     for name, (r, c) in SHAPES.items():
         M = art.get(name, [[0.0] * size[c]] * size[r])

@@ -134,14 +134,8 @@ def resolve(name_or_path: str) -> Path:
     return shipped_file(name_or_path, SCENARIO_DIR, "scenario", ScenarioError)
 
 
-def load(name_or_path: str) -> Scenario:
-    """Read and validate a scenario."""
-    path = resolve(name_or_path)
-    data, _raw = read_toml(path, "scenario", ScenarioError, max_bytes=MAX_FILE_BYTES)
-    unknown = set(data) - {"name", "controller", "source", "columns", "points", "description",
-                           "faults", "rearm_s", "environment"}
-    if unknown:
-        raise ScenarioError(f"{path}: unknown key(s) {', '.join(sorted(unknown))}")
+def _columns(path: Path, data: dict) -> tuple[str, list[str], tuple[str, ...]]:
+    """The controller, the columns and the outputs they command, checked against each other."""
     ctl = data.get("controller")
     if not isinstance(ctl, str) or ctl not in CONTROLLER_OUTPUTS:
         raise ScenarioError(f"{path}: controller must be one of {', '.join(CONTROLLER_OUTPUTS)}")
@@ -154,7 +148,12 @@ def load(name_or_path: str) -> Scenario:
     if outs != CONTROLLER_OUTPUTS[ctl]:
         raise ScenarioError(f"{path}: the {ctl} controller commands {CONTROLLER_OUTPUTS[ctl]}, "
                             f"the columns give {outs}")
-    pts = data.get("points")
+    return ctl, cols, outs
+
+
+def _points(path: Path, pts) -> np.ndarray:
+    """The points as an (n, 3) array of finite numbers, times from 0, increasing, within the
+    durations a run may have."""
     if not isinstance(pts, list) or len(pts) < 2:
         raise ScenarioError(f"{path}: points must list at least two [t, a, b] rows")
     if len(pts) > MAX_POINTS:
@@ -178,6 +177,29 @@ def load(name_or_path: str) -> Scenario:
     if arr[-1, 0] > MAX_DURATION_S:
         raise ScenarioError(f"{path}: lasts {arr[-1, 0]:g} s, at most {MAX_DURATION_S:g} s "
                             "(six simulated hours) in one run")
+    return arr
+
+
+def _rearm(path: Path, rearm, duration: float) -> tuple[float, ...]:
+    """`rearm_s`: times within the scenario, sorted."""
+    if not isinstance(rearm, list) or any(
+            isinstance(v, bool) or not isinstance(v, int | float) or not 0 <= v <= duration
+            for v in rearm):
+        raise ScenarioError(f"{path}: rearm_s must list times within the scenario "
+                            f"(0…{duration:g} s)")
+    return tuple(sorted(float(v) for v in rearm))
+
+
+def load(name_or_path: str) -> Scenario:
+    """Read and validate a scenario."""
+    path = resolve(name_or_path)
+    data, _raw = read_toml(path, "scenario", ScenarioError, max_bytes=MAX_FILE_BYTES)
+    unknown = set(data) - {"name", "controller", "source", "columns", "points", "description",
+                           "faults", "rearm_s", "environment"}
+    if unknown:
+        raise ScenarioError(f"{path}: unknown key(s) {', '.join(sorted(unknown))}")
+    ctl, cols, outs = _columns(path, data)
+    arr = _points(path, data.get("points"))
     scale = np.array([UNITS[c][1] for c in cols[1:]])
     duration = float(arr[-1, 0])
     faults = data.get("faults", [])
@@ -186,19 +208,13 @@ def load(name_or_path: str) -> Scenario:
                      frames=frame_names(), path=str(path))
     except FaultError as exc:
         raise ScenarioError(str(exc)) from None
-    rearm = data.get("rearm_s", [])
-    if not isinstance(rearm, list) or any(
-            isinstance(v, bool) or not isinstance(v, int | float) or not 0 <= v <= duration
-            for v in rearm):
-        raise ScenarioError(f"{path}: rearm_s must list times within the scenario "
-                            f"(0…{duration:g} s)")
+    rearm = _rearm(path, data.get("rearm_s", []), duration)
     try:
         env = parse_environment(data["environment"], str(path)) if "environment" in data else None
     except EnvironmentSpecError as exc:
         raise ScenarioError(str(exc)) from None
     return Scenario(str(data.get("name", path.stem)), str(path), ctl, outs, arr[:, 0],
-                    arr[:, 1:] * scale, tuple(faults), tuple(sorted(float(v) for v in rearm)),
-                    env)
+                    arr[:, 1:] * scale, tuple(faults), rearm, env)
 
 
 def envelope(controller: str) -> tuple[float, float]:

@@ -174,8 +174,8 @@ def _per_output(path: str, where: str, key: str, v, positive: bool) -> dict[str,
     return out
 
 
-def requirement(path: str, i: int, raw) -> Requirement:
-    """One `[[requirement]]` entry, checked against its metric."""
+def _identity(path: str, i: int, raw) -> tuple[str, str]:
+    """The entry's id and the name its messages use; its keys and texts checked."""
     where = f"requirement[{i}]"
     if not isinstance(raw, dict):
         raise _fail(path, where, f"must be a table, got {type(raw).__name__}")
@@ -194,11 +194,11 @@ def requirement(path: str, i: int, raw) -> Requirement:
     if not raw.get("quote"):
         raise _fail(path, where, "quote is missing: the sentence of the specification it "
                                  "comes from")
-    name = raw.get("metric")
-    if name not in METRICS:
-        raise _fail(path, where, f"metric must be one of {', '.join(sorted(METRICS))}, got "
-                                 f"{name!r}")
-    m = METRICS[name]
+    return rid, where
+
+
+def _subjects(path: str, where: str, raw: dict, name: str, m) -> list[str]:
+    """`on`: what the entry judges, each a subject its metric measures, none twice."""
     on = raw.get("on")
     if isinstance(on, str):
         on = [on]
@@ -211,6 +211,11 @@ def requirement(path: str, i: int, raw) -> Requirement:
                                  f"{', '.join(bad)}")
     if len(set(on)) != len(on):
         raise _fail(path, where, f"on names a subject twice: {on}")
+    return on
+
+
+def _unit(path: str, where: str, raw: dict, name: str, m) -> str | None:
+    """`unit`: the metric's SI unit; none for a per-output metric (its keys carry them)."""
     unit = raw.get("unit")
     if m.per_output:
         if unit is not None:
@@ -218,29 +223,39 @@ def requirement(path: str, i: int, raw) -> Requirement:
                                      "units in their keys (zdot_m_s), no unit key")
     elif unit != m.unit:
         raise _fail(path, where, f"unit must be {m.unit!r} (metric {name}, SI), got {unit!r}")
-    limits = {}
-    for k in ("min", "max"):
-        v = raw.get(k)
-        if v is None:
-            continue
-        if m.per_output:
-            v = _per_output(path, where, k, v, positive=False)
-        elif v == "vehicle":
-            if not m.vehicle_limit:
-                raise _fail(path, where, f"{k} = \"vehicle\" is for fin limits; metric {name} "
-                                         "takes a number")
-        elif not _number(v):
-            raise _fail(path, where, f"{k} must be a finite number in {m.unit}"
-                                     + (' or "vehicle"' if m.vehicle_limit else "")
-                                     + f", got {v!r}")
-        else:
-            v = float(v)
-        limits[k] = v
+    return unit
+
+
+def _limit(path: str, where: str, k: str, v, name: str, m):
+    """One limit (`min` or `max`): per output, "vehicle" (a fin limit) or a number."""
+    if m.per_output:
+        return _per_output(path, where, k, v, positive=False)
+    if v == "vehicle":
+        if not m.vehicle_limit:
+            raise _fail(path, where, f"{k} = \"vehicle\" is for fin limits; metric {name} "
+                                     "takes a number")
+        return v
+    if not _number(v):
+        raise _fail(path, where, f"{k} must be a finite number in {m.unit}"
+                                 + (' or "vehicle"' if m.vehicle_limit else "")
+                                 + f", got {v!r}")
+    return float(v)
+
+
+def _limits(path: str, where: str, raw: dict, name: str, m) -> tuple:
+    """(min, max), each None when not given; a measured metric needs one, min ≤ max."""
+    limits = {k: _limit(path, where, k, raw[k], name, m)
+              for k in ("min", "max") if raw.get(k) is not None}
     if not limits and m.measured:
         raise _fail(path, where, "gives no limit (min and/or max)")
     lo, hi = limits.get("min"), limits.get("max")
     if isinstance(lo, float) and isinstance(hi, float) and not lo <= hi:
         raise _fail(path, where, f"min {lo:g} is above max {hi:g}")
+    return lo, hi
+
+
+def _params(path: str, where: str, raw: dict, name: str, m) -> dict:
+    """The metric's parameters: each one it takes, each in its range, none missing."""
     params = {}
     for k in PARAMS:
         if k not in raw:
@@ -261,6 +276,21 @@ def requirement(path: str, i: int, raw) -> Requirement:
     missing = [k for k in m.params if k not in params]
     if missing:
         raise _fail(path, where, f"metric {name} needs {', '.join(missing)}")
+    return params
+
+
+def requirement(path: str, i: int, raw) -> Requirement:
+    """One `[[requirement]]` entry, checked against its metric."""
+    rid, where = _identity(path, i, raw)
+    name = raw.get("metric")
+    if name not in METRICS:
+        raise _fail(path, where, f"metric must be one of {', '.join(sorted(METRICS))}, got "
+                                 f"{name!r}")
+    m = METRICS[name]
+    on = _subjects(path, where, raw, name, m)
+    unit = _unit(path, where, raw, name, m)
+    lo, hi = _limits(path, where, raw, name, m)
+    params = _params(path, where, raw, name, m)
     return Requirement(id=rid, metric=name, on=tuple(on), title=raw.get("title", ""),
                        source=raw.get("source", ""), quote=raw["quote"], unit=unit,
                        min=lo, max=hi, params=params)
