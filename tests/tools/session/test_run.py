@@ -431,3 +431,26 @@ def test_failsafe_events_include_the_rearm(image: Path, tmp_path: Path) -> None:
     kinds = [e["detail"] for e in s["firmware"]["failsafe_events"]]
     assert any("FAILSAFE" in k and "re-armed" not in k for k in kinds)
     assert any("re-armed" in k for k in kinds), kinds
+
+
+def test_the_session_assembles_the_summary(runs: list, image: Path, short: Path,
+                                           tmp_path: Path) -> None:
+    """The summary is the session's: a library run (no command around it) has every key
+    `finhil run` writes, the same values, and no verdicts unless the session is given a
+    requirement set; `finhil run` adds nothing of its own."""
+    from finhil.plant.vehicle import KNOT
+    from finhil.tools.session.config import load_config
+    from finhil.tools.session.run import run_scenario
+
+    cfg = load_config(image, controller="psi-zdot")
+    scen = load_scenario(str(short))
+    lib = run_scenario(cfg, scen, tmp_path).summary
+    cli_summary = runs[0][0]
+    verdicts = {"requirements", "requirements_skipped", "requirements_spec"}
+    assert verdicts <= set(cli_summary) and not verdicts & set(lib)
+    assert lib["vehicle"] == cfg.vehicle.name and "vehicle_mismatch" not in lib
+    assert lib["start_depth_m"] == scen.run_config(cfg).start_depth_m
+    assert lib["design_point"]["speed_kn"] == cfg.image.design_point.speed_mps / KNOT
+    strip = lambda s: {k: v for k, v in s.items()  # noqa: E731
+                       if k not in verdicts and k not in WALL_CLOCK_KEYS}
+    assert strip(lib) == strip(cli_summary)
