@@ -10,6 +10,7 @@ from cli_support import run_main
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from finhil.defaults import MAX_RATE_HZ
 from finhil.plant.vehicle import VEHICLE_DIR
 from finhil.tools.session.scenario import ScenarioError, load
 
@@ -181,7 +182,7 @@ def _issue28_cases(tmp_path: Path) -> dict[str, tuple[list[str], str]]:
         "--scaling 1e300,1": (["design", "--scaling", "1e300,1", "--out", out],
                               "S1,S2 must each lie in [1e-06, 1e+06]"),
         "console --rate-hz 1e-300": (["console", "--rate-hz", "1e-300", "--scenario",
-                                      "nominal-small"], "must lie in [1, 10000] Hz"),
+                                      "nominal-small"], f"must lie in [1, {MAX_RATE_HZ}] Hz"),
         "simulate --step 1e-300": (["simulate", "--duration", "10", "--step", "1e-300"],
                                    "steps, at most 1,000,000"),
         "--rudder-deg nan": (["design", "--rudder-deg", "nan", "--out", out], "--rudder-deg"),
