@@ -124,7 +124,7 @@ def realtime(img: Path, minutes: float) -> dict:
     from finhil.plant.node import PlantNode
     from finhil.plant.vehicle import load as load_vehicle
     from finhil.tools.session.config import load_config
-    from finhil.tools.session.scenario import command_schedule, load
+    from finhil.tools.session.scenario import command_plan, load
 
     v = load_vehicle(None)
     im = load_image(img)
@@ -133,9 +133,9 @@ def realtime(img: Path, minutes: float) -> dict:
     sys.setswitchinterval(1e-4)  # as `finhil run --realtime` and `finhil sim` do
     spec = "virtual:bench-rt"
     app = FirmwareApp(im, step_timer=time.perf_counter_ns)
-    schedule = command_schedule(load_config(img), load("nominal-small"))
+    plan = command_plan(load_config(img), load("nominal-small"))
     node = FirmwareNode(app, open_bus(spec), im.rate_hz)
-    cc = CommandComputer(im, rate_hz=im.rate_hz, source=schedule.player())
+    cc = CommandComputer(im, rate_hz=im.rate_hz, source=plan.player())
     stop = threading.Event()
     th = threading.Thread(target=node.run, args=(stop.is_set,), daemon=True)
     th.start()

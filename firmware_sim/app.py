@@ -60,7 +60,7 @@ class State(IntEnum):
     FAILSAFE = 3
 
 
-class Fault(IntEnum):
+class FaultBit(IntEnum):
     """FW_STATUS.Faults bit numbers."""
 
     SENSOR_STALE = 0
@@ -152,7 +152,7 @@ class FirmwareApp:
         self._keys: dict[str, dict[str, tuple[str, int | None]]] = {}
         self._jump: dict[str, int] = {}
         if self.image is None:
-            self.faults |= 1 << Fault.IMAGE_INVALID
+            self.faults |= 1 << FaultBit.IMAGE_INVALID
             self.comp = None
             return
         if self.image.schedule is not None:
@@ -196,7 +196,7 @@ class FirmwareApp:
             if limit is not None:
                 last = sensors.get(key)
                 cand = self._candidate.pop(key, None)
-                stale = self.faults & (1 << Fault.SENSOR_STALE)  # nothing to compare with
+                stale = self.faults & (1 << FaultBit.SENSOR_STALE)  # nothing to compare with
                 if last is not None and not stale and abs(v - last[0]) > limit and not (
                         cand is not None and cand[1] == tick - 1 and abs(v - cand[0]) <= limit):
                     # refused: the previous sample stays and is not fresh; two samples in a row
@@ -241,9 +241,9 @@ class FirmwareApp:
 
     def _update_operator_fault(self) -> None:
         if self.op.holding or self.held:
-            self.faults |= 1 << Fault.OPERATOR_LOST
+            self.faults |= 1 << FaultBit.OPERATOR_LOST
         else:
-            self.faults &= ~(1 << Fault.OPERATOR_LOST)
+            self.faults &= ~(1 << FaultBit.OPERATOR_LOST)
 
     def arm(self, tick: int) -> bool:
         """STANDBY/FAILSAFE → ACTIVE, bumpless from the fins' actual positions."""
@@ -258,7 +258,7 @@ class FirmwareApp:
     def sync_lost(self) -> None:
         """No SYNC for the node's watchdog time (the time master is gone): FAILSAFE, fins at the
         last good command (the servos time out on their own without FIN_CMD)."""
-        self.faults |= 1 << Fault.SENSOR_STALE
+        self.faults |= 1 << FaultBit.SENSOR_STALE
         if self.state == State.ACTIVE:
             self._set(State.FAILSAFE, self._tick, "SYNC lost: the time master is silent")
             self._hold_left = self.params.failsafe_hold
@@ -288,17 +288,17 @@ class FirmwareApp:
         # stale: an output signal never received, or its latest frame older than the timeout
         stale = None in received or tick - min(received) > self.params.sensor_timeout
         if stale:
-            self.faults |= 1 << Fault.SENSOR_STALE
+            self.faults |= 1 << FaultBit.SENSOR_STALE
         else:
-            self.faults &= ~(1 << Fault.SENSOR_STALE)
+            self.faults &= ~(1 << FaultBit.SENSOR_STALE)
         if self._implausible_now:
-            if not self.faults & (1 << Fault.SENSOR_IMPLAUSIBLE):
+            if not self.faults & (1 << FaultBit.SENSOR_IMPLAUSIBLE):
                 self.events.append(Event(tick, "sensor_implausible",
                                          "a measured output jumped: sample refused"))
-            self.faults |= 1 << Fault.SENSOR_IMPLAUSIBLE
+            self.faults |= 1 << FaultBit.SENSOR_IMPLAUSIBLE
             self._implausible_now = False
         else:
-            self.faults &= ~(1 << Fault.SENSOR_IMPLAUSIBLE)
+            self.faults &= ~(1 << FaultBit.SENSOR_IMPLAUSIBLE)
         if self.state == State.ACTIVE and stale:
             self._set(State.FAILSAFE, tick, "sensor frames stale")
             self._hold_left = self.params.failsafe_hold
@@ -329,7 +329,7 @@ class FirmwareApp:
                              else 0)
         if self.last_step_us > self.params.step_budget_us:
             self.deadline_misses += 1
-            self.faults |= 1 << Fault.DEADLINE_MISS
+            self.faults |= 1 << FaultBit.DEADLINE_MISS
         return {"Tick": tick % 256, "Stern": out[0], "Rudder": out[1], "Sail": img.sail_counts}
 
     def status_raw(self) -> dict:
@@ -384,13 +384,13 @@ class FirmwareApp:
             self._follow_bad[i] = self._follow_bad[i] + 1 if gap > (
                 self.params.follow_tolerance_counts) else 0
             if self._follow_bad[i] == self.params.follow_periods:
-                self.faults |= 1 << Fault.FIN_NOT_FOLLOWING
+                self.faults |= 1 << FaultBit.FIN_NOT_FOLLOWING
                 self.events.append(Event(self._tick, "fin_not_following",
                                          f"{fin} does not follow its command"))
-        if self.faults & (1 << Fault.FIN_NOT_FOLLOWING):
+        if self.faults & (1 << FaultBit.FIN_NOT_FOLLOWING):
             self._follow_good = self._follow_good + 1 if self._follow_bad == [0, 0] else 0
             if self._follow_good >= self.params.follow_periods:
-                self.faults &= ~(1 << Fault.FIN_NOT_FOLLOWING)
+                self.faults &= ~(1 << FaultBit.FIN_NOT_FOLLOWING)
                 self._follow_good = 0
                 self.events.append(Event(self._tick, "fin_following",
                                          "both fins follow their commands again"))

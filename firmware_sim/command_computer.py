@@ -12,8 +12,8 @@ the command in the step of the same SYNC, whatever its mode (inline, thread, pro
 firmware, a board). It is a node on that bus: a period whose SYNC a fault keeps off the wire (the
 bus off) it does not run (`plant.node.PlantNode`'s commander), and its MAVLink side waits with it.
 
-Without a MAVLink link (`--operator direct`) the command computer plays a command schedule
-(`source`: arm at the first period and at the schedule's re-arm periods, then its counts), on
+Without a MAVLink link (`--operator direct`) the command computer plays a command plan
+(`source`: arm at the first period and at the plan's re-arm periods, then its counts), on
 the same path: the fin controller sees the same OP_CMD frames either way.
 
 What it knows of the fin controller is what the bus shows (`FinView`): the state and faults of
@@ -35,7 +35,7 @@ from finhil.firmware_sim.app import (
     MODE_MANUAL,
     OP_PARAMS,
     PILOT_TIMEOUT_S,
-    Fault,
+    FaultBit,
     Params,
     State,
     resolve_timeouts,
@@ -60,7 +60,7 @@ class FinView:
         self.image = image
         self.heard = False  # a FW_STATUS arrived
         self.state = State.STANDBY if image is not None else State.BOOT
-        self.faults = 0 if image is not None else 1 << Fault.IMAGE_INVALID
+        self.faults = 0 if image is not None else 1 << FaultBit.IMAGE_INVALID
         self.fins: tuple[int, int] | None = None  # the last FIN_CMD's stern, rudder (raw)
 
     def take(self, tick: int, frames: Iterable[Frame], events: list[Event]) -> None:
@@ -87,11 +87,11 @@ class FinView:
                                 f"{old.name} → {new.name}: {self._why(old, new, faults)}"))
         rising = faults & ~self.faults
         falling = self.faults & ~faults
-        if rising & (1 << Fault.FIN_NOT_FOLLOWING):
+        if rising & (1 << FaultBit.FIN_NOT_FOLLOWING):
             events.append(Event(tick, "fin_not_following", "a fin does not follow its command"))
-        if falling & (1 << Fault.FIN_NOT_FOLLOWING):
+        if falling & (1 << FaultBit.FIN_NOT_FOLLOWING):
             events.append(Event(tick, "fin_following", "both fins follow their commands again"))
-        if rising & (1 << Fault.SENSOR_IMPLAUSIBLE):
+        if rising & (1 << FaultBit.SENSOR_IMPLAUSIBLE):
             events.append(Event(tick, "sensor_implausible",
                                 "a measured output jumped: sample refused"))
         self.state, self.faults, self.heard = new, faults, True
@@ -100,12 +100,12 @@ class FinView:
         if new == State.ACTIVE:
             return "re-armed" if old == State.FAILSAFE else "armed"
         if new == State.FAILSAFE:
-            return "sensor frames stale" if faults & (1 << Fault.SENSOR_STALE) else "failsafe"
+            return "sensor frames stale" if faults & (1 << FaultBit.SENSOR_STALE) else "failsafe"
         if new == State.STANDBY:
             if old == State.BOOT and self.image is not None:
                 return "image verified (crc32 " + self.image.raw.get("crc32", "") + ")"
             return "disarmed"
-        return "image invalid" if faults & (1 << Fault.IMAGE_INVALID) else "boot"
+        return "image invalid" if faults & (1 << FaultBit.IMAGE_INVALID) else "boot"
 
 
 class CommandComputer:
@@ -154,8 +154,8 @@ class CommandComputer:
     @property
     def faults(self) -> int:
         """FW_STATUS.Faults with the command computer's own holds as OPERATOR_LOST."""
-        f = self.fin.faults & ~(1 << Fault.OPERATOR_LOST)
-        return f | (1 << Fault.OPERATOR_LOST) if self.op.holding else f
+        f = self.fin.faults & ~(1 << FaultBit.OPERATOR_LOST)
+        return f | (1 << FaultBit.OPERATOR_LOST) if self.op.holding else f
 
     @property
     def pilot_lost(self) -> bool:

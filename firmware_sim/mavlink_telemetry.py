@@ -11,7 +11,7 @@ import time
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from finhil.firmware_sim.app import Fault, State
+from finhil.firmware_sim.app import FaultBit, State
 from finhil.firmware_sim.mavlink_wire import (
     CAPABILITIES,
     FIXED_1HZ_IDS,
@@ -71,7 +71,7 @@ class Telemetry:
 
     def _system_status(self) -> int:
         cc = self.cc
-        holding = cc.state == State.ACTIVE and cc.faults & (1 << Fault.OPERATOR_LOST)
+        holding = cc.state == State.ACTIVE and cc.faults & (1 << FaultBit.OPERATOR_LOST)
         if holding or cc.state == State.FAILSAFE:
             return mav.MAV_STATE_CRITICAL  # ArduSub: a failsafe of an armed vehicle
         return STATE_STATUS[cc.state]
@@ -91,9 +91,9 @@ class Telemetry:
         station) as 0/1."""
         cc = self.cc
         health = SENSORS | mav.MAV_SYS_STATUS_GEOFENCE
-        if cc.faults & (1 << Fault.SENSOR_STALE):
+        if cc.faults & (1 << FaultBit.SENSOR_STALE):
             health &= ~SENSOR_BITS
-        if cc.faults & (1 << Fault.FIN_NOT_FOLLOWING):
+        if cc.faults & (1 << FaultBit.FIN_NOT_FOLLOWING):
             health &= ~mav.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
         if cc.pilot_lost or cc.gcs_lost:
             health &= ~mav.MAV_SYS_STATUS_SENSOR_RC_RECEIVER

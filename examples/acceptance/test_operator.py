@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import math
 
-from finhil.firmware_sim.app import Fault
+from finhil.firmware_sim.app import FaultBit
 from finhil.tools.testing import Hil
 
 PILOT_TIMEOUT_S = 3.0  # FS_PILOT_TIMEOUT's default
@@ -18,7 +18,7 @@ def test_lost_pilot_input_holds_within_fs_pilot_timeout(active: Hil) -> None:
     active.setpoint(math.radians(0.3), 0.0)
     active.run_for(2.0)
     active.operator(input=False)
-    took = active.run_until(lambda h: bool(h.faults >> Fault.OPERATOR_LOST & 1),
+    took = active.run_until(lambda h: bool(h.faults >> FaultBit.OPERATOR_LOST & 1),
                             timeout_s=2 * PILOT_TIMEOUT_S + 1.0)
     # the last input was up to a second (the joystick's repeat) before input stopped
     active.measure("operator_lost_after_input_stops_s", took,
@@ -29,7 +29,7 @@ def test_lost_pilot_input_holds_within_fs_pilot_timeout(active: Hil) -> None:
 def test_a_lost_ground_station_holds_within_fs_gcs_timeout(active: Hil) -> None:
     active.run_for(2.0)
     active.operator(heartbeat=False)  # the pilot's input goes on: only the heartbeat stops
-    took = active.run_until(lambda h: bool(h.faults >> Fault.OPERATOR_LOST & 1),
+    took = active.run_until(lambda h: bool(h.faults >> FaultBit.OPERATOR_LOST & 1),
                             timeout_s=2 * GCS_TIMEOUT_S + 1.0)
     # the last heartbeat was up to a second before they stopped
     active.measure("operator_lost_after_heartbeats_stop_s", took,

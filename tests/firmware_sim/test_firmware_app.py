@@ -28,7 +28,7 @@ from hil_fixtures import (
 
 from finhil.bus.codec import Decoder, Encoder
 from finhil.bus.transport import open_bus
-from finhil.firmware_sim.app import FOLLOW_TOLERANCE_RAD, Fault, FirmwareApp, Params, State
+from finhil.firmware_sim.app import FOLLOW_TOLERANCE_RAD, FaultBit, FirmwareApp, Params, State
 from finhil.firmware_sim.image import Image, ImageError, load
 from finhil.firmware_sim.node import FirmwareNode
 
@@ -129,7 +129,7 @@ def test_bad_image_stays_in_boot(img: Image, tmp_path: Path) -> None:
         load(bad)
     app = FirmwareApp(None)
     assert app.state == State.BOOT
-    assert app.faults == 1 << Fault.IMAGE_INVALID
+    assert app.faults == 1 << FaultBit.IMAGE_INVALID
     assert not app.arm(1)
     for tick in range(3):
         assert app.on_sync(tick) is None
@@ -152,7 +152,7 @@ def test_node_without_image_reports_boot_and_sends_no_fin_cmd(img: Image) -> Non
         names = [f.name for f in got]
         assert names == ["FW_STATUS", "HB_FIRMWARE"]
         assert got[0].raw["State"] == State.BOOT
-        assert got[0].raw["Faults"] == 1 << Fault.IMAGE_INVALID
+        assert got[0].raw["Faults"] == 1 << FaultBit.IMAGE_INVALID
         assert got[1].raw["NmtState"] == 0
     finally:
         fw_bus.shutdown()
@@ -312,7 +312,7 @@ def test_failsafe_holds_last_good_command_then_trim(img: Image) -> None:
             break
     assert rig.app.state == State.FAILSAFE
     t = tick
-    assert rig.app.faults & (1 << Fault.SENSOR_STALE)
+    assert rig.app.faults & (1 << FaultBit.SENSOR_STALE)
     assert rig.app.events[-1].kind == "failsafe"
     assert "stale" in rig.app.events[-1].detail
     last_good = outs[t - 1]
@@ -327,7 +327,7 @@ def test_failsafe_holds_last_good_command_then_trim(img: Image) -> None:
     # sensors back: the fault clears, the state stays until an explicit re-arm
     for tick in range(t + 20, t + 40):
         rig.period(tick, command=m)
-    assert not rig.app.faults & (1 << Fault.SENSOR_STALE)
+    assert not rig.app.faults & (1 << FaultBit.SENSOR_STALE)
     assert rig.app.state == State.FAILSAFE
 
 
@@ -358,7 +358,7 @@ def test_sync_lost_enters_failsafe(img: Image) -> None:
     rig.period(1, command=rig.measured_counts())
     rig.app.sync_lost()
     assert rig.app.state == State.FAILSAFE
-    assert rig.app.faults & (1 << Fault.SENSOR_STALE)
+    assert rig.app.faults & (1 << FaultBit.SENSOR_STALE)
     assert "SYNC lost" in rig.app.events[-1].detail
 
 
@@ -381,7 +381,7 @@ def test_fin_not_following(img: Image, case: str, expect: bool) -> None:
         good = case == "interrupted" and k == 4
         rig.stern = base if good else base + offset
         rig.period(tick, command=rig.measured_counts())
-        if flagged_at is None and rig.app.faults & (1 << Fault.FIN_NOT_FOLLOWING):
+        if flagged_at is None and rig.app.faults & (1 << FaultBit.FIN_NOT_FOLLOWING):
             flagged_at = k + 1
     if expect:
         assert flagged_at == p.follow_periods
@@ -405,14 +405,14 @@ def test_operator_lost_holds_course_and_depth(img: Image) -> None:
         a = quiet.period(tick, command=cmd if tick == 0 else None)
         b = twin.period(tick, command=cmd if tick <= p.operator_timeout else (0, 0))
         assert a == b, f"tick {tick}"
-        if lost_at is None and quiet.app.faults & (1 << Fault.OPERATOR_LOST):
+        if lost_at is None and quiet.app.faults & (1 << FaultBit.OPERATOR_LOST):
             lost_at = tick
     assert lost_at == p.operator_timeout + 1
     assert [e.kind for e in quiet.app.events].count("operator_lost") == 1
-    assert not twin.app.faults & (1 << Fault.OPERATOR_LOST)
+    assert not twin.app.faults & (1 << FaultBit.OPERATOR_LOST)
     assert quiet.app.state == State.ACTIVE
     quiet.period(30, command=cmd)
-    assert not quiet.app.faults & (1 << Fault.OPERATOR_LOST)
+    assert not quiet.app.faults & (1 << FaultBit.OPERATOR_LOST)
     assert quiet.app.events[-1].kind == "operator_regained"
 
 

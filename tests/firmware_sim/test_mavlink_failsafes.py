@@ -26,7 +26,7 @@ from mavlink_support import (
 )
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from finhil.firmware_sim.app import Fault, State
+from finhil.firmware_sim.app import FaultBit, State
 from finhil.firmware_sim.image import Image
 from finhil.firmware_sim.mavlink_link import (
     LINK_REJECTIONS,
@@ -79,7 +79,7 @@ def test_pilot_input_lost_with_the_heartbeat_alive(rig: Rig, img: Image) -> None
     heartbeats(rig, 9)
     assert [e.tick for e in rig.cc.events if e.kind == "operator_lost"] == [t_cmd + 31]
     assert not [e for e in rig.cc.events if e.kind == "gcs_lost"]
-    assert rig.cc.pilot_lost and rig.app.faults & (1 << Fault.OPERATOR_LOST)
+    assert rig.cc.pilot_lost and rig.app.faults & (1 << FaultBit.OPERATOR_LOST)
     assert rig.cc.command == [0, 0]
     msgs = rig.collect()
     hb = [m for m in by_type(msgs, "HEARTBEAT")]

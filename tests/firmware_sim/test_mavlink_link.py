@@ -33,7 +33,7 @@ from mavlink_support import (
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from finhil.firmware_sim.app import FOLLOW_TOLERANCE_RAD, Fault, Params, State
+from finhil.firmware_sim.app import FOLLOW_TOLERANCE_RAD, FaultBit, Params, State
 from finhil.firmware_sim.image import Image
 from finhil.firmware_sim.mavlink_link import load_key
 
@@ -615,7 +615,7 @@ def test_operator_loss_holds_course_and_depth(rig: Rig, img: Image) -> None:
     t_cmd = rig.tick
     loss = t_cmd + 31
     rig.step(loss - 1 - rig.tick)
-    assert not rig.app.faults & (1 << Fault.OPERATOR_LOST)
+    assert not rig.app.faults & (1 << FaultBit.OPERATOR_LOST)
     held, still = copy.deepcopy(rig.app), copy.deepcopy(rig.app)
     held.set_command((0, 0), loss)
     still.set_command(tuple(rig.cc.command), loss)
@@ -629,12 +629,12 @@ def test_operator_loss_holds_course_and_depth(rig: Rig, img: Image) -> None:
     assert ours == twins["held"]
     assert ours != twins["still"]
     assert [e.tick for e in rig.cc.events if e.kind == "operator_lost"] == [loss]
-    assert rig.app.faults & (1 << Fault.OPERATOR_LOST)
+    assert rig.app.faults & (1 << FaultBit.OPERATOR_LOST)
     lost = [(s, t) for s, t in texts(rig.collect()) if "no pilot" in t]
     assert lost == [(mav.MAV_SEVERITY_CRITICAL, "no pilot input: holding course and depth")]
     rig.send(manual(r=500))
     rig.step()
-    assert not rig.app.faults & (1 << Fault.OPERATOR_LOST)
+    assert not rig.app.faults & (1 << FaultBit.OPERATOR_LOST)
 
 
 def test_ground_station_heartbeat_does_not_keep_the_command(rig: Rig, img: Image) -> None:
@@ -660,7 +660,7 @@ def test_commanded_telemetry_shows_the_failsafe_command(rig: Rig) -> None:
     rig.send(setpoint(math.radians(2.0), 0.5))
     rig.step(40)
     named = {m.name: m.value for m in by_type(rig.collect(), "NAMED_VALUE_FLOAT")}
-    assert rig.app.faults & (1 << Fault.OPERATOR_LOST)
+    assert rig.app.faults & (1 << FaultBit.OPERATOR_LOST)
     assert (named["psidot_cmd"], named["zdot_cmd"]) == (0.0, 0.0)
 
 

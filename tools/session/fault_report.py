@@ -9,8 +9,7 @@ ACTIVE with no fault bit at the window's end (recovered).
 
 from __future__ import annotations
 
-from finhil.firmware_sim.app import Fault as FaultBit
-from finhil.firmware_sim.app import State
+from finhil.firmware_sim.app import FaultBit, State
 from finhil.plant.dynamics import FINS
 from finhil.plant.faults import Fault
 

@@ -1,4 +1,4 @@
-"""Operator command schedules (scenarios/*.toml): piecewise-linear commands in physical units.
+"""Operator scenarios (scenarios/*.toml): piecewise-linear commands in physical units.
 
 A file names its controller and its columns (`t_s` and one per controlled output with its
 unit: `psidot_deg_s`, `zdot_m_s`, `r_deg_s`, `theta_deg`), and lists points; between points the
@@ -21,7 +21,7 @@ import numpy as np
 
 from finhil.datafiles.read import read_toml
 from finhil.datafiles.shipped import shipped_file
-from finhil.firmware_sim.commands import CommandSchedule
+from finhil.firmware_sim.command_plan import CommandPlan
 from finhil.plant.environment import Environment, EnvironmentSpecError, parse_environment
 from finhil.plant.faults import Fault, FaultError, parse_faults
 from finhil.tools.design.controllers import CONTROLLER_OUTPUTS
@@ -250,7 +250,7 @@ def frame_names() -> tuple[str, ...]:
     return tuple(layouts())
 
 
-def command_schedule(config, scen: Scenario) -> CommandSchedule:
+def command_plan(config, scen: Scenario) -> CommandPlan:
     """The scenario as the firmware takes it without an operator link: per control period the
     commanded outputs in their signals' raw counts (SI → counts: the edge where floats become the
     firmware's integers). `config`: the run configuration (the image's period and LSBs)."""
@@ -263,4 +263,4 @@ def command_schedule(config, scen: Scenario) -> CommandSchedule:
     cols = [np.rint(np.interp(t, scen.t, scen.values[:, k]) / o.lsb).astype(int).tolist()
             for k, o in enumerate(img.outputs)]
     rearm = tuple(sorted({round(v / img.period_s) for v in scen.rearm_s}))
-    return CommandSchedule(tuple(zip(cols[0], cols[1], strict=True)), rearm)
+    return CommandPlan(tuple(zip(cols[0], cols[1], strict=True)), rearm)

@@ -3,7 +3,7 @@
 The participants are the plant (the time master: sensors out, SYNC, FIN_CMD in, one period of
 physics), the fin controller (the firmware node, or the C firmware as the device under test),
 the vehicle's command computer (`firmware_sim.command_computer`: the MAVLink endpoint, or a
-command schedule it plays, and the fin controller's commands as OP_CMD frames on the master's
+command plan it plays, and the fin controller's commands as OP_CMD frames on the master's
 CAN adapter before each SYNC), the ground station (the operator on MAVLink) and the telemetry tap
 (a listener on every frame the master sees). How they run is a choice of the session, not a
 different wiring:
@@ -48,7 +48,7 @@ import can
 from finhil.bus.transport import CandumpLog, open_bus
 from finhil.firmware_sim.app import Event, FirmwareApp, Params, State
 from finhil.firmware_sim.command_computer import CommandComputer
-from finhil.firmware_sim.commands import CommandSchedule
+from finhil.firmware_sim.command_plan import CommandPlan
 from finhil.firmware_sim.compensator import Counters
 from finhil.firmware_sim.node import BOOT_UP_ID, FirmwareNode
 from finhil.plant.faults import Fault, FaultSet
@@ -57,7 +57,7 @@ from finhil.tools.errors import UsageError
 from finhil.tools.processes import stop_process
 from finhil.tools.session.config import RunConfig
 from finhil.tools.session.fault_report import reactions
-from finhil.tools.session.scenario import Scenario, command_schedule
+from finhil.tools.session.scenario import Scenario, command_plan
 from finhil.tools.session.summary import summarize
 
 if TYPE_CHECKING:
@@ -314,12 +314,12 @@ class Session:
         return FirmwareNode(app, bus, self.cfg.rate_hz)
 
     def _command_computer(self, endpoint: str | PipeEnd | None) -> CommandComputer:
-        """The vehicle's command computer: the MAVLink endpoint (or the scenario's schedule,
+        """The vehicle's command computer: the MAVLink endpoint (or the scenario's command plan,
         played) and the fin controller's OP_CMD frames, on the master's adapter."""
         lockstep = not self.opt.realtime
         source = None
         if self.opt.operator == "direct":
-            source = command_schedule(self.cfg, self.scen).player()
+            source = command_plan(self.cfg, self.scen).player()
         cc = CommandComputer(self.cfg.image, rate_hz=self.cfg.rate_hz, source=source)
         self._stack.callback(cc.close)
         if endpoint is not None:
@@ -744,6 +744,6 @@ def app_from_bus(plant: PlantNode) -> BusView:
                    state=State(plant.fw_state) if plant.fw_state in names else State.BOOT)
 
 
-__all__ = ["DEVICES", "EXTERNAL", "FIRMWARE_MODES", "OPERATOR_MODES", "BusView", "CommandSchedule",
+__all__ = ["DEVICES", "EXTERNAL", "FIRMWARE_MODES", "OPERATOR_MODES", "BusView", "CommandPlan",
            "Options", "Result", "RunStalledError", "Session", "SimClock", "StallWatch",
            "app_from_bus", "free_udp_port"]

@@ -71,9 +71,9 @@ class TelemetryModel:
         self.state_names = {int(k): str(v) for k, v in (fw.choices or {}).items()}
         self._answer_tick_bits = db.get_message_by_name("FIN_CMD").get_signal_by_name(
             "Tick").length
-        from finhil.firmware_sim.app import Fault  # the fault bit numbers of FW_STATUS.Faults
+        from finhil.firmware_sim.app import FaultBit  # the fault bit numbers of FW_STATUS.Faults
 
-        self.fault_names = {int(f): f.name.lower().replace("_", " ") for f in Fault}
+        self.fault_names = {int(f): f.name.lower().replace("_", " ") for f in FaultBit}
         self.scenario = scenario
         self.commanded: tuple[str, ...] = tuple(scenario.outputs) if scenario is not None else ()
         self._schedule: list[tuple[float, dict[str, float]]] = []

@@ -278,7 +278,7 @@ def test_operator_frames_are_checked_alike_by_both_firmwares(image: Path, tmp_pa
     require_tool("gcc")
     from finhil.bus.codec import Encoder
     from finhil.bus.inprocess import LockstepBus
-    from finhil.firmware_sim.app import Fault, FirmwareApp, Params
+    from finhil.firmware_sim.app import FaultBit, FirmwareApp, Params
     from finhil.firmware_sim.node import FirmwareNode
 
     img = load(image)
@@ -304,8 +304,8 @@ def test_operator_frames_are_checked_alike_by_both_firmwares(image: Path, tmp_pa
     assert app.params.sensor_timeout == 2
     status = [raw for _t, name, raw in py if name == "FW_STATUS"]
     assert [s["State"] for s in status][:2] == [2, 2] and status[-1]["State"] == 1
-    assert status[5]["Faults"] & (1 << Fault.OPERATOR_LOST)  # the hold
-    assert not status[4]["Faults"] & (1 << Fault.OPERATOR_LOST)
+    assert status[5]["Faults"] & (1 << FaultBit.OPERATOR_LOST)  # the hold
+    assert not status[4]["Faults"] & (1 << FaultBit.OPERATOR_LOST)
     assert any(s["State"] == 3 for s in status)  # stale sensors: FAILSAFE
 
     dev = cfirmware.start(img, "native", bus=None, workdir=tmp_path)

@@ -16,7 +16,7 @@ from builds import shared_image
 from hil_fixtures import fin_cmd_stream
 from provisioned import require_tool
 
-from finhil.firmware_sim.app import Fault, Params, State
+from finhil.firmware_sim.app import FaultBit, Params, State
 from finhil.tools.errors import UsageError
 from finhil.tools.session.session import STALL_PERIODS, RunStalledError
 from finhil.tools.testing import Hil, MeasurementFailed, Trim
@@ -68,9 +68,9 @@ def test_truth_frames_and_state_follow_the_run(image: Path, tmp_path: Path) -> N
         assert h.run_until(lambda x: x.state == State.FAILSAFE,
                            timeout_s=(limit - 1) * h.cfg.period_s) is None
         assert h.run_until(lambda x: x.state == State.FAILSAFE, timeout_s=1.0) is not None
-        assert h.faults >> Fault.SENSOR_STALE & 1
+        assert h.faults >> FaultBit.SENSOR_STALE & 1
         assert h.clear("sensor.depth_rate") == 1
-        assert h.run_until(lambda x: not x.faults >> Fault.SENSOR_STALE & 1,
+        assert h.run_until(lambda x: not x.faults >> FaultBit.SENSOR_STALE & 1,
                            timeout_s=1.0) is not None
 
 
@@ -147,7 +147,7 @@ def test_operator_actions_reach_the_fin_controller(image: Path, tmp_path: Path) 
         h.run_for(0.3)
         assert (h.signal("OP_CMD.Cmd0"), h.signal("OP_CMD.Cmd1")) == (123, -45)
         h.run_for(4.0)  # held past FS_PILOT_TIMEOUT: the command level refreshes it
-        assert not h.faults >> Fault.OPERATOR_LOST & 1
+        assert not h.faults >> FaultBit.OPERATOR_LOST & 1
         acks = h.session.link.counts["rx_COMMAND_LONG"]
         h.mode(19)  # ArduSub's MANUAL
         h.disarm()

@@ -3,9 +3,9 @@ signals per control period (what the MAVLink endpoint would hand over), and armi
 period. The command computer plays it (`player`) and sends it to the fin controller as OP_CMD
 frames, the same path as the MAVLink operator's commands.
 
-The bench turns a scenario (SI, ramps) into this schedule once (`tools.session.scenario`), the
-edge where floats become the firmware's integers; a schedule file (`to_json`, `load`) keeps one
-for another process.
+The bench turns a scenario (SI, ramps) into this plan once (`tools.session.scenario`), the
+edge where floats become the firmware's integers; a plan file (`to_json`, `load`) keeps one
+for another process. ("Plan", not "schedule": a schedule in finhil is gain scheduling.)
 """
 
 from __future__ import annotations
@@ -15,15 +15,15 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-FORMAT = "finhil-command-schedule"
+FORMAT = "finhil-command-plan"
 
 
-class ScheduleError(ValueError):
-    """A command schedule file that cannot be played; the message names the file."""
+class PlanError(ValueError):
+    """A command plan file that cannot be played; the message names the file."""
 
 
 @dataclass(frozen=True)
-class CommandSchedule:
+class CommandPlan:
     """`counts[k]`: the commanded outputs' raw counts for period k (the last one holds on);
     `rearm`: the periods at which the operator arms again (after a failsafe or a reset)."""
 
@@ -51,21 +51,21 @@ class CommandSchedule:
                 "rearm": list(self.rearm)}
 
 
-def load(path: str | Path) -> CommandSchedule:
-    """Read a schedule file written by `CommandSchedule.to_json`."""
+def load(path: str | Path) -> CommandPlan:
+    """Read a plan file written by `CommandPlan.to_json`."""
     try:
         raw = json.loads(Path(path).read_text())
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise ScheduleError(f"{path}: cannot read the command schedule ({exc})") from None
+        raise PlanError(f"{path}: cannot read the command plan ({exc})") from None
     if not isinstance(raw, dict):
-        raise ScheduleError(f"{path}: not a command schedule (a JSON object)")
+        raise PlanError(f"{path}: not a command plan (a JSON object)")
     counts = raw.get("counts")
     if raw.get("format") != FORMAT or not isinstance(counts, list) or not counts or any(
             not isinstance(c, list) or len(c) != 2
             or any(isinstance(v, bool) or not isinstance(v, int) for v in c) for c in counts):
-        raise ScheduleError(f"{path}: not a command schedule (pairs of integer counts)")
+        raise PlanError(f"{path}: not a command plan (pairs of integer counts)")
     rearm = raw.get("rearm", [])
     if not isinstance(rearm, list) or any(isinstance(v, bool) or not isinstance(v, int)
                                           or v < 0 for v in rearm):
-        raise ScheduleError(f"{path}: rearm must list period numbers")
-    return CommandSchedule(tuple((c[0], c[1]) for c in counts), tuple(rearm))
+        raise PlanError(f"{path}: rearm must list period numbers")
+    return CommandPlan(tuple((c[0], c[1]) for c in counts), tuple(rearm))
