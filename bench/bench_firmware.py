@@ -117,9 +117,9 @@ def python_step(img: Image, steps: int, repeat: int) -> tuple[float, float]:
 
 def build_harness(img: Image, work: Path, opt: str) -> Path:
     """Generated code + harness, compiled with the project's CFLAGS at `opt`."""
-    from finhil.tools.firmware import codegen
+    from finhil.tools.firmware import c_sources, codegen
 
-    codegen.write(img, work)
+    c_sources.write(img, work)
     (work / "main.c").write_text(HARNESS.replace("EMAX0", str(img.emax[0]))
                                  .replace("EMAX1", str(img.emax[1])))
     exe = work / f"bench{opt}"

@@ -227,7 +227,7 @@ def profile(img: Path, tmp: Path, top: int = 25, cprofile: bool = False) -> None
     import finhil.firmware_sim.node as fw_node
     import finhil.plant.node as plant_node
     import finhil.plant.servo as servo_mod
-    import finhil.tools.console.station as station
+    import finhil.tools.session.player as player_mod
 
     parts = {  # (class, method): part; each method's time, its callees included
         (plant_node.PlantNode, "step"): "the whole period (PlantNode.step)",
@@ -242,7 +242,7 @@ def profile(img: Path, tmp: Path, top: int = 25, cprofile: bool = False) -> None
         (app_mod.FirmwareApp, "on_sync"): "firmware app: the step",
         (comp_mod.Compensator, "step"): "firmware app: compensator step (in the step)",
         (cc_mod.CommandComputer, "period"): "command computer (everything it calls)",
-        (station.ScenarioPlayer, "pump"): "link: ground station",
+        (player_mod.ScenarioPlayer, "pump"): "link: ground station",
         (link_mod.MavlinkVehicle, "poll"): "link: vehicle, packets in",
         (link_mod.MavlinkVehicle, "telemetry"): "link: vehicle, telemetry out",
     }

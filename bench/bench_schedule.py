@@ -100,7 +100,7 @@ def main() -> None:
     from finhil.firmware_sim.compensator import Compensator
     from finhil.firmware_sim.image import load
     from finhil.firmware_sim.schedule import ScheduledCompensator
-    from finhil.tools.firmware import codegen, codegen_schedule
+    from finhil.tools.firmware import c_sources, codegen, codegen_schedule
 
     folder = Path(args.schedule)
     imgs = {m: load(folder / f"fw-scheduled-{m}.json") for m in ("switch", "interpolate")}
@@ -139,9 +139,9 @@ def main() -> None:
     arm = shutil.which("arm-none-eabi-gcc")
     with tempfile.TemporaryDirectory() as tmp:
         t = Path(tmp)
-        codegen.write(single, t / "single")
+        c_sources.write(single, t / "single")
         for m, img in imgs.items():
-            codegen.write(img, t / m)
+            c_sources.write(img, t / m)
         flags = list(codegen.CFLAGS)
         print("generated C object size (bytes: text / data / bss):")
         for name, src in [("single", t / "single" / codegen.SOURCE),

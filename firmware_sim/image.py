@@ -18,6 +18,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from finhil.datafiles.read import read_json
+from finhil.firmware_sim.schedule_axis import MODES, Axis, reciprocal
 
 FORMAT = "finhil-fw-image"
 VERSION = 1
@@ -130,8 +131,8 @@ class Schedule:
     image's Q formats, and the set the firmware starts with (the design point's)."""
 
     mode: str
-    speed: object  # schedule.Axis
-    rate: object  # schedule.Axis
+    speed: Axis
+    rate: Axis
     sets: tuple[tuple, ...]
     default_set: int
     points: tuple[dict, ...]  # per set, where it was designed (bench information)
@@ -478,7 +479,6 @@ def _axis(node, name: str, img: Image, path: str):
     """One scheduling axis, checked: a DBC signal, ascending breakpoints, the reciprocals
     recomputed and compared (an edited table is refused, not run)."""
     from finhil.bus.codec import signal_layout
-    from finhil.firmware_sim.schedule import Axis, reciprocal
 
     w = f"schedule.{name}"
     if not isinstance(node, dict):
@@ -506,8 +506,6 @@ def _schedule(node, img: Image, path: str) -> Schedule:
     """The schedule block: axes, every set's shapes and int32 coefficients, and the proved
     accumulator bound over the elementwise largest coefficient of all sets (which bounds every
     blend of them as well, `firmware_sim.schedule`)."""
-    from finhil.firmware_sim.schedule import MODES
-
     if not isinstance(node, dict):
         raise ImageError(f"{path}: schedule must be an object")
     mode = node.get("mode")

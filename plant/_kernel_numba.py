@@ -8,7 +8,7 @@ import math
 import numba
 import numpy as np
 
-from finhil.plant.kernel import (
+from finhil.plant.kernel_layout import (
     N_DIM,
     N_PAR,
     P_IX,

@@ -21,16 +21,23 @@ import os
 
 import numpy as np
 
-ENV = "FINHIL_KERNEL"  # "python": use the reference even where numba is installed
+from finhil.plant.kernel_layout import (
+    N_DIM,
+    N_PAR,
+    P_IX,
+    P_IXZ,
+    P_M,
+    P_MX,
+    P_MZ,
+    P_PROP,
+    P_PROP_ARGS,
+    P_WB,
+    P_XG,
+    P_YG,
+    P_ZG,
+)
 
-# the layout of a Plant's constant vector `par` (after the 90 dimensional coefficients)
-P_M, P_XG, P_YG, P_ZG = 0, 1, 2, 3
-P_IX, P_IY, P_IZ, P_IXY, P_IYZ, P_IXZ = 4, 5, 6, 7, 8, 9
-P_WB, P_MX, P_MY, P_MZ = 10, 11, 12, 13
-P_PROP = 14  # 0: Gertler–Hagen (a, b, c, speed_per_rps); 1: NPS AUV II (cd, k, ct, denom)
-P_PROP_ARGS = 15  # four propulsion constants
-N_PAR = 19
-N_DIM = 90  # the dimensional coefficients, in finhil.plant.dynamics._ORDER
+ENV = "FINHIL_KERNEL"  # "python": use the reference even where numba is installed
 
 _compiled = None
 _failed: str | None = None
@@ -67,6 +74,7 @@ def compiled():
 
 
 def _build():
+    # deferred: importing the numba side imports numba and loads (or compiles) the kernel
     from finhil.plant import _kernel_numba as nb
 
     return nb

@@ -10,7 +10,8 @@ from fractions import Fraction
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from finhil.firmware_sim.schedule import QW, RECIP_SHIFT, Axis, blend, fraction, reciprocal, region
+from finhil.firmware_sim.schedule import blend, fraction, region
+from finhil.firmware_sim.schedule_axis import QW, RECIP_SHIFT, Axis, reciprocal
 
 W = 1 << QW
 I32 = st.integers(-(2**31 - 1), 2**31 - 1)

@@ -8,14 +8,10 @@ import time
 
 from finhil.plant.vehicle import load as load_vehicle
 from finhil.tools.commands._args import bounded
-from finhil.tools.console.station import (
-    GroundStation,
-    ScenarioPlayer,
-    interactive,
-    signing_key,
-)
+from finhil.tools.console.station import GroundStation, interactive, signing_key
 from finhil.tools.errors import UsageError
 from finhil.tools.firmware.build import DEFAULT_RATE_HZ
+from finhil.tools.session.player import ScenarioPlayer
 
 
 def cmd_console(args: argparse.Namespace) -> int:

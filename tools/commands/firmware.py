@@ -14,7 +14,7 @@ from finhil.datafiles.read import check_regular
 from finhil.firmware_sim.compensator import Compensator
 from finhil.firmware_sim.image import FIN_ORDER, Image, ImageError, load
 from finhil.tools.errors import UsageError
-from finhil.tools.firmware import codegen
+from finhil.tools.firmware import c_sources, codegen
 from finhil.tools.firmware.build import DEFAULT_RATE_HZ, MAX_RATE_HZ
 from finhil.tools.firmware.toolchain import build, read_design
 from finhil.tools.output import Progress, check_file_target, staged_files
@@ -193,7 +193,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
 def cmd_codegen(args: argparse.Namespace) -> int:
     img = load(args.image)
     try:
-        paths = codegen.write(img, Path(args.out))
+        paths = c_sources.write(img, Path(args.out))
     except OSError as exc:
         raise UsageError(f"cannot write into {args.out}: {exc.strerror}") from None
     sys.stdout.write("wrote " + ", ".join(str(p) for p in paths) + "\n")

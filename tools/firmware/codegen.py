@@ -182,31 +182,21 @@ void fw_step(fw_state_t *s, int32_t e0, int32_t e1, int32_t out[FW_N_FINS])
     return {HEADER: head, SOURCE: src}
 
 
-def write(img: Image, out: Path) -> list[Path]:
-    """Write the header and source into `out` (a scheduled image's: `codegen_schedule`)."""
-    gen = generate
-    if img.schedule is not None:
-        from finhil.tools.firmware.codegen_schedule import generate as gen
-    out.mkdir(parents=True, exist_ok=True)
-    paths = []
-    for name, text in gen(img).items():
-        (out / name).write_text(text)
-        paths.append(out / name)
-    return paths
-
-
 CFLAGS = ("-std=c99", "-O2", "-Wall", "-Wextra", "-Werror", "-pedantic", "-ffreestanding")
 
 
-def shared_library(img: Image, source: str, workdir: Path | None = None):
-    """The image's generated C compiled with CFLAGS as a shared library and loaded: (the
-    ctypes library, the temporary folder that holds it or None for `workdir`)."""
+def shared_library(files: dict[str, str], source: str, workdir: Path | None = None):
+    """An image's generated C (`files`: name → text, a generator's output) compiled with CFLAGS
+    as a shared library and loaded: (the ctypes library, the temporary folder that holds it or
+    None for `workdir`)."""
     cc = shutil.which("gcc") or shutil.which("cc")
     if cc is None:
         raise RuntimeError("no C compiler (gcc or cc) on PATH")
     tmp = None if workdir else tempfile.TemporaryDirectory(prefix="finhil-c-")
     d = Path(workdir or tmp.name)
-    write(img, d)
+    d.mkdir(parents=True, exist_ok=True)
+    for name, text in files.items():
+        (d / name).write_text(text)
     lib = d / "libfw.so"
     subprocess.run([cc, *CFLAGS, "-shared", "-fPIC", "-o", str(lib), str(d / source)],
                    check=True, capture_output=True, text=True)
@@ -226,7 +216,7 @@ class CEngine:
     """The generated C compiled as a shared library and driven through ctypes."""
 
     def __init__(self, img: Image, workdir: Path | None = None) -> None:
-        self.lib, self._tmp = shared_library(img, SOURCE, workdir)
+        self.lib, self._tmp = shared_library(generate(img), SOURCE, workdir)
         self.lib.fw_step.argtypes = [ctypes.POINTER(CStateStruct), ctypes.c_int32,
                                      ctypes.c_int32, ctypes.c_int32 * 2]
         self.lib.fw_reset.argtypes = [ctypes.POINTER(CStateStruct),

@@ -14,7 +14,7 @@ import ctypes
 from pathlib import Path
 
 from finhil.firmware_sim.image import Image
-from finhil.firmware_sim.schedule import QW, RECIP_SHIFT
+from finhil.firmware_sim.schedule_axis import QW, RECIP_SHIFT
 from finhil.tools.firmware.codegen import HELPERS, CEngine, _arr, constants, shared_library
 
 HEADER = "fw_sched_compensator.h"
@@ -272,7 +272,7 @@ class CScheduledEngine(CEngine):
     `CEngine`'s)."""
 
     def __init__(self, img: Image, workdir: Path | None = None) -> None:
-        self.lib, self._tmp = shared_library(img, SOURCE, workdir)
+        self.lib, self._tmp = shared_library(generate(img), SOURCE, workdir)
         P = ctypes.POINTER(CSchedState)
         self.lib.fw_step.argtypes = [P, ctypes.c_int32, ctypes.c_int32, ctypes.c_int32 * 2]
         self.lib.fw_reset.argtypes = [P, ctypes.POINTER(ctypes.c_int32)]

@@ -20,7 +20,7 @@ import numpy as np
 
 from finhil.firmware_sim.fixed_point import INT32_MAX, to_q
 from finhil.firmware_sim.image import FIN_ORDER, SCHEDULED_FORM, seal
-from finhil.firmware_sim.schedule import MODES, reciprocal
+from finhil.firmware_sim.schedule_axis import MODES, reciprocal
 from finhil.tools.firmware.build import (
     OUTPUT_RANGE,
     OUTPUT_SIGNALS,

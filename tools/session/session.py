@@ -283,7 +283,9 @@ class Session:
     def _player_endpoint(self, udp: bool) -> str | PipeEnd:
         """The session's own ground station (the scenario player), over loopback UDP or an
         in-process pipe (the same datagrams); the vehicle's end of the link."""
-        from finhil.tools.console.station import PLAYER_READS, GroundStation
+        # deferred: the ground station imports pymavlink, which a run without a link never needs
+        from finhil.tools.console.station import GroundStation
+        from finhil.tools.session.player import PLAYER_READS
 
         if not udp:
             from finhil.firmware_sim.mavlink_pipe import pipe
@@ -404,7 +406,7 @@ class Session:
         """The operator: the scenario played over MAVLink by the console's player."""
         if self.gcs is None or self.scen is None:
             return
-        from finhil.tools.console.station import ScenarioPlayer
+        from finhil.tools.session.player import ScenarioPlayer  # deferred: pymavlink
 
         self.player = ScenarioPlayer(self.gcs, self.scen, self.cfg.period_s,
                                      self.cfg.image.design_point.speed_mps)

@@ -15,7 +15,8 @@ os.environ.setdefault("MAVLINK20", "1")
 from mavlink_support import encoder
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from finhil.tools.console.station import PLAYER_READS, ScenarioPlayer, _packets_of
+from finhil.tools.console.station import _packets_of
+from finhil.tools.session.player import PLAYER_READS, ScenarioPlayer
 from finhil.tools.session.scenario import load
 
 SHIPPED = ("appendix-c", "nominal-small", "table-5-1", "turn-2dps")

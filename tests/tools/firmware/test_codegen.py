@@ -22,7 +22,7 @@ from step_support import tie_cases
 
 from finhil.firmware_sim.compensator import Compensator
 from finhil.firmware_sim.image import Image, ImageError, from_dict
-from finhil.tools.firmware import codegen
+from finhil.tools.firmware import c_sources, codegen
 
 GCC = shutil.which("gcc")
 
@@ -42,7 +42,7 @@ STRICT = ("-Wconversion", "-Wsign-conversion", "-Wshadow", "-Wstrict-prototypes"
 def csrc(img: Image, tmp_path_factory: pytest.TempPathFactory) -> Path:
     """The generated header and source in a folder of their own."""
     d = tmp_path_factory.mktemp("codegen")
-    codegen.write(img, d)
+    c_sources.write(img, d)
     return d
 
 
@@ -286,7 +286,7 @@ def test_zero_output_shift_is_refused_or_well_defined_in_c(img: Image, tmp_path:
         bad = from_dict(resealed(img.raw, lambda r: r["q"].__setitem__("out", r["q"]["cmd"])))
     except ImageError:
         return
-    codegen.write(bad, tmp_path)
+    c_sources.write(bad, tmp_path)
     (tmp_path / "main.c").write_text(
         '#include <stdio.h>\n#include "fw_compensator.h"\n'
         "int main(void) { fw_state_t s = {{0}, {0}, {0}, 0, {0}, {0}, {0}}; int32_t out[2];\n"
