@@ -53,6 +53,7 @@ def open_bus(spec: str = DEFAULT_SPEC, **kwargs) -> can.BusABC:
     """Open a python-can bus from a spec string."""
     interface, channel = parse_spec(spec)
     if interface == LOCKSTEP:
+        # deferred: the in-process bus imports python-can's bus machinery, only for a lockstep spec
         from finhil.bus.inprocess import LockstepBus
 
         return LockstepBus(channel, **kwargs)
@@ -78,6 +79,7 @@ def accept_only(bus: can.BusABC, frame_ids: Iterable[int]) -> bool:
     `recv` (the lockstep bus at delivery, SocketCAN in the kernel); True when set. Elsewhere
     python-can filters inside `recv`, where a read with no wait returns None at the first frame
     it drops, so the bus is left unfiltered (the node's decoder ignores what it does not read)."""
+    # deferred: python-can's bus machinery, only for a lockstep spec
     from finhil.bus.inprocess import LockstepBus
 
     if not isinstance(bus, LockstepBus) and type(bus).__name__ != "SocketcanBus":
@@ -132,6 +134,7 @@ class CandumpLog(can.Listener):
         self.max_delay_s = max_delay_s
         self.followers = list(followers)
         if sync_id is None:
+            # deferred: bus.codec parses the DBC with cantools (most of a bare import's time)
             from finhil.bus.codec import database
 
             sync_id = database().get_message_by_name("SYNC").frame_id

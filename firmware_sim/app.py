@@ -44,11 +44,12 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from enum import IntEnum
 
-from finhil.bus.codec import Frame
+from finhil.bus.codec import Frame, signal_layout
 from finhil.firmware_sim.compensator import Compensator
 from finhil.firmware_sim.failsafes import Event, OperatorFailsafes
 from finhil.firmware_sim.fixed_point import round_shift
 from finhil.firmware_sim.image import FIN_ORDER, Image
+from finhil.firmware_sim.schedule import ScheduledCompensator
 
 
 class State(IntEnum):
@@ -156,8 +157,6 @@ class FirmwareApp:
             self.comp = None
             return
         if self.image.schedule is not None:
-            from finhil.firmware_sim.schedule import ScheduledCompensator
-
             self.comp = ScheduledCompensator(self.image)
             self._sched = (self.image.schedule.speed.key, self.image.schedule.rate.key)
         else:
@@ -404,8 +403,6 @@ _LIMIT_FLAGS = tuple((fin, f"{fin.capitalize()}RateLimited", f"{fin.capitalize()
 def _jump_limits(image: Image) -> dict[str, int]:
     """Per measured output ("MSG.Signal"), the largest change in counts one period may show:
     1/JUMP_FRACTION of what its DBC signal can hold (configuration time, not the step)."""
-    from finhil.bus.codec import signal_layout
-
     out = {}
     for o in image.outputs:
         sig = signal_layout(o.message, o.signal)

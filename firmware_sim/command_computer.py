@@ -32,6 +32,7 @@ from finhil.firmware_sim.app import (
     ARM_ARM,
     ARM_DISARM,
     ARM_KEEP,
+    FOLLOW_TOLERANCE_RAD,
     MODE_MANUAL,
     OP_PARAMS,
     PILOT_TIMEOUT_S,
@@ -121,8 +122,6 @@ class CommandComputer:
         self.params = params or Params()
         resolve_timeouts(self.params, rate_hz)
         if self.params.follow_tolerance_counts is None and image is not None:
-            from finhil.firmware_sim.app import FOLLOW_TOLERANCE_RAD
-
             self.params.follow_tolerance_counts = round(FOLLOW_TOLERANCE_RAD
                                                         / image.fin_status_lsb)
         self.events: list[Event] = []

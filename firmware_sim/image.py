@@ -14,7 +14,7 @@ import itertools
 import json
 import math
 import zlib
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 from finhil.datafiles.read import read_json
@@ -289,6 +289,7 @@ def _typed_blocks(raw: dict, path: str) -> dict:
 
 def _check_signals(outputs: list, path: str) -> None:
     """Every measured output a signal of the DBC (the one contract), with the DBC's LSB."""
+    # deferred: bus.codec parses the DBC with cantools; an image is read without it elsewhere
     from finhil.bus.codec import signal_layout
 
     for k, o in enumerate(outputs):
@@ -468,8 +469,6 @@ def from_dict(raw: dict, path: str = "<image>") -> Image:
     if any(abs(t) > lim for t, lim in zip(img.trim_cmd, img.cmd_limit, strict=True)):
         raise ImageError(f"{path}: a trim fin angle is beyond its limit")
     if "schedule" in raw:
-        from dataclasses import replace
-
         img = replace(img, schedule=_schedule(raw["schedule"], img, path))
     _check_consistency(raw, img, path)
     return img
@@ -478,6 +477,7 @@ def from_dict(raw: dict, path: str = "<image>") -> Image:
 def _axis(node, name: str, img: Image, path: str):
     """One scheduling axis, checked: a DBC signal, ascending breakpoints, the reciprocals
     recomputed and compared (an edited table is refused, not run)."""
+    # deferred: bus.codec parses the DBC with cantools (as in _check_signals)
     from finhil.bus.codec import signal_layout
 
     w = f"schedule.{name}"

@@ -27,8 +27,9 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from finhil.plant import propulsion
+from finhil.plant import kernel, propulsion
 from finhil.plant.coefficients import COEFFICIENTS
+from finhil.plant.sea_plant import SeaTables
 from finhil.plant.vehicle import FIN_NAMES, Vehicle, mass_matrix
 
 if TYPE_CHECKING:
@@ -208,8 +209,6 @@ class Plant:
             self._compiled = None
         self.sea = None  # the environment bound to this vehicle (sea_plant.SeaTables), or None
         if environment is not None and environment.active:
-            from finhil.plant.sea_plant import SeaTables
-
             self.sea = SeaTables(environment, vehicle, tuple(
                 self.dim[_ORDER.index(n)] for n in ("Yv", "Zw", "Kv", "Mw", "Nv")))
 
@@ -219,8 +218,6 @@ class Plant:
         Built at the first call."""
         k = self.__dict__.get("_compiled", _UNSET)
         if k is _UNSET:
-            from finhil.plant import kernel
-
             k = self._compiled = kernel.for_plant(self)
         return k
 

@@ -19,6 +19,8 @@ import math
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 
+import numpy as np
+
 from finhil.plant.sensors import CHANNELS
 from finhil.plant.vehicle import FIN_NAMES
 
@@ -244,8 +246,7 @@ class SensorFaults:
     """Sensor faults applied to one period's measured values (seeded: a run repeats)."""
 
     def __init__(self, seed: int | None = None) -> None:
-        import numpy as np
-
+        # deferred: bus.codec parses the DBC with cantools, only for frame faults
         from finhil.bus.codec import signal_layout
 
         self.rng = np.random.default_rng(0 if seed is None else seed)

@@ -16,6 +16,7 @@ from collections.abc import Callable, Sequence
 import numpy as np
 
 from finhil.plant.dynamics import Plant
+from finhil.plant.sea_plant import rk4_sea_reference
 
 MAX_LAMBDA_DT = 0.25
 
@@ -35,7 +36,6 @@ def rk4_step(plant: Plant, x: list[float], controls: Sequence[float], dt: float,
     if plant.sea is not None:
         if k is not None:
             return k.rk4_sea_step(x, controls, dt, t, plant.sea.current_ne(t), plant.sea)
-        from finhil.plant.sea_plant import rk4_sea_reference
 
         return rk4_sea_reference(plant, x, controls, dt, t)
     if k is not None:

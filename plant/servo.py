@@ -18,6 +18,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from finhil.plant import kernel
 from finhil.plant.vehicle import Fin
 
 TIMEOUT_BEHAVIOURS = ("hold-then-trim", "hold-then-centre", "hold")
@@ -117,8 +118,6 @@ _SUBSTEPS = []
 def _substeps():
     """The sub-step function in use: the compiled kernel's, else the reference."""
     if not _SUBSTEPS:
-        from finhil.plant import kernel
-
         nb = kernel.compiled()
         _SUBSTEPS.append(nb.servo if nb is not None else substeps_reference)
     return _SUBSTEPS[0]

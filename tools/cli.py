@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import signal
 import sys
 import threading
@@ -40,6 +41,7 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
 
 def _user_errors() -> tuple[type[Exception], ...]:
     """The exceptions that are answers to a user's request, not bugs."""
+    # deferred: only when a command raised; these pull in cantools, python-can and scipy
     from finhil.bus.codec import CodecError
     from finhil.bus.transport import BusError
     from finhil.firmware_sim.image import ImageError
@@ -85,7 +87,6 @@ def main(argv: list[str] | None = None) -> int:
         sys.stderr.write(f"finhil {args.command}: stopped by {name}; what it wrote is closed\n")
         return 128 + (got[0] if got else signal.SIGINT)
     except BrokenPipeError:  # the reader went away (e.g. `| head`): stop quietly
-        import os
 
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 141

@@ -15,6 +15,7 @@ from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
 
 from finhil.tools.errors import UsageError
 
@@ -353,7 +354,6 @@ class Progress:
         if not self.enabled:
             yield
             return
-        from tqdm import tqdm
 
         done = threading.Event()
         bars: list = []

@@ -28,11 +28,18 @@ from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+from tqdm import tqdm
+
+from finhil.firmware_sim.image import ImageError
+from finhil.firmware_sim.image import load as load_image
 from finhil.tools.campaign import table
 from finhil.tools.campaign.case import IMAGES, arm_folder, image_path, run_case
 from finhil.tools.campaign.criteria import RECORD
 from finhil.tools.campaign.spec import CampaignError, CampaignSpec, from_dict
 from finhil.tools.output import LOCK_NAME, write_atomic
+from finhil.tools.session.run import prepare
+from finhil.tools.session.scenario import ScenarioError
+from finhil.tools.session.scenario import load as load_scenario
 
 SPEC_COPY = "campaign.toml"
 STATE = "campaign.json"
@@ -101,11 +108,6 @@ def check_arms(spec: CampaignSpec) -> None:
     """Every arm's scenario loads and suits the arm's controller (an image arm: the image's):
     found here, before any folder or cluster, in one line naming the file and the arm — not in
     every Dask worker."""
-    from finhil.firmware_sim.image import ImageError
-    from finhil.firmware_sim.image import load as load_image
-    from finhil.tools.session.scenario import ScenarioError
-    from finhil.tools.session.scenario import load as load_scenario
-
     for i, arm in enumerate(spec.arms):
         key = f"arm[{i}]"
         try:
@@ -163,10 +165,6 @@ def prepare_folder(spec: CampaignSpec, out: Path, resume: bool,
 def build_images(spec: CampaignSpec, out: Path, say: Callable[[str], None]) -> None:
     """Design and build the nominal image of every arm that names a controller, once: an image
     already in DIR (a resumed campaign) is reused."""
-    from finhil.firmware_sim.image import ImageError
-    from finhil.firmware_sim.image import load as load_image
-    from finhil.tools.session.run import prepare
-
     for arm in spec.arms:
         if arm.image is not None:
             continue
@@ -190,6 +188,7 @@ def build_images(spec: CampaignSpec, out: Path, say: Callable[[str], None]) -> N
 def client_for(workers: int | None, scheduler: str | None) -> Iterator[object]:
     """A Dask client: on the cluster at `scheduler`, or on a new local cluster of `workers`
     single-threaded processes (default: this machine's cores) on 127.0.0.1."""
+    # deferred: dask's distributed, a heavy optional dependency, only when a campaign runs
     from distributed import Client, LocalCluster
 
     if scheduler is not None:
@@ -242,8 +241,6 @@ class _Progress:
         self.done = len(rows)
         self.bar = None
         if enabled:
-            from tqdm import tqdm
-
             self.bar = tqdm(total=total, initial=initial, unit="case", dynamic_ncols=True)
             self._postfix()
 
@@ -315,6 +312,7 @@ def run_cases(spec: CampaignSpec, out: Path, *, workers: int | None = None,
 def _compute(spec: CampaignSpec, out: Path, client, indices: Iterator[int], bar: _Progress,
              on_row: Callable[[dict], None] | None) -> int:
     """The cases of `indices` on the cluster, each kept as it finishes; how many."""
+    # deferred: dask's distributed, a heavy optional dependency
     from distributed import as_completed
 
     workers = max(1, len(client.scheduler_info().get("workers", {})))

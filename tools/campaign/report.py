@@ -114,6 +114,7 @@ def per_requirement(rs: list[dict], reqs) -> dict:
 def spearman(x: np.ndarray, y: np.ndarray) -> tuple[float, float]:
     """Spearman's rank correlation and its p-value (NaN when either side is constant or fewer
     than MIN_RANKED cases have both: a fault's time is there only where it was injected)."""
+    # deferred: scipy.stats, only for the sensitivity table
     from scipy.stats import spearmanr
 
     ok = np.isfinite(x) & ~np.isnan(y)
@@ -202,9 +203,11 @@ def analyse(spec: CampaignSpec, rows: list[dict]) -> dict:
 def plots(spec: CampaignSpec, rows: list[dict], res: dict, folder: Path) -> list[Path]:
     """One histogram per metric (the arms overlaid, the limit drawn) and one bar chart of the
     failure correlations per arm; PNG files in `folder`."""
+    # deferred: matplotlib, only when a figure is drawn (the Agg backend chosen before pyplot)
     import matplotlib
 
     matplotlib.use("Agg")
+    # deferred: pyplot after the backend is chosen (matplotlib deferred above)
     import matplotlib.pyplot as plt
 
     folder.mkdir(parents=True, exist_ok=True)

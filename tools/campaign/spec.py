@@ -66,19 +66,25 @@ candidate was not injected), and `injected_faults` (what was injected, in words)
 from __future__ import annotations
 
 import hashlib
+import itertools
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from finhil.datafiles.read import is_file, read_toml
 from finhil.datafiles.shipped import shipped_file
+from finhil.firmware_sim.image import ImageError
+from finhil.firmware_sim.image import load as load_image
 from finhil.plant.coefficients import NAMES as COEFFICIENT_NAMES
+from finhil.plant.faults import FaultError, parse_faults
 from finhil.plant.vehicle import FIN_NAMES, SENSOR_NAMES
 from finhil.tools.campaign.criteria import Criteria, criteria_from
 from finhil.tools.campaign.seaway import SeaPlan, parse_plan
 from finhil.tools.design.controllers import CONTROLLER_OUTPUTS
 from finhil.tools.errors import UsageError
 from finhil.tools.firmware.build import DEFAULT_RATE_HZ, MAX_RATE_HZ
+from finhil.tools.session.scenario import ScenarioError, frame_names
+from finhil.tools.session.scenario import load as load_scenario
 from finhil.tools.spec.requirements import RequirementSet
 
 CAMPAIGN_DIR = Path(__file__).resolve().parent / "campaigns"  # finhil/tools/campaign/campaigns
@@ -345,11 +351,6 @@ def _speed(path: str, d: Distribution) -> Distribution:
 def _check_arms(path: str, arms: tuple[Arm, ...]) -> None:
     """Every arm's image and scenario read and checked now, and the scenario playable by the
     arm's controller (not found out inside a worker)."""
-    from finhil.firmware_sim.image import ImageError
-    from finhil.firmware_sim.image import load as load_image
-    from finhil.tools.session.scenario import ScenarioError
-    from finhil.tools.session.scenario import load as load_scenario
-
     for i, a in enumerate(arms):
         controller = a.controller
         if a.image is not None:
@@ -366,8 +367,6 @@ def _check_arms(path: str, arms: tuple[Arm, ...]) -> None:
 def _check_sea_criteria(path: str, arms: tuple[Arm, ...]) -> None:
     """A requirement judged only in waves (2.5-waves) needs a sea: the campaign's [environment]
     (checked by the caller) or the arm's scenario's."""
-    from finhil.tools.session.scenario import load as load_scenario
-
     for i, a in enumerate(arms):
         sea_only = [r.id for r in a.criteria.requirements.requirements if "run" not in r.on]
         env = load_scenario(a.scenario).environment if sea_only else None
@@ -453,10 +452,6 @@ def _check_candidate(path: str, key: str, c: FaultCandidate, durations: list[flo
                      period_s: float) -> None:
     """The candidate at every end of its ranges is a fault the scenario parser takes, in the
     shortest of the arms' scenarios."""
-    import itertools
-
-    from finhil.plant.faults import FaultError, parse_faults
-    from finhil.tools.session.scenario import frame_names
 
     if c.type == "clear":
         raise _fail(path, f"{key}.type", "'clear' has no place in a campaign: give duration_s")
@@ -473,9 +468,6 @@ def _check_candidate(path: str, key: str, c: FaultCandidate, durations: list[flo
 
 
 def _faults(path: str, data, arms: tuple[Arm, ...], rate_hz: int) -> FaultPlan:
-    from finhil.tools.session.scenario import ScenarioError
-    from finhil.tools.session.scenario import load as load_scenario
-
     data = _table(path, data, "faults", {"one_of", "each", "rearm_after_s", "rearm_s"})
     durations = []
     for i, a in enumerate(arms):

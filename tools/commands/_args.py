@@ -96,6 +96,7 @@ def window_size(text: str) -> str:
 def check_bus(spec: str) -> None:
     """Open and close the bus once: a spec, driver or device that cannot be had is a one-line
     refusal before anything is written."""
+    # deferred: python-can's transports, only for a command that opens a bus
     from finhil.bus.transport import BusError, open_bus
 
     try:

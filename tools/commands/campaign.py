@@ -6,7 +6,9 @@ import argparse
 import contextlib
 import sys
 import time
+from pathlib import Path
 
+from finhil.tools import campaign
 from finhil.tools.commands._args import scheduler_address, whole
 from finhil.tools.output import emit_json, staged_output
 from finhil.tools.spec.args import add_spec_argument, requirements_of
@@ -14,6 +16,8 @@ from finhil.tools.spec.args import add_spec_argument, requirements_of
 
 def cmd_campaign(args: argparse.Namespace) -> int:
     """Run (or resume) the campaign into --out: images, cases on Dask, table, report."""
+    # deferred: the campaign stack (pyarrow, dask), only when `finhil campaign` runs
+    # (every command module is imported to build the parser)
     from finhil.tools.campaign import driver
     from finhil.tools.campaign import table as table_mod
     from finhil.tools.campaign.criteria import folder_requirements
@@ -85,9 +89,6 @@ def cmd_campaign(args: argparse.Namespace) -> int:
 def _shipped_names() -> str:
     """The shipped campaigns' names, from their files (finhil/tools/campaign/campaigns, the
     folder `spec.resolve` reads; listed without importing the campaign code)."""
-    from pathlib import Path
-
-    from finhil.tools import campaign
 
     folder = Path(campaign.__file__).resolve().parent / "campaigns"
     return ", ".join(sorted(p.stem for p in folder.glob("*.toml")))

@@ -6,6 +6,7 @@ import argparse
 import json
 import sys
 
+from finhil.plant.vehicle import load
 from finhil.tools.errors import UsageError
 from finhil.tools.output import staged_output, write_atomic
 from finhil.tools.session.compare import SPEED_SWEEP_KN, SWEEP_DEG_S, markdown, plot, run_all
@@ -33,8 +34,6 @@ def cmd_compare(args: argparse.Namespace) -> int:
     speeds = (_floats(args.speeds_kn, "--speeds-kn", "kn", 3.0, 35.0) if args.speeds_kn
               else SPEED_SWEEP_KN)
     if args.vehicle is not None:
-        from finhil.plant.vehicle import load
-
         load(args.vehicle)  # a bad vehicle file is refused before the folder is made
     progress = None
     if sys.stderr.isatty():

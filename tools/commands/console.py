@@ -6,18 +6,17 @@ import argparse
 import sys
 import time
 
+from finhil.firmware_sim.mavlink_link import LinkSecurityError, check_endpoint
 from finhil.plant.vehicle import load as load_vehicle
 from finhil.tools.commands._args import bounded
 from finhil.tools.console.station import GroundStation, interactive, signing_key
 from finhil.tools.errors import UsageError
 from finhil.tools.firmware.build import DEFAULT_RATE_HZ
 from finhil.tools.session.player import ScenarioPlayer
+from finhil.tools.session.scenario import ScenarioError, load
 
 
 def cmd_console(args: argparse.Namespace) -> int:
-    from finhil.firmware_sim.mavlink_link import LinkSecurityError, check_endpoint
-    from finhil.tools.session.scenario import ScenarioError, load
-
     key = signing_key(args.key)
     try:
         check_endpoint(args.mavlink, signed=key is not None, insecure=True)

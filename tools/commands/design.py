@@ -6,9 +6,16 @@ import argparse
 import math
 import sys
 
+from finhil.plant.vehicle import load
 from finhil.tools.commands._args import bounded
-from finhil.tools.design.lqg_ltr import CONTROLLERS
-from finhil.tools.design.point import REFERENCE_CHOICES, SHAPINGS, THESIS_CHOICES, DesignRequest
+from finhil.tools.design.lqg_ltr import CONTROLLERS, DesignError
+from finhil.tools.design.point import (
+    REFERENCE_CHOICES,
+    SHAPINGS,
+    THESIS_CHOICES,
+    DesignRequest,
+    parse_scaling,
+)
 from finhil.tools.design.report import write_design
 from finhil.tools.output import Progress, emit_json, staged_output
 from finhil.tools.spec.args import add_spec_argument, requirements_of
@@ -47,9 +54,6 @@ def _q(text: str) -> float | None:
 
 def _scaling(text: str) -> str:
     """--scaling as the design parses it, with S1,S2 each within SCALING_RANGE."""
-    from finhil.tools.design.lqg_ltr import DesignError
-    from finhil.tools.design.point import parse_scaling
-
     try:
         _mode, Sy = parse_scaling(text)
     except DesignError as exc:
@@ -83,8 +87,6 @@ def choices(args: argparse.Namespace) -> dict:
 
 def cmd_design(args: argparse.Namespace) -> int:
     if args.vehicle is not None:
-        from finhil.plant.vehicle import load
-
         load(args.vehicle)  # a bad vehicle file is refused before the folder is made
     req = DesignRequest(controller=args.controller, speed_kn=args.speed_kn,
                         rudder_deg=args.rudder_deg, **choices(args),

@@ -14,7 +14,7 @@ from finhil.datafiles.read import check_regular
 from finhil.firmware_sim.compensator import Compensator
 from finhil.firmware_sim.image import FIN_ORDER, Image, ImageError, load
 from finhil.tools.errors import UsageError
-from finhil.tools.firmware import c_sources, codegen
+from finhil.tools.firmware import c_sources, cfirmware, codegen
 from finhil.tools.firmware.build import DEFAULT_RATE_HZ, MAX_RATE_HZ
 from finhil.tools.firmware.toolchain import build, read_design
 from finhil.tools.output import Progress, check_file_target, staged_files
@@ -202,8 +202,6 @@ def cmd_codegen(args: argparse.Namespace) -> int:
 
 def cmd_c(args: argparse.Namespace) -> int:
     """Build the C firmware for a target (cached), or write its sources."""
-    from finhil.tools.firmware import cfirmware
-
     img = load(args.image)
     if args.sources:
         out = Path(args.sources)

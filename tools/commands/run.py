@@ -168,6 +168,7 @@ def _campaign_case(args: argparse.Namespace) -> int:
     options), into a run folder with the usual files; its metrics in summary.json."""
     if args.campaign is None or args.case is None:
         raise UsageError("--campaign DIR and --case N go together")
+    # deferred: the campaign stack (pyarrow), only for `finhil run --case`
     from finhil.tools.campaign.rerun import campaign_requirements, case_summary, setup_case
 
     if args.requirements is None:  # judged as the campaign was

@@ -7,10 +7,13 @@ import argparse
 import itertools
 import sys
 
+from tqdm import tqdm
+
 from finhil.tools.commands._args import bounded
 from finhil.tools.design.envelope import DEFAULT_RATES_DEG_S, DEFAULT_SPEEDS_KN, Grid
 from finhil.tools.design.lqg_ltr import CONTROLLERS
 from finhil.tools.design.regions import PerformanceSpec
+from finhil.tools.design.scheduling import run_schedule
 from finhil.tools.errors import UsageError
 from finhil.tools.output import emit_json, staged_output
 
@@ -31,8 +34,6 @@ def _axis(text: str, name: str, lo: float, hi: float) -> tuple[float, ...]:
 
 
 def cmd_schedule(args: argparse.Namespace) -> int:
-    from finhil.tools.design.scheduling import run_schedule
-
     speeds = _axis(args.speeds_kn, "speeds-kn", 3.0, 35.0)
     rates = _axis(args.rates_deg_s, "rates-deg-s", -4.0, 4.0)
     grid = Grid(speeds, rates, args.max_rudder_deg)
@@ -40,8 +41,6 @@ def cmd_schedule(args: argparse.Namespace) -> int:
     bar = None
     progress = None
     if not args.json and sys.stderr.isatty():
-        from tqdm import tqdm
-
         total = 2 * len(speeds) * len(rates) + 3
         bar = tqdm(total=total, unit="step", dynamic_ncols=True, file=sys.stderr)
 

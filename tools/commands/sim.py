@@ -13,6 +13,7 @@ import sys
 import threading
 from pathlib import Path
 
+from finhil.firmware_sim.mavlink_link import LinkSecurityError, check_endpoint
 from finhil.plant.vehicle import load as load_vehicle
 from finhil.tools.commands._args import check_bus
 from finhil.tools.console.station import signing_key
@@ -39,7 +40,6 @@ def cmd_sim(args: argparse.Namespace) -> int:
                    link_insecure=args.mavlink_insecure, record=False,
                    failure_injection=args.failure_injection)
     opts.check()
-    from finhil.firmware_sim.mavlink_link import LinkSecurityError, check_endpoint
 
     try:  # before the design: a refusal costs nothing
         check_endpoint(args.mavlink, signed=key is not None, insecure=args.mavlink_insecure)

@@ -21,10 +21,12 @@ from pathlib import Path
 
 from finhil.tools.commands._args import whole, window_size
 from finhil.tools.errors import UsageError
+from finhil.tools.telemetry.viewers import has_display, rerun_binary, start_web_server
 
 
 def recording_path(target: str) -> Path:
     """The .rrd of a run folder (or the file itself); a clear error when there is none."""
+    # deferred: the tap's module imports the telemetry stack, only for a default file name here
     from finhil.tools.telemetry.tap import DEFAULT_FILE
 
     p = Path(target)
@@ -37,8 +39,6 @@ def recording_path(target: str) -> Path:
 
 
 def _viewer() -> str:
-    from finhil.tools.telemetry.viewers import rerun_binary
-
     exe = rerun_binary()
     if exe is None:
         raise UsageError("the rerun viewer is not installed (pip install rerun-sdk)")
@@ -62,8 +62,6 @@ def cmd_view(args: argparse.Namespace) -> int:
         sys.stdout.write(f"wrote {out}\n")
         return 0
     if args.web:
-        from finhil.tools.telemetry.viewers import start_web_server
-
         server = start_web_server(rrd, grpc_port=args.port, web_port=args.web_port)
         if server is None:
             raise UsageError("the rerun web viewer server did not start (ports taken?)")
@@ -76,7 +74,6 @@ def cmd_view(args: argparse.Namespace) -> int:
         finally:
             server.stop()
         return 0
-    from finhil.tools.telemetry.viewers import has_display
 
     if not has_display():
         raise UsageError("no display for the native viewer (DISPLAY and WAYLAND_DISPLAY unset): "

@@ -17,7 +17,7 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from finhil.firmware_sim.mavlink_link import GCS_SYSID, parse_datagram
+from finhil.firmware_sim.mavlink_link import GCS_SYSID, load_key, parse_datagram
 from finhil.firmware_sim.mavlink_packets import Sender
 from finhil.firmware_sim.mavlink_pipe import PipeEnd
 from finhil.firmware_sim.mavlink_wire import StatusTexts
@@ -128,7 +128,6 @@ def signing_key(path: str | None) -> bytes | None:
     that is missing or not 64 hex characters is the user's mistake (UsageError)."""
     if not path:
         return None
-    from finhil.firmware_sim.mavlink_link import load_key
 
     try:
         return load_key(path)
@@ -146,6 +145,7 @@ ARROW_STEPS = {"KEY_LEFT": (-0.1, 0.0), "KEY_RIGHT": (0.1, 0.0), "KEY_UP": (0.0,
 def interactive(g: GroundStation) -> None:
     """Keys: ←/→ bearing rate ∓0.1 °/s, ↑/↓ depth rate ∓0.1 m/s (↑ is up), a arm, d disarm,
     0 zero both, q quit."""
+    # deferred: curses only for the interactive console (a terminal; not on every platform)
     import curses
 
     def loop(scr) -> None:

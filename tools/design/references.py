@@ -26,6 +26,8 @@ from finhil.tools.design.point import (
     loop_crossover,
     run_design,
 )
+from finhil.tools.design.report import write_design
+from finhil.tools.design.verify import run_check
 
 CHOICES = {"thesis": THESIS_CHOICES, "reference": REFERENCE_CHOICES}
 SCENARIOS = {"psi-zdot": ("nominal-small", "step-small"),
@@ -74,9 +76,6 @@ def designs(which: str) -> dict[str, Design]:
 
 def nonlinear_rows(which: str, work: Path) -> dict[str, list[dict]]:
     """Per controller: its scenarios run on the nonlinear bench (`verify.run_check`)."""
-    from finhil.tools.design.report import write_design
-    from finhil.tools.design.verify import run_check
-
     out = {}
     for c in lt.CONTROLLERS:
         folder = work / which / c

@@ -215,9 +215,11 @@ def plot_regions(nodes: list[Node], grid: Grid, robust: np.ndarray, performs: np
                  rows: list[int], cols: list[int], path: str, title: str) -> None:
     """Fig 5-12 in the (speed, bearing rate) plane: per chosen point its robust region
     (3-2), its performance region and their intersection; unreachable nodes hollow."""
+    # deferred: matplotlib, only when a figure is drawn (the Agg backend chosen before pyplot)
     import matplotlib
 
     matplotlib.use("Agg")
+    # deferred: pyplot after the backend is chosen (matplotlib deferred above)
     import matplotlib.pyplot as plt
 
     chosen = [grid.index(a, b) for a in rows for b in cols]

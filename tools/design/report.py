@@ -23,7 +23,7 @@ from matplotlib.figure import Figure
 from finhil.plant.vehicle import KNOT, load
 from finhil.tools.design.analysis import Analysis, analyse, bands_text
 from finhil.tools.design.point import Design, DesignRequest, run_design
-from finhil.tools.output import ensure_dir, json_safe
+from finhil.tools.output import ensure_dir, json_safe, write_atomic
 from finhil.tools.spec.judge import design_data, judge, table, unit_text, verdict_line
 from finhil.tools.spec.requirements import RequirementSet, shipped
 
@@ -353,7 +353,6 @@ def write_design(out: Path, req: DesignRequest, vehicle_name: str | None,
     d = run_design(vehicle, req)
     a = analyse(d)
     images = write(d, a, out)
-    from finhil.tools.output import write_atomic
 
     v = verdict(d, a, reqs)
     write_atomic(out / "design.json", json.dumps(d.artifact(), indent=1, allow_nan=False) + "\n")

@@ -18,9 +18,11 @@ from collections.abc import Callable
 from pathlib import Path
 
 from finhil.firmware_sim.image import FIN_ORDER
+from finhil.plant.dynamics import heading_rate
 from finhil.plant.vehicle import KNOT
 from finhil.plant.vehicle import load as load_vehicle
 from finhil.tools.design.envelope import Grid, design_grid, nearest
+from finhil.tools.design.point import design_point
 from finhil.tools.design.regions import (
     PerformanceSpec,
     choose_cover,
@@ -128,8 +130,5 @@ def _dist(grid: Grid, a: int, b: int) -> int:
 
 def _design_rate(nodes, grid: Grid, vehicle) -> float:
     """The bearing rate of the vehicle file's design point (its turn at the design rudder)."""
-    from finhil.plant.dynamics import heading_rate
-    from finhil.tools.design.point import design_point
-
     lin = design_point(vehicle, None, None)
     return math.degrees(heading_rate(lin.trim.state))

@@ -41,6 +41,7 @@ def run_check(design_json: Path, scenario: str, controller: str,
               out: Path | None = None) -> dict:
     """Build the image of `design_json`, run `scenario` (for `controller`) in-process and
     return its settling rows, the worst settling, the fins' peak rates and their limits."""
+    # deferred: the design check runs a whole session (the session stack) only when asked
     from finhil.tools.session.config import load_config
     from finhil.tools.session.run import prepare, run_scenario
     from finhil.tools.session.scenario import load as load_scenario

@@ -23,7 +23,7 @@ import numpy as np
 from scipy import linalg
 
 from finhil.firmware_sim.fixed_point import INT32_MAX, to_q
-from finhil.firmware_sim.image import FIN_ORDER, FORMS, OUTPUT_SIGNALS
+from finhil.firmware_sim.image import FIN_ORDER, FORMAT, FORMS, OUTPUT_SIGNALS, VERSION, seal
 
 # The largest |output| the firmware accepts per channel (SI); the error input saturates at
 # Sy⁻¹·(2·range) so the bounds below hold by construction. ψ̇ and r: 0.2 rad/s (11.5 °/s, beyond
@@ -288,6 +288,7 @@ def closed_loop_matrix(plant: tuple, Phi, Gam, C, D) -> np.ndarray:
 def pole_error(ref: np.ndarray, got: np.ndarray) -> float:
     """Largest relative pole displacement |Δz|/|1 − z| after optimal pairing (near z = 1 the
     distance to 1 is what sets the time constant)."""
+    # deferred: scipy.optimize, only when outputs are matched to signals
     from scipy.optimize import linear_sum_assignment
 
     cost = np.abs(ref[:, None] - got[None, :])
@@ -367,6 +368,7 @@ def io_block(outputs: list[str], Sy: np.ndarray, qe: int, qcmd: int) -> dict:
     and the fixed-point multiplier taking (command − measured) in that signal's raw counts to the
     scaled error e = Sy⁻¹(r − y) in Q(qe): e = round((cmd − y)·mult / 2^shift). And the shift
     taking FIN_STATUS's angle counts to the integrators' Q(qcmd), for bumpless re-arm."""
+    # deferred: bus.codec parses the DBC with cantools
     from finhil.bus.codec import database
 
     db = database()
@@ -389,6 +391,7 @@ def io_block(outputs: list[str], Sy: np.ndarray, qe: int, qcmd: int) -> dict:
 def output_q_from_dbc() -> int:
     """The fin commands leave the firmware as the raw values of FIN_CMD's signals: their Q
     format is the DBC's scale (a power of two), so the DBC stays the one definition."""
+    # deferred: bus.codec parses the DBC with cantools
     from finhil.bus.codec import database
 
     m = database().get_message_by_name("FIN_CMD")
@@ -407,8 +410,6 @@ def build_image(art: dict, design_sha256: str, rate_hz: int, fins: dict) -> tupl
 
     `fins`: per fin ("stern", "rudder") the vehicle's max_deflection_rad and rate_limit_rad_s.
     """
-    from finhil.firmware_sim.image import FORMAT, VERSION, seal
-
     T = 1.0 / rate_hz
     Sy = np.array(art["Sy"], dtype=float)
     outs = art["outputs"]

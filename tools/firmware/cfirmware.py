@@ -33,6 +33,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from finhil.bus.codec import DBC_PATH, Layout, layouts
+from finhil.bus.transport import open_bus
 from finhil.firmware_sim.app import FOLLOW_TOLERANCE_RAD, Params, _jump_limits, resolve_timeouts
 from finhil.firmware_sim.fixed_point import round_shift
 from finhil.firmware_sim.image import FIN_ORDER, Image
@@ -366,8 +367,6 @@ def start(img: Image, target: str, *, bus: str | None, workdir: Path, lockstep: 
 
 def open_device_bus(spec: str):
     """The plant's python-can bus to a started device (slcan specs: no settle time)."""
-    from finhil.bus.transport import open_bus
-
     if spec.startswith("slcan:"):
         bus = open_bus(spec, bitrate=500000, sleep_after_open=0.0)
         sock = getattr(bus.serialPortOrig, "_socket", None)  # pyserial's socket:// port

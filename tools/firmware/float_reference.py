@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from finhil.firmware_sim.compensator import Counters
 from finhil.firmware_sim.image import FIN_ORDER, Image
 
 
@@ -54,8 +55,6 @@ class FloatEngine:
     counts in, FIN_CMD counts out, so the same application and node can run it."""
 
     def __init__(self, image: Image) -> None:
-        from finhil.firmware_sim.compensator import Counters
-
         self.image = image
         self.f = FloatCompensator(image)
         self.counters = Counters()

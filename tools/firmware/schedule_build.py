@@ -30,6 +30,7 @@ from finhil.tools.firmware.build import (
     discretize,
     l1_bounds,
     plant_discrete,
+    pole_error,
 )
 
 SPEED_SIGNAL = ("SENS_SPEED", "U")  # the speed log: u through the water
@@ -37,6 +38,7 @@ HYSTERESIS_FRACTION = 0.15  # of the narrowest interval of an axis: the switchin
 
 
 def _axis(message: str, signal: str, values: list[float], hysteresis_fraction: float) -> dict:
+    # deferred: bus.codec parses the DBC with cantools
     from finhil.bus.codec import signal_layout
 
     sig = signal_layout(message, signal)
@@ -86,8 +88,6 @@ def common_realization(arts: list[dict], T: float, emax: np.ndarray,
 def quantized_stability(arts: list[dict], real: dict, T: float) -> list[dict]:
     """Per set: the quantized closed loop with its own design plant, stable or not, and its
     largest pole displacement against the float loop."""
-    from finhil.tools.firmware.build import pole_error
-
     out = []
     for art, s, (P, G, C, D) in zip(arts, real["sets"], real["scaled"], strict=True):
         plant = plant_discrete(art, T)

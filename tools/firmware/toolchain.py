@@ -8,7 +8,7 @@ import math
 from pathlib import Path
 
 from finhil.datafiles.read import read_json
-from finhil.firmware_sim.image import FIN_ORDER, N_IN, N_STATES
+from finhil.firmware_sim.image import FIN_ORDER, N_IN, N_STATES, from_dict
 from finhil.plant.vehicle import Vehicle, VehicleError
 from finhil.plant.vehicle import find as find_vehicle
 from finhil.plant.vehicle import load as load_vehicle
@@ -127,7 +127,6 @@ def build(design_path: str, rate_hz: int = DEFAULT_RATE_HZ,
     fins = {f: {"max_deflection_rad": vehicle.fins[f].max_deflection_rad,
                 "rate_limit_rad_s": vehicle.fins[f].rate_limit_rad_s} for f in FIN_ORDER}
     image, report = build_image(art, hashlib.sha256(data).hexdigest(), rate_hz, fins)
-    from finhil.firmware_sim.image import from_dict
 
     img = from_dict(image, "<new image>")
     fidelity = {"open_loop": open_loop(img), "closed_loop": closed_loop(img, art)}

@@ -14,12 +14,15 @@ better in a turn (by the peak), by how much, and where each degrades.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 from pathlib import Path
 
 import numpy as np
 
+from finhil.plant.dynamics import heading_rate
+from finhil.plant.vehicle import KNOT
 from finhil.tools.design.controllers import CONTROLLER_OUTPUTS
 from finhil.tools.errors import UsageError
 from finhil.tools.output import write_atomic
@@ -94,8 +97,7 @@ def scheduled_configs(out: Path, vehicle_name: str | None, schedule_dir: str | N
                       single, progress=None) -> dict:
     """The scheduled ψ̇–ż controllers (`finhil schedule`'s images: given, or made here), each
     started in the single design's trim so that all four fly the same sweeps."""
-    import dataclasses
-
+    # deferred: gain scheduling's design stack (python-control), only for --schedule
     from finhil.tools.design.scheduling import IMAGES, run_schedule
 
     folder = Path(schedule_dir) if schedule_dir else out / "schedule-psi-zdot"
@@ -117,8 +119,6 @@ def scheduled_configs(out: Path, vehicle_name: str | None, schedule_dir: str | N
 def run_all(out: Path, vehicle_name: str | None, sweep=SWEEP_DEG_S,
             schedule_dir: str | None = None, speeds=SPEED_SWEEP_KN, progress=None,
             reqs: RequirementSet | None = None) -> dict:
-    import dataclasses
-
     reqs = reqs or shipped()
     depth_limit = goal_depth_m(reqs)  # refused before any work when the set has none
     say = progress or (lambda _t: None)
@@ -157,8 +157,6 @@ def run_all(out: Path, vehicle_name: str | None, sweep=SWEEP_DEG_S,
             res["sweep"][ctl].append(sweep_row(cfg, sweep_scenario(cmd, base, start),
                                                out / ctl / f"sweep{cmd:+.1f}", cmd, reqs))
     dp = configs["psi-zdot"].image.design_point
-    from finhil.plant.dynamics import heading_rate
-    from finhil.plant.vehicle import KNOT
 
     for sp in speeds:
         for ctl, cfg in everyone.items():
@@ -272,9 +270,11 @@ def verdict(res: dict) -> dict:
 
 
 def plot(res: dict, out: Path) -> list[str]:
+    # deferred: matplotlib, only when a figure is drawn (the Agg backend chosen before pyplot)
     import matplotlib
 
     matplotlib.use("Agg")
+    # deferred: pyplot after the backend is chosen (matplotlib deferred above)
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(1, 2, figsize=(11, 4.2))

@@ -17,6 +17,7 @@ from finhil.plant.dynamics import FINS
 from finhil.plant.node import PlantNode
 from finhil.tools.errors import UsageError
 from finhil.tools.firmware.build import DEFAULT_RATE_HZ
+from finhil.tools.firmware.toolchain import build
 from finhil.tools.output import Progress, write_atomic
 from finhil.tools.session.config import RunConfig
 from finhil.tools.session.scenario import Scenario
@@ -31,9 +32,9 @@ def prepare(out: Path, controller: str, vehicle: str | None, design: str | None,
     if image:
         return Path(image)
     say = progress or (lambda _text: None)
-    from finhil.tools.firmware.toolchain import build
 
     if design is None:
+        # deferred: the design stack (python-control, scipy), only for a run that designs
         from finhil.tools.design.point import DesignRequest
         from finhil.tools.design.report import write_design
 

@@ -204,6 +204,7 @@ def load(name_or_path: str) -> Scenario:
 def envelope(controller: str) -> tuple[float, float]:
     """The command envelope the firmware's operator link holds (SI): |bearing rate|, and
     |depth rate| (ψ̇–ż) or |pitch| (r–θ) — one definition, the link's defaults."""
+    # deferred: mavlink_link imports pymavlink, only for a scenario's limits check
     from finhil.firmware_sim.mavlink_link import LIM_DEPTH_DEFAULT, LIM_RATE_MAX
 
     depth = LIM_DEPTH_DEFAULT[controller]
@@ -245,6 +246,7 @@ def within_envelope(scen: Scenario) -> tuple[Scenario, list[str]]:
 
 
 def frame_names() -> tuple[str, ...]:
+    # deferred: bus.codec parses the DBC with cantools
     from finhil.bus.codec import layouts
 
     return tuple(layouts())

@@ -45,19 +45,24 @@ from typing import TYPE_CHECKING
 
 import can
 
-from finhil.bus.transport import CandumpLog, open_bus
+from finhil.bus.transport import BusError, CandumpLog, open_bus
 from finhil.firmware_sim.app import Event, FirmwareApp, Params, State
 from finhil.firmware_sim.command_computer import CommandComputer
 from finhil.firmware_sim.command_plan import CommandPlan
 from finhil.firmware_sim.compensator import Counters
 from finhil.firmware_sim.node import BOOT_UP_ID, FirmwareNode
+from finhil.plant import kernel
 from finhil.plant.faults import Fault, FaultSet
 from finhil.plant.node import LOG_EPOCH_S, PlantNode
 from finhil.tools.errors import UsageError
+from finhil.tools.firmware import cfirmware
+from finhil.tools.firmware.cfirmware import open_device_bus
+from finhil.tools.firmware.float_reference import FloatEngine
 from finhil.tools.processes import stop_process
 from finhil.tools.session.config import RunConfig
 from finhil.tools.session.fault_report import reactions
-from finhil.tools.session.scenario import Scenario, command_plan
+from finhil.tools.session.live_faults import LiveFaults
+from finhil.tools.session.scenario import Scenario, command_plan, frame_names
 from finhil.tools.session.summary import summarize
 
 if TYPE_CHECKING:
@@ -288,6 +293,7 @@ class Session:
         from finhil.tools.session.player import PLAYER_READS
 
         if not udp:
+            # deferred: the pipe speaks MAVLink through pymavlink
             from finhil.firmware_sim.mavlink_pipe import pipe
 
             vehicle_end, gcs_end = pipe()
@@ -308,8 +314,6 @@ class Session:
         timer = self.clock.now_ns if lockstep else time.perf_counter_ns
         app = (self.app_factory or FirmwareApp)(self.cfg.image, Params(), step_timer=timer)
         if self.opt.engine == "float":
-            from finhil.tools.firmware.float_reference import FloatEngine
-
             app.comp = FloatEngine(self.cfg.image)
         self.app = app
         bus = self._stack.enter_context(_closing_bus(open_bus(self.spec)))
@@ -325,6 +329,7 @@ class Session:
         cc = CommandComputer(self.cfg.image, rate_hz=self.cfg.rate_hz, source=source)
         self._stack.callback(cc.close)
         if endpoint is not None:
+            # deferred: the link and the ground station import pymavlink, only for a run with one
             from finhil.firmware_sim.mavlink_link import MavlinkVehicle
             from finhil.tools.console.station import signing_key
 
@@ -347,8 +352,6 @@ class Session:
         """Live faults for the operator link (None: no fault set to put them on)."""
         if self.faults is None:
             return None
-        from finhil.tools.session.live_faults import LiveFaults
-        from finhil.tools.session.scenario import frame_names
 
         return LiveFaults(self.faults, lambda: self.clock.tick, frame_names())
 
@@ -373,8 +376,6 @@ class Session:
     def _device(self) -> can.BusABC:
         """The C firmware as the device under test (tools/firmware/cfirmware): built, started,
         its boot-up heartbeat awaited; returns the plant's bus to it."""
-        from finhil.tools.firmware import cfirmware
-
         tmp = Path(self._stack.enter_context(tempfile.TemporaryDirectory()))
         try:
             dev = cfirmware.start(self.cfg.image, self.opt.device, bus=self.opt.bus, workdir=tmp,
@@ -391,9 +392,6 @@ class Session:
     def _external(self) -> can.BusABC:
         """The bus to a device the bench did not start (an SLCAN line without settle time and
         with TCP_NODELAY, as for the C firmware); a bus that cannot be opened is refused."""
-        from finhil.bus.transport import BusError
-        from finhil.tools.firmware.cfirmware import open_device_bus
-
         try:
             bus = open_device_bus(self.spec)
         except BusError as exc:
@@ -519,8 +517,6 @@ class Session:
 
     def _start(self, log) -> PlantNode:
         """Open the bus, start every participant, and build the time master."""
-        from finhil.plant import kernel
-
         kernel.warm_up()  # the plant's compiled kernel loads before anyone listens or times out
         endpoint = self._link_endpoint()
         pump = None

@@ -11,6 +11,8 @@ import math
 
 import numpy as np
 
+from finhil.plant.dynamics import STATE_INDEX
+
 ENCOUNTER_BAND_RAD_S = (0.13, 9.5)  # thesis 2.5: the waves' encounter frequencies
 
 
@@ -75,8 +77,6 @@ def wave_metrics(t: np.ndarray, fins_rad: np.ndarray, fin_rate_rad_s: np.ndarray
 def run_sea_metrics(plant_node, vehicle, skip_s: float = 60.0) -> dict:
     """`wave_metrics` of a HIL run from its plant node's records (the summary's `sea`): the hull's
     top above its axis from the vehicle's widest cross-flow station."""
-    from finhil.plant.dynamics import STATE_INDEX
-
     rec = plant_node.rec
     x = np.array(rec.state)
     t = np.array(rec.t)

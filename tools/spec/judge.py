@@ -13,6 +13,7 @@ import math
 
 import numpy as np
 
+from finhil.plant.dynamics import FINS
 from finhil.tools.output import json_safe
 from finhil.tools.spec.metrics import (
     FINS_JUDGED,
@@ -31,8 +32,6 @@ _NONE = "no step, or too short"  # why a metric found nothing, unless it says ot
 def run_data(plant_node, scen, vehicle) -> RunData:
     """A run's records (the plant node's), the scenario it played and the vehicle it flew, as
     the judge reads them."""
-    from finhil.plant.dynamics import FINS
-
     rec = plant_node.rec
     t = np.array(rec.t)
     y = plant_node.outputs()
@@ -54,6 +53,7 @@ def run_data(plant_node, scen, vehicle) -> RunData:
 
 def design_data(d, a) -> DesignData:
     """A design and its analysis (`finhil.tools.design`) as the judge reads them."""
+    # deferred: the design stack (python-control), only for a closed-loop verdict
     from finhil.tools.design.analysis import closed_loop
 
     Acl, Bcl = closed_loop(d)

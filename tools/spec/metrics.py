@@ -34,6 +34,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from finhil.tools.design.controllers import OUTPUT_UNITS
+from finhil.tools.session.wave_metrics import band_power
 
 SUBJECTS = ("design", "run", "sea")
 FINS_JUDGED = ("stern", "rudder")  # the sail planes are locked (thesis 2.3.3 b)
@@ -309,8 +310,6 @@ def run_depth(req, run: RunData) -> list[Detail]:
 
 def sea_fin_activity(req, run: RunData) -> list[Detail]:
     """Thesis 2.5's waves: how much each fin's rate answers the encounter band (rad/s RMS)."""
-    from finhil.tools.session.wave_metrics import band_power
-
     p = req.params
     keep = run.t >= run.t[0] + p["after_s"]
     if not run.sea or np.count_nonzero(keep) < 2:

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 from types import SimpleNamespace
+from urllib.parse import urlsplit
 
 from finhil.tools.telemetry.viewers import DEFAULT_CONNECT_URL
 
@@ -32,8 +33,6 @@ VIEWER_SCHEMES = ("rerun", "rerun+http", "rerun+https")
 
 def check_viewer_url(url: str) -> None:
     """A viewer's URL as rerun takes it (SCHEME://HOST[:PORT][/proxy]); ValueError else."""
-    from urllib.parse import urlsplit
-
     try:
         parts = urlsplit(url)
         port_ok = parts.port is None or 0 < parts.port < 65536

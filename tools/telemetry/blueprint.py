@@ -111,6 +111,7 @@ def blueprint(commanded: tuple[str, ...] = (), duration_s: float | None = None,
     (0 to duration on `sim_time`) instead of a window around the time cursor; `length_m`: the
     boat's length (the attitude view looks at it from port, a little above); `sea`: a run in
     waves (the depth axis also plots the wave elevation at the boat)."""
+    # deferred: rerun, a heavy optional dependency, only when a recording is made
     import rerun.blueprint as rrb
     from rerun.encodings import TimeRange
 

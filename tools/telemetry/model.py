@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 
 from finhil.bus.codec import Decoder, Frame
 from finhil.bus.load import frame_bits
+from finhil.firmware_sim.app import FaultBit
 from finhil.tools.telemetry import blueprint as lay
 from finhil.tools.telemetry.link import LinkModel, LinkSample
 
@@ -71,7 +72,6 @@ class TelemetryModel:
         self.state_names = {int(k): str(v) for k, v in (fw.choices or {}).items()}
         self._answer_tick_bits = db.get_message_by_name("FIN_CMD").get_signal_by_name(
             "Tick").length
-        from finhil.firmware_sim.app import FaultBit  # the fault bit numbers of FW_STATUS.Faults
 
         self.fault_names = {int(f): f.name.lower().replace("_", " ") for f in FaultBit}
         self.scenario = scenario

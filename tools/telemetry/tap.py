@@ -41,6 +41,7 @@ from __future__ import annotations
 
 import atexit
 import contextlib
+import importlib.metadata as md
 import math
 import os
 import pickle
@@ -506,8 +507,6 @@ class FanOut(can.Listener):
 
 def _tested_rerun() -> str:
     """The rerun-sdk range finhil is tested with (its own requirement, read from the install)."""
-    import importlib.metadata as md
-
     with contextlib.suppress(md.PackageNotFoundError, TypeError):
         for req in md.requires("finhil") or []:
             if req.replace("_", "-").startswith("rerun-sdk"):
@@ -520,6 +519,7 @@ def check_recording(path: Path) -> None:
     Raises TelemetryError with the reason (rerun missing, an API this version lacks, a path that
     cannot be written), so that a run that would lose its recording does not start."""
     try:
+        # deferred: rerun, a heavy optional dependency, only when a recording is made
         import rerun
     except ImportError as exc:
         raise TelemetryError(f"rerun-sdk is not importable ({exc}); finhil needs "

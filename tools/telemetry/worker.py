@@ -23,6 +23,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import BinaryIO
 
+from finhil.plant.dynamics import Plant
+from finhil.plant.vehicle import load
 from finhil.tools.telemetry import blueprint as lay
 from finhil.tools.telemetry.frames import _MREC, parse_candump, unpack_all
 from finhil.tools.telemetry.model import TelemetryModel
@@ -57,8 +59,6 @@ def sea_loads_of(scenario, vehicle_path: str | None):
     env = getattr(scenario, "environment", None)
     if env is None or env.sea is None or vehicle_path is None:
         return None
-    from finhil.plant.dynamics import Plant
-    from finhil.plant.vehicle import load
 
     return Plant(load(vehicle_path), environment=env).sea
 
@@ -74,6 +74,7 @@ class Backend:
     """The model and the writer together: frames in, rerun out (in whichever process)."""
 
     def __init__(self, cfg: TelemetryConfig, warn: Callable[[str], None] = _warn) -> None:
+        # deferred: rerun, a heavy optional dependency (the worker process's own)
         import rerun as rr
 
         self.cfg = cfg

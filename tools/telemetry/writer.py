@@ -104,6 +104,7 @@ class RerunWriter:
     def __init__(self, streams: list, *, commanded: tuple[str, ...], length_m: float,
                  warn: Callable[[str], None] = _warn, track_max_points: int = 5000,
                  period_s: float, sea=None, sea_loads=None) -> None:
+        # deferred: rerun, a heavy optional dependency, only when a recording is made
         import rerun as rr
 
         self.rr = rr

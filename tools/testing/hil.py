@@ -19,6 +19,7 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 
@@ -27,12 +28,15 @@ from finhil.firmware_sim.app import FirmwareApp, State
 from finhil.plant.dynamics import STATE_INDEX
 from finhil.plant.faults import Fault, make_fault
 from finhil.plant.sensors import truth
+from finhil.plant.vehicle import VehicleError
 from finhil.tools.errors import UsageError
 from finhil.tools.output import json_safe, write_atomic
 from finhil.tools.session.config import RunConfig, load_config
 from finhil.tools.session.scenario import Scenario, frame_names
 from finhil.tools.session.scenario import load as load_scenario
 from finhil.tools.session.session import EXTERNAL, Options, Session
+from finhil.tools.spec.judge import judge, run_data
+from finhil.tools.spec.requirements import RequirementSet, load
 from finhil.tools.testing.measure import Measurement, MeasurementFailed, limit_text, within
 from finhil.tools.testing.tiers import TIERS
 
@@ -109,7 +113,6 @@ class Hil:
         if self.session is not None:
             raise UsageError("this Hil has started already")
         trim = trim or Trim()
-        from finhil.plant.vehicle import VehicleError
 
         try:
             cfg = load_config(self.image, self.vehicle, any_vehicle=self.vehicle is not None)
@@ -254,6 +257,7 @@ class Hil:
 
     def mode(self, custom_mode: int) -> None:
         """DO_SET_MODE with `custom_mode` (the vehicle takes MANUAL only)."""
+        # deferred: pymavlink, only for a test that speaks MAVLink
         from pymavlink.dialects.v20 import ardupilotmega as mav
 
         self._mav(lambda: self.session.gcs.tx.command_long_send(
@@ -291,6 +295,7 @@ class Hil:
 
     def set_param(self, name: str, value: float) -> None:
         """PARAM_SET of a vehicle parameter (the fin controller's go out as OP_PARAM)."""
+        # deferred: pymavlink, only for a test that speaks MAVLink
         from pymavlink.dialects.v20 import ardupilotmega as mav
 
         self._mav(lambda: self.session.gcs.tx.param_set_send(
@@ -430,8 +435,6 @@ class Hil:
         a set's name or file, default the thesis's): one measurement per detail (step,
         output, fin); MeasurementFailed naming each failing one."""
         __tracebackhide__ = True
-        from finhil.tools.spec.judge import judge, run_data
-        from finhil.tools.spec.requirements import RequirementSet, load
 
         reqs = load(spec)
         req = reqs.get(rid)
@@ -469,8 +472,7 @@ class Hil:
 
 def _open_tap(out: Path, scen: Scenario | None, cfg: RunConfig):
     """The rerun tap writing out/telemetry.rrd (UsageError when it cannot be written)."""
-    from types import SimpleNamespace
-
+    # deferred: the telemetry tap (rerun), only for a recorded test
     from finhil.tools.telemetry.tap import DEFAULT_FILE, TelemetryError, check_recording, open_tap
 
     try:

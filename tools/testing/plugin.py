@@ -13,6 +13,7 @@ from __future__ import annotations
 import importlib
 import os
 import re
+import shutil
 from pathlib import Path
 
 import pytest
@@ -83,6 +84,7 @@ def hil_image(request: pytest.FixtureRequest) -> Path:
         if not Path(given).is_file():
             raise pytest.UsageError(f"--finhil-image {given}: no such file")
         return Path(given)
+    # deferred: the plugin loads in every pytest run; the session stack only for `hil`
     from finhil.tools.session.run import prepare
 
     root = _out_root(request.config) / "_image"
@@ -104,15 +106,14 @@ def hil(request: pytest.FixtureRequest, hil_image: Path):
                                        or cfg.getoption("finhil_firmware"))
     except UsageError as exc:
         raise pytest.UsageError(str(exc)) from None
-    if tier == "m4":
-        import shutil
-
-        if not (shutil.which("arm-none-eabi-gcc") and shutil.which("qemu-system-arm")):
-            why = ("the Cortex-M4 toolchain (arm-none-eabi-gcc, qemu-system-arm) is not "
-                   "provisioned: run `bash scripts/provision.sh`")
-            if os.environ.get("CI", "").lower() == "true":  # CI skips nothing for want of it
-                pytest.fail(f"CI=true: {why}", pytrace=False)
-            pytest.skip(why)
+    if tier == "m4" and not (shutil.which("arm-none-eabi-gcc")
+                             and shutil.which("qemu-system-arm")):
+        why = ("the Cortex-M4 toolchain (arm-none-eabi-gcc, qemu-system-arm) is not "
+               "provisioned: run `bash scripts/provision.sh`")
+        if os.environ.get("CI", "").lower() == "true":  # CI skips nothing for want of it
+            pytest.fail(f"CI=true: {why}", pytrace=False)
+        pytest.skip(why)
+    # deferred: the plugin loads in every pytest run; the session stack only for `hil`
     from finhil.tools.testing.hil import Hil
 
     # MODULE-TEST[PARAMS]: one folder per test of the run
@@ -144,6 +145,7 @@ def pytest_sessionfinish(session: pytest.Session) -> None:
     entries = session.config.stash.get(_REPORT_KEY, [])
     if not entries:
         return
+    # deferred: the report draws with matplotlib, only at the end of a run that used `hil`
     from finhil.tools.testing.report import write_report
 
     write_report(_out_root(session.config), entries)

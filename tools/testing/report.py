@@ -16,9 +16,11 @@ WINDOW_S = 120.0  # the plot's span before the measurement's time (at most)
 def plot_around(hil, t_s: float, path: Path) -> Path | None:
     """The recorded signals over the WINDOW_S before `t_s` (one panel each); None when the
     run recorded nothing."""
+    # deferred: matplotlib, only when the report is drawn (the Agg backend chosen before pyplot)
     import matplotlib
 
     matplotlib.use("Agg")
+    # deferred: pyplot after the backend is chosen (matplotlib deferred above)
     import matplotlib.pyplot as plt
 
     if hil._plant is None or hil._plant.rec is None or not hil._plant.rec.t:
