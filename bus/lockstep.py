@@ -1,4 +1,4 @@
-"""The SYNC protocol between the time master (the plant) and the nodes (DESIGN.md, PX4-style
+"""The SYNC protocol between the time master (the plant) and the nodes (PX4-style
 lockstep).
 
 Each control period the master sends that period's frames (sensors, status, diagnostics), then

@@ -23,8 +23,9 @@ from finhil.plant.vehicle import load as load_vehicle
 from finhil.tools.design.controllers import CONTROLLER_OUTPUTS
 from finhil.tools.errors import UsageError
 
-# Runs start at 600 m: deep enough for appendix-c's 556 m of net ascent to stay below the
-# surface (the plant has no free surface; the Depth signal's range is 0..1048 m).
+# Runs start at 600 m: deep enough for appendix-c's 511 m of net ascent (510.9 m: its summary's
+# depth_excursion_m, the README's run sample) to stay below the surface (the plant has no free
+# surface; the Depth signal's range is 0..1048 m).
 START_DEPTH_M = 600.0
 
 
