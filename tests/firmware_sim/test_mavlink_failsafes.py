@@ -206,8 +206,11 @@ def test_fs_gcs_timeout_parameter(rig: Rig) -> None:
 
 
 def test_arming_starts_from_zero_not_the_pre_disarm_command(rig: Rig, img: Image) -> None:
+    """A setpoint that took effect, then disarm and arm again: the command starts from zero."""
     arm(rig)
     rig.send(setpoint(math.radians(1.5), 0.2))
+    before = counts_of(img, math.radians(1.5), 0.2)
+    assert before != (0, 0) and near_counts(rig.cc.command, before)  # in effect before disarm
     rig.send(command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 0.0))
     arm(rig)
     assert rig.cc.command == [0, 0]

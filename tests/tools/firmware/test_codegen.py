@@ -279,18 +279,22 @@ def test_replay_engines_c_and_python_write_identical_csv(built: Path, img: Image
 # ------------------------------------------------------------------------ known defects
 
 
-def test_zero_output_shift_is_refused_or_well_defined_in_c(img: Image, tmp_path: Path) -> None:
-    """An image without guard bits (q.out = q.cmd) is either refused on load, or its C is free
-    of undefined behaviour (UBSan, abort on the first report) and equal to Python."""
-    try:
-        bad = from_dict(resealed(img.raw, lambda r: r["q"].__setitem__("out", r["q"]["cmd"])))
-    except ImageError:
-        return
-    c_sources.write(bad, tmp_path)
+def test_zero_output_shift_is_refused_and_the_smallest_is_well_defined_in_c(
+        img: Image, tmp_path: Path) -> None:
+    """An image without guard bits (q.out = q.cmd) would make the C's round_shift shift by
+    1 << -1 (undefined behaviour): it is refused on load, naming the rule. The smallest shift
+    an image may have (q.out = q.cmd - 1) compiles free of undefined behaviour (UBSan, abort on
+    the first report) and equals Python on a step near the error limits."""
+    with pytest.raises(ImageError, match="rounding shift below 1"):
+        from_dict(resealed(img.raw, lambda r: r["q"].__setitem__("out", r["q"]["cmd"])))
+    edge = from_dict(resealed(img.raw, lambda r: r["q"].__setitem__("out", r["q"]["cmd"] - 1)))
+    assert edge.qcmd - edge.qout == 1
+    c_sources.write(edge, tmp_path)
+    e0, e1 = edge.emax[0], -edge.emax[1]
     (tmp_path / "main.c").write_text(
         '#include <stdio.h>\n#include "fw_compensator.h"\n'
         "int main(void) { fw_state_t s = {{0}, {0}, {0}, 0, {0}, {0}, {0}}; int32_t out[2];\n"
-        "  fw_reset(&s, 0); fw_step(&s, 1000, -1000, out);\n"
+        f"  fw_reset(&s, 0); fw_step(&s, {e0}, {e1}, out);\n"
         '  printf("%ld %ld\\n", (long)out[0], (long)out[1]); return 0; }\n')
     exe = tmp_path / "ubsan"
     subprocess.run([GCC, "-std=c99", "-O1", "-fsanitize=undefined",
@@ -299,5 +303,4 @@ def test_zero_output_shift_is_refused_or_well_defined_in_c(img: Image, tmp_path:
                    capture_output=True)
     r = subprocess.run([str(exe)], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
-    py = Compensator(bad)
-    assert [int(v) for v in r.stdout.split()] == list(py.step(1000, -1000))
+    assert [int(v) for v in r.stdout.split()] == list(Compensator(edge).step(e0, e1))
