@@ -126,7 +126,7 @@ def realtime(img: Path, minutes: float) -> dict:
     from finhil.plant.node import NodeConfig, PlantNode
     from finhil.plant.vehicle import load as load_vehicle
     from finhil.tools.session.config import load_config
-    from finhil.tools.session.scenario import command_schedule, load
+    from finhil.tools.session.scenario import command_plan, load
 
     v = load_vehicle(None)
     im = load_image(img)
@@ -135,9 +135,9 @@ def realtime(img: Path, minutes: float) -> dict:
     sys.setswitchinterval(1e-4)  # as `finhil run --realtime` and `finhil sim` do
     spec = "virtual:bench-rt"
     app = FirmwareApp(im, step_timer=time.perf_counter_ns)
-    schedule = command_schedule(load_config(img), load("nominal-small"))
+    plan = command_plan(load_config(img), load("nominal-small"))
     node = FirmwareNode(app, open_bus(spec), im.rate_hz)
-    cc = CommandComputer(im, rate_hz=im.rate_hz, source=schedule.player())
+    cc = CommandComputer(im, rate_hz=im.rate_hz, source=plan.player())
     stop = threading.Event()
     th = threading.Thread(target=node.run, args=(stop.is_set,), daemon=True)
     th.start()
@@ -230,7 +230,7 @@ def profile(img: Path, tmp: Path, top: int = 25, cprofile: bool = False) -> None
     import finhil.firmware_sim.node as fw_node
     import finhil.plant.node as plant_node
     import finhil.plant.servo as servo_mod
-    import finhil.tools.console.station as station
+    import finhil.tools.session.player as player_mod
 
     parts = {  # (class, method): part; each method's time, its callees included
         (plant_node.PlantNode, "step"): "the whole period (PlantNode.step)",
@@ -244,7 +244,7 @@ def profile(img: Path, tmp: Path, top: int = 25, cprofile: bool = False) -> None
         (app_mod.FirmwareApp, "on_sync"): "firmware app: the step",
         (comp_mod.Compensator, "step"): "firmware app: compensator step (in the step)",
         (cc_mod.CommandComputer, "period"): "command computer (everything it calls)",
-        (station.ScenarioPlayer, "pump"): "link: ground station",
+        (player_mod.ScenarioPlayer, "pump"): "link: ground station",
         (link_mod.MavlinkVehicle, "poll"): "link: vehicle, packets in",
         (link_mod.MavlinkVehicle, "telemetry"): "link: vehicle, telemetry out",
     }

@@ -44,16 +44,18 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from enum import IntEnum
 
-from finhil.bus.codec import Frame
+from finhil.bus.codec import Frame, signal_layout
 from finhil.bus.wire import WIRE, WireError, WireFacts
 from finhil.firmware_sim.compensator import Compensator
 from finhil.firmware_sim.failsafes import Event, OperatorFailsafes
+from finhil.firmware_sim.feedforward import Feedforward
 from finhil.firmware_sim.fixed_point import round_shift
 from finhil.firmware_sim.image import FIN_ORDER, Image
+from finhil.firmware_sim.schedule import ScheduledCompensator
 
 # FW_STATUS.State values and FW_STATUS.Faults bit numbers: the DBC's value table and FlagBits
 State = WIRE.enum("State", "FW_STATUS", "State", __name__)
-Fault = IntEnum("Fault", WIRE.flag_bits("FW_STATUS", "Faults"), module=__name__)
+FaultBit = IntEnum("FaultBit", WIRE.flag_bits("FW_STATUS", "Faults"), module=__name__)
 
 
 @dataclass
@@ -179,12 +181,10 @@ class FirmwareApp:
         self._keys: dict[str, dict[str, tuple[str, int | None]]] = {}
         self._jump: dict[str, int] = {}
         if self.image is None:
-            self.faults |= 1 << Fault.IMAGE_INVALID
+            self.faults |= 1 << FaultBit.IMAGE_INVALID
             self.comp = None
             return
         if self.image.schedule is not None:
-            from finhil.firmware_sim.schedule import ScheduledCompensator
-
             self.comp = ScheduledCompensator(self.image)
             self._sched = (self.image.schedule.speed.key, self.image.schedule.rate.key)
         else:
@@ -223,7 +223,7 @@ class FirmwareApp:
             if limit is not None:
                 last = sensors.get(key)
                 cand = self._candidate.pop(key, None)
-                stale = self.faults & (1 << Fault.SENSOR_STALE)  # nothing to compare with
+                stale = self.faults & (1 << FaultBit.SENSOR_STALE)  # nothing to compare with
                 if last is not None and not stale and abs(v - last[0]) > limit and not (
                         cand is not None and cand[1] == tick - 1 and abs(v - cand[0]) <= limit):
                     # refused: the previous sample stays and is not fresh; two samples in a row
@@ -269,9 +269,9 @@ class FirmwareApp:
 
     def _update_operator_fault(self) -> None:
         if self.op.holding or self.held:
-            self.faults |= 1 << Fault.OPERATOR_LOST
+            self.faults |= 1 << FaultBit.OPERATOR_LOST
         else:
-            self.faults &= ~(1 << Fault.OPERATOR_LOST)
+            self.faults &= ~(1 << FaultBit.OPERATOR_LOST)
 
     def arm(self, tick: int) -> bool:
         """STANDBY/FAILSAFE → ACTIVE, bumpless from the fins' actual positions."""
@@ -286,7 +286,7 @@ class FirmwareApp:
     def sync_lost(self) -> None:
         """No SYNC for the node's watchdog time (the time master is gone): FAILSAFE, fins at the
         last good command (the servos time out on their own without FIN_CMD)."""
-        self.faults |= 1 << Fault.SENSOR_STALE
+        self.faults |= 1 << FaultBit.SENSOR_STALE
         if self.state == State.ACTIVE:
             self._set(State.FAILSAFE, self._tick, "SYNC lost: the time master is silent")
             self._hold_left = self.params.failsafe_hold
@@ -316,17 +316,17 @@ class FirmwareApp:
         # stale: an output signal never received, or its latest frame older than the timeout
         stale = None in received or tick - min(received) > self.params.sensor_timeout
         if stale:
-            self.faults |= 1 << Fault.SENSOR_STALE
+            self.faults |= 1 << FaultBit.SENSOR_STALE
         else:
-            self.faults &= ~(1 << Fault.SENSOR_STALE)
+            self.faults &= ~(1 << FaultBit.SENSOR_STALE)
         if self._implausible_now:
-            if not self.faults & (1 << Fault.SENSOR_IMPLAUSIBLE):
+            if not self.faults & (1 << FaultBit.SENSOR_IMPLAUSIBLE):
                 self.events.append(Event(tick, "sensor_implausible",
                                          "a measured output jumped: sample refused"))
-            self.faults |= 1 << Fault.SENSOR_IMPLAUSIBLE
+            self.faults |= 1 << FaultBit.SENSOR_IMPLAUSIBLE
             self._implausible_now = False
         else:
-            self.faults &= ~(1 << Fault.SENSOR_IMPLAUSIBLE)
+            self.faults &= ~(1 << FaultBit.SENSOR_IMPLAUSIBLE)
         if self.state == State.ACTIVE and stale:
             self._set(State.FAILSAFE, tick, "sensor frames stale")
             self._hold_left = self.params.failsafe_hold
@@ -361,7 +361,7 @@ class FirmwareApp:
                              else 0)
         if self.last_step_us > self.params.step_budget_us:
             self.deadline_misses += 1
-            self.faults |= 1 << Fault.DEADLINE_MISS
+            self.faults |= 1 << FaultBit.DEADLINE_MISS
         return {"Tick": tick % self.wire.tick_modulus, "Stern": out[0], "Rudder": out[1],
                 "Sail": img.sail_counts}
 
@@ -427,13 +427,13 @@ class FirmwareApp:
             self._follow_bad[i] = self._follow_bad[i] + 1 if gap > (
                 self.params.follow_tolerance_counts) else 0
             if self._follow_bad[i] == self.params.follow_periods:
-                self.faults |= 1 << Fault.FIN_NOT_FOLLOWING
+                self.faults |= 1 << FaultBit.FIN_NOT_FOLLOWING
                 self.events.append(Event(self._tick, "fin_not_following",
                                          f"{fin} does not follow its command"))
-        if self.faults & (1 << Fault.FIN_NOT_FOLLOWING):
+        if self.faults & (1 << FaultBit.FIN_NOT_FOLLOWING):
             self._follow_good = self._follow_good + 1 if self._follow_bad == [0, 0] else 0
             if self._follow_good >= self.params.follow_periods:
-                self.faults &= ~(1 << Fault.FIN_NOT_FOLLOWING)
+                self.faults &= ~(1 << FaultBit.FIN_NOT_FOLLOWING)
                 self._follow_good = 0
                 self.events.append(Event(self._tick, "fin_following",
                                          "both fins follow their commands again"))
@@ -448,16 +448,12 @@ def _feedforward(image: Image):
     """The image's turn feedforward (None: the image has none)."""
     if image.feedforward is None:
         return None
-    from finhil.firmware_sim.feedforward import Feedforward
-
     return Feedforward(image.feedforward, image.cmd_limit, image.qcmd, image.qout)
 
 
 def _jump_limits(image: Image) -> dict[str, int]:
     """Per measured output ("MSG.Signal"), the largest change in counts one period may show:
     1/JUMP_FRACTION of what its DBC signal can hold (configuration time, not the step)."""
-    from finhil.bus.codec import signal_layout
-
     out = {}
     for o in image.outputs:
         sig = signal_layout(o.message, o.signal)

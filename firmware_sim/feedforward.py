@@ -6,7 +6,7 @@ A two-degree-of-freedom structure: the table (`tools.design.feedforward`) holds,
 in the integrators' Q(cmd). Each period the offset target is the bilinear lookup at the speed
 log (SENS_SPEED.U) and the bearing rate — the operator's command (`source = "command"`, no new
 feedback loop) or the rate gyro (`"measured"`) — using the schedule's integer kernels
-(`schedule.fraction`, `schedule.blend`: one rounding rule, round half up); the applied offset
+(`schedule_axis.fraction` and `blend`: one rounding rule, round half up); the applied offset
 moves toward it by at most the fin's slew over `slew_fraction` per period (the jump of a step
 command spread at a fraction of the servo rate). The fin command sent is the integrator plus the
 offset, held within the fin limit and rounded to Q(out); the integrators then carry only what
@@ -20,7 +20,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from finhil.firmware_sim.fixed_point import round_shift
-from finhil.firmware_sim.schedule import Axis, blend, fraction
+from finhil.firmware_sim.schedule_axis import Axis, blend, fraction
 
 SOURCES = ("command", "measured")
 
@@ -80,40 +80,3 @@ class Feedforward:
             v = lim if v > lim else -lim if v < -lim else v
             out.append(round_shift(v, self.shift))
         return tuple(out)
-
-
-def from_block(node, img, path: str, error: type[Exception]) -> FeedforwardTable:
-    """The image's `feedforward` block checked against the image (`firmware_sim.image` calls
-    this): axes on DBC signals with their reciprocals, a commanded axis only on the first
-    output's signal, one offset per node and fin within the fin's limit, a slew fraction;
-    `error` is raised with the reason."""
-    from finhil.firmware_sim.image import FIN_ORDER, _axis, _int_vector
-
-    if not isinstance(node, dict):
-        raise error(f"{path}: feedforward must be an object")
-    unknown = set(node) - {"speed", *FIN_ORDER, "slew_fraction", "note"}
-    if unknown:
-        raise error(f"{path}: feedforward has unknown key(s) {', '.join(sorted(unknown))}")
-    speed = _axis(node.get("speed"), "speed", img, path, "feedforward")
-    first = img.outputs[0]
-    axes, sources, tables = [], [], []
-    for f, lim in zip(FIN_ORDER, img.cmd_limit, strict=True):
-        fn = node.get(f)
-        if not isinstance(fn, dict):
-            raise error(f"{path}: feedforward.{f} must be an object")
-        ax = _axis(fn.get("axis"), f"{f}.axis", img, path, "feedforward")
-        src = fn.get("source")
-        if src not in SOURCES:
-            raise error(f"{path}: feedforward.{f}.source must be one of {', '.join(SOURCES)}")
-        if src == "command" and (ax.message, ax.signal) != (first.message, first.signal):
-            raise error(f"{path}: feedforward.{f} reads the command: its axis must be the "
-                        f"first output's signal {first.message}.{first.signal}")
-        n = len(speed.breaks) * len(ax.breaks)
-        tables.append(_int_vector(fn.get("counts"), n, f"feedforward.{f}.counts", path, -lim,
-                                  lim))
-        axes.append(ax)
-        sources.append(src)
-    frac = _int_vector([node.get("slew_fraction")], 1, "feedforward.slew_fraction", path, 1,
-                       1024)[0]
-    return FeedforwardTable(speed, tuple(axes), tuple(sources), tuple(tables),
-                            tuple(max(1, s // frac) for s in img.slew))

@@ -22,6 +22,9 @@ from pathlib import Path
 
 from finhil.datafiles.read import read_json
 from finhil.defaults import MAX_RATE_HZ
+from finhil.firmware_sim.feedforward import SOURCES as FEEDFORWARD_SOURCES
+from finhil.firmware_sim.feedforward import FeedforwardTable
+from finhil.firmware_sim.schedule_axis import MODES, Axis, reciprocal
 
 FORMAT = "finhil-fw-image"
 VERSION = 1
@@ -134,8 +137,8 @@ class Schedule:
     image's Q formats, and the set the firmware starts with (the design point's)."""
 
     mode: str
-    speed: object  # schedule.Axis
-    rate: object  # schedule.Axis
+    speed: Axis
+    rate: Axis
     sets: tuple[tuple, ...]
     default_set: int
     points: tuple[dict, ...]  # per set, where it was designed (bench information)
@@ -176,7 +179,7 @@ class Image:
     fin_limits: dict[str, FinLimits]  # controlled fin → its limits
     sail_counts: int  # the sail planes' fixed FIN_CMD value
     schedule: Schedule | None = None  # the gain sets of a scheduled image (None: one design)
-    feedforward: object | None = None  # feedforward.FeedforwardTable (None: no turn offsets)
+    feedforward: FeedforwardTable | None = None  # the turn offsets (None: none)
 
     @property
     def period_s(self) -> float:
@@ -293,6 +296,7 @@ def _typed_blocks(raw: dict, path: str) -> dict:
 
 def _check_signals(outputs: list, path: str) -> None:
     """Every measured output a signal of the DBC (the one contract), with the DBC's LSB."""
+    # deferred: bus.codec parses the DBC with cantools; an image is read without it elsewhere
     from finhil.bus.codec import signal_layout
 
     for k, o in enumerate(outputs):
@@ -538,10 +542,7 @@ def from_dict(raw: dict, path: str = "<image>") -> Image:
     if "schedule" in raw:
         img = dataclasses.replace(img, schedule=_schedule(raw["schedule"], img, path))
     if "feedforward" in raw:
-        from finhil.firmware_sim.feedforward import from_block
-
-        img = dataclasses.replace(img, feedforward=from_block(raw["feedforward"], img, path,
-                                                              ImageError))
+        img = dataclasses.replace(img, feedforward=_feedforward(raw["feedforward"], img, path))
     _check_consistency(raw, img, path)
     return img
 
@@ -549,8 +550,8 @@ def from_dict(raw: dict, path: str = "<image>") -> Image:
 def _axis(node, name: str, img: Image, path: str, block: str = "schedule"):
     """One scheduling axis, checked: a DBC signal, ascending breakpoints, the reciprocals
     recomputed and compared (an edited table is refused, not run)."""
+    # deferred: bus.codec parses the DBC with cantools (as in _check_signals)
     from finhil.bus.codec import signal_layout
-    from finhil.firmware_sim.schedule import Axis, reciprocal
 
     w = f"{block}.{name}"
     if not isinstance(node, dict):
@@ -578,8 +579,6 @@ def _schedule(node, img: Image, path: str) -> Schedule:
     """The schedule block: axes, every set's shapes and int32 coefficients, and the proved
     accumulator bound over the elementwise largest coefficient of all sets (which bounds every
     blend of them as well, `firmware_sim.schedule`)."""
-    from finhil.firmware_sim.schedule import MODES
-
     if not isinstance(node, dict):
         raise ImageError(f"{path}: schedule must be an object")
     mode = node.get("mode")
@@ -626,3 +625,38 @@ def load(path: str | Path) -> Image:
     raw, _data = read_json(p, "firmware image", ImageError, max_bytes=MAX_FILE_BYTES,
                            missing=f"{p}: no such image file")
     return from_dict(raw, str(p))
+
+
+def _feedforward(node, img: Image, path: str) -> FeedforwardTable:
+    """The image's `feedforward` block (`firmware_sim.feedforward`) checked against the image:
+    axes on DBC signals with their reciprocals, a commanded axis only on the first output's
+    signal, one offset per node and fin within the fin's limit, a slew fraction."""
+    if not isinstance(node, dict):
+        raise ImageError(f"{path}: feedforward must be an object")
+    unknown = set(node) - {"speed", *FIN_ORDER, "slew_fraction", "note"}
+    if unknown:
+        raise ImageError(f"{path}: feedforward has unknown key(s) {', '.join(sorted(unknown))}")
+    speed = _axis(node.get("speed"), "speed", img, path, "feedforward")
+    first = img.outputs[0]
+    axes, sources, tables = [], [], []
+    for f, lim in zip(FIN_ORDER, img.cmd_limit, strict=True):
+        fn = node.get(f)
+        if not isinstance(fn, dict):
+            raise ImageError(f"{path}: feedforward.{f} must be an object")
+        ax = _axis(fn.get("axis"), f"{f}.axis", img, path, "feedforward")
+        src = fn.get("source")
+        if src not in FEEDFORWARD_SOURCES:
+            raise ImageError(f"{path}: feedforward.{f}.source must be one of "
+                             f"{', '.join(FEEDFORWARD_SOURCES)}")
+        if src == "command" and (ax.message, ax.signal) != (first.message, first.signal):
+            raise ImageError(f"{path}: feedforward.{f} reads the command: its axis must be the "
+                             f"first output's signal {first.message}.{first.signal}")
+        n = len(speed.breaks) * len(ax.breaks)
+        tables.append(_int_vector(fn.get("counts"), n, f"feedforward.{f}.counts", path, -lim,
+                                  lim))
+        axes.append(ax)
+        sources.append(src)
+    frac = _int_vector([node.get("slew_fraction")], 1, "feedforward.slew_fraction", path, 1,
+                       1024)[0]
+    return FeedforwardTable(speed, tuple(axes), tuple(sources), tuple(tables),
+                            tuple(max(1, s // frac) for s in img.slew))

@@ -17,7 +17,7 @@ from finhil.firmware_sim.app import FirmwareApp
 from finhil.firmware_sim.feedforward import Feedforward, FeedforwardTable, lookup
 from finhil.firmware_sim.fixed_point import round_shift
 from finhil.firmware_sim.image import Image, ImageError, from_dict, load, seal
-from finhil.firmware_sim.schedule import QW, Axis, reciprocal
+from finhil.firmware_sim.schedule_axis import QW, Axis, reciprocal
 
 
 def _axis(breaks: list[int], msg: str = "SENS_DEPTH", sig: str = "PsiDot") -> Axis:

@@ -6,6 +6,7 @@ import argparse
 import json
 import sys
 
+from finhil.plant.vehicle import load
 from finhil.tools.commands._args import whole
 from finhil.tools.errors import UsageError
 from finhil.tools.output import staged_output, write_atomic
@@ -55,8 +56,6 @@ def cmd_compare(args: argparse.Namespace) -> int:
     speeds = (_floats(args.speeds_kn, "--speeds-kn", "kn", 3.0, 35.0) if args.speeds_kn
               else SPEED_SWEEP_KN)
     if args.vehicle is not None:
-        from finhil.plant.vehicle import load
-
         load(args.vehicle)  # a bad vehicle file is refused before the folder is made
     schedule_folders(args.schedule)  # and a --schedule folder without images
     progress = None

@@ -8,21 +8,16 @@ import time
 
 from finhil.defaults import MAX_RATE_HZ
 from finhil.defaults import RATE_HZ as DEFAULT_RATE_HZ
+from finhil.firmware_sim.mavlink_link import LinkSecurityError, check_endpoint
 from finhil.plant.vehicle import load as load_vehicle
 from finhil.tools.commands._args import bounded
-from finhil.tools.console.station import (
-    GroundStation,
-    ScenarioPlayer,
-    interactive,
-    signing_key,
-)
+from finhil.tools.console.station import GroundStation, interactive, signing_key
 from finhil.tools.errors import UsageError
+from finhil.tools.session.player import ScenarioPlayer
+from finhil.tools.session.scenario import ScenarioError, load
 
 
 def cmd_console(args: argparse.Namespace) -> int:
-    from finhil.firmware_sim.mavlink_link import LinkSecurityError, check_endpoint
-    from finhil.tools.session.scenario import ScenarioError, load
-
     key = signing_key(args.key)
     try:
         check_endpoint(args.mavlink, signed=key is not None, insecure=True)

@@ -16,7 +16,7 @@ from finhil.defaults import RATE_HZ as DEFAULT_RATE_HZ
 from finhil.firmware_sim.compensator import Compensator
 from finhil.firmware_sim.image import FIN_ORDER, Image, ImageError, load
 from finhil.tools.errors import UsageError
-from finhil.tools.firmware import codegen
+from finhil.tools.firmware import c_sources, cfirmware, codegen
 from finhil.tools.firmware.toolchain import build, read_design
 from finhil.tools.output import Progress, check_file_target, staged_files
 
@@ -194,7 +194,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
 def cmd_codegen(args: argparse.Namespace) -> int:
     img = load(args.image)
     try:
-        paths = codegen.write(img, Path(args.out))
+        paths = c_sources.write(img, Path(args.out))
     except OSError as exc:
         raise UsageError(f"cannot write into {args.out}: {exc.strerror}") from None
     sys.stdout.write("wrote " + ", ".join(str(p) for p in paths) + "\n")
@@ -203,8 +203,6 @@ def cmd_codegen(args: argparse.Namespace) -> int:
 
 def cmd_c(args: argparse.Namespace) -> int:
     """Build the C firmware for a target (cached), or write its sources."""
-    from finhil.tools.firmware import cfirmware
-
     img = load(args.image)
     if args.sources:
         out = Path(args.sources)

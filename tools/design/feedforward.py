@@ -11,15 +11,23 @@ today; elsewhere they carry only what the trim does not know (the residual).
 
 from __future__ import annotations
 
+import argparse
+import json
 import math
+import sys
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
 from finhil.defaults import PSI_ZDOT, R_THETA
 from finhil.firmware_sim.fixed_point import to_q
+from finhil.firmware_sim.image import ImageError, from_dict, load, seal
 from finhil.plant.dynamics import Plant
-from finhil.plant.trim import _solve, straight
+from finhil.plant.trim import TrimError, _solve, straight
+from finhil.plant.vehicle import VehicleError, find
+from finhil.tools.firmware.schedule_build import _axis
+from finhil.tools.output import write_atomic
 
 # the controlled outputs per controller: the first's index in the state derivative (or state),
 # the second's: ψ̇ = f[11], ż = f[10]; r = x[5], θ = x[7]
@@ -105,7 +113,6 @@ def block(image: dict, plant: Plant, speeds_mps: list[float], rates_rad_s: list[
     its second axis (the commanded or measured bearing rate, or the measured roll
     SENS_ATTITUDE.Phi) with the fin's held-trim angle minus the design point's at every node,
     Q(cmd) counts; a turn beyond a fin's reach tabulates the fin at its limit."""
-    from finhil.tools.firmware.schedule_build import _axis
 
     if source not in INPUTS:
         raise ValueError(f"feedforward input must be one of {', '.join(INPUTS)}")
@@ -147,7 +154,6 @@ RATES_DEG_S = (-3.5, -3.0, -2.5, -2.0, -1.5, -1.0, -0.5, 0.0, 0.5, 1.0, 1.5)
 def add_to_image(image: dict, vehicle, source: str = "mixed",
                  speeds_mps=SPEEDS_MPS, rates_deg_s=RATES_DEG_S) -> dict:
     """A copy of a sealed image with the feedforward block, sealed again (verified on load)."""
-    from finhil.firmware_sim.image import from_dict, seal
 
     out = {k: v for k, v in image.items() if k != "crc32"}
     out["feedforward"] = block(image, Plant(vehicle), list(speeds_mps),
@@ -160,15 +166,7 @@ def add_to_image(image: dict, vehicle, source: str = "mixed",
 def main(argv: list[str] | None = None) -> int:
     """`python -m finhil.tools.design.feedforward IMAGE --out NEW`: the image with the turn
     feedforward added (exit 2 with a one-line message on bad input)."""
-    import argparse
-    import json
-    import sys
-    from pathlib import Path
 
-    from finhil.firmware_sim.image import ImageError, load
-    from finhil.plant.trim import TrimError
-    from finhil.plant.vehicle import VehicleError, find
-    from finhil.tools.output import write_atomic
 
     ap = argparse.ArgumentParser(prog="python -m finhil.tools.design.feedforward")
     ap.add_argument("image")

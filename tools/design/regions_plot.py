@@ -61,6 +61,7 @@ def _mask(cells: set[tuple[int, int]], shape: tuple[int, int]) -> np.ndarray:
 def outline(ax, cells: set[tuple[int, int]], shape: tuple[int, int], speeds: list[float],
             rates: list[float], inset: float, **style) -> None:
     """The boundary of the union of `cells`, inset by `inset` cells, in data coordinates."""
+    # deferred: scipy, only when a picture is drawn
     from scipy.ndimage import distance_transform_edt
 
     if not cells:
@@ -80,6 +81,7 @@ def draw_envelope(ax, regions: dict, runs: dict[str, list[dict]] | None = None) 
     """One controller's envelope on `ax`; `runs` maps a scheduled controller's label to its
     sweep rows (with `end_speed_kn` and `miss`), the misses drawn where the run ended.
     Returns the legend's handles by label."""
+    # deferred: matplotlib, only when a picture is drawn
     import matplotlib.patches as mpatches
     from matplotlib.lines import Line2D
 
@@ -172,9 +174,11 @@ def plot_envelopes(regions: list[dict], path: str | Path, res: dict | None = Non
                    note: str = "") -> None:
     """The picture: one envelope per controller's regions.json, side by side, the misses of
     `res` (compare.json) marked when given; one legend under them."""
+    # deferred: matplotlib, only when a picture is drawn (the Agg backend chosen before pyplot)
     import matplotlib
 
     matplotlib.use("Agg")
+    # deferred: pyplot after the backend is chosen (matplotlib deferred above)
     import matplotlib.pyplot as plt
 
     n = len(regions)

@@ -21,6 +21,7 @@ def generate(img: Image) -> str:
     ff = img.feedforward
     if ff is None:
         return head + "const fw_ff_table_t fw_ff_table = {0};\n"
+    # deferred: cantools (bus.codec), only when C is generated
     from finhil.bus.codec import layouts
 
     lays = layouts()

@@ -14,6 +14,7 @@ better in a turn (by the peak), by how much, and where each degrades.
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import json
 import math
@@ -22,7 +23,9 @@ from pathlib import Path
 import numpy as np
 
 from finhil.defaults import PSI_ZDOT, R_THETA
+from finhil.firmware_sim.image import ImageError
 from finhil.firmware_sim.image import load as load_image
+from finhil.plant.dynamics import heading_rate
 from finhil.plant.vehicle import KNOT
 from finhil.tools.design.controllers import CONTROLLER_OUTPUTS
 from finhil.tools.errors import UsageError
@@ -98,8 +101,7 @@ def sweep_row(cfg, scen: Scenario, d: Path, cmd: float, reqs: RequirementSet | N
 def schedule_folders(dirs: list[str] | None) -> dict[str, Path]:
     """Per controller, the `finhil schedule` folder given (`--schedule`, any number): the
     controller is the one its switched image holds; two folders of one controller are refused."""
-    from finhil.firmware_sim.image import ImageError
-    from finhil.firmware_sim.image import load as load_image
+    # deferred: gain scheduling's design stack (python-control), only for the schedules
     from finhil.tools.design.scheduling import IMAGES
 
     out: dict[str, Path] = {}
@@ -123,8 +125,7 @@ def scheduled_configs(out: Path, vehicle_name: str | None, schedule_dirs: list[s
     """The scheduled controllers of both kinds (`finhil schedule`'s images: given, or made here
     in DIR/schedule-CONTROLLER), each started in the single ψ̇–ż design's trim so that all fly
     the same sweeps; and the schedule folder of each controller."""
-    import dataclasses
-
+    # deferred: gain scheduling's design stack (python-control), only for the schedules
     from finhil.tools.design.scheduling import IMAGES, run_schedule
 
     given = schedule_folders(schedule_dirs)
@@ -165,6 +166,7 @@ def sweep_rows(jobs: list[tuple], reqs: RequirementSet, workers: int, say) -> li
             say(label(j))
             rows.append(sweep_row(*j[3:], reqs))
         return rows
+    # deferred: the worker pool, only for --workers above 1
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor
 
@@ -184,8 +186,7 @@ def sweep_rows(jobs: list[tuple], reqs: RequirementSet, workers: int, say) -> li
 def feedforward_configs(out: Path, single) -> dict:
     """The ψ̇–ż design with the turn feedforward (`tools.design.feedforward`, its default
     source), built here from the single design's image."""
-    import dataclasses
-
+    # deferred: the feedforward's trim design (scipy), only when compare flies it
     from finhil.tools.design.feedforward import add_to_image
 
     path = out / "feedforward-psi-zdot" / "fw-image.json"
@@ -199,8 +200,6 @@ def feedforward_configs(out: Path, single) -> dict:
 def run_all(out: Path, vehicle_name: str | None, sweep=SWEEP_DEG_S,
             schedule_dirs: list[str] | None = None, speeds=SPEED_SWEEP_KN, progress=None,
             reqs: RequirementSet | None = None, workers: int = 1) -> dict:
-    import dataclasses
-
     reqs = reqs or shipped()
     depth_limit = goal_depth_m(reqs)  # refused before any work when the set has none
     say = progress or (lambda _t: None)
@@ -239,7 +238,6 @@ def run_all(out: Path, vehicle_name: str | None, sweep=SWEEP_DEG_S,
             jobs.append(("sweep", ctl, {}, cfg, sweep_scenario(cmd, cfg.controller, start),
                          out / ctl / f"sweep{cmd:+.1f}", cmd))
     dp = configs[PSI_ZDOT].image.design_point
-    from finhil.plant.dynamics import heading_rate
 
     for sp in speeds:
         for ctl, cfg in everyone.items():
@@ -380,6 +378,7 @@ def verdict(res: dict) -> dict:
 def regions_picture(res: dict, out: Path) -> list[str]:
     """DIR/regions.png: every scheduled controller's envelope with the sweeps' misses marked
     (`tools.design.regions_plot`), from the schedule folders compare flew."""
+    # deferred: matplotlib, only when the picture is drawn
     from finhil.tools.design.regions_plot import plot_envelopes
 
     regions = [json.loads((out / folder / "regions.json").read_text(encoding="utf-8"))
@@ -391,9 +390,11 @@ def regions_picture(res: dict, out: Path) -> list[str]:
 
 
 def plot(res: dict, out: Path) -> list[str]:
+    # deferred: matplotlib, only when a figure is drawn (the Agg backend chosen before pyplot)
     import matplotlib
 
     matplotlib.use("Agg")
+    # deferred: pyplot after the backend is chosen (matplotlib deferred above)
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(1, 2, figsize=(11, 4.2))

@@ -3,7 +3,7 @@
 The participants are the plant (the time master: sensors out, SYNC, FIN_CMD in, one period of
 physics), the fin controller (the firmware node, or the C firmware as the device under test),
 the vehicle's command computer (`firmware_sim.command_computer`: the MAVLink endpoint, or a
-command schedule it plays, and the fin controller's commands as OP_CMD frames on the master's
+command plan it plays, and the fin controller's commands as OP_CMD frames on the master's
 CAN adapter before each SYNC), the ground station (the operator on MAVLink) and the telemetry tap
 (a listener on every frame the master sees). How they run is a choice of the session, not a
 different wiring:
@@ -45,19 +45,24 @@ from typing import TYPE_CHECKING
 
 import can
 
-from finhil.bus.transport import CandumpLog, open_bus
+from finhil.bus.transport import BusError, CandumpLog, open_bus
 from finhil.firmware_sim.app import Event, FirmwareApp, Params, State
 from finhil.firmware_sim.command_computer import CommandComputer
-from finhil.firmware_sim.commands import CommandSchedule
+from finhil.firmware_sim.command_plan import CommandPlan
 from finhil.firmware_sim.compensator import Counters
 from finhil.firmware_sim.node import BOOT_UP_ID, FirmwareNode
+from finhil.plant import kernel
 from finhil.plant.faults import Fault, FaultSet
 from finhil.plant.node import LOG_EPOCH_S, NodeConfig, PlantNode
 from finhil.tools.errors import UsageError
+from finhil.tools.firmware import cfirmware
+from finhil.tools.firmware.cfirmware import open_device_bus
+from finhil.tools.firmware.float_reference import FloatEngine
 from finhil.tools.processes import stop_process
 from finhil.tools.session.config import RunConfig
 from finhil.tools.session.fault_report import reactions
-from finhil.tools.session.scenario import Scenario, command_schedule
+from finhil.tools.session.live_faults import LiveFaults
+from finhil.tools.session.scenario import Scenario, command_plan, frame_names
 from finhil.tools.session.summary import run_keys, summarize
 from finhil.tools.spec.requirements import RequirementSet
 
@@ -286,9 +291,12 @@ class Session:
     def _player_endpoint(self, udp: bool) -> str | PipeEnd:
         """The session's own ground station (the scenario player), over loopback UDP or an
         in-process pipe (the same datagrams); the vehicle's end of the link."""
-        from finhil.tools.console.station import PLAYER_READS, GroundStation
+        # deferred: the ground station imports pymavlink, which a run without a link never needs
+        from finhil.tools.console.station import GroundStation
+        from finhil.tools.session.player import PLAYER_READS
 
         if not udp:
+            # deferred: the pipe speaks MAVLink through pymavlink
             from finhil.firmware_sim.mavlink_pipe import pipe
 
             vehicle_end, gcs_end = pipe()
@@ -309,23 +317,22 @@ class Session:
         timer = self.clock.now_ns if lockstep else time.perf_counter_ns
         app = (self.app_factory or FirmwareApp)(self.cfg.image, Params(), step_timer=timer)
         if self.opt.engine == "float":
-            from finhil.tools.firmware.float_reference import FloatEngine
-
             app.comp = FloatEngine(self.cfg.image)
         self.app = app
         bus = self._stack.enter_context(_closing_bus(open_bus(self.spec)))
         return FirmwareNode(app, bus, self.cfg.rate_hz)
 
     def _command_computer(self, endpoint: str | PipeEnd | None) -> CommandComputer:
-        """The vehicle's command computer: the MAVLink endpoint (or the scenario's schedule,
+        """The vehicle's command computer: the MAVLink endpoint (or the scenario's command plan,
         played) and the fin controller's OP_CMD frames, on the master's adapter."""
         lockstep = not self.opt.realtime
         source = None
         if self.opt.operator == "direct":
-            source = command_schedule(self.cfg, self.scen).player()
+            source = command_plan(self.cfg, self.scen).player()
         cc = CommandComputer(self.cfg.image, rate_hz=self.cfg.rate_hz, source=source)
         self._stack.callback(cc.close)
         if endpoint is not None:
+            # deferred: the link and the ground station import pymavlink, only for a run with one
             from finhil.firmware_sim.mavlink_link import MavlinkVehicle
             from finhil.tools.console.station import signing_key
 
@@ -348,8 +355,6 @@ class Session:
         """Live faults for the operator link (None: no fault set to put them on)."""
         if self.faults is None:
             return None
-        from finhil.tools.session.live_faults import LiveFaults
-        from finhil.tools.session.scenario import frame_names
 
         return LiveFaults(self.faults, lambda: self.clock.tick, frame_names())
 
@@ -374,8 +379,6 @@ class Session:
     def _device(self) -> can.BusABC:
         """The C firmware as the device under test (tools/firmware/cfirmware): built, started,
         its boot-up heartbeat awaited; returns the plant's bus to it."""
-        from finhil.tools.firmware import cfirmware
-
         tmp = Path(self._stack.enter_context(tempfile.TemporaryDirectory()))
         try:
             dev = cfirmware.start(self.cfg.image, self.opt.device, bus=self.opt.bus, workdir=tmp,
@@ -392,9 +395,6 @@ class Session:
     def _external(self) -> can.BusABC:
         """The bus to a device the bench did not start (an SLCAN line without settle time and
         with TCP_NODELAY, as for the C firmware); a bus that cannot be opened is refused."""
-        from finhil.bus.transport import BusError
-        from finhil.tools.firmware.cfirmware import open_device_bus
-
         try:
             bus = open_device_bus(self.spec)
         except BusError as exc:
@@ -407,7 +407,7 @@ class Session:
         """The operator: the scenario played over MAVLink by the console's player."""
         if self.gcs is None or self.scen is None:
             return
-        from finhil.tools.console.station import ScenarioPlayer
+        from finhil.tools.session.player import ScenarioPlayer  # deferred: pymavlink
 
         self.player = ScenarioPlayer(self.gcs, self.scen, self.cfg.period_s,
                                      self.cfg.image.design_point.speed_mps)
@@ -520,8 +520,6 @@ class Session:
 
     def _start(self, log) -> PlantNode:
         """Open the bus, start every participant, and build the time master."""
-        from finhil.plant import kernel
-
         kernel.warm_up()  # the plant's compiled kernel loads before anyone listens or times out
         endpoint = self._link_endpoint()
         pump = None
@@ -751,6 +749,6 @@ def app_from_bus(plant: PlantNode) -> BusView:
                    state=State(plant.fw_state) if plant.fw_state in names else State.BOOT)
 
 
-__all__ = ["DEVICES", "EXTERNAL", "FIRMWARE_MODES", "OPERATOR_MODES", "BusView", "CommandSchedule",
+__all__ = ["DEVICES", "EXTERNAL", "FIRMWARE_MODES", "OPERATOR_MODES", "BusView", "CommandPlan",
            "Options", "Result", "RunStalledError", "Session", "SimClock", "StallWatch",
            "app_from_bus", "free_udp_port"]
