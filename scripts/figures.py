@@ -5,7 +5,8 @@ comments (`<!-- figures:NAME -->` … `<!-- /figures:NAME -->`), so they cannot 
     python scripts/figures.py --check         # exit 1 naming each stale block, write nothing
     python scripts/figures.py --only calibration reference-linear   # some blocks only
 
-The nonlinear blocks run the bench: `reference-nonlinear` eight scenarios, `sweep` the 18 runs
+The nonlinear blocks run the bench: `reference-nonlinear` eight scenarios,
+`reference-departures-nonlinear` two, `sweep` the 18 runs
 of `finhil compare`'s single-design sweep (a minute or two each on a shared two-core machine).
 """
 
@@ -79,6 +80,14 @@ def _s(v: float) -> str:
     return "never" if math.isinf(v) else f"{v:.1f}"
 
 
+def _step_cells(r: dict) -> list[str]:
+    """A linear row's 3-2 verdict, step settling (alone, both) and peak fin rates, as cells."""
+    return ["yes" if r["robust_3_2_everywhere"] else "no",
+            ", ".join(f"{o} {_s(v)}" for o, v in r["linear_settling_s"].items()),
+            ", ".join(f"{o} {_s(v)}" for o, v in r["linear_settling_both_s"].items()),
+            " / ".join(f"{r['linear_peak_fin_rate_deg_s'][f]:.2f}" for f in ("stern", "rudder"))]
+
+
 def reference_linear() -> str:
     """docs/reference-designs.md: before (thesis's choices) and after (the defaults), linear."""
     rows = _linear()
@@ -93,11 +102,38 @@ def reference_linear() -> str:
                      f"{r['slowest_pole_rad_s']:.4f}, {r['slowest_time_constant_s']:.0f} s"
                      + (" (filter)" if r["slowest_is_filter_pole"] else ""),
                      f"{r['nearest_fol_zero_rad_s']:.4f}",
-                     "yes" if r["robust_3_2_everywhere"] else "no",
-                     ", ".join(f"{o} {_s(v)}" for o, v in r["linear_settling_s"].items()),
-                     ", ".join(f"{o} {_s(v)}" for o, v in r["linear_settling_both_s"].items()),
-                     " / ".join(f"{r['linear_peak_fin_rate_deg_s'][f]:.2f}"
-                                for f in ("stern", "rudder"))]
+                     *_step_cells(r)]
+            out.append("| " + " | ".join(cells) + " |")
+    return "\n".join(out) + "\n"
+
+
+def _departure(kind: tuple | None) -> str:
+    if kind is None:
+        return "none (L of 4-7/4-8)"
+    if kind[0] == "noise":
+        return f"noise on v, ε = {kind[1]:g}"
+    return f"L shifted along v, ({kind[1]:g}, {kind[2]:g})"
+
+
+def reference_departures() -> str:
+    """docs/reference-designs.md: the reference designs with their filter's L departed along the
+    slow heave–pitch mode (`references.DEPARTURES`), linear."""
+    from finhil.tools.design import references as refs
+
+    head = ["controller", "departure", "slowest filter pole (rad/s)", "μ",
+            "σmax/σmin of G_FOL (0.005–0.3 rad/s)", "T crossover σmax / σmin (rad/s)",
+            "3-2 everywhere", "linear step settling (s)", "both at once (s)",
+            "peak fin rate (°/s) stern / rudder"]
+    out = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for c, d in refs.designs("reference").items():
+        for kind in (None, *refs.DEPARTURES[c]):
+            r = refs.departure_row(d, kind)
+            f = r["slowest_filter_pole"]
+            cells = [c, _departure(kind),
+                     f"{f.real:.4f}" + (f" ± {abs(f.imag):.4f}j" if abs(f.imag) > 1e-9 else ""),
+                     f"{r['mu']:.1f}", f"{r['fol_separation']:.2f}",
+                     f"{r['T_crossover_max_rad_s']:.3f} / {r['T_crossover_min_rad_s']:.3f}",
+                     *_step_cells(r)]
             out.append("| " + " | ".join(cells) + " |")
     return "\n".join(out) + "\n"
 
@@ -119,22 +155,41 @@ def reference_nonlinear() -> str:
     and the fins' peak rates, before and after."""
     from finhil.tools.design import references as refs
 
-    out = ["| design | controller | scenario | step at (s) | output | band (SI) | settling (s) |",
-           "|---|---|---|---|---|---|---|"]
-    fins = ["| design | controller | scenario | peak rate stern / rudder (°/s) | limits (°/s) "
-            "| peak \\|Δz\\| (m) |", "|---|---|---|---|---|---|"]
+    out, fins = (list(h) for h in _NONLINEAR_HEAD)
     with tempfile.TemporaryDirectory() as tmp:
         for which in ("thesis", "reference"):
             for c, runs in refs.nonlinear_rows(which, Path(tmp)).items():
                 for run in runs:
-                    for s in run["settling"]:
-                        out.append(f"| {which} | {c} | {run['scenario']} | {s['t_s']:g} | "
-                                   f"{s['output']} | {s['band']:.2g} | "
-                                   f"{_s(s['settling_time_s'])} |")
-                    pk, lim = run["peak_fin_rate_deg_s"], run["fin_rate_limit_deg_s"]
-                    fins.append(f"| {which} | {c} | {run['scenario']} | {pk['stern']:.2f} / "
-                                f"{pk['rudder']:.2f} | {lim['stern']:.0f} / {lim['rudder']:.0f} "
-                                f"| {run['depth_peak_m']:.2f} |")
+                    _run_rows(which, c, run, out, fins)
+    return "\n".join(out) + "\n\n" + "\n".join(fins) + "\n"
+
+
+def _run_rows(which: str, c: str, run: dict, out: list[str], fins: list[str]) -> None:
+    """One `verify.run_check` result as rows of the settling table and of the fins' table."""
+    for s in run["settling"]:
+        out.append(f"| {which} | {c} | {run['scenario']} | {s['t_s']:g} | {s['output']} | "
+                   f"{s['band']:.2g} | {_s(s['settling_time_s'])} |")
+    pk, lim = run["peak_fin_rate_deg_s"], run["fin_rate_limit_deg_s"]
+    fins.append(f"| {which} | {c} | {run['scenario']} | {pk['stern']:.2f} / {pk['rudder']:.2f} "
+                f"| {lim['stern']:.0f} / {lim['rudder']:.0f} | {run['depth_peak_m']:.2f} |")
+
+
+_NONLINEAR_HEAD = (
+    ["| design | controller | scenario | step at (s) | output | band (SI) | settling (s) |",
+     "|---|---|---|---|---|---|---|"],
+    ["| design | controller | scenario | peak rate stern / rudder (°/s) | limits (°/s) "
+     "| peak \\|Δz\\| (m) |", "|---|---|---|---|---|---|"])
+
+
+def reference_departures_nonlinear() -> str:
+    """docs/reference-designs.md: the farthest-reaching departure of each controller on the
+    nonlinear bench (its step scenario), in the tables of `reference_nonlinear`."""
+    from finhil.tools.design import references as refs
+
+    out, fins = (list(h) for h in _NONLINEAR_HEAD)
+    with tempfile.TemporaryDirectory() as tmp:
+        for c, run in refs.departure_nonlinear_rows(Path(tmp)).items():
+            _run_rows(_departure(refs.DEPARTURES[c][-1]), c, run, out, fins)
     return "\n".join(out) + "\n\n" + "\n".join(fins) + "\n"
 
 
@@ -236,6 +291,8 @@ BLOCKS: dict[str, tuple[Path, Callable[[], str]]] = {
     "design-defaults": (README, design_defaults),
     "reference-linear": (REFERENCE_DOC, reference_linear),
     "reference-nonlinear": (REFERENCE_DOC, reference_nonlinear),
+    "reference-departures": (REFERENCE_DOC, reference_departures),
+    "reference-departures-nonlinear": (REFERENCE_DOC, reference_departures_nonlinear),
     "sweep": (README, sweep),
     "sweep-scheduled": (README, sweep_scheduled),
 }

@@ -12,7 +12,8 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-FAST = ["calibration", "calibration-summary", "design-defaults", "reference-linear"]
+FAST = ["calibration", "calibration-summary", "design-defaults", "reference-linear",
+        "reference-departures"]
 
 
 @pytest.fixture(scope="module")

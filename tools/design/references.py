@@ -6,10 +6,15 @@ Kalman-filter pole that sits on a transmission zero of G_FOL = C(sI − A)⁻¹L
 slow heave–pitch mode; the form of L (4-7, 4-8) fixes that zero whatever S_y, μ (ω0) or q, and
 the filter's poles go to the zeros of G_FOL as μ falls. T's σmin crossover is low because the
 thesis's S_y is rounded (4.3: "for numerical convenience") and q = 10 recovers G_KF only in part.
+
+`DEPARTURES` and `departure_row`: the filter's L departed along the slow mode (noise on it, or L
+shifted along it), the numbers of the doc's "slow filter pole" section: neither frees the pole
+without costing 2.5's crossover band or the stepped outputs' settling.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from pathlib import Path
 
@@ -82,4 +87,77 @@ def nonlinear_rows(which: str, work: Path) -> dict[str, list[dict]]:
         folder = work / which / c
         write_design(folder, DesignRequest(controller=c, **CHOICES[which]), None)
         out[c] = [run_check(folder / "design.json", sc, c, folder / sc) for sc in SCENARIOS[c]]
+    return out
+
+
+# ------------------------------------------------------- the slow mode: departures tried (27.3)
+
+#: the departures from L of 4-7/4-8 tried on the slow heave–pitch mode (v its right eigenvector,
+#: w its left one, so wᵀL is how much of the filter's fictitious noise reaches the mode):
+#: ("noise", ε): Θ = LLᵀ + ε‖L‖²vvᵀ (an extra column of L along v); ("shift", a1, a2):
+#: L + v(a1·wᵀL + a2·n)ᵀ, n ⟂ wᵀL of the same length (the mode's share of L scaled and turned);
+#: (2, 3)/(2, −4) are the best of a grid (a1 −2…12, a2 −12…12) with σ(G_FOL) tied within 2×.
+DEPARTURES = {"psi-zdot": (("noise", 0.1), ("noise", 1.0), ("shift", 1.0, 0.0),
+                           ("shift", 3.0, 0.0), ("shift", 3.0, 2.0)),
+              "r-theta": (("noise", 0.1), ("noise", 1.0), ("shift", 1.0, 0.0),
+                          ("shift", 3.0, 0.0), ("shift", 2.0, -4.0))}
+SLOW_MODE_RAD_S = -0.0133  # A10's slow heave–pitch eigenvalue (Table 2-4: −0.01331)
+
+
+def slow_mode(A: np.ndarray) -> tuple[complex, np.ndarray, np.ndarray]:
+    """The eigenvalue of A nearest SLOW_MODE_RAD_S, its right and left eigenvectors (wᵀv = 1)."""
+    lam, V = np.linalg.eig(A)
+    k = int(np.argmin(np.abs(lam - SLOW_MODE_RAD_S)))
+    return complex(lam[k]), np.real(V[:, k]), np.real(np.linalg.inv(V)[k])
+
+
+def departed_L(d: Design, kind: tuple) -> np.ndarray:
+    """The filter's input matrix of one DEPARTURES entry (3 columns for "noise")."""
+    _, v, w = slow_mode(d.plant.A)
+    if kind[0] == "noise":
+        return np.hstack([d.L, math.sqrt(kind[1]) * np.linalg.norm(d.L) * v[:, None]])
+    wl = w @ d.L
+    return d.L + np.outer(v, kind[1] * wl + kind[2] * np.array([-wl[1], wl[0]]))
+
+
+def departed(d: Design, kind: tuple) -> Design:
+    """`d` with its filter re-solved for a departed L (μ again for ω0 from the shaped columns;
+    G, q unchanged: the regulator does not move the filter's poles). Its `L` keeps the two
+    shaped columns (design.json's), its H is the departed filter's."""
+    p = d.plant
+    L = departed_L(d, kind)
+    mu = lt.mu_for_crossover(p, L[:, :2], d.request.crossover_rad_s)
+    Sigma, H = lt.kalman_gain(p, L, mu)
+    K = lt.compensator(p, d.G, H)
+    return dataclasses.replace(d, L=L[:, :2], mu=mu, Sigma=Sigma, H=H, K=K,
+                               T=lt.loop_transfer(p, K))
+
+
+def departure_row(d: Design, kind: tuple | None) -> dict:
+    """`linear_row` of `d` (departed by `kind`, if given), with the slowest filter pole and the
+    greatest σmax/σmin of G_FOL over 0.005–0.3 rad/s."""
+    e = d if kind is None else departed(d, kind)
+    p = e.plant
+    s = lt.sigma(lt.freqresp(p.A, e.L, p.C, e.w))
+    band = (e.w > 0.005) & (e.w < 0.3)
+    return {**linear_row(e), "departure": kind,
+            "fol_separation": float((s[:, 0] / s[:, -1])[band].max()),
+            "slowest_filter_pole": slowest(np.linalg.eigvals(p.A - e.H @ p.C))}
+
+
+def departure_nonlinear_rows(work: Path) -> dict[str, dict]:
+    """Per controller: its step scenario (SCENARIOS' last) run on the nonlinear bench with the
+    last, farthest-reaching DEPARTURES entry written into design.json (`verify.run_check`)."""
+    import json
+
+    from finhil.tools.design.verify import run_check
+
+    out = {}
+    for c, d in designs("reference").items():
+        folder = work / "departed" / c
+        folder.mkdir(parents=True, exist_ok=True)
+        art = departed(d, DEPARTURES[c][-1]).artifact()
+        (folder / "design.json").write_text(json.dumps(art, indent=1, allow_nan=False) + "\n")
+        sc = SCENARIOS[c][-1]
+        out[c] = run_check(folder / "design.json", sc, c, folder / sc)
     return out
