@@ -112,6 +112,9 @@ def _departure(kind: tuple | None) -> str:
         return "none (L of 4-7/4-8)"
     if kind[0] == "noise":
         return f"noise on v, ε = {kind[1]:g}"
+    if isinstance(kind[1], tuple):
+        pairs = ", ".join(f"({a:g}, {b:g})" for a, b in zip(kind[1], kind[2], strict=True))
+        return f"L shifted along the three slow modes, {pairs}"
     return f"L shifted along v, ({kind[1]:g}, {kind[2]:g})"
 
 
@@ -120,17 +123,20 @@ def reference_departures() -> str:
     slow heave–pitch mode (`references.DEPARTURES`), linear."""
     from finhil.tools.design import references as refs
 
-    head = ["controller", "departure", "slowest filter pole (rad/s)", "μ",
+    head = ["controller", "departure", "slowest filter pole (rad/s)",
+            "slowest closed-loop pole (rad/s)", "μ",
             "σmax/σmin of G_FOL (0.005–0.3 rad/s)", "T crossover σmax / σmin (rad/s)",
             "3-2 everywhere", "linear step settling (s)", "both at once (s)",
             "peak fin rate (°/s) stern / rudder"]
     out = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for c, d in refs.designs("reference").items():
-        for kind in (None, *refs.DEPARTURES[c]):
+        for kind in (None, *refs.DEPARTURES[c], refs.ALL_SLOW_MODES[c]):
             r = refs.departure_row(d, kind)
             f = r["slowest_filter_pole"]
             cells = [c, _departure(kind),
                      f"{f.real:.4f}" + (f" ± {abs(f.imag):.4f}j" if abs(f.imag) > 1e-9 else ""),
+                     f"{r['slowest_pole_rad_s']:.4f}"
+                     + (" (filter)" if r["slowest_is_filter_pole"] else " (regulator)"),
                      f"{r['mu']:.1f}", f"{r['fol_separation']:.2f}",
                      f"{r['T_crossover_max_rad_s']:.3f} / {r['T_crossover_min_rad_s']:.3f}",
                      *_step_cells(r)]
@@ -188,8 +194,8 @@ def reference_departures_nonlinear() -> str:
 
     out, fins = (list(h) for h in _NONLINEAR_HEAD)
     with tempfile.TemporaryDirectory() as tmp:
-        for c, run in refs.departure_nonlinear_rows(Path(tmp)).items():
-            _run_rows(_departure(refs.DEPARTURES[c][-1]), c, run, out, fins)
+        for (c, kind), run in refs.departure_nonlinear_rows(Path(tmp)).items():
+            _run_rows(_departure(kind), c, run, out, fins)
     return "\n".join(out) + "\n\n" + "\n".join(fins) + "\n"
 
 

@@ -101,23 +101,36 @@ DEPARTURES = {"psi-zdot": (("noise", 0.1), ("noise", 1.0), ("shift", 1.0, 0.0),
                            ("shift", 3.0, 0.0), ("shift", 3.0, 2.0)),
               "r-theta": (("noise", 0.1), ("noise", 1.0), ("shift", 1.0, 0.0),
                           ("shift", 3.0, 0.0), ("shift", 2.0, -4.0))}
-SLOW_MODE_RAD_S = -0.0133  # A10's slow heave–pitch eigenvalue (Table 2-4: −0.01331)
+#: the same shift along each of the three slow modes at once (a1, a2 per mode, SLOW_MODES_RAD_S's
+#: order): the best a Nelder–Mead search found for the slowest filter pole with σ(G_FOL) tied
+#: within 2× (6 starts, rounded to 0.01)
+ALL_SLOW_MODES = {"psi-zdot": ("shift", (2.98, -0.87, -0.42), (6.46, 0.02, 0.61)),
+                  "r-theta": ("shift", (-4.08, -1.24, 0.36), (-7.42, -0.41, -0.67))}
+#: A10's three slow eigenvalues (heave–pitch −0.0133: Table 2-4's −0.01331; then surge–heave)
+SLOW_MODES_RAD_S = (-0.0133, -0.0442, -0.0592)
 
 
-def slow_mode(A: np.ndarray) -> tuple[complex, np.ndarray, np.ndarray]:
-    """The eigenvalue of A nearest SLOW_MODE_RAD_S, its right and left eigenvectors (wᵀv = 1)."""
+def slow_mode(A: np.ndarray, near: float = SLOW_MODES_RAD_S[0]
+              ) -> tuple[complex, np.ndarray, np.ndarray]:
+    """The eigenvalue of A nearest `near`, its right and left eigenvectors (wᵀv = 1)."""
     lam, V = np.linalg.eig(A)
-    k = int(np.argmin(np.abs(lam - SLOW_MODE_RAD_S)))
+    k = int(np.argmin(np.abs(lam - near)))
     return complex(lam[k]), np.real(V[:, k]), np.real(np.linalg.inv(V)[k])
 
 
 def departed_L(d: Design, kind: tuple) -> np.ndarray:
-    """The filter's input matrix of one DEPARTURES entry (3 columns for "noise")."""
-    _, v, w = slow_mode(d.plant.A)
+    """The filter's input matrix of one DEPARTURES or ALL_SLOW_MODES entry (3 columns for
+    "noise"; a "shift" whose a1, a2 are tuples shifts along that many of SLOW_MODES_RAD_S)."""
     if kind[0] == "noise":
+        _, v, _ = slow_mode(d.plant.A)
         return np.hstack([d.L, math.sqrt(kind[1]) * np.linalg.norm(d.L) * v[:, None]])
-    wl = w @ d.L
-    return d.L + np.outer(v, kind[1] * wl + kind[2] * np.array([-wl[1], wl[0]]))
+    a1s, a2s = (np.atleast_1d(kind[1]), np.atleast_1d(kind[2]))
+    L = d.L.copy()
+    for near, a1, a2 in zip(SLOW_MODES_RAD_S, a1s, a2s, strict=False):
+        _, v, w = slow_mode(d.plant.A, near)
+        wl = w @ d.L
+        L += np.outer(v, a1 * wl + a2 * np.array([-wl[1], wl[0]]))
+    return L
 
 
 def departed(d: Design, kind: tuple) -> Design:
@@ -145,19 +158,22 @@ def departure_row(d: Design, kind: tuple | None) -> dict:
             "slowest_filter_pole": slowest(np.linalg.eigvals(p.A - e.H @ p.C))}
 
 
-def departure_nonlinear_rows(work: Path) -> dict[str, dict]:
-    """Per controller: its step scenario (SCENARIOS' last) run on the nonlinear bench with the
-    last, farthest-reaching DEPARTURES entry written into design.json (`verify.run_check`)."""
+def departure_nonlinear_rows(work: Path) -> dict[tuple, dict]:
+    """Per (controller, departure): its step scenario (SCENARIOS' last) run on the nonlinear
+    bench (`verify.run_check`) with design.json's H from DEPARTURES' last (farthest-reaching)
+    entry and from ALL_SLOW_MODES."""
     import json
 
     from finhil.tools.design.verify import run_check
 
     out = {}
     for c, d in designs("reference").items():
-        folder = work / "departed" / c
-        folder.mkdir(parents=True, exist_ok=True)
-        art = departed(d, DEPARTURES[c][-1]).artifact()
-        (folder / "design.json").write_text(json.dumps(art, indent=1, allow_nan=False) + "\n")
-        sc = SCENARIOS[c][-1]
-        out[c] = run_check(folder / "design.json", sc, c, folder / sc)
+        for i, kind in enumerate((DEPARTURES[c][-1], ALL_SLOW_MODES[c])):
+            folder = work / "departed" / c / str(i)
+            folder.mkdir(parents=True, exist_ok=True)
+            art = departed(d, kind).artifact()
+            (folder / "design.json").write_text(json.dumps(art, indent=1, allow_nan=False)
+                                                + "\n")
+            sc = SCENARIOS[c][-1]
+            out[(c, kind)] = run_check(folder / "design.json", sc, c, folder / sc)
     return out

@@ -103,3 +103,36 @@ def test_shifting_L_along_the_slow_mode_stops_short_and_costs_the_band(
     assert BAND[0] <= lo_base <= BAND[1]
     assert lo < BAND[0]
     assert max(row["linear_settling_s"].values()) > 60.0
+
+
+@pytest.mark.parametrize("controller", lt.CONTROLLERS)
+def test_shifting_L_along_all_slow_modes_still_stops_short(designs: dict[str, ds.Design],
+                                                          controller: str) -> None:
+    """ALL_SLOW_MODES: the filter's slowest pole goes further left than the one-mode shift's
+    yet stays right of −0.05 rad/s, with T's σmin crossover out of the band (from design.json)."""
+    d = designs[controller]
+    one = refs.departure_row(d, refs.DEPARTURES[controller][-1])["slowest_filter_pole"].real
+    e = refs.departed(d, refs.ALL_SLOW_MODES[controller])
+    art = json.loads(json.dumps(e.artifact()))
+    A, C, L = (np.array(art[k]) for k in ("A", "C", "L"))
+    slow = filter_poles(A, C, L, art["mu"]).real.max()
+    assert slow == pytest.approx(np.linalg.eigvals(e.plant.A - e.H @ e.plant.C).real.max())
+    assert slow > -0.05
+    if controller == "psi-zdot":  # r–θ's best of the search is no better than its one-mode shift
+        assert slow < one
+    assert t_sigma_crossovers(art)[1] < BAND[0]
+
+
+@pytest.mark.parametrize("controller", lt.CONTROLLERS)
+def test_the_regulators_slowest_pole_sits_on_a_plant_zero_for_every_q(
+        designs: dict[str, ds.Design], controller: str) -> None:
+    """The regulator's slowest pole (CARE with Q = qCᵀC, R = I, solved here with scipy) is
+    within 1 % of a transmission zero of the design plant C(sI − A)⁻¹B for q from 30 to 1000:
+    no q makes the whole closed loop faster than that zero."""
+    p = designs[controller].plant
+    z = lt.transmission_zeros(p.A, p.B, p.C)
+    for q in (30.0, 1000.0):
+        X = linalg.solve_continuous_are(p.A, p.B, q * p.C.T @ p.C, np.eye(2))
+        slow = np.linalg.eigvals(p.A - p.B @ p.B.T @ X).real.max()
+        assert np.min(np.abs(z - slow)) < 0.01 * abs(slow)
+        assert slow < -0.03
