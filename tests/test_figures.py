@@ -13,7 +13,8 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-FAST = ["calibration", "calibration-summary", "design-defaults", "reference-linear", "sweep"]
+FAST = ["calibration", "calibration-summary", "design-defaults", "reference-linear",
+        "reference-departures", "sweep"]
 
 
 @pytest.fixture(scope="module")
