@@ -29,6 +29,7 @@ from finhil.bus.codec import Decoder, Encoder
 from finhil.bus.transport import BusError, accept_only, open_bus
 from finhil.firmware_sim.app import FirmwareApp, Params, State
 from finhil.firmware_sim.image import ImageError, load
+from finhil.firmware_sim.schedule import ScheduledCompensator
 
 BOOT_UP_ID = 0x702  # HB_FIRMWARE: its first heartbeat (NMT state 0) says the node is up
 READS = {"SYNC", "SENS_RATES", "SENS_ATTITUDE", "SENS_DEPTH", "SENS_SPEED", "FIN_STATUS", "NMT",
@@ -89,6 +90,8 @@ class FirmwareNode:
         out = self.app.on_sync(self.tick)
         send = self.bus.send
         send(self._status_frame(self.app.status_raw()))
+        if isinstance(self.app.comp, ScheduledCompensator):  # the gain set in use
+            send(self.enc.encode("FW_SCHED", self.app.comp.report(), raw=True))
         if self.tick % self.rate_hz == 0:
             send(self.enc.encode("HB_FIRMWARE", {"NmtState": NMT[self.app.state]}, raw=True))
         if out is not None:

@@ -146,6 +146,19 @@ class ScheduledCompensator(Compensator):
             self.switches += 1
             self._load(*self.sch.sets[index])
 
+    def report(self) -> dict[str, int]:
+        """FW_SCHED's raw signals: the set in use and the switches (switch), or the cell's
+        lowest corner set and the fractions that weight the blend (interpolate; the default
+        set and zeros before the first blend)."""
+        if self.sch.mode == "switch":
+            return {"Mode": 0, "Set": self.active, "SpeedFrac": 0, "RateFrac": 0,
+                    "Switches": self.switches % 256}
+        i_s, i_r, fs, fr = self.cell
+        if i_s < 0:
+            return {"Mode": 1, "Set": self.active, "SpeedFrac": 0, "RateFrac": 0, "Switches": 0}
+        return {"Mode": 1, "Set": self.set_index(i_s, i_r), "SpeedFrac": fs, "RateFrac": fr,
+                "Switches": 0}
+
     def schedule(self, speed: int, rate: int) -> None:
         """Choose or blend the gain set for this period from the raw scheduling counts."""
         sch = self.sch

@@ -59,8 +59,8 @@ static void comp_clear(fw_comp_t *c, const fw_image_t *img)
     comp_reset(c, img, 0);
 }
 
-static void comp_step(fw_comp_t *c, const fw_image_t *img, int32_t e0, int32_t e1,
-                      int32_t out[2])
+static void comp_step(fw_comp_t *c, const fw_image_t *img, const fw_coef_t *k, int32_t e0,
+                      int32_t e1, int32_t out[2])
 {
     int32_t e[2];
     int32_t znew[FW_N_STATES];
@@ -74,9 +74,9 @@ static void comp_step(fw_comp_t *c, const fw_image_t *img, int32_t e0, int32_t e
     for (i = 0; i < 2; ++i) { /* integrator increments, anti-windup, limits */
         int64_t acc = 0, de = 0, delta, v;
         for (j = 0; j < FW_N_STATES; ++j)
-            if (img->C[i][j]) acc += (int64_t)img->C[i][j] * c->z[j];
+            if (k->C[i][j]) acc += (int64_t)k->C[i][j] * c->z[j];
         for (j = 0; j < 2; ++j)
-            if (img->D[i][j]) de += (int64_t)img->D[i][j] * e[j];
+            if (k->D[i][j]) de += (int64_t)k->D[i][j] * e[j];
         acc += de * ((int64_t)1 << img->sD[i]);
         delta = round_shift(acc, img->shift_C[i]);
         if (delta > img->slew[i]) { delta = img->slew[i]; c->rate_limited[i]++; }
@@ -94,9 +94,9 @@ static void comp_step(fw_comp_t *c, const fw_image_t *img, int32_t e0, int32_t e
     for (i = 0; i < FW_N_STATES; ++i) { /* state update */
         int64_t acc = 0, be = 0, v;
         for (j = 0; j < FW_N_STATES; ++j)
-            if (img->A[i][j]) acc += (int64_t)img->A[i][j] * c->z[j];
+            if (k->A[i][j]) acc += (int64_t)k->A[i][j] * c->z[j];
         for (j = 0; j < 2; ++j)
-            if (img->B[i][j]) be += (int64_t)img->B[i][j] * e[j];
+            if (k->B[i][j]) be += (int64_t)k->B[i][j] * e[j];
         acc += be * ((int64_t)1 << img->sB[i]);
         v = round_shift(acc, img->qA[i]);
         if (img->update_delta) v += c->z[i];
@@ -163,6 +163,131 @@ static void send_status(fw_node_t *n)
     send_msg(n, FW_MSG_FW_STATUS, raw);
 }
 
+/* ------------------------------------------------------------------ the gain schedule */
+#if FW_SCHED_NSETS
+#define SCHED_QW 12          /* firmware_sim/schedule.py QW */
+#define SCHED_RECIP_SHIFT 20 /* and RECIP_SHIFT */
+#include "fw_sched_kernels.h"
+
+int fw_sched_valid(void)
+{
+    return fw_crc32((const uint8_t *)&fw_sched_image,
+                    (uint32_t)(sizeof(fw_sched_image) - 4u)) == fw_sched_image.crc32;
+}
+
+static void sched_use(fw_sched_t *s, int32_t set)
+{
+    s->k.A = (const int32_t (*)[FW_N_STATES])fw_sched_image.A[set];
+    s->k.B = (const int32_t (*)[2])fw_sched_image.B[set];
+    s->k.C = (const int32_t (*)[FW_N_STATES])fw_sched_image.C[set];
+    s->k.D = (const int32_t (*)[2])fw_sched_image.D[set];
+}
+
+/* ScheduledCompensator.__init__: the default set, no blend, no sample */
+static void sched_init(fw_sched_t *s)
+{
+    int i;
+    s->active = fw_sched_image.default_set;
+    s->switches = 0;
+    for (i = 0; i < 4; ++i) s->cell[i] = -1;
+    s->have[0] = s->have[1] = 0;
+    sched_use(s, s->active);
+}
+
+#define SCHED_BLEND(M, I, J) \
+    (s->M[I][J] = sched_blend(SI->M[k00][I][J], SI->M[k01][I][J], SI->M[k10][I][J], \
+                              SI->M[k11][I][J], w))
+
+/* schedule.blended_set: the cell's four corner sets blended at (fs, fr) into s->A..D */
+static void sched_blend_set(fw_sched_t *s, int32_t is, int32_t ir, int32_t fs, int32_t fr)
+{
+    const fw_sched_image_t *SI = &fw_sched_image;
+    int32_t js = is + 1 < FW_SCHED_NS ? is + 1 : FW_SCHED_NS - 1;
+    int32_t jr = ir + 1 < FW_SCHED_NR ? ir + 1 : FW_SCHED_NR - 1;
+    int32_t k00 = is * FW_SCHED_NR + ir, k01 = is * FW_SCHED_NR + jr;
+    int32_t k10 = js * FW_SCHED_NR + ir, k11 = js * FW_SCHED_NR + jr;
+    int64_t w[4];
+    int i, j;
+    sched_weights(fs, fr, w);
+    for (i = 0; i < FW_N_STATES; ++i) {
+        for (j = 0; j < FW_N_STATES; ++j) SCHED_BLEND(A, i, j);
+        for (j = 0; j < 2; ++j) SCHED_BLEND(B, i, j);
+    }
+    for (i = 0; i < 2; ++i) {
+        for (j = 0; j < FW_N_STATES; ++j) SCHED_BLEND(C, i, j);
+        for (j = 0; j < 2; ++j) SCHED_BLEND(D, i, j);
+    }
+    s->k.A = (const int32_t (*)[FW_N_STATES])s->A;
+    s->k.B = (const int32_t (*)[2])s->B;
+    s->k.C = (const int32_t (*)[FW_N_STATES])s->C;
+    s->k.D = (const int32_t (*)[2])s->D;
+}
+
+/* a received frame's scheduling variables that are no measured output (app.py keeps every
+ * signal it receives; a measured output's sample is the one the jump check kept) */
+static void sched_on_frame(fw_node_t *n, int m, const int64_t *raw)
+{
+    int a;
+    for (a = 0; a < 2; ++a) {
+        if (fw_sched_image.axis_out[a] >= 0 || fw_sched_image.axis_msg[a] != m) continue;
+        n->sched.raw[a] = (int32_t)raw[fw_sched_image.axis_sig[a]];
+        n->sched.have[a] = 1;
+    }
+}
+
+/* app.py _schedule and ScheduledCompensator.schedule: the set for this period from the latest
+ * speed and bearing rate (raw counts); a variable never received keeps the set in use */
+static void sched_update(fw_node_t *n)
+{
+    const fw_sched_image_t *SI = &fw_sched_image;
+    fw_sched_t *s = &n->sched;
+    int32_t v[2];
+    int a;
+    for (a = 0; a < 2; ++a) {
+        int32_t o = SI->axis_out[a];
+        if (o >= 0 ? !n->have_meas[o] : !s->have[a]) return;
+        v[a] = o >= 0 ? n->meas[o] : s->raw[a];
+    }
+    if (!SI->interpolate) {
+        int32_t cs = s->active / FW_SCHED_NR, cr = s->active % FW_SCHED_NR;
+        int32_t k = sched_region(SI->speed_edges, FW_SCHED_NS, SI->hyst[0], v[0], cs)
+                        * FW_SCHED_NR
+                    + sched_region(SI->rate_edges, FW_SCHED_NR, SI->hyst[1], v[1], cr);
+        if (k != s->active) {
+            s->active = k;
+            s->switches++;
+            sched_use(s, k);
+        }
+    } else {
+        int32_t is, ir, fs, fr;
+        sched_fraction(SI->speed_breaks, SI->speed_recip_lo, SI->speed_recip_hi, FW_SCHED_NS,
+                       v[0], &is, &fs);
+        sched_fraction(SI->rate_breaks, SI->rate_recip_lo, SI->rate_recip_hi, FW_SCHED_NR, v[1],
+                       &ir, &fr);
+        if (is == s->cell[0] && ir == s->cell[1] && fs == s->cell[2] && fr == s->cell[3]) return;
+        s->cell[0] = is; s->cell[1] = ir; s->cell[2] = fs; s->cell[3] = fr;
+        sched_blend_set(s, is, ir, fs, fr);
+    }
+}
+
+/* FW_SCHED: ScheduledCompensator.report */
+static void send_sched(fw_node_t *n)
+{
+    int64_t raw[FW_FW_SCHED_NSIG];
+    const fw_sched_t *s = &n->sched;
+    int interp = fw_sched_image.interpolate != 0;
+    raw[FW_SIG_FW_SCHED_CRC] = 0;
+    raw[FW_SIG_FW_SCHED_COUNTER] = -1;
+    raw[FW_SIG_FW_SCHED_MODE] = interp;
+    raw[FW_SIG_FW_SCHED_SET] = (interp && s->cell[0] >= 0) ? s->cell[0] * FW_SCHED_NR + s->cell[1]
+                                                          : s->active;
+    raw[FW_SIG_FW_SCHED_SPEEDFRAC] = (interp && s->cell[0] >= 0) ? s->cell[2] : 0;
+    raw[FW_SIG_FW_SCHED_RATEFRAC] = (interp && s->cell[0] >= 0) ? s->cell[3] : 0;
+    raw[FW_SIG_FW_SCHED_SWITCHES] = interp ? 0 : s->switches % 256u;
+    send_msg(n, FW_MSG_FW_SCHED, raw);
+}
+#endif
+
 /* ------------------------------------------------------------------ the application */
 static void app_boot(fw_node_t *n, int64_t tick)
 {
@@ -186,6 +311,9 @@ static void app_boot(fw_node_t *n, int64_t tick)
         return;
     }
     comp_clear(&n->comp, n->img);
+#if FW_SCHED_NSETS
+    sched_init(&n->sched);
+#endif
     n->state = FW_STANDBY;
 }
 
@@ -274,6 +402,9 @@ static void app_on_frame(fw_node_t *n, int m, const int64_t *raw, int64_t tick)
         n->meas_tick[k] = tick;
         n->have_meas[k] = 1;
     }
+#if FW_SCHED_NSETS
+    sched_on_frame(n, m, raw);
+#endif
 }
 
 static void app_set_command(fw_node_t *n, const int32_t *counts, int64_t tick)
@@ -371,7 +502,16 @@ static int app_on_sync(fw_node_t *n, int64_t tick, int32_t out[2])
         for (k = 0; k < 2; ++k)
             e[k] = (int32_t)round_shift(((int64_t)command[k] - n->meas[k]) * img->out_mult[k],
                                         img->out_eshift[k]);
-        comp_step(&n->comp, img, e[0], e[1], out);
+#if FW_SCHED_NSETS
+        sched_update(n);
+        comp_step(&n->comp, img, &n->sched.k, e[0], e[1], out);
+#else
+        {
+            fw_coef_t coef;
+            coef.A = img->A; coef.B = img->B; coef.C = img->C; coef.D = img->D;
+            comp_step(&n->comp, img, &coef, e[0], e[1], out);
+        }
+#endif
         n->last_good[0] = out[0];
         n->last_good[1] = out[1];
         n->have_last_good = 1;
@@ -407,6 +547,9 @@ void fw_node_init(fw_node_t *n, const fw_image_t *img, fw_send_fn send, void *ct
     uint32_t i;
     for (i = 0; i < sizeof(*n); ++i) p[i] = 0;
     n->img = (img != 0 && fw_image_valid(img)) ? img : 0;
+#if FW_SCHED_NSETS
+    if (!fw_sched_valid()) n->img = 0; /* the gain sets are sealed as the image is */
+#endif
     if (n->img != 0) {
         n->sensor_timeout = n->img->sensor_timeout;
         n->failsafe_hold = n->img->failsafe_hold;
@@ -506,6 +649,9 @@ int fw_node_handle(fw_node_t *n, const fw_frame_t *f)
             praw[FW_SIG_FW_PERF_STEPCYCLES] = n->last_step_cycles;
             send_msg(n, FW_MSG_FW_PERF, praw);
         }
+#if FW_SCHED_NSETS
+        if (n->img) send_sched(n);
+#endif
         if (n->tick % (n->img ? n->img->rate_hz : 1) == 0) send_heartbeat(n, nmt_of(n->state));
         if (send_cmd) {
             int64_t craw[FW_FIN_CMD_NSIG];

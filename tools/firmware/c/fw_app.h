@@ -10,6 +10,7 @@
 
 #include "fw_dbc.h"
 #include "fw_image.h"
+#include "fw_sched.h"
 
 enum { FW_BOOT = 0, FW_STANDBY = 1, FW_ACTIVE = 2, FW_FAILSAFE = 3 };
 enum {
@@ -31,6 +32,27 @@ typedef struct {
     uint32_t state_saturated, rate_limited[2], position_limited[2], windup_held[2];
     uint32_t error_clamped[2];
 } fw_comp_t;
+
+/* the coefficients a step uses: the image's, or a scheduled image's set or blend */
+typedef struct {
+    const int32_t (*A)[FW_N_STATES];
+    const int32_t (*B)[2];
+    const int32_t (*C)[FW_N_STATES];
+    const int32_t (*D)[2];
+} fw_coef_t;
+
+#if FW_SCHED_NSETS
+/* a scheduled image's scheduler (firmware_sim/schedule.py ScheduledCompensator) */
+typedef struct {
+    int32_t active;    /* the set in use (switch) */
+    uint32_t switches;
+    int32_t cell[4];   /* the blend in use (interpolate): cell indices and fractions, -1: none */
+    int32_t raw[2];    /* a scheduling variable that is no measured output: its last sample */
+    int have[2];
+    fw_coef_t k;
+    int32_t A[FW_N_STATES][FW_N_STATES], B[FW_N_STATES][2], C[2][FW_N_STATES], D[2][2];
+} fw_sched_t;
+#endif
 
 typedef void (*fw_send_fn)(void *ctx, const fw_frame_t *f);
 
@@ -74,6 +96,9 @@ typedef struct {
     int32_t last_good[2];
     int32_t hold_left;
     fw_comp_t comp;
+#if FW_SCHED_NSETS
+    fw_sched_t sched;
+#endif
     uint32_t steps, deadline_misses, last_step_us, last_step_cycles;
 } fw_node_t;
 
@@ -81,6 +106,10 @@ typedef struct {
 uint32_t fw_crc32(const uint8_t *p, uint32_t n);
 /* 1 when the image section's magic, version and CRC hold. */
 int fw_image_valid(const fw_image_t *img);
+#if FW_SCHED_NSETS
+/* 1 when the gain sets' section's CRC holds. */
+int fw_sched_valid(void);
+#endif
 
 void fw_node_init(fw_node_t *n, const fw_image_t *img, fw_send_fn send, void *ctx);
 /* CANopen boot-up: the heartbeat with NMT state 0. */
