@@ -16,6 +16,7 @@ from finhil.tools.session.scenario import Scenario
 from finhil.tools.spec.metrics import step_settling as step_settling_details
 from finhil.tools.spec.metrics import steps_of
 from finhil.tools.spec.requirements import Requirement, shipped
+from finhil.tools.telemetry import gain_set
 
 
 def settling_requirement() -> Requirement:
@@ -135,6 +136,9 @@ def summarize(*, scen: Scenario, plant_node, app, outputs: dict, log: Path, wall
         "sim_s": sim_s,
         "realtime_factor": sim_s / wall_s if wall_s > 0 else None,
     }
+    sched = gain_set.from_log(log, dt)  # a scheduled image's sets (FW_SCHED); single: none
+    if sched is not None:
+        summary["firmware"]["gain_schedule"] = sched
     if extra:
         summary.update(extra)
     return json_safe(summary)

@@ -39,6 +39,8 @@ FW_STATE = "firmware/state"
 FW_FAULTS = "firmware/faults"
 FW_STEP_TIME = "firmware/step_time_us"
 FW_ANSWERED = "firmware/answered"  # 1 when FIN_CMD answered this period's SYNC
+FW_GAIN_SET = "firmware/gain_set"  # FW_SCHED.Set: a scheduled image's set in use (cell corner)
+FW_BLEND = "firmware/blend_weights"  # interpolate: the four corners' weights (gain_set.weights)
 BUS_LOAD = "bus/load_percent"
 BUS_FRAMES = "bus/frames"
 REJECTED = "bus/rejected"  # total, then per reason (bus.codec.REASONS), cumulative
@@ -154,6 +156,8 @@ def blueprint(commanded: tuple[str, ...] = (), duration_s: float | None = None,
         plot(FIN_LIMITS, "fin rate / position limit and timeout flags"),
         plot(FIN_ENTITIES["sail"], "sail planes (deg)"),
         plot(FW_STATE, "firmware state (0 BOOT 1 STANDBY 2 ACTIVE 3 FAILSAFE)"),
+        plot(FW_GAIN_SET, "gain set in use (FW_SCHED: scheduled images)"),
+        plot(FW_BLEND, "blend weights of the cell's four corner sets (interpolate)"),
         plot(LINK_SETPOINT, "operator link: setpoints (ground station → vehicle)"),
         plot(LINK_MANUAL, "operator link: joystick (MANUAL_CONTROL)"),
         plot(LINK_PACKETS, "operator link: packets and rejections"),

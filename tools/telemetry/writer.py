@@ -15,7 +15,8 @@ end. What the recording holds:
 - the operator link's own rows (ground-station setpoints and joystick, packets each way and the
   vehicle's rejections) and events (STATUSTEXT, the operator's commands and their answers);
 - per fin FIN_CMD against the FIN_STATUS angle, with its rate-limit, position-limit and timeout
-  flags; FW_STATUS saturation counters, state, faults and step time; bus load over the last
+  flags; FW_STATUS saturation counters, state, faults and step time; a scheduled image's gain
+  set in use and, interpolating, its blend weights (FW_SCHED); bus load over the last
   simulated second (`bus.load.frame_bits` of every frame seen) and the tap's rejection counters;
 - text-log events: firmware state changes, fault bits set and cleared, missing or late FIN_CMD
   answers, servo command timeouts, rejected frames, SYNC tick jumps;
@@ -42,6 +43,7 @@ import numpy as np
 
 from finhil.bus.codec import REASONS, Frame
 from finhil.tools.telemetry import blueprint as lay
+from finhil.tools.telemetry.gain_set import weights
 from finhil.tools.telemetry.link import SERIES as LINK_SERIES
 from finhil.tools.telemetry.link import LinkSample
 from finhil.tools.telemetry.model import Event, Period
@@ -308,6 +310,11 @@ class RerunWriter:
         scalars(lay.FW_STATE, signal("FW_STATUS", "State", raw=True))
         scalars(lay.FW_FAULTS, signal("FW_STATUS", "Faults", raw=True))
         scalars(lay.FW_STEP_TIME, signal("FW_STATUS", "StepTimeUs", raw=True))
+        scalars(lay.FW_GAIN_SET, signal("FW_SCHED", "Set", raw=True))  # none: a single design
+        interp = signal("FW_SCHED", "Mode", raw=True) == 1
+        fs = np.where(interp, signal("FW_SCHED", "SpeedFrac"), math.nan)
+        scalars(lay.FW_BLEND, *weights(fs, np.where(interp, signal("FW_SCHED", "RateFrac"),
+                                                    math.nan)))
         scalars(lay.FW_ANSWERED, np.array([1.0 if p.answered else 0.0 for p in periods]))
         scalars(lay.BUS_LOAD, np.array([p.load_percent for p in periods]))
         scalars(lay.BUS_FRAMES, np.array([float(p.frames_seen) for p in periods]))
