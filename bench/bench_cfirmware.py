@@ -5,6 +5,9 @@ the native step's time in a short real-time run.
 
     python bench/bench_cfirmware.py [--scenario appendix-c] [--image FILE]
 
+A scheduled image (`finhil schedule`'s) runs the same way; give it a scenario that moves the
+scheduling variables (its worst step is a blend at a new cell position, or a switch).
+
 Cycles: the M4 firmware reads SysTick (the MPS2's 25 MHz system clock) around each step and
 reports the count in FW_PERF.StepCycles. QEMU models no pipeline: under `-icount shift=0`
 every instruction takes 1 ns of virtual time, so one SysTick cycle is 40 instructions, and
@@ -99,6 +102,14 @@ def main() -> int:
           f"(x{INSTRUCTIONS_PER_SYSTICK:g} at -icount shift={cfirmware.M4_ICOUNT_SHIFT}), min "
           f"{min(cyc) * INSTRUCTIONS_PER_SYSTICK:.0f}, "
           f"max {max(cyc) * INSTRUCTIONS_PER_SYSTICK:.0f}")
+    img = load(image)
+    budget_us = cfirmware.image_fields(img)["step_budget_us"]
+    worst_us = max(cyc) * 1e6 / cfirmware.M4_SYSCLK_HZ
+    kind = (f"scheduled ({img.schedule.mode}, {len(img.schedule.sets)} gain sets)"
+            if img.schedule is not None else "single design")
+    print(f"M4 worst step against the budget ({kind}): {max(cyc)} cycles = {worst_us:.1f} us at "
+          f"{cfirmware.M4_SYSCLK_HZ / 1e6:g} MHz, {100 * worst_us / budget_us:.2f} % of the "
+          f"{budget_us} us step budget (the image's step_budget_us)")
     print(f"native step in real time ({len(step_us)} steps, StepTimeUs at 1 us resolution): "
           f"mean {statistics.mean(step_us):.2f} us, max {max(step_us)} us")
     for fw, (sim, wall, f) in rtf.items():
