@@ -104,12 +104,14 @@ def main() -> int:
           f"max {max(cyc) * INSTRUCTIONS_PER_SYSTICK:.0f}")
     img = load(image)
     budget_us = cfirmware.image_fields(img)["step_budget_us"]
-    worst_us = max(cyc) * 1e6 / cfirmware.M4_SYSCLK_HZ
+    worst = max(cyc) * INSTRUCTIONS_PER_SYSTICK  # a real M4: about one cycle per instruction
+    worst_us = worst * 1e6 / cfirmware.M4_SYSCLK_HZ
     kind = (f"scheduled ({img.schedule.mode}, {len(img.schedule.sets)} gain sets)"
             if img.schedule is not None else "single design")
-    print(f"M4 worst step against the budget ({kind}): {max(cyc)} cycles = {worst_us:.1f} us at "
-          f"{cfirmware.M4_SYSCLK_HZ / 1e6:g} MHz, {100 * worst_us / budget_us:.2f} % of the "
-          f"{budget_us} us step budget (the image's step_budget_us)")
+    print(f"M4 worst step against the budget ({kind}): {worst:.0f} instructions = {worst_us:.0f} "
+          f"us on a {cfirmware.M4_SYSCLK_HZ / 1e6:g} MHz M4 at one cycle per instruction, "
+          f"{100 * worst_us / budget_us:.1f} % of the {budget_us} us step budget (the image's "
+          "step_budget_us)")
     print(f"native step in real time ({len(step_us)} steps, StepTimeUs at 1 us resolution): "
           f"mean {statistics.mean(step_us):.2f} us, max {max(step_us)} us")
     for fw, (sim, wall, f) in rtf.items():
