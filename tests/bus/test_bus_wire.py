@@ -30,10 +30,10 @@ def test_frame_bits_worst_case_stuffing():
 def test_bus_load_at_default_rates_is_under_30_percent():
     b = budget(database(), 500_000)
     # by hand: per 100 ms four sensor frames, FIN_CMD, FIN_STATUS, FW_STATUS, FW_PERF (sent by
-    # a device under test that counts its cycles), the command computer's OP_CMD and five
-    # diagnostic frames (14 × 8 bytes) and the 5-byte SYNC; three 1-byte heartbeats per second
-    # (OP_PARAM is sent on an event, not cyclic)
-    hand = (14 * 135 + frame_bits(5)) * 10 + 3 * frame_bits(1)
+    # a device under test that counts its cycles), FW_SCHED (by a firmware running a scheduled
+    # image), the command computer's OP_CMD and five diagnostic frames (15 × 8 bytes) and the
+    # 5-byte SYNC; three 1-byte heartbeats per second (OP_PARAM is sent on an event, not cyclic)
+    hand = (15 * 135 + frame_bits(5)) * 10 + 3 * frame_bits(1)
     assert b["bits_per_s"] == pytest.approx(hand)
     assert b["load_percent"] == pytest.approx(100 * hand / 500_000)
     assert b["load_percent"] <= 30.0
