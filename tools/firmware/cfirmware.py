@@ -320,6 +320,11 @@ def sources(img: Image, target: str, corrupt: bool = False) -> dict[str, str]:
     return files
 
 
+def units(target: str) -> tuple[str, ...]:
+    """The C files a build compiles, shipped and generated (the headers are included)."""
+    return (*SOURCES[target], "fw_dbc.c", "fw_image.c", codegen_feedforward.SOURCE)
+
+
 def build(img: Image, target: str, *, corrupt: bool = False, cache: Path | None = None,
           progress=None) -> Path:
     """The firmware binary for `target` (built once per content, then cached): the native
@@ -338,8 +343,7 @@ def build(img: Image, target: str, *, corrupt: bool = False, cache: Path | None 
     tmp.mkdir(parents=True, exist_ok=True)
     for name, text in files.items():
         (tmp / name).write_text(text)
-    srcs = [str(tmp / n) for n in (*SOURCES[target], "fw_dbc.c", "fw_image.c",
-                                   codegen_feedforward.SOURCE)]
+    srcs = [str(tmp / n) for n in units(target)]
     argv = [cc, *flags, "-I", str(tmp), "-o", str(tmp / binary.name), *srcs]
     if target == "m4":
         argv += ["-T", str(tmp / "m4.ld"), "-Wl,--gc-sections", "-lgcc"]

@@ -170,7 +170,7 @@ def test_a_corrupted_gain_set_section_does_not_boot(images, tmp_path: Path) -> N
     for name, body in files.items():
         (tmp_path / name).write_text(body)
     exe = tmp_path / "fw"
-    srcs = [str(tmp_path / n) for n in (*cfirmware.SOURCES["native"], "fw_dbc.c", "fw_image.c")]
+    srcs = [str(tmp_path / n) for n in cfirmware.units("native")]
     subprocess.run([require_tool("gcc"), *cfirmware.CFLAGS, "-I", str(tmp_path), "-o", str(exe),
                     *srcs], check=True)
     port = cfirmware.free_tcp_port()
