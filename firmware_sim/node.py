@@ -30,6 +30,7 @@ from finhil.bus.transport import BusError, accept_only, open_bus
 from finhil.bus.wire import WIRE
 from finhil.firmware_sim.app import FirmwareApp, Params, State
 from finhil.firmware_sim.image import ImageError, load
+from finhil.firmware_sim.schedule import ScheduledCompensator
 
 # HB_FIRMWARE: its first heartbeat (NMT state BOOT_UP) says the node is up
 BOOT_UP_ID = WIRE.frame_id("HB_FIRMWARE")
@@ -96,6 +97,8 @@ class FirmwareNode:
         out = self.app.on_sync(self.tick)
         send = self.bus.send
         send(self._status_frame(self.app.status_raw()))
+        if isinstance(self.app.comp, ScheduledCompensator):  # the gain set in use
+            send(self.enc.encode("FW_SCHED", self.app.comp.report(), raw=True))
         if self.tick % self.rate_hz == 0:
             send(self.enc.encode("HB_FIRMWARE", {"NmtState": NMT[self.app.state]}, raw=True))
         if out is not None:

@@ -15,6 +15,7 @@ without costing 2.5's crossover band or the stepped outputs' settling.
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 from pathlib import Path
 
@@ -162,10 +163,6 @@ def departure_nonlinear_rows(work: Path) -> dict[tuple, dict]:
     """Per (controller, departure): its step scenario (SCENARIOS' last) run on the nonlinear
     bench (`verify.run_check`) with design.json's H from DEPARTURES' last (farthest-reaching)
     entry and from ALL_SLOW_MODES."""
-    import json
-
-    from finhil.tools.design.verify import run_check
-
     out = {}
     for c, d in designs("reference").items():
         for i, kind in enumerate((DEPARTURES[c][-1], ALL_SLOW_MODES[c])):
