@@ -98,15 +98,15 @@ def nonlinear_rows(which: str, work: Path) -> dict[str, list[dict]]:
 #: ("noise", ε): Θ = LLᵀ + ε‖L‖²vvᵀ (an extra column of L along v); ("shift", a1, a2):
 #: L + v(a1·wᵀL + a2·n)ᵀ, n ⟂ wᵀL of the same length (the mode's share of L scaled and turned);
 #: (2, 3)/(2, −4) are the best of a grid (a1 −2…12, a2 −12…12) with σ(G_FOL) tied within 2×.
-DEPARTURES = {"psi-zdot": (("noise", 0.1), ("noise", 1.0), ("shift", 1.0, 0.0),
-                           ("shift", 3.0, 0.0), ("shift", 3.0, 2.0)),
-              "r-theta": (("noise", 0.1), ("noise", 1.0), ("shift", 1.0, 0.0),
-                          ("shift", 3.0, 0.0), ("shift", 2.0, -4.0))}
+DEPARTURES = {PSI_ZDOT: (("noise", 0.1), ("noise", 1.0), ("shift", 1.0, 0.0),
+                         ("shift", 3.0, 0.0), ("shift", 3.0, 2.0)),
+              R_THETA: (("noise", 0.1), ("noise", 1.0), ("shift", 1.0, 0.0),
+                        ("shift", 3.0, 0.0), ("shift", 2.0, -4.0))}
 #: the same shift along each of the three slow modes at once (a1, a2 per mode, SLOW_MODES_RAD_S's
 #: order): the best a Nelder–Mead search found for the slowest filter pole with σ(G_FOL) tied
 #: within 2× (6 starts, rounded to 0.01)
-ALL_SLOW_MODES = {"psi-zdot": ("shift", (2.98, -0.87, -0.42), (6.46, 0.02, 0.61)),
-                  "r-theta": ("shift", (-4.08, -1.24, 0.36), (-7.42, -0.41, -0.67))}
+ALL_SLOW_MODES = {PSI_ZDOT: ("shift", (2.98, -0.87, -0.42), (6.46, 0.02, 0.61)),
+                  R_THETA: ("shift", (-4.08, -1.24, 0.36), (-7.42, -0.41, -0.67))}
 #: A10's three slow eigenvalues (heave–pitch −0.0133: Table 2-4's −0.01331; then surge–heave)
 SLOW_MODES_RAD_S = (-0.0133, -0.0442, -0.0592)
 
