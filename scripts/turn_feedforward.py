@@ -8,6 +8,9 @@ Part 1 (seconds): the held trims (tools.design.feedforward.held_trim) at the des
 contribute (each set back to zero, the rest and the fins kept), as the stern angle that would
 cancel each. Part 2 (minutes): step-small, nominal-small and step-small-r-theta, and the 30 kn
 sweep of `finhil compare`, each with the image as built and with the feedforward variants.
+Part 5 (seconds): the `mixed` stern's measured-rate path through eq. 3-2 and the closed-loop
+poles (tools.design.feedforward_robustness) at the design point and every node of the table;
+`--robustness-only` recomputes just this part and splices it into the existing doc.
 `--images DIR`: the base images DIR/<scenario>/fw-image.json (e.g. a golden folder); else each
 controller is designed and built here.
 """
@@ -137,13 +140,81 @@ def _fmt_settle(st: list[dict]) -> str:
                      for s in st)
 
 
+def robustness_section(design_json: Path | None) -> list[str]:
+    """Part 5: the measured-rate stern path (δs += k·ψ̇, k the table's slope) through 3-2 and
+    the closed-loop poles, the ψ̇–ż design (design.json, else the default design) against the
+    plant at each node of the table's grid, without and with the path."""
+    from finhil.plant.vehicle import load as load_vehicle
+    from finhil.tools.design import feedforward_robustness as fr
+    from finhil.tools.design.feedforward import RATES_DEG_S as TABLE_RATES
+    from finhil.tools.design.feedforward import SPEEDS_MPS
+    from finhil.tools.design.point import FREQ
+
+    v = load_vehicle(None)
+    if design_json is not None and design_json.exists():
+        art, src = json.loads(design_json.read_text()), "the base image's design.json"
+    else:
+        from finhil.tools.design.point import DesignRequest, run_design
+
+        art = run_design(v, DesignRequest(controller=PSI_ZDOT)).artifact()
+        src = "the default design (what `finhil design` writes)"
+    at, nodes = fr.check(art, v, list(SPEEDS_MPS), list(TABLE_RATES))
+    tau = v.fins["stern"].time_constant_s
+    gm = at.gain_margin
+    worst, sign = fr.gain_margins(nodes)
+    lo, hi = fr.failing_band(art, at.k, tau)
+    e = fr.low_frequency_error(art, at.k, tau)
+    sm = fr.summary(nodes)
+    broken = ", ".join(f"{u:g} m/s {r:+g} °/s" for u, r in sm["broken"]) or "none"
+    mended = ", ".join(f"{u:g} m/s {r:+g} °/s" for u, r in sm["mended"]) or "none"
+    return ["## 5. The measured-rate path through the robustness test (eq. 3-2)", "",
+            f"The ψ̇–ż compensator of {src} (the one the feedforward images carry) on the plant "
+            "linearized at each held trim of the table's grid (`tools/design/"
+            "feedforward_robustness.check`), without and with the `mixed` stern's path "
+            "δs += k·ψ̇_measured, k the table's local slope (central differences of the "
+            "tabulated stern, in ° of stern per °/s = s; the slew limiter inactive in small "
+            "signal); the path enters between the command integrator and the servo lag. "
+            "3-2 as the bench checks a region: σmax[(G̃ − G)G⁻¹] ≤ σmin[I + T⁻¹] on the design's "
+            "grid; the margin is min over ω of their ratio (holds iff ≥ 1). 'stable' is the "
+            "linear closed loop (design compensator, node plant); the slowest pole its largest "
+            "real part; the path gain margin the factor on k (either sign) at which that loop "
+            "goes unstable. The design point row uses the design's own plant, so without the path "
+            "E = 0 (margin ∞).", "",
+            f"- Design point: k = {at.k:+.3f} s; with the path 3-2 "
+            f"{'holds' if at.passes[1] else 'fails'} (margin {at.margin[1]:.3g}, failing over "
+            f"{lo:.3g}–{hi:.3g} rad/s); the loop "
+            f"{'stays stable' if at.stable[1] else 'goes UNSTABLE'}, slowest pole "
+            f"{at.slowest[0]:+.4f} → {at.slowest[1]:+.4f} rad/s; it goes unstable only at "
+            f"{gm:+.3g} × k (the path's gain margin). The error is one entry: at "
+            f"{FREQ[0]:g} rad/s |E_pre| = [[{e[0, 0]:.3g}, {e[0, 1]:.3g}], [{e[1, 0]:.3g}, "
+            f"{e[1, 1]:.3g}]] (scaled ψ̇, ż), the path couples the measured ψ̇ into ż through "
+            "the stern; 3-2 bounds an unstructured error, so it is a sufficient test that "
+            "this structured one fails by that entry alone.",
+            f"- Grid ({sm['nodes']} nodes): stable {sm['stable'][0]} → {sm['stable'][1]}; 3-2 "
+            f"holds {sm['passes'][0]} → {sm['passes'][1]}. The path breaks 3-2 (or stability) "
+            f"at: {broken}; it mends 3-2 at: {mended}. The smallest factor on the table's k "
+            f"that destabilizes a node stable without it: {sign * worst:+.3g} "
+            "(path gain margin; — : unstable without the path).", "",
+            *fr.table_lines(at, nodes), ""]
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--work", required=True, help="folder for the images and runs")
     ap.add_argument("--images", help="base images: DIR/<scenario>/fw-image.json")
     ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--robustness-only", action="store_true",
+                    help="recompute part 5 only and splice it into the existing doc")
     a = ap.parse_args(argv)
     work = Path(a.work)
+    design_json = (Path(a.images) / "step-small" / "design" / "design.json" if a.images
+                   else work / "base" / PSI_ZDOT / "design" / "design.json")
+    if a.robustness_only:
+        head = OUT.read_text()
+        head = head.split("\n## 5. ")[0].split("\n## Reading")[0].rstrip("\n")
+        OUT.write_text(head + "\n\n" + "\n".join(robustness_section(design_json)) + DISCUSSION)
+        print(f"wrote {OUT} (part 5)")
+        return 0
     from finhil.plant.dynamics import Plant
     from finhil.plant.vehicle import load as load_vehicle
 
@@ -211,7 +282,8 @@ def main(argv: list[str] | None = None) -> int:
             cells.append(f"{max(pk):.2f} at {sweep[worst]:+.1f} °/s; "
                          f"{sum(p <= 1.5 for p in pk)} of {len(pk)} ≤ 1.5 m")
         lines.append(f"| {sp:g} | " + " | ".join(cells) + " |")
-    OUT.write_text("\n".join(lines) + "\n" + DISCUSSION)
+    lines += ["", *robustness_section(design_json)]
+    OUT.write_text("\n".join(lines) + DISCUSSION)
     (work / "results.json").write_text(json.dumps({repr(k): v for k, v in res.items()},
                                                   indent=1))
     print(f"wrote {OUT}")
@@ -242,8 +314,12 @@ half the servo rate.
   step's ramp must be below 0.01·e^(0.0146·60) ≈ 0.024 m/s, and the transient of a
   0.45–1 °/s step leaves more than that with any of these offsets. The first step of
   step-small also starts from the design trim's own ż (the θ = 0 trim sinks at 0.046 m/s).
-- The `mixed` stern is a feedback of the measured bearing rate: the loop it closes has not
-  been through the robustness test of eq. 3-2; the design's μ does not cover it.
+- The `mixed` stern is a feedback of the measured bearing rate (part 5): in small signal a
+  gain k = the table's slope between the command integrator and the servo. It keeps every
+  node's linear loop as stable as it was and barely moves the slowest pole, but it takes the
+  sufficient test of eq. 3-2 away at the design point itself and at most nodes where the
+  design passed it: the robustness the design's μ and q certify does not cover the `mixed`
+  loop. The `command` source adds no loop (3-2 as without the feedforward).
 """
 
 

@@ -79,6 +79,26 @@ def closed_loop_poles(d: CompiledDesign, node: lt.Augmented) -> np.ndarray:
     return np.linalg.eigvals(Acl)
 
 
+SCALES = np.logspace(0, 3, 301)  # the factors on k tried for the path's gain margin
+
+
+def destabilizing_scale(d: CompiledDesign, g0: lt.Augmented, k: float, tau_stern: float,
+                        scales: np.ndarray = SCALES) -> float:
+    """The smallest factor on k (over `scales`, either sign: negative means −k) that makes the
+    design's loop on plant g0 unstable — the path's gain margin (inf: none within `scales`,
+    or k = 0; nan: the loop is unstable without the path)."""
+    if np.max(closed_loop_poles(d, g0).real) >= 0:
+        return math.nan
+    if k == 0.0:
+        return math.inf
+    for s in scales:
+        for sign in (1.0, -1.0):
+            g = with_rate_path(g0, sign * s * k, d.Sy, tau_stern)
+            if np.max(closed_loop_poles(d, g).real) >= 0:
+                return float(sign * s)
+    return math.inf
+
+
 @dataclass(frozen=True)
 class NodeCheck:
     """One node: where, the table's slope k there, and the loop without / with the path."""
@@ -90,6 +110,7 @@ class NodeCheck:
     stable: tuple[bool, bool]  # without, with
     margin: tuple[float, float]  # eq. 3-2 margin without, with
     slowest: tuple[float, float]  # max real part of the closed-loop poles (rad/s)
+    gain_margin: float  # factor on k that destabilizes (destabilizing_scale)
 
     @property
     def passes(self) -> tuple[bool, bool]:
@@ -153,13 +174,14 @@ def _assess(d: CompiledDesign, g0: lt.Augmented, k: float, u: float, rate_deg_s:
         slow = float(np.max(poles.real))
         res.append((slow < 0, margin_32(d, lt.freqresp(g.A, g.B, g.C, d.w)), slow))
     return NodeCheck(u, rate_deg_s, k, stern_deg, (res[0][0], res[1][0]),
-                     (res[0][1], res[1][1]), (res[0][2], res[1][2]))
+                     (res[0][1], res[1][1]), (res[0][2], res[1][2]),
+                     destabilizing_scale(d, g0, k, tau_stern))
 
 
 def table_lines(at: NodeCheck, nodes: list[NodeCheck]) -> list[str]:
     """The markdown table: per node k, stable, 3-2 and margin, slowest pole, without → with."""
     def f(m: float) -> str:
-        return "∞" if math.isinf(m) else f"{m:.3g}"
+        return "∞" if math.isinf(m) else "—" if math.isnan(m) else f"{m:.4g}"
 
     def yn(b: bool) -> str:
         return "yes" if b else "**no**"
@@ -168,9 +190,10 @@ def table_lines(at: NodeCheck, nodes: list[NodeCheck]) -> list[str]:
         return (f"| {where} | {n.rate_deg_s:+.2f} | {n.k:+.3f} | {yn(n.stable[0])} → "
                 f"{yn(n.stable[1])} | {yn(n.passes[0])} → {yn(n.passes[1])} | "
                 f"{f(n.margin[0])} → {f(n.margin[1])} | {n.slowest[0]:+.4f} → "
-                f"{n.slowest[1]:+.4f} |")
+                f"{n.slowest[1]:+.4f} | {f(n.gain_margin)} |")
     out = ["| speed (m/s) | ψ̇ (°/s) | k (° stern per °/s) | stable | 3-2 holds | "
-           "3-2 margin | slowest pole (rad/s) |", "|---|---|---|---|---|---|---|",
+           "3-2 margin | slowest pole (rad/s) | path gain margin (× k) |",
+           "|---|---|---|---|---|---|---|---|",
            cell(at, f"design point {at.speed_mps:.2f}")]
     out += [cell(n, f"{n.speed_mps:g}") for n in nodes]
     return out
@@ -187,22 +210,6 @@ def summary(nodes: list[NodeCheck]) -> dict:
                        if not n.passes[0] and n.passes[1]]}
 
 
-SCALES = np.logspace(0, 3, 301)  # the factors on k tried for the path's gain margin
-
-
-def destabilizing_scale(art: dict, k: float, tau_stern: float,
-                        scales: np.ndarray = SCALES) -> float:
-    """The smallest factor on k (over `scales`, either sign) that makes the design's own loop
-    (design.json's plant) unstable: the path's gain margin at the design point (inf: none)."""
-    d = from_artifact(art)
-    for s in scales:
-        for sign in (1.0, -1.0):
-            g = with_rate_path(d.plant, sign * s * k, d.Sy, tau_stern)
-            if np.max(closed_loop_poles(d, g).real) >= 0:
-                return float(sign * s)
-    return math.inf
-
-
 def failing_band(art: dict, k: float, tau_stern: float) -> tuple[float, float]:
     """The frequency band (rad/s) where 3-2 fails for the path alone at the design point."""
     d = from_artifact(art)
@@ -213,3 +220,21 @@ def failing_band(art: dict, k: float, tau_stern: float) -> tuple[float, float]:
     bound = lt.sigma(np.eye(2)[None] + np.linalg.inv(d.Tw))[:, -1]
     bad = d.w[emax > bound]
     return (float(bad.min()), float(bad.max())) if len(bad) else (math.nan, math.nan)
+
+
+def low_frequency_error(art: dict, k: float, tau_stern: float) -> np.ndarray:
+    """|E_pre| entrywise (scaled outputs) of the path alone at the design point, at the
+    design grid's lowest frequency: which output the error couples into which."""
+    d = from_artifact(art)
+    g = with_rate_path(d.plant, k, d.Sy, tau_stern)
+    w = d.w[:1]
+    G = lt.freqresp(d.plant.A, d.plant.B, d.plant.C, w)
+    return np.abs(((lt.freqresp(g.A, g.B, g.C, w) - G) @ np.linalg.inv(G))[0])
+
+
+def gain_margins(nodes: list[NodeCheck]) -> tuple[float, float]:
+    """The smallest |factor| on k that destabilizes some node (stable without the path,
+    k ≠ 0), and its sign: the grid's worst path gain margin."""
+    gm = [n.gain_margin for n in nodes if math.isfinite(n.gain_margin)]
+    return (min(abs(g) for g in gm), math.copysign(1.0, min(gm, key=abs))) if gm else (
+        math.inf, 1.0)

@@ -63,10 +63,16 @@ def test_large_gain_is_unstable_and_fails_32(design):
     art = d.artifact()
     c = fr.from_artifact(art)
     tau = v.fins["stern"].time_constant_s
-    s = fr.destabilizing_scale(art, 1.0, tau, scales=np.logspace(0, 3, 61))
+    scales = np.logspace(0, 3, 61)
+    s = fr.destabilizing_scale(c, c.plant, 1.0, tau, scales=scales)
     assert math.isfinite(s)
-    big = fr.with_rate_path(c.plant, 1.5 * s, c.Sy, tau)
-    assert np.max(fr.closed_loop_poles(c, big).real) > 0
+    big = fr.with_rate_path(c.plant, s, c.Sy, tau)
+    assert np.max(fr.closed_loop_poles(c, big).real) >= 0
+    # the scale before it, of either sign, is still stable: s is the first that is not
+    before = scales[np.searchsorted(scales, abs(s)) - 1]
+    for sign in (1.0, -1.0):
+        g = fr.with_rate_path(c.plant, sign * before, c.Sy, tau)
+        assert np.max(fr.closed_loop_poles(c, g).real) < 0
     assert fr.margin_32(c, lt.freqresp(big.A, big.B, big.C, c.w)) < 1.0
     # a tiny gain is within 3-2 (E_pre → 0 as k → 0) and keeps the loop stable
     small = fr.with_rate_path(c.plant, 1e-4, c.Sy, tau)
