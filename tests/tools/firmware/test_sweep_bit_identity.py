@@ -1,0 +1,150 @@
+"""The sweep `finhil compare` flies, in every firmware (issue 31 §2): compare's own sweep
+scenarios (`compare.sweep_scenario` from the single ψ̇–ż design's trim bearing rate) at the two
+turn reversals that cross the most region edges (+1 °/s and −3 °/s), flown by compare's own run
+configurations (`compare.scheduled_configs`: started in the single design's trim;
+`compare.feedforward_configs`: the single design with the turn feedforward) with
+`finhil run --firmware python`, `native` and `m4`; FIN_CMD, FW_STATUS, the heartbeat and FW_SCHED
+bit for bit against the Python firmware.
+
+The scheduled images are the small test grids' (tests/schedule_support.py for ψ̇–ż,
+tests/rtheta_schedule_support.py for r–θ), not compare's full `finhil schedule` grids (minutes to
+design). The sweep is shortened to `SWEEP_S` (the scenario object's hold cut, its 5 s ramp
+kept) to keep the native and the emulated runs to seconds each; the m4 firmware (qemu) flies one
+scheduled image of each mode (ψ̇–ż) and the feedforward image, at both commands."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import math
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+from builds import shared_image
+from cfirmware_support import FIN_CMD, assert_back_to_back, frames
+from provisioned import require_tool
+from rtheta_schedule_support import rtheta_schedule
+from schedule_support import scheduled_images
+
+from finhil.bus.codec import layouts, unpack
+from finhil.defaults import PSI_ZDOT, R_THETA
+from finhil.tools.commands.run import options
+from finhil.tools.design.scheduling import IMAGES
+from finhil.tools.session import compare
+from finhil.tools.session.config import load_config
+from finhil.tools.session.run import run_scenario
+
+COMMANDS_DEG_S = (1.0, -3.0)  # the reversal and the tightening: both cross region edges
+SWEEP_S = 40.0  # compare flies 100 s (compare.SWEEP_S); the edges are crossed by then
+FW_SCHED = f"{layouts()['FW_SCHED'].frame_id:03X}#"
+IMAGE_NAMES = (*(f"{c}-scheduled-{m}" for c in (PSI_ZDOT, R_THETA) for m in IMAGES),
+               f"{PSI_ZDOT}-feedforward")
+M4_NAMES = (f"{PSI_ZDOT}-scheduled-switch", f"{PSI_ZDOT}-scheduled-interpolate",
+            f"{PSI_ZDOT}-feedforward")
+COUNTED: dict[str, int] = {"FIN_CMD": 0, "FW_SCHED": 0}  # frames compared (printed at the end)
+
+
+@pytest.fixture(scope="module")
+def everyone(tmp_path_factory) -> tuple[dict, float]:
+    """compare's run configurations of the scheduled (both controllers, both modes) and the
+    feedforward designs, and the single ψ̇–ż design's trim bearing rate (°/s) compare's sweep
+    starts from."""
+    out = tmp_path_factory.mktemp("sweep-compare")
+    single = load_config(shared_image(tmp_path_factory), None, controller=PSI_ZDOT)
+    psi = out / "schedule-psi-zdot"
+    psi.mkdir()
+    for mode, p in scheduled_images(tmp_path_factory).items():
+        shutil.copy(p, psi / IMAGES[mode])
+    rtheta, _summary = rtheta_schedule(tmp_path_factory)
+    cfgs, _folders = compare.scheduled_configs(out, None, [str(psi), str(rtheta)], single)
+    cfgs.update(compare.feedforward_configs(out, single))
+    assert set(cfgs) == set(IMAGE_NAMES)
+    # as compare.run_all: the single ψ̇–ż design's bearing rate, for every controller
+    start = math.degrees(single.image.design_point.trim_outputs.get("psidot", -0.0183))
+    return cfgs, start
+
+
+def scenario(cfg, cmd: float, start: float):
+    """compare's sweep scenario of `cmd`, its hold cut at SWEEP_S."""
+    s = compare.sweep_scenario(cmd, cfg.controller, start)
+    keep = s.t < SWEEP_S
+    t = np.append(s.t[keep], SWEEP_S)
+    values = np.vstack([s.values[keep], [np.interp(SWEEP_S, s.t, s.values[:, i])
+                                         for i in range(2)]])
+    return dataclasses.replace(s, t=t, values=values)
+
+
+def fly(cfg, scen, firmware: str, out: Path) -> Path:
+    """One run as `finhil run --firmware FIRMWARE` (the operator over MAVLink, as compare's);
+    its can.log."""
+    opts = options(argparse.Namespace(processes=False, firmware=firmware, realtime=False,
+                                      operator=None, can=None, failure_injection=False))
+    opts.check()
+    out.mkdir(parents=True)
+    res = run_scenario(cfg, scen, out, opts)
+    assert res.summary["firmware"]["answers_missing"] == 0
+    return out / "can.log"
+
+
+@pytest.fixture(scope="module")
+def python_runs(everyone, tmp_path_factory) -> dict[tuple[str, float], Path]:
+    """The Python firmware's can.log of every image and command (the reference)."""
+    cfgs, start = everyone
+    root = tmp_path_factory.mktemp("sweep-python")
+    return {(n, c): fly(cfgs[n], scenario(cfgs[n], c, start), "python", root / f"{n}{c:+.0f}")
+            for n in IMAGE_NAMES for c in COMMANDS_DEG_S}
+
+
+def assert_same_run(ref: Path, dut: Path, scheduled: bool) -> None:
+    """FIN_CMD, FW_STATUS and the heartbeat bit for bit; FW_SCHED too, one per step, for a
+    scheduled image (none for the feedforward one, a single design)."""
+    assert_back_to_back(ref, dut)
+    a = frames(ref, FW_SCHED)
+    assert frames(dut, FW_SCHED) == a
+    assert (len(a) == len(frames(ref, FIN_CMD))) if scheduled else not a
+    COUNTED["FIN_CMD"] += len(frames(ref, FIN_CMD))
+    COUNTED["FW_SCHED"] += len(a)
+    print(f"\n{dut.parent.name}: {len(frames(ref, FIN_CMD))} FIN_CMD, {len(a)} FW_SCHED equal;"
+          f" so far {COUNTED}")
+
+
+def test_the_sweeps_cross_region_edges(python_runs) -> None:
+    """The comparison is worth making: in the ψ̇–ż switch image the set changes at both
+    commands, and the reversal and the tightening end in different sets; the interpolating
+    images blend (their fractions move)."""
+    last = {}
+    for c in COMMANDS_DEG_S:
+        log = python_runs[(f"{PSI_ZDOT}-scheduled-switch", c)]
+        sets = [unpack(layouts()["FW_SCHED"], bytes.fromhex(f.split("#")[1]))["Set"]
+                for f in frames(log, FW_SCHED)]
+        assert len(set(sets)) >= 2
+        last[c] = sets[-1]
+        for ctl in (PSI_ZDOT, R_THETA):
+            rows = frames(python_runs[(f"{ctl}-scheduled-interpolate", c)], FW_SCHED)
+            assert len({f.split("#")[1] for f in rows}) > 10
+    assert last[1.0] != last[-3.0]
+
+
+@pytest.mark.parametrize("name", IMAGE_NAMES)
+def test_the_native_firmware_flies_the_sweep_bit_for_bit(name: str, everyone, python_runs,
+                                                         tmp_path: Path) -> None:
+    require_tool("gcc")
+    cfgs, start = everyone
+    for c in COMMANDS_DEG_S:
+        log = fly(cfgs[name], scenario(cfgs[name], c, start), "native",
+                  tmp_path / f"native-{name}{c:+.0f}")
+        assert_same_run(python_runs[(name, c)], log, "scheduled" in name)
+
+
+@pytest.mark.parametrize("name", M4_NAMES)
+def test_the_m4_firmware_flies_the_sweep_bit_for_bit(name: str, everyone, python_runs,
+                                                     tmp_path: Path) -> None:
+    require_tool("arm-none-eabi-gcc")
+    require_tool("qemu-system-arm")
+    cfgs, start = everyone
+    for c in COMMANDS_DEG_S:
+        log = fly(cfgs[name], scenario(cfgs[name], c, start), "m4",
+                  tmp_path / f"m4-{name}{c:+.0f}")
+        assert_same_run(python_runs[(name, c)], log, "scheduled" in name)
