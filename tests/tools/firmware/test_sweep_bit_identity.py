@@ -8,9 +8,10 @@ bit for bit against the Python firmware.
 
 The scheduled images are the small test grids' (tests/schedule_support.py for ψ̇–ż,
 tests/rtheta_schedule_support.py for r–θ), not compare's full `finhil schedule` grids (minutes to
-design). The sweep is shortened to `SWEEP_S` (the scenario object's hold cut, its 5 s ramp
-kept) to keep the native and the emulated runs to seconds each; the m4 firmware (qemu) flies one
-scheduled image of each mode (ψ̇–ż) and the feedforward image, at both commands."""
+design). The Python and native firmwares fly compare's scenarios whole (100 s); the m4 firmware
+(qemu, ~10× slower) flies them cut to `M4_S` (the scenario object's hold cut, its 5 s ramp kept;
+the ψ̇–ż switch image's set changes all come before it), against the Python firmware on the same
+cut scenario, for one scheduled image of each mode (ψ̇–ż) and the feedforward image."""
 
 from __future__ import annotations
 
@@ -37,7 +38,7 @@ from finhil.tools.session.config import load_config
 from finhil.tools.session.run import run_scenario
 
 COMMANDS_DEG_S = (1.0, -3.0)  # the reversal and the tightening: both cross region edges
-SWEEP_S = 40.0  # compare flies 100 s (compare.SWEEP_S); the edges are crossed by then
+M4_S = 40.0  # the m4 runs' scenario length (compare flies compare.SWEEP_S, 100 s)
 FW_SCHED = f"{layouts()['FW_SCHED'].frame_id:03X}#"
 IMAGE_NAMES = (*(f"{c}-scheduled-{m}" for c in (PSI_ZDOT, R_THETA) for m in IMAGES),
                f"{PSI_ZDOT}-feedforward")
@@ -66,12 +67,14 @@ def everyone(tmp_path_factory) -> tuple[dict, float]:
     return cfgs, start
 
 
-def scenario(cfg, cmd: float, start: float):
-    """compare's sweep scenario of `cmd`, its hold cut at SWEEP_S."""
+def scenario(cfg, cmd: float, start: float, cut_s: float | None = None):
+    """compare's sweep scenario of `cmd`, whole or its hold cut at `cut_s`."""
     s = compare.sweep_scenario(cmd, cfg.controller, start)
-    keep = s.t < SWEEP_S
-    t = np.append(s.t[keep], SWEEP_S)
-    values = np.vstack([s.values[keep], [np.interp(SWEEP_S, s.t, s.values[:, i])
+    if cut_s is None:
+        return s
+    keep = s.t < cut_s
+    t = np.append(s.t[keep], cut_s)
+    values = np.vstack([s.values[keep], [np.interp(cut_s, s.t, s.values[:, i])
                                          for i in range(2)]])
     return dataclasses.replace(s, t=t, values=values)
 
@@ -89,12 +92,16 @@ def fly(cfg, scen, firmware: str, out: Path) -> Path:
 
 
 @pytest.fixture(scope="module")
-def python_runs(everyone, tmp_path_factory) -> dict[tuple[str, float], Path]:
-    """The Python firmware's can.log of every image and command (the reference)."""
+def python_runs(everyone, tmp_path_factory) -> dict[tuple[str, float, float | None], Path]:
+    """The Python firmware's can.log of every image and command, whole and (for the m4
+    images) cut at M4_S: the reference."""
     cfgs, start = everyone
     root = tmp_path_factory.mktemp("sweep-python")
-    return {(n, c): fly(cfgs[n], scenario(cfgs[n], c, start), "python", root / f"{n}{c:+.0f}")
-            for n in IMAGE_NAMES for c in COMMANDS_DEG_S}
+    runs = [(n, c, None) for n in IMAGE_NAMES for c in COMMANDS_DEG_S]
+    runs += [(n, c, M4_S) for n in M4_NAMES for c in COMMANDS_DEG_S]
+    return {(n, c, cut): fly(cfgs[n], scenario(cfgs[n], c, start, cut), "python",
+                             root / f"{n}{c:+.0f}-{cut or compare.SWEEP_S:g}s")
+            for n, c, cut in runs}
 
 
 def assert_same_run(ref: Path, dut: Path, scheduled: bool) -> None:
@@ -110,21 +117,27 @@ def assert_same_run(ref: Path, dut: Path, scheduled: bool) -> None:
           f" so far {COUNTED}")
 
 
+def sets_of(log: Path) -> list[int]:
+    """The active gain set of every step (FW_SCHED.Set)."""
+    lay = layouts()["FW_SCHED"]
+    return [unpack(lay, bytes.fromhex(f.split("#")[1]))["Set"] for f in frames(log, FW_SCHED)]
+
+
 def test_the_sweeps_cross_region_edges(python_runs) -> None:
-    """The comparison is worth making: in the ψ̇–ż switch image the set changes at both
-    commands, and the reversal and the tightening end in different sets; the interpolating
-    images blend (their fractions move)."""
-    last = {}
-    for c in COMMANDS_DEG_S:
-        log = python_runs[(f"{PSI_ZDOT}-scheduled-switch", c)]
-        sets = [unpack(layouts()["FW_SCHED"], bytes.fromhex(f.split("#")[1]))["Set"]
-                for f in frames(log, FW_SCHED)]
-        assert len(set(sets)) >= 2
-        last[c] = sets[-1]
-        for ctl in (PSI_ZDOT, R_THETA):
-            rows = frames(python_runs[(f"{ctl}-scheduled-interpolate", c)], FW_SCHED)
+    """The comparison is worth making: the ψ̇–ż switch image changes its set at both commands,
+    the reversal and the tightening ending in different sets, also within the m4 runs' cut;
+    the r–θ one crosses two edges (rate, then speed) in the tightening; the interpolating images
+    blend (their FW_SCHED rows move)."""
+    switch = f"{PSI_ZDOT}-scheduled-switch"
+    for cut in (None, M4_S):
+        ends = {sets_of(python_runs[(switch, c, cut)])[-1] for c in COMMANDS_DEG_S}
+        assert ends.isdisjoint({sets_of(python_runs[(switch, 1.0, cut)])[0]}) and len(ends) == 2
+    assert len(set(sets_of(python_runs[(switch, -3.0, M4_S)]))) >= 3
+    assert len(set(sets_of(python_runs[(f"{R_THETA}-scheduled-switch", -3.0, None)]))) >= 3
+    for ctl in (PSI_ZDOT, R_THETA):
+        for c in COMMANDS_DEG_S:
+            rows = frames(python_runs[(f"{ctl}-scheduled-interpolate", c, None)], FW_SCHED)
             assert len({f.split("#")[1] for f in rows}) > 10
-    assert last[1.0] != last[-3.0]
 
 
 @pytest.mark.parametrize("name", IMAGE_NAMES)
@@ -135,7 +148,7 @@ def test_the_native_firmware_flies_the_sweep_bit_for_bit(name: str, everyone, py
     for c in COMMANDS_DEG_S:
         log = fly(cfgs[name], scenario(cfgs[name], c, start), "native",
                   tmp_path / f"native-{name}{c:+.0f}")
-        assert_same_run(python_runs[(name, c)], log, "scheduled" in name)
+        assert_same_run(python_runs[(name, c, None)], log, "scheduled" in name)
 
 
 @pytest.mark.parametrize("name", M4_NAMES)
@@ -145,6 +158,6 @@ def test_the_m4_firmware_flies_the_sweep_bit_for_bit(name: str, everyone, python
     require_tool("qemu-system-arm")
     cfgs, start = everyone
     for c in COMMANDS_DEG_S:
-        log = fly(cfgs[name], scenario(cfgs[name], c, start), "m4",
+        log = fly(cfgs[name], scenario(cfgs[name], c, start, M4_S), "m4",
                   tmp_path / f"m4-{name}{c:+.0f}")
-        assert_same_run(python_runs[(name, c)], log, "scheduled" in name)
+        assert_same_run(python_runs[(name, c, M4_S)], log, "scheduled" in name)
