@@ -104,17 +104,25 @@ def python_runs(everyone, tmp_path_factory) -> dict[tuple[str, float, float | No
             for n, c, cut in runs}
 
 
+def first_difference(a: list[str], b: list[str]) -> str:
+    """Where two frame streams part: the step (frame index) and both frames."""
+    i = next((i for i, (x, y) in enumerate(zip(a, b, strict=False)) if x != y), min(len(a), len(b)))
+    return (f"first at step {i} of {len(a)}: python {a[i] if i < len(a) else None}, "
+            f"C {b[i] if i < len(b) else None}")
+
+
 def assert_same_run(ref: Path, dut: Path, scheduled: bool) -> None:
     """FIN_CMD, FW_STATUS and the heartbeat bit for bit; FW_SCHED too, one per step, for a
     scheduled image (none for the feedforward one, a single design)."""
+    for prefix in (FIN_CMD, FW_SCHED):
+        a, b = frames(ref, prefix), frames(dut, prefix)
+        assert b == a, f"{dut.parent.name}: {prefix} differs, {first_difference(a, b)}"
     assert_back_to_back(ref, dut)
-    a = frames(ref, FW_SCHED)
-    assert frames(dut, FW_SCHED) == a
-    assert (len(a) == len(frames(ref, FIN_CMD))) if scheduled else not a
-    COUNTED["FIN_CMD"] += len(frames(ref, FIN_CMD))
-    COUNTED["FW_SCHED"] += len(a)
-    print(f"\n{dut.parent.name}: {len(frames(ref, FIN_CMD))} FIN_CMD, {len(a)} FW_SCHED equal;"
-          f" so far {COUNTED}")
+    n, sched = len(frames(ref, FIN_CMD)), len(frames(ref, FW_SCHED))
+    assert sched == n if scheduled else sched == 0
+    COUNTED["FIN_CMD"] += n
+    COUNTED["FW_SCHED"] += sched
+    print(f"\n{dut.parent.name}: {n} FIN_CMD, {sched} FW_SCHED equal; so far {COUNTED}")
 
 
 def sets_of(log: Path) -> list[int]:
