@@ -90,7 +90,8 @@ def main() -> int:
         short.write_text(SHORT)
         _run("native", image, str(short), root / "rt", ("--realtime",))
         step_us = _step_us(root / "rt" / "can.log")
-        elf = cfirmware.build(load(image), "m4")
+        img = load(image)  # read while the run folder that holds it exists
+        elf = cfirmware.build(img, "m4")
         size = cfirmware.size(elf)
         cyc = _cycles(root / "m4" / "can.log")
     print(f"M4 image ({elf.name}, arm-none-eabi-size): text {size['text']} B, data "
@@ -102,7 +103,6 @@ def main() -> int:
           f"(x{INSTRUCTIONS_PER_SYSTICK:g} at -icount shift={cfirmware.M4_ICOUNT_SHIFT}), min "
           f"{min(cyc) * INSTRUCTIONS_PER_SYSTICK:.0f}, "
           f"max {max(cyc) * INSTRUCTIONS_PER_SYSTICK:.0f}")
-    img = load(image)
     budget_us = cfirmware.image_fields(img)["step_budget_us"]
     worst = max(cyc) * INSTRUCTIONS_PER_SYSTICK  # a real M4: about one cycle per instruction
     worst_us = worst * 1e6 / cfirmware.M4_SYSCLK_HZ
