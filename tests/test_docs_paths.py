@@ -13,6 +13,8 @@ from pathlib import Path
 
 import pytest
 
+from finhil.tools.telemetry import blueprint
+
 ROOT = Path(__file__).resolve().parent.parent
 DOCS = ("docs/architecture.md", "README.md")
 DIAGRAMS = ("docs/architecture.md",)  # whose code blocks name modules (the data flow)
@@ -22,8 +24,9 @@ _BARE_FILE = re.compile(r"[\w\-]+(\.[\w\-]+)*\.(py|toml|c|h|dbc|ld|json|sh)")
 _PATHLIKE = re.compile(r"[A-Za-z_][\w.\-]*(/[\w.\-]+)*/?")
 # folders a command writes, which the README names beside the files in them, not the repository's
 WRITTEN = {"run/", "plots/"}
-# entity paths of the rerun recording the README names (a recording's, not files)
-RECORDED = {"sea/elevation_m", "sea/heave_force_n", "sea/pitch_moment_nm"}
+# entity paths of the rerun recording (a recording's, not files): the blueprint's own constants
+RECORDED = {v for k, v in vars(blueprint).items()
+            if k.isupper() and isinstance(v, str) and "/" in v}
 
 
 def named_paths(text: str, words: list[str] | None = None) -> list[str]:
