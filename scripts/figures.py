@@ -75,7 +75,7 @@ def _linear() -> dict[str, dict[str, dict]]:
     from finhil.tools.design import references as refs
 
     return {which: {c: refs.linear_row(d) for c, d in refs.designs(which).items()}
-            for which in ("thesis", "reference")}
+            for which in refs.WHICH}
 
 
 def _s(v: float) -> str:
@@ -95,7 +95,8 @@ def reference_linear() -> str:
     rows = _linear()
     head = ["design", "controller", "μ", "S_y (SI)", "T crossover σmax / σmin (rad/s)",
             "slowest pole (rad/s), τ", "nearest zero of G_FOL", "3-2 everywhere",
-            "linear step settling (s)", "both at once (s)", "peak fin rate (°/s) stern / rudder"]
+            "linear step settling (s)", "both at once (s)", "peak fin rate (°/s) stern / rudder",
+            "after a 0.5° stern offset (s)"]
     out = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for which, per in rows.items():
         for c, r in per.items():
@@ -104,7 +105,8 @@ def reference_linear() -> str:
                      f"{r['slowest_pole_rad_s']:.4f}, {r['slowest_time_constant_s']:.0f} s"
                      + (" (filter)" if r["slowest_is_filter_pole"] else ""),
                      f"{r['nearest_fol_zero_rad_s']:.4f}",
-                     *_step_cells(r)]
+                     *_step_cells(r),
+                     ", ".join(f"{o} {_s(v)}" for o, v in r["fin_offset_settling_s"].items())]
             out.append("| " + " | ".join(cells) + " |")
     return "\n".join(out) + "\n"
 
@@ -165,7 +167,7 @@ def reference_nonlinear() -> str:
 
     out, fins = (list(h) for h in _NONLINEAR_HEAD)
     with tempfile.TemporaryDirectory() as tmp:
-        for which in ("thesis", "reference"):
+        for which in refs.WHICH:
             for c, runs in refs.nonlinear_rows(which, Path(tmp)).items():
                 for run in runs:
                     _run_rows(which, c, run, out, fins)

@@ -11,7 +11,9 @@ from finhil.plant.vehicle import load
 from finhil.tools.commands._args import bounded
 from finhil.tools.design.lqg_ltr import CONTROLLERS, DesignError
 from finhil.tools.design.point import (
+    MAX_INTEGRATOR_NOISE,
     REFERENCE_CHOICES,
+    SETTLING_CHOICES,
     SHAPINGS,
     THESIS_CHOICES,
     DesignRequest,
@@ -76,13 +78,35 @@ def _positive(text: str) -> float:
     return value
 
 
+def _noise(text: str) -> tuple[float, float]:
+    """--integrator-noise STERN,RUDDER: two numbers in [0, MAX_INTEGRATOR_NOISE]."""
+    try:
+        v = tuple(float(x) for x in text.split(","))
+    except ValueError:
+        v = ()
+    if len(v) != 2 or not all(math.isfinite(x) and 0 <= x <= MAX_INTEGRATOR_NOISE for x in v):
+        raise argparse.ArgumentTypeError(f"must be two numbers STERN,RUDDER in [0, "
+                                         f"{MAX_INTEGRATOR_NOISE:g}], got {text!r}")
+    return v
+
+
+def _settling_text() -> str:
+    """SETTLING_CHOICES as the help says them: per controller ω0, q and the noise."""
+    return "; ".join(f"{c}: ω0 {ch['crossover_rad_s']:g}, q {ch['q']:g}, noise "
+                     + ",".join(f"{v:g}" for v in ch["integrator_noise"])
+                     for c, ch in SETTLING_CHOICES.items())
+
+
 _UNSET = object()  # an option not given (its value comes from --thesis or the reference)
 
 
 def choices(args: argparse.Namespace) -> dict:
-    """ω0, q and the scaling: as given, else the thesis's (--thesis), else the reference's."""
-    base = THESIS_CHOICES if args.thesis else REFERENCE_CHOICES
-    given = {"crossover_rad_s": args.crossover, "q": args.q, "scaling": args.scaling}
+    """ω0, q, the scaling and the integrator noise: as given, else the thesis's (--thesis) or
+    the settling-first ones (--settling), else the reference's."""
+    base = (THESIS_CHOICES if args.thesis else
+            SETTLING_CHOICES[args.controller] if args.settling else REFERENCE_CHOICES)
+    given = {"crossover_rad_s": args.crossover, "q": args.q, "scaling": args.scaling,
+             "integrator_noise": args.integrator_noise}
     return {k: base[k] if v is _UNSET else v for k, v in given.items()}
 
 
@@ -126,11 +150,21 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--rudder-deg", type=bounded(-90.0, 90.0, "deg"), default=None,
                    help="rudder of the design turn (default: the vehicle's design point)")
     ref, th = REFERENCE_CHOICES, THESIS_CHOICES
-    p.add_argument("--thesis", action="store_true",
-                   help=f"the thesis's own choices (ω0 {th['crossover_rad_s']:g}, q {th['q']:g}, "
-                        f"its rounded Sy) instead of finhil's reference ones (ω0 "
-                        f"{ref['crossover_rad_s']:g}, q {ref['q']:g}, Sy by the rule of 4.3); "
-                        "--crossover, --q, --scaling still override")
+    which = p.add_mutually_exclusive_group()
+    which.add_argument("--thesis", action="store_true",
+                       help=f"the thesis's own choices (ω0 {th['crossover_rad_s']:g}, q "
+                            f"{th['q']:g}, its rounded Sy) instead of finhil's reference ones (ω0 "
+                            f"{ref['crossover_rad_s']:g}, q {ref['q']:g}, Sy by the rule of 4.3); "
+                            "--crossover, --q, --scaling still override")
+    which.add_argument("--settling", action="store_true",
+                       help="finhil's settling-first choices: the reference plus noise on the "
+                            f"fin-command integrators ({_settling_text()}): every step settles "
+                            "within 60 s on the nonlinear bench, T's σmax crosses over near "
+                            "0.2 rad/s")
+    p.add_argument("--integrator-noise", type=_noise, default=_UNSET, metavar="STERN,RUDDER",
+                   help="σ of fictitious noise on the stern and rudder command integrators in the "
+                        "Kalman filter, relative to L's largest column (default 0,0: the "
+                        "thesis's procedure)")
     p.add_argument("--crossover", type=_crossover, default=_UNSET,
                    metavar="RAD_S",
                    help="desired crossover ω0 of the Kalman filter loop, sets μ (default "

@@ -80,7 +80,7 @@ def analyse(d: Design) -> Analysis:
     sv["I_plus_T_inv"] = lt.sigma(eye + np.linalg.inv(Tw))
 
     # Kalman filter frequency-domain equality (3-25): (I+G_KF)(I+G_KF)ᴴ = I + G_FOL G_FOLᴴ/μ
-    Gfol = lt.freqresp(p.A, d.L, p.C, w)
+    Gfol = lt.freqresp(p.A, d.filter_noise, p.C, w)  # Ξ = ΓΓᵀ: L and any integrator noise
     lhs = (eye + Gkf) @ np.conj(np.transpose(eye + Gkf, (0, 2, 1)))
     rhs = eye + Gfol @ np.conj(np.transpose(Gfol, (0, 2, 1))) / d.mu
     kfe = float(np.max(np.linalg.norm(lhs - rhs, axis=(1, 2)) / np.linalg.norm(rhs, axis=(1, 2))))

@@ -204,6 +204,26 @@ def _stable(M: np.ndarray) -> bool:
     return bool(np.linalg.eigvals(M).real.max() < -1e-12 * max(1.0, float(np.abs(M).max())))
 
 
+#: the fin-command integrator states of the augmented plant (AUG_STATES' stern_cmd, rudder_cmd)
+INTEGRATOR_STATES = (AUG_STATES.index("stern_cmd"), AUG_STATES.index("rudder_cmd"))
+
+
+def filter_input(L: np.ndarray, noise: tuple[float, float]) -> np.ndarray:
+    """The filter's noise input Γ (Ξ = ΓΓᵀ in the FARE): L of 4-7/4-8 and, per fin with a
+    nonzero σ, a column of σ·max‖L column‖ on that fin's command integrator: fictitious noise
+    that models a slowly varying offset of the fin (the turn's pull into heave and pitch), so
+    the filter follows the slow heave–pitch mode the shaped L leaves alone
+    (docs/reference-designs.md, "Settling first")."""
+    scale = float(np.linalg.norm(L, axis=0).max())
+    cols = [L]
+    for state, sigma in zip(INTEGRATOR_STATES, noise, strict=True):
+        if sigma:
+            e = np.zeros((L.shape[0], 1))
+            e[state, 0] = sigma * scale
+            cols.append(e)
+    return np.hstack(cols)
+
+
 def kalman_gain(aug: Augmented, L: np.ndarray, mu: float) -> tuple[np.ndarray, np.ndarray]:
     """FARE (3-22) with Θ = μI: AΣ + ΣAᵀ + LLᵀ − ΣCᵀCΣ/μ = 0; H = ΣCᵀ/μ (3-21)."""
     try:

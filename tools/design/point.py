@@ -30,15 +30,31 @@ THESIS_Q = 10.0
 #: the thesis's own free parameters (4.3): ω0 = 0.09 rad/s, q = 10, its rounded S_y. On this
 #: plant they leave T's σmin crossover at 0.051 (ψ̇–ż) and 0.063 rad/s (r–θ), under section 2.5's
 #: 0.07–0.1 (docs/reference-designs.md); `finhil design --thesis` designs with them.
-THESIS_CHOICES = {"crossover_rad_s": 0.09, "q": THESIS_Q, "scaling": "thesis"}
+THESIS_CHOICES = {"crossover_rad_s": 0.09, "q": THESIS_Q, "scaling": "thesis",
+                  "integrator_noise": (0.0, 0.0)}
 #: finhil's reference choices, the defaults: the same procedure with ω0 = 0.1 rad/s (the top of
 #: 2.5's band), q = 30 (the smallest of 10, 30, 100 with both of T's crossovers in the band) and
 #: the "reference" S_y of REFERENCE_SCALING.
-REFERENCE_CHOICES = {"crossover_rad_s": 0.1, "q": 30.0, "scaling": "reference"}
+REFERENCE_CHOICES = {"crossover_rad_s": 0.1, "q": 30.0, "scaling": "reference",
+                     "integrator_noise": (0.0, 0.0)}
 #: per controller, the S_y of the reference designs: ψ̇–ż the rule of 4.3 applied exactly (this
 #: plant's separation, not rounded to 10 and 0.01: the rounding leaves σmin(T) at 0.057 rad/s);
 #: r–θ the thesis's own 10 (the exact rule's 1.9 breaks 3-2 below 0.063 rad/s).
 REFERENCE_SCALING = {PSI_ZDOT: "auto", R_THETA: "thesis"}
+#: per controller, finhil's settling-first choices (`finhil design --settling`): the reference
+#: procedure plus fictitious noise on the fin-command integrators (`lqg_ltr.filter_input`), the
+#: smallest found with which the nonlinear step-small / step-small-r-theta and nominal-small
+#: settle every step within 60 s on both outputs and the linear steps keep the fins inside their
+#: rate limits (ψ̇–ż: q = 1 for that); T's σmax then crosses over near 0.2 rad/s,
+#: above 2.5's band (docs/reference-designs.md, "Settling first").
+SETTLING_CHOICES = {
+    PSI_ZDOT: {"crossover_rad_s": 0.0577, "q": 1.0, "scaling": "reference",
+               "integrator_noise": (4.5, 1.0)},
+    R_THETA: {"crossover_rad_s": 0.1, "q": 30.0, "scaling": "reference",
+              "integrator_noise": (3.0, 0.0)},
+}
+#: the largest integrator noise accepted (relative to L's largest column)
+MAX_INTEGRATOR_NOISE = 1000.0
 
 
 @dataclass
@@ -64,6 +80,9 @@ class DesignRequest:
     #: "keep-L": thesis units, L of the unscaled plant kept, G_FOL' = Sy⁻¹ G_FOL (3-14 read
     #: literally; it unties the low-frequency σ by the scaling ratio — for comparison only).
     shaping: str = "thesis"
+    #: σ of fictitious noise on the stern and rudder command integrators, relative to L's largest
+    #: column (`lqg_ltr.filter_input`); (0, 0), the thesis's procedure, adds none
+    integrator_noise: tuple[float, float] = REFERENCE_CHOICES["integrator_noise"]
 
 
 SHAPINGS = ("thesis", "si", "keep-L")
@@ -93,6 +112,13 @@ class Design:
     L0: np.ndarray | None = None
     #: (Sx, Dy) of the units the shaping and the separation were computed in (identity: SI)
     units: tuple[np.ndarray, np.ndarray] | None = None
+    #: the filter's whole noise input Γ (Ξ = ΓΓᵀ): L and the integrator-noise columns (None: L)
+    Gamma: np.ndarray | None = None
+
+    @property
+    def filter_noise(self) -> np.ndarray:
+        """Γ of the FARE: L with the integrator-noise columns, if any."""
+        return self.L if self.Gamma is None else self.Gamma
 
     @property
     def outputs(self) -> tuple[str, str]:
@@ -137,6 +163,9 @@ class Design:
             "q": self.q,
             "G": self.G.tolist(),
             "crossover_rad_s": self.request.crossover_rad_s,
+            # only a design with integrator noise carries these (absent: Γ = L, none added)
+            **({"integrator_noise": [float(v) for v in self.request.integrator_noise],
+                "filter_noise": self.Gamma.tolist()} if self.Gamma is not None else {}),
             "finhil_version": _version(),
         }
 
@@ -204,6 +233,11 @@ def run_design(vehicle: Vehicle, req: DesignRequest, lin: Linearization | None =
             raise lt.DesignError(f"the {name} must be a positive frequency, got {value}")
     if req.q is not None and (not math.isfinite(req.q) or req.q <= 0):
         raise lt.DesignError(f"q must be positive, got {req.q}")
+    noise = tuple(req.integrator_noise)
+    if len(noise) != 2 or not all(math.isfinite(v) and 0 <= v <= MAX_INTEGRATOR_NOISE
+                                  for v in noise):
+        raise lt.DesignError(f"the integrator noise must be two numbers in "
+                             f"[0, {MAX_INTEGRATOR_NOISE:g}] (stern, rudder), got {noise}")
     lin = lin or design_point(vehicle, req.speed_kn, req.rudder_deg)
     aug = lt.augment(lin, req.controller, vehicle.fins["stern"].time_constant_s,
                      vehicle.fins["rudder"].time_constant_s)
@@ -232,13 +266,14 @@ def run_design(vehicle: Vehicle, req: DesignRequest, lin: Linearization | None =
     # scaled ones, the same numbers in either unit system): L = Sx·L'(Sx⁻¹ A Sx, Sy⁻¹ C Sx)
     L = L0 if req.shaping == "keep-L" else lt.shaping_matrix_in(plant, Sx, np.eye(2))
     mu = lt.mu_for_crossover(plant, L, req.crossover_rad_s)
-    Sigma, H = lt.kalman_gain(plant, L, mu)
+    Gamma = lt.filter_input(L, noise)
+    Sigma, H = lt.kalman_gain(plant, Gamma, mu)
     q = choose_q(plant, H, w, req.t_crossover_rad_s) if req.q is None else req.q
     Kcare, G = lt.regulator_gain(plant, q)
     K = lt.compensator(plant, G, H)
     T = lt.loop_transfer(plant, K)
     return Design(req, vehicle, lin, aug, Sy, plant, L, mu, Sigma, H, q, Kcare, G, K, T, w, L0,
-                  (Sx, Dy))
+                  (Sx, Dy), Gamma if Gamma.shape != L.shape else None)
 
 
 def loop_crossover(A: np.ndarray, B: np.ndarray, C: np.ndarray, w: np.ndarray) -> dict:

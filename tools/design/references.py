@@ -20,13 +20,15 @@ import math
 from pathlib import Path
 
 import numpy as np
+from scipy import linalg
 
 from finhil.defaults import PSI_ZDOT, R_THETA
 from finhil.plant.vehicle import load
 from finhil.tools.design import lqg_ltr as lt
-from finhil.tools.design.analysis import analyse
+from finhil.tools.design.analysis import analyse, closed_loop
 from finhil.tools.design.point import (
     REFERENCE_CHOICES,
+    SETTLING_CHOICES,
     THESIS_CHOICES,
     Design,
     DesignRequest,
@@ -36,7 +38,18 @@ from finhil.tools.design.point import (
 from finhil.tools.design.report import write_design
 from finhil.tools.design.verify import run_check
 
-CHOICES = {"thesis": THESIS_CHOICES, "reference": REFERENCE_CHOICES}
+#: the choice sets compared: the thesis's, the reference (the defaults) and settling-first
+#: (the reference plus noise on the fin-command integrators, per controller)
+WHICH = ("thesis", "reference", "settling")
+
+
+def choices(which: str, controller: str) -> dict:
+    """The DesignRequest choices of one set (`WHICH`) for one controller."""
+    if which == "settling":
+        return SETTLING_CHOICES[controller]
+    return {"thesis": THESIS_CHOICES, "reference": REFERENCE_CHOICES}[which]
+
+
 SCENARIOS = {PSI_ZDOT: ("nominal-small", "step-small"),
              R_THETA: ("nominal-small", "step-small-r-theta")}
 
@@ -44,6 +57,40 @@ SCENARIOS = {PSI_ZDOT: ("nominal-small", "step-small"),
 def slowest(poles: np.ndarray) -> complex:
     """The pole closest to the imaginary axis."""
     return complex(poles[np.argmax(poles.real)])
+
+
+#: the fin offset of `fin_offset_settling`: a steady stern-plane offset of 0.5°, the size of the
+#: turn's pull into heave and pitch on the nonlinear bench (step-small's ż error peaks at
+#: 0.056 m/s, 7× what the linear model's own coupling gives)
+FIN_OFFSET_RAD = math.radians(0.5)
+OFFSET_BAND = 0.05  # settled: within 5 % of the output's peak deviation, and stays
+OFFSET_WINDOW_S, OFFSET_DT_S = 600.0, 0.5
+
+
+def fin_offset_settling(d: Design) -> dict[str, float]:
+    """Per output, the linear closed loop's settling after a step offset of the stern plane (a
+    disturbance at the plant input, where the turn's coupling acts): the time after which the
+    output stays within OFFSET_BAND of its peak deviation (inf: not within the window)."""
+    Acl, _ = closed_loop(d)
+    n = Acl.shape[0]
+    E = np.zeros((n, 1))
+    E[8, 0] = d.plant.A[8, 10] * FIN_OFFSET_RAD  # the stern lag's input, as the command's
+    M = linalg.expm(np.block([[Acl, E], [np.zeros((1, n + 1))]]) * OFFSET_DT_S)
+    Ad, bd = M[:n, :n], M[:n, n]
+    x, Y = np.zeros(n), []
+    for _ in range(round(OFFSET_WINDOW_S / OFFSET_DT_S)):
+        x = Ad @ x + bd
+        Y.append(d.aug.C @ x[:12])
+    Y = np.abs(np.array(Y))
+    out = {}
+    for i, o in enumerate(d.outputs):
+        late = np.nonzero(Y[:, i] > OFFSET_BAND * Y[:, i].max())[0]
+        if len(late) == 0:  # an output the offset does not reach
+            out[o] = 0.0
+        else:
+            out[o] = (math.inf if late[-1] == len(Y) - 1
+                      else float((late[-1] + 1) * OFFSET_DT_S))
+    return out
 
 
 def linear_row(d: Design) -> dict:
@@ -68,6 +115,7 @@ def linear_row(d: Design) -> dict:
         "robust_3_2_everywhere": math.isinf(a.robust_up_to_rad_s),
         "linear_settling_s": {o: st["settling_time_s"][o] for o, st in single.items()},
         "linear_settling_both_s": dict(a.steps["both"]["settling_time_s"]),
+        "fin_offset_settling_s": fin_offset_settling(d),
         "linear_peak_fin_rate_deg_s": {
             f: max(st["peak_fin_rate_deg_s"][f] for st in a.steps.values())
             for f in ("stern", "rudder")},
@@ -75,9 +123,9 @@ def linear_row(d: Design) -> dict:
 
 
 def designs(which: str) -> dict[str, Design]:
-    """Both controllers designed with the named choices ("thesis" or "reference")."""
+    """Both controllers designed with the named choices (one of `WHICH`)."""
     v = load(None)
-    return {c: run_design(v, DesignRequest(controller=c, **CHOICES[which]))
+    return {c: run_design(v, DesignRequest(controller=c, **choices(which, c)))
             for c in lt.CONTROLLERS}
 
 
@@ -86,7 +134,7 @@ def nonlinear_rows(which: str, work: Path) -> dict[str, list[dict]]:
     out = {}
     for c in lt.CONTROLLERS:
         folder = work / which / c
-        write_design(folder, DesignRequest(controller=c, **CHOICES[which]), None)
+        write_design(folder, DesignRequest(controller=c, **choices(which, c)), None)
         out[c] = [run_check(folder / "design.json", sc, c, folder / sc) for sc in SCENARIOS[c]]
     return out
 

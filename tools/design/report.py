@@ -186,6 +186,7 @@ def summary(d: Design, a: Analysis) -> dict:
         "robustness_3_2_bands": a.robust_bands,
         "robustness_3_2_holds_everywhere": not math.isfinite(holds),
         "shaping": d.request.shaping,
+        "integrator_noise": list(d.request.integrator_noise),
         "fol_separation": a.separation,
         "off_nominal_rudder_deg": a.off_nominal_rudder_deg,
         "step": a.steps,
@@ -265,6 +266,9 @@ def markdown(d: Design, a: Analysis, images: list[str], v: dict | None = None) -
         f"({sep['scaled_design']['db']:.1f} dB) at {sep['scaled_design']['at_rad_s']:.3g} "
         "rad/s |",
         f"| μ for ω0 = {d.request.crossover_rad_s:g} rad/s | {d.mu:.5g} |",
+        "| fictitious noise on the fin-command integrators (stern, rudder; × L's largest "
+        "column) | " + (", ".join(f"{v:g}" for v in d.request.integrator_noise)
+                        + (" (none: the thesis's procedure)" if d.Gamma is None else "")) + " |",
         f"| q (CARE weight, Q = q CᵀC) | {d.q:.5g} |",
         f"| crossover of G_KF: σmax / σmin / mean | {cross['G_KF']['max']:.4g} / "
         f"{cross['G_KF']['min']:.4g} / {cross['G_KF']['mean']:.4g} rad/s |",

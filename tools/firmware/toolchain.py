@@ -21,7 +21,7 @@ from finhil.tools.firmware.fidelity import closed_loop, open_loop
 REQUIRED = ("controller", "vehicle", "design_point", "A", "B", "C", "H", "G", "Sy", "outputs")
 # what else design.json holds (tools.design.point.Design.artifact): read by people, not the build
 OPTIONAL = ("output_units", "inputs", "states", "L", "mu", "q", "crossover_rad_s",
-            "finhil_version")
+            "finhil_version", "integrator_noise", "filter_noise")
 MAX_FILE_BYTES = 16 * 2**20  # a design.json is ~15 KB
 # the matrices' shapes in states n (the image's 12) and outputs m (its 2)
 SHAPES = {"A": ("n", "n"), "B": ("n", "m"), "C": ("m", "n"), "H": ("n", "m"), "G": ("m", "n"),
@@ -96,12 +96,30 @@ def check_design(art: dict, path: str) -> None:
     for k in ("mu", "q", "crossover_rad_s"):
         if k in art and not (_finite(art[k]) and art[k] > 0):
             raise fail(k, f"must be a positive number, got {str(art[k])[:40]}")
+    _check_filter_noise(art, fail)
     for k in ("output_units", "inputs", "states", "finhil_version"):
         v = art.get(k, [])
         if not (isinstance(v, str) if k == "finhil_version" else isinstance(v, list) and all(
                 isinstance(x, str) for x in v)):
             raise fail(k, "must be a string" if k == "finhil_version" else
                        "must be a list of names")
+
+
+def _check_filter_noise(art: dict, fail: Callable[[str, str], UsageError]) -> None:
+    """`integrator_noise` (σ per fin, ≥ 0) and `filter_noise` (Γ, n rows) come together."""
+    if ("integrator_noise" in art) != ("filter_noise" in art):
+        raise fail("filter_noise", "integrator_noise and filter_noise come together")
+    if "integrator_noise" not in art:
+        return
+    v = art["integrator_noise"]
+    if not isinstance(v, list) or len(v) != N_IN or not all(_finite(x) and x >= 0 for x in v):
+        raise fail("integrator_noise", f"must be {N_IN} finite numbers ≥ 0, got {str(v)[:60]}")
+    M = art["filter_noise"]
+    if not isinstance(M, list) or len(M) != N_STATES or not all(
+            isinstance(row, list) and len(row) == len(M[0]) >= N_IN and all(map(_finite, row))
+            for row in M):
+        raise fail("filter_noise", f"must be a {N_STATES}×k matrix (k ≥ {N_IN}) of finite "
+                                   "numbers")
 
 
 def design_vehicle(art: dict, design_path: str, vehicle: str | None = None) -> Vehicle:

@@ -115,8 +115,9 @@ def test_slowest_pole_is_the_filters_on_a_zero_no_choice_moves(
 
 
 def test_thesis_flag_gives_the_thesis_design_and_options_override() -> None:
-    """`finhil design --thesis` designs with the thesis's ω0, q and S_y; an explicit option
-    still wins over it, and without either the reference choices are the defaults."""
+    """`finhil design --thesis` designs with the thesis's ω0, q and S_y, `--settling` with the
+    settling-first choices of the controller; an explicit option still wins over either, and
+    without them the reference choices are the defaults."""
     import argparse
 
     from finhil.tools.commands import design as cmd
@@ -132,6 +133,11 @@ def test_thesis_flag_gives_the_thesis_design_and_options_override() -> None:
     assert parse("--thesis", "--q", "30") == {**ds.THESIS_CHOICES, "q": 30.0}
     assert parse("--scaling", "auto") == {**ds.REFERENCE_CHOICES, "scaling": "auto"}
     assert parse("--q", "auto")["q"] is None
+    for c in lt.CONTROLLERS:
+        assert parse("--settling", "--controller", c) == ds.SETTLING_CHOICES[c]
+    assert parse("--settling", "--q", "3")["q"] == 3.0
+    assert parse("--integrator-noise", "2,0.5") == {**ds.REFERENCE_CHOICES,
+                                                    "integrator_noise": (2.0, 0.5)}
 
 
 @pytest.mark.parametrize("controller", lt.CONTROLLERS)
