@@ -2,11 +2,22 @@
 
 from __future__ import annotations
 
+import time
+from collections.abc import Callable
 from pathlib import Path
 
 from cli_support import run_main
 
-FIN_CMD, FW_STATUS, HEARTBEAT = "182#", "282#", "702#"
+from finhil.bus.wire import WIRE
+
+
+def log_prefix(message: str) -> str:
+    """How a can.log line names a frame of the DBC's `message`: its ID as "%03X#"."""
+    return f"{WIRE.frame_id(message):03X}#"
+
+
+FIN_CMD, FW_STATUS, HEARTBEAT, FW_PERF = (log_prefix(m) for m in
+                                          ("FIN_CMD", "FW_STATUS", "HB_FIRMWARE", "FW_PERF"))
 
 
 def run_with(firmware: str, image: Path, scenario: str, out: Path,
@@ -99,7 +110,82 @@ def m4_back_to_back(refs: dict[str, tuple[Path, Path]], scenario: str, tmp: Path
     assert s["firmware"]["answers_missing"] == s.get("answers_faulted", 0)
     log = tmp / "run" / "can.log"
     assert_back_to_back(ref, log, watchdog_frames=scenario == "fault-tour")
-    perf = frames(log, "482#")
+    perf = frames(log, FW_PERF)
     assert len(perf) == len(frames(log, FW_STATUS))
     cycles = [int.from_bytes(bytes.fromhex(f.split("#")[1])[2:6], "little") for f in perf]
     assert min(cycles) > 0 and max(cycles) < 1 << 24
+
+
+# a frame script: per period the frames before SYNC (DBC name, raw values) and whether to
+# corrupt that period's OP_CMD CRC
+Script = list[tuple[list[tuple[str, dict]], bool]]
+
+
+def play_script(send: Callable, recv: Callable[[int], list], script: Script) -> list:
+    """Send each period's frames and SYNC; the FIN_CMD and FW_STATUS answered, raw, without
+    the CRC, as (tick, name, values)."""
+    from finhil.bus.codec import Decoder, Encoder
+
+    enc = Encoder()
+    dec = Decoder(accept={"FIN_CMD", "FW_STATUS"}, physical=False)
+    out = []
+    for tick, (frames, bad_crc) in enumerate(script):
+        for name, raw in frames:
+            m = enc.encode(name, raw, raw=True)
+            if name == "OP_CMD" and bad_crc:
+                m.data[0] ^= 0x5A
+            send(m)
+        send(enc.encode("SYNC", {"Tick": tick}))
+        for m in recv(tick):
+            fr = dec.decode(m)
+            if fr is not None:
+                out.append((tick, fr.name, {k: v for k, v in fr.raw.items() if k != "CRC"}))
+    return out
+
+
+def until(bus, message: str, timeout_s: float = 10.0) -> list:
+    """The frames received up to the first of the DBC's `message` (FIN_CMD ends an answer,
+    the heartbeat the boot), or those of `timeout_s` without it."""
+    frame_id = WIRE.frame_id(message)
+    got: list = []
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end and not (got and got[-1].arbitration_id == frame_id):
+        if (msg := bus.recv(0.2)) is not None:
+            got.append(msg)
+    return got
+
+
+def play_python(app, script: Script, channel: str) -> tuple[object, list]:
+    """The script to the Python firmware node running `app` (a FirmwareApp) on an in-process
+    lockstep bus: (the node, the answers)."""
+    from finhil.bus.inprocess import LockstepBus
+    from finhil.firmware_sim.node import FirmwareNode
+
+    master, fw_bus = LockstepBus(channel), LockstepBus(channel)
+    node = FirmwareNode(app, fw_bus, app.image.rate_hz)
+
+    def recv(_tick: int) -> list:
+        node.service()
+        return list(iter(lambda: master.recv(0.0), None))
+
+    try:
+        return node, play_script(master.send, recv, script)
+    finally:
+        master.shutdown()
+        fw_bus.shutdown()
+
+
+def play_native(img, script: Script, workdir: Path, db=None) -> list:
+    """The script to the native C firmware of `img` (built with database `db`, the shipped
+    one unless given) on its SLCAN line: the answers."""
+    from finhil.tools.firmware import cfirmware
+
+    dev = cfirmware.start(img, "native", bus=None, workdir=workdir, db=db)
+    bus = cfirmware.open_device_bus(dev.spec)
+    try:
+        until(bus, "HB_FIRMWARE")  # the boot-up heartbeat
+        return play_script(bus.send, lambda _tick: until(bus, "FIN_CMD"), script)
+    finally:
+        bus.shutdown()
+        dev.proc.terminate()
+        dev.proc.wait(10)

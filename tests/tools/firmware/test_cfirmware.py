@@ -15,8 +15,11 @@ from pathlib import Path
 import cantools
 import pytest
 from cfirmware_support import (
+    Script,
     assert_back_to_back,
     m4_back_to_back,
+    play_native,
+    play_python,
     python_reference_runs,
     run_with,
 )
@@ -24,6 +27,7 @@ from cli_support import run_main
 from provisioned import require_tool
 
 from finhil.bus.codec import DBC_PATH, e2e_crc, layouts
+from finhil.bus.wire import WIRE
 from finhil.firmware_sim.image import load
 from finhil.tools.firmware import cfirmware
 
@@ -178,9 +182,9 @@ def test_a_corrupt_image_section_keeps_the_firmware_in_boot(target: str, image: 
         dev.proc.terminate()
         dev.proc.wait(10)
     ids = [m.arbitration_id for m in got]
-    assert ids[0] == 0x702 and got[0].data[0] == 0  # boot-up
-    assert 0x182 not in ids
-    status = [m for m in got if m.arbitration_id == 0x282]
+    assert ids[0] == WIRE.frame_id("HB_FIRMWARE") and got[0].data[0] == 0  # boot-up
+    assert WIRE.frame_id("FIN_CMD") not in ids
+    status = [m for m in got if m.arbitration_id == WIRE.frame_id("FW_STATUS")]
     assert len(status) == 3
     lay = layouts()["FW_STATUS"]
     from finhil.bus.codec import unpack
@@ -199,7 +203,7 @@ def test_the_c_firmware_refuses_what_it_cannot_run(image: Path, tmp_path: Path) 
     assert not (tmp_path / "b").exists()
 
 
-def _operator_script(img) -> list[tuple[list[tuple[str, dict]], bool]]:
+def _operator_script(img) -> Script:
     """Per period: the frames before SYNC (name, raw values) and whether to corrupt the
     OP_CMD's CRC — arming, a command, then what the fin controller's own checks refuse: an
     OP_CMD for another period, in another mode, with a bad CRC, a hold, OP_PARAM values out of
@@ -215,8 +219,10 @@ def _operator_script(img) -> list[tuple[list[tuple[str, dict]], bool]]:
     status = ("FIN_STATUS", {f"{f}{k}": 0 for f in ("Stern", "Rudder", "Sail")
                              for k in ("RateLimited", "PosLimited", "Timeout", "Angle")})
 
+    modulus = WIRE.modulus("OP_CMD", "Tick")
+
     def cmd(tick: int, arm: int = 0, hold: int = 0, mode: int = 0, c=(200, -150)):
-        return ("OP_CMD", {"Tick": tick % 256, "Arm": arm, "Hold": hold, "Mode": mode,
+        return ("OP_CMD", {"Tick": tick % modulus, "Arm": arm, "Hold": hold, "Mode": mode,
                            "Cmd0": c[0], "Cmd1": c[1]})
 
     script = []
@@ -248,26 +254,6 @@ def _operator_script(img) -> list[tuple[list[tuple[str, dict]], bool]]:
     return script
 
 
-def _play_script(send, recv, script, enc) -> list:
-    """Send each period's frames and SYNC; the FIN_CMD and FW_STATUS answered, raw."""
-    from finhil.bus.codec import Decoder
-
-    dec = Decoder(accept={"FIN_CMD", "FW_STATUS"}, physical=False)
-    out = []
-    for tick, (frames, bad_crc) in enumerate(script):
-        for name, raw in frames:
-            m = enc.encode(name, raw, raw=True)
-            if name == "OP_CMD" and bad_crc:
-                m.data[0] ^= 0x5A
-            send(m)
-        send(enc.encode("SYNC", {"Tick": tick}))
-        for m in recv(tick):
-            fr = dec.decode(m)
-            if fr is not None:
-                out.append((tick, fr.name, {k: v for k, v in fr.raw.items() if k != "CRC"}))
-    return out
-
-
 def test_operator_frames_are_checked_alike_by_both_firmwares(image: Path, tmp_path: Path
                                                              ) -> None:
     """Failure injection on the DBC contract: the same OP_CMD/OP_PARAM script (good, stale,
@@ -276,29 +262,12 @@ def test_operator_frames_are_checked_alike_by_both_firmwares(image: Path, tmp_pa
     and both firmwares took what they should (ACTIVE, the sensor timeout of 2 periods in force:
     stale within three quiet periods) and refused the rest."""
     require_tool("gcc")
-    from finhil.bus.codec import Encoder
-    from finhil.bus.inprocess import LockstepBus
     from finhil.firmware_sim.app import FaultBit, FirmwareApp, Params
-    from finhil.firmware_sim.node import FirmwareNode
 
     img = load(image)
     script = _operator_script(img)
-    master, fw_bus = LockstepBus("op-script-py"), LockstepBus("op-script-py")
     app = FirmwareApp(img, Params())
-    node = FirmwareNode(app, fw_bus, img.rate_hz)
-
-    def recv_py(_tick: int) -> list:
-        node.service()
-        got = []
-        while (m := master.recv(0.0)) is not None:
-            got.append(m)
-        return got
-
-    try:
-        py = _play_script(master.send, recv_py, script, Encoder())
-    finally:
-        master.shutdown()
-        fw_bus.shutdown()
+    node, py = play_python(app, script, "op-script-py")
     assert app.refused == {"command_stale": 1, "mode_refused": 1, "param_out_of_range": 2}
     assert node.dec.rejected["crc_mismatch"] == 1 and node.dec.rejected["counter_skipped"] == 1
     assert app.params.sensor_timeout == 2
@@ -307,32 +276,7 @@ def test_operator_frames_are_checked_alike_by_both_firmwares(image: Path, tmp_pa
     assert status[5]["Faults"] & (1 << FaultBit.OPERATOR_LOST)  # the hold
     assert not status[4]["Faults"] & (1 << FaultBit.OPERATOR_LOST)
     assert any(s["State"] == 3 for s in status)  # stale sensors: FAILSAFE
-
-    dev = cfirmware.start(img, "native", bus=None, workdir=tmp_path)
-    bus = cfirmware.open_device_bus(dev.spec)
-    try:
-        end = time.monotonic() + 10
-        while time.monotonic() < end:  # the boot-up heartbeat
-            msg = bus.recv(0.2)
-            if msg is not None and msg.arbitration_id == 0x702:
-                break
-
-        def recv_c(_tick: int) -> list:
-            got = []
-            end = time.monotonic() + 5
-            while time.monotonic() < end:
-                msg = bus.recv(0.5)
-                if msg is None:
-                    continue
-                got.append(msg)
-                if msg.arbitration_id == 0x182:  # FIN_CMD ends the answer
-                    return got
-            return got
-        c = _play_script(bus.send, recv_c, script, Encoder())
-    finally:
-        bus.shutdown()
-        dev.proc.terminate()
-        dev.proc.wait(10)
+    c = play_native(img, script, tmp_path)
     assert c == py
 
 

@@ -6,21 +6,18 @@ shipped database's firmware does otherwise."""
 
 from __future__ import annotations
 
-import time
 from pathlib import Path
 
 import cantools
 import pytest
+from cfirmware_support import Script, play_native, play_python
 from provisioned import require_tool
-from test_cfirmware import _operator_script, _play_script
+from test_cfirmware import _operator_script
 
-from finhil.bus.codec import DBC_PATH, Encoder
-from finhil.bus.inprocess import LockstepBus
+from finhil.bus.codec import DBC_PATH
 from finhil.bus.wire import WIRE, WireFacts
 from finhil.firmware_sim.app import TICK_MODULUS, AppWire, FirmwareApp, Params, State
 from finhil.firmware_sim.image import load
-from finhil.firmware_sim.node import FirmwareNode
-from finhil.tools.firmware import cfirmware
 
 SHIPPED_RANGE = "SENSOR_TIMEOUT 1..50"
 COPY_RANGE = "SENSOR_TIMEOUT 3..60"
@@ -45,7 +42,7 @@ def copy_db(tmp_path_factory) -> cantools.database.can.Database:
     return cantools.database.load_file(str(path), strict=True)
 
 
-def _script(img) -> list[tuple[list[tuple[str, dict]], bool]]:
+def _script(img) -> Script:
     """Per period, the frames before SYNC: sensors and FIN_STATUS (none in QUIET), OP_CMD with
     Arm 2 first, then 0; OP_PARAM sensor timeout 2 (within the shipped range, not the copy's)
     and 55 (the reverse) in period 1."""
@@ -63,31 +60,9 @@ def _script(img) -> list[tuple[list[tuple[str, dict]], bool]]:
     return script
 
 
-def _python(img, wire: AppWire, script) -> tuple[FirmwareApp, list]:
-    master, fw_bus = LockstepBus("dbc-copy"), LockstepBus("dbc-copy")
+def _python(img, wire: AppWire, script: Script) -> tuple[FirmwareApp, list]:
     app = FirmwareApp(img, Params(), wire=wire)
-    node = FirmwareNode(app, fw_bus, img.rate_hz)
-
-    def recv(_tick: int) -> list:
-        node.service()
-        return list(iter(lambda: master.recv(0.0), None))
-
-    try:
-        return app, _play_script(master.send, recv, script, Encoder())
-    finally:
-        master.shutdown()
-        fw_bus.shutdown()
-
-
-def _until(bus, frame_id: int, timeout_s: float = 10.0) -> list:
-    """The frames received up to the first of `frame_id` (FIN_CMD ends an answer), or those of
-    `timeout_s` without it."""
-    got: list = []
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end and not (got and got[-1].arbitration_id == frame_id):
-        if (msg := bus.recv(0.2)) is not None:
-            got.append(msg)
-    return got
+    return app, play_python(app, script, "dbc-copy")[1]
 
 
 def _states(answers) -> list[int]:
@@ -111,14 +86,5 @@ def test_both_firmwares_follow_a_changed_range_and_value_table(image: Path, copy
     assert app.params.sensor_timeout == 55 and app.refused["param_out_of_range"] == 1
     assert _states(py) == [State.ACTIVE] * len(script)
 
-    dev = cfirmware.start(img, "native", bus=None, workdir=tmp_path, db=copy_db)
-    bus = cfirmware.open_device_bus(dev.spec)
-    try:
-        _until(bus, WIRE.frame_id("HB_FIRMWARE"))  # the boot-up heartbeat
-        c = _play_script(bus.send, lambda _tick: _until(bus, WIRE.frame_id("FIN_CMD")), script,
-                         Encoder())
-    finally:
-        bus.shutdown()
-        dev.proc.terminate()
-        dev.proc.wait(10)
+    c = play_native(img, script, tmp_path, db=copy_db)
     assert c == py
