@@ -9,9 +9,18 @@ import json
 from pathlib import Path
 
 import pytest
-from cfirmware_support import FIN_CMD, assert_back_to_back, frames, run_with
+from cfirmware_support import (
+    FIN_CMD,
+    Script,
+    assert_back_to_back,
+    frames,
+    play_native,
+    play_python,
+    run_with,
+)
 from provisioned import require_tool
 
+from finhil.bus.wire import WIRE
 from finhil.firmware_sim.image import load
 from finhil.plant.vehicle import find
 from finhil.tools.design.feedforward import add_to_image
@@ -53,3 +62,75 @@ def test_the_native_firmware_applies_the_feedforward_as_the_python_one(source: s
     a = frames(tmp_path / "py" / "can.log", FIN_CMD)
     run_with("python", base, "nominal-small", tmp_path / "base")
     assert frames(tmp_path / "base" / "can.log", FIN_CMD) != a  # the offsets act
+
+
+SPEED_RAW, PHI_RAW = 31744, 6000  # SENS_SPEED.U at the grid's top speed, SENS_ATTITUDE.Phi
+
+
+def _cmd0(k: int) -> int:
+    """Period k's OP_CMD.Cmd0 (raw PsiDot counts): within the rudder table's cell next to its
+    lowest node, where the offsets at the two speeds differ by more than a slew step and both
+    are reached within a few periods (a reset starts them again from 0)."""
+    return -1800 + 20 * k
+
+QUIET_AFTER_RESET = range(5, 13)  # periods without the speed log or the roll angle
+
+
+def _reset_script(img) -> Script:
+    """Armed and flying with the speed log and roll angle; an NMT reset in period 5 with the
+    node armed again in that same period (no STANDBY step between); a second reset in period 9
+    (one STANDBY step) and armed again in 10; neither speed log nor roll angle from the first
+    reset until period 13; a command every period (`_cmd0`)."""
+    from test_cfirmware import _operator_script
+
+    modulus = WIRE.modulus("OP_CMD", "Tick")
+    reset = ("NMT", {"Command": WIRE.choices("NMT", "Command")["RESET_NODE"],
+                     "NodeId": WIRE.node_id("HB_FIRMWARE")})
+    full = []
+    for name, raw in _operator_script(img)[1][0]:
+        if name == "SENS_SPEED":
+            raw = {**raw, "U": SPEED_RAW}
+        elif name == "SENS_ATTITUDE":
+            raw = {**raw, "Phi": PHI_RAW}
+        if name != "OP_CMD":
+            full.append((name, raw))
+    quiet = [f for f in full if f[0] not in ("SENS_SPEED", "SENS_ATTITUDE")]
+    script = []
+    for k in range(16):
+        frames = list(quiet if k in QUIET_AFTER_RESET else full)
+        if k == 5:
+            frames = [*full, reset, *quiet]  # what came before the reset is gone with the RAM
+        elif k == 9:
+            frames = [reset]
+        arm = 1 if k in (0, 5, 10) else 0
+        frames.append(("OP_CMD", {"Tick": k % modulus, "Arm": arm, "Hold": 0, "Mode": 0,
+                                  "Cmd0": _cmd0(k), "Cmd1": -150}))
+        script.append((frames, False))
+    return script
+
+
+def test_an_nmt_reset_forgets_the_feedforward_inputs_in_both_firmwares(base: Path,
+                                                                       tmp_path: Path) -> None:
+    """Across an NMT reset the RAM is gone: the speed log and the roll angle read 0 (the
+    grid's clamped edge) and the offsets start at 0 until new frames arrive, in the C firmware
+    (fw_ff_boot) as in the Python one (a fresh sensor table at _boot) — the same FIN_CMD and
+    FW_STATUS answers, armed in the reset's own period and a period after one."""
+    require_tool("gcc")
+    from finhil.firmware_sim.app import FirmwareApp, Params, State
+    from finhil.firmware_sim.feedforward import lookup
+
+    img = load(_ff_image(base, "roll", tmp_path))
+    ff = img.feedforward
+    assert [a.key for a in ff.axes] == ["SENS_ATTITUDE.Phi", "SENS_DEPTH.PsiDot"]
+    assert ff.source == ("measured", "command")
+    # the inputs kept across the reset would be read elsewhere in the table than 0
+    assert lookup(ff, 0, SPEED_RAW, PHI_RAW) != lookup(ff, 0, 0, 0)
+    assert all(lookup(ff, 1, SPEED_RAW, _cmd0(k)) != lookup(ff, 1, 0, _cmd0(k))
+               for k in QUIET_AFTER_RESET)
+    script = _reset_script(img)
+    app = FirmwareApp(img, Params())
+    node, py = play_python(app, script, "ff-reset-py")
+    assert node.resets == 2
+    states = [raw["State"] for _t, name, raw in py if name == "FW_STATUS"]
+    assert states == [State.ACTIVE] * 9 + [State.STANDBY] + [State.ACTIVE] * 6
+    assert play_native(img, script, tmp_path / "c") == py

@@ -309,6 +309,7 @@ static void app_boot(fw_node_t *n, int64_t tick)
     n->have_last_good = 0;
     n->hold_left = 0;
     n->tick = tick;
+    fw_ff_boot(); /* the feedforward's inputs are gone with the RAM (app.py _boot) */
     if (n->img == 0) {
         n->faults |= BIT(FW_F_IMAGE_INVALID);
         return;

@@ -50,6 +50,13 @@ void fw_ff_reset(void)
     ff_offset[0] = ff_offset[1] = 0;
 }
 
+void fw_ff_boot(void)
+{
+    ff_speed = 0;
+    ff_signal[0] = ff_signal[1] = 0;
+    fw_ff_reset();
+}
+
 void fw_ff_apply(const int32_t *cmd, int32_t command, const int32_t *meas, int32_t *out)
 {
     const fw_ff_table_t *t = &fw_ff_table;

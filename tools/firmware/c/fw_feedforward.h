@@ -31,6 +31,9 @@ extern const fw_ff_table_t fw_ff_table;
 
 /* A decoded frame (message index, raw signal values): the signals the table reads are kept. */
 void fw_ff_on_frame(int msg, const int64_t *raw);
+/* A boot (power-on, an NMT reset): no input received yet (each reads 0, as app.py's fresh
+ * sensor table at _boot) and no offset. */
+void fw_ff_boot(void);
 /* STANDBY, a re-arm: no offset (they build up again at their slew). */
 void fw_ff_reset(void);
 /* An ACTIVE step: out[i] = the integrator cmd[i] plus the slewed offset, limited, Q(out);
