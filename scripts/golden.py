@@ -21,10 +21,26 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+from finhil.bus.codec import signal_layout
+from finhil.bus.wire import WIRE
+
 REPO = Path(__file__).resolve().parents[1]
 WALL_CLOCK_KEYS = {"wall_s", "realtime_factor"}
-FW_STATUS_ID = 0x282  # bus/finhil.dbc: BO_ 642 FW_STATUS (CRC byte 0, StepTimeUs bytes 6-7)
-FIN_CMD_ID = 0x182  # bus/finhil.dbc: BO_ 386 FIN_CMD
+FW_STATUS_ID = WIRE.frame_id("FW_STATUS")
+FIN_CMD_ID = WIRE.frame_id("FIN_CMD")
+
+
+def _bytes_of(message: str, signals: tuple[str, ...]) -> frozenset[int]:
+    """The payload bytes that hold any bit of a message's `signals` (bus/finhil.dbc)."""
+    out: set[int] = set()
+    for name in signals:
+        sig = signal_layout(message, name)
+        out.update(range(sig.start // 8, (sig.start + sig.length - 1) // 8 + 1))
+    return frozenset(out)
+
+
+# FW_STATUS's bytes a run measures on the wall clock: the step time and the CRC over it
+MEASURED_BYTES = _bytes_of("FW_STATUS", ("CRC", "StepTimeUs"))
 
 
 def scenarios() -> list[str]:
@@ -74,7 +90,8 @@ def _frames(log: Path) -> list[str]:
         stamp, channel, frame, *rest = line.split()
         can_id, data = frame.split("#")
         if int(can_id, 16) == FW_STATUS_ID:
-            data = "--" + data[2:12] + "----"
+            data = "".join("--" if i in MEASURED_BYTES else data[2 * i:2 * i + 2]
+                           for i in range(len(data) // 2))
         lines.append(" ".join([stamp, channel, f"{can_id}#{data}", *rest]))
     return lines
 
