@@ -17,8 +17,9 @@ from pathlib import Path
 
 import can
 from builds import shared_image  # noqa: F401  (the run's one image, re-exported)
+from cfirmware_support import FIN_CMD, frames
 
-from finhil.bus.codec import Decoder, Encoder, Frame
+from finhil.bus.codec import Decoder, Encoder, Frame, signal_layout
 from finhil.bus.transport import open_bus
 from finhil.firmware_sim.app import FirmwareApp, Params
 from finhil.firmware_sim.command_computer import CommandComputer
@@ -30,8 +31,9 @@ from finhil.plant.node import NodeConfig, PlantNode, ServoSettings
 from finhil.plant.vehicle import Vehicle
 from finhil.plant.vehicle import load as load_vehicle
 
-FIN_STATUS_LSB = 2.0**-13  # rad per FIN_STATUS angle count (bus/finhil.dbc)
-FIN_CMD_LSB = 2.0**-15  # rad per FIN_CMD count (bus/finhil.dbc)
+# rad per count of a FIN_STATUS angle and of a FIN_CMD fin command (the DBC)
+FIN_STATUS_LSB = signal_layout("FIN_STATUS", "SternAngle").scale
+FIN_CMD_LSB = signal_layout("FIN_CMD", "Stern").scale
 _CHANNELS = itertools.count()
 
 
@@ -171,5 +173,4 @@ def plant_on(spec: str, vehicle: Vehicle, img: Image, *, timeout_s: float,
 def fin_cmd_stream(log: Path) -> list[str]:
     """Every FIN_CMD of a run's can.log as "(timestamp) id#data": the stream the invariance tests
     compare bit for bit between ways of running the same participants."""
-    return [f"{ln.split()[0]} {ln.split()[2]}" for ln in log.read_text().splitlines()
-            if ln.split()[2].startswith("182#")]
+    return frames(log, FIN_CMD)

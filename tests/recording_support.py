@@ -10,6 +10,7 @@ from pathlib import Path
 import can
 
 from finhil.bus.codec import Encoder
+from finhil.bus.wire import WIRE
 
 
 def period_traffic(enc: Encoder, tick: int, *, state: int = 2, faults: int = 0,
@@ -37,8 +38,8 @@ def period_traffic(enc: Encoder, tick: int, *, state: int = 2, faults: int = 0,
                         "SatPos": 0, "StepTimeUs": 100}, raw=True),
     ]
     if answer:
-        out.append(e("FIN_CMD", {"Tick": tick % 256, "Stern": 0.011, "Rudder": -0.021,
-                                 "Sail": 0.0}))
+        out.append(e("FIN_CMD", {"Tick": tick % WIRE.modulus("FIN_CMD", "Tick"),
+                                 "Stern": 0.011, "Rudder": -0.021, "Sail": 0.0}))
     for m in out:
         m.timestamp = t
     return out

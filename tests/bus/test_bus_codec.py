@@ -132,7 +132,7 @@ def test_frame_on_the_wrong_id_fails_its_crc():
     moved = can.Message(arbitration_id=DB.get_message_by_name("SENS_SPEED").frame_id,
                         data=msg.data, is_extended_id=False)
     assert dec.decode(moved) is None and dec.rejected["crc_mismatch"] == 1
-    assert e2e_crc(0x181, msg.data) == msg.data[0]
+    assert e2e_crc(DB.get_message_by_name("SENS_RATES").frame_id, msg.data) == msg.data[0]
 
 
 def test_rejections_are_counted_by_reason():
@@ -150,17 +150,17 @@ def test_rejections_are_counted_by_reason():
     assert dec.decode(can.Message(arbitration_id=0x123, data=b"\0" * 8,
                                   is_extended_id=False)) is None
     # an extended frame with a known number is another ID
-    assert dec.decode(can.Message(arbitration_id=0x181, data=good.data,
+    assert dec.decode(can.Message(arbitration_id=good.arbitration_id, data=good.data,
                                   is_extended_id=True)) is None
     # wrong DLC
-    assert dec.decode(can.Message(arbitration_id=0x181, data=good.data[:6],
+    assert dec.decode(can.Message(arbitration_id=good.arbitration_id, data=good.data[:6],
                                   is_extended_id=False)) is None
     # out-of-range signal: FW_STATUS.State 7 is outside [0, 3] (valid CRC and counter)
     bad = Encoder().encode("FW_STATUS", {"State": 7, "Faults": 0, "SatState": 0, "SatRate": 0,
                                          "SatPos": 0, "StepTimeUs": 1}, raw=True)
     assert dec.decode(bad) is None
     # malformed: a remote frame
-    assert dec.decode(can.Message(arbitration_id=0x181, is_remote_frame=True,
+    assert dec.decode(can.Message(arbitration_id=good.arbitration_id, is_remote_frame=True,
                                   is_extended_id=False)) is None
     assert dict(dec.rejected) == {"unknown_id": 2, "wrong_dlc": 1, "crc_mismatch": 0,
                                   "counter_repeated": 1, "counter_skipped": 1,
@@ -184,7 +184,7 @@ def test_tick_counters_may_jump_forward_but_not_repeat():
 def test_decoder_never_raises_on_garbage():
     dec = Decoder()
     for data in (b"", b"\xff" * 8, bytes(range(8))):
-        for arb in (0x080, 0x181, 0x182, 0x701, 0x6E0, 0x7FF):
+        for arb in sorted({m.frame_id for m in DB.messages} | {0x6E0, 0x7FF}):  # + unknown
             dec.decode(can.Message(arbitration_id=arb, data=data, is_extended_id=False))
     assert dec.rejected_total > 0
 

@@ -21,6 +21,9 @@ from finhil.bus.codec import DBC_PATH, Decoder, Encoder, database
 from finhil.bus.load import budget, frame_bits, measured
 from finhil.bus.lockstep import TimeMaster
 from finhil.bus.transport import BusError, open_bus, parse_spec
+from finhil.bus.wire import WIRE
+
+TICKS = WIRE.modulus("FIN_CMD", "Tick")  # FIN_CMD.Tick wraps here
 
 
 def test_frame_bits_worst_case_stuffing():
@@ -136,7 +139,7 @@ class _FollowerThread:
                     continue
                 bus.send(enc.encode("FW_STATUS", {"State": 2, "Faults": 0, "SatState": 0,
                                                   "SatRate": 0, "SatPos": 0, "StepTimeUs": 10}))
-                bus.send(enc.encode("FIN_CMD", {"Tick": tick % 256, "Stern": 0.0,
+                bus.send(enc.encode("FIN_CMD", {"Tick": tick % TICKS, "Stern": 0.0,
                                                 "Rudder": 0.0, "Sail": 0.0}))
         finally:
             bus.shutdown()
@@ -162,7 +165,7 @@ def test_lockstep_waits_for_the_answer_and_counts_missing_ones():
                 else:
                     # the answer is the last frame, with the same tick, after the node's status
                     assert [f.name for f in got] == ["FW_STATUS", "FIN_CMD"]
-                    assert got[-1].raw["Tick"] == k % 256
+                    assert got[-1].raw["Tick"] == k % TICKS
     finally:
         master_bus.shutdown()
     # the node saw every SYNC, in order, each after that period's SENS_RATES

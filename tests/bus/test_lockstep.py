@@ -11,8 +11,11 @@ import can
 from finhil.bus.codec import Decoder, Encoder
 from finhil.bus.inprocess import LockstepBus
 from finhil.bus.lockstep import TimeMaster
+from finhil.bus.wire import WIRE
 from finhil.plant.faults import Fault, FaultSet
 from finhil.plant.port import FaultPort
+
+TICKS = WIRE.modulus("FIN_CMD", "Tick")  # FIN_CMD.Tick wraps here
 
 _CHANNELS = itertools.count()
 
@@ -39,7 +42,7 @@ class _Node:
         self.bus.send(self.enc.encode("FW_STATUS", {"State": 2, "Faults": 0, "SatState": 0,
                                                     "SatRate": 0, "SatPos": 0,
                                                     "StepTimeUs": 10}))
-        self.bus.send(self.enc.encode("FIN_CMD", {"Tick": tick % 256, "Stern": 0.0,
+        self.bus.send(self.enc.encode("FIN_CMD", {"Tick": tick % TICKS, "Stern": 0.0,
                                                   "Rudder": 0.0, "Sail": 0.0}))
 
 

@@ -26,7 +26,7 @@ from cfirmware_support import (
 from cli_support import run_main
 from provisioned import require_tool
 
-from finhil.bus.codec import DBC_PATH, e2e_crc, layouts
+from finhil.bus.codec import DBC_PATH, e2e_crc, layouts, signal_layout
 from finhil.bus.wire import WIRE
 from finhil.firmware_sim.image import load
 from finhil.tools.firmware import cfirmware
@@ -210,11 +210,13 @@ def _operator_script(img) -> Script:
     range and one in range (the sensor timeout), the sensors going quiet, a disarm."""
     from finhil.tools.session.config import START_DEPTH_M
 
-    sens = [("SENS_DEPTH", {"Depth": round(START_DEPTH_M / 0.001), "DepthRate": 40,
+    depth_lsb, speed_lsb = (signal_layout(msg, sig).scale for msg, sig in  # SI per count
+                            (("SENS_DEPTH", "Depth"), ("SENS_SPEED", "U")))
+    sens = [("SENS_DEPTH", {"Depth": round(START_DEPTH_M / depth_lsb), "DepthRate": 40,
                             "PsiDot": -30}),
             ("SENS_ATTITUDE", {"Phi": 0, "Theta": 12, "Psi": 100}),
             ("SENS_RATES", {"P": 0, "Q": 3, "R": -30}),
-            ("SENS_SPEED", {"U": round(img.design_point.speed_mps / 2.0**-11), "V": 0,
+            ("SENS_SPEED", {"U": round(img.design_point.speed_mps / speed_lsb), "V": 0,
                             "W": 0})]
     status = ("FIN_STATUS", {f"{f}{k}": 0 for f in ("Stern", "Rudder", "Sail")
                              for k in ("RateLimited", "PosLimited", "Timeout", "Angle")})

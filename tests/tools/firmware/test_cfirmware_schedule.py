@@ -12,7 +12,14 @@ import subprocess
 from pathlib import Path
 
 import pytest
-from cfirmware_support import assert_back_to_back, frames, run_with
+from cfirmware_support import (
+    FW_PERF,
+    FW_STATUS,
+    assert_back_to_back,
+    frames,
+    log_prefix,
+    run_with,
+)
 from provisioned import require_tool
 from schedule_support import scheduled_images
 
@@ -28,7 +35,7 @@ controller = "psi-zdot"
 columns = ["t_s", "psidot_deg_s", "zdot_m_s"]
 points = [[0, -1.05, 0.0], [3, -3.0, 0.0], [21, -3.0, 0.0], [25, 1.0, 0.0], [45, 1.0, 0.0]]
 """
-FW_SCHED = f"{layouts()['FW_SCHED'].frame_id:03X}#"
+FW_SCHED = log_prefix("FW_SCHED")
 
 
 @pytest.fixture(scope="module")
@@ -62,7 +69,7 @@ def sched_rows(log: Path) -> list[dict]:
 def assert_same_schedule(ref: Path, dut: Path) -> None:
     assert_back_to_back(ref, dut)
     assert frames(dut, FW_SCHED) == frames(ref, FW_SCHED)
-    assert len(frames(ref, FW_SCHED)) == len(frames(ref, "282#"))  # one per step
+    assert len(frames(ref, FW_SCHED)) == len(frames(ref, FW_STATUS))  # one per step
 
 
 def test_the_reversal_crosses_region_edges(images, python_runs) -> None:
@@ -105,7 +112,7 @@ def test_the_m4_firmware_runs_scheduled_images_bit_for_bit(mode: str, images, sc
     log = tmp_path / "run" / "can.log"
     assert_same_schedule(ref, log)
     cycles = [int.from_bytes(bytes.fromhex(f.split("#")[1])[2:6], "little")
-              for f in frames(log, "482#")]
+              for f in frames(log, FW_PERF)]
     assert len(cycles) == len(frames(log, FW_SCHED)) and 0 < min(cycles) < max(cycles) < 1 << 24
 
 
@@ -189,7 +196,8 @@ def test_a_corrupted_gain_set_section_does_not_boot(images, tmp_path: Path) -> N
     lay = layouts()["FW_STATUS"]
     status = [unpack(lay, bytes(m.data)) for m in got if m.arbitration_id == lay.frame_id]
     assert len(status) == 2 and status[-1]["State"] == 0 and status[-1]["Faults"] & (1 << 4)
-    assert not [m for m in got if m.arbitration_id in (0x182, layouts()["FW_SCHED"].frame_id)]
+    never = {layouts()[name].frame_id for name in ("FIN_CMD", "FW_SCHED")}
+    assert not [m for m in got if m.arbitration_id in never]
 
 
 def _answer_to_sync(bus) -> list:

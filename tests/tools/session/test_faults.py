@@ -31,6 +31,7 @@ from hil_fixtures import (
 
 from finhil.bus.codec import Decoder, e2e_crc, layouts
 from finhil.bus.transport import open_bus
+from finhil.bus.wire import WIRE
 from finhil.firmware_sim.app import State
 from finhil.firmware_sim.image import Image, load
 from finhil.plant.node import ServoSettings
@@ -203,7 +204,7 @@ def test_firmware_restart_rearms_bumplessly(img: Image, vehicle: Vehicle,
         period = [f for f in (dec.decode(m) for m in log.messages[mark:]) if f is not None]
         status = next(f for f in period if f.name == "FIN_STATUS")
         first_cmd = next(f for f in period if f.name == "FIN_CMD")
-        assert first_cmd.raw["Tick"] == arm_tick % 256
+        assert first_cmd.raw["Tick"] == arm_tick % WIRE.modulus("FIN_CMD", "Tick")
         for fin in ("Stern", "Rudder"):
             actual = status.raw[f"{fin}Angle"] * FIN_STATUS_LSB / FIN_CMD_LSB
             assert abs(first_cmd.raw[fin] - actual) <= 1, fin

@@ -27,6 +27,7 @@ import pytest
 from builds import shared_image
 from recording_support import read_recording
 
+from finhil.bus.codec import layouts, unpack
 from finhil.bus.transport import CandumpLog
 
 LONG = """name = "stops-long"
@@ -59,12 +60,15 @@ def whole_lines(log: Path) -> list[bytes]:
 
 
 def sync_ticks(lines: list[bytes]) -> list[int]:
-    """The SYNC ticks of can.log lines (0x080: CRC byte, then Tick, little-endian)."""
+    """The SYNC ticks of can.log lines (decoded by the DBC's SYNC layout)."""
+    lay = layouts()["SYNC"]
+    prefix = f"{lay.frame_id:03X}#".encode()
     out = []
     for ln in lines:
         parts = ln.split()
-        if len(parts) >= 3 and parts[2].startswith(b"080#"):
-            out.append(int.from_bytes(bytes.fromhex(parts[2][4:].decode())[1:5], "little"))
+        if len(parts) >= 3 and parts[2].startswith(prefix):
+            data = bytes.fromhex(parts[2][len(prefix):].decode())
+            out.append(unpack(lay, data)["Tick"])
     return out
 
 

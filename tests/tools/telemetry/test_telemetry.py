@@ -25,6 +25,7 @@ os.environ.setdefault("RERUN_ANALYTICS", "0")
 
 from finhil.bus.codec import REASONS, Encoder
 from finhil.bus.load import frame_bits
+from finhil.bus.wire import WIRE
 from finhil.tools.telemetry import blueprint as lay
 from finhil.tools.telemetry.args import parse_rerun
 from finhil.tools.telemetry.model import TelemetryModel
@@ -140,8 +141,10 @@ def test_tap_never_raises_on_garbage(tmp_path: Path) -> None:
     tap = TelemetryTap(tmp_path / "t.rrd", process=False, warn=warnings.append)
     std = {"is_extended_id": False}
     tap.on_message_received(can.Message(arbitration_id=0x7FF, data=b"\x00" * 8, **std))
-    tap.on_message_received(can.Message(arbitration_id=0x181, is_error_frame=True, **std))
-    tap.on_message_received(can.Message(arbitration_id=0x080, data=b"\x01\x02", **std))
+    tap.on_message_received(can.Message(arbitration_id=WIRE.frame_id("SENS_RATES"),
+                                        is_error_frame=True, **std))
+    tap.on_message_received(can.Message(arbitration_id=WIRE.frame_id("SYNC"),  # short: 2 bytes
+                                        data=b"\x01\x02", **std))
     for msg in period_traffic(Encoder(), 0):
         tap.on_message_received(msg)
     stats = tap.stop()
