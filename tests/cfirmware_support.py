@@ -116,18 +116,53 @@ def m4_back_to_back(refs: dict[str, tuple[Path, Path]], scenario: str, tmp: Path
     assert min(cycles) > 0 and max(cycles) < 1 << 24
 
 
+def sensor_frames(img, **changed: dict) -> list[tuple[str, dict]]:
+    """One period's plant frames of a frame script, raw: the four sensor frames (the start
+    depth, the design speed, small rates), FIN_STATUS last (fins at 0, no limit); `changed`:
+    per message the signal values to replace (`SENS_SPEED={"U": 21072}`)."""
+    from finhil.bus.codec import signal_layout
+    from finhil.tools.session.config import START_DEPTH_M
+
+    depth_lsb, speed_lsb = (signal_layout(msg, sig).scale for msg, sig in  # SI per count
+                            (("SENS_DEPTH", "Depth"), ("SENS_SPEED", "U")))
+    frames = [("SENS_DEPTH", {"Depth": round(START_DEPTH_M / depth_lsb), "DepthRate": 40,
+                              "PsiDot": -30}),
+              ("SENS_ATTITUDE", {"Phi": 0, "Theta": 12, "Psi": 100}),
+              ("SENS_RATES", {"P": 0, "Q": 3, "R": -30}),
+              ("SENS_SPEED", {"U": round(img.design_point.speed_mps / speed_lsb), "V": 0,
+                              "W": 0}),
+              ("FIN_STATUS", {f"{f}{k}": 0 for f in ("Stern", "Rudder", "Sail")
+                              for k in ("RateLimited", "PosLimited", "Timeout", "Angle")})]
+    return [(name, {**raw, **changed.get(name, {})}) for name, raw in frames]
+
+
+def op_cmd(tick: int, arm: int = 0, hold: int = 0, mode: int = 0, c=(200, -150)
+           ) -> tuple[str, dict]:
+    """An OP_CMD for period `tick` (raw: Arm 1 arms, Mode 0 is MANUAL, c the two commands)."""
+    return ("OP_CMD", {"Tick": tick % WIRE.modulus("OP_CMD", "Tick"), "Arm": arm,
+                       "Hold": hold, "Mode": mode, "Cmd0": c[0], "Cmd1": c[1]})
+
+
+# NMT reset of the fin controller (at the next SYNC: what came before it is lost)
+NMT_RESET = ("NMT", {"Command": WIRE.choices("NMT", "Command")["RESET_NODE"],
+                     "NodeId": WIRE.node_id("HB_FIRMWARE")})
+
 # a frame script: per period the frames before SYNC (DBC name, raw values) and whether to
 # corrupt that period's OP_CMD CRC
 Script = list[tuple[list[tuple[str, dict]], bool]]
 
 
-def play_script(send: Callable, recv: Callable[[int], list], script: Script) -> list:
-    """Send each period's frames and SYNC; the FIN_CMD and FW_STATUS answered, raw, without
-    the CRC, as (tick, name, values)."""
+ANSWERS = frozenset({"FIN_CMD", "FW_STATUS"})  # what a frame script's players collect
+
+
+def play_script(send: Callable, recv: Callable[[int], list], script: Script,
+                accept: frozenset[str] = ANSWERS) -> list:
+    """Send each period's frames and SYNC; the answers of the messages in `accept`, raw,
+    without the CRC, as (tick, name, values)."""
     from finhil.bus.codec import Decoder, Encoder
 
     enc = Encoder()
-    dec = Decoder(accept={"FIN_CMD", "FW_STATUS"}, physical=False)
+    dec = Decoder(accept=set(accept), physical=False)
     out = []
     for tick, (frames, bad_crc) in enumerate(script):
         for name, raw in frames:
@@ -155,7 +190,8 @@ def until(bus, message: str, timeout_s: float = 10.0) -> list:
     return got
 
 
-def play_python(app, script: Script, channel: str) -> tuple[object, list]:
+def play_python(app, script: Script, channel: str, accept: frozenset[str] = ANSWERS
+                ) -> tuple[object, list]:
     """The script to the Python firmware node running `app` (a FirmwareApp) on an in-process
     lockstep bus: (the node, the answers)."""
     from finhil.bus.inprocess import LockstepBus
@@ -169,13 +205,14 @@ def play_python(app, script: Script, channel: str) -> tuple[object, list]:
         return list(iter(lambda: master.recv(0.0), None))
 
     try:
-        return node, play_script(master.send, recv, script)
+        return node, play_script(master.send, recv, script, accept)
     finally:
         master.shutdown()
         fw_bus.shutdown()
 
 
-def play_native(img, script: Script, workdir: Path, db=None) -> list:
+def play_native(img, script: Script, workdir: Path, db=None,
+                accept: frozenset[str] = ANSWERS) -> list:
     """The script to the native C firmware of `img` (built with database `db`, the shipped
     one unless given) on its SLCAN line: the answers."""
     from finhil.tools.firmware import cfirmware
@@ -184,7 +221,7 @@ def play_native(img, script: Script, workdir: Path, db=None) -> list:
     bus = cfirmware.open_device_bus(dev.spec)
     try:
         until(bus, "HB_FIRMWARE")  # the boot-up heartbeat
-        return play_script(bus.send, lambda _tick: until(bus, "FIN_CMD"), script)
+        return play_script(bus.send, lambda _tick: until(bus, "FIN_CMD"), script, accept)
     finally:
         bus.shutdown()
         dev.proc.terminate()

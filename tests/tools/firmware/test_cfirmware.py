@@ -18,15 +18,17 @@ from cfirmware_support import (
     Script,
     assert_back_to_back,
     m4_back_to_back,
+    op_cmd,
     play_native,
     play_python,
     python_reference_runs,
     run_with,
+    sensor_frames,
 )
 from cli_support import run_main
 from provisioned import require_tool
 
-from finhil.bus.codec import DBC_PATH, e2e_crc, layouts, signal_layout
+from finhil.bus.codec import DBC_PATH, e2e_crc, layouts
 from finhil.bus.wire import WIRE
 from finhil.firmware_sim.image import load
 from finhil.tools.firmware import cfirmware
@@ -208,50 +210,32 @@ def _operator_script(img) -> Script:
     OP_CMD's CRC — arming, a command, then what the fin controller's own checks refuse: an
     OP_CMD for another period, in another mode, with a bad CRC, a hold, OP_PARAM values out of
     range and one in range (the sensor timeout), the sensors going quiet, a disarm."""
-    from finhil.tools.session.config import START_DEPTH_M
-
-    depth_lsb, speed_lsb = (signal_layout(msg, sig).scale for msg, sig in  # SI per count
-                            (("SENS_DEPTH", "Depth"), ("SENS_SPEED", "U")))
-    sens = [("SENS_DEPTH", {"Depth": round(START_DEPTH_M / depth_lsb), "DepthRate": 40,
-                            "PsiDot": -30}),
-            ("SENS_ATTITUDE", {"Phi": 0, "Theta": 12, "Psi": 100}),
-            ("SENS_RATES", {"P": 0, "Q": 3, "R": -30}),
-            ("SENS_SPEED", {"U": round(img.design_point.speed_mps / speed_lsb), "V": 0,
-                            "W": 0})]
-    status = ("FIN_STATUS", {f"{f}{k}": 0 for f in ("Stern", "Rudder", "Sail")
-                             for k in ("RateLimited", "PosLimited", "Timeout", "Angle")})
-
-    modulus = WIRE.modulus("OP_CMD", "Tick")
-
-    def cmd(tick: int, arm: int = 0, hold: int = 0, mode: int = 0, c=(200, -150)):
-        return ("OP_CMD", {"Tick": tick % modulus, "Arm": arm, "Hold": hold, "Mode": mode,
-                           "Cmd0": c[0], "Cmd1": c[1]})
-
+    *sens, status = sensor_frames(img)
     script = []
     for k in range(16):
         frames = [] if 9 <= k <= 12 else list(sens)
         frames.append(status)
         bad_crc = False
         if k == 0:
-            frames.append(cmd(k, arm=1))
+            frames.append(op_cmd(k, arm=1))
         elif k == 3:
-            frames.append(cmd(k, mode=3, c=(900, 900)))  # not MANUAL: refused
+            frames.append(op_cmd(k, mode=3, c=(900, 900)))  # not MANUAL: refused
         elif k == 4:
-            frames.append(cmd(k, c=(900, 900)))
+            frames.append(op_cmd(k, c=(900, 900)))
             bad_crc = True  # the decoder's rejection
         elif k == 5:
-            frames.append(cmd(k, hold=1, c=(900, 900)))
+            frames.append(op_cmd(k, hold=1, c=(900, 900)))
         elif k == 13:  # for another period: refused; the next one's counter then goes back
-            frames.append(cmd(k + 2, c=(900, 900)))  # (rejected by the decoder as skipped)
+            frames.append(op_cmd(k + 2, c=(900, 900)))  # (rejected by the decoder as skipped)
         elif k == 6:
             frames += [("OP_PARAM", {"Index": 0, "Value": 0}),  # out of range
                        ("OP_PARAM", {"Index": 1, "Value": 101}),
                        ("OP_PARAM", {"Index": 0, "Value": 2})]
-            frames.append(cmd(k))
+            frames.append(op_cmd(k))
         elif k == 15:
-            frames.append(cmd(k, arm=2))
+            frames.append(op_cmd(k, arm=2))
         elif k not in (10, 11):  # two periods without any command
-            frames.append(cmd(k))
+            frames.append(op_cmd(k))
         script.append((frames, bad_crc))
     return script
 

@@ -10,13 +10,12 @@ from pathlib import Path
 
 import cantools
 import pytest
-from cfirmware_support import Script, play_native, play_python
+from cfirmware_support import Script, op_cmd, play_native, play_python, sensor_frames
 from provisioned import require_tool
-from test_cfirmware import _operator_script
 
 from finhil.bus.codec import DBC_PATH
 from finhil.bus.wire import WIRE, WireFacts
-from finhil.firmware_sim.app import TICK_MODULUS, AppWire, FirmwareApp, Params, State
+from finhil.firmware_sim.app import AppWire, FirmwareApp, Params, State
 from finhil.firmware_sim.image import load
 
 SHIPPED_RANGE = "SENSOR_TIMEOUT 1..50"
@@ -46,16 +45,14 @@ def _script(img) -> Script:
     """Per period, the frames before SYNC: sensors and FIN_STATUS (none in QUIET), OP_CMD with
     Arm 2 first, then 0; OP_PARAM sensor timeout 2 (within the shipped range, not the copy's)
     and 55 (the reverse) in period 1."""
-    # the sensor and FIN_STATUS frames of test_cfirmware's operator script (its period 1)
-    sens = [f for f in _operator_script(img)[1][0] if f[0] != "OP_CMD"]
+    sens = sensor_frames(img)
     script = []
     for k in range(18):
         frames = [] if k in QUIET else list(sens)
         if k == 1:
             frames += [("OP_PARAM", {"Index": 0, "Value": 2}),
                        ("OP_PARAM", {"Index": 0, "Value": 55})]
-        frames.append(("OP_CMD", {"Tick": k % TICK_MODULUS, "Arm": 2 if k == 0 else 0, "Hold": 0,
-                                  "Mode": 0, "Cmd0": 200, "Cmd1": -150}))
+        frames.append(op_cmd(k, arm=2 if k == 0 else 0))
         script.append((frames, False))  # (the frames, no CRC corrupted)
     return script
 

@@ -11,16 +11,18 @@ from pathlib import Path
 import pytest
 from cfirmware_support import (
     FIN_CMD,
+    NMT_RESET,
     Script,
     assert_back_to_back,
     frames,
+    op_cmd,
     play_native,
     play_python,
     run_with,
+    sensor_frames,
 )
 from provisioned import require_tool
 
-from finhil.bus.wire import WIRE
 from finhil.firmware_sim.image import load
 from finhil.plant.vehicle import find
 from finhil.tools.design.feedforward import add_to_image
@@ -81,30 +83,16 @@ def _reset_script(img) -> Script:
     node armed again in that same period (no STANDBY step between); a second reset in period 9
     (one STANDBY step) and armed again in 10; neither speed log nor roll angle from the first
     reset until period 13; a command every period (`_cmd0`)."""
-    from test_cfirmware import _operator_script
-
-    modulus = WIRE.modulus("OP_CMD", "Tick")
-    reset = ("NMT", {"Command": WIRE.choices("NMT", "Command")["RESET_NODE"],
-                     "NodeId": WIRE.node_id("HB_FIRMWARE")})
-    full = []
-    for name, raw in _operator_script(img)[1][0]:
-        if name == "SENS_SPEED":
-            raw = {**raw, "U": SPEED_RAW}
-        elif name == "SENS_ATTITUDE":
-            raw = {**raw, "Phi": PHI_RAW}
-        if name != "OP_CMD":
-            full.append((name, raw))
+    full = sensor_frames(img, SENS_SPEED={"U": SPEED_RAW}, SENS_ATTITUDE={"Phi": PHI_RAW})
     quiet = [f for f in full if f[0] not in ("SENS_SPEED", "SENS_ATTITUDE")]
     script = []
     for k in range(16):
         frames = list(quiet if k in QUIET_AFTER_RESET else full)
         if k == 5:
-            frames = [*full, reset, *quiet]  # what came before the reset is gone with the RAM
+            frames = [*full, NMT_RESET, *quiet]  # what came before the reset is lost
         elif k == 9:
-            frames = [reset]
-        arm = 1 if k in (0, 5, 10) else 0
-        frames.append(("OP_CMD", {"Tick": k % modulus, "Arm": arm, "Hold": 0, "Mode": 0,
-                                  "Cmd0": _cmd0(k), "Cmd1": -150}))
+            frames = [NMT_RESET]
+        frames.append(op_cmd(k, arm=1 if k in (0, 5, 10) else 0, c=(_cmd0(k), -150)))
         script.append((frames, False))
     return script
 
