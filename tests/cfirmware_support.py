@@ -2,11 +2,22 @@
 
 from __future__ import annotations
 
+import time
+from collections.abc import Callable
 from pathlib import Path
 
 from cli_support import run_main
 
-FIN_CMD, FW_STATUS, HEARTBEAT = "182#", "282#", "702#"
+from finhil.bus.wire import WIRE
+
+
+def log_prefix(message: str) -> str:
+    """How a can.log line names a frame of the DBC's `message`: its ID as "%03X#"."""
+    return f"{WIRE.frame_id(message):03X}#"
+
+
+FIN_CMD, FW_STATUS, HEARTBEAT, FW_PERF = (log_prefix(m) for m in
+                                          ("FIN_CMD", "FW_STATUS", "HB_FIRMWARE", "FW_PERF"))
 
 
 def run_with(firmware: str, image: Path, scenario: str, out: Path,
@@ -99,7 +110,119 @@ def m4_back_to_back(refs: dict[str, tuple[Path, Path]], scenario: str, tmp: Path
     assert s["firmware"]["answers_missing"] == s.get("answers_faulted", 0)
     log = tmp / "run" / "can.log"
     assert_back_to_back(ref, log, watchdog_frames=scenario == "fault-tour")
-    perf = frames(log, "482#")
+    perf = frames(log, FW_PERF)
     assert len(perf) == len(frames(log, FW_STATUS))
     cycles = [int.from_bytes(bytes.fromhex(f.split("#")[1])[2:6], "little") for f in perf]
     assert min(cycles) > 0 and max(cycles) < 1 << 24
+
+
+def sensor_frames(img, **changed: dict) -> list[tuple[str, dict]]:
+    """One period's plant frames of a frame script, raw: the four sensor frames (the start
+    depth, the design speed, small rates), FIN_STATUS last (fins at 0, no limit); `changed`:
+    per message the signal values to replace (`SENS_SPEED={"U": 21072}`)."""
+    from finhil.bus.codec import signal_layout
+    from finhil.tools.session.config import START_DEPTH_M
+
+    depth_lsb, speed_lsb = (signal_layout(msg, sig).scale for msg, sig in  # SI per count
+                            (("SENS_DEPTH", "Depth"), ("SENS_SPEED", "U")))
+    frames = [("SENS_DEPTH", {"Depth": round(START_DEPTH_M / depth_lsb), "DepthRate": 40,
+                              "PsiDot": -30}),
+              ("SENS_ATTITUDE", {"Phi": 0, "Theta": 12, "Psi": 100}),
+              ("SENS_RATES", {"P": 0, "Q": 3, "R": -30}),
+              ("SENS_SPEED", {"U": round(img.design_point.speed_mps / speed_lsb), "V": 0,
+                              "W": 0}),
+              ("FIN_STATUS", {f"{f}{k}": 0 for f in ("Stern", "Rudder", "Sail")
+                              for k in ("RateLimited", "PosLimited", "Timeout", "Angle")})]
+    return [(name, {**raw, **changed.get(name, {})}) for name, raw in frames]
+
+
+def op_cmd(tick: int, arm: int = 0, hold: int = 0, mode: int = 0, c=(200, -150)
+           ) -> tuple[str, dict]:
+    """An OP_CMD for period `tick` (raw: Arm 1 arms, Mode 0 is MANUAL, c the two commands)."""
+    return ("OP_CMD", {"Tick": tick % WIRE.modulus("OP_CMD", "Tick"), "Arm": arm,
+                       "Hold": hold, "Mode": mode, "Cmd0": c[0], "Cmd1": c[1]})
+
+
+# NMT reset of the fin controller (at the next SYNC: what came before it is lost)
+NMT_RESET = ("NMT", {"Command": WIRE.choices("NMT", "Command")["RESET_NODE"],
+                     "NodeId": WIRE.node_id("HB_FIRMWARE")})
+
+# a frame script: per period the frames before SYNC (DBC name, raw values) and whether to
+# corrupt that period's OP_CMD CRC
+Script = list[tuple[list[tuple[str, dict]], bool]]
+
+
+ANSWERS = frozenset({"FIN_CMD", "FW_STATUS"})  # what a frame script's players collect
+
+
+def play_script(send: Callable, recv: Callable[[int], list], script: Script,
+                accept: frozenset[str] = ANSWERS) -> list:
+    """Send each period's frames and SYNC; the answers of the messages in `accept`, raw,
+    without the CRC, as (tick, name, values)."""
+    from finhil.bus.codec import Decoder, Encoder
+
+    enc = Encoder()
+    dec = Decoder(accept=set(accept), physical=False)
+    out = []
+    for tick, (frames, bad_crc) in enumerate(script):
+        for name, raw in frames:
+            m = enc.encode(name, raw, raw=True)
+            if name == "OP_CMD" and bad_crc:
+                m.data[0] ^= 0x5A
+            send(m)
+        send(enc.encode("SYNC", {"Tick": tick}))
+        for m in recv(tick):
+            fr = dec.decode(m)
+            if fr is not None:
+                out.append((tick, fr.name, {k: v for k, v in fr.raw.items() if k != "CRC"}))
+    return out
+
+
+def until(bus, message: str, timeout_s: float = 10.0) -> list:
+    """The frames received up to the first of the DBC's `message` (FIN_CMD ends an answer,
+    the heartbeat the boot), or those of `timeout_s` without it."""
+    frame_id = WIRE.frame_id(message)
+    got: list = []
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end and not (got and got[-1].arbitration_id == frame_id):
+        if (msg := bus.recv(0.2)) is not None:
+            got.append(msg)
+    return got
+
+
+def play_python(app, script: Script, channel: str, accept: frozenset[str] = ANSWERS
+                ) -> tuple[object, list]:
+    """The script to the Python firmware node running `app` (a FirmwareApp) on an in-process
+    lockstep bus: (the node, the answers)."""
+    from finhil.bus.inprocess import LockstepBus
+    from finhil.firmware_sim.node import FirmwareNode
+
+    master, fw_bus = LockstepBus(channel), LockstepBus(channel)
+    node = FirmwareNode(app, fw_bus, app.image.rate_hz)
+
+    def recv(_tick: int) -> list:
+        node.service()
+        return list(iter(lambda: master.recv(0.0), None))
+
+    try:
+        return node, play_script(master.send, recv, script, accept)
+    finally:
+        master.shutdown()
+        fw_bus.shutdown()
+
+
+def play_native(img, script: Script, workdir: Path, db=None,
+                accept: frozenset[str] = ANSWERS) -> list:
+    """The script to the native C firmware of `img` (built with database `db`, the shipped
+    one unless given) on its SLCAN line: the answers."""
+    from finhil.tools.firmware import cfirmware
+
+    dev = cfirmware.start(img, "native", bus=None, workdir=workdir, db=db)
+    bus = cfirmware.open_device_bus(dev.spec)
+    try:
+        until(bus, "HB_FIRMWARE")  # the boot-up heartbeat
+        return play_script(bus.send, lambda _tick: until(bus, "FIN_CMD"), script, accept)
+    finally:
+        bus.shutdown()
+        dev.proc.terminate()
+        dev.proc.wait(10)
