@@ -179,9 +179,9 @@ def build_images(spec: CampaignSpec, out: Path, say: Callable[[str], None]) -> N
         if folder.exists():
             shutil.rmtree(folder)
         folder.mkdir(parents=True)
-        say(f"designing and building the nominal {arm.controller} image at {spec.rate_hz} Hz "
-            f"into {folder}")
-        prepare(folder, arm.controller, None, None, None, spec.rate_hz)
+        say(f"designing ({arm.design} choices) and building the nominal {arm.controller} image "
+            f"at {spec.rate_hz} Hz into {folder}")
+        prepare(folder, arm.controller, None, None, None, spec.rate_hz, choices=arm.design)
 
 
 @contextlib.contextmanager

@@ -13,6 +13,7 @@ plant samples, the campaign's seed, the distributions to sample and the pass/fai
     [[arm]]
     controller = "psi-zdot"         # or image = "path/fw-image.json"
     scenario = "step-small"         # a shipped scenario or a path
+    design = "reference"            # its nominal design's choices: reference, thesis, settling
 
     [coefficients.group.heave]      # one relative error shared by the group's coefficients
     equations = ["Z", "M"]          # or names = ["Zw", "Mq", ...]; independent = true: one each
@@ -82,6 +83,7 @@ from finhil.plant.faults import FaultError, parse_faults
 from finhil.plant.vehicle import FIN_NAMES, SENSOR_NAMES
 from finhil.tools.campaign.criteria import Criteria, criteria_from
 from finhil.tools.campaign.seaway import SeaPlan, parse_plan
+from finhil.tools.design.choice_sets import CHOICE_SETS
 from finhil.tools.design.controllers import CONTROLLER_OUTPUTS
 from finhil.tools.errors import UsageError
 from finhil.tools.session.scenario import ScenarioError, frame_names
@@ -129,6 +131,9 @@ class Arm:
     image: str | None
     scenario: str
     criteria: Criteria  # the campaign's, with the arm's own `criteria` table over them
+    #: the choice set its nominal design is made with (`choice_sets.CHOICE_SETS`; a controller
+    #: arm only)
+    design: str = "reference"
 
 
 @dataclass(frozen=True)
@@ -308,10 +313,17 @@ def _arms(path: str, data, criteria: dict, reqs: RequirementSet | None) -> tuple
     arms = []
     for i, a in enumerate(data):
         key = f"arm[{i}]"
-        a = _table(path, a, key, {"name", "controller", "image", "scenario", "criteria"})
+        a = _table(path, a, key, {"name", "controller", "image", "scenario", "criteria",
+                                  "design"})
         ctl, img = a.get("controller"), a.get("image")
         if (ctl is None) == (img is None):
             raise _fail(path, key, "needs exactly one of controller and image")
+        design = a.get("design", CHOICE_SETS[0])
+        if ctl is None and "design" in a:
+            raise _fail(path, f"{key}.design", "an image arm flies its image: no design")
+        if design not in CHOICE_SETS:
+            raise _fail(path, f"{key}.design", f"must be one of {', '.join(CHOICE_SETS)}, got "
+                                               f"{str(design)[:40]!r}")
         if ctl is not None and (not isinstance(ctl, str) or ctl not in CONTROLLER_OUTPUTS):
             raise _fail(path, f"{key}.controller", f"must be one of "
                                                    f"{', '.join(CONTROLLER_OUTPUTS)}, got {ctl!r}")
@@ -331,7 +343,7 @@ def _arms(path: str, data, criteria: dict, reqs: RequirementSet | None) -> tuple
             raise _fail(path, f"{key}.name", "must be a non-empty string")
         own = _table(path, a.get("criteria", {}), f"{key}.criteria")
         arms.append(Arm(name, ctl, img, scen, _criteria(path, f"{key}.criteria",
-                                                        {**criteria, **own}, reqs)))
+                                                        {**criteria, **own}, reqs), design))
     names = [a.name for a in arms]
     if len(set(names)) != len(names):
         raise _fail(path, "arm", f"arm names must differ, got {names}")

@@ -53,6 +53,14 @@ SETTLING_CHOICES = {
     R_THETA: {"crossover_rad_s": 0.1, "q": 30.0, "scaling": "reference",
               "integrator_noise": (3.0, 0.0)},
 }
+def choices_for(which: str, controller: str) -> dict:
+    """The DesignRequest choices of the named set (`choice_sets.CHOICE_SETS`: the `finhil
+    design --thesis / --settling` flags, a campaign arm's `design`) for one controller."""
+    if which == "settling":
+        return SETTLING_CHOICES[controller]
+    return {"thesis": THESIS_CHOICES, "reference": REFERENCE_CHOICES}[which]
+
+
 #: the largest integrator noise accepted (relative to L's largest column)
 MAX_INTEGRATOR_NOISE = 1000.0
 

@@ -27,11 +27,9 @@ from finhil.plant.vehicle import load
 from finhil.tools.design import lqg_ltr as lt
 from finhil.tools.design.analysis import analyse, closed_loop
 from finhil.tools.design.point import (
-    REFERENCE_CHOICES,
-    SETTLING_CHOICES,
-    THESIS_CHOICES,
     Design,
     DesignRequest,
+    choices_for,
     loop_crossover,
     run_design,
 )
@@ -40,16 +38,7 @@ from finhil.tools.design.verify import run_check
 
 #: the choice sets compared: the thesis's, the reference (the defaults) and settling-first
 #: (the reference plus noise on the fin-command integrators, per controller)
-WHICH = ("thesis", "reference", "settling")
-
-
-def choices(which: str, controller: str) -> dict:
-    """The DesignRequest choices of one set (`WHICH`) for one controller."""
-    if which == "settling":
-        return SETTLING_CHOICES[controller]
-    return {"thesis": THESIS_CHOICES, "reference": REFERENCE_CHOICES}[which]
-
-
+WHICH = ("thesis", "reference", "settling")  # the doc's order of choice_sets.CHOICE_SETS
 SCENARIOS = {PSI_ZDOT: ("nominal-small", "step-small"),
              R_THETA: ("nominal-small", "step-small-r-theta")}
 
@@ -125,7 +114,7 @@ def linear_row(d: Design) -> dict:
 def designs(which: str) -> dict[str, Design]:
     """Both controllers designed with the named choices (one of `WHICH`)."""
     v = load(None)
-    return {c: run_design(v, DesignRequest(controller=c, **choices(which, c)))
+    return {c: run_design(v, DesignRequest(controller=c, **choices_for(which, c)))
             for c in lt.CONTROLLERS}
 
 
@@ -134,7 +123,7 @@ def nonlinear_rows(which: str, work: Path) -> dict[str, list[dict]]:
     out = {}
     for c in lt.CONTROLLERS:
         folder = work / which / c
-        write_design(folder, DesignRequest(controller=c, **choices(which, c)), None)
+        write_design(folder, DesignRequest(controller=c, **choices_for(which, c)), None)
         out[c] = [run_check(folder / "design.json", sc, c, folder / sc) for sc in SCENARIOS[c]]
     return out
 

@@ -27,20 +27,22 @@ from finhil.tools.spec.requirements import RequirementSet
 
 def prepare(out: Path, controller: str, vehicle: str | None, design: str | None,
             image: str | None, rate_hz: int = DEFAULT_RATE_HZ,
-            progress: Callable[[str], None] | None = None) -> Path:
+            progress: Callable[[str], None] | None = None, choices: str = "reference") -> Path:
     """The image to run: given, built from a given design, or designed (for `vehicle`, a name
-    or a path) and built here at `rate_hz` into `out`; `progress` hears each long step."""
+    or a path, with the named choice set: `point.CHOICE_SETS`) and built here at `rate_hz` into
+    `out`; `progress` hears each long step."""
     if image:
         return Path(image)
     say = progress or (lambda _text: None)
 
     if design is None:
         # deferred: the design stack (python-control, scipy), only for a run that designs
-        from finhil.tools.design.point import DesignRequest
+        from finhil.tools.design.point import DesignRequest, choices_for
         from finhil.tools.design.report import write_design
 
         say(f"designing the {controller} controller (LQG/LTR, robustness analysis, plots)")
-        write_design(out / "design", DesignRequest(controller=controller), vehicle)
+        write_design(out / "design", DesignRequest(controller=controller,
+                                                   **choices_for(choices, controller)), vehicle)
         design = str(out / "design" / "design.json")
     say(f"building the firmware image at {rate_hz} Hz (realizations compared, quantized, "
         "fidelity checked)")

@@ -19,15 +19,33 @@ GOOD = {"seed": 1, "cases": 2, "arm": [{"controller": "psi-zdot", "scenario": "s
 def test_the_shipped_campaign_loads_by_name() -> None:
     spec = load("coefficient-tolerance")
     assert spec.name == "coefficient-tolerance"
-    assert [a.controller for a in spec.arms] == ["psi-zdot", "r-theta"]
-    assert spec.total_cases == 2 * spec.cases
+    assert [a.controller for a in spec.arms] == ["psi-zdot", "r-theta"] * 2
+    assert [a.design for a in spec.arms] == ["reference"] * 2 + ["settling"] * 2
+    assert len({a.name for a in spec.arms}) == 4
+    assert spec.total_cases == 4 * spec.cases
     assert {"group.Z", "group.M", "coef.Mds", "speed_kn"} <= set(spec.parameters)
     # judged by requirement ids, both arms alike: the limits are the specification's
     ids = ["2.5-settling", "2.5-steady-state", "servo-rate", "servo-deflection",
            "depth-excursion"]
-    assert spec.arms[0].criteria.ids == spec.arms[1].criteria.ids == ids
+    assert all(a.criteria.ids == ids for a in spec.arms)
     assert spec.arms[0].criteria.requirements.get("depth-excursion").max == shipped().get(
         "depth-excursion").max
+
+
+def test_an_arm_names_its_design_choices_or_is_refused() -> None:
+    """`design` picks the nominal design's choice set (default the reference); an unknown set,
+    or a design on an image arm, is refused in one line naming the key."""
+    spec = from_dict({**GOOD, "arm": [{"controller": "r-theta", "scenario": "step-small",
+                                       "design": "settling"},
+                                      {"controller": "psi-zdot", "scenario": "step-small",
+                                       "name": "b"}]})
+    assert [a.design for a in spec.arms] == ["settling", "reference"]
+    with pytest.raises(CampaignError, match=r"arm\[0\]\.design.*must be one of reference"):
+        from_dict({**GOOD, "arm": [{"controller": "psi-zdot", "scenario": "step-small",
+                                    "design": "fast"}]})
+    with pytest.raises(CampaignError, match=r"arm\[0\]\.design.*an image arm"):
+        from_dict({**GOOD, "arm": [{"image": "fw-image.json", "scenario": "step-small",
+                                    "design": "settling"}]})
 
 
 def test_an_arm_switches_a_requirement_off_over_the_campaign() -> None:
@@ -179,6 +197,27 @@ def test_a_resumed_campaign_reuses_its_nominal_images(tmp_path: Path,
     said: list[str] = []
     build_images(spec, tmp_path, said.append)
     assert said == [] and target.stat().st_mtime_ns == stamp
+
+
+def test_a_settling_arm_builds_the_settling_design(tmp_path: Path) -> None:
+    """An arm's `design = "settling"` is the design its nominal image is built from: the
+    design.json in DIR/images/<arm>/ carries the settling choices' integrator noise (the
+    reference's carries none)."""
+    import json
+
+    from finhil.tools.campaign.case import image_path
+    from finhil.tools.campaign.driver import build_images
+    from finhil.tools.design.point import SETTLING_CHOICES
+
+    spec = from_dict({**GOOD, "arm": [{"controller": "r-theta", "scenario": "step-small",
+                                       "design": "settling"}]}, path=str(tmp_path / "c.toml"))
+    said: list[str] = []
+    build_images(spec, tmp_path, said.append)
+    assert len(said) == 1 and "settling choices" in said[0]
+    art = json.loads((image_path(spec, spec.arms[0], tmp_path).parent / "design" /
+                      "design.json").read_text())
+    assert art["integrator_noise"] == list(SETTLING_CHOICES["r-theta"]["integrator_noise"])
+    assert art["q"] == SETTLING_CHOICES["r-theta"]["q"]
 
 
 def test_the_documented_example_is_a_valid_campaign() -> None:
