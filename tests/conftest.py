@@ -9,12 +9,23 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
+from tiers import is_slow
 from vehicle_support import SPEED_MPS, TURN_RUDDER_RAD
 
 from finhil.plant import trim as trim_mod
 from finhil.plant.dynamics import Plant
 from finhil.plant.linearize import Linearization, linearize
 from finhil.plant.vehicle import Vehicle, load
+
+TESTS = Path(__file__).resolve().parent
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """Mark the slow part's tests `slow` (tests/tiers.py): `-m "not slow"` is the fast part."""
+    for item in items:
+        path = Path(str(item.fspath)).resolve()
+        if path.is_relative_to(TESTS) and is_slow(path.relative_to(TESTS).as_posix()):
+            item.add_marker(pytest.mark.slow)
 
 
 @pytest.fixture(scope="session")
