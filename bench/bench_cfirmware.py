@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import statistics
 import subprocess
 import sys
@@ -65,58 +66,90 @@ def _cycles(log: Path) -> list[int]:
     return out
 
 
-def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--scenario", default="appendix-c")
-    ap.add_argument("--image", default=None, help="default: designed and built by the first run")
-    args = ap.parse_args()
+def design_image(root: Path, scenario: str = "appendix-c") -> Path:
+    """The image `finhil run --scenario SCENARIO` designs and builds, in `root / "design"`."""
+    finhil = Path(sys.executable).with_name("finhil")
+    subprocess.run([str(finhil), "run", "--scenario", scenario, "--operator", "direct",
+                    "--rerun", "off", "--out", str(root / "design")], check=True,
+                   capture_output=True)
+    return root / "design" / "fw-image.json"
+
+
+def measure(scenario: str = "appendix-c", image: Path | None = None, say=print) -> dict:
+    """Run the scenario with each firmware and the native one in real time; the M4 image's
+    size, its per-step SysTick cycles, the native StepTimeUs and each run's real-time factor,
+    with the machine's CPU count and 1-min load average at the start and the end.
+    `say(text)` hears each stage."""
+    load_start = os.getloadavg()[0]
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp)
-        image = Path(args.image) if args.image else None
         rtf = {}
         for i, fw in enumerate(("python", "native", "m4"), 1):
-            print(f"[{i}/3] finhil run --firmware {fw} --scenario {args.scenario}", flush=True)
+            say(f"[{i}/3] finhil run --firmware {fw} --scenario {scenario}")
             if image is None:  # the first run designs and builds the image the others take
-                finhil = Path(sys.executable).with_name("finhil")
-                subprocess.run([str(finhil), "run", "--scenario", args.scenario, "--operator",
-                                "direct", "--rerun", "off", "--out", str(root / "design")],
-                               check=True, capture_output=True)
-                image = root / "design" / "fw-image.json"
-            s = _run(fw, image, args.scenario, root / fw)
+                image = design_image(root, scenario)
+            s = _run(fw, image, scenario, root / fw)
             rtf[fw] = (s["sim_s"], s["wall_s"], s["realtime_factor"])
-        print("[+] finhil run --firmware native --realtime (12 s of a short scenario: the "
-              "native step timed on the monotonic clock, FW_STATUS.StepTimeUs)", flush=True)
+        say("[+] finhil run --firmware native --realtime (12 s of a short scenario: the "
+            "native step timed on the monotonic clock, FW_STATUS.StepTimeUs)")
         short = root / "short.toml"
         short.write_text(SHORT)
         _run("native", image, str(short), root / "rt", ("--realtime",))
         step_us = _step_us(root / "rt" / "can.log")
         img = load(image)  # read while the run folder that holds it exists
         elf = cfirmware.build(img, "m4")
-        size = cfirmware.size(elf)
-        cyc = _cycles(root / "m4" / "can.log")
-    print(f"M4 image ({elf.name}, arm-none-eabi-size): text {size['text']} B, data "
-          f"{size['data']} B, bss {size['bss']} B -> flash {size['flash']} B, RAM {size['ram']} B"
-          " (the static stack not counted: it is the rest of the RAM)")
-    print(f"M4 step ({len(cyc)} steps of {args.scenario}): SysTick cycles mean "
-          f"{statistics.mean(cyc):.2f}, min {min(cyc)}, max {max(cyc)}; instructions mean "
-          f"{statistics.mean(cyc) * INSTRUCTIONS_PER_SYSTICK:.0f} "
-          f"(x{INSTRUCTIONS_PER_SYSTICK:g} at -icount shift={cfirmware.M4_ICOUNT_SHIFT}), min "
-          f"{min(cyc) * INSTRUCTIONS_PER_SYSTICK:.0f}, "
-          f"max {max(cyc) * INSTRUCTIONS_PER_SYSTICK:.0f}")
-    budget_us = cfirmware.image_fields(img)["step_budget_us"]
-    worst = max(cyc) * INSTRUCTIONS_PER_SYSTICK  # a real M4: about one cycle per instruction
-    worst_us = worst * 1e6 / cfirmware.M4_SYSCLK_HZ
-    kind = (f"scheduled ({img.schedule.mode}, {len(img.schedule.sets)} gain sets)"
-            if img.schedule is not None else "single design")
-    print(f"M4 worst step against the budget ({kind}): {worst:.0f} instructions = {worst_us:.0f} "
-          f"us on a {cfirmware.M4_SYSCLK_HZ / 1e6:g} MHz M4 at one cycle per instruction, "
-          f"{100 * worst_us / budget_us:.1f} % of the {budget_us} us step budget (the image's "
-          "step_budget_us)")
-    print(f"native step in real time ({len(step_us)} steps, StepTimeUs at 1 us resolution): "
-          f"mean {statistics.mean(step_us):.2f} us, max {max(step_us)} us")
-    for fw, (sim, wall, f) in rtf.items():
-        print(f"lockstep with the {fw} firmware: {sim:g} s simulated in {wall:.2f} s ({f:.0f}x "
-              "real time)")
+        sched = img.schedule
+        return {"scenario": scenario, "elf": elf.name, "size": cfirmware.size(elf),
+                "cycles": _cycles(root / "m4" / "can.log"), "step_us": step_us, "rtf": rtf,
+                "budget_us": cfirmware.image_fields(img)["step_budget_us"],
+                "mode": None if sched is None else sched.mode,
+                "sets": None if sched is None else len(sched.sets),
+                "cpus": os.cpu_count(), "load": (load_start, os.getloadavg()[0])}
+
+
+def worst_step(data: dict) -> tuple[float, float]:
+    """The worst step's instructions and its µs on a real M4 at one cycle per instruction."""
+    worst = max(data["cycles"]) * INSTRUCTIONS_PER_SYSTICK
+    return worst, worst * 1e6 / cfirmware.M4_SYSCLK_HZ
+
+
+def report(data: dict) -> list[str]:
+    """The CLI's lines after the runs: size, cycles, the worst step, the native step, RTFs."""
+    size, cyc = data["size"], data["cycles"]
+    ipc = INSTRUCTIONS_PER_SYSTICK
+    lines = [f"M4 image ({data['elf']}, arm-none-eabi-size): text {size['text']} B, data "
+             f"{size['data']} B, bss {size['bss']} B -> flash {size['flash']} B, RAM "
+             f"{size['ram']} B (the static stack not counted: it is the rest of the RAM)",
+             f"M4 step ({len(cyc)} steps of {data['scenario']}): SysTick cycles mean "
+             f"{statistics.mean(cyc):.2f}, min {min(cyc)}, max {max(cyc)}; instructions mean "
+             f"{statistics.mean(cyc) * ipc:.0f} (x{ipc:g} at -icount "
+             f"shift={cfirmware.M4_ICOUNT_SHIFT}), min {min(cyc) * ipc:.0f}, "
+             f"max {max(cyc) * ipc:.0f}"]
+    budget_us = data["budget_us"]
+    worst, worst_us = worst_step(data)
+    kind = (f"scheduled ({data['mode']}, {data['sets']} gain sets)"
+            if data["mode"] is not None else "single design")
+    lines.append(f"M4 worst step against the budget ({kind}): {worst:.0f} instructions = "
+                 f"{worst_us:.0f} us on a {cfirmware.M4_SYSCLK_HZ / 1e6:g} MHz M4 at one cycle "
+                 f"per instruction, {100 * worst_us / budget_us:.1f} % of the {budget_us} us "
+                 "step budget (the image's step_budget_us)")
+    step_us = data["step_us"]
+    lines.append(f"native step in real time ({len(step_us)} steps, StepTimeUs at 1 us "
+                 f"resolution): mean {statistics.mean(step_us):.2f} us, max {max(step_us)} us")
+    for fw, (sim, wall, f) in data["rtf"].items():
+        lines.append(f"lockstep with the {fw} firmware: {sim:g} s simulated in {wall:.2f} s "
+                     f"({f:.0f}x real time)")
+    return lines
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scenario", default="appendix-c")
+    ap.add_argument("--image", default=None, help="default: designed and built by the first run")
+    args = ap.parse_args()
+    data = measure(args.scenario, Path(args.image) if args.image else None,
+                   lambda text: print(text, flush=True))
+    print("\n".join(report(data)))
     return 0
 
 

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import random
 import shutil
 import statistics
@@ -87,6 +88,93 @@ def c_size(src: Path, cc: str, flags: list[str]) -> dict:
     return {"text": int(line[0]), "data": int(line[1]), "bss": int(line[2])}
 
 
+def measure(folder: Path, single_path: Path | None = None, steps: int = 5000, repeat: int = 5,
+            c_steps: int = 200_000) -> dict:
+    """(a)–(c) for a `finhil schedule` folder, against `single_path` (None: the scheduled
+    image's default set alone), with the machine's CPU count and 1-min load average at the
+    start and the end. Sizes in bytes, Python steps in µs, C steps in ns (every repeat)."""
+    import dataclasses
+
+    from finhil.firmware_sim.compensator import Compensator
+    from finhil.firmware_sim.image import load
+    from finhil.firmware_sim.schedule import ScheduledCompensator
+    from finhil.tools.firmware import c_sources, codegen, codegen_schedule
+
+    load_start = os.getloadavg()[0]
+    imgs = {m: load(folder / f"fw-scheduled-{m}.json") for m in ("switch", "interpolate")}
+    single = (load(single_path) if single_path
+              else dataclasses.replace(imgs["switch"], schedule=None))
+    rnd = random.Random(0)
+    sch = imgs["interpolate"].schedule
+    sp, rt = sch.speed.breaks, sch.rate.breaks
+    em = single.emax
+    e = [(rnd.randint(-em[0] // 5, em[0] // 5), rnd.randint(-em[1] // 5, em[1] // 5))
+         for _ in range(steps)]
+    inside = [(sp[-1] + rnd.randint(-50, 50), rt[len(rt) // 2] + rnd.randint(-50, 50), *x)
+              for x in e]
+    wander = [(rnd.randint(sp[0], sp[-1]), rnd.randint(rt[0], rt[-1]), *x) for x in e]
+    py = {"single design": python_cost(Compensator(single), inside, False, repeat),
+          "switch, inside one region": python_cost(ScheduledCompensator(imgs["switch"]),
+                                                   inside, True, repeat),
+          "switch, anywhere (switching often)":
+              python_cost(ScheduledCompensator(imgs["switch"]), wander, True, repeat)}
+    c = ScheduledCompensator(imgs["interpolate"])
+    c._cache.clear()
+    py["interpolate, a new cell position each period"] = python_cost(c, wander, True, 1)
+    files = {m: (Path(img.path).stat().st_size, len(img.schedule.sets)) for m, img in imgs.items()}
+    if single_path:
+        files = {"single": (Path(single.path).stat().st_size, 1), **files}
+    cc = shutil.which("gcc")
+    arm = shutil.which("arm-none-eabi-gcc")
+    objs, c_ns = {}, {}
+    with tempfile.TemporaryDirectory() as tmp:
+        t = Path(tmp)
+        c_sources.write(single, t / "single")
+        for m, img in imgs.items():
+            c_sources.write(img, t / m)
+        flags = list(codegen.CFLAGS)
+        for name, src in [("single", t / "single" / codegen.SOURCE),
+                          *[(m, t / m / codegen_schedule.SOURCE) for m in imgs]]:
+            objs[name] = {"x86-64": c_size(src, cc, flags)}
+            if arm:
+                objs[name]["cortex-m4"] = c_size(src, arm,
+                                                 [*flags, "-mcpu=cortex-m4", "-mthumb"])
+        for m in imgs:
+            exe = t / f"bench_{m}"
+            (t / m / "h.c").write_text(HARNESS)
+            subprocess.run([cc, "-O2", "-I", str(t / m), "-o", str(exe), str(t / m / "h.c"),
+                            str(t / m / codegen_schedule.SOURCE)], check=True)
+            c_ns[m] = [float(subprocess.run([str(exe), str(c_steps), str(sp[0]), str(sp[-1]),
+                                             str(rt[0]), str(rt[-1])], capture_output=True,
+                                            text=True, check=True).stdout.split()[0])
+                       for _ in range(repeat)]
+    return {"python_us": py, "files": files, "objects": objs, "c_ns": c_ns,
+            "cpus": os.cpu_count(), "load": (load_start, os.getloadavg()[0])}
+
+
+def report(data: dict) -> list[str]:
+    """The CLI's lines: the Python steps with their ratios, the file and object sizes, the
+    generated C's step."""
+    py = data["python_us"]
+    base = py["single design"]
+    lines = ["Python step per period (µs, median):"]
+    lines += [f"  {name:48s} {us:8.1f}  ({us / base:.1f}× single)" for name, us in py.items()]
+    lines.append("image file (JSON bytes):")
+    lines += [f"  {m:12s} {size:>9,d}  {n} set" + ("s" if m != "single" else "")
+              for m, (size, n) in data["files"].items()]
+    lines.append("generated C object size (bytes: text / data / bss):")
+    for name, o in data["objects"].items():
+        line = f"  {name:12s} x86-64 {o['x86-64']}"
+        if "cortex-m4" in o:
+            line += f"  cortex-m4 {o['cortex-m4']}"
+        lines.append(line)
+    lines.append("generated C step per period (ns, schedule + step, random inputs):")
+    lines += [f"  {m:12s} {statistics.median(got):8.1f}" for m, got in data["c_ns"].items()]
+    lines.append(json.dumps({"note": "measured on a shared 2-core machine: ratios, not "
+                                     "absolutes"}))
+    return lines
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--schedule", required=True, metavar="DIR")
@@ -97,71 +185,9 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=5)
     ap.add_argument("--c-steps", type=int, default=200_000)
     args = ap.parse_args()
-    from finhil.firmware_sim.compensator import Compensator
-    from finhil.firmware_sim.image import load
-    from finhil.firmware_sim.schedule import ScheduledCompensator
-    from finhil.tools.firmware import c_sources, codegen, codegen_schedule
-
-    folder = Path(args.schedule)
-    imgs = {m: load(folder / f"fw-scheduled-{m}.json") for m in ("switch", "interpolate")}
-    import dataclasses
-
-    single = (load(args.single) if args.single
-              else dataclasses.replace(imgs["switch"], schedule=None))
-    rnd = random.Random(0)
-    sch = imgs["interpolate"].schedule
-    sp, rt = sch.speed.breaks, sch.rate.breaks
-    em = single.emax
-    e = [(rnd.randint(-em[0] // 5, em[0] // 5), rnd.randint(-em[1] // 5, em[1] // 5))
-         for _ in range(args.steps)]
-    inside = [(sp[-1] + rnd.randint(-50, 50), rt[len(rt) // 2] + rnd.randint(-50, 50), *x)
-              for x in e]
-    wander = [(rnd.randint(sp[0], sp[-1]), rnd.randint(rt[0], rt[-1]), *x) for x in e]
-    base = python_cost(Compensator(single), inside, False, args.repeat)
-    rows = [("single design", base)]
-    rows.append(("switch, inside one region", python_cost(ScheduledCompensator(imgs["switch"]),
-                                                          inside, True, args.repeat)))
-    rows.append(("switch, anywhere (switching often)",
-                 python_cost(ScheduledCompensator(imgs["switch"]), wander, True, args.repeat)))
-    c = ScheduledCompensator(imgs["interpolate"])
-    c._cache.clear()
-    rows.append(("interpolate, a new cell position each period",
-                 python_cost(c, wander, True, 1)))
-    print("Python step per period (µs, median):")
-    for name, us in rows:
-        print(f"  {name:48s} {us:8.1f}  ({us / base:.1f}× single)")
-    print("image file (JSON bytes):")
-    if args.single:
-        print(f"  {'single':12s} {Path(single.path).stat().st_size:>9,d}  1 set")
-    for m, img in imgs.items():
-        print(f"  {m:12s} {Path(img.path).stat().st_size:>9,d}  {len(img.schedule.sets)} sets")
-    cc = shutil.which("gcc")
-    arm = shutil.which("arm-none-eabi-gcc")
-    with tempfile.TemporaryDirectory() as tmp:
-        t = Path(tmp)
-        c_sources.write(single, t / "single")
-        for m, img in imgs.items():
-            c_sources.write(img, t / m)
-        flags = list(codegen.CFLAGS)
-        print("generated C object size (bytes: text / data / bss):")
-        for name, src in [("single", t / "single" / codegen.SOURCE),
-                          *[(m, t / m / codegen_schedule.SOURCE) for m in imgs]]:
-            line = f"  {name:12s} x86-64 {c_size(src, cc, flags)}"
-            if arm:
-                line += f"  cortex-m4 {c_size(src, arm, [*flags, '-mcpu=cortex-m4', '-mthumb'])}"
-            print(line)
-        print("generated C step per period (ns, schedule + step, random inputs):")
-        for m in imgs:
-            exe = t / f"bench_{m}"
-            (t / m / "h.c").write_text(HARNESS)
-            subprocess.run([cc, "-O2", "-I", str(t / m), "-o", str(exe), str(t / m / "h.c"),
-                            str(t / m / codegen_schedule.SOURCE)], check=True)
-            got = [float(subprocess.run([str(exe), str(args.c_steps), str(sp[0]), str(sp[-1]),
-                                         str(rt[0]), str(rt[-1])], capture_output=True,
-                                        text=True, check=True).stdout.split()[0])
-                   for _ in range(args.repeat)]
-            print(f"  {m:12s} {statistics.median(got):8.1f}")
-    print(json.dumps({"note": "measured on a shared 2-core machine: ratios, not absolutes"}))
+    data = measure(Path(args.schedule), Path(args.single) if args.single else None,
+                   args.steps, args.repeat, args.c_steps)
+    print("\n".join(report(data)))
 
 
 if __name__ == "__main__":

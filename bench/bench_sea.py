@@ -33,35 +33,57 @@ def _run(plant: Plant, x0: list[float], u: list[float]) -> float:
     return time.perf_counter() - t0
 
 
-def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--repeat", type=int, default=5)
-    p.add_argument("--components", type=int, nargs="+", default=[10, 30, 100])
-    a = p.parse_args()
+def measure(repeat: int = 5, components: tuple[int, ...] = (10, 30, 100)) -> dict:
+    """The calm plant's and each sea's 600 s (wall seconds, every repeat), with the setting and
+    the machine's 1-min load average at the start and at the end."""
+    load_start = os.getloadavg()[0]
     v = load("thesis-30kt")
     tr = trim_mod.at(Plant(v), v.design_speed_mps, 0.0)
     x0 = list(tr.state)
     x0[10] = 20.0
     u = list(tr.controls)
-    n_strips = len(v.crossflow.x_m)
-    print(f"thesis-30kt at {v.design_speed_mps:.2f} m/s, 20 m; 600 s = {STEPS} RK4 steps; "
-          f"{n_strips} stations; {a.repeat} repeats; load average {os.getloadavg()[0]:.2f}")
-    print("sea                  600 s median / min, s   per step µs   per term ns")
     calm = Plant(v)
     rk4_step(calm, x0, u, DT)
-    times = [_run(calm, x0, u) for _ in range(a.repeat)]
-    print(f"calm                 {statistics.median(times):8.3f} / {min(times):.3f}"
-          f"      {statistics.median(times) / STEPS * 1e6:8.1f}")
-    for n in a.components:
+    out = {"steps": STEPS, "dt_s": DT, "speed_mps": v.design_speed_mps,
+           "stations": len(v.crossflow.x_m), "repeat": repeat, "cpus": os.cpu_count(),
+           "calm_s": [_run(calm, x0, u) for _ in range(repeat)], "sea_s": {}}
+    for n in components:
         env = parse_environment({"spectrum": "jonswap", "hs_m": 1.88, "tp_s": 8.8,
                                  "components": n, "seed": 1}, "bench")
         plant = Plant(v, environment=env)
         rk4_step(plant, x0, u, DT, 0.0)  # compile / load
-        times = [_run(plant, x0, u) for _ in range(a.repeat)]
+        out["sea_s"][n] = [_run(plant, x0, u) for _ in range(repeat)]
+    out["load"] = (load_start, os.getloadavg()[0])
+    return out
+
+
+def per_term_ns(data: dict, n: int) -> float:
+    """The median 600 s of `n` components per (RK4 stage × station × component) term, in ns."""
+    return statistics.median(data["sea_s"][n]) / (STEPS * 4 * data["stations"] * n) * 1e9
+
+
+def report(data: dict) -> list[str]:
+    """The CLI's lines: the setting, then median / min, per step and per term for each sea."""
+    calm = data["calm_s"]
+    lines = [f"thesis-30kt at {data['speed_mps']:.2f} m/s, 20 m; 600 s = {STEPS} RK4 steps; "
+             f"{data['stations']} stations; {data['repeat']} repeats; load average "
+             f"{data['load'][0]:.2f}",
+             "sea                  600 s median / min, s   per step µs   per term ns",
+             f"calm                 {statistics.median(calm):8.3f} / {min(calm):.3f}"
+             f"      {statistics.median(calm) / STEPS * 1e6:8.1f}"]
+    for n, times in data["sea_s"].items():
         med = statistics.median(times)
-        per_term = med / (STEPS * 4 * n_strips * n) * 1e9
-        print(f"JONSWAP, {n:4d} comps  {med:8.3f} / {min(times):.3f}      "
-              f"{med / STEPS * 1e6:8.1f}      {per_term:6.1f}")
+        lines.append(f"JONSWAP, {n:4d} comps  {med:8.3f} / {min(times):.3f}      "
+                     f"{med / STEPS * 1e6:8.1f}      {per_term_ns(data, n):6.1f}")
+    return lines
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--repeat", type=int, default=5)
+    p.add_argument("--components", type=int, nargs="+", default=[10, 30, 100])
+    a = p.parse_args()
+    print("\n".join(report(measure(a.repeat, tuple(a.components)))))
 
 
 if __name__ == "__main__":

@@ -10,19 +10,32 @@ The nonlinear blocks run the bench: `reference-nonlinear` eight scenarios,
 docs/compare-sweep.json and draws docs/schedule-regions.png; `--compare DIR` refreshes that file
 from a compare folder first (the compare itself, 324 sweep runs and six scenarios, took 16 min
 with --workers 3 on the shared two-core machine, load 10–24).
+
+Slow blocks (measured; each states the machine's CPU count and its 1-min load average at the
+start and the end of its run): `sea-table` (scripts/sea_table.py: 30 runs of 600 s in a sea),
+`sea-cost` (bench/bench_sea.py), `m4-single` (bench/bench_cfirmware.py on appendix-c),
+`m4-schedule` (bench/bench_cfirmware.py on both scheduled images through a turn reversal, from
+a `finhil schedule --controller psi-zdot` made in a temporary folder) and `schedule-cost`
+(bench/bench_schedule.py on that schedule). The firmware blocks need gcc, arm-none-eabi-gcc
+and qemu-system-arm: without one, the block is not touched and the script exits 2 naming it.
 """
 
 from __future__ import annotations
 
 import argparse
+import functools
+import importlib.util
 import json
 import math
 import re
+import shutil
+import statistics
 import subprocess
 import sys
 import tempfile
 from collections.abc import Callable
 from pathlib import Path
+from types import ModuleType
 
 ROOT = Path(__file__).resolve().parents[1]
 README = ROOT / "README.md"
@@ -294,6 +307,245 @@ def timing_aside(text: str) -> str:
     return _TIMING.sub("simulated in T s (Nx real time)", text)
 
 
+# ------------------------------------------------------------------ measured (slow) blocks
+def script(rel: str) -> ModuleType:
+    """A bench or table script of the repository (bench/…, scripts/…) as a module."""
+    path = ROOT / rel
+    spec = importlib.util.spec_from_file_location(path.stem, path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def require(*tools: str) -> None:
+    """Exit 2 with one line naming the tools a measured block needs and this machine lacks."""
+    missing = [t for t in tools if shutil.which(t) is None]
+    if missing:
+        sys.stderr.write(f"figures: cannot measure here, not installed: {', '.join(missing)}\n")
+        raise SystemExit(2)
+
+
+def _say(text: str) -> None:
+    """A measured block's progress, on stderr (stdout is the script's answer)."""
+    sys.stderr.write(text + "\n")
+
+
+def machine(data: dict) -> str:
+    """The machine a timing figure came from: CPUs and the 1-min load average at the start
+    and the end of the run (`data["cpus"]`, `data["load"]`)."""
+    lo, hi = (f"{v:.1f}" for v in data["load"])
+    return (f"{data['cpus']} CPUs at a load average of {lo if lo == hi else f'{lo}→{hi}'} "
+            "(1 min, start→end of the run)")
+
+
+def _x(ratio: float) -> str:
+    return f"{ratio:.1f}×" if ratio < 10 else f"{ratio:.0f}×"
+
+
+SEA_STATES, SEA_HEADINGS, SEA_WORKERS = [3, 4, 5], [0, 45, 90, 135, 180], 2
+
+
+def sea_table() -> str:
+    """README: `scripts/sea_table.py --sea-states 3,4,5 --headings 0,45,90,135,180`'s table."""
+    st = script("scripts/sea_table.py")
+    with tempfile.TemporaryDirectory() as tmp:
+        rows = st.rows(Path(tmp), SEA_STATES, SEA_HEADINGS, workers=SEA_WORKERS,
+                       quiet=not sys.stderr.isatty())
+    return st.table(rows) + "\n"
+
+
+def sea_cost_text(data: dict, n: int = 30) -> str:
+    """bench_sea's measurement (`measure`) as the README's sentence for `n` components."""
+    steps = data["steps"]
+    med, calm = statistics.median(data["sea_s"][n]), statistics.median(data["calm_s"])
+    per_term = med / (steps * 4 * data["stations"] * n) * 1e9
+    return (f"an RK4 step with {n} components took {med / steps * 1e3:.2f} ms ({med:.2f} s per "
+            f"{steps * data['dt_s']:g} s simulated; {per_term:.0f} ns per RK4 stage, station and "
+            f"component) against {calm / steps * 1e3:.2f} ms in calm water (medians of "
+            f"{data['repeat']}; {machine(data)}).\n")
+
+
+def sea_cost() -> str:
+    """README: bench/bench_sea.py's cost of a step in a 30-component sea against calm water."""
+    return sea_cost_text(script("bench/bench_sea.py").measure(components=(30,)), 30)
+
+
+#: the scenario of the scheduled firmware's figures: test_cfirmware_schedule's turn reversal
+#: (−1.05 → −3 → +1 °/s at 30 kn: both rate edges both ways, a speed edge as the boat slows)
+REVERSAL = """name = "sched-reversal"
+controller = "psi-zdot"
+columns = ["t_s", "psidot_deg_s", "zdot_m_s"]
+points = [[0, -1.05, 0.0], [3, -3.0, 0.0], [21, -3.0, 0.0], [25, 1.0, 0.0], [45, 1.0, 0.0]]
+"""
+FIRMWARE_TOOLS = ("gcc", "size", "arm-none-eabi-gcc", "arm-none-eabi-size", "qemu-system-arm")
+
+
+def m4_single_text(d: dict) -> str:
+    """bench_cfirmware's measurement of the single design (`measure`) as the README's
+    paragraph."""
+    ipc, size, cyc = d["ipc"], d["size"], d["cycles"]
+    data_note = "no initialized data" if size["data"] == 0 else f"{size['data']:,} B data"
+    rtf = {fw: f for fw, (_sim, _wall, f) in d["rtf"].items()}
+    pct = 100 * d["worst_us"] / d["budget_us"]
+    return (f"Measured on this machine (`python bench/bench_cfirmware.py`, {d['scenario']}, "
+            f"{machine(d)}): the M4 image is {size['flash']:,} B of flash (text; {data_note}) "
+            f"and {size['ram']:,} B of static RAM (`arm-none-eabi-size`; the stack is the rest "
+            f"of the 1 MiB RAM region); a step costs {min(cyc)}–{max(cyc)} SysTick cycles of "
+            f"the 25 MHz clock, {min(cyc) * ipc:,.0f}–{max(cyc) * ipc:,.0f} instructions (QEMU "
+            "counts instructions, not pipeline cycles: at `-icount shift=0` one instruction is "
+            f"1 ns, {ipc:g} per SysTick cycle, verified by the count doubling at shift=1), "
+            f"{d['worst_us']:.0f} µs on a real 25 MHz M4 at one cycle per instruction, "
+            f"{pct:.1f} % of the image's {d['budget_us']:,} µs step budget; the native step "
+            f"takes {statistics.mean(d['step_us']):.1f} µs on average (real-time run, "
+            f"StepTimeUs). Lockstep real-time factor of the {d['rtf']['python'][0]:g} s run: "
+            f"Python firmware inline {rtf['python']:.0f}×, native C {rtf['native']:.0f}×, M4 in "
+            f"qemu {rtf['m4']:.0f}×.\n")
+
+
+def _firmware_measure(scenario: str, image: Path | None) -> dict:
+    """bench_cfirmware.measure with the figures the paragraphs derive (instructions per
+    SysTick cycle, the worst step's µs)."""
+    cf = script("bench/bench_cfirmware.py")
+    d = cf.measure(scenario, image, _say)
+    d["ipc"] = cf.INSTRUCTIONS_PER_SYSTICK
+    d["worst_instructions"], d["worst_us"] = cf.worst_step(d)
+    return d
+
+
+def m4_single() -> str:
+    """README: the single design's C firmware on the M4 (size, step cost) and each firmware's
+    lockstep real-time factor, appendix-c."""
+    require(*FIRMWARE_TOOLS)
+    return m4_single_text(_firmware_measure("appendix-c", None))
+
+
+_WORK: list[tempfile.TemporaryDirectory] = []
+
+
+def _work() -> Path:
+    """A temporary folder for this process's measured blocks (removed at exit)."""
+    if not _WORK:
+        _WORK.append(tempfile.TemporaryDirectory(prefix="figures-"))
+    return Path(_WORK[0].name)
+
+
+@functools.cache
+def schedule_dir() -> Path:
+    """`finhil schedule --controller psi-zdot` on the default grid, made once per process."""
+    out = _work() / "schedule"
+    _say("finhil schedule --controller psi-zdot (the default grid)")
+    r = subprocess.run([str(Path(sys.executable).with_name("finhil")), "schedule",
+                        "--controller", "psi-zdot", "--out", str(out), "--json"],
+                       capture_output=True, text=True, check=False)
+    if r.returncode != 0:
+        raise SystemExit(f"figures: finhil schedule failed: {r.stderr.strip()}")
+    return out
+
+
+@functools.cache
+def single_image() -> Path:
+    """The single design `finhil run --scenario appendix-c` builds, made once per process."""
+    return script("bench/bench_cfirmware.py").design_image(_work() / "single")
+
+
+def set_words(image: Path) -> tuple[int, int]:
+    """A scheduled image's number of gain sets and int32 coefficients per set."""
+    from finhil.firmware_sim.image import load
+
+    def words(tree) -> int:
+        return sum(words(t) for t in tree) if isinstance(tree, list | tuple) else 1
+
+    sets = load(image).schedule.sets
+    return len(sets), words(sets[0])
+
+
+def m4_schedule_text(runs: dict[str, dict], single: dict, sets: int, words: int,
+                     duration_s: float) -> str:
+    """bench_cfirmware's measurements of both scheduled images (mode → `measure`) and the
+    single design's M4 size as the README's table and the sentences around it."""
+    ipc = runs["switch"]["ipc"]
+    rows = []
+    for mode, d in runs.items():
+        cyc = d["cycles"]
+        rows.append(f"| {mode} | {d['size']['flash']:,} B | {d['size']['ram']:,} B | "
+                    f"{statistics.mean(cyc) * ipc:,.0f}, {max(cyc) * ipc:,.0f} | "
+                    f"{d['worst_us']:.0f} µs, {100 * d['worst_us'] / d['budget_us']:.1f} % of "
+                    "the budget |")
+    blend = runs["interpolate"]["worst_instructions"] - runs["switch"]["worst_instructions"]
+    native = {m: statistics.mean(d["step_us"]) for m, d in runs.items()}
+    load = {"cpus": runs["switch"]["cpus"],
+            "load": (runs["switch"]["load"][0], runs["interpolate"]["load"][1])}
+    return ("Measured with `python bench/bench_cfirmware.py --image DIR/fw-scheduled-MODE.json "
+            "--scenario\nREVERSAL` (`finhil schedule --controller psi-zdot`'s default grid, "
+            f"{sets} gain sets; the reversal\nover {duration_s:g} s; {machine(load)}), against "
+            f"the image's {runs['switch']['budget_us']:,} µs step budget:\n\n"
+            f"| image ({sets} sets) | M4 flash (text) | static RAM | M4 step, instructions "
+            "(mean, max) | worst step on a 25 MHz M4 |\n|---|---|---|---|---|\n"
+            + "\n".join(rows) + "\n\n"
+            f"(the single design: {single['flash']:,} B of flash and {single['ram']:,} B of "
+            f"RAM; each gain set is {4 * words:,} B.) A switch\ncosts nothing beyond choosing "
+            "the region; an interpolating step that finds a new cell position\n(almost every "
+            f"step while the speed changes) blends {words} coefficients, about "
+            f"{round(blend, -2):,.0f} instructions\nmore (the worst steps' difference). The "
+            f"native step in real time: {native['switch']:.1f} µs (switch), "
+            f"{native['interpolate']:.1f} µs (interpolate) on average.\n")
+
+
+def m4_schedule() -> str:
+    """README: both scheduled images' C firmware on the M4 through the turn reversal."""
+    require(*FIRMWARE_TOOLS)
+    from finhil.firmware_sim.image import load
+    from finhil.tools.firmware import cfirmware
+
+    folder = schedule_dir()
+    scen = _work() / "reversal.toml"
+    scen.write_text(REVERSAL, encoding="utf-8")
+    runs = {m: _firmware_measure(str(scen), folder / f"fw-scheduled-{m}.json")
+            for m in ("switch", "interpolate")}
+    single = cfirmware.size(cfirmware.build(load(single_image()), "m4"))
+    import tomllib
+
+    duration = tomllib.loads(REVERSAL)["points"][-1][0]
+    return m4_schedule_text(runs, single, *set_words(folder / "fw-scheduled-switch.json"),
+                            duration)
+
+
+SCHEDULE_REPEAT = 5
+
+
+def schedule_cost_text(d: dict, words: int) -> str:
+    """bench_schedule's measurement (`measure`, with --single) as the README's paragraph."""
+    kb = lambda b: f"{b / 1000:.1f} kB"  # noqa: E731
+    py, files, obj = d["python_us"], d["files"], d["objects"]
+    base = py["single design"]
+    sched = [py["switch, inside one region"], py["switch, anywhere (switching often)"],
+             py["interpolate, a new cell position each period"]]
+    ns = {m: statistics.median(v) for m, v in d["c_ns"].items()}
+    sets = files["switch"][1]
+    return ("Image size and step cost (`python bench/bench_schedule.py --schedule DIR --single "
+            f"IMG`, {sets} sets,\n{machine(d)}): image file {kb(files['switch'][0])} (switch) / "
+            f"{kb(files['interpolate'][0])} (interpolate) against {kb(files['single'][0])} for "
+            f"one design;\ngenerated C object {kb(obj['switch']['cortex-m4']['text'])} (switch) "
+            f"/ {kb(obj['interpolate']['cortex-m4']['text'])} (interpolate) of Cortex-M4 text "
+            f"against {kb(obj['single']['cortex-m4']['text'])}\n(the tables: {sets} × {words} "
+            f"int32 coefficients); the generated C's schedule + step {ns['switch']:.0f} ns "
+            f"(switch) /\n{ns['interpolate']:.0f} ns (interpolate, a new cell position every "
+            f"period) natively (median of {len(d['c_ns']['switch'])} runs); the Python step "
+            f"{base:.0f} µs single,\n{sched[0]:.0f} µs scheduled inside one region, "
+            f"{sched[1]:.0f} µs switching every period, {sched[2]:.0f} µs blending a new cell\n"
+            f"position every period ({', '.join(_x(v / base) for v in sched)} the single "
+            "design).\n")
+
+
+def schedule_cost() -> str:
+    """README: bench/bench_schedule.py's image size and step cost, scheduled against single."""
+    require("gcc", "size", "arm-none-eabi-gcc", "arm-none-eabi-size")
+    folder = schedule_dir()
+    d = script("bench/bench_schedule.py").measure(folder, single_image(),
+                                                  repeat=SCHEDULE_REPEAT)
+    return schedule_cost_text(d, set_words(folder / "fw-scheduled-switch.json")[1])
+
+
 #: blocks compared with something left aside (the rest must be identical)
 NORMALIZE: dict[str, Callable[[str], str]] = {"run-sample": timing_aside}
 
@@ -308,7 +560,15 @@ BLOCKS: dict[str, tuple[Path, Callable[[], str]]] = {
     "reference-departures": (REFERENCE_DOC, reference_departures),
     "reference-departures-nonlinear": (REFERENCE_DOC, reference_departures_nonlinear),
     "sweep": (README, sweep),
+    "sea-table": (README, sea_table),
+    "sea-cost": (README, sea_cost),
+    "m4-single": (README, m4_single),
+    "m4-schedule": (README, m4_schedule),
+    "schedule-cost": (README, schedule_cost),
 }
+#: the measured blocks: regenerated by the script, never checked by the tests (minutes each)
+SLOW = ("reference-nonlinear", "reference-departures-nonlinear", "sea-table", "sea-cost",
+        "m4-single", "m4-schedule", "schedule-cost")
 
 
 def pattern(name: str) -> re.Pattern:
@@ -332,7 +592,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--compare", type=Path, metavar="DIR",
                     help="a `finhil compare` folder: refresh docs/compare-sweep.json from it")
     ap.add_argument("--only", nargs="+", choices=sorted(BLOCKS), metavar="BLOCK",
-                    help=f"these blocks only ({', '.join(BLOCKS)})")
+                    help=f"these blocks only ({', '.join(BLOCKS)}; measured, minutes each: "
+                         f"{', '.join(SLOW)})")
     args = ap.parse_args(argv)
     global COMPARE_DIR, WRITE_FILES
     COMPARE_DIR, WRITE_FILES = args.compare, not args.check

@@ -1,7 +1,7 @@
 """Depth, pitch and fin activity at periscope depth over sea state and heading, for both
 controllers (issue 32's closing table). A script, not a test.
 
-    python scripts/sea_table.py [--work DIR] [--duration S] [--skip S] [--json]
+    python scripts/sea_table.py [--work DIR] [--duration S] [--skip S] [--json] [--workers N]
                                 [--sea-states 3,4,5,6] [--headings 0,45,90,135,180]
 
 Each case is `scenarios/periscope-head-seas.toml` (axis at 20 m, straight on heading 0 at the
@@ -19,6 +19,8 @@ import argparse
 import dataclasses
 import json
 import sys
+from collections.abc import Callable, Iterable
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -96,6 +98,33 @@ def table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
+def _progress(cases: list, quiet: bool) -> Callable[[Iterable], Iterable]:
+    """tqdm over the runs on a terminal, nothing otherwise."""
+    try:
+        from tqdm import tqdm
+    except ImportError:
+        return lambda it: it
+    return lambda it: tqdm(it, total=len(cases), disable=quiet, unit="run")
+
+
+def rows(work: Path, sea_states: list[int], headings: list[int], duration: float = 600.0,
+         skip: float = 100.0, workers: int = 1, quiet: bool = True) -> list[dict]:
+    """Every controller × sea state × heading's metrics, in that order; the images are
+    designed once (first, in this process), the runs spread over `workers` processes."""
+    cases = [(c, s, h) for c in CONTROLLERS for s in sea_states for h in headings]
+    for c in CONTROLLERS:  # design and build each image once, before the workers share it
+        img = work / "images" / c
+        if not (img / "fw-image.json").exists():
+            img.mkdir(parents=True, exist_ok=True)
+            prepare(img, c, None, None, None)
+    bar = _progress(cases, quiet)
+    if workers <= 1:
+        return [case(work, c, s, h, duration, skip) for c, s, h in bar(cases)]
+    with ProcessPoolExecutor(workers) as pool:
+        futs = [pool.submit(case, work, c, s, h, duration, skip) for c, s, h in cases]
+        return [f.result() for f in bar(futs)]
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--work", type=Path, default=Path("sea-table"))
@@ -104,25 +133,19 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--sea-states", type=_ints, default=[3, 4, 5])
     p.add_argument("--headings", type=_ints, default=[0, 45, 90, 135, 180])
     p.add_argument("--json", action="store_true")
+    p.add_argument("--workers", type=int, default=1, help="runs in parallel (default 1)")
     a = p.parse_args(argv)
     bad = [s for s in a.sea_states if s not in SEA_STATES]
-    if bad or not 0 < a.skip < a.duration:
-        p.exit(2, f"sea_table: sea states from {sorted(SEA_STATES)}, and 0 < --skip < "
-                  f"--duration\n")
-    cases = [(c, s, h) for c in CONTROLLERS for s in a.sea_states for h in a.headings]
-    quiet = a.json or not sys.stderr.isatty()
-    try:
-        from tqdm import tqdm
-
-        it = tqdm(cases, disable=quiet, unit="run")
-    except ImportError:
-        it = cases
-    rows = [case(a.work, c, s, h, a.duration, a.skip) for c, s, h in it]
+    if bad or not 0 < a.skip < a.duration or a.workers < 1:
+        p.exit(2, f"sea_table: sea states from {sorted(SEA_STATES)}, 0 < --skip < "
+                  f"--duration and --workers >= 1\n")
+    got = rows(a.work, a.sea_states, a.headings, a.duration, a.skip, a.workers,
+               quiet=a.json or not sys.stderr.isatty())
     if a.json:
-        json.dump(rows, sys.stdout, indent=1)
+        json.dump(got, sys.stdout, indent=1)
         sys.stdout.write("\n")
     else:
-        print(table(rows))
+        print(table(got))
     return 0
 
 
