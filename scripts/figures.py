@@ -33,6 +33,7 @@ import statistics
 import subprocess
 import sys
 import tempfile
+import textwrap
 from collections.abc import Callable
 from pathlib import Path
 from types import ModuleType
@@ -338,6 +339,11 @@ def machine(data: dict) -> str:
             "(1 min, start→end of the run)")
 
 
+def para(text: str) -> str:
+    """A generated paragraph as the README writes them: lines of at most 100 characters."""
+    return textwrap.fill(text, 100, break_long_words=False, break_on_hyphens=False) + "\n"
+
+
 def _x(ratio: float) -> str:
     return f"{ratio:.1f}×" if ratio < 10 else f"{ratio:.0f}×"
 
@@ -359,10 +365,10 @@ def sea_cost_text(data: dict, n: int = 30) -> str:
     steps = data["steps"]
     med, calm = statistics.median(data["sea_s"][n]), statistics.median(data["calm_s"])
     per_term = med / (steps * 4 * data["stations"] * n) * 1e9
-    return (f"an RK4 step with {n} components took {med / steps * 1e3:.2f} ms ({med:.2f} s per "
+    return para(f"an RK4 step with {n} components took {med / steps * 1e3:.2f} ms ({med:.2f} s per "
             f"{steps * data['dt_s']:g} s simulated; {per_term:.0f} ns per RK4 stage, station and "
             f"component) against {calm / steps * 1e3:.2f} ms in calm water (medians of "
-            f"{data['repeat']}; {machine(data)}).\n")
+            f"{data['repeat']}; {machine(data)}).")
 
 
 def sea_cost() -> str:
@@ -387,7 +393,7 @@ def m4_single_text(d: dict) -> str:
     data_note = "no initialized data" if size["data"] == 0 else f"{size['data']:,} B data"
     rtf = {fw: f for fw, (_sim, _wall, f) in d["rtf"].items()}
     pct = 100 * d["worst_us"] / d["budget_us"]
-    return (f"Measured on this machine (`python bench/bench_cfirmware.py`, {d['scenario']}, "
+    return para(f"Measured on this machine (`python bench/bench_cfirmware.py`, {d['scenario']}, "
             f"{machine(d)}): the M4 image is {size['flash']:,} B of flash (text; {data_note}) "
             f"and {size['ram']:,} B of static RAM (`arm-none-eabi-size`; the stack is the rest "
             f"of the 1 MiB RAM region); a step costs {min(cyc)}–{max(cyc)} SysTick cycles of "
@@ -399,7 +405,7 @@ def m4_single_text(d: dict) -> str:
             f"takes {statistics.mean(d['step_us']):.1f} µs on average (real-time run, "
             f"StepTimeUs). Lockstep real-time factor of the {d['rtf']['python'][0]:g} s run: "
             f"Python firmware inline {rtf['python']:.0f}×, native C {rtf['native']:.0f}×, M4 in "
-            f"qemu {rtf['m4']:.0f}×.\n")
+            f"qemu {rtf['m4']:.0f}×.")
 
 
 def _firmware_measure(scenario: str, image: Path | None) -> dict:
@@ -475,20 +481,21 @@ def m4_schedule_text(runs: dict[str, dict], single: dict, sets: int, words: int,
     native = {m: statistics.mean(d["step_us"]) for m, d in runs.items()}
     load = {"cpus": runs["switch"]["cpus"],
             "load": (runs["switch"]["load"][0], runs["interpolate"]["load"][1])}
-    return ("Measured with `python bench/bench_cfirmware.py --image DIR/fw-scheduled-MODE.json "
-            "--scenario\nREVERSAL` (`finhil schedule --controller psi-zdot`'s default grid, "
-            f"{sets} gain sets; the reversal\nover {duration_s:g} s; {machine(load)}), against "
-            f"the image's {runs['switch']['budget_us']:,} µs step budget:\n\n"
-            f"| image ({sets} sets) | M4 flash (text) | static RAM | M4 step, instructions "
+    head = ("Measured with `python bench/bench_cfirmware.py --image DIR/fw-scheduled-MODE.json "
+            "--scenario REVERSAL` (`finhil schedule --controller psi-zdot`'s default grid, "
+            f"{sets} gain sets; the reversal over {duration_s:g} s; {machine(load)}), against "
+            f"the image's {runs['switch']['budget_us']:,} µs step budget:")
+    table = (f"| image ({sets} sets) | M4 flash (text) | static RAM | M4 step, instructions "
             "(mean, max) | worst step on a 25 MHz M4 |\n|---|---|---|---|---|\n"
-            + "\n".join(rows) + "\n\n"
-            f"(the single design: {single['flash']:,} B of flash and {single['ram']:,} B of "
-            f"RAM; each gain set is {4 * words:,} B.) A switch\ncosts nothing beyond choosing "
-            "the region; an interpolating step that finds a new cell position\n(almost every "
+            + "\n".join(rows) + "\n")
+    tail = (f"(the single design: {single['flash']:,} B of flash and {single['ram']:,} B of "
+            f"RAM; each gain set is {4 * words:,} B.) A switch costs nothing beyond choosing "
+            "the region; an interpolating step that finds a new cell position (almost every "
             f"step while the speed changes) blends {words} coefficients, about "
-            f"{round(blend, -2):,.0f} instructions\nmore (the worst steps' difference). The "
+            f"{round(blend, -2):,.0f} instructions more (the worst steps' difference). The "
             f"native step in real time: {native['switch']:.1f} µs (switch), "
-            f"{native['interpolate']:.1f} µs (interpolate) on average.\n")
+            f"{native['interpolate']:.1f} µs (interpolate) on average.")
+    return para(head) + "\n" + table + "\n" + para(tail)
 
 
 def m4_schedule() -> str:
@@ -522,19 +529,19 @@ def schedule_cost_text(d: dict, words: int) -> str:
              py["interpolate, a new cell position each period"]]
     ns = {m: statistics.median(v) for m, v in d["c_ns"].items()}
     sets = files["switch"][1]
-    return ("Image size and step cost (`python bench/bench_schedule.py --schedule DIR --single "
-            f"IMG`, {sets} sets,\n{machine(d)}): image file {kb(files['switch'][0])} (switch) / "
+    return para("Image size and step cost (`python bench/bench_schedule.py --schedule DIR --single "
+            f"IMG`, {sets} sets, {machine(d)}): image file {kb(files['switch'][0])} (switch) / "
             f"{kb(files['interpolate'][0])} (interpolate) against {kb(files['single'][0])} for "
-            f"one design;\ngenerated C object {kb(obj['switch']['cortex-m4']['text'])} (switch) "
+            f"one design; generated C object {kb(obj['switch']['cortex-m4']['text'])} (switch) "
             f"/ {kb(obj['interpolate']['cortex-m4']['text'])} (interpolate) of Cortex-M4 text "
-            f"against {kb(obj['single']['cortex-m4']['text'])}\n(the tables: {sets} × {words} "
+            f"against {kb(obj['single']['cortex-m4']['text'])} (the tables: {sets} × {words} "
             f"int32 coefficients); the generated C's schedule + step {ns['switch']:.0f} ns "
-            f"(switch) /\n{ns['interpolate']:.0f} ns (interpolate, a new cell position every "
+            f"(switch) / {ns['interpolate']:.0f} ns (interpolate, a new cell position every "
             f"period) natively (median of {len(d['c_ns']['switch'])} runs); the Python step "
-            f"{base:.0f} µs single,\n{sched[0]:.0f} µs scheduled inside one region, "
-            f"{sched[1]:.0f} µs switching every period, {sched[2]:.0f} µs blending a new cell\n"
+            f"{base:.0f} µs single, {sched[0]:.0f} µs scheduled inside one region, "
+            f"{sched[1]:.0f} µs switching every period, {sched[2]:.0f} µs blending a new cell "
             f"position every period ({', '.join(_x(v / base) for v in sched)} the single "
-            "design).\n")
+            "design).")
 
 
 def schedule_cost() -> str:
