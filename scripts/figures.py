@@ -310,10 +310,14 @@ def timing_aside(text: str) -> str:
 
 # ------------------------------------------------------------------ measured (slow) blocks
 def script(rel: str) -> ModuleType:
-    """A bench or table script of the repository (bench/…, scripts/…) as a module."""
+    """A bench or table script of the repository (bench/…, scripts/…) as a module, known to
+    sys.modules by its name (so that its worker processes can find its functions)."""
     path = ROOT / rel
+    if path.stem in sys.modules:
+        return sys.modules[path.stem]
     spec = importlib.util.spec_from_file_location(path.stem, path)
     mod = importlib.util.module_from_spec(spec)
+    sys.modules[path.stem] = mod
     spec.loader.exec_module(mod)
     return mod
 
@@ -334,9 +338,9 @@ def _say(text: str) -> None:
 def machine(data: dict) -> str:
     """The machine a timing figure came from: CPUs and the 1-min load average at the start
     and the end of the run (`data["cpus"]`, `data["load"]`)."""
-    lo, hi = (f"{v:.1f}" for v in data["load"])
-    return (f"{data['cpus']} CPUs at a load average of {lo if lo == hi else f'{lo}→{hi}'} "
-            "(1 min, start→end of the run)")
+    start, end = data["load"]
+    return (f"{data['cpus']} CPUs at a load average of {start:.1f}→{end:.1f} (1 min, start→end "
+            "of the run)")
 
 
 def para(text: str) -> str:
