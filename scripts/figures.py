@@ -344,8 +344,11 @@ def machine(data: dict) -> str:
 
 
 def para(text: str) -> str:
-    """A generated paragraph as the README writes them: lines of at most 100 characters."""
-    return textwrap.fill(text, 100, break_long_words=False, break_on_hyphens=False) + "\n"
+    """A generated paragraph as the README writes them: lines of at most 100 characters, none
+    broken after a number (a figure stays with its unit)."""
+    glued = re.sub(r"(?<=\d) ", "\0", text)
+    return textwrap.fill(glued, 100, break_long_words=False,
+                         break_on_hyphens=False).replace("\0", " ") + "\n"
 
 
 def _x(ratio: float) -> str:
