@@ -11,13 +11,16 @@ docs/compare-sweep.json and draws docs/schedule-regions.png; `--compare DIR` ref
 from a compare folder first (the compare itself, 324 sweep runs and six scenarios, took 16 min
 with --workers 3 on the shared two-core machine, load 10–24).
 
-Slow blocks (measured; each states the machine's CPU count and its 1-min load average at the
-start and the end of its run): `sea-table` (scripts/sea_table.py: 30 runs of 600 s in a sea),
-`sea-cost` (bench/bench_sea.py), `m4-single` (bench/bench_cfirmware.py on appendix-c),
-`m4-schedule` (bench/bench_cfirmware.py on both scheduled images through a turn reversal, from
-a `finhil schedule --controller psi-zdot` made in a temporary folder) and `schedule-cost`
-(bench/bench_schedule.py on that schedule). The firmware blocks need gcc, arm-none-eabi-gcc
-and qemu-system-arm: without one, the block is not touched and the script exits 2 naming it.
+Measured blocks (slow; the timing ones state the machine's CPU count and its 1-min load average
+at the start and the end of their run): `sea-table` (scripts/sea_table.py, 30 runs of 600 s in
+a sea over 2 workers: 4 min 17 s on the shared two-core machine, load 4–7), `sea-cost`
+(bench/bench_sea.py), `m4-single` (bench/bench_cfirmware.py on appendix-c), `m4-schedule`
+(bench/bench_cfirmware.py on both scheduled images through a turn reversal, from a `finhil
+schedule --controller psi-zdot` made in a temporary folder) and `schedule-cost`
+(bench/bench_schedule.py on that schedule); these four took 9 min 16 s together. The firmware
+blocks need gcc, arm-none-eabi-gcc and qemu-system-arm: without one the script exits 2 naming
+it and writes nothing of that block. A re-measurement changes their numbers, so `--check`
+calls them stale: it is meant for the other blocks.
 """
 
 from __future__ import annotations
