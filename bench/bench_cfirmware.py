@@ -69,9 +69,11 @@ def _cycles(log: Path) -> list[int]:
 def design_image(root: Path, scenario: str = "appendix-c") -> Path:
     """The image `finhil run --scenario SCENARIO` designs and builds, in `root / "design"`."""
     finhil = Path(sys.executable).with_name("finhil")
-    subprocess.run([str(finhil), "run", "--scenario", scenario, "--operator", "direct",
-                    "--rerun", "off", "--out", str(root / "design")], check=True,
-                   capture_output=True)
+    r = subprocess.run([str(finhil), "run", "--scenario", scenario, "--operator", "direct",
+                        "--rerun", "off", "--out", str(root / "design")], capture_output=True,
+                       text=True, check=False)
+    if r.returncode != 0:
+        raise SystemExit(f"finhil run --scenario {scenario} failed: {r.stderr.strip()}")
     return root / "design" / "fw-image.json"
 
 
