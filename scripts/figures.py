@@ -17,7 +17,7 @@ a sea over 2 workers: 4 min 17 s on the shared two-core machine, load 4–7), `s
 (bench/bench_sea.py), `m4-single` (bench/bench_cfirmware.py on appendix-c), `m4-schedule`
 (bench/bench_cfirmware.py on both scheduled images through a turn reversal, from a `finhil
 schedule --controller psi-zdot` made in a temporary folder) and `schedule-cost`
-(bench/bench_schedule.py on that schedule); these four took 9 min 16 s together. The firmware
+(bench/bench_schedule.py on that schedule); these four took 7–9 min together. The firmware
 blocks need gcc, arm-none-eabi-gcc and qemu-system-arm: without one the script exits 2 naming
 it and writes nothing of that block. A re-measurement changes their numbers, so `--check`
 calls them stale: it is meant for the other blocks.
