@@ -37,6 +37,7 @@ import subprocess
 import sys
 import tempfile
 import textwrap
+import tomllib
 from collections.abc import Callable
 from pathlib import Path
 from types import ModuleType
@@ -374,11 +375,12 @@ def sea_cost_text(data: dict, n: int = 30) -> str:
     """bench_sea's measurement (`measure`) as the README's sentence for `n` components."""
     steps = data["steps"]
     med, calm = statistics.median(data["sea_s"][n]), statistics.median(data["calm_s"])
-    per_term = med / (steps * 4 * data["stations"] * n) * 1e9
-    return para(f"an RK4 step with {n} components took {med / steps * 1e3:.2f} ms ({med:.2f} s per "
+    per_term = script("bench/bench_sea.py").per_term_ns(data, n)
+    text = (f"an RK4 step with {n} components took {med / steps * 1e3:.2f} ms ({med:.2f} s per "
             f"{steps * data['dt_s']:g} s simulated; {per_term:.0f} ns per RK4 stage, station and "
             f"component) against {calm / steps * 1e3:.2f} ms in calm water (medians of "
             f"{data['repeat']}; {machine(data)}).")
+    return para(text)
 
 
 def sea_cost() -> str:
@@ -403,7 +405,7 @@ def m4_single_text(d: dict) -> str:
     data_note = "no initialized data" if size["data"] == 0 else f"{size['data']:,} B data"
     rtf = {fw: f for fw, (_sim, _wall, f) in d["rtf"].items()}
     pct = 100 * d["worst_us"] / d["budget_us"]
-    return para(f"Measured on this machine (`python bench/bench_cfirmware.py`, {d['scenario']}, "
+    text = (f"Measured on this machine (`python bench/bench_cfirmware.py`, {d['scenario']}, "
             f"{machine(d)}): the M4 image is {size['flash']:,} B of flash (text; {data_note}) "
             f"and {size['ram']:,} B of static RAM (`arm-none-eabi-size`; the stack is the rest "
             f"of the 1 MiB RAM region); a step costs {min(cyc)}–{max(cyc)} SysTick cycles of "
@@ -416,6 +418,7 @@ def m4_single_text(d: dict) -> str:
             f"StepTimeUs). Lockstep real-time factor of the {d['rtf']['python'][0]:g} s run: "
             f"Python firmware inline {rtf['python']:.0f}×, native C {rtf['native']:.0f}×, M4 in "
             f"qemu {rtf['m4']:.0f}×.")
+    return para(text)
 
 
 def _firmware_measure(scenario: str, image: Path | None) -> dict:
@@ -520,8 +523,6 @@ def m4_schedule() -> str:
     runs = {m: _firmware_measure(str(scen), folder / f"fw-scheduled-{m}.json")
             for m in ("switch", "interpolate")}
     single = cfirmware.size(cfirmware.build(load(single_image()), "m4"))
-    import tomllib
-
     duration = tomllib.loads(REVERSAL)["points"][-1][0]
     return m4_schedule_text(runs, single, *set_words(folder / "fw-scheduled-switch.json"),
                             duration)
@@ -539,7 +540,7 @@ def schedule_cost_text(d: dict, words: int) -> str:
              py["interpolate, a new cell position each period"]]
     ns = {m: statistics.median(v) for m, v in d["c_ns"].items()}
     sets = files["switch"][1]
-    return para("Image size and step cost (`python bench/bench_schedule.py --schedule DIR --single "
+    text = ("Image size and step cost (`python bench/bench_schedule.py --schedule DIR --single "
             f"IMG`, {sets} sets, {machine(d)}): image file {kb(files['switch'][0])} (switch) / "
             f"{kb(files['interpolate'][0])} (interpolate) against {kb(files['single'][0])} for "
             f"one design; generated C object {kb(obj['switch']['cortex-m4']['text'])} (switch) "
@@ -552,6 +553,7 @@ def schedule_cost_text(d: dict, words: int) -> str:
             f"{sched[1]:.0f} µs switching every period, {sched[2]:.0f} µs blending a new cell "
             f"position every period ({', '.join(_x(v / base) for v in sched)} the single "
             "design).")
+    return para(text)
 
 
 def schedule_cost() -> str:
