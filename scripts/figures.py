@@ -378,7 +378,7 @@ def sea_cost_text(data: dict, n: int = 30) -> str:
     per_term = script("bench/bench_sea.py").per_term_ns(data, n)
     text = (f"an RK4 step with {n} components took {med / steps * 1e3:.2f} ms ({med:.2f} s per "
             f"{steps * data['dt_s']:g} s simulated; {per_term:.0f} ns per RK4 stage, station and "
-            f"component) against {calm / steps * 1e3:.2f} ms in calm water (medians of "
+            f"component) against {calm / steps * 1e6:.1f} µs in calm water (medians of "
             f"{data['repeat']}; {machine(data)}).")
     return para(text)
 

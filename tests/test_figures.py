@@ -197,7 +197,7 @@ def test_the_sea_cost_sentence_is_bench_seas(figures) -> None:
             "calm_s": [0.06, 0.07, 0.08], "sea_s": {30: [1.4, 1.44, 1.6]}, **LOAD}
     text = flat(figures.sea_cost_text(data, 30))
     assert shape(block(figures, "sea-cost")) == shape(text)
-    assert "0.24 ms (1.44 s per 600 s simulated" in text and "0.01 ms in calm" in text
+    assert "0.24 ms (1.44 s per 600 s simulated" in text and "11.7 µs in calm" in text
     assert f"{bs.per_term_ns(data, 30):.0f} ns per RK4 stage" in text
     assert "2 CPUs at a load average of 4.7→5.2" in text
     assert bs.report(data)[3].split()[-1] == f"{bs.per_term_ns(data, 30):.1f}"
