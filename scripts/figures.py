@@ -42,6 +42,8 @@ from collections.abc import Callable
 from pathlib import Path
 from types import ModuleType
 
+from finhil.defaults import PSI_ZDOT
+
 ROOT = Path(__file__).resolve().parents[1]
 README = ROOT / "README.md"
 CALIBRATION_DOC = ROOT / "docs" / "calibration.md"
@@ -454,7 +456,7 @@ def schedule_dir() -> Path:
     out = _work() / "schedule"
     _say("finhil schedule --controller psi-zdot (the default grid)")
     r = subprocess.run([str(Path(sys.executable).with_name("finhil")), "schedule",
-                        "--controller", "psi-zdot", "--out", str(out), "--json"],
+                        "--controller", PSI_ZDOT, "--out", str(out), "--json"],
                        capture_output=True, text=True, check=False)
     if r.returncode != 0:
         raise SystemExit(f"figures: finhil schedule failed: {r.stderr.strip()}")
