@@ -32,9 +32,13 @@ Integer kernels, each with its proved bound (tests check them against exact rati
 
 from __future__ import annotations
 
+from finhil.bus.wire import WIRE
 from finhil.firmware_sim.compensator import Compensator
 from finhil.firmware_sim.image import Image
 from finhil.firmware_sim.schedule_axis import Axis, blend, fraction
+
+#: what FW_SCHED.Switches wraps at: 2 ** its length in the DBC
+SWITCHES_MODULUS = WIRE.modulus("FW_SCHED", "Switches")
 
 
 def region(axis: Axis, v: int, current: int) -> int:
@@ -95,7 +99,7 @@ class ScheduledCompensator(Compensator):
         set and zeros before the first blend)."""
         if self.sch.mode == "switch":
             return {"Mode": 0, "Set": self.active, "SpeedFrac": 0, "RateFrac": 0,
-                    "Switches": self.switches % 256}
+                    "Switches": self.switches % SWITCHES_MODULUS}
         i_s, i_r, fs, fr = self.cell
         if i_s < 0:
             return {"Mode": 1, "Set": self.active, "SpeedFrac": 0, "RateFrac": 0, "Switches": 0}

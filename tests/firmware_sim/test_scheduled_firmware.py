@@ -94,6 +94,18 @@ def test_bumpless_transfer_at_forced_switches(paths) -> None:
             assert comp.switches == 1 + (a != DEFAULT)
 
 
+def test_the_switch_count_wraps_at_the_dbcs_modulus(paths) -> None:
+    """FW_SCHED.Switches reports the count modulo 2 ** its DBC length (a wrapping counter)."""
+    from finhil.bus.wire import WIRE
+
+    comp = ScheduledCompensator(load_image(paths["switch"]))
+    mod = WIRE.modulus("FW_SCHED", "Switches")
+    for n in (0, 1, mod - 1, mod, mod + 3, 5 * mod + 7):
+        comp.switches = n
+        assert comp.report()["Switches"] == n % mod
+    assert comp.report()["Switches"] < mod
+
+
 def test_default_set_steps_as_the_single_design_step(paths) -> None:
     """The scheduled step without a switch is the single-design step of its default set."""
     img = load_image(paths["interpolate"])

@@ -286,7 +286,7 @@ static void send_sched(fw_node_t *n)
                                                           : s->active;
     raw[FW_SIG_FW_SCHED_SPEEDFRAC] = (interp && s->cell[0] >= 0) ? s->cell[2] : 0;
     raw[FW_SIG_FW_SCHED_RATEFRAC] = (interp && s->cell[0] >= 0) ? s->cell[3] : 0;
-    raw[FW_SIG_FW_SCHED_SWITCHES] = interp ? 0 : s->switches % 256u;
+    raw[FW_SIG_FW_SCHED_SWITCHES] = interp ? 0 : s->switches % FW_MOD_FW_SCHED_SWITCHES;
     send_msg(n, FW_MSG_FW_SCHED, raw);
 }
 #endif
