@@ -17,6 +17,7 @@ from finhil.tools.design.point import (
     SHAPINGS,
     THESIS_CHOICES,
     DesignRequest,
+    choices_for,
     parse_scaling,
 )
 from finhil.tools.design.report import write_design
@@ -103,8 +104,8 @@ _UNSET = object()  # an option not given (its value comes from --thesis or the r
 def choices(args: argparse.Namespace) -> dict:
     """ω0, q, the scaling and the integrator noise: as given, else the thesis's (--thesis) or
     the settling-first ones (--settling), else the reference's."""
-    base = (THESIS_CHOICES if args.thesis else
-            SETTLING_CHOICES[args.controller] if args.settling else REFERENCE_CHOICES)
+    base = choices_for("thesis" if args.thesis else "settling" if args.settling else
+                       "reference", args.controller)
     given = {"crossover_rad_s": args.crossover, "q": args.q, "scaling": args.scaling,
              "integrator_noise": args.integrator_noise}
     return {k: base[k] if v is _UNSET else v for k, v in given.items()}
