@@ -136,6 +136,8 @@ def _departure(kind: tuple | None) -> str:
         return "none (L of 4-7/4-8)"
     if kind[0] == "noise":
         return f"noise on v, ε = {kind[1]:g}"
+    if kind[0] == "stability":
+        return f"FARE of A + {kind[1]:g}I, μ × {kind[2]:g}"
     if isinstance(kind[1], tuple):
         pairs = ", ".join(f"({a:g}, {b:g})" for a, b in zip(kind[1], kind[2], strict=True))
         return f"L shifted along the three slow modes, {pairs}"
@@ -144,7 +146,8 @@ def _departure(kind: tuple | None) -> str:
 
 def reference_departures() -> str:
     """docs/reference-designs.md: the reference designs with their filter's L departed along the
-    slow heave–pitch mode (`references.DEPARTURES`), linear."""
+    slow heave–pitch mode (`references.DEPARTURES`) or its FARE given a prescribed degree of
+    stability (`references.STABILITY_DEPARTURES`), linear."""
     from finhil.tools.design import references as refs
 
     head = ["controller", "departure", "slowest filter pole (rad/s)",
@@ -154,7 +157,8 @@ def reference_departures() -> str:
             "peak fin rate (°/s) stern / rudder"]
     out = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for c, d in refs.designs("reference").items():
-        for kind in (None, *refs.DEPARTURES[c], refs.ALL_SLOW_MODES[c]):
+        for kind in (None, *refs.DEPARTURES[c], refs.ALL_SLOW_MODES[c],
+                     *refs.STABILITY_DEPARTURES):
             r = refs.departure_row(d, kind)
             f = r["slowest_filter_pole"]
             cells = [c, _departure(kind),

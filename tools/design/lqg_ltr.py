@@ -224,10 +224,13 @@ def filter_input(L: np.ndarray, noise: tuple[float, float]) -> np.ndarray:
     return np.hstack(cols)
 
 
-def kalman_gain(aug: Augmented, L: np.ndarray, mu: float) -> tuple[np.ndarray, np.ndarray]:
-    """FARE (3-22) with Θ = μI: AΣ + ΣAᵀ + LLᵀ − ΣCᵀCΣ/μ = 0; H = ΣCᵀ/μ (3-21)."""
+def kalman_gain(aug: Augmented, L: np.ndarray, mu: float,
+                alpha: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """FARE (3-22) with Θ = μI: AΣ + ΣAᵀ + LLᵀ − ΣCᵀCΣ/μ = 0; H = ΣCᵀ/μ (3-21). With α > 0 the
+    FARE of A + αI (a prescribed degree of stability: every pole of A − HC left of −α)."""
+    A = aug.A + alpha * np.eye(aug.A.shape[0])
     try:
-        Sigma = linalg.solve_continuous_are(aug.A.T, aug.C.T, L @ L.T, mu * np.eye(2))
+        Sigma = linalg.solve_continuous_are(A.T, aug.C.T, L @ L.T, mu * np.eye(2))
     except (np.linalg.LinAlgError, ValueError) as exc:
         raise DesignError(f"the filter Riccati equation (FARE) has no stabilizing solution: "
                           f"{exc} — is (A, C) detectable and (A, L) stabilizable?") from None

@@ -144,6 +144,14 @@ DEPARTURES = {PSI_ZDOT: (("noise", 0.1), ("noise", 1.0), ("shift", 1.0, 0.0),
 #: within 2× (6 starts, rounded to 0.01)
 ALL_SLOW_MODES = {PSI_ZDOT: ("shift", (2.98, -0.87, -0.42), (6.46, 0.02, 0.61)),
                   R_THETA: ("shift", (-4.08, -1.24, 0.36), (-7.42, -0.41, -0.67))}
+#: the filter's FARE solved with a prescribed degree of stability α (A + αI for A, so every
+#: filter pole lies left of −α) and μ scaled by the third number (a larger μ lowers the
+#: crossover the shift raises): ("stability", α, μ factor); (0.03, 3) is the largest α of a grid
+#: (α 0.03–0.05 by 0.005, μ × 1, 3, 10, 30, 100) with both of T's crossovers inside 0.07–0.1
+#: for both controllers, (0.05, 1) the fastest settling of the stepped outputs
+STABILITY_DEPARTURES = (("stability", 0.02, 1.0), ("stability", 0.03, 1.0),
+                        ("stability", 0.03, 3.0), ("stability", 0.05, 1.0),
+                        ("stability", 0.05, 30.0))
 #: A10's three slow eigenvalues (heave–pitch −0.0133: Table 2-4's −0.01331; then surge–heave)
 SLOW_MODES_RAD_S = (-0.0133, -0.0442, -0.0592)
 
@@ -173,12 +181,17 @@ def departed_L(d: Design, kind: tuple) -> np.ndarray:
 
 def departed(d: Design, kind: tuple) -> Design:
     """`d` with its filter re-solved for a departed L (μ again for ω0 from the shaped columns;
-    G, q unchanged: the regulator does not move the filter's poles). Its `L` keeps the two
+    G, q unchanged: the regulator does not move the filter's poles), or for a prescribed degree
+    of stability (STABILITY_DEPARTURES: the design's own noise, μ scaled). Its `L` keeps the two
     shaped columns (design.json's), its H is the departed filter's."""
     p = d.plant
-    L = departed_L(d, kind)
-    mu = lt.mu_for_crossover(p, L[:, :2], d.request.crossover_rad_s)
-    Sigma, H = lt.kalman_gain(p, L, mu)
+    if kind[0] == "stability":
+        L, mu = d.filter_noise, d.mu * kind[2]
+        Sigma, H = lt.kalman_gain(p, L, mu, alpha=kind[1])
+    else:
+        L = departed_L(d, kind)
+        mu = lt.mu_for_crossover(p, L[:, :2], d.request.crossover_rad_s)
+        Sigma, H = lt.kalman_gain(p, L, mu)
     K = lt.compensator(p, d.G, H)
     return dataclasses.replace(d, L=L[:, :2], mu=mu, Sigma=Sigma, H=H, K=K,
                                T=lt.loop_transfer(p, K))

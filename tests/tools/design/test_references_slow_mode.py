@@ -136,3 +136,29 @@ def test_the_regulators_slowest_pole_sits_on_a_plant_zero_for_every_q(
         slow = np.linalg.eigvals(p.A - p.B @ p.B.T @ X).real.max()
         assert np.min(np.abs(z - slow)) < 0.01 * abs(slow)
         assert slow < -0.03
+
+
+@pytest.mark.parametrize("controller", lt.CONTROLLERS)
+def test_a_prescribed_degree_of_stability_moves_every_filter_pole_but_costs_the_band(
+        designs: dict[str, ds.Design], controller: str) -> None:
+    """The FARE of A + αI (solved again here with scipy from design.json) puts every pole of
+    A − HC left of −α, and α = 0 is the design's own filter. With T's crossovers back inside
+    0.07–0.1 rad/s (α = 0.03, μ × 3; from design.json) the stepped vertical output settles
+    past 60 s; where both stepped outputs settle within 60 s (α = 0.05), σmax(T) is above 0.1."""
+    d = designs[controller]
+    assert np.allclose(refs.departed(d, ("stability", 0.0, 1.0)).H, d.H, rtol=1e-8, atol=1e-12)
+    for alpha in (0.02, 0.05):
+        art = json.loads(json.dumps(refs.departed(d, ("stability", alpha, 1.0)).artifact()))
+        A, C, L, H = (np.array(art[k]) for k in ("A", "C", "L", "H"))
+        S = linalg.solve_continuous_are((A + alpha * np.eye(len(A))).T, C.T, L @ L.T,
+                                        art["mu"] * np.eye(2))
+        assert np.allclose(S @ C.T / art["mu"], H, rtol=1e-6, atol=1e-12)
+        assert np.linalg.eigvals(A - H @ C).real.max() < -alpha
+        assert np.linalg.eigvals(d.plant.A - d.H @ d.plant.C).real.max() > -alpha
+    inband = ("stability", 0.03, 3.0)
+    hi, lo = t_sigma_crossovers(json.loads(json.dumps(refs.departed(d, inband).artifact())))
+    assert BAND[0] <= lo <= hi <= BAND[1]
+    assert refs.departure_row(d, inband)["linear_settling_s"][d.outputs[1]] > 60.0
+    fast = refs.departure_row(d, ("stability", 0.05, 1.0))
+    assert max(fast["linear_settling_s"].values()) <= 60.0
+    assert fast["T_crossover_max_rad_s"] > BAND[1]
