@@ -11,6 +11,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from scipy import linalg
 
 from finhil.plant.dynamics import DESIGN_STATES, FINS, Plant
 from finhil.plant.trim import Trim
@@ -136,3 +137,11 @@ def _modal_ok(A: np.ndarray, B: np.ndarray | None, C: np.ndarray | None) -> bool
 def states() -> tuple[str, ...]:
     """Names of the design states, in order."""
     return DESIGN_STATES
+
+
+def zoh(A: np.ndarray, B: np.ndarray, T: float) -> tuple[np.ndarray, np.ndarray]:
+    """(Φ, Γ) of ẋ = Ax + Bu with u held over each period T (the exact zero-order hold): the
+    one discretization the design analysis, its studies and the firmware builder share."""
+    n, m = B.shape
+    M = linalg.expm(np.block([[A, B], [np.zeros((m, n + m))]]) * T)
+    return M[:n, :n], M[:n, n:]

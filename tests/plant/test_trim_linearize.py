@@ -450,3 +450,20 @@ def test_tests_detect_unreachable_and_unseen_modes() -> None:
     assert zdot_only.observable("psidot_zdot") == {"rank": False, "modal": False}
     assert lin.controllable() == {"rank": True, "modal": True}  # unmodified: both pass
     assert lin.observable("psidot_zdot") == {"rank": True, "modal": True}
+
+
+@settings(max_examples=60, deadline=None)
+@given(lam=st.floats(1e-3, 10.0), b=st.floats(-5.0, 5.0), T=st.floats(1e-3, 5.0))
+def test_zoh_is_the_analytic_hold_of_a_first_order_lag_and_an_integrator(
+        lam: float, b: float, T: float) -> None:
+    """ẋ = −λx + bu held over T: Φ = e^(−λT), Γ = b(1 − e^(−λT))/λ; ẋ = bu: Φ = 1, Γ = bT;
+    and the two side by side (block diagonal) are the two alone."""
+    from finhil.plant.linearize import zoh
+
+    Phi, Gam = zoh(np.array([[-lam]]), np.array([[b]]), T)
+    assert Phi[0, 0] == pytest.approx(math.exp(-lam * T), rel=1e-12)
+    assert Gam[0, 0] == pytest.approx(b * -math.expm1(-lam * T) / lam, rel=1e-9, abs=1e-15)
+    Phi2, Gam2 = zoh(np.diag([-lam, 0.0]), np.array([[b, 0.0], [0.0, b]]), T)
+    assert np.allclose(Phi2, np.diag([Phi[0, 0], 1.0]), rtol=1e-12, atol=0)
+    assert Gam2[1, 1] == pytest.approx(b * T, rel=1e-12, abs=1e-15)
+    assert Gam2[0, 1] == 0.0 and Gam2[1, 0] == 0.0

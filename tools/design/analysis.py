@@ -10,9 +10,9 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import linalg
 
 from finhil.defaults import PSI_ZDOT, R_THETA
+from finhil.plant.linearize import zoh
 from finhil.tools.design import lqg_ltr as lt
 from finhil.tools.design.point import Design, design_point, loop_crossover
 
@@ -196,8 +196,7 @@ def step_responses(d: Design) -> tuple[dict, dict]:
     n_cl = Acl.shape[0]
     dt = STEP_DT_S
     # exact zero-order-hold discretization of the constant reference
-    M = linalg.expm(np.block([[Acl, Bcl], [np.zeros((2, n_cl + 2))]]) * dt)
-    Ad, Bd = M[:n_cl, :n_cl], M[:n_cl, n_cl:]
+    Ad, Bd = zoh(Acl, Bcl, dt)
     N = round(STEP_DURATION_S / dt)
     names = d.outputs
     size = STEPS[d.request.controller]

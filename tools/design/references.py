@@ -20,9 +20,9 @@ import math
 from pathlib import Path
 
 import numpy as np
-from scipy import linalg
 
 from finhil.defaults import PSI_ZDOT, R_THETA
+from finhil.plant.linearize import zoh
 from finhil.plant.vehicle import load
 from finhil.tools.design import lqg_ltr as lt
 from finhil.tools.design.analysis import analyse, closed_loop
@@ -64,8 +64,8 @@ def fin_offset_settling(d: Design) -> dict[str, float]:
     n = Acl.shape[0]
     E = np.zeros((n, 1))
     E[8, 0] = d.plant.A[8, 10] * FIN_OFFSET_RAD  # the stern lag's input, as the command's
-    M = linalg.expm(np.block([[Acl, E], [np.zeros((1, n + 1))]]) * OFFSET_DT_S)
-    Ad, bd = M[:n, :n], M[:n, n]
+    Ad, Bd = zoh(Acl, E, OFFSET_DT_S)
+    bd = Bd[:, 0]
     x, Y = np.zeros(n), []
     for _ in range(round(OFFSET_WINDOW_S / OFFSET_DT_S)):
         x = Ad @ x + bd

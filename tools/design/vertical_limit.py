@@ -17,8 +17,8 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import linalg
 
+from finhil.plant.linearize import zoh
 from finhil.tools.design import lqg_ltr as lt
 from finhil.tools.design.point import Design
 
@@ -95,8 +95,7 @@ def responses(ch: Channel, K: tuple[np.ndarray, ...]) -> dict | None:
     xc = lt.crossover(W, np.abs(lt.freqresp(A, B, C, W)[:, 0, 0] * Kw))
     n = Acl.shape[0]
     inputs = np.hstack([np.vstack([B @ Dk, Bk]), np.vstack([ch.E, np.zeros((nk, 1))])])
-    M = linalg.expm(np.block([[Acl, inputs], [np.zeros((2, n + 2))]]) * DT_S)
-    Ad, Bd = M[:n, :n], M[:n, n:]
+    Ad, Bd = zoh(Acl, inputs, DT_S)
     Ccl = np.hstack([C, np.zeros((1, nk))])[0]
     X = np.zeros((n, 2))
     Y = np.empty((round(WINDOW_S / DT_S), 2))

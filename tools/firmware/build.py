@@ -34,6 +34,7 @@ from finhil.firmware_sim.image import (
     period_us_of,
     seal,
 )
+from finhil.plant.linearize import zoh
 from finhil.plant.vehicle import VEHICLE_DIR
 
 # The largest |output| the firmware accepts per channel (SI); the error input saturates at
@@ -68,8 +69,7 @@ def discretize(art: dict, T: float) -> Discrete:
     Ac[:n, :n] = AK
     Ac[n:, :n] = G
     Bc = np.vstack([H, np.zeros((2, m))])
-    M = linalg.expm(np.block([[Ac, Bc], [np.zeros((m, n + 2 + m))]]) * T)
-    Phi_c, Gam_c = M[: n + 2, : n + 2], M[: n + 2, n + 2:]
+    Phi_c, Gam_c = zoh(Ac, Bc, T)
     return Discrete(T, Phi_c[:n, :n], Gam_c[:n], Phi_c[n:, :n], Gam_c[n:])
 
 
@@ -273,8 +273,8 @@ def plant_discrete(art: dict, T: float) -> tuple[np.ndarray, np.ndarray, np.ndar
     ZOH at T, with the scaled outputs: (Φp, Γp, Cp)."""
     A, C = np.array(art["A"]), np.array(art["C"])
     A10, Btau, C10 = A[:10, :10], A[:10, 10:12], C[:, :10]
-    M = linalg.expm(np.block([[A10, Btau], [np.zeros((2, 12))]]) * T)
-    return M[:10, :10], M[:10, 10:], C10
+    Phi, Gam = zoh(A10, Btau, T)
+    return Phi, Gam, C10
 
 
 def closed_loop_matrix(plant: tuple, Phi, Gam, C, D) -> np.ndarray:
