@@ -31,7 +31,7 @@ from hil_fixtures import shared_image  # noqa: F401
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from finhil.bus.codec import Decoder, Encoder, Frame
+from finhil.bus.codec import Decoder, Encoder, Frame, database
 from finhil.bus.inprocess import LockstepBus
 from finhil.firmware_sim.app import FirmwareApp, Params
 from finhil.firmware_sim.command_computer import CommandComputer
@@ -41,13 +41,12 @@ from finhil.firmware_sim.node import FirmwareNode
 from finhil.tools.session.session import free_udp_port
 
 GCS_SYSID, GCS_COMPID = 255, mav.MAV_COMP_ID_MISSIONPLANNER
-# physical LSBs of the sensor signals (bus/finhil.dbc), for raw frames built by hand
-LSB = {"PsiDot": 2.0**-17, "DepthRate": 2.0**-12, "Depth": 0.001, "U": 2.0**-11,
-       "Phi": 2.0**-15, "Theta": 2.0**-15, "Psi": 9.587379924285257e-05, "P": 2.0**-17,
-       "Q": 2.0**-17, "R": 2.0**-17}
 SENSOR_MESSAGES = {"SENS_DEPTH": ("Depth", "DepthRate", "PsiDot"),
                    "SENS_ATTITUDE": ("Phi", "Theta", "Psi"), "SENS_RATES": ("P", "Q", "R"),
                    "SENS_SPEED": ("U",)}
+# physical LSBs of the sensor signals, read from bus/finhil.dbc, for raw frames built by hand
+LSB = {s: database().get_message_by_name(m).get_signal_by_name(s).scale
+       for m, names in SENSOR_MESSAGES.items() for s in names}
 SETPOINT_MASK = 0x007 | 0x008 | 0x010 | 0x1C0 | 0x400  # only vz and yaw_rate used
 SENTINEL = "rig-sentinel"
 

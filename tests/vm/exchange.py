@@ -20,6 +20,7 @@ from pathlib import Path
 from finhil.bus.codec import Decoder, Encoder, layouts
 from finhil.bus.lockstep import TimeMaster
 from finhil.bus.transport import open_bus
+from finhil.bus.wire import WIRE
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # tests/: run as a script, too
 from wire_support import Follower
@@ -41,7 +42,7 @@ def raw_values(name: str, tick: int) -> dict[str, int]:
         a, b = allowed.get(s.name, (s.raw_min, s.raw_max))
         out[s.name] = a + ((tick * 7919 + i * 104729) % (b - a + 1))
     if name == "FIN_CMD":
-        out["Tick"] = tick % 256
+        out["Tick"] = tick % WIRE.modulus("FIN_CMD", "Tick")
     return out
 
 

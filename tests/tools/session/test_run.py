@@ -194,8 +194,8 @@ def test_integral_error_is_eq_5_1(runs: list, short: Path) -> None:
     """P.I. = ∫ e dt with e = command − output (eq. 5-1) as a sum over the periods, recomputed
     from the CAN log's truth frames (cantools) and the scenario's points (np.interp) — over the
     run and over 0-100 s. Tolerance: the diagnostic frames'
-    quantization, bounded per sample (LSBs: rates 2^-20 rad/s, angles 2^-18 rad, speeds
-    2^-14 m/s) and summed over the samples; the depth excursion from DIAG_POS_Z within 1 mm."""
+    quantization, bounded per sample (the DBC's LSBs of DIAG_RATES, DIAG_ATT and DIAG_VEL) and
+    summed over the samples; the depth excursion from DIAG_POS_Z within 1 mm."""
     s, d = runs[0]
     diag = diag_by_tick(read_log(d / "can.log"))
     n = round(DURATION_S / PERIOD_S)
@@ -206,7 +206,14 @@ def test_integral_error_is_eq_5_1(runs: list, short: Path) -> None:
     cmd = np.column_stack([np.radians(np.interp(t, pts[:, 0], pts[:, 1])),
                            np.interp(t, pts[:, 0], pts[:, 2])])
     e = cmd - y
-    rate_lsb, ang_lsb, vel_lsb = 2.0**-20, 2.0**-18, 2.0**-14
+    db = cantools.database.load_file(str(DBC_PATH))
+    scale = {(m, s): db.get_message_by_name(m).get_signal_by_name(s).scale
+             for m, s in (("DIAG_RATES", "Q"), ("DIAG_RATES", "R"), ("DIAG_ATT", "Phi"),
+                          ("DIAG_ATT", "Theta"), ("DIAG_VEL", "U"), ("DIAG_VEL", "V"),
+                          ("DIAG_VEL", "W"))}
+    rate_lsb = max(scale["DIAG_RATES", s] for s in ("Q", "R"))
+    ang_lsb = max(scale["DIAG_ATT", s] for s in ("Phi", "Theta"))
+    vel_lsb = max(scale["DIAG_VEL", s] for s in ("U", "V", "W"))
     u = max(diag[k]["DIAG_VEL.U"] for k in range(n))
     per_sample = {"psidot": 1.1 * (rate_lsb + 0.05 * ang_lsb),
                   "zdot": 1.1 * (1.5 * vel_lsb + u * ang_lsb)}
