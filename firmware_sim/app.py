@@ -53,7 +53,8 @@ from finhil.firmware_sim.fixed_point import round_shift
 from finhil.firmware_sim.image import FIN_ORDER, Image
 from finhil.firmware_sim.schedule import ScheduledCompensator
 
-# FW_STATUS.State values and FW_STATUS.Faults bit numbers: the DBC's value table and FlagBits
+# the application's states and fault bits, numbered as the shipped DBC's FW_STATUS.State value
+# table and .Faults FlagBits; on the wire, as the run's database numbers them (AppWire)
 State = WIRE.enum("State", "FW_STATUS", "State", __name__)
 FaultBit = IntEnum("FaultBit", WIRE.flag_bits("FW_STATUS", "Faults"), module=__name__)
 
@@ -89,8 +90,9 @@ PARAM_FIELDS = {"SENSOR_TIMEOUT": "sensor_timeout", "FAILSAFE_HOLD": "failsafe_h
 @dataclass(frozen=True)
 class AppWire:
     """What the application takes from the wire's definition (one database's `WireFacts`):
-    the OP_CMD.Arm and .Mode values, the tick's and the saturation counters' moduli, and
-    OP_PARAM.Index → (parameter, lowest, highest value)."""
+    the OP_CMD.Arm and .Mode values, the tick's and the saturation counters' moduli,
+    OP_PARAM.Index → (parameter, lowest, highest value), and the FW_STATUS.State value and
+    .Faults bit of each state and fault the application knows (`State`, `FaultBit`)."""
 
     arm: int
     disarm: int
@@ -98,6 +100,17 @@ class AppWire:
     tick_modulus: int
     sat_modulus: int
     params: dict[int, tuple[str, int, int]]
+    states: dict[str, int]
+    fault_bits: dict[str, int]
+
+    def state_raw(self, state: State) -> int:
+        """FW_STATUS.State of a state, as this database numbers it."""
+        return self.states[state.name]
+
+    def faults_raw(self, faults: int) -> int:
+        """FW_STATUS.Faults of the application's fault bits (`FaultBit`), as this database
+        places them."""
+        return sum(1 << self.fault_bits[f.name] for f in FaultBit if faults >> f & 1)
 
     @classmethod
     def of(cls, facts: WireFacts) -> AppWire:
@@ -106,9 +119,18 @@ class AppWire:
         unbound = sorted({n for n, _lo, _hi in ranges.values()} - set(PARAM_FIELDS))
         if unbound:
             raise WireError(f"OP_PARAM.Index {', '.join(unbound)}: no such firmware parameter")
+        states = facts.choices("FW_STATUS", "State")
+        faults = facts.flag_bits("FW_STATUS", "Faults")
+        for what, named, known in (("State has no value", states, State),
+                                   ("Faults has no bit", faults, FaultBit)):
+            missing = [k.name for k in known if k.name not in named]
+            if missing:
+                raise WireError(f"FW_STATUS.{what} for {', '.join(missing)}")
         return cls(arm["ARM"], arm["DISARM"], mode["MANUAL"],
                    facts.modulus("FIN_CMD", "Tick"), facts.modulus("FW_STATUS", "SatState"),
-                   {i: (PARAM_FIELDS[n], lo, hi) for i, (n, lo, hi) in ranges.items()})
+                   {i: (PARAM_FIELDS[n], lo, hi) for i, (n, lo, hi) in ranges.items()},
+                   {k.name: states[k.name] for k in State},
+                   {k.name: faults[k.name] for k in FaultBit})
 
 
 APP_WIRE = AppWire.of(WIRE)
@@ -117,7 +139,6 @@ _ARM = WIRE.choices("OP_CMD", "Arm")
 ARM_KEEP, ARM_ARM, ARM_DISARM = _ARM["KEEP"], _ARM["ARM"], _ARM["DISARM"]  # OP_CMD.Arm
 MODE_MANUAL = WIRE.choices("OP_CMD", "Mode")["MANUAL"]  # OP_CMD.Mode
 TICK_MODULUS = APP_WIRE.tick_modulus  # FIN_CMD.Tick and OP_CMD.Tick: the tick mod this
-_FAULT_MASK = WIRE.modulus("FW_STATUS", "Faults") - 1
 _STEP_US_MAX = WIRE.modulus("FW_STATUS", "StepTimeUs") - 1  # a longer step shows this
 JUMP_FRACTION = 16  # a measured output jumping more than 1/16 of its signal's range is refused
 
@@ -370,7 +391,7 @@ class FirmwareApp:
         c = self.comp.counters if self.comp is not None else None
         mod = self.wire.sat_modulus
         return {
-            "State": int(self.state), "Faults": self.faults & _FAULT_MASK,
+            "State": self.wire.state_raw(self.state), "Faults": self.wire.faults_raw(self.faults),
             "SatState": (c.state_saturated if c else 0) % mod,
             "SatRate": (sum(c.rate_limited) if c else 0) % mod,
             "SatPos": (sum(c.position_limited) if c else 0) % mod,

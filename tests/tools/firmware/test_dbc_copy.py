@@ -14,8 +14,8 @@ from cfirmware_support import Script, op_cmd, play_native, play_python, sensor_f
 from provisioned import require_tool
 
 from finhil.bus.codec import DBC_PATH
-from finhil.bus.wire import WIRE, WireFacts
-from finhil.firmware_sim.app import AppWire, FirmwareApp, Params, State
+from finhil.bus.wire import WIRE, WireError, WireFacts
+from finhil.firmware_sim.app import AppWire, FaultBit, FirmwareApp, Params, State
 from finhil.firmware_sim.image import load
 
 SHIPPED_RANGE = "SENSOR_TIMEOUT 1..50"
@@ -85,3 +85,52 @@ def test_both_firmwares_follow_a_changed_range_and_value_table(image: Path, copy
 
     c = play_native(img, script, tmp_path, db=copy_db)
     assert c == py
+
+
+SHIPPED_STATES = 'VAL_ 642 State 0 "BOOT" 1 "STANDBY" 2 "ACTIVE" 3 "FAILSAFE" ;'
+COPY_STATES = 'VAL_ 642 State 0 "BOOT" 1 "STANDBY" 3 "ACTIVE" 2 "FAILSAFE" ;'
+SHIPPED_FAULTS = ('"FlagBits" SG_ 642 Faults "SENSOR_STALE FIN_NOT_FOLLOWING OPERATOR_LOST '
+                  'DEADLINE_MISS IMAGE_INVALID SENSOR_IMPLAUSIBLE"')
+COPY_FAULTS = ('"FlagBits" SG_ 642 Faults "FIN_NOT_FOLLOWING OPERATOR_LOST SENSOR_STALE '
+               'DEADLINE_MISS IMAGE_INVALID SENSOR_IMPLAUSIBLE"')
+
+
+def _renumbered(tmp_path: Path, states: str = COPY_STATES) -> cantools.database.can.Database:
+    text = DBC_PATH.read_text()
+    assert SHIPPED_STATES in text and SHIPPED_FAULTS in text
+    path = tmp_path / "renumbered.dbc"
+    path.write_text(text.replace(SHIPPED_STATES, states).replace(SHIPPED_FAULTS, COPY_FAULTS))
+    return cantools.database.load_file(str(path), strict=True)
+
+
+def test_both_firmwares_report_states_and_faults_as_a_copy_numbers_them(
+        image: Path, tmp_path: Path) -> None:
+    """A copy that swaps ACTIVE's and FAILSAFE's values and moves SENSOR_STALE to bit 2: the
+    Python firmware (`AppWire.of` the copy) and the C firmware built from it send the same
+    FW_STATUS, which is the shipped firmware's with the states and fault bits renamed."""
+    require_tool("gcc")
+    img = load(image)
+    sens = sensor_frames(img)
+    # armed with sensors for 3 periods, then none: ACTIVE, then SENSOR_STALE and FAILSAFE
+    script = [([*(sens if k < 3 else []), op_cmd(k, arm=1 if k == 0 else 0)], False)
+              for k in range(12)]
+    _, shipped = _python(img, AppWire.of(WIRE), script)
+    copy = _renumbered(tmp_path)
+    wire = AppWire.of(WireFacts(copy))
+    _, py = _python(img, wire, script)
+    status = [raw for _t, name, raw in shipped if name == "FW_STATUS"]
+    assert {State.ACTIVE, State.FAILSAFE} <= {s["State"] for s in status}
+    assert any(s["Faults"] >> FaultBit.SENSOR_STALE & 1 for s in status)
+    renamed = {s.value: wire.states[s.name] for s in State}
+    moved = {f.value: wire.fault_bits[f.name] for f in FaultBit}
+    expect = [{**s, "State": renamed[s["State"]],
+               "Faults": sum(1 << moved[b] for b in moved if s["Faults"] >> b & 1)}
+              for s in status]
+    assert [raw for _t, name, raw in py if name == "FW_STATUS"] == expect != status
+    assert play_native(img, script, tmp_path, db=copy) == py
+
+
+def test_a_copy_without_a_state_the_firmware_has_is_refused(tmp_path: Path) -> None:
+    copy = _renumbered(tmp_path, 'VAL_ 642 State 0 "BOOT" 1 "STANDBY" 2 "ACTIVE" ;')
+    with pytest.raises(WireError, match=r"FW_STATUS\.State has no value for FAILSAFE"):
+        AppWire.of(WireFacts(copy))
