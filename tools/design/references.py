@@ -26,6 +26,7 @@ from finhil.plant.linearize import zoh
 from finhil.plant.vehicle import load
 from finhil.tools.design import lqg_ltr as lt
 from finhil.tools.design.analysis import analyse, closed_loop
+from finhil.tools.design.choice_sets import CHOICE_SETS
 from finhil.tools.design.point import (
     Design,
     DesignRequest,
@@ -38,7 +39,7 @@ from finhil.tools.design.verify import run_check
 
 #: the choice sets compared: the thesis's, the reference (the defaults) and settling-first
 #: (the reference plus noise on the fin-command integrators, per controller)
-WHICH = ("thesis", "reference", "settling")  # the doc's order of choice_sets.CHOICE_SETS
+WHICH = ("thesis", *(w for w in CHOICE_SETS if w != "thesis"))  # the doc's order: before first
 SCENARIOS = {PSI_ZDOT: ("nominal-small", "step-small"),
              R_THETA: ("nominal-small", "step-small-r-theta")}
 

@@ -29,8 +29,8 @@ def prepare(out: Path, controller: str, vehicle: str | None, design: str | None,
             image: str | None, rate_hz: int = DEFAULT_RATE_HZ,
             progress: Callable[[str], None] | None = None, choices: str = "reference") -> Path:
     """The image to run: given, built from a given design, or designed (for `vehicle`, a name
-    or a path, with the named choice set: `point.CHOICE_SETS`) and built here at `rate_hz` into
-    `out`; `progress` hears each long step."""
+    or a path, with the named choice set: `choice_sets.CHOICE_SETS`) and built here at
+    `rate_hz` into `out`; `progress` hears each long step."""
     if image:
         return Path(image)
     say = progress or (lambda _text: None)
