@@ -207,13 +207,12 @@ def test_integral_error_is_eq_5_1(runs: list, short: Path) -> None:
                            np.interp(t, pts[:, 0], pts[:, 2])])
     e = cmd - y
     db = cantools.database.load_file(str(DBC_PATH))
-    scale = {(m, s): db.get_message_by_name(m).get_signal_by_name(s).scale
-             for m, s in (("DIAG_RATES", "Q"), ("DIAG_RATES", "R"), ("DIAG_ATT", "Phi"),
-                          ("DIAG_ATT", "Theta"), ("DIAG_VEL", "U"), ("DIAG_VEL", "V"),
-                          ("DIAG_VEL", "W"))}
-    rate_lsb = max(scale["DIAG_RATES", s] for s in ("Q", "R"))
-    ang_lsb = max(scale["DIAG_ATT", s] for s in ("Phi", "Theta"))
-    vel_lsb = max(scale["DIAG_VEL", s] for s in ("U", "V", "W"))
+
+    def lsb(message: str, *signals: str) -> float:
+        return max(db.get_message_by_name(message).get_signal_by_name(s).scale for s in signals)
+
+    rate_lsb, ang_lsb = lsb("DIAG_RATES", "Q", "R"), lsb("DIAG_ATT", "Phi", "Theta")
+    vel_lsb = lsb("DIAG_VEL", "U", "V", "W")
     u = max(diag[k]["DIAG_VEL.U"] for k in range(n))
     per_sample = {"psidot": 1.1 * (rate_lsb + 0.05 * ang_lsb),
                   "zdot": 1.1 * (1.5 * vel_lsb + u * ang_lsb)}
