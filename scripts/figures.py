@@ -173,10 +173,6 @@ def reference_departures() -> str:
     return "\n".join(out) + "\n"
 
 
-def _s0(v: float) -> str:
-    return "never" if math.isinf(v) else f"{v:.0f}"
-
-
 def vertical_limit() -> str:
     """docs/reference-designs.md: the vertical channel alone, closed by the best of a grid of
     two-zero, two-pole compensators at each crossover (`tools/design/vertical_limit.py`)."""
@@ -193,11 +189,11 @@ def vertical_limit() -> str:
             b = vl.best(d, wc)
             both, off = b["both"], b["offset"]
             cells = [c, f"{wc:g}", str(b["stable"]),
-                     f"{_s0(both['step_s'])} / {_s0(both['offset_s'])}",
+                     f"{_s(both['step_s'])} / {_s(both['offset_s'])}",
                      ", ".join(f"{z:.3g}" for z in both["zeros"]) + " / "
                      + ", ".join(f"{q:.3g}" for q in both["poles"]),
                      f"{both['slowest_pole_rad_s']:.4f}",
-                     f"{_s0(off['offset_s'])}, {_s0(off['step_s'])}"]
+                     f"{_s(off['offset_s'])}, {_s(off['step_s'])}"]
             out.append("| " + " | ".join(cells) + " |")
     return "\n".join(out) + "\n"
 

@@ -242,11 +242,16 @@ def step_responses(d: Design) -> tuple[dict, dict]:
     return summary, traces
 
 
+def first_settled(err: np.ndarray, band: float) -> float:
+    """The index of the first sample from which |err| stays within band: 0 if it always is, inf
+    if the last sample is outside (the one settling rule of the linear studies)."""
+    outside = np.nonzero(np.abs(err) > band)[0]
+    if len(outside) == 0:
+        return 0
+    return math.inf if outside[-1] == len(err) - 1 else int(outside[-1] + 1)
+
+
 def settling_time(t: np.ndarray, y: np.ndarray, target: float) -> float:
     """Time after which y stays within SETTLING_BAND·|target| of target (inf if never)."""
-    outside = np.nonzero(np.abs(y - target) > SETTLING_BAND * abs(target))[0]
-    if len(outside) == 0:
-        return 0.0
-    if outside[-1] == len(t) - 1:
-        return math.inf
-    return float(t[outside[-1] + 1])
+    i = first_settled(y - target, SETTLING_BAND * abs(target))
+    return math.inf if math.isinf(i) else float(t[i])

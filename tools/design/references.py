@@ -25,7 +25,7 @@ from finhil.defaults import PSI_ZDOT, R_THETA
 from finhil.plant.linearize import zoh
 from finhil.plant.vehicle import load
 from finhil.tools.design import lqg_ltr as lt
-from finhil.tools.design.analysis import analyse, closed_loop
+from finhil.tools.design.analysis import analyse, closed_loop, first_settled
 from finhil.tools.design.choice_sets import CHOICE_SETS
 from finhil.tools.design.point import (
     Design,
@@ -73,13 +73,8 @@ def fin_offset_settling(d: Design) -> dict[str, float]:
         Y.append(d.aug.C @ x[:12])
     Y = np.abs(np.array(Y))
     out = {}
-    for i, o in enumerate(d.outputs):
-        late = np.nonzero(Y[:, i] > OFFSET_BAND * Y[:, i].max())[0]
-        if len(late) == 0:  # an output the offset does not reach
-            out[o] = 0.0
-        else:
-            out[o] = (math.inf if late[-1] == len(Y) - 1
-                      else float((late[-1] + 1) * OFFSET_DT_S))
+    for i, o in enumerate(d.outputs):  # Y[k] is at (k + 1)·dt; 0 where the offset does not reach
+        out[o] = float(first_settled(Y[:, i], OFFSET_BAND * Y[:, i].max()) * OFFSET_DT_S)
     return out
 
 

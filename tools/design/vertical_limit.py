@@ -17,9 +17,11 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from scipy import signal
 
 from finhil.plant.linearize import zoh
 from finhil.tools.design import lqg_ltr as lt
+from finhil.tools.design.analysis import first_settled
 from finhil.tools.design.point import Design
 
 ZEROS_RAD_S = tuple(float(z) for z in np.logspace(math.log10(0.004), math.log10(0.2), 12))
@@ -61,24 +63,7 @@ def compensator(ch: Channel, zeros: tuple[float, float], poles: tuple[float, flo
     sign = 1.0 if np.real(P[0] * 1j) > 0 else -1.0  # P ≈ a/s at low frequency: the sign of a
     shape = np.prod([1j * wc + z for z in zeros]) / np.prod([1j * wc + q for q in poles])
     k = sign / abs(P[1] * shape)
-    num = k * np.poly([-z for z in zeros])
-    den = np.poly([-q for q in poles])
-    D = num[0]
-    r = num[1:] - D * den[1:]
-    n = len(den) - 1
-    A = np.zeros((n, n))
-    A[0, :] = -den[1:]
-    A[1:, :-1] = np.eye(n - 1)
-    B = np.zeros((n, 1))
-    B[0, 0] = 1.0
-    return A, B, r[None, :], np.array([[D]])
-
-
-def _settling(e: np.ndarray, band: float) -> float:
-    late = np.nonzero(np.abs(e) > band)[0]
-    if len(late) == 0:
-        return 0.0
-    return math.inf if late[-1] == len(e) - 1 else float((late[-1] + 1) * DT_S)
+    return signal.tf2ss(k * np.poly([-z for z in zeros]), np.poly([-q for q in poles]))
 
 
 def responses(ch: Channel, K: tuple[np.ndarray, ...]) -> dict | None:
@@ -103,8 +88,8 @@ def responses(ch: Channel, K: tuple[np.ndarray, ...]) -> dict | None:
         X = Ad @ X + Bd
         Y[i] = Ccl @ X
     return {"crossover_rad_s": xc, "slowest_pole_rad_s": slowest,
-            "step_s": _settling(Y[:, 0] - 1.0, BAND),
-            "offset_s": _settling(Y[:, 1], BAND * np.abs(Y[:, 1]).max())}
+            "step_s": float(first_settled(Y[:, 0] - 1.0, BAND) * DT_S),
+            "offset_s": float(first_settled(Y[:, 1], BAND * np.abs(Y[:, 1]).max()) * DT_S)}
 
 
 def best(d: Design, wc: float, zeros: tuple[float, ...] = ZEROS_RAD_S,
