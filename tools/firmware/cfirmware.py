@@ -28,7 +28,6 @@ import shutil
 import socket
 import struct
 import subprocess
-import sys
 import time
 import zlib
 from dataclasses import dataclass
@@ -469,9 +468,3 @@ def open_device_bus(spec: str):
             sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         return bus
     return open_bus(spec)
-
-
-if __name__ == "__main__":  # python -m finhil.tools.firmware.cfirmware IMAGE TARGET: build
-    from finhil.firmware_sim.image import load
-
-    print(build(load(sys.argv[1]), sys.argv[2], progress=print))
