@@ -46,6 +46,7 @@ from enum import IntEnum
 
 from finhil.bus.codec import Frame, signal_layout
 from finhil.bus.wire import WIRE, WireError, WireFacts
+from finhil.firmware_sim import pitch_loop
 from finhil.firmware_sim.compensator import Compensator
 from finhil.firmware_sim.failsafes import Event, OperatorFailsafes
 from finhil.firmware_sim.feedforward import Feedforward
@@ -213,6 +214,11 @@ class FirmwareApp:
             self._sched = None
         self._outs = [(f"{o.message}.{o.signal}", o.mult, o.shift) for o in self.image.outputs]
         self._ff = _feedforward(self.image)
+        self._pl = self.image.pitch_loop  # the stern's θ feedback (firmware_sim.pitch_loop)
+        self._pl_off = 0  # its offset in the last command sent, Q(cmd)
+        # the signals whose staleness fails the loop: the outputs', and the pitch loop's
+        self._watched = [k for k, _m, _s in self._outs] + (
+            [self._pl.key] if self._pl is not None else [])
         self._jump = _jump_limits(self.image)
         resolve_timeouts(self.params, self.image.rate_hz)
         if self.params.follow_tolerance_counts is None:  # configuration time, not the step
@@ -300,7 +306,12 @@ class FirmwareApp:
             return False
         if self.state == State.ACTIVE:
             return True
-        self.comp.reset(self._actual_fins_counts())
+        start = self._actual_fins_counts()
+        if self._pl is not None:  # bumpless: the integrator is the fin less the loop's offset
+            self._pl_off = self._pitch_offset()
+            if start is not None:
+                start[self._pl.fin] -= self._pl_off
+        self.comp.reset(start)
         self._set(State.ACTIVE, tick, "armed" if self.state == State.STANDBY else "re-armed")
         return True
 
@@ -329,11 +340,11 @@ class FirmwareApp:
             return None
         img = self.image
         measured = []
-        received = []
         for key, _mult, _shift in self._outs:
             v = self._sensors.get(key)
             measured.append(v[0] if v is not None else 0)
-            received.append(v[1] if v is not None else None)
+        received = [v[1] if v is not None else None
+                    for v in map(self._sensors.get, self._watched)]
         # stale: an output signal never received, or its latest frame older than the timeout
         stale = None in received or tick - min(received) > self.params.sensor_timeout
         if stale:
@@ -362,9 +373,7 @@ class FirmwareApp:
                  for k, (_key, mult, shift) in enumerate(self._outs)]
             if self._sched is not None:
                 self._schedule()
-            out = self.comp.step(e[0], e[1])
-            if self._ff is not None:  # the turn feedforward (firmware_sim.feedforward)
-                out = self._ff.apply(self.comp.cmd, *self._ff_inputs(command))
+            out = self._active_step(e, command)
             self._last_good = out
         elif self.state == State.FAILSAFE:
             if self._hold_left > 0 and self._last_good is not None:
@@ -374,6 +383,7 @@ class FirmwareApp:
                 out = self._trim_out()
         else:  # STANDBY: fins at trim, compensator held
             self.comp.reset()
+            self._pl_off = 0
             if self._ff is not None:
                 self._ff.reset()
             out = self._trim_out()
@@ -415,6 +425,35 @@ class FirmwareApp:
             command[0] if src == "command" else get(ax.key, (0, 0))[0]
             for ax, src in zip(ff.axes, ff.source, strict=True))
 
+    def _active_step(self, e: list[int], command: list[int]) -> tuple[int, ...]:
+        """An ACTIVE period's fin commands (Q(out)): the compensator, then the pitch loop's
+        offset, then the turn feedforward (each only when the image has it)."""
+        img = self.image
+        out = self.comp.step(e[0], e[1])
+        cmd = self.comp.cmd
+        if self._pl is not None:  # the pitch loop (firmware_sim.pitch_loop)
+            self._pl_off = self._pitch_offset()
+            cmd = pitch_loop.commands(cmd, self._pl_off, self._pl, img.cmd_limit)
+            out = tuple(round_shift(c, img.qcmd - img.qout) for c in cmd)
+        if self._ff is not None:  # the turn feedforward (firmware_sim.feedforward)
+            out = self._ff.apply(cmd, *self._ff_inputs(command))
+        return out
+
+    def _pitch_offset(self) -> int:
+        """The pitch loop's offset (Q(cmd)) at the latest θ sample (none yet: 0)."""
+        v = self._sensors.get(self._pl.key)
+        return pitch_loop.offset(self._pl, None if v is None else v[0],
+                                 self.image.cmd_limit[self._pl.fin])
+
+    def _commanded(self, i: int) -> int:
+        """Fin i's last command before the feedforward (Q(cmd)): its integrator, plus the pitch
+        loop's offset on the loop's fin (what the fin-following check compares)."""
+        c = self.comp.cmd[i]
+        if self._pl is None or i != self._pl.fin:
+            return c
+        lim = self.image.cmd_limit[i]
+        return max(-lim, min(lim, c + self._pl_off))
+
     def _set(self, state: State, tick: int, why: str) -> None:
         if state != self.state:
             self.events.append(Event(tick, state.name.lower(),
@@ -444,7 +483,7 @@ class FirmwareApp:
             if status.get(rate_limited) or status.get(pos_limited):
                 self._follow_bad[i] = 0
                 continue
-            gap = abs((self.comp.cmd[i] >> sh) - status[sig[fin]])
+            gap = abs((self._commanded(i) >> sh) - status[sig[fin]])
             self._follow_bad[i] = self._follow_bad[i] + 1 if gap > (
                 self.params.follow_tolerance_counts) else 0
             if self._follow_bad[i] == self.params.follow_periods:
@@ -473,11 +512,14 @@ def _feedforward(image: Image):
 
 
 def _jump_limits(image: Image) -> dict[str, int]:
-    """Per measured output ("MSG.Signal"), the largest change in counts one period may show:
+    """Per measured output and the pitch loop's signal ("MSG.Signal"), the largest change in
+    counts one period may show:
     1/JUMP_FRACTION of what its DBC signal can hold (configuration time, not the step)."""
     out = {}
-    for o in image.outputs:
-        sig = signal_layout(o.message, o.signal)
+    pl = image.pitch_loop
+    for msg, name in [(o.message, o.signal) for o in image.outputs] + (
+            [(pl.message, pl.signal)] if pl is not None else []):
+        sig = signal_layout(msg, name)
         if sig is not None:
-            out[f"{o.message}.{o.signal}"] = (sig.raw_max - sig.raw_min + 1) // JUMP_FRACTION
+            out[f"{msg}.{name}"] = (sig.raw_max - sig.raw_min + 1) // JUMP_FRACTION
     return out

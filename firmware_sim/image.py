@@ -24,6 +24,7 @@ from finhil.datafiles.read import read_json
 from finhil.defaults import MAX_RATE_HZ
 from finhil.firmware_sim.feedforward import SOURCES as FEEDFORWARD_SOURCES
 from finhil.firmware_sim.feedforward import FeedforwardTable
+from finhil.firmware_sim.pitch_loop import PitchLoop, integer_gain
 from finhil.firmware_sim.schedule_axis import MODES, Axis, reciprocal
 
 FORMAT = "finhil-fw-image"
@@ -43,7 +44,7 @@ SCHEDULED_FORM = "design-coordinates"  # a scheduled image's (`firmware_sim.sche
 KEYS = {
     "": {"format", "version", "controller", "rate_hz", "period_us", "design", "design_point",
          "scaling", "q", "error_limit_counts", "io", "fins", "compensator", "float_reference",
-         "crc32", "schedule", "feedforward"},
+         "crc32", "schedule", "feedforward", "pitch_loop"},
     "design": {"sha256", "vehicle", "finhil_version"},
     "design.vehicle": {"name", "sha256", "path"},
     "design_point": {"trim_fins_rad", "trim_outputs", "speed_mps"},
@@ -180,6 +181,7 @@ class Image:
     sail_counts: int  # the sail planes' fixed FIN_CMD value
     schedule: Schedule | None = None  # the gain sets of a scheduled image (None: one design)
     feedforward: FeedforwardTable | None = None  # the turn offsets (None: none)
+    pitch_loop: PitchLoop | None = None  # the stern's θ feedback (None: none)
 
     @property
     def period_s(self) -> float:
@@ -543,6 +545,8 @@ def from_dict(raw: dict, path: str = "<image>") -> Image:
         img = dataclasses.replace(img, schedule=_schedule(raw["schedule"], img, path))
     if "feedforward" in raw:
         img = dataclasses.replace(img, feedforward=_feedforward(raw["feedforward"], img, path))
+    if "pitch_loop" in raw:
+        img = dataclasses.replace(img, pitch_loop=_pitch_loop(raw["pitch_loop"], img, path))
     _check_consistency(raw, img, path)
     return img
 
@@ -660,3 +664,41 @@ def _feedforward(node, img: Image, path: str) -> FeedforwardTable:
                        1024)[0]
     return FeedforwardTable(speed, tuple(axes), tuple(sources), tuple(tables),
                             tuple(max(1, s // frac) for s in img.slew))
+
+
+PITCH_LOOP_KEYS = {"fin", "message", "signal", "gain_rad_per_rad", "trim_counts", "mult", "shift"}
+MAX_PITCH_GAIN = 20.0  # rad/rad: the design's bound (tools.design.point.MAX_PITCH_GAIN)
+
+
+def _pitch_loop(node, img: Image, path: str) -> PitchLoop:
+    """The image's `pitch_loop` block (`firmware_sim.pitch_loop`) checked: the stern on the
+    attitude sensor's θ, a finite gain, the trim within the signal's range, and the integer gain
+    recomputed from the gain, the DBC's scale and Q(cmd) (an edited block is refused)."""
+    # deferred: bus.codec parses the DBC with cantools (as in _check_signals)
+    from finhil.bus.codec import signal_layout
+
+    if not isinstance(node, dict):
+        raise ImageError(f"{path}: pitch_loop must be an object")
+    unknown = set(node) - PITCH_LOOP_KEYS
+    if unknown:
+        raise ImageError(f"{path}: pitch_loop has unknown key(s) {', '.join(sorted(unknown))}")
+    if node.get("fin") != "stern":
+        raise ImageError(f"{path}: pitch_loop.fin must be \"stern\", got {node.get('fin')!r}")
+    want = OUTPUT_SIGNALS["theta"]
+    if (node.get("message"), node.get("signal")) != want:
+        raise ImageError(f"{path}: pitch_loop must read {'.'.join(want)}, got "
+                         f"{node.get('message')}.{node.get('signal')}")
+    k = node.get("gain_rad_per_rad")
+    if isinstance(k, bool) or not isinstance(k, int | float) or not math.isfinite(k) or not (
+            0 < abs(k) <= MAX_PITCH_GAIN):
+        raise ImageError(f"{path}: pitch_loop.gain_rad_per_rad must be a number with 0 < |k| ≤ "
+                         f"{MAX_PITCH_GAIN:g}, got {k!r}")
+    sig = signal_layout(*want)
+    trim = _int_vector([node.get("trim_counts")], 1, "pitch_loop.trim_counts", path,
+                       sig.raw_min, sig.raw_max)[0]
+    mult, shift = integer_gain(float(k), sig.scale, img.qcmd)
+    got = (node.get("mult"), node.get("shift"))
+    if got != (mult, shift):
+        raise ImageError(f"{path}: pitch_loop's mult, shift {got} are not its gain's "
+                         f"({mult}, {shift}) at Q{img.qcmd} and the DBC's scale {sig.scale:g}")
+    return PitchLoop(FIN_ORDER.index("stern"), want[0], want[1], float(k), trim, mult, shift)

@@ -157,7 +157,7 @@ def reference_departures() -> str:
             "3-2 everywhere", "linear step settling (s)", "both at once (s)",
             "peak fin rate (°/s) stern / rudder"]
     out = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-    for c, d in refs.designs("reference").items():
+    for c, d in refs.designs(refs.STRUCTURE).items():
         for kind in (None, *refs.DEPARTURES[c], refs.ALL_SLOW_MODES[c],
                      *refs.STABILITY_DEPARTURES):
             r = refs.departure_row(d, kind)
@@ -183,7 +183,7 @@ def vertical_limit() -> str:
             "least worst of both: step / offset settling (s)", "its zeros / poles (rad/s)",
             "its slowest pole (rad/s)", "fastest offset settling (s), its step (s)"]
     out = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-    for c, d in refs.designs("reference").items():
+    for c, d in refs.designs(refs.STRUCTURE).items():
         for wc in vl.CROSSOVERS_RAD_S:
             _say(f"vertical-limit: {c} at {wc:g} rad/s")
             b = vl.best(d, wc)

@@ -15,19 +15,23 @@ import pytest
 from cli_support import run_main
 
 
-def shared_build(factory: pytest.TempPathFactory, controller: str = "psi-zdot") -> Path:
+def shared_build(factory: pytest.TempPathFactory, controller: str = "psi-zdot",
+                 which: str = "reference") -> Path:
     """Folder holding design.json, img.json (+ img.report.json) and build.stdout, for the
-    default design of `controller`."""
-    root = factory.getbasetemp() / ("firmware-shared" if controller == "psi-zdot"
-                                    else f"firmware-shared-{controller}")
+    design of `controller` with the choice set `which` (default: the reference, what `finhil
+    design` writes)."""
+    name = "firmware-shared" + ("" if controller == "psi-zdot" else f"-{controller}") + (
+        "" if which == "reference" else f"-{which}")
+    root = factory.getbasetemp() / name
     done = root / "done"
     if done.exists():
         return root
     from finhil.plant.vehicle import load as load_vehicle
-    from finhil.tools.design.point import DesignRequest, run_design
+    from finhil.tools.design.point import DesignRequest, choices_for, run_design
 
     root.mkdir(exist_ok=True)
-    design = run_design(load_vehicle(None), DesignRequest(controller=controller))
+    design = run_design(load_vehicle(None), DesignRequest(controller=controller,
+                                                          **choices_for(which, controller)))
     # exactly what `finhil design` writes (tools.design.report.write_design)
     (root / "design.json").write_text(json.dumps(design.artifact(), indent=1,
                                                  allow_nan=False) + "\n")

@@ -82,7 +82,7 @@ def lin(thesis_vehicle: Vehicle) -> Linearization:
 @pytest.fixture(scope="session")
 def designs(thesis_vehicle: Vehicle, lin: Linearization) -> dict:
     """One default design (finhil's reference choices: ω0 = 0.1 rad/s, q = 30, S_y by the rule
-    of 4.3) per controller, shared by the design tests (read only)."""
+    of 4.3, the pitch loop) per controller, shared by the design tests (read only)."""
     from finhil.tools.design import point as ds
     from finhil.tools.design.lqg_ltr import CONTROLLERS
 
@@ -91,13 +91,25 @@ def designs(thesis_vehicle: Vehicle, lin: Linearization) -> dict:
 
 
 @pytest.fixture(scope="session")
-def auto_designs(thesis_vehicle: Vehicle, lin: Linearization) -> dict:
-    """The same designs with `--scaling auto` (the rule of 4.3 on this plant's own separation),
-    for the tests of that rule (read only)."""
+def structure_designs(thesis_vehicle: Vehicle, lin: Linearization) -> dict:
+    """The reference procedure on the thesis's structure (no pitch loop: the choice set
+    `no-pitch-loop`), one per controller: what the slow-mode studies depart from (read only)."""
     from finhil.tools.design import point as ds
     from finhil.tools.design.lqg_ltr import CONTROLLERS
 
-    return {c: ds.run_design(thesis_vehicle, ds.DesignRequest(controller=c, scaling="auto"),
+    return {c: ds.run_design(thesis_vehicle, ds.DesignRequest(
+        controller=c, **ds.choices_for("no-pitch-loop", c)), lin=lin) for c in CONTROLLERS}
+
+
+@pytest.fixture(scope="session")
+def auto_designs(thesis_vehicle: Vehicle, lin: Linearization) -> dict:
+    """The reference procedure with `--scaling auto` (the rule of 4.3 on this plant's own
+    separation) on the thesis's structure (no pitch loop), for the tests of that rule."""
+    from finhil.tools.design import point as ds
+    from finhil.tools.design.lqg_ltr import CONTROLLERS
+
+    return {c: ds.run_design(thesis_vehicle, ds.DesignRequest(controller=c, scaling="auto",
+                                                              pitch_gain=0.0),
                              lin=lin) for c in CONTROLLERS}
 
 

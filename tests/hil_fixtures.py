@@ -91,9 +91,20 @@ class Collector:
         return out
 
 
-def sensor_frames(enc: Encoder, psidot: float, zdot: float) -> list[can.Message]:
-    """The SENS_DEPTH frame the firmware's outputs come from (other channels at zero)."""
-    return [enc.encode("SENS_DEPTH", {"Depth": 10.0, "DepthRate": zdot, "PsiDot": psidot})]
+def sensor_frames(enc: Encoder, psidot: float, zdot: float, theta: float = 0.0
+                  ) -> list[can.Message]:
+    """The SENS_DEPTH frame the firmware's outputs come from, and SENS_ATTITUDE with the pitch
+    loop's θ (other channels at zero)."""
+    return [enc.encode("SENS_DEPTH", {"Depth": 10.0, "DepthRate": zdot, "PsiDot": psidot}),
+            enc.encode("SENS_ATTITUDE", {"Phi": 0.0, "Theta": theta, "Psi": 0.0})]
+
+
+def trim_theta(img) -> float:
+    """The θ (rad) at which an image's pitch loop adds nothing: its trim (0 without a loop)."""
+    from finhil.bus.codec import signal_layout
+
+    pl = img.pitch_loop
+    return 0.0 if pl is None else pl.trim_counts * signal_layout(pl.message, pl.signal).scale
 
 
 def fin_status_frame(enc: Encoder, stern: float, rudder: float, *, rate_limited: bool = False,

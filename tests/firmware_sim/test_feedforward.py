@@ -9,6 +9,7 @@ import itertools
 from fractions import Fraction
 
 import pytest
+from hil_fixtures import trim_theta
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -162,6 +163,8 @@ def _fly(image: Image, periods: int = 40) -> list[tuple[int, int]]:
     out = []
     for tick in range(periods):
         for m in (enc.encode("SENS_DEPTH", {"Depth": 10.0, "DepthRate": 0.01, "PsiDot": -0.02}),
+                  enc.encode("SENS_ATTITUDE", {"Phi": 0.0, "Theta": trim_theta(image),
+                                               "Psi": 0.0}),
                   enc.encode("SENS_SPEED", {"U": 15.0, "V": 0.0, "W": 0.0})):
             app.on_frame(dec.decode(m), tick)
         app.set_command((-2000, 0), tick)
@@ -184,7 +187,9 @@ def test_the_app_adds_the_slewed_offset_to_the_compensators_command(img: Image) 
     assert got[-1][1] - base[-1][1] in (-want - 1, -want, -want + 1)
     steps = [abs((g[0] - b[0]) - (h[0] - c[0])) for g, b, h, c in
              zip(got[2:], base[2:], got[1:], base[1:], strict=False)]
-    assert max(steps) <= (ff_img.feedforward.slew[0] >> s) + 1  # the offset's slew per period
+    # the offset's slew per period: each of got − base is within one count of offset/2^s (two
+    # roundings), so their change is within two counts of slew/2^s
+    assert max(steps) <= (ff_img.feedforward.slew[0] >> s) + 2
 
 
 def test_an_all_zero_table_sends_what_the_image_without_it_sends(img: Image) -> None:

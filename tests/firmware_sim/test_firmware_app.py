@@ -24,6 +24,7 @@ from hil_fixtures import (
     raw_decoder,
     sensor_frames,
     shared_image,
+    trim_theta,
 )
 
 from finhil.bus.codec import Decoder, Encoder
@@ -54,6 +55,7 @@ class Rig:
         self.enc = Encoder()
         self.dec = raw_decoder()
         self.psidot, self.zdot = PSIDOT, ZDOT
+        self.theta = trim_theta(img)  # the pitch loop adds nothing at its trim
         self.stern, self.rudder = STERN_ACTUAL, RUDDER_ACTUAL
         self.limited = False
         self.trim: tuple[int, int] | None = None
@@ -65,7 +67,7 @@ class Rig:
 
     def feed(self, tick: int, sensors: bool = True, status: bool = True) -> None:
         """The frames before SYNC(tick)."""
-        msgs = sensor_frames(self.enc, self.psidot, self.zdot) if sensors else []
+        msgs = sensor_frames(self.enc, self.psidot, self.zdot, self.theta) if sensors else []
         if status:
             msgs.append(fin_status_frame(self.enc, self.stern, self.rudder,
                                          rate_limited=self.limited))

@@ -396,12 +396,25 @@ def _steps_to_leave_limit(img: Image, anti_windup: bool) -> tuple[list[int], lis
     return left, wound  # type: ignore[return-value]
 
 
+@pytest.fixture(scope="module")
+def structure_img(tmp_path_factory: pytest.TempPathFactory) -> Image:
+    """The image of the reference procedure on the thesis's structure (no pitch loop)."""
+    from builds import shared_build
+
+    from finhil.firmware_sim.image import load as load_image
+
+    return load_image(shared_build(tmp_path_factory, which="no-pitch-loop") / "img.json")
+
+
 def test_anti_windup_leaves_the_limit_at_once_without_it_the_fins_stay_pinned(
-        img: Image) -> None:
+        structure_img: Image) -> None:
     """The effect of anti-windup in a saturating case. With it, the integrators never pass the
     limits and the fins leave them within 3 steps of the error reversing; without it the
     integrators wind up past the limits (> 1.5×) and the fins stay pinned for ≥ 50 steps
-    (5 s at 10 Hz) — the measured ratio must exceed 20."""
+    (5 s at 10 Hz) — the measured ratio must exceed 20. On the thesis's structure: with the
+    pitch loop the stern's compensator unwinds within 2 steps in this case (its increments
+    carry the loop's inverse), so it shows no pinning to prevent."""
+    img = structure_img
     with_aw, wound_aw = _steps_to_leave_limit(img, True)
     without, wound = _steps_to_leave_limit(img, False)
     assert max(wound_aw) <= 1.0

@@ -12,6 +12,8 @@ from finhil.tools.commands._args import bounded
 from finhil.tools.design.lqg_ltr import CONTROLLERS, DesignError
 from finhil.tools.design.point import (
     MAX_INTEGRATOR_NOISE,
+    MAX_PITCH_GAIN,
+    PITCH_GAIN,
     REFERENCE_CHOICES,
     SETTLING_CHOICES,
     SHAPINGS,
@@ -91,6 +93,18 @@ def _noise(text: str) -> tuple[float, float]:
     return v
 
 
+def _pitch_gain(text: str) -> float:
+    """--pitch-gain K: a number with |K| ≤ MAX_PITCH_GAIN (rad of stern per rad of pitch)."""
+    try:
+        v = float(text)
+    except ValueError:
+        v = math.nan
+    if not math.isfinite(v) or abs(v) > MAX_PITCH_GAIN:
+        raise argparse.ArgumentTypeError(f"must be a number in [-{MAX_PITCH_GAIN:g}, "
+                                         f"{MAX_PITCH_GAIN:g}] (rad/rad), got {text!r}")
+    return v
+
+
 def _settling_text() -> str:
     """SETTLING_CHOICES as the help says them: per controller ω0, q and the noise."""
     return "; ".join(f"{c}: ω0 {ch['crossover_rad_s']:g}, q {ch['q']:g}, noise "
@@ -102,12 +116,12 @@ _UNSET = object()  # an option not given (its value comes from --thesis or the r
 
 
 def choices(args: argparse.Namespace) -> dict:
-    """ω0, q, the scaling and the integrator noise: as given, else the thesis's (--thesis) or
-    the settling-first ones (--settling), else the reference's."""
+    """ω0, q, the scaling, the integrator noise and the pitch gain: as given, else the thesis's
+    (--thesis) or the settling-first ones (--settling), else the reference's."""
     base = choices_for("thesis" if args.thesis else "settling" if args.settling else
                        "reference", args.controller)
     given = {"crossover_rad_s": args.crossover, "q": args.q, "scaling": args.scaling,
-             "integrator_noise": args.integrator_noise}
+             "integrator_noise": args.integrator_noise, "pitch_gain": args.pitch_gain}
     return {k: base[k] if v is _UNSET else v for k, v in given.items()}
 
 
@@ -166,6 +180,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="σ of fictitious noise on the stern and rudder command integrators in the "
                         "Kalman filter, relative to L's largest column (default 0,0: the "
                         "thesis's procedure)")
+    p.add_argument("--pitch-gain", type=_pitch_gain, default=_UNSET, metavar="K",
+                   help="the firmware's pitch loop: stern += K·(θ − θ_trim), rad per rad, closed "
+                        f"before the procedure (default {PITCH_GAIN:g}; 0: none, as in the "
+                        "thesis and --thesis, --settling)")
     p.add_argument("--crossover", type=_crossover, default=_UNSET,
                    metavar="RAD_S",
                    help="desired crossover ω0 of the Kalman filter loop, sets μ (default "

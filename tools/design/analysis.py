@@ -92,7 +92,7 @@ def analyse(d: Design) -> Analysis:
     zeros = {}
     for ctl in lt.CONTROLLERS:
         a = lt.augment(d.lin, ctl, d.vehicle.fins["stern"].time_constant_s,
-                       d.vehicle.fins["rudder"].time_constant_s)
+                       d.vehicle.fins["rudder"].time_constant_s, d.request.pitch_gain)
         zeros[ctl] = lt.transmission_zeros(a.A, a.B, a.C)
 
     epre, inv_rd, up_to = multiplicative_error(d, Tw)
@@ -127,7 +127,7 @@ def multiplicative_error(d: Design, Tw: np.ndarray) -> tuple[np.ndarray, np.ndar
     req = d.request
     lin2 = design_point(d.vehicle, req.speed_kn, req.off_nominal_rudder_deg, guess=d.lin)
     aug2 = lt.augment(lin2, req.controller, d.vehicle.fins["stern"].time_constant_s,
-                      d.vehicle.fins["rudder"].time_constant_s).scaled(d.Sy)
+                      d.vehicle.fins["rudder"].time_constant_s, req.pitch_gain).scaled(d.Sy)
     G = lt.freqresp(d.plant.A, d.plant.B, d.plant.C, d.w)
     Gt = lt.freqresp(aug2.A, aug2.B, aug2.C, d.w)
     E = (Gt - G) @ np.linalg.inv(G)
@@ -202,8 +202,6 @@ def step_responses(d: Design) -> tuple[dict, dict]:
     size = STEPS[d.request.controller]
     cases = {names[0]: np.array([size[names[0]], 0.0]), names[1]: np.array([0.0, size[names[1]]])}
     cases["both"] = cases[names[0]] + cases[names[1]]
-    tau = np.array([d.vehicle.fins["stern"].time_constant_s,
-                    d.vehicle.fins["rudder"].time_constant_s])
     limits = np.array([d.vehicle.fins["stern"].rate_limit_rad_s,
                        d.vehicle.fins["rudder"].rate_limit_rad_s])
     C = d.aug.C  # physical outputs
@@ -218,7 +216,7 @@ def step_responses(d: Design) -> tuple[dict, dict]:
         t = np.arange(N + 1) * dt
         y = X[:, :12] @ C.T
         fins = X[:, 8:10]  # actuator (lag) states: the fin angles of the design model
-        rates = (X[:, 10:12] - X[:, 8:10]) / tau
+        rates = X[:, :12] @ d.aug.A[8:10].T  # the lags' rates (the pitch loop's term too)
         res = {"step": {n: float(ref[i]) for i, n in enumerate(names)}}
         res["settling_time_s"] = {}
         res["overshoot_percent"] = {}

@@ -22,7 +22,7 @@ from finhil.plant.linearize import linearize
 from finhil.plant.trim import Trim
 from finhil.tools.design import lqg_ltr as lt
 from finhil.tools.design.feedforward import HeldTrim, trim_grid
-from finhil.tools.design.point import FREQ
+from finhil.tools.design.point import FREQ, artifact_pitch_gain
 
 
 @dataclass(frozen=True)
@@ -117,13 +117,14 @@ class NodeCheck:
         return (self.margin[0] >= 1.0, self.margin[1] >= 1.0)
 
 
-def node_plant(plant: Plant, controller: str, t: HeldTrim, Sy: np.ndarray, tau: tuple[float, float]
-               ) -> lt.Augmented:
-    """The augmented plant (design's output scaling) linearized at a held trim."""
+def node_plant(plant: Plant, controller: str, t: HeldTrim, Sy: np.ndarray, tau: tuple[float, float],
+               pitch_gain: float = 0.0) -> lt.Augmented:
+    """The augmented plant (design's output scaling, its pitch loop) linearized at a held
+    trim."""
     state = np.array([*t.state, 0.0, 0.0, 0.0, 0.0])
     ctl = np.array([t.stern_rad, 0.0, t.rudder_rad, t.rps])
     lin = linearize(plant, Trim(t.speed_mps, state, ctl, 0.0, "turn"))
-    return lt.augment(lin, controller, *tau).scaled(Sy)
+    return lt.augment(lin, controller, *tau, pitch_gain).scaled(Sy)
 
 
 def stern_slopes(grid: list[list[HeldTrim]], rates_rad_s: list[float], limit_rad: float
@@ -152,7 +153,7 @@ def check(art: dict, vehicle, speeds_mps: list[float], rates_deg_s: list[float],
     nodes = []
     for i, row in enumerate(grid):
         for j, t in enumerate(row):
-            g0 = node_plant(plant, d.controller, t, d.Sy, tau)
+            g0 = node_plant(plant, d.controller, t, d.Sy, tau, artifact_pitch_gain(art))
             nodes.append(_assess(d, g0, float(ks[i, j]), t.speed_mps, rates_deg_s[j],
                                  math.degrees(t.stern_rad), tau[0]))
     dp = art["design_point"]

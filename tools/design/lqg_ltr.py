@@ -26,6 +26,7 @@ from finhil.tools.design.controllers import CONTROLLERS
 
 AUG_STATES = ("u", "v", "w", "p", "q", "r", "phi", "theta", "stern_act", "rudder_act",
               "stern_cmd", "rudder_cmd")
+THETA = AUG_STATES.index("theta")
 
 
 class DesignError(ValueError):
@@ -54,14 +55,18 @@ class Augmented:
         return Augmented(self.A, self.B, np.diag(1.0 / np.diag(Sy)) @ self.C)
 
 
-def augment(lin: Linearization, controller: str, tau_stern: float, tau_rudder: float) -> Augmented:
-    """Thesis eq. 4-2: plant, lags 1/(τs + 1) on stern and rudder, integrators on the commands."""
+def augment(lin: Linearization, controller: str, tau_stern: float, tau_rudder: float,
+            pitch_gain: float = 0.0) -> Augmented:
+    """Thesis eq. 4-2: plant, lags 1/(τs + 1) on stern and rudder, integrators on the commands;
+    with `pitch_gain` k the firmware's pitch loop (finhil's departure, `point.PITCH_GAIN`): the
+    stern lag's input is the integrator plus k·(θ − θ_trim), k in rad of stern per rad of pitch."""
     if controller not in CONTROLLERS:
         raise DesignError(f"unknown controller {controller!r} (known: {', '.join(CONTROLLERS)})")
     A = np.zeros((12, 12))
     A[:8, :8] = lin.A
     A[:8, 8:10] = lin.design_B()  # stern, rudder columns: sail planes locked (2.3.3 b)
     A[8, 8], A[8, 10] = -1.0 / tau_stern, 1.0 / tau_stern
+    A[8, THETA] = pitch_gain / tau_stern
     A[9, 9], A[9, 11] = -1.0 / tau_rudder, 1.0 / tau_rudder
     B = np.zeros((12, 2))
     B[10, 0] = B[11, 1] = 1.0

@@ -9,7 +9,7 @@ builder reads (design.json).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from importlib import metadata
 
 import control
@@ -17,11 +17,13 @@ import numpy as np
 from scipy.optimize import brentq
 
 from finhil.defaults import CONTROLLER, PSI_ZDOT, R_THETA
+from finhil.firmware_sim.image import MAX_PITCH_GAIN
 from finhil.plant import trim as trim_mod
 from finhil.plant.dynamics import Plant, depth_rate, heading_rate
 from finhil.plant.linearize import Linearization, linearize
 from finhil.plant.vehicle import KNOT, Vehicle
 from finhil.tools.design import lqg_ltr as lt
+from finhil.tools.design.choice_sets import CHOICE_SETS, NO_PITCH_LOOP
 from finhil.tools.design.controllers import CONTROLLER_OUTPUTS, OUTPUT_UNITS
 from finhil.tools.firmware.build import vehicle_record
 
@@ -31,7 +33,7 @@ THESIS_Q = 10.0
 #: plant they leave T's σmin crossover at 0.051 (ψ̇–ż) and 0.063 rad/s (r–θ), under section 2.5's
 #: 0.07–0.1 (docs/reference-designs.md); `finhil design --thesis` designs with them.
 THESIS_CHOICES = {"crossover_rad_s": 0.09, "q": THESIS_Q, "scaling": "thesis",
-                  "integrator_noise": (0.0, 0.0)}
+                  "integrator_noise": (0.0, 0.0), "pitch_gain": 0.0}
 #: finhil's reference choices, the defaults: the same procedure with ω0 = 0.1 rad/s (the top of
 #: 2.5's band), q = 30 (the smallest of 10, 30, 100 with both of T's crossovers in the band) and
 #: the "reference" S_y of REFERENCE_SCALING.
@@ -41,24 +43,38 @@ REFERENCE_CHOICES = {"crossover_rad_s": 0.1, "q": 30.0, "scaling": "reference",
 #: plant's separation, not rounded to 10 and 0.01: the rounding leaves σmin(T) at 0.057 rad/s);
 #: r–θ the thesis's own 10 (the exact rule's 1.9 breaks 3-2 below 0.063 rad/s).
 REFERENCE_SCALING = {PSI_ZDOT: "auto", R_THETA: "thesis"}
+#: the reference designs' pitch loop (finhil's departure, issue 27): the firmware
+#: adds k·(θ − θ_trim) to the stern command (rad of stern per rad of pitch, SENS_ATTITUDE.Theta)
+#: and the thesis's procedure is carried out on the plant with that loop closed. It moves the slow
+#: heave–pitch mode (−0.0133 rad/s) that every design without it leaves in the closed loop, so the
+#: turn's pull on the stern settles within 2.5's 60 s with T's crossovers in 0.07–0.1 rad/s
+#: (docs/reference-designs.md, "The pitch loop").
+PITCH_GAIN = 2.5
 #: per controller, finhil's settling-first choices (`finhil design --settling`): the reference
 #: procedure plus fictitious noise on the fin-command integrators (`lqg_ltr.filter_input`), the
 #: smallest found with which the nonlinear step-small / step-small-r-theta and nominal-small
 #: settle every step within 60 s on both outputs and the linear steps keep the fins inside their
 #: rate limits (ψ̇–ż: q = 1 for that); T's σmax then crosses over near 0.2 rad/s,
-#: above 2.5's band (docs/reference-designs.md, "Settling first").
+#: above 2.5's band (docs/reference-designs.md, "Settling first"). They have no pitch loop: the
+#: departure found before it.
 SETTLING_CHOICES = {
     PSI_ZDOT: {"crossover_rad_s": 0.0577, "q": 1.0, "scaling": "reference",
-               "integrator_noise": (4.5, 1.0)},
+               "integrator_noise": (4.5, 1.0), "pitch_gain": 0.0},
     R_THETA: {"crossover_rad_s": 0.1, "q": 30.0, "scaling": "reference",
-              "integrator_noise": (3.0, 0.0)},
+              "integrator_noise": (3.0, 0.0), "pitch_gain": 0.0},
 }
+
+
 def choices_for(which: str, controller: str) -> dict:
     """The DesignRequest choices of the named set (`choice_sets.CHOICE_SETS`: the `finhil
     design --thesis / --settling` flags, a campaign arm's `design`) for one controller."""
+    if which not in CHOICE_SETS:
+        raise ValueError(f"unknown choice set {which!r} (known: {', '.join(CHOICE_SETS)})")
     if which == "settling":
         return SETTLING_CHOICES[controller]
-    return {"thesis": THESIS_CHOICES, "reference": REFERENCE_CHOICES}[which]
+    if which == "thesis":
+        return THESIS_CHOICES
+    return {**REFERENCE_CHOICES, "pitch_gain": 0.0 if which == NO_PITCH_LOOP else PITCH_GAIN}
 
 
 #: the largest integrator noise accepted (relative to L's largest column)
@@ -91,6 +107,9 @@ class DesignRequest:
     #: σ of fictitious noise on the stern and rudder command integrators, relative to L's largest
     #: column (`lqg_ltr.filter_input`); (0, 0), the thesis's procedure, adds none
     integrator_noise: tuple[float, float] = REFERENCE_CHOICES["integrator_noise"]
+    #: the firmware's pitch loop k (rad of stern per rad of θ − θ_trim); None: the reference
+    #: designs' PITCH_GAIN; 0: none (the thesis's structure)
+    pitch_gain: float | None = None
 
 
 SHAPINGS = ("thesis", "si", "keep-L")
@@ -174,8 +193,19 @@ class Design:
             # only a design with integrator noise carries these (absent: Γ = L, none added)
             **({"integrator_noise": [float(v) for v in self.request.integrator_noise],
                 "filter_noise": self.Gamma.tolist()} if self.Gamma is not None else {}),
+            # only a design with the pitch loop carries it (absent: none, the thesis's structure);
+            # A above already has it closed (the stern lag's row)
+            **({"pitch_loop": {"fin": "stern", "state": "theta",
+                               "gain_rad_per_rad": float(self.request.pitch_gain),
+                               "trim_rad": float(s[7])}}
+               if self.request.pitch_gain else {}),
             "finhil_version": _version(),
         }
+
+
+def artifact_pitch_gain(art: dict) -> float:
+    """A design.json's pitch loop gain (rad of stern per rad of θ; 0: none)."""
+    return float(art.get("pitch_loop", {}).get("gain_rad_per_rad", 0.0))
 
 
 def _version() -> str:
@@ -246,9 +276,14 @@ def run_design(vehicle: Vehicle, req: DesignRequest, lin: Linearization | None =
                                   for v in noise):
         raise lt.DesignError(f"the integrator noise must be two numbers in "
                              f"[0, {MAX_INTEGRATOR_NOISE:g}] (stern, rudder), got {noise}")
+    if req.pitch_gain is None:
+        req = replace(req, pitch_gain=PITCH_GAIN)
+    if not math.isfinite(req.pitch_gain) or abs(req.pitch_gain) > MAX_PITCH_GAIN:
+        raise lt.DesignError(f"the pitch gain must be a number in [-{MAX_PITCH_GAIN:g}, "
+                             f"{MAX_PITCH_GAIN:g}] rad/rad, got {req.pitch_gain}")
     lin = lin or design_point(vehicle, req.speed_kn, req.rudder_deg)
     aug = lt.augment(lin, req.controller, vehicle.fins["stern"].time_constant_s,
-                     vehicle.fins["rudder"].time_constant_s)
+                     vehicle.fins["rudder"].time_constant_s, req.pitch_gain)
     _check_square_and_minimal(aug)
     if req.shaping not in SHAPINGS:
         raise lt.DesignError(f"unknown shaping {req.shaping!r} (known: {', '.join(SHAPINGS)})")

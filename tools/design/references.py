@@ -26,7 +26,7 @@ from finhil.plant.linearize import zoh
 from finhil.plant.vehicle import load
 from finhil.tools.design import lqg_ltr as lt
 from finhil.tools.design.analysis import analyse, closed_loop, first_settled
-from finhil.tools.design.choice_sets import CHOICE_SETS
+from finhil.tools.design.choice_sets import CHOICE_SETS, NO_PITCH_LOOP
 from finhil.tools.design.point import (
     Design,
     DesignRequest,
@@ -37,9 +37,13 @@ from finhil.tools.design.point import (
 from finhil.tools.design.report import write_design
 from finhil.tools.design.verify import run_check
 
-#: the choice sets compared: the thesis's, the reference (the defaults) and settling-first
-#: (the reference plus noise on the fin-command integrators, per controller)
-WHICH = ("thesis", *(w for w in CHOICE_SETS if w != "thesis"))  # the doc's order: before first
+#: the choice sets compared, in the doc's order (before first): the thesis's, the reference
+#: procedure without the pitch loop (the thesis's structure), the reference (the defaults, with
+#: it) and settling-first (no pitch loop, noise on the fin-command integrators, per controller)
+WHICH = ("thesis", NO_PITCH_LOOP, *(w for w in CHOICE_SETS if w not in ("thesis", NO_PITCH_LOOP)))
+#: the designs the slow-mode studies depart from: the reference procedure on the thesis's
+#: structure (no pitch loop), where the slow heave–pitch mode stays in the closed loop
+STRUCTURE = NO_PITCH_LOOP
 SCENARIOS = {PSI_ZDOT: ("nominal-small", "step-small"),
              R_THETA: ("nominal-small", "step-small-r-theta")}
 
@@ -210,7 +214,7 @@ def departure_nonlinear_rows(work: Path) -> dict[tuple, dict]:
     bench (`verify.run_check`) with design.json's H from DEPARTURES' last (farthest-reaching)
     entry and from ALL_SLOW_MODES."""
     out = {}
-    for c, d in designs("reference").items():
+    for c, d in designs(STRUCTURE).items():
         for i, kind in enumerate((DEPARTURES[c][-1], ALL_SLOW_MODES[c])):
             folder = work / "departed" / c / str(i)
             folder.mkdir(parents=True, exist_ok=True)

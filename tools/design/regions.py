@@ -53,7 +53,7 @@ def plant_response(node: Node, w: np.ndarray, Sy: np.ndarray) -> np.ndarray:
     """G̃(jω) of a node's augmented plant with the given output scaling."""
     d = node.design
     aug = lt.augment(node.lin, d.request.controller, d.vehicle.fins["stern"].time_constant_s,
-                     d.vehicle.fins["rudder"].time_constant_s).scaled(Sy)
+                     d.vehicle.fins["rudder"].time_constant_s, d.request.pitch_gain).scaled(Sy)
     return lt.freqresp(aug.A, aug.B, aug.C, w)
 
 

@@ -187,6 +187,7 @@ def summary(d: Design, a: Analysis) -> dict:
         "robustness_3_2_holds_everywhere": not math.isfinite(holds),
         "shaping": d.request.shaping,
         "integrator_noise": list(d.request.integrator_noise),
+        "pitch_gain_rad_per_rad": d.request.pitch_gain,
         "fol_separation": a.separation,
         "off_nominal_rudder_deg": a.off_nominal_rudder_deg,
         "step": a.steps,
@@ -269,6 +270,10 @@ def markdown(d: Design, a: Analysis, images: list[str], v: dict | None = None) -
         "| fictitious noise on the fin-command integrators (stern, rudder; × L's largest "
         "column) | " + (", ".join(f"{v:g}" for v in d.request.integrator_noise)
                         + (" (none: the thesis's procedure)" if d.Gamma is None else "")) + " |",
+        "| the firmware's pitch loop, closed before the procedure: stern += k·(θ − θ_trim), k "
+        f"(rad/rad) | {d.request.pitch_gain:g}"
+        + (" (none: the thesis's structure)" if not d.request.pitch_gain else
+           " (finhil's departure: it moves the slow heave–pitch mode)") + " |",
         f"| q (CARE weight, Q = q CᵀC) | {d.q:.5g} |",
         f"| crossover of G_KF: σmax / σmin / mean | {cross['G_KF']['max']:.4g} / "
         f"{cross['G_KF']['min']:.4g} / {cross['G_KF']['mean']:.4g} rad/s |",

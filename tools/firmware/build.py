@@ -34,6 +34,7 @@ from finhil.firmware_sim.image import (
     period_us_of,
     seal,
 )
+from finhil.firmware_sim.pitch_loop import integer_gain
 from finhil.plant.linearize import zoh
 from finhil.plant.vehicle import VEHICLE_DIR
 
@@ -396,6 +397,20 @@ def io_block(outputs: list[str], Sy: np.ndarray, qe: int, qcmd: int) -> dict:
             "fin_cmd": {"message": "FIN_CMD", "signals": FIN_CMD_SIGNALS}}
 
 
+def pitch_loop_block(pl: dict, qcmd: int) -> dict:
+    """The image's `pitch_loop` (`firmware_sim.pitch_loop`) from design.json's: the stern on
+    the attitude sensor's θ, the trim and the gain in that signal's raw counts (the DBC's)."""
+    # deferred: bus.codec parses the DBC with cantools
+    from finhil.bus.codec import signal_layout
+
+    msg, sig = OUTPUT_SIGNALS[pl["state"]]
+    lsb = signal_layout(msg, sig).scale
+    mult, shift = integer_gain(pl["gain_rad_per_rad"], lsb, qcmd)
+    return {"fin": pl["fin"], "message": msg, "signal": sig,
+            "gain_rad_per_rad": pl["gain_rad_per_rad"], "trim_counts": round(pl["trim_rad"] / lsb),
+            "mult": mult, "shift": shift}
+
+
 def output_q_from_dbc() -> int:
     """The fin commands leave the firmware as the raw values of FIN_CMD's signals: their Q
     format is the DBC's scale (a power of two), so the DBC stays the one definition."""
@@ -476,6 +491,8 @@ def build_image(art: dict, design_sha256: str, rate_hz: int, fins: dict) -> tupl
                         "D": r.Dq, "states": len(r.Aq), "integrators": 2},
         "float_reference": {"Phi": r.Phi.tolist(), "Gamma": r.Gamma.tolist(),
                             "C": r.C.tolist(), "D": r.D.tolist()},
+        **({"pitch_loop": pitch_loop_block(art["pitch_loop"], r.qcmd)}
+           if "pitch_loop" in art else {}),
     }
     image = seal(image)
     # the report: what was measured to choose, and what the chosen one gives

@@ -41,7 +41,7 @@ from finhil.firmware_sim.app import Params, _jump_limits, follow_tolerance_count
 from finhil.firmware_sim.fixed_point import round_shift
 from finhil.firmware_sim.image import FIN_ORDER, Image
 from finhil.firmware_sim.node import READS
-from finhil.tools.firmware import codegen_feedforward
+from finhil.tools.firmware import codegen_feedforward, codegen_pitch
 from finhil.tools.firmware.wire_header import generate_wire
 
 C_DIR = Path(__file__).with_name("c")
@@ -325,12 +325,14 @@ def sources(img: Image, target: str, corrupt: bool = False,
     files["fw_image.c"] = generate_image(img, corrupt=corrupt)
     files["fw_sched.h"] = generate_schedule_header(img)
     files[codegen_feedforward.SOURCE] = codegen_feedforward.generate(img)
+    files[codegen_pitch.SOURCE] = codegen_pitch.generate(img, _jump_limits(img))
     return files
 
 
 def units(target: str) -> tuple[str, ...]:
     """The C files a build compiles, shipped and generated (the headers are included)."""
-    return (*SOURCES[target], "fw_dbc.c", "fw_image.c", codegen_feedforward.SOURCE)
+    return (*SOURCES[target], "fw_dbc.c", "fw_image.c", codegen_feedforward.SOURCE,
+            codegen_pitch.SOURCE)
 
 
 def build(img: Image, target: str, *, corrupt: bool = False, cache: Path | None = None,

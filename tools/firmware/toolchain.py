@@ -9,7 +9,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from finhil.datafiles.read import read_json
-from finhil.firmware_sim.image import FIN_ORDER, N_IN, N_STATES, from_dict
+from finhil.firmware_sim.image import FIN_ORDER, MAX_PITCH_GAIN, N_IN, N_STATES, from_dict
 from finhil.plant.vehicle import Vehicle, VehicleError
 from finhil.plant.vehicle import find as find_vehicle
 from finhil.plant.vehicle import load as load_vehicle
@@ -21,7 +21,7 @@ from finhil.tools.firmware.fidelity import closed_loop, open_loop
 REQUIRED = ("controller", "vehicle", "design_point", "A", "B", "C", "H", "G", "Sy", "outputs")
 # what else design.json holds (tools.design.point.Design.artifact): read by people, not the build
 OPTIONAL = ("output_units", "inputs", "states", "L", "mu", "q", "crossover_rad_s",
-            "finhil_version", "integrator_noise", "filter_noise")
+            "finhil_version", "integrator_noise", "filter_noise", "pitch_loop")
 MAX_FILE_BYTES = 16 * 2**20  # a design.json is ~15 KB
 # the matrices' shapes in states n (the image's 12) and outputs m (its 2)
 SHAPES = {"A": ("n", "n"), "B": ("n", "m"), "C": ("m", "n"), "H": ("n", "m"), "G": ("m", "n"),
@@ -97,6 +97,7 @@ def check_design(art: dict, path: str) -> None:
         if k in art and not (_finite(art[k]) and art[k] > 0):
             raise fail(k, f"must be a positive number, got {str(art[k])[:40]}")
     _check_filter_noise(art, fail)
+    _check_pitch_loop(art, fail)
     for k in ("output_units", "inputs", "states", "finhil_version"):
         v = art.get(k, [])
         if not (isinstance(v, str) if k == "finhil_version" else isinstance(v, list) and all(
@@ -120,6 +121,29 @@ def _check_filter_noise(art: dict, fail: Callable[[str, str], UsageError]) -> No
             for row in M):
         raise fail("filter_noise", f"must be a {N_STATES}×k matrix (k ≥ {N_IN}) of finite "
                                    "numbers")
+
+
+def _check_pitch_loop(art: dict, fail: Callable[[str, str], UsageError]) -> None:
+    """`pitch_loop` (the stern on θ, `tools.design.point.PITCH_GAIN`): a finite gain and trim,
+    and A's stern-lag row closing it (gain·A[stern_act][stern_cmd] at θ): the loop the design
+    was made with is the loop the image gets."""
+    if "pitch_loop" not in art:
+        return
+    pl = art["pitch_loop"]
+    if not isinstance(pl, dict) or set(pl) != {"fin", "state", "gain_rad_per_rad", "trim_rad"} \
+            or pl["fin"] != "stern" or pl["state"] != "theta":
+        raise fail("pitch_loop", "must be {fin: \"stern\", state: \"theta\", gain_rad_per_rad, "
+                                 "trim_rad}")
+    k, t = pl["gain_rad_per_rad"], pl["trim_rad"]
+    if not (_finite(k) and 0 < abs(k) <= MAX_PITCH_GAIN and _finite(t) and abs(t) < 1.0):
+        raise fail("pitch_loop", f"needs 0 < |gain_rad_per_rad| ≤ {MAX_PITCH_GAIN:g} and a trim "
+                                 f"|θ| < 1 rad, got {str(k)[:20]}, {str(t)[:20]}")
+    A = art["A"]
+    row = FIN_ORDER.index("stern") + 8  # the stern lag's state (lqg_ltr.AUG_STATES)
+    want = k * A[row][row + 2]
+    if not math.isclose(A[row][7], want, rel_tol=1e-9):
+        raise fail("pitch_loop", f"A[{row}][7] is {A[row][7]:.6g}, the loop's gain × A[{row}]"
+                                 f"[{row + 2}] is {want:.6g}: A does not close this pitch loop")
 
 
 def design_vehicle(art: dict, design_path: str, vehicle: str | None = None) -> Vehicle:

@@ -324,8 +324,12 @@ def test_multiplicative_error_off_nominal(designs: dict[str, ds.Design],
     assert a.off_nominal_rudder_deg == 8.0
     assert a.epre_sigma_max.max() > 0.1  # measured ≥ 1.17 at low frequency
     lin8 = ds.design_point(thesis_vehicle, None, 8.0)
-    aug8 = lt.augment(lin8, controller, thesis_vehicle.fins["stern"].time_constant_s,
-                      thesis_vehicle.fins["rudder"].time_constant_s).scaled(d.Sy)
+    tau_s = thesis_vehicle.fins["stern"].time_constant_s
+    bare = lt.augment(lin8, controller, tau_s, thesis_vehicle.fins["rudder"].time_constant_s)
+    A8 = bare.A.copy()
+    A8[8, 7] += d.request.pitch_gain / tau_s  # the firmware's pitch loop, closed by hand
+    assert d.request.pitch_gain > 0  # the default design has it: the check covers it
+    aug8 = lt.Augmented(A8, bare.B, bare.C).scaled(d.Sy)
     idx = np.array([0, 150, 250, 300, 350, 450, 600])
     w = W[idx]
     G = fresp(d.plant.A, d.plant.B, d.plant.C, w)

@@ -119,9 +119,11 @@ def matched(found: np.ndarray, expected: np.ndarray, tol: float) -> bool:
 
 @pytest.mark.parametrize("controller", CONTROLLERS)
 def test_augmented_plant_adds_lags_and_integrators(
-        designs: dict[str, ds.Design], thesis_vehicle: Vehicle, controller: str) -> None:
-    """4.1: 'two poles at the origin and one each at −2.0 and −1.6' join the vehicle's poles."""
-    d = designs[controller]
+        structure_designs: dict[str, ds.Design], thesis_vehicle: Vehicle,
+        controller: str) -> None:
+    """4.1: 'two poles at the origin and one each at −2.0 and −1.6' join the vehicle's poles
+    (the thesis's structure: no pitch loop)."""
+    d = structure_designs[controller]
     aug = d.aug
     assert aug.A.shape == (12, 12) and aug.B.shape == (12, 2) and aug.C.shape == (2, 12)
     tau_s = thesis_vehicle.fins["stern"].time_constant_s
@@ -143,11 +145,14 @@ def _tie_ratio(A: np.ndarray, L: np.ndarray, C: np.ndarray, w: np.ndarray) -> np
 
 
 @pytest.mark.parametrize("controller", CONTROLLERS)
+@pytest.mark.parametrize("which", ["structure", "reference"])
 def test_shaped_fol_singular_values_are_tied_low_and_high(
-        designs: dict[str, ds.Design], controller: str) -> None:
+        designs: dict[str, ds.Design], structure_designs: dict[str, ds.Design], controller: str,
+        which: str) -> None:
     """After shaping (4-7, 4-8) σmax/σmin of the design's G_FOL ≈ 1 and G_FOL ≈ I/s, at low and
-    high frequency; the unshaped L = [0; I] leaves them far apart, so the check discriminates."""
-    d = designs[controller]
+    high frequency, with or without the pitch loop; the unshaped L = [0; I] leaves them far
+    apart on the thesis's structure, so the check discriminates."""
+    d = (structure_designs if which == "structure" else designs)[controller]
     p = d.plant
     low, high = W[W <= 2e-4], W[W >= 30.0]
     # The tie is asymptotic: G_FOL = I/s + O(1), so at ω = 1e-3 the O(1) term (slow vehicle
@@ -163,6 +168,8 @@ def test_shaped_fol_singular_values_are_tied_low_and_high(
         G = ctrl_fresp(p.A, d.L, p.C, np.array([wk, 2 * wk]))[0]
         assert np.abs(1j * wk * G - np.eye(2)).max() < 1e-4
     # discrimination: L = [0; I] does not tie them (measured ratios 1.7 … 1e4)
+    if which == "reference":
+        return
     Lu = lt.unshaped_matrix()
     assert _tie_ratio(p.A, Lu, p.C, low).min() > 1.5
     assert _tie_ratio(d.aug.A, Lu, d.aug.C, low).min() > 10.0
@@ -763,20 +770,21 @@ def test_thesis_units_matter_only_through_u_v_w_and_zdot(designs: dict[str, ds.D
 
 
 def test_keep_l_unties_the_low_frequency_singular_values(
-        thesis_vehicle: Vehicle, lin: Linearization, designs: dict[str, ds.Design]) -> None:
+        thesis_vehicle: Vehicle, lin: Linearization,
+        structure_designs: dict[str, ds.Design]) -> None:
     """Why the default re-shapes after scaling: keeping the unscaled L (3-14 read literally)
     gives G_FOL' = Sy⁻¹ G_FOL, so at low frequency σmax/σmin = the scaling ratio (5732 for
     ψ̇–ż) instead of 1, and σmin of G_KF no longer crosses 1 near ω0 — unlike the thesis's
     designs (G_KF crossovers 0.07–0.09 rad/s for both)."""
-    d = ds.run_design(thesis_vehicle, ds.DesignRequest(controller="psi-zdot", shaping="keep-L"),
-                      lin=lin)
+    d = ds.run_design(thesis_vehicle, ds.DesignRequest(controller="psi-zdot", shaping="keep-L",
+                                                       pitch_gain=0.0), lin=lin)
     ratio = 1.0 / np.diag(d.Sy) / np.diag(d.units[1])  # Sy⁻¹ in the thesis's units
     low = W[W <= 2e-4]
     tie = _tie_ratio(d.plant.A, d.L, d.plant.C, low)
     assert tie.min() == pytest.approx(ratio.max() / ratio.min(), rel=0.02)
     assert not ds.loop_crossover(d.plant.A, d.H, d.plant.C, W)["min"] > 0.05  # nan or far off
-    kf = ds.loop_crossover(designs["psi-zdot"].plant.A, designs["psi-zdot"].H,
-                           designs["psi-zdot"].plant.C, W)
+    ref = structure_designs["psi-zdot"]
+    kf = ds.loop_crossover(ref.plant.A, ref.H, ref.plant.C, W)
     assert 0.07 < kf["min"] <= kf["max"] < 0.1  # the default design crosses as the thesis's
     with pytest.raises(lt.DesignError, match="unknown shaping"):
         ds.run_design(thesis_vehicle, ds.DesignRequest(shaping="bogus"), lin=lin)

@@ -91,10 +91,10 @@ def test_thesis_choices_miss_the_band(thesis_vehicle, lin, controller: str) -> N
 
 @pytest.mark.parametrize("controller", lt.CONTROLLERS)
 def test_slowest_pole_is_the_filters_on_a_zero_no_choice_moves(
-        thesis_vehicle, lin, designs: dict[str, ds.Design], controller: str) -> None:
-    """The diagnosis: the slowest closed-loop pole is a Kalman-filter pole, within 1 % of a
-    transmission zero of G_FOL, and that zero and pole stay put (to 3 %) under every S_y, ω0
-    and q tried — the form of L (4-7, 4-8) fixes them."""
+        thesis_vehicle, lin, structure_designs: dict[str, ds.Design], controller: str) -> None:
+    """The diagnosis, on the thesis's structure (no pitch loop): the slowest closed-loop pole is
+    a Kalman-filter pole, within 1 % of a transmission zero of G_FOL, and that zero and pole
+    stay put (to 3 %) under every S_y, ω0 and q tried — the form of L (4-7, 4-8) fixes them."""
     def slow(d: ds.Design) -> tuple[float, float, float]:
         p = d.plant
         filt = np.linalg.eigvals(p.A - d.H @ p.C)
@@ -103,12 +103,13 @@ def test_slowest_pole_is_the_filters_on_a_zero_no_choice_moves(
         f = filt[np.argmax(filt.real)]
         return f.real, reg.real.max(), z[np.argmin(np.abs(z - f))].real
 
-    f0, r0, z0 = slow(designs[controller])
+    f0, r0, z0 = slow(structure_designs[controller])
     assert f0 > r0  # slower than every regulator pole
     assert abs(f0 - z0) < 0.01 * abs(z0)
     for kw in ({"scaling": "thesis"}, {"scaling": "1,1"}, {"scaling": "10,1"},
                {"crossover_rad_s": 0.2}, {"q": 1000.0}):
-        d = ds.run_design(thesis_vehicle, ds.DesignRequest(controller=controller, **kw), lin=lin)
+        d = ds.run_design(thesis_vehicle, ds.DesignRequest(controller=controller, pitch_gain=0.0,
+                                                           **kw), lin=lin)
         f, _, z = slow(d)
         assert z == pytest.approx(z0, rel=0.03)
         assert f == pytest.approx(f0, rel=0.03) or f > f0  # never faster than the zero's pole
@@ -128,16 +129,18 @@ def test_thesis_flag_gives_the_thesis_design_and_options_override() -> None:
     def parse(*argv: str) -> dict:
         return cmd.choices(parser.parse_args(["design", "--out", "x", *argv]))
 
-    assert parse() == ds.REFERENCE_CHOICES
+    ref = {**ds.REFERENCE_CHOICES, "pitch_gain": ds.PITCH_GAIN}
+    assert parse() == ref == ds.choices_for("reference", "psi-zdot")
     assert parse("--thesis") == ds.THESIS_CHOICES
     assert parse("--thesis", "--q", "30") == {**ds.THESIS_CHOICES, "q": 30.0}
-    assert parse("--scaling", "auto") == {**ds.REFERENCE_CHOICES, "scaling": "auto"}
+    assert parse("--scaling", "auto") == {**ref, "scaling": "auto"}
+    assert parse("--pitch-gain", "0") == {**ref, "pitch_gain": 0.0}
+    assert parse("--thesis", "--pitch-gain", "1.5") == {**ds.THESIS_CHOICES, "pitch_gain": 1.5}
     assert parse("--q", "auto")["q"] is None
     for c in lt.CONTROLLERS:
         assert parse("--settling", "--controller", c) == ds.SETTLING_CHOICES[c]
     assert parse("--settling", "--q", "3")["q"] == 3.0
-    assert parse("--integrator-noise", "2,0.5") == {**ds.REFERENCE_CHOICES,
-                                                    "integrator_noise": (2.0, 0.5)}
+    assert parse("--integrator-noise", "2,0.5") == {**ref, "integrator_noise": (2.0, 0.5)}
 
 
 @pytest.mark.parametrize("controller", lt.CONTROLLERS)

@@ -47,11 +47,11 @@ def t_sigma_crossovers(art: dict) -> tuple[float, float]:
 
 
 @pytest.mark.parametrize("controller", lt.CONTROLLERS)
-def test_noise_on_the_slow_mode_slows_the_filter(designs: dict[str, ds.Design],
+def test_noise_on_the_slow_mode_slows_the_filter(structure_designs: dict[str, ds.Design],
                                                  controller: str) -> None:
     """Θ = LLᵀ + ε‖L‖²vvᵀ moves the filter's slowest pole towards 0, not away (the refuted
     hypothesis); at ε = 0 the re-solved filter is design.json's own."""
-    art = json.loads(json.dumps(designs[controller].artifact()))
+    art = json.loads(json.dumps(structure_designs[controller].artifact()))
     A, C, L = (np.array(art[k]) for k in ("A", "C", "L"))
     H = np.array(art["H"])
     v = slow_eigenvector(A)
@@ -63,15 +63,15 @@ def test_noise_on_the_slow_mode_slows_the_filter(designs: dict[str, ds.Design],
     assert slow[0] < slow[1] < slow[2] < 0
     # and references' own rows agree with the independent filter
     for eps, s in zip((0.1, 1.0), slow[1:], strict=True):
-        row = refs.departure_row(designs[controller], ("noise", eps))
+        row = refs.departure_row(structure_designs[controller], ("noise", eps))
         assert row["slowest_filter_pole"].real == pytest.approx(s, rel=1e-6)
 
 
 @pytest.mark.parametrize("controller", lt.CONTROLLERS)
-def test_departures_of_nothing_are_the_design(designs: dict[str, ds.Design],
+def test_departures_of_nothing_are_the_design(structure_designs: dict[str, ds.Design],
                                               controller: str) -> None:
     """A shift by (0, 0) and noise of ε = 0 give back the design's own L and H."""
-    d = designs[controller]
+    d = structure_designs[controller]
     assert np.allclose(refs.departed_L(d, ("shift", 0.0, 0.0)), d.L)
     e = refs.departed(d, ("noise", 0.0))
     assert np.allclose(e.H, d.H, rtol=1e-8, atol=1e-12)
@@ -80,12 +80,12 @@ def test_departures_of_nothing_are_the_design(designs: dict[str, ds.Design],
 
 @pytest.mark.parametrize("controller", lt.CONTROLLERS)
 def test_shifting_L_along_the_slow_mode_stops_short_and_costs_the_band(
-        designs: dict[str, ds.Design], controller: str) -> None:
+        structure_designs: dict[str, ds.Design], controller: str) -> None:
     """The farthest-reaching shift of DEPARTURES moves the slowest filter pole left (more than
     twice as fast) but not past −0.05 rad/s, keeps σ(G_FOL) tied within 2×, and pushes T's σmin
     crossover out of 0.07–0.1 rad/s (checked from its design.json) where the design's own is in
     it; its stepped outputs then settle (2 %) past 60 s in the linear loop."""
-    d = designs[controller]
+    d = structure_designs[controller]
     kind = refs.DEPARTURES[controller][-1]
     art = json.loads(json.dumps(refs.departed(d, kind).artifact()))
     A, C, L = (np.array(art[k]) for k in ("A", "C", "L"))
@@ -106,11 +106,11 @@ def test_shifting_L_along_the_slow_mode_stops_short_and_costs_the_band(
 
 
 @pytest.mark.parametrize("controller", lt.CONTROLLERS)
-def test_shifting_L_along_all_slow_modes_still_stops_short(designs: dict[str, ds.Design],
+def test_shifting_L_along_all_slow_modes_still_stops_short(structure_designs: dict[str, ds.Design],
                                                           controller: str) -> None:
     """ALL_SLOW_MODES: the filter's slowest pole goes further left than the one-mode shift's
     yet stays right of −0.05 rad/s, with T's σmin crossover out of the band (from design.json)."""
-    d = designs[controller]
+    d = structure_designs[controller]
     one = refs.departure_row(d, refs.DEPARTURES[controller][-1])["slowest_filter_pole"].real
     e = refs.departed(d, refs.ALL_SLOW_MODES[controller])
     art = json.loads(json.dumps(e.artifact()))
@@ -125,11 +125,11 @@ def test_shifting_L_along_all_slow_modes_still_stops_short(designs: dict[str, ds
 
 @pytest.mark.parametrize("controller", lt.CONTROLLERS)
 def test_the_regulators_slowest_pole_sits_on_a_plant_zero_for_every_q(
-        designs: dict[str, ds.Design], controller: str) -> None:
+        structure_designs: dict[str, ds.Design], controller: str) -> None:
     """The regulator's slowest pole (CARE with Q = qCᵀC, R = I, solved here with scipy) is
     within 1 % of a transmission zero of the design plant C(sI − A)⁻¹B for q from 30 to 1000:
     no q makes the whole closed loop faster than that zero."""
-    p = designs[controller].plant
+    p = structure_designs[controller].plant
     z = lt.transmission_zeros(p.A, p.B, p.C)
     for q in (30.0, 1000.0):
         X = linalg.solve_continuous_are(p.A, p.B, q * p.C.T @ p.C, np.eye(2))
@@ -140,12 +140,12 @@ def test_the_regulators_slowest_pole_sits_on_a_plant_zero_for_every_q(
 
 @pytest.mark.parametrize("controller", lt.CONTROLLERS)
 def test_a_prescribed_degree_of_stability_moves_every_filter_pole_but_costs_the_band(
-        designs: dict[str, ds.Design], controller: str) -> None:
+        structure_designs: dict[str, ds.Design], controller: str) -> None:
     """The FARE of A + αI (solved again here with scipy from design.json) puts every pole of
     A − HC left of −α, and α = 0 is the design's own filter. With T's crossovers back inside
     0.07–0.1 rad/s (α = 0.03, μ × 3; from design.json) the stepped vertical output settles
     past 60 s; where both stepped outputs settle within 60 s (α = 0.05), σmax(T) is above 0.1."""
-    d = designs[controller]
+    d = structure_designs[controller]
     assert np.allclose(refs.departed(d, ("stability", 0.0, 1.0)).H, d.H, rtol=1e-8, atol=1e-12)
     for alpha in (0.02, 0.05):
         art = json.loads(json.dumps(refs.departed(d, ("stability", alpha, 1.0)).artifact()))

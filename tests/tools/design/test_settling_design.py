@@ -75,13 +75,13 @@ def test_filter_solves_its_riccati_with_the_noise(settling, controller: str) -> 
 
 
 @pytest.mark.parametrize("controller", lt.CONTROLLERS)
-def test_noise_frees_the_slow_filter_pole_and_rejects_a_fin_offset(settling, designs,
+def test_noise_frees_the_slow_filter_pole_and_rejects_a_fin_offset(settling, structure_designs,
                                                                     controller: str) -> None:
     """The mechanism: the reference filter's slowest pole sits by the heave–pitch mode
     (−0.0133 rad/s) and a stern offset takes minutes to die out; with the noise the slowest
     filter pole is the plant's transmission zero near −0.037 rad/s (a zero of C(sI − A)⁻¹B)
     and the offset settles within 60 s on both outputs, with 3-2 still holding everywhere."""
-    ref, s = designs[controller], settling[controller]
+    ref, s = structure_designs[controller], settling[controller]
     slow = lambda d: np.linalg.eigvals(d.plant.A - d.H @ d.plant.C).real.max()  # noqa: E731
     assert slow(ref) > -0.02
     zeros = lt.transmission_zeros(s.plant.A, s.plant.B, s.plant.C)

@@ -19,10 +19,10 @@ W = np.logspace(-3, 0, 50)
 
 
 @pytest.mark.parametrize("controller", lt.CONTROLLERS)
-def test_the_channel_is_the_plants_stern_to_vertical_entry(designs: dict[str, ds.Design],
+def test_the_channel_is_the_plants_stern_to_vertical_entry(structure_designs: dict[str, ds.Design],
                                                            controller: str) -> None:
     """Leaving out the rudder's integrator changes nothing the stern reaches."""
-    d = designs[controller]
+    d = structure_designs[controller]
     ch = vl.channel(d)
     full = lt.freqresp(d.plant.A, d.plant.B, d.plant.C, W)[:, 1, 0]
     assert np.allclose(lt.freqresp(ch.A, ch.B, ch.C, W)[:, 0, 0], full, rtol=1e-9)
@@ -34,8 +34,8 @@ def test_the_channel_is_the_plants_stern_to_vertical_entry(designs: dict[str, ds
 @pytest.mark.parametrize("zeros,poles,wc", [((0.01, 0.05), (0.3, 1.0), 0.1),
                                             ((0.004, 0.2), (0.08, 3.0), 0.07)])
 def test_the_compensator_is_the_named_transfer_crossing_where_asked(
-        designs: dict[str, ds.Design], zeros, poles, wc: float) -> None:
-    ch = vl.channel(designs["psi-zdot"])
+        structure_designs: dict[str, ds.Design], zeros, poles, wc: float) -> None:
+    ch = vl.channel(structure_designs["psi-zdot"])
     K = vl.compensator(ch, zeros, poles, wc)
     Kw = lt.freqresp(*K[:3], W, K[3])[:, 0, 0]
     s = 1j * W
@@ -47,10 +47,10 @@ def test_the_compensator_is_the_named_transfer_crossing_where_asked(
     assert abs(Pc * Kc) == pytest.approx(1.0, rel=1e-9)
 
 
-def test_the_responses_are_python_controls(designs: dict[str, ds.Design]) -> None:
+def test_the_responses_are_python_controls(structure_designs: dict[str, ds.Design]) -> None:
     """The step's and the offset's settling agree with python-control's closed loop (to the
     1 s sample), and the slowest pole is the feedback loop's."""
-    ch = vl.channel(designs["psi-zdot"])
+    ch = vl.channel(structure_designs["psi-zdot"])
     K = vl.compensator(ch, (0.0482, 0.0982), (0.49, 0.896), 0.1)
     r = vl.responses(ch, K)
     assert r is not None and r["crossover_rad_s"] == pytest.approx(0.1, rel=0.02)
@@ -77,11 +77,11 @@ def test_the_responses_are_python_controls(designs: dict[str, ds.Design]) -> Non
 
 @pytest.mark.parametrize("controller", lt.CONTROLLERS)
 def test_the_best_of_a_grid_settles_faster_as_the_crossover_rises(
-        designs: dict[str, ds.Design], controller: str) -> None:
+        structure_designs: dict[str, ds.Design], controller: str) -> None:
     """On a coarse grid (every other zero and pole of the doc's): the best offset settling falls
     from 0.07 to 0.1 to 0.2 rad/s, and at 0.07 no loop settles both responses within 60 s."""
     zeros, poles = vl.ZEROS_RAD_S[::2], vl.POLES_RAD_S[::2]
-    best = [vl.best(designs[controller], wc, zeros, poles) for wc in (0.07, 0.1, 0.2)]
+    best = [vl.best(structure_designs[controller], wc, zeros, poles) for wc in (0.07, 0.1, 0.2)]
     offsets = [b["offset"]["offset_s"] for b in best]
     assert offsets[0] > offsets[1] > offsets[2]
     both = best[0]["both"]

@@ -2,6 +2,7 @@
  * firmware's, in the same order, so that the back-to-back tests find the same frames. */
 #include "fw_app.h"
 #include "fw_feedforward.h"
+#include "fw_pitch.h"
 
 typedef char fw_check_arithmetic_shift[((-(int64_t)3) >> 1) == -2 ? 1 : -1];
 
@@ -300,6 +301,8 @@ static void app_boot(fw_node_t *n, int64_t tick)
         n->follow_bad[i] = 0;
         n->command[i] = 0;
     }
+    n->have_pitch = n->have_pitch_cand = 0; /* the pitch loop's sample (app.py _boot) */
+    n->pitch_off = 0;
     n->implausible_now = 0;
     n->follow_good = 0;
     n->have_status = 0;
@@ -367,6 +370,55 @@ static void app_on_param(fw_node_t *n, const int64_t *raw)
     }
 }
 
+/* A sample of a watched signal (a measured output, the pitch loop's): taken, or refused when it
+ * jumps more than `jump` from the last one (the last stays and is not fresh) unless the previous
+ * period's refused sample agrees with it (the value really moved) — app.py's on_frame. */
+static void app_take(fw_node_t *n, int32_t v, int64_t tick, int32_t jump, int32_t *meas,
+                     int64_t *meas_tick, int *have_meas, int32_t *cand, int64_t *cand_tick,
+                     int *have_cand)
+{
+    int had_cand = *have_cand;
+    int32_t cv = *cand;
+    int64_t ct = *cand_tick;
+    int stale = (n->faults & BIT(FW_F_SENSOR_STALE)) != 0;
+    *have_cand = 0;
+    if (*have_meas && !stale && iabs64((int64_t)v - *meas) > jump &&
+        !(had_cand && ct == tick - 1 && iabs64((int64_t)v - cv) <= jump)) {
+        n->implausible++;
+        n->implausible_now = 1;
+        *cand = v;
+        *cand_tick = tick;
+        *have_cand = 1;
+        return;
+    }
+    *meas = v;
+    *meas_tick = tick;
+    *have_meas = 1;
+}
+
+/* The pitch loop's offset (Q(cmd)) at its signal's latest sample, within the fin's limit; no
+ * sample yet: 0 (pitch_loop.offset). */
+static int64_t pitch_offset(const fw_node_t *n)
+{
+    const fw_image_t *img = n->img;
+    int64_t raw, v, lim = img->limit[fw_pitch.fin];
+    int have = fw_pitch.out_index >= 0 ? n->have_meas[fw_pitch.out_index] : n->have_pitch;
+    if (!have) return 0;
+    raw = fw_pitch.out_index >= 0 ? n->meas[fw_pitch.out_index] : n->pitch_meas;
+    v = round_shift((raw - fw_pitch.trim) * fw_pitch.mult, fw_pitch.shift);
+    return v > lim ? lim : v < -lim ? -lim : v;
+}
+
+/* Fin i's last command before the feedforward (Q(cmd)): its integrator, plus the pitch loop's
+ * offset on the loop's fin (app.py _commanded). */
+static int64_t app_commanded(const fw_node_t *n, int i)
+{
+    int64_t c = n->comp.cmd[i], lim = n->img->limit[i];
+    if (!fw_pitch.present || i != fw_pitch.fin) return c;
+    c += n->pitch_off;
+    return c > lim ? lim : c < -lim ? -lim : c;
+}
+
 static void app_on_frame(fw_node_t *n, int m, const int64_t *raw, int64_t tick)
 {
     const fw_image_t *img = n->img;
@@ -387,29 +439,15 @@ static void app_on_frame(fw_node_t *n, int m, const int64_t *raw, int64_t tick)
         return;
     }
     for (k = 0; k < 2; ++k) {
-        int32_t v;
         if (img->out_msg[k] != m) continue;
-        v = (int32_t)raw[img->out_sig[k]];
-        {
-            int had_cand = n->have_cand[k];
-            int32_t cv = n->cand[k];
-            int64_t ct = n->cand_tick[k];
-            int stale = (n->faults & BIT(FW_F_SENSOR_STALE)) != 0;
-            n->have_cand[k] = 0;
-            if (n->have_meas[k] && !stale && iabs64((int64_t)v - n->meas[k]) > img->out_jump[k] &&
-                !(had_cand && ct == tick - 1 && iabs64((int64_t)v - cv) <= img->out_jump[k])) {
-                n->implausible++;
-                n->implausible_now = 1;
-                n->cand[k] = v;
-                n->cand_tick[k] = tick;
-                n->have_cand[k] = 1;
-                continue;
-            }
-        }
-        n->meas[k] = v;
-        n->meas_tick[k] = tick;
-        n->have_meas[k] = 1;
+        app_take(n, (int32_t)raw[img->out_sig[k]], tick, img->out_jump[k], &n->meas[k],
+                 &n->meas_tick[k], &n->have_meas[k], &n->cand[k], &n->cand_tick[k],
+                 &n->have_cand[k]);
     }
+    if (fw_pitch.present && fw_pitch.out_index < 0 && fw_pitch.msg == m)
+        app_take(n, (int32_t)raw[fw_pitch.sig], tick, fw_pitch.jump, &n->pitch_meas,
+                 &n->pitch_tick, &n->have_pitch, &n->pitch_cand, &n->pitch_cand_tick,
+                 &n->have_pitch_cand);
 #if FW_SCHED_NSETS
     sched_on_frame(n, m, raw);
 #endif
@@ -431,9 +469,15 @@ static void app_arm(fw_node_t *n)
     int32_t act[2];
     const fw_image_t *img = n->img;
     if (n->state == FW_BOOT || img == 0 || n->state == FW_ACTIVE) return;
+    if (fw_pitch.present) n->pitch_off = pitch_offset(n);
     if (n->have_status) {
         act[0] = (int32_t)(n->status[img->fs_angle[0]] * ((int64_t)1 << img->fs_shift));
         act[1] = (int32_t)(n->status[img->fs_angle[1]] * ((int64_t)1 << img->fs_shift));
+        if (fw_pitch.present) { /* bumpless: the integrator is the fin less the loop's offset */
+            int64_t v = (int64_t)act[fw_pitch.fin] - n->pitch_off;
+            int64_t lim = img->limit[fw_pitch.fin];
+            act[fw_pitch.fin] = (int32_t)(v > lim ? lim : v < -lim ? -lim : v);
+        }
         comp_reset(&n->comp, img, act);
     } else {
         comp_reset(&n->comp, img, 0);
@@ -455,7 +499,7 @@ static void app_check_following(fw_node_t *n)
             n->follow_bad[i] = 0;
             continue;
         }
-        gap = iabs64((int64_t)(n->comp.cmd[i] >> img->fs_shift) - n->status[img->fs_angle[i]]);
+        gap = iabs64((app_commanded(n, i) >> img->fs_shift) - n->status[img->fs_angle[i]]);
         n->follow_bad[i] = gap > n->follow_tolerance ? n->follow_bad[i] + 1 : 0;
         if (n->follow_bad[i] == n->follow_periods) n->faults |= BIT(FW_F_FIN_NOT_FOLLOWING);
     }
@@ -481,8 +525,11 @@ static int app_on_sync(fw_node_t *n, int64_t tick, int32_t out[2])
     n->tick = tick;
     if (img == 0) return 0;
     stale = !n->have_meas[0] || !n->have_meas[1];
+    if (fw_pitch.present && fw_pitch.out_index < 0 && !n->have_pitch) stale = 1;
     if (!stale) {
         int64_t oldest = n->meas_tick[0] < n->meas_tick[1] ? n->meas_tick[0] : n->meas_tick[1];
+        if (fw_pitch.present && fw_pitch.out_index < 0 && n->pitch_tick < oldest)
+            oldest = n->pitch_tick;
         stale = tick - oldest > n->sensor_timeout;
     }
     if (stale) n->faults |= BIT(FW_F_SENSOR_STALE);
@@ -520,7 +567,17 @@ static int app_on_sync(fw_node_t *n, int64_t tick, int32_t out[2])
             comp_step(&n->comp, img, &coef, e[0], e[1], out);
         }
 #endif
-        fw_ff_apply(n->comp.cmd, command[0], n->meas, out); /* the turn feedforward */
+        {
+            int32_t base[2];
+            base[0] = n->comp.cmd[0];
+            base[1] = n->comp.cmd[1];
+            if (fw_pitch.present) { /* the pitch loop (fw_pitch.h) */
+                n->pitch_off = pitch_offset(n);
+                base[fw_pitch.fin] = (int32_t)app_commanded(n, fw_pitch.fin);
+                for (k = 0; k < 2; ++k) out[k] = (int32_t)round_shift(base[k], img->out_shift);
+            }
+            fw_ff_apply(base, command[0], n->meas, out); /* the turn feedforward */
+        }
         n->last_good[0] = out[0];
         n->last_good[1] = out[1];
         n->have_last_good = 1;
@@ -535,6 +592,7 @@ static int app_on_sync(fw_node_t *n, int64_t tick, int32_t out[2])
         }
     } else { /* STANDBY: fins at trim, compensator held */
         comp_reset(&n->comp, img, 0);
+        n->pitch_off = 0;
         fw_ff_reset();
         out[0] = img->trim_out[0];
         out[1] = img->trim_out[1];

@@ -90,6 +90,12 @@ typedef struct {
     int32_t cand[2];
     int64_t cand_tick[2];
     int have_cand[2];
+    /* the pitch loop's signal when no measured output is it (fw_pitch.h), and its offset in
+     * the last command sent (Q(cmd)) */
+    int32_t pitch_meas, pitch_cand;
+    int64_t pitch_tick, pitch_cand_tick;
+    int have_pitch, have_pitch_cand;
+    int64_t pitch_off;
     int implausible_now;
     uint32_t implausible;
     int32_t follow_good, follow_bad[2];
