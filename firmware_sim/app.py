@@ -72,6 +72,7 @@ class Params:
     step_budget_us: int = 5000  # a step longer than this is a deadline miss
 
 
+FOLLOW_MOTION_DIVISOR = 10  # moving toward the command: a tenth of the rate limit or more
 FOLLOW_TOLERANCE_RAD = math.radians(3.0)  # default gap between a fin's command and its angle
 
 
@@ -198,6 +199,7 @@ class FirmwareApp:
         self._last_good = None
         self._hold_left = 0
         self._follow_bad = [0, 0]
+        self._follow_prev: list[int | None] = [None, None]  # FIN_STATUS angles last period
         self._tick = tick
         # message → signal → ("MSG.Signal", its jump limit or None), made at first use
         self._keys: dict[str, dict[str, tuple[str, int | None]]] = {}
@@ -216,6 +218,7 @@ class FirmwareApp:
         self._ff = _feedforward(self.image)
         self._pl = self.image.pitch_loop  # the stern's θ feedback (firmware_sim.pitch_loop)
         self._pl_off = 0  # its offset in the last command sent, Q(cmd)
+        self._pl_ref = 0  # its applied θ_ref (Q(REFERENCE_FRAC_BITS) θ counts), set when armed
         # the signals whose staleness fails the loop: the outputs', and the pitch loop's
         self._watched = [k for k, _m, _s in self._outs] + (
             [self._pl.key] if self._pl is not None else [])
@@ -308,9 +311,12 @@ class FirmwareApp:
             return True
         start = self._actual_fins_counts()
         if self._pl is not None:  # bumpless: the integrator is the fin less the loop's offset
+            held = self.held or self.op.holding
+            self._pl_ref = pitch_loop.reference(
+                self._pl, [0, 0] if held else self.op.command) << pitch_loop.REFERENCE_FRAC_BITS
             self._pl_off = self._pitch_offset()
-            if start is not None:
-                start[self._pl.fin] -= self._pl_off
+            start = list(self.image.trim_cmd) if start is None else start  # none known: trim
+            start[self._pl.fin] -= self._pl_off
         self.comp.reset(start)
         self._set(State.ACTIVE, tick, "armed" if self.state == State.STANDBY else "re-armed")
         return True
@@ -432,6 +438,8 @@ class FirmwareApp:
         out = self.comp.step(e[0], e[1])
         cmd = self.comp.cmd
         if self._pl is not None:  # the pitch loop (firmware_sim.pitch_loop)
+            self._pl_ref = pitch_loop.lagged(self._pl_ref, pitch_loop.reference(
+                self._pl, command), self._pl.ref_weight)
             self._pl_off = self._pitch_offset()
             cmd = pitch_loop.commands(cmd, self._pl_off, self._pl, img.cmd_limit)
             out = tuple(round_shift(c, img.qcmd - img.qout) for c in cmd)
@@ -440,9 +448,11 @@ class FirmwareApp:
         return out
 
     def _pitch_offset(self) -> int:
-        """The pitch loop's offset (Q(cmd)) at the latest θ sample (none yet: 0)."""
+        """The pitch loop's offset (Q(cmd)) at the latest θ sample (none yet: 0) and the
+        applied θ_ref."""
         v = self._sensors.get(self._pl.key)
         return pitch_loop.offset(self._pl, None if v is None else v[0],
+                                 pitch_loop.applied_counts(self._pl_ref),
                                  self.image.cmd_limit[self._pl.fin])
 
     def _commanded(self, i: int) -> int:
@@ -473,19 +483,27 @@ class FirmwareApp:
         return [self._status[sig["stern"]] << sh, self._status[sig["rudder"]] << sh]
 
     def _check_following(self) -> None:
-        """A fin far from its command for long, though not limited: the fault flag."""
+        """A fin far from its command for long, though neither limited nor moving toward it
+        (a healthy servo lags a ramping command by its own dynamics): the fault flag."""
         if not self._status or self.comp is None or self.state != State.ACTIVE:
             self._follow_bad = [0, 0]
+            self._follow_prev = [None, None]
             return
-        sig, sh = self.image.fin_status_signals, self.image.fin_status_shift
+        img = self.image
+        sig, sh = img.fin_status_signals, img.fin_status_shift
         status = self._status
         for i, (fin, rate_limited, pos_limited) in enumerate(_LIMIT_FLAGS):
+            angle, prev = status[sig[fin]], self._follow_prev[i]
+            self._follow_prev[i] = angle
             if status.get(rate_limited) or status.get(pos_limited):
                 self._follow_bad[i] = 0
                 continue
-            gap = abs((self._commanded(i) >> sh) - status[sig[fin]])
-            self._follow_bad[i] = self._follow_bad[i] + 1 if gap > (
-                self.params.follow_tolerance_counts) else 0
+            gap = (self._commanded(i) >> sh) - angle
+            # moving toward the command by a tenth of the servo's rate limit or more
+            moving = prev is not None and (angle - prev) * (1 if gap > 0 else -1) >= max(
+                1, (img.slew[i] >> sh) // FOLLOW_MOTION_DIVISOR)
+            self._follow_bad[i] = self._follow_bad[i] + 1 if abs(gap) > (
+                self.params.follow_tolerance_counts) and not moving else 0
             if self._follow_bad[i] == self.params.follow_periods:
                 self.faults |= 1 << FaultBit.FIN_NOT_FOLLOWING
                 self.events.append(Event(self._tick, "fin_not_following",

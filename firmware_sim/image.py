@@ -24,7 +24,12 @@ from finhil.datafiles.read import read_json
 from finhil.defaults import MAX_RATE_HZ
 from finhil.firmware_sim.feedforward import SOURCES as FEEDFORWARD_SOURCES
 from finhil.firmware_sim.feedforward import FeedforwardTable
-from finhil.firmware_sim.pitch_loop import PitchLoop, integer_gain
+from finhil.firmware_sim.pitch_loop import (
+    REFERENCE_TAU_S,
+    PitchLoop,
+    integer_gain,
+    reference_weight,
+)
 from finhil.firmware_sim.schedule_axis import MODES, Axis, reciprocal
 
 FORMAT = "finhil-fw-image"
@@ -545,9 +550,9 @@ def from_dict(raw: dict, path: str = "<image>") -> Image:
         img = dataclasses.replace(img, schedule=_schedule(raw["schedule"], img, path))
     if "feedforward" in raw:
         img = dataclasses.replace(img, feedforward=_feedforward(raw["feedforward"], img, path))
-    if "pitch_loop" in raw:
-        img = dataclasses.replace(img, pitch_loop=_pitch_loop(raw["pitch_loop"], img, path))
     _check_consistency(raw, img, path)
+    if "pitch_loop" in raw:  # after the consistency checks: its lag needs a valid period
+        img = dataclasses.replace(img, pitch_loop=_pitch_loop(raw["pitch_loop"], img, path))
     return img
 
 
@@ -666,8 +671,11 @@ def _feedforward(node, img: Image, path: str) -> FeedforwardTable:
                             tuple(max(1, s // frac) for s in img.slew))
 
 
-PITCH_LOOP_KEYS = {"fin", "message", "signal", "gain_rad_per_rad", "trim_counts", "mult", "shift"}
+PITCH_LOOP_KEYS = {"fin", "message", "signal", "gain_rad_per_rad", "trim_counts", "mult", "shift",
+                   "reference", "reference_tau_s", "reference_weight"}
+PITCH_REFERENCE_KEYS = {"output", "rad_per_unit", "trim_counts", "mult", "shift"}
 MAX_PITCH_GAIN = 20.0  # rad/rad: the design's bound (tools.design.point.MAX_PITCH_GAIN)
+MAX_PITCH_REFERENCE = 10.0  # rad of θ_ref per SI unit of a command (the steady pitch: ~0.07)
 
 
 def _pitch_loop(node, img: Image, path: str) -> PitchLoop:
@@ -701,4 +709,44 @@ def _pitch_loop(node, img: Image, path: str) -> PitchLoop:
     if got != (mult, shift):
         raise ImageError(f"{path}: pitch_loop's mult, shift {got} are not its gain's "
                          f"({mult}, {shift}) at Q{img.qcmd} and the DBC's scale {sig.scale:g}")
-    return PitchLoop(FIN_ORDER.index("stern"), want[0], want[1], float(k), trim, mult, shift)
+    tau = node.get("reference_tau_s")
+    if tau != REFERENCE_TAU_S or node.get("reference_weight") != reference_weight(img.period_s):
+        raise ImageError(f"{path}: pitch_loop.reference_tau_s, reference_weight are "
+                         f"{tau!r}, {node.get('reference_weight')!r}; the firmware's lag is "
+                         f"{REFERENCE_TAU_S:g} s, weight {reference_weight(img.period_s)} at "
+                         f"{img.rate_hz} Hz")
+    return PitchLoop(FIN_ORDER.index("stern"), want[0], want[1], float(k), trim, mult, shift,
+                     _pitch_reference(node.get("reference"), img, sig.scale, path),
+                     reference_weight(img.period_s))
+
+
+def _pitch_reference(node, img: Image, theta_lsb: float, path: str
+                     ) -> tuple[tuple[int, int, int], ...]:
+    """`pitch_loop.reference`: per controlled output, in the image's order, its trim in raw
+    counts (the design point's) and θ_ref's integer ratio, recomputed from rad_per_unit and the
+    DBC's scales."""
+    # deferred: bus.codec parses the DBC with cantools (as in _check_signals)
+    from finhil.bus.codec import signal_layout
+
+    w = "pitch_loop.reference"
+    if not isinstance(node, list) or len(node) != len(img.outputs):
+        raise ImageError(f"{path}: {w} must be a list of {len(img.outputs)} objects, one per "
+                         "controlled output")
+    out = []
+    for j, (r, o) in enumerate(zip(node, img.outputs, strict=True)):
+        if not isinstance(r, dict) or set(r) != PITCH_REFERENCE_KEYS or r["output"] != o.name:
+            raise ImageError(f"{path}: {w}[{j}] must be {{{', '.join(sorted(PITCH_REFERENCE_KEYS))}"
+                             f"}} for the output {o.name}")
+        m = r["rad_per_unit"]
+        if isinstance(m, bool) or not isinstance(m, int | float) or not math.isfinite(m) or abs(
+                m) > MAX_PITCH_REFERENCE:
+            raise ImageError(f"{path}: {w}[{j}].rad_per_unit must be a number within "
+                             f"±{MAX_PITCH_REFERENCE:g}, got {m!r}")
+        lay = signal_layout(o.message, o.signal)
+        trim = round(img.design_point.trim_outputs[o.name] / lay.scale)
+        mult, shift = integer_gain(float(m), lay.scale / theta_lsb, 0)
+        if (r["trim_counts"], r["mult"], r["shift"]) != (trim, mult, shift):
+            raise ImageError(f"{path}: {w}[{j}]'s trim_counts, mult, shift are not the design "
+                             f"point's trim and its rad_per_unit ({trim}, {mult}, {shift})")
+        out.append((trim, mult, shift))
+    return tuple(out)

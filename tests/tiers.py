@@ -20,6 +20,7 @@ SLOW_MODULES = (
     "tools/campaign/test_campaign_sea.py",
     "tools/console/test_console_sim.py",
     "tools/console/test_mavproxy.py",
+    "tools/design/test_pitch_loop_bench.py",
     "tools/design/test_settling_design.py",
     "tools/firmware/test_cfirmware.py",
     "tools/firmware/test_cfirmware_schedule.py",

@@ -365,12 +365,15 @@ def test_sync_lost_enters_failsafe(img: Image) -> None:
 
 
 @pytest.mark.parametrize("case,expect", [("far", True), ("far_rate_limited", False),
-                                         ("near", False), ("interrupted", False)])
+                                         ("near", False), ("interrupted", False),
+                                         ("closing", False)])
 def test_fin_not_following(img: Image, case: str, expect: bool) -> None:
     """FIN_STATUS 2° beyond the tolerance (FOLLOW_TOLERANCE_RAD, 3°) from the command, not
     limited, for follow_periods = 6 periods → FIN_NOT_FOLLOWING and an event, on the 6th. Not
     when the servo says it is rate limited, not within tolerance (1° inside it), not when one
-    good period breaks the run."""
+    good period breaks the run, and not when the fin is far but moving toward its command by
+    more than a tenth of its rate limit each period (9° → 4.5° behind at 0.5° a period: a
+    healthy servo lagging a ramp, as the second-order truth servo does by 2ζ/ωn ≈ 1.3 s)."""
     p = Params(follow_periods=6)
     rig = armed(img, p)
     rig.period(1, command=rig.measured_counts())  # comp.cmd = the fins' actual position
@@ -382,6 +385,8 @@ def test_fin_not_following(img: Image, case: str, expect: bool) -> None:
     for k, tick in enumerate(range(2, 12)):  # 10 periods: 4 bad, 1 good, 5 bad
         good = case == "interrupted" and k == 4
         rig.stern = base if good else base + offset
+        if case == "closing":
+            rig.stern = base - math.radians(9.0 - 0.5 * k)
         rig.period(tick, command=rig.measured_counts())
         if flagged_at is None and rig.app.faults & (1 << FaultBit.FIN_NOT_FOLLOWING):
             flagged_at = k + 1

@@ -19,6 +19,7 @@ from image_support import resealed
 from finhil import defaults
 from finhil.bus.wire import WIRE
 from finhil.firmware_sim.image import ImageError, from_dict, period_us_of
+from finhil.firmware_sim.pitch_loop import reference_weight
 from finhil.plant.vehicle import VEHICLE_DIR
 from finhil.plant.vehicle import load as load_vehicle
 
@@ -38,12 +39,18 @@ def test_the_largest_rate_is_the_registrys_for_builder_and_loader(raw: dict) -> 
     refused in one line naming rate_hz and the limit — the builder's limit and the loader's are
     one number (they were 200 and 10,000)."""
     top = defaults.MAX_RATE_HZ
-    ok = from_dict(resealed(raw, lambda r: r.update(rate_hz=top, period_us=period_us_of(top))),
-                   "top.json")
+
+    def at(rate: int):
+        def edit(r: dict) -> None:
+            r.update(rate_hz=rate, period_us=period_us_of(rate))
+            if "pitch_loop" in r:  # its lag's weight is the period's (firmware_sim.pitch_loop)
+                r["pitch_loop"]["reference_weight"] = reference_weight(period_us_of(rate) / 1e6)
+        return edit
+
+    ok = from_dict(resealed(raw, at(top)), "top.json")
     assert (ok.rate_hz, ok.period_us) == (top, round(1e6 / top))
     with pytest.raises(ImageError) as info:
-        from_dict(resealed(raw, lambda r: r.update(rate_hz=top + 1,
-                                                   period_us=period_us_of(top + 1))), "fast.json")
+        from_dict(resealed(raw, at(top + 1)), "fast.json")
     msg = str(info.value)
     assert msg.startswith("fast.json: rate_hz") and f"1..{top}" in msg and "\n" not in msg
 

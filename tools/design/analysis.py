@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from finhil.defaults import PSI_ZDOT, R_THETA
+from finhil.firmware_sim.pitch_loop import REFERENCE_TAU_S
 from finhil.plant.linearize import zoh
 from finhil.tools.design import lqg_ltr as lt
 from finhil.tools.design.point import Design, design_point, loop_crossover
@@ -180,14 +181,26 @@ def separations(d: Design) -> dict[str, dict]:
 def closed_loop(d: Design) -> tuple[np.ndarray, np.ndarray]:
     """The linear closed loop [plant x; compensator ẑ] driven by the physical reference r.
 
-    ẋ = A x + B G ẑ,  ẑ̇ = (A − BG − HC′) ẑ + H Sy⁻¹ (r − C x), C′ = Sy⁻¹ C.
+    ẋ = A x + B G ẑ − (k/τ) θ_ref e_stern,  ẑ̇ = (A − BG − HC′) ẑ + H Sy⁻¹ (r − C x),
+    C′ = Sy⁻¹ C; with the pitch loop a last state, its reference θ_ref lagging m r by
+    `pitch_loop.REFERENCE_TAU_S` (the firmware's), none without it.
     """
     p = d.plant
     n = p.A.shape[0]
     Syinv = np.diag(1.0 / np.diag(d.Sy))
     Acl = np.block([[p.A, p.B @ d.G], [-d.H @ p.C, d.K.A]])
     Bcl = np.vstack([np.zeros((n, 2)), d.H @ Syinv])
-    return Acl, Bcl
+    k_tau = p.A[8, lt.THETA]  # the pitch loop's k/τ (A has the k·θ)
+    if k_tau == 0.0:
+        return Acl, Bcl
+    # its reference, a last state: θ_ref' = (m r − θ_ref)/τ_ref, the stern lag's input −k·θ_ref
+    N = Acl.shape[0]
+    A2, B2 = np.zeros((N + 1, N + 1)), np.zeros((N + 1, 2))
+    A2[:N, :N], B2[:N] = Acl, Bcl
+    A2[8, N] = -k_tau
+    A2[N, N] = -1.0 / REFERENCE_TAU_S
+    B2[N] = d.pitch_reference / REFERENCE_TAU_S
+    return A2, B2
 
 
 def step_responses(d: Design) -> tuple[dict, dict]:
@@ -216,7 +229,8 @@ def step_responses(d: Design) -> tuple[dict, dict]:
         t = np.arange(N + 1) * dt
         y = X[:, :12] @ C.T
         fins = X[:, 8:10]  # actuator (lag) states: the fin angles of the design model
-        rates = X[:, :12] @ d.aug.A[8:10].T  # the lags' rates (the pitch loop's term too)
+        # the lags' rates: their rows of the closed loop (the pitch loop's terms included)
+        rates = X @ Acl[8:10].T + Bcl[8:10] @ ref
         res = {"step": {n: float(ref[i]) for i, n in enumerate(names)}}
         res["settling_time_s"] = {}
         res["overshoot_percent"] = {}

@@ -59,7 +59,8 @@ def augment(lin: Linearization, controller: str, tau_stern: float, tau_rudder: f
             pitch_gain: float = 0.0) -> Augmented:
     """Thesis eq. 4-2: plant, lags 1/(τs + 1) on stern and rudder, integrators on the commands;
     with `pitch_gain` k the firmware's pitch loop (finhil's departure, `point.PITCH_GAIN`): the
-    stern lag's input is the integrator plus k·(θ − θ_trim), k in rad of stern per rad of pitch."""
+    stern lag's input is the integrator plus k·(θ − θ_ref), k in rad of stern per rad of pitch
+    (θ_ref, the commands' steady pitch, `steady_pitch`, enters from the reference, not here)."""
     if controller not in CONTROLLERS:
         raise DesignError(f"unknown controller {controller!r} (known: {', '.join(CONTROLLERS)})")
     A = np.zeros((12, 12))
@@ -73,6 +74,16 @@ def augment(lin: Linearization, controller: str, tau_stern: float, tau_rudder: f
     C = np.zeros((2, 12))
     C[:, :8] = lin.C[CONTROLLERS[controller]]
     return Augmented(A, B, C)
+
+
+def steady_pitch(lin: Linearization, controller: str) -> np.ndarray:
+    """∂θ/∂y of the design model's steady states (fins free, sail planes locked): the pitch the
+    boat holds per unit of each controlled output — the pitch loop's reference per command, so
+    that a held command costs the loop nothing (for r–θ it is (0, 1): θ is the output)."""
+    n = lin.A.shape[0]
+    M = np.block([[lin.A, lin.design_B()], [lin.C[CONTROLLERS[controller]], np.zeros((2, 2))]])
+    rhs = np.vstack([np.zeros((n, 2)), np.eye(2)])
+    return np.linalg.solve(M, rhs)[THETA]
 
 
 def shaping_matrix(aug: Augmented) -> np.ndarray:

@@ -50,6 +50,13 @@ REFERENCE_SCALING = {PSI_ZDOT: "auto", R_THETA: "thesis"}
 #: turn's pull on the stern settles within 2.5's 60 s with T's crossovers in 0.07–0.1 rad/s
 #: (docs/reference-designs.md, "The pitch loop").
 PITCH_GAIN = 2.5
+#: the outputs whose commands set the pitch loop's reference (`Design.pitch_reference`): ż, whose
+#: steady pitch is large (11.7° at a 3 m/s climb, 29° of stern at k = 2.5: more than the stern's
+#: integrator can carry against the loop). A turn's steady pitch (0.3° per °/s in the design
+#: model, the part of it the nonlinear turn disagrees with most) and r–θ's θ (its commands are
+#: the thesis's small pitch steps) are left to the integrators: on the bench a reference from
+#: them slows the settling (docs/reference-designs.md, "The pitch loop").
+PITCH_REFERENCE_OUTPUTS = ("zdot",)
 #: per controller, finhil's settling-first choices (`finhil design --settling`): the reference
 #: procedure plus fictitious noise on the fin-command integrators (`lqg_ltr.filter_input`), the
 #: smallest found with which the nonlinear step-small / step-small-r-theta and nominal-small
@@ -148,6 +155,15 @@ class Design:
         return self.L if self.Gamma is None else self.Gamma
 
     @property
+    def pitch_reference(self) -> np.ndarray:
+        """The pitch loop's reference per unit of each commanded output (rad per SI unit):
+        θ_ref = θ_trim + this · (command − trim), the steady pitch of the commands of
+        PITCH_REFERENCE_OUTPUTS (zero for the others)."""
+        m = lt.steady_pitch(self.lin, self.request.controller)
+        return np.array([v if o in PITCH_REFERENCE_OUTPUTS else 0.0
+                         for o, v in zip(self.outputs, m, strict=True)])
+
+    @property
     def outputs(self) -> tuple[str, str]:
         return CONTROLLER_OUTPUTS[self.request.controller]
 
@@ -197,7 +213,9 @@ class Design:
             # A above already has it closed (the stern lag's row)
             **({"pitch_loop": {"fin": "stern", "state": "theta",
                                "gain_rad_per_rad": float(self.request.pitch_gain),
-                               "trim_rad": float(s[7])}}
+                               "trim_rad": float(s[7]),
+                               "reference_rad_per_output": [float(v) for v in
+                                                            self.pitch_reference]}}
                if self.request.pitch_gain else {}),
             "finhil_version": _version(),
         }

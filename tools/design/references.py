@@ -224,3 +224,38 @@ def departure_nonlinear_rows(work: Path) -> dict[tuple, dict]:
             sc = SCENARIOS[c][-1]
             out[(c, kind)] = run_check(folder / "design.json", sc, c, folder / sc)
     return out
+
+
+# ------------------------------------------------------------ the pitch loop: the gain (27.3)
+
+#: the pitch-loop gains compared (rad of stern per rad of θ): 0 is the thesis's structure
+#: (`no-pitch-loop`), PITCH_GAIN the reference designs'
+PITCH_GAINS = (0.0, 1.0, 1.5, 2.0, 2.5, 3.0, 4.0, 5.0)
+
+
+def pitch_loop_designs(controller: str) -> dict[float, Design]:
+    """The reference procedure at each of PITCH_GAINS for one controller."""
+    v = load(None)
+    base = choices_for("reference", controller)
+    return {k: run_design(v, DesignRequest(controller=controller, **{**base, "pitch_gain": k}))
+            for k in PITCH_GAINS}
+
+
+def plant_slowest_mode(d: Design) -> float:
+    """The slowest pole of the design plant with its lags and the pitch loop, without the
+    integrators (max real part of A10's eigenvalues)."""
+    return float(np.linalg.eigvals(d.aug.A[:10, :10]).real.max())
+
+
+def pitch_loop_nonlinear_rows(work: Path) -> dict[tuple[str, float], dict]:
+    """Per (controller, gain): its step scenario (SCENARIOS' last) on the nonlinear bench."""
+    out = {}
+    for c in lt.CONTROLLERS:
+        for k, d in pitch_loop_designs(c).items():
+            folder = work / "pitch" / c / f"{k:g}"
+            folder.mkdir(parents=True, exist_ok=True)
+            (folder / "design.json").write_text(json.dumps(d.artifact(), indent=1,
+                                                           allow_nan=False) + "\n")
+            sc = SCENARIOS[c][-1]
+            out[(c, k)] = run_check(folder / "design.json", sc, c, folder / sc)
+    return out

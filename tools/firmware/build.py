@@ -34,7 +34,7 @@ from finhil.firmware_sim.image import (
     period_us_of,
     seal,
 )
-from finhil.firmware_sim.pitch_loop import integer_gain
+from finhil.firmware_sim.pitch_loop import REFERENCE_TAU_S, integer_gain, reference_weight
 from finhil.plant.linearize import zoh
 from finhil.plant.vehicle import VEHICLE_DIR
 
@@ -397,18 +397,27 @@ def io_block(outputs: list[str], Sy: np.ndarray, qe: int, qcmd: int) -> dict:
             "fin_cmd": {"message": "FIN_CMD", "signals": FIN_CMD_SIGNALS}}
 
 
-def pitch_loop_block(pl: dict, qcmd: int) -> dict:
+def pitch_loop_block(pl: dict, outputs: list[str], trim_outputs: dict, qcmd: int,
+                     period_s: float) -> dict:
     """The image's `pitch_loop` (`firmware_sim.pitch_loop`) from design.json's: the stern on
-    the attitude sensor's θ, the trim and the gain in that signal's raw counts (the DBC's)."""
+    the attitude sensor's θ, the trim and the gain in that signal's raw counts (the DBC's), and
+    the reference θ_ref per command count of each output about its trim."""
     # deferred: bus.codec parses the DBC with cantools
     from finhil.bus.codec import signal_layout
 
     msg, sig = OUTPUT_SIGNALS[pl["state"]]
     lsb = signal_layout(msg, sig).scale
     mult, shift = integer_gain(pl["gain_rad_per_rad"], lsb, qcmd)
+    ref = []
+    for o, m in zip(outputs, pl["reference_rad_per_output"], strict=True):
+        o_lsb = signal_layout(*OUTPUT_SIGNALS[o]).scale
+        rm, rs = integer_gain(m, o_lsb / lsb, 0)
+        ref.append({"output": o, "rad_per_unit": m, "trim_counts": round(trim_outputs[o] / o_lsb),
+                    "mult": rm, "shift": rs})
     return {"fin": pl["fin"], "message": msg, "signal": sig,
             "gain_rad_per_rad": pl["gain_rad_per_rad"], "trim_counts": round(pl["trim_rad"] / lsb),
-            "mult": mult, "shift": shift}
+            "mult": mult, "shift": shift, "reference": ref,
+            "reference_tau_s": REFERENCE_TAU_S, "reference_weight": reference_weight(period_s)}
 
 
 def output_q_from_dbc() -> int:
@@ -491,7 +500,9 @@ def build_image(art: dict, design_sha256: str, rate_hz: int, fins: dict) -> tupl
                         "D": r.Dq, "states": len(r.Aq), "integrators": 2},
         "float_reference": {"Phi": r.Phi.tolist(), "Gamma": r.Gamma.tolist(),
                             "C": r.C.tolist(), "D": r.D.tolist()},
-        **({"pitch_loop": pitch_loop_block(art["pitch_loop"], r.qcmd)}
+        **({"pitch_loop": pitch_loop_block(art["pitch_loop"], outs,
+                                           art["design_point"]["trim_outputs"], r.qcmd,
+                                           period_us_of(rate_hz) / 1e6)}
            if "pitch_loop" in art else {}),
     }
     image = seal(image)

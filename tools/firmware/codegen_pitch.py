@@ -30,4 +30,11 @@ def generate(img: Image, jump: dict[str, int]) -> str:
         "const fw_pitch_t fw_pitch = {\n"
         f"    .present = 1, .fin = {pl.fin}, .msg = {msg}, .sig = {sig},\n"
         f"    .out_index = {out_index}, .jump = {jump[pl.key]},\n"
-        f"    .trim = {pl.trim_counts}, .mult = {pl.mult}, .shift = {pl.shift}\n}};\n")
+        f"    .trim = {pl.trim_counts}, .mult = {pl.mult}, .shift = {pl.shift},\n"
+        f"    .ref_trim = {_arr(r[0] for r in pl.reference)}, "
+        f".ref_mult = {_arr(r[1] for r in pl.reference)}, "
+        f".ref_shift = {_arr(r[2] for r in pl.reference)}, .ref_weight = {pl.ref_weight}\n}};\n")
+
+
+def _arr(values) -> str:
+    return "{" + ", ".join(str(v) for v in values) + "}"

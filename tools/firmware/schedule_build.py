@@ -115,6 +115,9 @@ def build_scheduled(arts: list[dict], shas: list[str], speeds_mps: list[float],
     ctl = {a["controller"] for a in arts}
     if len(ctl) != 1 or any(not np.allclose(a["Sy"], arts[0]["Sy"]) for a in arts):
         raise ValueError("a scheduled image holds designs of one controller and one scaling")
+    if len({a.get("pitch_loop", {}).get("gain_rad_per_rad") for a in arts}) != 1:
+        raise ValueError("a scheduled image holds designs of one pitch loop (the firmware adds "
+                         "one; each set's A must close that one)")
     T = 1.0 / rate_hz
     Sy = np.array(arts[0]["Sy"], dtype=float)
     outs = arts[0]["outputs"]

@@ -9,7 +9,14 @@ from collections.abc import Callable
 from pathlib import Path
 
 from finhil.datafiles.read import read_json
-from finhil.firmware_sim.image import FIN_ORDER, MAX_PITCH_GAIN, N_IN, N_STATES, from_dict
+from finhil.firmware_sim.image import (
+    FIN_ORDER,
+    MAX_PITCH_GAIN,
+    MAX_PITCH_REFERENCE,
+    N_IN,
+    N_STATES,
+    from_dict,
+)
 from finhil.plant.vehicle import Vehicle, VehicleError
 from finhil.plant.vehicle import find as find_vehicle
 from finhil.plant.vehicle import load as load_vehicle
@@ -130,14 +137,19 @@ def _check_pitch_loop(art: dict, fail: Callable[[str, str], UsageError]) -> None
     if "pitch_loop" not in art:
         return
     pl = art["pitch_loop"]
-    if not isinstance(pl, dict) or set(pl) != {"fin", "state", "gain_rad_per_rad", "trim_rad"} \
-            or pl["fin"] != "stern" or pl["state"] != "theta":
+    keys = {"fin", "state", "gain_rad_per_rad", "trim_rad", "reference_rad_per_output"}
+    if not isinstance(pl, dict) or set(pl) != keys or pl["fin"] != "stern" \
+            or pl["state"] != "theta":
         raise fail("pitch_loop", "must be {fin: \"stern\", state: \"theta\", gain_rad_per_rad, "
-                                 "trim_rad}")
-    k, t = pl["gain_rad_per_rad"], pl["trim_rad"]
+                                 "trim_rad, reference_rad_per_output}")
+    k, t, m = pl["gain_rad_per_rad"], pl["trim_rad"], pl["reference_rad_per_output"]
     if not (_finite(k) and 0 < abs(k) <= MAX_PITCH_GAIN and _finite(t) and abs(t) < 1.0):
         raise fail("pitch_loop", f"needs 0 < |gain_rad_per_rad| ≤ {MAX_PITCH_GAIN:g} and a trim "
                                  f"|θ| < 1 rad, got {str(k)[:20]}, {str(t)[:20]}")
+    if not (isinstance(m, list) and len(m) == N_IN and all(
+            _finite(v) and abs(v) <= MAX_PITCH_REFERENCE for v in m)):
+        raise fail("pitch_loop.reference_rad_per_output",
+                   f"must be {N_IN} numbers within ±{MAX_PITCH_REFERENCE:g}, got {str(m)[:60]}")
     A = art["A"]
     row = FIN_ORDER.index("stern") + 8  # the stern lag's state (lqg_ltr.AUG_STATES)
     want = k * A[row][row + 2]

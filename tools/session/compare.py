@@ -135,8 +135,9 @@ def scheduled_configs(out: Path, vehicle_name: str | None, schedule_dirs: list[s
         folder = given.get(ctl) or out / f"schedule-{ctl}"
         if ctl not in given:
             run_schedule(ctl, folder, vehicle_name=vehicle_name, progress=progress)
-        # a folder made here is named relative to the compare folder (made under a staging name)
-        folders[ctl] = str(folder) if ctl in given else folder.name
+        # a folder made here is named relative to the compare folder (made under a staging
+        # name); a given one absolute (a relative --schedule is not relative to DIR)
+        folders[ctl] = str(folder.resolve()) if ctl in given else folder.name
         for mode, name in IMAGES.items():
             path = folder / name
             if not path.exists():

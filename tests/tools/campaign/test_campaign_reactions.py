@@ -5,6 +5,7 @@ failsafe events a fault explains and those it does not."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from types import SimpleNamespace
 
@@ -145,6 +146,10 @@ def test_recovery_and_the_failsafes_a_fault_explains() -> None:
 
 
 def test_the_controlled_channels_come_from_the_image(img_path) -> None:
+    """The outputs' channels, and the pitch loop's θ when the image has the loop."""
     from finhil.firmware_sim.image import load as load_image
 
-    assert reactions.controlled_channels(load_image(img_path)) == PSI_ZDOT
+    img = load_image(img_path)
+    assert img.pitch_loop is not None
+    assert reactions.controlled_channels(img) == PSI_ZDOT | {"theta"}
+    assert reactions.controlled_channels(dataclasses.replace(img, pitch_loop=None)) == PSI_ZDOT

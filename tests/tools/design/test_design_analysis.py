@@ -19,6 +19,7 @@ import numpy as np
 import pytest
 from scipy.optimize import linear_sum_assignment
 
+from finhil.firmware_sim.pitch_loop import REFERENCE_TAU_S
 from finhil.plant.vehicle import Vehicle
 from finhil.tools.design import analysis as da
 from finhil.tools.design import lqg_ltr as lt
@@ -93,8 +94,12 @@ def test_closed_loop_is_stable_and_separates(designs: dict[str, ds.Design],
     # vehicle's slow pole): the loop is stable with margin, not by rounding
     assert reg.real.max() < -1e-3 and fil.real.max() < -1e-3
     Acl, Bcl = da.closed_loop(d)
-    assert Acl.shape == (24, 24) and Bcl.shape == (24, 2)
-    assert same_multiset(np.linalg.eigvals(Acl), np.concatenate([reg, fil]), 1e-6)
+    # the pitch loop's reference is a 25th state, fed by r alone and feeding the stern lag
+    assert d.request.pitch_gain > 0 and Acl.shape == (25, 25) and Bcl.shape == (25, 2)
+    assert not Acl[24, :24].any() and Acl[24, 24] == -1.0 / REFERENCE_TAU_S
+    assert same_multiset(np.linalg.eigvals(Acl), np.concatenate(
+        [reg, fil, [-1.0 / REFERENCE_TAU_S]]), 1e-6)
+    Acl = Acl[:24, :24]
     M = separated(Acl)
     scale = np.abs(Acl).max()
     assert np.abs(M[12:, :12]).max() < 1e-12 * scale  # the error does not see the state
@@ -112,7 +117,7 @@ def test_separation_check_catches_a_sign_error(designs: dict[str, ds.Design]) ->
     not separate — the block-triangular check above would fail."""
     d = designs["psi-zdot"]
     p = d.plant
-    Acl, _ = da.closed_loop(d)
+    Acl = da.closed_loop(d)[0][:24, :24]  # the feedback loop (the reference state aside)
     wrong = Acl.copy()
     wrong[12:, 12:] = p.A - p.B @ d.G + d.H @ p.C
     # the error block is then −2HC: compare with HC itself (the lower-left block of Acl), not
@@ -140,13 +145,19 @@ def test_compensator_is_the_observer_based_controller(designs: dict[str, ds.Desi
 @pytest.mark.parametrize("controller", CONTROLLERS)
 def test_closed_loop_tracks_physical_reference(designs: dict[str, ds.Design],
                                                controller: str) -> None:
-    """The loop is driven by the physical reference (Bcl = [0; H Sy⁻¹]) and its physical outputs
-    have unit DC gain (integral action): a misplaced Sy would give Sy² ≠ I (Sy ≠ I here)."""
+    """The loop is driven by the physical reference (Bcl = [0; H Sy⁻¹], and the pitch loop's
+    reference) and its physical outputs have unit DC gain (integral action): a misplaced Sy would
+    give Sy² ≠ I (Sy ≠ I here). At DC θ is the reference's steady pitch m·r, so the loop's
+    term k·(θ − θ_ref) vanishes: a held command costs the stern's integrator nothing."""
     d = designs[controller]
     Acl, Bcl = da.closed_loop(d)
-    Cphys = np.hstack([d.aug.C, np.zeros((2, 12))])
-    dc = -Cphys @ np.linalg.solve(Acl, Bcl)
-    assert np.allclose(dc, np.eye(2), atol=1e-8)
+    Cphys = np.hstack([d.aug.C, np.zeros((2, Acl.shape[0] - 12))])
+    x_dc = -np.linalg.solve(Acl, Bcl)
+    assert np.allclose(Cphys @ x_dc, np.eye(2), atol=1e-8)
+    m = d.pitch_reference
+    assert np.allclose(x_dc[24], m, atol=1e-12)  # θ_ref settles on m·r
+    reached = [j for j, o in enumerate(d.outputs) if o in ds.PITCH_REFERENCE_OUTPUTS]
+    assert np.allclose(x_dc[lt.THETA, reached], m[reached], rtol=1e-6, atol=1e-12)
     assert not np.allclose(d.Sy, np.eye(2))  # so the check can tell Sy from Sy⁻¹
 
 
@@ -275,9 +286,10 @@ def test_step_traces_match_independent_simulation(designs: dict[str, ds.Design],
     rows of Acl), so a swapped τ (0.5 s stern against 0.625 s rudder) would show (25 %)."""
     d, a = designs[controller], analyses[controller]
     Acl, Bcl = da.closed_loop(d)
-    E = np.zeros((2, 24))
+    n = Acl.shape[0]
+    E = np.zeros((2, n))
     E[0, 8] = E[1, 9] = 1.0
-    Cout = np.vstack([np.hstack([d.aug.C, np.zeros((2, 12))]), E, Acl[8:10]])
+    Cout = np.vstack([np.hstack([d.aug.C, np.zeros((2, n - 12))]), E, Acl[8:10]])
     for case, tr in a.step_traces.items():
         sys = control.ss(Acl, Bcl @ tr["ref"][:, None], Cout, np.zeros((6, 1)))
         out = control.forced_response(sys, T=tr["t"], U=np.ones_like(tr["t"])).outputs

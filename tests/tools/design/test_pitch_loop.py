@@ -102,7 +102,8 @@ def test_design_json_carries_the_loop_and_the_builder_checks_it(designs, tmp_pat
     art = json.loads(json.dumps(d.artifact()))
     assert art["pitch_loop"] == {"fin": "stern", "state": "theta",
                                  "gain_rad_per_rad": ds.PITCH_GAIN,
-                                 "trim_rad": d.lin.trim.state[7]}
+                                 "trim_rad": d.lin.trim.state[7],
+                                 "reference_rad_per_output": list(d.pitch_reference)}
     assert "pitch_loop" not in ds.run_design(d.vehicle, ds.DesignRequest(
         pitch_gain=0.0), lin=d.lin).artifact()
     good = tmp_path / "design.json"
@@ -140,6 +141,12 @@ def test_design_json_carries_the_loop_and_the_builder_checks_it(designs, tmp_pat
     (lambda b: b.update(gain_rad_per_rad=0.0), "gain_rad_per_rad"),
     (lambda b: b.update(trim_counts=1 << 20), "trim_counts"),
     (lambda b: b.update(note="x"), "unknown key"),
+    (lambda b: b["reference"][1].update(mult=b["reference"][1]["mult"] + 1),
+     r"reference\[1\]'s trim_counts, mult, shift"),
+    (lambda b: b["reference"][0].update(trim_counts=0), r"reference\[0\]'s trim_counts"),
+    (lambda b: b["reference"].pop(), "one per controlled output"),
+    (lambda b: b.update(reference_weight=b["reference_weight"] * 2), "reference_weight"),
+    (lambda b: b.update(reference_tau_s=1.0), "the firmware's lag is"),
 ])
 def test_an_edited_pitch_loop_block_is_refused(img: Image, edit, why: str) -> None:
     """The image's block is checked on load against its own gain, the DBC and Q(cmd): an edit
@@ -162,9 +169,54 @@ def test_the_integer_offset_is_the_gain_rounded(raw: int, trim: int, k: float, q
     loop = pl_mod.PitchLoop(0, "SENS_ATTITUDE", "Theta", k, trim, mult, shift)
     exact = k * (raw - trim) * lsb * 2.0**qcmd
     lim = round(0.5 * 2**qcmd)
-    got = pl_mod.offset(loop, raw, lim)
+    got = pl_mod.offset(loop, raw, trim, lim)
     assert abs(got - max(-lim, min(lim, exact))) <= 1 + abs(exact) * 2**-29
-    assert pl_mod.offset(loop, None, lim) == 0
+    assert pl_mod.offset(loop, None, trim, lim) == 0
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.integers(-(1 << 15), (1 << 15) - 1), min_size=2, max_size=2),
+       st.lists(st.integers(-(1 << 15), (1 << 15) - 1), min_size=2, max_size=2),
+       st.lists(st.floats(-2.0, 2.0), min_size=2, max_size=2))
+def test_the_reference_is_the_commands_steady_pitch(cmd: list[int], trims: list[int],
+                                                    ratios: list[float]) -> None:
+    """θ_ref = θ_trim + Σ ratio_j·(cmd_j − trim_j) in θ counts, each term within half a count
+    plus the ratio's relative error; at θ = θ_ref the loop adds nothing (to a count)."""
+    ref = []
+    for t, x in zip(trims, ratios, strict=True):
+        m, sh = pl_mod.integer_gain(x, 1.0, 0)
+        ref.append((t, m, sh))
+    loop = pl_mod.PitchLoop(0, "SENS_ATTITUDE", "Theta", 2.5, 100, *pl_mod.integer_gain(
+        2.5, 2.0**-15, 26), tuple(ref))
+    exact = 100 + sum(x * (c - t) for c, t, x in zip(cmd, trims, ratios, strict=True))
+    got = pl_mod.reference(loop, cmd)
+    assert abs(got - exact) <= 1.0 + abs(exact) * 2**-28
+    k_counts = 2.5 * 2.0**-15 * 2**26  # Q(cmd) counts of offset per θ count
+    assert pl_mod.offset(loop, got, got, 1 << 30) == 0
+    assert abs(pl_mod.offset(loop, got + 10, got, 1 << 30) - 10 * k_counts) <= 1 + 1e-6 * k_counts
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.integers(-(1 << 17), 1 << 17), st.integers(-(1 << 17), 1 << 17),
+       st.floats(0.02, 0.5))
+def test_the_applied_reference_is_the_exact_discrete_lag(start: int, target: int,
+                                                          period_s: float) -> None:
+    """θ_ref applied follows its target as the exact discrete first-order lag of
+    REFERENCE_TAU_S: after n periods its distance is (1 − w)^n of the first to within a count
+    per period, it never passes the target, and it ends on it."""
+    w = pl_mod.reference_weight(period_s)
+    a = w / 2**pl_mod.REFERENCE_QA
+    assert a == pytest.approx(1 - math.exp(-period_s / pl_mod.REFERENCE_TAU_S), abs=2**-24)
+    v = start << pl_mod.REFERENCE_FRAC_BITS
+    d0 = (target - start)
+    for n in range(1, 400):
+        v_next = pl_mod.lagged(v, target, w)
+        tgt = target << pl_mod.REFERENCE_FRAC_BITS
+        assert (v_next - tgt) * (v - tgt) >= 0  # never past the target
+        v = v_next
+        exact = d0 * (1 - a) ** n
+        assert abs((target - v / 2**pl_mod.REFERENCE_FRAC_BITS) - exact) <= n * 2**-15 + 1e-9
+    assert abs(pl_mod.applied_counts(v) - target) <= max(1, abs(d0) * (1 - a) ** 399 + 1)
 
 
 class _Rig:

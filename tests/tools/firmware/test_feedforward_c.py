@@ -31,9 +31,11 @@ from finhil.tools.firmware import codegen_feedforward
 
 @pytest.fixture(scope="module")
 def base(tmp_path_factory) -> Path:
-    from builds import shared_image
+    """The image the feedforward is added to: the thesis's structure (no pitch loop), so that
+    the reset script can withhold SENS_ATTITUDE's roll angle without the loop's θ going stale."""
+    from builds import shared_build
 
-    return shared_image(tmp_path_factory)
+    return shared_build(tmp_path_factory, which="no-pitch-loop") / "img.json"
 
 
 def _ff_image(base: Path, source: str, out: Path) -> Path:

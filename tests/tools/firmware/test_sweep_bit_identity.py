@@ -47,24 +47,44 @@ M4_NAMES = (f"{PSI_ZDOT}-scheduled-switch", f"{PSI_ZDOT}-scheduled-interpolate",
 COUNTED: dict[str, int] = {"FIN_CMD": 0, "FW_SCHED": 0}  # frames compared (printed at the end)
 
 
+def _schedules(factory, out: Path, psi_name: str) -> tuple[object, Path, Path]:
+    """The single ψ̇–ż configuration, a ψ̇–ż schedule folder `out/psi_name` of the session's
+    scheduled images, and the session's r–θ schedule folder."""
+    single = load_config(shared_image(factory), None, controller=PSI_ZDOT)
+    psi = out / psi_name
+    psi.mkdir()
+    for mode, p in scheduled_images(factory).items():
+        shutil.copy(p, psi / IMAGES[mode])
+    rtheta, _summary = rtheta_schedule(factory)
+    return single, psi, rtheta
+
+
 @pytest.fixture(scope="module")
 def everyone(tmp_path_factory) -> tuple[dict, float]:
     """compare's run configurations of the scheduled (both controllers, both modes) and the
     feedforward designs, and the single ψ̇–ż design's trim bearing rate (°/s) compare's sweep
     starts from."""
     out = tmp_path_factory.mktemp("sweep-compare")
-    single = load_config(shared_image(tmp_path_factory), None, controller=PSI_ZDOT)
-    psi = out / "schedule-psi-zdot"
-    psi.mkdir()
-    for mode, p in scheduled_images(tmp_path_factory).items():
-        shutil.copy(p, psi / IMAGES[mode])
-    rtheta, _summary = rtheta_schedule(tmp_path_factory)
+    single, psi, rtheta = _schedules(tmp_path_factory, out, "schedule-psi-zdot")
     cfgs, _folders = compare.scheduled_configs(out, None, [str(psi), str(rtheta)], single)
     cfgs.update(compare.feedforward_configs(out, single))
     assert set(cfgs) == set(IMAGE_NAMES)
     # as compare.run_all: the single ψ̇–ż design's bearing rate, for every controller
     start = math.degrees(single.image.design_point.trim_outputs.get("psidot", -0.0183))
     return cfgs, start
+
+
+def test_a_relative_schedule_folder_is_recorded_absolute(tmp_path_factory, monkeypatch) -> None:
+    """`finhil compare --schedule sch-pz` from the folder holding it: compare.json names the
+    folder so that DIR/regions.png (drawn inside DIR's staging folder) finds its regions.json
+    — a relative name was joined to DIR and the picture failed after every run."""
+    out = tmp_path_factory.mktemp("relative-compare")
+    single, _psi, rtheta = _schedules(tmp_path_factory, out, "sch-pz")
+    monkeypatch.chdir(out)
+    _cfgs, folders = compare.scheduled_configs(out / "cmp", None, ["sch-pz", str(rtheta)],
+                                               single)
+    assert Path(folders[PSI_ZDOT]).is_absolute()
+    assert (out / "cmp" / folders[PSI_ZDOT] / IMAGES["switch"]).exists()
 
 
 def scenario(cfg, cmd: float, start: float, cut_s: float | None = None):

@@ -8,6 +8,7 @@ typedef char fw_check_arithmetic_shift[((-(int64_t)3) >> 1) == -2 ? 1 : -1];
 
 #define INT32_SAT ((int64_t)2147483647)
 #define BIT(b) (1u << (b))
+#define FW_FOLLOW_MOTION_DIVISOR 10 /* app.py FOLLOW_MOTION_DIVISOR */
 
 /* ------------------------------------------------------------------ CRC-32 */
 uint32_t fw_crc32(const uint8_t *p, uint32_t n)
@@ -302,7 +303,8 @@ static void app_boot(fw_node_t *n, int64_t tick)
         n->command[i] = 0;
     }
     n->have_pitch = n->have_pitch_cand = 0; /* the pitch loop's sample (app.py _boot) */
-    n->pitch_off = 0;
+    n->have_follow_prev[0] = n->have_follow_prev[1] = 0;
+    n->pitch_off = n->pitch_ref = 0;
     n->implausible_now = 0;
     n->follow_good = 0;
     n->have_status = 0;
@@ -396,8 +398,19 @@ static void app_take(fw_node_t *n, int32_t v, int64_t tick, int32_t jump, int32_
     *have_meas = 1;
 }
 
-/* The pitch loop's offset (Q(cmd)) at its signal's latest sample, within the fin's limit; no
- * sample yet: 0 (pitch_loop.offset). */
+/* θ_ref for the commands in force (θ counts, pitch_loop.reference). */
+static int64_t pitch_reference(const int32_t *command)
+{
+    int64_t ref = fw_pitch.trim;
+    int j;
+    for (j = 0; j < 2; ++j)
+        ref += round_shift(((int64_t)command[j] - fw_pitch.ref_trim[j]) * fw_pitch.ref_mult[j],
+                           fw_pitch.ref_shift[j]);
+    return ref;
+}
+
+/* The pitch loop's offset (Q(cmd)) at its signal's latest sample and the applied θ_ref, within
+ * the fin's limit; no sample yet: 0 (pitch_loop.offset). */
 static int64_t pitch_offset(const fw_node_t *n)
 {
     const fw_image_t *img = n->img;
@@ -405,7 +418,8 @@ static int64_t pitch_offset(const fw_node_t *n)
     int have = fw_pitch.out_index >= 0 ? n->have_meas[fw_pitch.out_index] : n->have_pitch;
     if (!have) return 0;
     raw = fw_pitch.out_index >= 0 ? n->meas[fw_pitch.out_index] : n->pitch_meas;
-    v = round_shift((raw - fw_pitch.trim) * fw_pitch.mult, fw_pitch.shift);
+    v = round_shift((raw - round_shift(n->pitch_ref, FW_PITCH_FRAC_BITS)) * fw_pitch.mult,
+                    fw_pitch.shift);
     return v > lim ? lim : v < -lim ? -lim : v;
 }
 
@@ -469,15 +483,25 @@ static void app_arm(fw_node_t *n)
     int32_t act[2];
     const fw_image_t *img = n->img;
     if (n->state == FW_BOOT || img == 0 || n->state == FW_ACTIVE) return;
-    if (fw_pitch.present) n->pitch_off = pitch_offset(n);
+    if (fw_pitch.present) {
+        static const int32_t zero[2] = {0, 0};
+        n->pitch_ref = pitch_reference((n->pilot_lost || n->held) ? zero : n->command)
+                       * ((int64_t)1 << FW_PITCH_FRAC_BITS);
+        n->pitch_off = pitch_offset(n);
+    }
     if (n->have_status) {
         act[0] = (int32_t)(n->status[img->fs_angle[0]] * ((int64_t)1 << img->fs_shift));
         act[1] = (int32_t)(n->status[img->fs_angle[1]] * ((int64_t)1 << img->fs_shift));
-        if (fw_pitch.present) { /* bumpless: the integrator is the fin less the loop's offset */
-            int64_t v = (int64_t)act[fw_pitch.fin] - n->pitch_off;
-            int64_t lim = img->limit[fw_pitch.fin];
-            act[fw_pitch.fin] = (int32_t)(v > lim ? lim : v < -lim ? -lim : v);
-        }
+    } else { /* nothing better known than trim */
+        act[0] = img->trim[0];
+        act[1] = img->trim[1];
+    }
+    if (fw_pitch.present) { /* bumpless: the integrator is the fin less the loop's offset */
+        int64_t v = (int64_t)act[fw_pitch.fin] - n->pitch_off;
+        int64_t lim = img->limit[fw_pitch.fin];
+        act[fw_pitch.fin] = (int32_t)(v > lim ? lim : v < -lim ? -lim : v);
+    }
+    if (n->have_status || fw_pitch.present) {
         comp_reset(&n->comp, img, act);
     } else {
         comp_reset(&n->comp, img, 0);
@@ -491,16 +515,23 @@ static void app_check_following(fw_node_t *n)
     int i;
     if (!n->have_status || n->state != FW_ACTIVE) {
         n->follow_bad[0] = n->follow_bad[1] = 0;
+        n->have_follow_prev[0] = n->have_follow_prev[1] = 0;
         return;
     }
     for (i = 0; i < 2; ++i) {
-        int64_t gap;
+        int64_t gap, angle = n->status[img->fs_angle[i]], prev = n->follow_prev[i];
+        int64_t motion = (img->slew[i] >> img->fs_shift) / FW_FOLLOW_MOTION_DIVISOR;
+        int had_prev = n->have_follow_prev[i], moving;
+        n->follow_prev[i] = angle;
+        n->have_follow_prev[i] = 1;
         if (n->status[img->fs_rate[i]] || n->status[img->fs_pos[i]]) {
             n->follow_bad[i] = 0;
             continue;
         }
-        gap = iabs64((app_commanded(n, i) >> img->fs_shift) - n->status[img->fs_angle[i]]);
-        n->follow_bad[i] = gap > n->follow_tolerance ? n->follow_bad[i] + 1 : 0;
+        /* moving toward the command by a tenth of the servo's rate limit or more (app.py) */
+        gap = (app_commanded(n, i) >> img->fs_shift) - angle;
+        moving = had_prev && (angle - prev) * (gap > 0 ? 1 : -1) >= (motion > 1 ? motion : 1);
+        n->follow_bad[i] = iabs64(gap) > n->follow_tolerance && !moving ? n->follow_bad[i] + 1 : 0;
         if (n->follow_bad[i] == n->follow_periods) n->faults |= BIT(FW_F_FIN_NOT_FOLLOWING);
     }
     if (n->faults & BIT(FW_F_FIN_NOT_FOLLOWING)) {
@@ -572,6 +603,9 @@ static int app_on_sync(fw_node_t *n, int64_t tick, int32_t out[2])
             base[0] = n->comp.cmd[0];
             base[1] = n->comp.cmd[1];
             if (fw_pitch.present) { /* the pitch loop (fw_pitch.h) */
+                int64_t d = pitch_reference(command) * ((int64_t)1 << FW_PITCH_FRAC_BITS)
+                            - n->pitch_ref;
+                n->pitch_ref += round_shift(d * fw_pitch.ref_weight, FW_PITCH_QA);
                 n->pitch_off = pitch_offset(n);
                 base[fw_pitch.fin] = (int32_t)app_commanded(n, fw_pitch.fin);
                 for (k = 0; k < 2; ++k) out[k] = (int32_t)round_shift(base[k], img->out_shift);

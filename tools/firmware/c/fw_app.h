@@ -95,10 +95,12 @@ typedef struct {
     int32_t pitch_meas, pitch_cand;
     int64_t pitch_tick, pitch_cand_tick;
     int have_pitch, have_pitch_cand;
-    int64_t pitch_off;
+    int64_t pitch_off, pitch_ref; /* the offset, Q(cmd); the applied θ_ref, Q(FRAC) θ counts */
     int implausible_now;
     uint32_t implausible;
     int32_t follow_good, follow_bad[2];
+    int64_t follow_prev[2]; /* FIN_STATUS angles last period (the fin's motion) */
+    int have_follow_prev[2];
     int have_status;
     int64_t status[FW_FIN_STATUS_NSIG];
     int32_t command[2];
