@@ -1,14 +1,15 @@
 """The firmware's pitch loop (issue 27, finhil's departure from the thesis's structure): the
-stern command gains k·(θ − θ_trim), read each period from the attitude sensor (SENS_ATTITUDE.Theta).
+stern command gains k·(θ − θ_ref), θ read each period from the attitude sensor
+(SENS_ATTITUDE.Theta).
 
 The design closes this loop before the thesis's procedure (`tools.design.lqg_ltr.augment`'s
 `pitch_gain`): it moves the plant's slow heave–pitch mode, which every design without it leaves
 in the closed loop, so the turn's pull on the stern settles within section 2.5's 60 s.
 
 The loop holds θ to the commands' steady pitch, not to the trim's: θ_ref = θ_trim + Σ m_j·(the
-command of output j − its trim) (`tools.design.lqg_ltr.steady_pitch`), so a held climb or pitch
-command costs the loop — and the stern's integrator, which would otherwise carry k·Δθ to its
-limit — nothing. The θ_ref applied follows that target through a first-order lag of
+command of output j − its trim) (`tools.design.lqg_ltr.steady_pitch`; m_j nonzero for the
+outputs of `tools.design.point.PITCH_REFERENCE_OUTPUTS`, ż), so a held climb costs the loop —
+and the stern's integrator, which would otherwise carry k·Δθ to its limit — nothing. The θ_ref applied follows that target through a first-order lag of
 REFERENCE_TAU_S (a large command's new pitch asks the stern for no kick), exactly as the
 design's linear analysis models it, and starts at the target when the loop is armed.
 
