@@ -10,8 +10,9 @@ The loop holds θ to the commands' steady pitch, not to the trim's: θ_ref = θ_
 command of output j − its trim) (`tools.design.lqg_ltr.steady_pitch`; m_j nonzero for the
 outputs of `tools.design.point.PITCH_REFERENCE_OUTPUTS`, ż), so a held climb costs the loop —
 and the stern's integrator, which would otherwise carry k·Δθ to its limit — nothing. The θ_ref
-applied follows that target through a first-order lag of REFERENCE_TAU_S (a large command's new pitch asks the stern for no kick), exactly as the
-design's linear analysis models it, and starts at the target when the loop is armed.
+applied follows that target through a first-order lag of REFERENCE_TAU_S (a large command's new
+pitch asks the stern for no kick), exactly as the design's linear analysis models it, and
+starts at the target when the loop is armed.
 
 Integer-only: θ_ref = θ_trim_raw + Σ round((cmd_j − trim_j)·mult_j / 2^shift_j) in θ's raw
 counts; offset = round((θ_raw − θ_ref)·mult / 2^shift) in the integrators' Q(cmd), held within
