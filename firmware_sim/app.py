@@ -220,8 +220,7 @@ class FirmwareApp:
         self._pl_off = 0  # its offset in the last command sent, Q(cmd)
         self._pl_ref = 0  # its applied θ_ref (Q(REFERENCE_FRAC_BITS) θ counts), set when armed
         # the signals whose staleness fails the loop: the outputs', and the pitch loop's
-        self._watched = [k for k, _m, _s in self._outs] + (
-            [self._pl.key] if self._pl is not None else [])
+        self._watched = [f"{m}.{g}" for m, g in self.image.watched_signals]
         self._jump = _jump_limits(self.image)
         resolve_timeouts(self.params, self.image.rate_hz)
         if self.params.follow_tolerance_counts is None:  # configuration time, not the step
@@ -458,11 +457,9 @@ class FirmwareApp:
     def _commanded(self, i: int) -> int:
         """Fin i's last command before the feedforward (Q(cmd)): its integrator, plus the pitch
         loop's offset on the loop's fin (what the fin-following check compares)."""
-        c = self.comp.cmd[i]
-        if self._pl is None or i != self._pl.fin:
-            return c
-        lim = self.image.cmd_limit[i]
-        return max(-lim, min(lim, c + self._pl_off))
+        if self._pl is None:
+            return self.comp.cmd[i]
+        return pitch_loop.commands(self.comp.cmd, self._pl_off, self._pl, self.image.cmd_limit)[i]
 
     def _set(self, state: State, tick: int, why: str) -> None:
         if state != self.state:
@@ -534,9 +531,7 @@ def _jump_limits(image: Image) -> dict[str, int]:
     counts one period may show:
     1/JUMP_FRACTION of what its DBC signal can hold (configuration time, not the step)."""
     out = {}
-    pl = image.pitch_loop
-    for msg, name in [(o.message, o.signal) for o in image.outputs] + (
-            [(pl.message, pl.signal)] if pl is not None else []):
+    for msg, name in image.watched_signals:
         sig = signal_layout(msg, name)
         if sig is not None:
             out[f"{msg}.{name}"] = (sig.raw_max - sig.raw_min + 1) // JUMP_FRACTION

@@ -194,6 +194,14 @@ class Image:
         return self.period_us / 1e6
 
     @property
+    def watched_signals(self) -> tuple[tuple[str, str], ...]:
+        """(message, signal) of every sensor signal the firmware fails safe on: the controlled
+        outputs', and the pitch loop's (jumps refused, staleness → FAILSAFE alike)."""
+        pl = self.pitch_loop
+        return tuple((o.message, o.signal) for o in self.outputs) + (
+            ((pl.message, pl.signal),) if pl is not None else ())
+
+    @property
     def output_names(self) -> tuple[str, ...]:
         return tuple(o.name for o in self.outputs)
 

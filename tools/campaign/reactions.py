@@ -71,10 +71,7 @@ def controlled_channels(image: Image) -> set[str]:
     """The sensor channels the image's firmware measures: its outputs' signals and its pitch
     loop's (watched alike: a stale one fails safe, a jump is refused)."""
     by_signal = {(CHANNEL_FRAME[ch], sig): ch for ch, sig in CHANNEL_SIGNAL.items()}
-    pl = image.pitch_loop
-    watched = [(o.message, o.signal) for o in image.outputs] + (
-        [(pl.message, pl.signal)] if pl is not None else [])
-    return {by_signal[w] for w in watched if w in by_signal}
+    return {by_signal[w] for w in image.watched_signals if w in by_signal}
 
 
 def _runs(flags: Sequence[bool], length: int) -> int | None:
